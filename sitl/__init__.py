@@ -1,0 +1,1 @@
+"""The rdcdrc flight controller: control laws, simulated airframe, SITL runner."""

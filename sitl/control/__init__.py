@@ -1,0 +1,1 @@
+"""Pure attitude control laws: no clock, no I/O, no logging. Stepped by the caller."""

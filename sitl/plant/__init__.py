@@ -1,0 +1,1 @@
+"""The simulated airframe on its 3-DOF rig: pure models stepped by the caller."""
