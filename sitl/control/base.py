@@ -14,7 +14,7 @@ ZERO3: Vec3 = (0.0, 0.0, 0.0)
 NO_SATURATION: tuple[bool, bool, bool] = (False, False, False)
 
 
-@dataclass(slots=True, frozen=True)
+@dataclass(slots=True)
 class ControlOutput:
     """One tick's controller output and internal signals, as logged on /fc/control.
 

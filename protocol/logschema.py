@@ -1,0 +1,96 @@
+"""Topic names and JSON schemas of the MCAP logs (DESIGN section 4). Pure data."""
+
+from __future__ import annotations
+
+_VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+
+TOPIC_CONTROL = "/fc/control"
+TOPIC_TRUTH = "/fc/truth"
+TOPIC_LOOP = "/fc/loop"
+
+CONTROL_VECTOR_FIELDS = (
+    "eta", "sigma", "eta_ref", "eta_r1", "eta_r2", "xi", "sigma_r",
+    "u_I", "u_D", "f_c", "fv_hat", "sigma_hat", "gain",
+)
+
+CONTROL_SCHEMA = {
+    "title": "fc.Control",
+    "description": "One 1 ms control tick; angles rad, rates rad/s, controller signals rad/s^2",
+    "type": "object",
+    "properties": {"t_ns": {"type": "integer"}, "ctrl": {"type": "integer"}, **{k: _VEC3 for k in CONTROL_VECTOR_FIELDS}},
+    "required": ["t_ns", "ctrl", *CONTROL_VECTOR_FIELDS],
+}
+
+TRUTH_SCHEMA = {
+    "title": "fc.Truth",
+    "description": "True airframe state per tick",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "integer"},
+        "eta": _VEC3,
+        "sigma": _VEC3,
+        "omega_rad_s": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+        "dist_torque_Nm": _VEC3,
+    },
+    "required": ["t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm"],
+}
+
+LOOP_SCHEMA = {
+    "title": "fc.Loop",
+    "description": "Control loop timing statistics over the last second (microseconds)",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "integer"},
+        "ticks": {"type": "integer"},
+        "late_ticks": {"type": "integer"},
+        "period_err_p50_us": {"type": "number"},
+        "period_err_p99_us": {"type": "number"},
+        "period_err_max_us": {"type": "number"},
+        "tick_cost_p50_us": {"type": "number"},
+        "tick_cost_p99_us": {"type": "number"},
+        "load": {"type": "number"},
+    },
+    "required": ["t_ns", "ticks"],
+}
+
+EVENTS_TOPIC = "/gcs/events"
+EVENT_SCHEMA = {
+    "title": "gcs.Event",
+    "type": "object",
+    "properties": {"kind": {"type": "string"}, "text": {"type": "string"}, "data": {"type": "object"}},
+    "required": ["kind", "text"],
+}
+
+RAW_RX_TOPIC = "/mavlink/raw/rx"
+RAW_TX_TOPIC = "/mavlink/raw/tx"
+RAW_ENCODING = "mavlink"
+
+
+def mavlink_topic(direction: str, msg_name: str) -> str:
+    """'/mavlink/rx/ATTITUDE' style topic; direction is 'rx' or 'tx'."""
+    if direction not in ("rx", "tx"):
+        raise ValueError(f"direction must be 'rx' or 'tx', got {direction!r}")
+    return f"/mavlink/{direction}/{msg_name}"
+
+
+# --- MCAP conventions shared by the onboard log, the GCS recording and their readers ---
+
+SCHEMA_ENCODING = "jsonschema"  #: MCAP schema encoding of every JSON channel
+MESSAGE_ENCODING = "json"  #: MCAP message encoding of every decoded channel
+METADATA_NAME = "rdcdrc"  #: name of the metadata record(s); later records override earlier keys
+MAX_CHUNK_SPAN_NS = 1_000_000_000  #: a chunk holds at most this much log time (DESIGN section 4)
+MAVLINK_SCHEMA_PREFIX = "mavlink.common."  #: schema name of a decoded channel: prefix + message name
+
+
+def metadata_strings(metadata: dict) -> dict[str, str]:
+    """MCAP metadata wants str -> str: strings stay, anything else becomes compact JSON
+    (keys sorted, so the same dict gives the same bytes; unknown types via str())."""
+    import json  # local: this module stays import-light
+
+    out: dict[str, str] = {}
+    for key, value in metadata.items():
+        if isinstance(value, str):
+            out[str(key)] = value
+        else:
+            out[str(key)] = json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+    return out

@@ -1,0 +1,202 @@
+"""The vehicle's outgoing MAVLink messages, built from a controller snapshot (DESIGN section 3). Pure.
+
+No sockets, no clocks: every function turns values into pymavlink message objects
+(`pymavlink.dialects.v20.common`), which the endpoint packs and sends. The ground
+station decodes the same messages, so the field mapping lives here once:
+
+- the 66 ms bundle (`telemetry_bundle`): ATTITUDE (measured eta, sigma),
+  ATTITUDE_TARGET (eta_r1 as a quaternion, sigma_r as body rates, thrust normalised
+  to [0, 1]), DEBUG_VECT FC / FV / GAIN / UD (rad/s^2) and DIST (N m),
+  ACTUATOR_OUTPUT_STATUS (rotor speeds, rad/s, in actuator[0..3]);
+- HEARTBEAT, SYS_STATUS, STATUSTEXT (chunked above 50 characters), PARAM_VALUE
+  (integers as their value cast to float, the ArduPilot convention), COMMAND_ACK,
+  SYSTEM_TIME (the lockstep acknowledgement), TIMESYNC, AUTOPILOT_VERSION.
+
+Times: time_boot_ms / time_usec are vehicle time (ns since boot in, truncated).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+from pymavlink.dialects.v20 import common as mav
+
+from protocol.link import DEBUG_VECT_NAMES
+from protocol.mapping import euler_to_quat
+from protocol.params import PARAM_SPECS, ParamSpec
+
+Vec3 = tuple[float, float, float]
+
+#: MAVLink's STATUSTEXT text field length (characters per chunk).
+STATUSTEXT_CHUNK_CHARS = 50
+#: Rotor outputs reported in ACTUATOR_OUTPUT_STATUS.
+ROTOR_COUNT = 4
+_ACTUATOR_SLOTS = 32
+_UINT32_MASK = 0xFFFF_FFFF
+_UINT16_MAX = 0xFFFF
+
+#: Message types of one telemetry bundle and how many of each.
+BUNDLE_COUNTS: dict[str, int] = {
+    "ATTITUDE": 1,
+    "ATTITUDE_TARGET": 1,
+    "DEBUG_VECT": len(DEBUG_VECT_NAMES),
+    "ACTUATOR_OUTPUT_STATUS": 1,
+}
+
+#: AUTOPILOT_VERSION capabilities: MAVLink 2, float parameters C-cast, SET_ATTITUDE_TARGET.
+CAPABILITIES = (
+    mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+)
+
+
+class ControlSnapshot(Protocol):
+    """What the bundle needs from a controller output (sitl.control.base.ControlOutput fits)."""
+
+    eta_r1: Vec3
+    sigma_r: Vec3
+    u_D: Vec3
+    f_c: Vec3
+    fv_hat: Vec3
+    gain: Vec3
+
+
+class TickSnapshot(Protocol):
+    """What the bundle needs from one tick (sitl.records.TickRecord fits)."""
+
+    t_ns: int
+    eta: Vec3
+    sigma: Vec3
+    control: ControlSnapshot
+    omega_rad_s: Sequence[float]
+    dist_torque_Nm: Vec3
+
+
+def time_boot_ms(t_ns: int) -> int:
+    """Vehicle time in ns to MAVLink's uint32 time_boot_ms (wraps after 49.7 days)."""
+    return (t_ns // 1_000_000) & _UINT32_MASK
+
+
+def telemetry_bundle(tick: TickSnapshot, thrust_norm: float) -> list[mav.MAVLink_message]:
+    """The 66 ms bundle for one tick; thrust_norm is total thrust / maximum total thrust in [0, 1]."""
+    t_ms = time_boot_ms(tick.t_ns)
+    t_us = tick.t_ns // 1000
+    c = tick.control
+    eta, sigma = tick.eta, tick.sigma
+    q = euler_to_quat(c.eta_r1[0], c.eta_r1[1], c.eta_r1[2])
+    sr = c.sigma_r
+    thrust = min(1.0, max(0.0, float(thrust_norm)))
+    out: list[mav.MAVLink_message] = [
+        mav.MAVLink_attitude_message(t_ms, eta[0], eta[1], eta[2], sigma[0], sigma[1], sigma[2]),
+        mav.MAVLink_attitude_target_message(t_ms, 0, list(q), sr[0], sr[1], sr[2], thrust),
+    ]
+    for name, v in zip(DEBUG_VECT_NAMES, (c.f_c, c.fv_hat, c.gain, c.u_D, tick.dist_torque_Nm)):
+        out.append(mav.MAVLink_debug_vect_message(name.encode(), t_us, v[0], v[1], v[2]))
+    rotors = [float(w) for w in tick.omega_rad_s[:ROTOR_COUNT]]
+    out.append(mav.MAVLink_actuator_output_status_message(t_us, len(rotors),
+                                                          rotors + [0.0] * (_ACTUATOR_SLOTS - len(rotors))))
+    return out
+
+
+def heartbeat(armed: bool) -> mav.MAVLink_heartbeat_message:
+    """The vehicle's HEARTBEAT: a generic-autopilot quadrotor, armed flag in base_mode."""
+    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if armed:
+        base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+    state = mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC, base, 0, state, 3)
+
+
+def is_armed(msg: mav.MAVLink_heartbeat_message) -> bool:
+    """The armed flag of a HEARTBEAT."""
+    return bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def sys_status(load_permille: float, errors_comm: int, rejected_measurements: int = 0) -> mav.MAVLink_sys_status_message:
+    """SYS_STATUS: load = loop CPU use in per mille (d%), errors_comm = rejected frames.
+
+    errors_count1 carries the measurement guard's rejected samples. No battery.
+    """
+    load = int(min(1000, max(0, round(load_permille))))
+    return mav.MAVLink_sys_status_message(0, 0, 0, load, _UINT16_MAX, -1, -1, 0,
+                                          min(_UINT16_MAX, int(errors_comm)),
+                                          min(_UINT16_MAX, int(rejected_measurements)), 0, 0, 0)
+
+
+def statustext(severity: int, text: str, chunk_id: int = 0) -> list[mav.MAVLink_statustext_message]:
+    """STATUSTEXT message(s) for `text`.
+
+    Up to 50 characters: one message with id 0. Longer: chunks of 50 characters with
+    id = chunk_id (1..65535, the caller's counter) and chunk_seq 0, 1, ...; the last
+    chunk is shorter than 50 characters (an empty one is appended when needed), as
+    MAVLink 2's STATUSTEXT extension specifies.
+    """
+    data = text.encode("ascii", errors="replace")
+    n = STATUSTEXT_CHUNK_CHARS
+    if len(data) <= n:
+        return [mav.MAVLink_statustext_message(severity, data, 0, 0)]
+    cid = (chunk_id - 1) % 0xFFFF + 1
+    chunks = [data[i:i + n] for i in range(0, len(data), n)]
+    if len(chunks[-1]) == n:
+        chunks.append(b"")
+    return [mav.MAVLink_statustext_message(severity, c, cid, seq) for seq, c in enumerate(chunks)]
+
+
+def join_statustext(parts: Sequence[mav.MAVLink_statustext_message]) -> str:
+    """The text of one STATUSTEXT, or of the chunks of one id in chunk_seq order."""
+    ordered = sorted(parts, key=lambda m: m.chunk_seq)
+    return "".join(_text(m.text) for m in ordered)
+
+
+def _text(field: str | bytes) -> str:
+    if isinstance(field, bytes):
+        return field.rstrip(b"\0").decode("utf-8", errors="replace")
+    return field.rstrip("\0")
+
+
+def param_type(spec_: ParamSpec) -> int:
+    """MAV_PARAM_TYPE of a parameter: INT32 for integers, REAL32 otherwise."""
+    return mav.MAV_PARAM_TYPE_INT32 if spec_.is_int else mav.MAV_PARAM_TYPE_REAL32
+
+
+def param_value(name: str, value: float) -> mav.MAVLink_param_value_message:
+    """PARAM_VALUE of a table parameter (index = position in PARAM_SPECS; integers C-cast to float)."""
+    index = param_index(name)
+    spec_ = PARAM_SPECS[index]
+    return mav.MAVLink_param_value_message(name.encode(), float(value), param_type(spec_), len(PARAM_SPECS), index)
+
+
+def param_index(name: str) -> int:
+    """Position of `name` in the parameter table; KeyError if unknown."""
+    return _INDEX[name]
+
+
+_INDEX: dict[str, int] = {s.name: i for i, s in enumerate(PARAM_SPECS)}
+
+
+def param_id(field: str | bytes) -> str:
+    """A param_id field (str or bytes, NUL-padded) as a Python string."""
+    return _text(field)
+
+
+def command_ack(command: int, result: int, target_system: int = 0, target_component: int = 0,
+                result_param2: int = 0) -> mav.MAVLink_command_ack_message:
+    return mav.MAVLink_command_ack_message(command, result, 0, result_param2, target_system, target_component)
+
+
+def system_time(t_ns: int, unix_time_us: int = 0) -> mav.MAVLink_system_time_message:
+    """SYSTEM_TIME: the lockstep acknowledgement carries the new vehicle time in time_boot_ms."""
+    return mav.MAVLink_system_time_message(int(unix_time_us), time_boot_ms(t_ns))
+
+
+def timesync_reply(t_ns: int, ts1: int) -> mav.MAVLink_timesync_message:
+    """Answer to a TIMESYNC request (tc1 = 0): tc1 = our time in ns, ts1 echoed."""
+    return mav.MAVLink_timesync_message(int(t_ns), int(ts1))
+
+
+def autopilot_version(sw_version: int = 0x0001_0000) -> mav.MAVLink_autopilot_version_message:
+    """AUTOPILOT_VERSION for tools that ask (MAV_CMD_REQUEST_MESSAGE 148, REQUEST_AUTOPILOT_CAPABILITIES)."""
+    return mav.MAVLink_autopilot_version_message(CAPABILITIES, sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                 0, 0, 0, [0] * 18)

@@ -1,0 +1,125 @@
+"""CDRC baseline: composite disturbance rejection control (DESIGN section 1, baselines).
+
+The same TD and outer loop as RDCDRC; a linear inner loop; the SMO, fed the full
+u_D, estimates the whole lumped disturbance, which is subtracted directly:
+u_D = u_lin - f_hat. No DRC integral, no switching terms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+from protocol.mapping import wrap_pi
+from sitl.control.base import NO_SATURATION, ZERO3, ControlOutput, Vec3
+from sitl.control.observer import SlidingModeObserver, check_observer_exponent
+from sitl.control.td import TrackingDifferentiator, check_gains, read_param
+
+_PI = math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class CdrcGains:
+    """CDRC gains: k1 (1/s), k2 (1/s), zeta (rad/s), d (-); TD r0 (rad/s^2), h0 (s), h (s)."""
+
+    k1: float
+    k2: float
+    zeta: float
+    d: float
+    r0: float
+    h0: float
+    h: float
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, float]) -> "CdrcGains":
+        """Gains from parameter values (CDRC_*, TD_*); missing names take the table's default."""
+        return cls(
+            k1=read_param(values, "CDRC_K1"),
+            k2=read_param(values, "CDRC_K2"),
+            zeta=read_param(values, "CDRC_ZETA"),
+            d=read_param(values, "CDRC_D"),
+            r0=read_param(values, "TD_R0"),
+            h0=read_param(values, "TD_H0"),
+            h=read_param(values, "TD_H"),
+        )
+
+    def __post_init__(self) -> None:
+        check_gains(self, positive=("k1", "k2", "zeta", "r0", "h0", "h"))
+        check_observer_exponent(self.d)
+
+
+class CdrcController:
+    """The CDRC attitude law (implements sitl.control.base.AttitudeController).
+
+    Output: u_I = u_lin (the linear law before compensation), fv_hat = the
+    observer's estimate of the whole disturbance used this tick, f_c = gain = 0.
+    """
+
+    __slots__ = ("dt_s", "_gains", "_td", "_smo", "_k1", "_k2")
+
+    def __init__(self, gains: CdrcGains, dt_s: float = 0.001) -> None:
+        """gains: see CdrcGains; dt_s: control period (s)."""
+        self.dt_s = dt_s
+        self._td = TrackingDifferentiator(gains.r0, gains.h0, gains.h)
+        self._smo = SlidingModeObserver(gains.zeta, gains.d, dt_s)
+        self.set_gains(gains)
+
+    @property
+    def gains(self) -> CdrcGains:
+        return self._gains
+
+    @property
+    def td(self) -> TrackingDifferentiator:
+        return self._td
+
+    @property
+    def observer(self) -> SlidingModeObserver:
+        return self._smo
+
+    def set_gains(self, gains: CdrcGains) -> None:
+        """Use new gains from the next update on; every state is kept."""
+        self._gains = gains
+        self._k1 = gains.k1
+        self._k2 = gains.k2
+        self._td.set_gains(gains.r0, gains.h0, gains.h)
+        self._smo.set_gains(gains.zeta, gains.d)
+
+    def reset(self) -> None:
+        """Zero the TD and the observer."""
+        self._td.reset()
+        self._smo.reset()
+
+    def update(
+        self,
+        eta_ref: Vec3,
+        eta: Vec3,
+        sigma: Vec3,
+        td_due: bool,
+        saturated: tuple[bool, bool, bool] = NO_SATURATION,
+    ) -> ControlOutput:
+        """One control tick; see AttitudeController.update. `saturated` is not used."""
+        r1, r2, xi = self._td.tick(eta_ref, td_due, self.dt_s)
+        smo = self._smo
+        fh = smo.f_hat  # previous tick's estimate
+        sh = smo.sigma_hat
+        k1 = self._k1
+        k2 = self._k2
+        r20, r21, r22 = r2
+        s0, s1, s2 = sigma
+
+        # Outer loop (eq. 32), yaw error wrapped.
+        e2 = eta[2] - r1[2]
+        if not -_PI < e2 <= _PI:
+            e2 = wrap_pi(e2)
+        sr0 = r20 - k1 * (eta[0] - r1[0])
+        sr1 = r21 - k1 * (eta[1] - r1[1])
+        sr2 = r22 - k1 * e2
+
+        # Linear inner loop, then subtract the lumped-disturbance estimate.
+        u0 = xi[0] - k1 * (s0 - r20) - k2 * (s0 - sr0)
+        u1 = xi[1] - k1 * (s1 - r21) - k2 * (s1 - sr1)
+        u2 = xi[2] - k1 * (s2 - r22) - k2 * (s2 - sr2)
+        u_d = (u0 - fh[0], u1 - fh[1], u2 - fh[2])
+        smo.update(u_d, sigma)
+        return ControlOutput(r1, r2, xi, (sr0, sr1, sr2), (u0, u1, u2), u_d, ZERO3, fh, sh, ZERO3)

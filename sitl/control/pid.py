@@ -1,0 +1,200 @@
+"""PID baseline: a PX4-style attitude cascade (DESIGN section 1, baselines).
+
+Angle loop: sigma_r = eta_r2 + P_angle (eta_r1 - eta), yaw error wrapped, with the
+TD's rate as feed-forward. Rate loop, per axis, in rad/s^2:
+u_D = P e + I_state - D d(sigma_f)/dt, e = sigma_r - sigma, where sigma_f is the
+measured rate through a first-order low-pass at MC_DTERM_CUTOFF Hz (derivative on
+the measurement, as PX4's rate_control). The integrator is updated after the
+output, clamped to +-MC_RATE_INT_LIM, and frozen on an axis the mixer reported
+saturated on the previous tick whenever integrating would grow its magnitude.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+from protocol.mapping import wrap_pi
+from sitl.control.base import NO_SATURATION, ZERO3, ControlOutput, Vec3
+from sitl.control.td import TrackingDifferentiator, check_gains, read_param
+
+_PI = math.pi
+
+
+def _axes(values: Mapping[str, float], pattern: str) -> Vec3:
+    return (
+        read_param(values, pattern.format("ROLL")),
+        read_param(values, pattern.format("PITCH")),
+        read_param(values, pattern.format("YAW")),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class PidGains:
+    """PID gains per axis (roll, pitch, yaw).
+
+    angle_p (1/s), rate_p (1/s), rate_i (1/s^2), rate_d (-), int_lim (rad/s^2),
+    dterm_cutoff_hz (Hz), and the TD's r0 (rad/s^2), h0 (s), h (s).
+    """
+
+    angle_p: Vec3
+    rate_p: Vec3
+    rate_i: Vec3
+    rate_d: Vec3
+    int_lim: float
+    dterm_cutoff_hz: float
+    r0: float
+    h0: float
+    h: float
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, float]) -> "PidGains":
+        """Gains from parameter values (MC_*, TD_*); missing names take the table's default."""
+        return cls(
+            angle_p=_axes(values, "MC_{}_P"),
+            rate_p=_axes(values, "MC_{}RATE_P"),
+            rate_i=_axes(values, "MC_{}RATE_I"),
+            rate_d=_axes(values, "MC_{}RATE_D"),
+            int_lim=read_param(values, "MC_RATE_INT_LIM"),
+            dterm_cutoff_hz=read_param(values, "MC_DTERM_CUTOFF"),
+            r0=read_param(values, "TD_R0"),
+            h0=read_param(values, "TD_H0"),
+            h=read_param(values, "TD_H"),
+        )
+
+    def __post_init__(self) -> None:
+        check_gains(self, positive=("dterm_cutoff_hz", "r0", "h0", "h"))
+        for name in ("angle_p", "rate_p", "rate_i", "rate_d"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(f"PidGains.{name} needs three values (roll, pitch, yaw)")
+
+
+def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
+    """Smoothing factor of a first-order low-pass y += alpha (x - y), discretised exactly:
+    alpha = 1 - exp(-2 pi f_c dt)."""
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt_s)
+
+
+class PidController:
+    """The PID cascade (implements sitl.control.base.AttitudeController).
+
+    Output: u_I = u_D (rad/s^2), xi = the TD's xi, f_c = fv_hat = sigma_hat = gain = 0.
+    The first update after construction or reset() starts the derivative filter
+    at the measured rate, so it gives no derivative kick.
+    """
+
+    __slots__ = (
+        "dt_s", "_gains", "_td", "_integral", "_sigma_f", "_primed",
+        "_ap", "_rp", "_ri_dt", "_rd_over_dt", "_lim", "_alpha",
+    )
+
+    def __init__(self, gains: PidGains, dt_s: float = 0.001) -> None:
+        """gains: see PidGains; dt_s: control period (s)."""
+        self.dt_s = dt_s
+        self._td = TrackingDifferentiator(gains.r0, gains.h0, gains.h)
+        self._integral: Vec3 = ZERO3
+        self._sigma_f: Vec3 = ZERO3
+        self._primed = False
+        self.set_gains(gains)
+
+    @property
+    def gains(self) -> PidGains:
+        return self._gains
+
+    @property
+    def td(self) -> TrackingDifferentiator:
+        return self._td
+
+    @property
+    def integral(self) -> Vec3:
+        """The rate integrators (rad/s^2)."""
+        return self._integral
+
+    @property
+    def sigma_filtered(self) -> Vec3:
+        """The low-passed measured rates of the derivative path (rad/s)."""
+        return self._sigma_f
+
+    def set_gains(self, gains: PidGains) -> None:
+        """Use new gains from the next update on; integrators and filter state are kept."""
+        self._gains = gains
+        dt = self.dt_s
+        self._ap = gains.angle_p
+        self._rp = gains.rate_p
+        self._ri_dt = (gains.rate_i[0] * dt, gains.rate_i[1] * dt, gains.rate_i[2] * dt)
+        self._rd_over_dt = (gains.rate_d[0] / dt, gains.rate_d[1] / dt, gains.rate_d[2] / dt)
+        self._lim = gains.int_lim
+        self._alpha = lowpass_alpha(gains.dterm_cutoff_hz, dt)
+        self._td.set_gains(gains.r0, gains.h0, gains.h)
+
+    def reset(self) -> None:
+        """Zero the TD, the integrators and the derivative filter."""
+        self._td.reset()
+        self._integral = ZERO3
+        self._sigma_f = ZERO3
+        self._primed = False
+
+    def update(
+        self,
+        eta_ref: Vec3,
+        eta: Vec3,
+        sigma: Vec3,
+        td_due: bool,
+        saturated: tuple[bool, bool, bool] = NO_SATURATION,
+    ) -> ControlOutput:
+        """One control tick; see AttitudeController.update."""
+        r1, r2, xi = self._td.tick(eta_ref, td_due, self.dt_s)
+        ap = self._ap
+        rp = self._rp
+        ri = self._ri_dt
+        rd = self._rd_over_dt
+        lim = self._lim
+        s0, s1, s2 = sigma
+
+        # Angle loop: rate setpoint with the TD's rate as feed-forward; yaw wrapped.
+        e2 = r1[2] - eta[2]
+        if not -_PI < e2 <= _PI:
+            e2 = wrap_pi(e2)
+        sr0 = r2[0] + ap[0] * (r1[0] - eta[0])
+        sr1 = r2[1] + ap[1] * (r1[1] - eta[1])
+        sr2 = r2[2] + ap[2] * e2
+
+        # Derivative of the low-passed measurement (zero on the first tick).
+        if self._primed:
+            alpha = self._alpha
+            f0, f1, f2 = self._sigma_f
+            d0 = alpha * (s0 - f0)
+            d1 = alpha * (s1 - f1)
+            d2 = alpha * (s2 - f2)
+            self._sigma_f = (f0 + d0, f1 + d1, f2 + d2)
+        else:
+            d0 = d1 = d2 = 0.0
+            self._sigma_f = (s0, s1, s2)
+            self._primed = True
+
+        # Rate loop output with the integrator as it stands, then the integrator update.
+        i0, i1, i2 = self._integral
+        e0 = sr0 - s0
+        e1 = sr1 - s1
+        e2 = sr2 - s2
+        u_d = (
+            rp[0] * e0 + i0 - rd[0] * d0,
+            rp[1] * e1 + i1 - rd[1] * d1,
+            rp[2] * e2 + i2 - rd[2] * d2,
+        )
+        n0 = i0 + ri[0] * e0
+        n1 = i1 + ri[1] * e1
+        n2 = i2 + ri[2] * e2
+        if saturated[0] and abs(n0) > abs(i0):
+            n0 = i0
+        if saturated[1] and abs(n1) > abs(i1):
+            n1 = i1
+        if saturated[2] and abs(n2) > abs(i2):
+            n2 = i2
+        self._integral = (
+            lim if n0 > lim else (-lim if n0 < -lim else n0),
+            lim if n1 > lim else (-lim if n1 < -lim else n1),
+            lim if n2 > lim else (-lim if n2 < -lim else n2),
+        )
+        return ControlOutput(r1, r2, xi, (sr0, sr1, sr2), u_d, u_d, ZERO3, ZERO3, ZERO3, ZERO3)

@@ -1,0 +1,118 @@
+"""The airframe's constants, read from the parameter table (DESIGN section 2).
+
+Every constant that is a parameter takes its default from `protocol.params`; the
+few that are not parameters (the Coulomb smoothing speed) are defined here. SI units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+from protocol.mapping import max_total_thrust_n as _max_total_thrust_n
+from protocol.params import ParamError, default, spec
+from sitl.control.base import Vec3
+
+#: Speed at which the smoothed Coulomb friction c * tanh(omega / omega_s) reaches 76 %
+#: of c, rad/s. Not a parameter (DESIGN is silent): 0.01 rad/s keeps the friction's
+#: slope c / omega_s (0.4 N m s on roll) far from RK4's stability limit at 1 ms.
+COULOMB_SMOOTHING_RAD_S = 0.01
+
+
+def _d3(x: str, y: str, z: str) -> Vec3:
+    return (default(x), default(y), default(z))
+
+
+@dataclass(frozen=True, slots=True)
+class AirframeConfig:
+    """Every plant constant. Defaults are the parameter table's SIM_* defaults.
+
+    Units: inertia kg m^2 (nominal, i.e. the controller's), j_scale true/nominal,
+    mass kg, arm m, k_f N s^2/rad^2, k_t N m s^2/rad^2, thrust_acc m/s^2, rotor
+    limits rad/s, motor_tau s, com_offset m (body FRD, from the pivot), viscous
+    N m s, coulomb N m, coulomb_smoothing rad/s, gyro_noise rad/s, att_noise rad,
+    gravity and load_gravity m/s^2.
+    """
+
+    jxx: float = default("SIM_JXX")
+    jyy: float = default("SIM_JYY")
+    jzz: float = default("SIM_JZZ")
+    j_scale: float = default("SIM_J_SCALE")
+    mass_kg: float = default("SIM_MASS")
+    arm_length_m: float = default("SIM_ARM_LEN")
+    k_f: float = default("SIM_KF")
+    k_t: float = default("SIM_KT")
+    thrust_acc: float = default("SIM_THRUST_ACC")
+    omega_min_rad_s: float = default("SIM_OMEGA_MIN")
+    omega_max_rad_s: float = default("SIM_OMEGA_MAX")
+    motor_tau_s: float = default("SIM_MOTOR_TAU")
+    com_offset_m: Vec3 = _d3("SIM_COM_X", "SIM_COM_Y", "SIM_COM_Z")
+    viscous_Nms: Vec3 = _d3("SIM_VISC_XY", "SIM_VISC_XY", "SIM_VISC_Z")
+    coulomb_Nm: Vec3 = _d3("SIM_COUL_XY", "SIM_COUL_XY", "SIM_COUL_Z")
+    coulomb_smoothing_rad_s: float = COULOMB_SMOOTHING_RAD_S
+    gyro_noise_rad_s: float = default("SIM_GYRO_NOISE")
+    att_noise_rad: float = default("SIM_ATT_NOISE")
+    gravity: float = default("SIM_GRAVITY")
+    load_gravity: float = default("SIM_LOAD_G")
+
+    def __post_init__(self) -> None:
+        if not self.omega_min_rad_s < self.omega_max_rad_s:
+            raise ParamError("SIM_OMEGA_MIN must be below SIM_OMEGA_MAX")
+        if self.coulomb_smoothing_rad_s <= 0.0:
+            raise ParamError("the Coulomb smoothing speed must be positive")
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, float]) -> AirframeConfig:
+        """Build from parameter values keyed by SIM_* name (a dict or a ParamStore).
+
+        Names missing from `values` take the table's default; every value is
+        validated against the table (ParamError if out of range).
+        """
+
+        def get(name: str) -> float:
+            try:
+                v = values[name]
+            except KeyError:
+                return default(name)
+            return spec(name).validate(v)
+
+        return cls(
+            jxx=get("SIM_JXX"),
+            jyy=get("SIM_JYY"),
+            jzz=get("SIM_JZZ"),
+            j_scale=get("SIM_J_SCALE"),
+            mass_kg=get("SIM_MASS"),
+            arm_length_m=get("SIM_ARM_LEN"),
+            k_f=get("SIM_KF"),
+            k_t=get("SIM_KT"),
+            thrust_acc=get("SIM_THRUST_ACC"),
+            omega_min_rad_s=get("SIM_OMEGA_MIN"),
+            omega_max_rad_s=get("SIM_OMEGA_MAX"),
+            motor_tau_s=get("SIM_MOTOR_TAU"),
+            com_offset_m=(get("SIM_COM_X"), get("SIM_COM_Y"), get("SIM_COM_Z")),
+            viscous_Nms=(get("SIM_VISC_XY"), get("SIM_VISC_XY"), get("SIM_VISC_Z")),
+            coulomb_Nm=(get("SIM_COUL_XY"), get("SIM_COUL_XY"), get("SIM_COUL_Z")),
+            gyro_noise_rad_s=get("SIM_GYRO_NOISE"),
+            att_noise_rad=get("SIM_ATT_NOISE"),
+            gravity=get("SIM_GRAVITY"),
+            load_gravity=get("SIM_LOAD_G"),
+        )
+
+    @property
+    def nominal_inertia(self) -> Vec3:
+        """The controller's inertia (Jxx, Jyy, Jzz), kg m^2."""
+        return (self.jxx, self.jyy, self.jzz)
+
+    @property
+    def true_inertia(self) -> Vec3:
+        """The simulated body's inertia, j_scale x nominal, kg m^2."""
+        s = self.j_scale
+        return (s * self.jxx, s * self.jyy, s * self.jzz)
+
+    def max_total_thrust_n(self) -> float:
+        """Total thrust of the four rotors at omega_max, N."""
+        return _max_total_thrust_n(self.k_f, self.omega_max_rad_s)
+
+    def hover_thrust_n(self, acc: float | None = None) -> float:
+        """Total thrust mass x acc, N; acc in m/s^2 defaults to thrust_acc (SIM_THRUST_ACC, 11)."""
+        return self.mass_kg * (self.thrust_acc if acc is None else acc)
