@@ -1,0 +1,365 @@
+"""The vehicle's MAVLink 2 UDP endpoint: one socket, pymavlink's generated codec, peers, signing.
+
+- Parsing uses `pymavlink.dialects.v20.common.MAVLink` with robust_parsing, one
+  datagram at a time (a truncated frame never swallows the next datagram). Garbage
+  runs, bad CRCs, bad lengths and truncated tails are counted in `counters`.
+- Peers: every address that sends a HEARTBEAT receives everything the vehicle sends
+  (MAVProxy's `--master=udpout:HOST:PORT` works so); a peer silent for
+  `peer_timeout_s` is dropped.
+- Signing (MAVLink 2, `--signing-key FILE`): every outgoing frame is signed. Incoming
+  frames with a bad signature or an old timestamp (a replay) are refused and
+  counted; unsigned *control* frames (setpoints, commands, parameter sets) are
+  refused and counted, other unsigned frames are accepted but marked
+  unauthenticated (their heartbeats make a peer, they do not feed the failsafe).
+  The signature check is done here rather than by pymavlink's, so that a frame with
+  a bad signature never moves a stream's timestamp.
+
+Nothing here knows the vehicle; the link handler decides what a message means.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import select
+import socket
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Callable, Iterable
+
+from pymavlink.dialects.v20 import common as mav
+
+from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
+
+log = logging.getLogger("sitl.endpoint")
+
+Address = tuple[str, int]
+
+#: Messages that change the vehicle: with signing on, only signed ones are accepted.
+CONTROL_MSG_IDS = frozenset({
+    mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+    mav.MAVLINK_MSG_ID_COMMAND_LONG,
+    mav.MAVLINK_MSG_ID_COMMAND_INT,
+    mav.MAVLINK_MSG_ID_PARAM_SET,
+    mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+    mav.MAVLINK_MSG_ID_MANUAL_CONTROL,
+    mav.MAVLINK_MSG_ID_SETUP_SIGNING,
+})
+
+SIGNING_KEY_BYTES = 32
+#: MAVLink signing timestamps count 10 us units from 2015-01-01 00:00:00 UTC.
+SIGNING_EPOCH_UNIX_S = 1_420_070_400
+#: A new signed stream may start at most this far (10 us units) behind our timestamp: one minute.
+SIGNING_NEW_STREAM_WINDOW = 6_000_000
+DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
+DEFAULT_PEER_TIMEOUT_S = 10.0
+_MAX_DATAGRAM = 65535
+_HEADER_LEN_V1 = 6
+
+
+class EndpointError(OSError):
+    """The endpoint cannot start (address in use, bad address); the message says why."""
+
+
+def parse_host_port(text: str) -> Address:
+    """'HOST:PORT' to (host, port); ValueError with the reason."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"--listen {text!r}: expected HOST:PORT")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"--listen {text!r}: port {port_text!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"--listen {text!r}: port {port} is out of range 0-65535")
+    return host.strip("[]"), port
+
+
+def signing_key_from_bytes(data: bytes) -> bytes:
+    """The 32-byte secret key: the file's bytes if exactly 32, else SHA-256 of its text (a passphrase).
+
+    The passphrase is the file's text without surrounding whitespace, as MAVProxy's
+    `signing setup PASSPHRASE` hashes it.
+    """
+    if len(data) == SIGNING_KEY_BYTES:
+        return bytes(data)
+    passphrase = data.decode("utf-8", errors="strict").strip()
+    if not passphrase:
+        raise ValueError("signing key file is empty")
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a signing key file (see signing_key_from_bytes); ValueError/OSError with the reason."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ValueError(f"cannot read signing key file {path}: {exc.strerror}") from None
+    try:
+        return signing_key_from_bytes(data)
+    except UnicodeDecodeError:
+        raise ValueError(f"signing key file {path}: neither 32 raw bytes nor a UTF-8 passphrase") from None
+
+
+def signing_timestamp_now(unix_s: float) -> int:
+    """MAVLink signing timestamp (10 us units since 2015) of a Unix time in s."""
+    return int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+class SignatureChecker:
+    """Incoming signature and replay checks, one timestamp per (link id, sysid, compid) stream."""
+
+    OK = "ok"
+    BAD = "bad signature"
+    REPLAY = "replay"
+    STALE_STREAM = "stale new stream"
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) != SIGNING_KEY_BYTES:
+            raise ValueError("signing key must be 32 bytes")
+        self.key = bytes(key)
+        self.streams: dict[tuple[int, int, int], int] = {}
+
+    def check(self, frame: bytes | bytearray, sysid: int, compid: int, our_timestamp: int) -> tuple[str, int]:
+        """(verdict, frame timestamp) of a signed frame; the stream's timestamp moves only on OK."""
+        link_id = frame[-13]
+        ts = int.from_bytes(frame[-12:-6], "little")
+        digest = hashlib.sha256(self.key + bytes(frame[:-6])).digest()[:6]
+        if digest != bytes(frame[-6:]):
+            return self.BAD, ts
+        key = (link_id, sysid, compid)
+        last = self.streams.get(key)
+        if last is not None:
+            if ts <= last:
+                return self.REPLAY, ts
+        elif ts + SIGNING_NEW_STREAM_WINDOW < our_timestamp:
+            return self.STALE_STREAM, ts
+        self.streams[key] = ts
+        return self.OK, ts
+
+
+@dataclass(slots=True)
+class EndpointCounters:
+    """What the endpoint saw. `rejected` is the part of SYS_STATUS errors_comm counted here."""
+
+    datagrams: int = 0
+    frames: int = 0
+    bad_frames: int = 0
+    truncated: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    unsigned_refused: int = 0
+    ignored: int = 0
+    sent_frames: int = 0
+    send_errors: int = 0
+
+    @property
+    def rejected(self) -> int:
+        return self.bad_frames + self.truncated + self.bad_signature + self.replayed + self.unsigned_refused
+
+    def as_dict(self) -> dict[str, int]:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["rejected"] = self.rejected
+        return d
+
+
+@dataclass(slots=True)
+class Received:
+    """One accepted message, who sent it, and whether it carried a valid signature."""
+
+    msg: mav.MAVLink_message
+    addr: Address
+    authenticated: bool
+
+
+class UdpEndpoint:
+    """The vehicle's UDP socket (non-blocking) with the MAVLink codec; see the module docstring."""
+
+    def __init__(self, host: str, port: int, signing_key: bytes | None = None, *,
+                 rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES, peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S,
+                 mono_ns: Callable[[], int] = time.monotonic_ns, unix_s: Callable[[], float] = time.time) -> None:
+        self._mono = mono_ns
+        self._unix = unix_s
+        self.peer_timeout_ns = int(peer_timeout_s * 1e9)
+        try:
+            infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            raise EndpointError(f"cannot resolve {host}: {exc.strerror}") from None
+        family, _, _, _, sockaddr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.bind(sockaddr)
+        except OSError as exc:
+            sock.close()
+            raise EndpointError(f"cannot bind {host}:{port}: {exc.strerror or exc}") from None
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        except OSError as exc:
+            log.debug("SO_RCVBUF %d refused: %s", rcvbuf_bytes, exc)
+        sock.setblocking(False)
+        self._sock = sock
+        self.address: Address = sock.getsockname()[:2]
+        self._tx = mav.MAVLink(None, VEHICLE_SYSID, VEHICLE_COMPID)
+        self._rx = mav.MAVLink(None, 0, 0)
+        self._rx.robust_parsing = True
+        self.signing_key = signing_key
+        self._checker = SignatureChecker(signing_key) if signing_key is not None else None
+        if signing_key is not None:
+            self._tx.signing.secret_key = signing_key
+            self._tx.signing.sign_outgoing = True
+            self._tx.signing.link_id = 0
+            self._tx.signing.timestamp = signing_timestamp_now(self._unix())
+        self.counters = EndpointCounters()
+        self.peers: dict[Address, int] = {}
+        self.last_refusal: str | None = None
+
+    # --- life cycle -------------------------------------------------------------------------
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> UdpEndpoint:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Block until a datagram is waiting or timeout_s passes (lockstep's idle wait)."""
+        r, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
+        return bool(r)
+
+    # --- receive ----------------------------------------------------------------------------
+
+    def receive(self, max_datagrams: int, budget_ns: int | None = None) -> list[Received]:
+        """Drain up to max_datagrams waiting datagrams (and at most budget_ns of work); the accepted messages."""
+        out: list[Received] = []
+        t0 = self._mono() if budget_ns is not None else 0
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:
+                continue  # an ICMP port-unreachable from an earlier send to a vanished peer
+            except OSError as exc:
+                log.debug("recvfrom failed: %s", exc)
+                break
+            self.counters.datagrams += 1
+            self._parse_datagram(data, addr[:2], out)
+            if budget_ns is not None and self._mono() - t0 > budget_ns:
+                break
+        return out
+
+    def parse(self, data: bytes, addr: Address) -> list[Received]:
+        """Parse one datagram as if received from addr (also used by tests)."""
+        out: list[Received] = []
+        self.counters.datagrams += 1
+        self._parse_datagram(data, addr, out)
+        return out
+
+    def _parse_datagram(self, data: bytes, addr: Address, out: list[Received]) -> None:
+        p = self._rx
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = _HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        try:
+            msgs = p.parse_buffer(data) or []
+        except mav.MAVError as exc:  # robust parsing turns most faults into bad_data; be safe
+            log.debug("parse error from %s: %s", addr, exc)
+            self.counters.bad_frames += 1
+            return
+        if p.buf_len() > 0:
+            self.counters.truncated += 1
+        c = self.counters
+        for m in msgs:
+            if isinstance(m, mav.MAVLink_bad_data):
+                c.bad_frames += 1
+                continue
+            c.frames += 1
+            if isinstance(m, mav.MAVLink_unknown):
+                c.ignored += 1
+                continue
+            hdr = m.get_header()
+            if hdr.srcSystem == VEHICLE_SYSID and hdr.srcComponent == VEHICLE_COMPID:
+                c.ignored += 1  # our own traffic looped back
+                continue
+            authenticated = self._authenticate(m, hdr)
+            if authenticated is None:
+                continue
+            if m.id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                self.peers[addr] = self._mono()
+            out.append(Received(m, addr, authenticated))
+
+    def _authenticate(self, m: mav.MAVLink_message, hdr) -> bool | None:
+        """True: valid signature; False: accepted unsigned (or no key); None: refused and counted."""
+        checker = self._checker
+        signed = bool(hdr.incompat_flags & mav.MAVLINK_IFLAG_SIGNED)
+        if checker is None:
+            return False
+        if not signed:
+            if m.id in CONTROL_MSG_IDS:
+                self.counters.unsigned_refused += 1
+                self.last_refusal = f"unsigned {m.get_type()} refused"
+                return None
+            return False
+        verdict, ts = checker.check(m.get_msgbuf(), hdr.srcSystem, hdr.srcComponent, self._tx.signing.timestamp)
+        if verdict == SignatureChecker.OK:
+            sg = self._tx.signing
+            sg.timestamp = max(sg.timestamp, ts)
+            return True
+        if verdict == SignatureChecker.BAD:
+            self.counters.bad_signature += 1
+        else:
+            self.counters.replayed += 1
+        self.last_refusal = f"{m.get_type()} refused: {verdict}"
+        return None
+
+    # --- send -------------------------------------------------------------------------------
+
+    def encode(self, msg: mav.MAVLink_message) -> bytes:
+        """Pack one frame (next sequence number; signed when a key is set)."""
+        tx = self._tx
+        if tx.signing.sign_outgoing:
+            tx.signing.timestamp = max(tx.signing.timestamp, signing_timestamp_now(self._unix()))
+        buf = msg.pack(tx)
+        tx.seq = (tx.seq + 1) % 256
+        return buf
+
+    def send(self, msg: mav.MAVLink_message, also: Address | None = None) -> None:
+        """Send to every peer, and to `also` (a requester that is not a peer yet)."""
+        buf = self.encode(msg)
+        for addr in self.peers:
+            self._sendto(buf, addr)
+        if also is not None and also not in self.peers:
+            self._sendto(buf, also)
+
+    def send_to(self, msg: mav.MAVLink_message, addr: Address) -> None:
+        self._sendto(self.encode(msg), addr)
+
+    def send_many(self, msgs: Iterable[mav.MAVLink_message], also: Address | None = None) -> None:
+        for m in msgs:
+            self.send(m, also)
+
+    def _sendto(self, buf: bytes, addr: Address) -> None:
+        try:
+            self._sock.sendto(buf, addr)
+            self.counters.sent_frames += 1
+        except (BlockingIOError, ConnectionRefusedError, InterruptedError):
+            self.counters.send_errors += 1
+        except OSError as exc:
+            self.counters.send_errors += 1
+            log.debug("sendto %s failed: %s", addr, exc)
+
+    def prune_peers(self) -> list[Address]:
+        """Drop peers silent for longer than the peer timeout; returns the dropped addresses."""
+        now = self._mono()
+        gone = [a for a, t in self.peers.items() if now - t > self.peer_timeout_ns]
+        for a in gone:
+            del self.peers[a]
+        return gone
