@@ -109,6 +109,7 @@ class _SetOp:
     value: float | None = None
     refused_at_ns: int = 0
     reason: str = ""
+    reason_at_ns: int = 0
 
 
 @dataclass(slots=True)
@@ -270,11 +271,13 @@ class ParamsCache:
     def on_statustext(self, text: str) -> None:
         """A complete STATUSTEXT from the vehicle: the reason of a refused set names the parameter."""
         done: list[tuple[Future, ParamSetResult]] = []
+        now = self._clock_ns()
         with self._lock:
             for name, op in list(self._sets.items()):
                 if name not in text:
                     continue
                 op.reason = text
+                op.reason_at_ns = now
                 if op.value is not None:
                     del self._sets[name]
                     done.append((op.future, ParamSetResult(name, op.requested, op.value, False, text)))
@@ -311,6 +314,11 @@ class ParamsCache:
                         del self._sets[name]
                         resolve.append((op.future, ParamSetResult(name, op.requested, op.value, False,
                                                                   op.reason or "refused by the vehicle"), False))
+                elif op.reason and now - op.reason_at_ns >= self._reason_wait_ns:
+                    # refused without a PARAM_VALUE (an unknown name): the STATUSTEXT is the answer
+                    del self._sets[name]
+                    resolve.append((op.future, ParamSetResult(name, op.requested, self._values.get(name), False,
+                                                              op.reason), False))
                 elif now >= op.deadline_ns:
                     if op.attempts <= self._retries:
                         actions.append(lambda o=op: self._send_set(o))

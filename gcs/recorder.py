@@ -57,7 +57,8 @@ LIBRARY = f"rdcdrc-gcs-recorder/1; {LIBRARY_IDENTIFIER}"
 CHUNK_BYTES = 4 * 1024 * 1024  #: uncompressed bytes before a chunk is ended regardless of time
 MAX_QUEUE = 100_000  #: queued items (minutes of traffic) before record() counts drops
 POLL_S = 0.05  #: writer thread's wake-up period (s)
-YIELD_EVERY = 16  #: the writer yields the GIL after this many items (DESIGN section 5)
+SLICE = 4  #: items the writer thread encodes per slice (~100 us holding the GIL) ...
+SLICE_PAUSE_S = 100e-6  #: ... then it pauses, so the streamer's thread gets the GIL (DESIGN section 5)
 _MESSAGE_RECORD_OVERHEAD = 31  # bytes of an MCAP Message record besides its data
 _UINT64_MAX = 2**64 - 1
 _JSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
@@ -345,7 +346,7 @@ class Recorder:
         self._core: MavlinkLogWriter | None = None
         self._stream: BinaryIO | None = None
         self._thread: threading.Thread | None = None
-        self._decoder = mavlink.MAVLink(None)  # writer thread only: decodes tx frames from their bytes
+        self._decoder = mavlink.MAVLink(None)  # writer thread only: decodes frames from their bytes
         self._decoder.robust_parsing = True
         try:
             self._stream = (opener or (lambda p: open(p, "wb")))(self.path)
@@ -438,19 +439,22 @@ class Recorder:
             if kind == "f":
                 _, direction, msg, t = item
                 frame = msg.get_msgbuf()
-                if direction == "tx" and frame:
+                if frame:
                     msg = self._wire_decode(frame, msg)
                 core.write_frame(direction, frame, msg, t)
             elif kind == "e":
                 core.write_event(item[1], item[2], item[3], item[4])
             else:
                 core.write_metadata(item[1])
-            if i % YIELD_EVERY == YIELD_EVERY - 1:
-                time.sleep(0)  # give the streamer's thread the GIL (DESIGN section 5)
+            if i % SLICE == SLICE - 1:
+                # A real pause, not sleep(0): a waiting thread needs time to take the GIL,
+                # or it waits for the 5 ms switch interval.
+                time.sleep(SLICE_PAUSE_S)
 
     def _wire_decode(self, frame, msg):
-        """The message as its bytes say (float32-rounded, as the vehicle sees it); msg itself
-        if they do not decode."""
+        """The message as its bytes say: a sent message's fields float32-rounded as the
+        receiver sees them, and exactly what a tlog import decodes. msg itself if the bytes
+        do not decode (then the raw frame is still kept)."""
         try:
             return self._decoder.decode(bytearray(frame))
         except mavlink.MAVError:

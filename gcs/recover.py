@@ -82,8 +82,8 @@ def _records(f: BinaryIO, size: int, state: dict) -> Iterator[tuple[int, bytes]]
         if len(body) < length:
             return
         pos += _RECORD_HEAD.size + length
-        yield opcode, body
         state["end"] = pos
+        yield opcode, body
 
 
 def _parse(opcode: int, body: bytes):
@@ -145,6 +145,33 @@ class _Copier:
         self.counts["chunks"] += 1
 
 
+def _copy(path: Path, header: Header, records: Iterator, state: dict, part: Path, kept_end: int):
+    """Copy every whole record into ``part``; returns (copier, data_end_seen, kept_end)."""
+    data_end_seen = False
+    with open(part, "wb") as dst:
+        writer = Writer(dst, compression=CompressionType.ZSTD)
+        writer.start(profile=header.profile, library=header.library)
+        copier = _Copier(writer, dst)
+        for opcode, body in records:
+            try:
+                rec = _parse(opcode, body)
+                inner = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else None
+            except _DAMAGE as exc:
+                logger.warning("%s: damaged record (opcode 0x%02x) at the tail: %s", path, opcode, exc)
+                break
+            if isinstance(rec, DataEnd):
+                data_end_seen = True
+                kept_end = state["end"]
+                break
+            if inner is not None:
+                copier.chunk(inner)
+            elif rec is not None:
+                copier.record(rec)
+            kept_end = state["end"]
+        writer.finish()
+    return copier, data_end_seen, kept_end
+
+
 def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult:
     """Write ``<name>.recovered.mcap`` (or ``output``) from a possibly truncated recording.
 
@@ -158,7 +185,6 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
     size, complete = check_mcap_file(path)
     part = out.with_name(out.name + ".part")
     state: dict = {}
-    data_end_seen = False
     with open(path, "rb") as src:
         src.seek(len(MCAP_MAGIC))
         records = _records(src, size, state)
@@ -172,27 +198,11 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
         if header is None:
             raise TruncatedLogError(f"{path}: no whole MCAP header, nothing to recover")
         kept_end = state["end"]
-        with open(part, "wb") as dst:
-            writer = Writer(dst, compression=CompressionType.ZSTD)
-            writer.start(profile=header.profile, library=header.library)
-            copier = _Copier(writer, dst)
-            for opcode, body in records:
-                try:
-                    rec = _parse(opcode, body)
-                    inner = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else None
-                except _DAMAGE as exc:
-                    logger.warning("%s: damaged record (opcode 0x%02x) at the tail: %s", path, opcode, exc)
-                    break
-                if isinstance(rec, DataEnd):
-                    data_end_seen = True
-                    kept_end = state["end"]
-                    break
-                if inner is not None:
-                    copier.chunk(inner)
-                elif rec is not None:
-                    copier.record(rec)
-                kept_end = state["end"]
-            writer.finish()
+        try:
+            copier, data_end_seen, kept_end = _copy(path, header, records, state, part, kept_end)
+        except BaseException:
+            part.unlink(missing_ok=True)
+            raise
     os.replace(part, out)
     counts = copier.counts
     return RecoverResult(

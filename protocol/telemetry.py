@@ -17,8 +17,10 @@ Times: time_boot_ms / time_usec are vehicle time (ns since boot in, truncated).
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, Sequence
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from protocol.link import DEBUG_VECT_NAMES
@@ -34,6 +36,12 @@ ROTOR_COUNT = 4
 _ACTUATOR_SLOTS = 32
 _UINT32_MASK = 0xFFFF_FFFF
 _UINT16_MAX = 0xFFFF
+
+#: The decoded setpoint thrust is resolved to this (N): finer than the float32 link's own
+#: resolution (about 0.9 uN at hover), so a thrust given in whole uN (the paper's 8.91 N)
+#: survives the link exactly and lockstep matches the offline runner bit for bit.
+THRUST_RESOLUTION_N = 1e-6
+THRUST_DECIMALS = 6
 
 #: Message types of one telemetry bundle and how many of each.
 BUNDLE_COUNTS: dict[str, int] = {
@@ -114,13 +122,25 @@ def is_armed(msg: mav.MAVLink_heartbeat_message) -> bool:
     return bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
+#: SYS_STATUS sensor bits present and enabled: gyro, AHRS, rate and attitude control, motors, logging.
+SENSORS_PRESENT = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_LOGGING
+)
+#: Health bits: every present sensor healthy, and no geofence breached (tools read an absent
+#: fence's health bit as "breached" otherwise).
+SENSORS_HEALTHY = SENSORS_PRESENT | mav.MAV_SYS_STATUS_GEOFENCE
+
+
 def sys_status(load_permille: float, errors_comm: int, rejected_measurements: int = 0) -> mav.MAVLink_sys_status_message:
     """SYS_STATUS: load = loop CPU use in per mille (d%), errors_comm = rejected frames.
 
     errors_count1 carries the measurement guard's rejected samples. No battery.
     """
     load = int(min(1000, max(0, round(load_permille))))
-    return mav.MAVLink_sys_status_message(0, 0, 0, load, _UINT16_MAX, -1, -1, 0,
+    return mav.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_HEALTHY, load,
+                                          _UINT16_MAX, -1, -1, 0,
                                           min(_UINT16_MAX, int(errors_comm)),
                                           min(_UINT16_MAX, int(rejected_measurements)), 0, 0, 0)
 
@@ -196,7 +216,50 @@ def timesync_reply(t_ns: int, ts1: int) -> mav.MAVLink_timesync_message:
     return mav.MAVLink_timesync_message(int(t_ns), int(ts1))
 
 
+#: MAVLink FTP: opcodes and error codes used to refuse every request (no file system here).
+FTP_OPEN_FILE_RO = 4
+FTP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
+FTP_ERR_FILE_NOT_FOUND = 10
+_FTP_HEADER = 12
+
+
+def ftp_nak(request_payload: Sequence[int], target_system: int, target_component: int
+            ) -> mav.MAVLink_file_transfer_protocol_message:
+    """NAK to a MAVLink FTP request, so a tool that tries FTP first (MAVProxy's parameter
+    download) falls back to the parameter protocol at once instead of timing out."""
+    req = bytes(request_payload[:_FTP_HEADER]).ljust(_FTP_HEADER, b"\0")
+    seq = int.from_bytes(req[0:2], "little")
+    session, opcode = req[2], req[3]
+    err = FTP_ERR_FILE_NOT_FOUND if opcode == FTP_OPEN_FILE_RO else FTP_ERR_UNKNOWN_COMMAND
+    head = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes([session, FTP_NAK, 1, opcode, 0, 0]) + bytes(4)
+    payload = list(head + bytes([err]))
+    return mav.MAVLink_file_transfer_protocol_message(0, target_system, target_component,
+                                                      payload + [0] * (251 - len(payload)))
+
+
 def autopilot_version(sw_version: int = 0x0001_0000) -> mav.MAVLink_autopilot_version_message:
     """AUTOPILOT_VERSION for tools that ask (MAV_CMD_REQUEST_MESSAGE 148, REQUEST_AUTOPILOT_CAPABILITIES)."""
     return mav.MAVLink_autopilot_version_message(CAPABILITIES, sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                  0, 0, 0, [0] * 18)
+
+
+# --- decoding what the ground station sends ----------------------------------------------------
+
+
+def decimal_from_float32(value: float) -> float:
+    """A float32 link field as the shortest decimal that gives the same float32.
+
+    COMMAND_LONG carries its parameters as float32: 0.1 kg arrives as 0.10000000149.
+    Read back as the decimal the sender typed (0.1), a scenario value sent over the
+    link equals the one the offline runner reads from the scenario file. Non-finite
+    values are returned unchanged.
+    """
+    if not math.isfinite(value):
+        return value
+    return float(str(np.float32(value)))
+
+
+def thrust_from_link(thrust_norm: float, max_thrust_N: float) -> float:
+    """SET_ATTITUDE_TARGET's normalised thrust to total thrust in N (resolved to THRUST_RESOLUTION_N)."""
+    return round(thrust_norm * max_thrust_N, THRUST_DECIMALS)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import operator
 import struct
 import threading
 import time
@@ -43,7 +44,6 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -82,7 +82,8 @@ LIBRARY = "rdcdrc-onboard-log/1"
 MAX_CHUNK_BYTES = 8 * 1024 * 1024  #: uncompressed chunk size limit (1 s is ~1.3 MB)
 ZSTD_LEVEL = 1
 POLL_S = 0.05  #: background writer's wake-up period (s)
-YIELD_EVERY = 32  #: background writer yields the GIL after this many queued items
+SLICE = 16  #: background writer: items encoded per slice (~70 us holding the GIL)
+SLICE_PAUSE_S = 100e-6  #: ... and the pause after each slice, in which the 1 kHz thread takes the GIL
 MAX_QUEUE = 120_000  #: queued items (2 min of ticks) before append counts drops
 
 CH_CONTROL, CH_TRUTH, CH_LOOP = 1, 2, 3
@@ -95,6 +96,7 @@ _CHANNELS = (
 _MSG_HEAD = struct.Struct("<BQHIQQ")
 _MSG_OVERHEAD = _MSG_HEAD.size  # 31 bytes before the data
 _FOOTER_PREFIX = struct.Struct("<BQQQ")
+_CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start, end, uncompressed size, crc, len(compression)
 _JSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
@@ -130,6 +132,15 @@ def message_index_bytes(channel_id: int, flat: list[int]) -> bytes:
     return struct.pack(f"<BQHI{n}Q", Opcode.MESSAGE_INDEX, 6 + 8 * n, channel_id, 8 * n, *flat)
 
 
+def chunk_header_bytes(start_ns: int, end_ns: int, uncompressed_size: int, crc: int, compression: str,
+                       data_len: int) -> bytes:
+    """The bytes of a Chunk record before its data (as mcap.records.Chunk.write lays them out)."""
+    comp = compression.encode()
+    body_len = 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + data_len
+    return (_CHUNK_HEAD.pack(Opcode.CHUNK, body_len, start_ns, end_ns, uncompressed_size, crc, len(comp))
+            + comp + struct.pack("<Q", data_len))
+
+
 def _record_bytes(*records) -> bytes:
     builder = RecordBuilder()
     for rec in records:
@@ -159,7 +170,7 @@ class _ChunkFile:
         ]
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self.counts = {cid: 0 for cid, _, _ in _CHANNELS}
+        self.counts = {cid: 0 for cid, _, _ in _CHANNELS}  #: messages in the chunks written
         self.start_time = 0
         self.end_time = 0
         self._cctx = zstandard.ZstdCompressor(level=ZSTD_LEVEL) if zstandard is not None else None
@@ -176,11 +187,20 @@ class _ChunkFile:
 
     # -- chunk in progress --------------------------------------------------
     def _reset_chunk(self) -> None:
-        self.parts: list[bytes] = []
-        self.offset = 0  #: uncompressed bytes in the chunk
+        self.buf = bytearray()  #: the chunk's uncompressed records (appending is cheaper than a join)
         self.index: dict[int, list[int]] = {}  #: channel id -> [log_time, offset, ...]
         self.chunk_start = -1
         self.chunk_end = -1
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks written so far."""
+        return len(self._chunk_indexes)
+
+    @property
+    def offset(self) -> int:
+        """Uncompressed bytes in the chunk in progress."""
+        return len(self.buf)
 
     def add(self, channel_id: int, t_ns: int, data: bytes) -> None:
         """Append one message (log_time = publish_time = t_ns) to the chunk in progress."""
@@ -188,51 +208,64 @@ class _ChunkFile:
             self.chunk_start = t_ns
         if t_ns > self.chunk_end:
             self.chunk_end = t_ns
-        self.parts.append(_MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, 0, t_ns, t_ns))
-        self.parts.append(data)
+        buf = self.buf
         idx = self.index.get(channel_id)
         if idx is None:
             idx = self.index[channel_id] = []
         idx.append(t_ns)
-        idx.append(self.offset)
-        self.offset += _MSG_OVERHEAD + len(data)
-        self.counts[channel_id] += 1
+        idx.append(len(buf))
+        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, 0, t_ns, t_ns)
+        buf += data
 
     def end_chunk(self) -> None:
-        """Compress and write the chunk in progress with its message indexes (no-op if empty)."""
-        if not self.parts:
+        """Compress the chunk in progress and write it with its message indexes (no-op if empty).
+
+        The large buffers are never copied while holding the GIL: zstd and crc32 release
+        it, and the chunk's header, data and indexes go to the stream as separate writes.
+        """
+        raw = self.buf
+        if not raw:
             return
-        raw = b"".join(self.parts)
+        sealed = (raw, self.index, self.chunk_start, self.chunk_end)
+        self._reset_chunk()
+        self._write_chunk(sealed, self._compress(raw))
+
+    def _compress(self, raw: bytearray) -> tuple[str, bytes, int]:
+        crc = zlib.crc32(raw)
         if self._cctx is not None:
-            compression, data = "zstd", self._cctx.compress(raw)
-        else:
-            compression, data = "", raw
-        chunk = Chunk(compression=compression, data=data, message_start_time=self.chunk_start,
-                      message_end_time=self.chunk_end, uncompressed_crc=zlib.crc32(raw),
-                      uncompressed_size=len(raw))
-        chunk_bytes = _record_bytes(chunk)
+            return "zstd", self._cctx.compress(raw), crc
+        return "", bytes(raw), crc
+
+    def _write_chunk(self, sealed: tuple, compressed: tuple[str, bytes, int]) -> None:
+        raw, index, start, end = sealed
+        compression, data, crc = compressed
+        head = chunk_header_bytes(start, end, len(raw), crc, compression, len(data))
         chunk_offset = self.pos
+        chunk_len = len(head) + len(data)
         index_offsets: dict[int, int] = {}
         index_parts = []
-        at = chunk_offset + len(chunk_bytes)
-        for cid in sorted(self.index):
+        at = chunk_offset + chunk_len
+        for cid in sorted(index):
             index_offsets[cid] = at
-            part = message_index_bytes(cid, self.index[cid])
+            part = message_index_bytes(cid, index[cid])
             index_parts.append(part)
             at += len(part)
         index_bytes = b"".join(index_parts)
-        self._write(chunk_bytes + index_bytes)
+        self._write(head, flush=False)
+        self._write(data, flush=False)
+        self._write(index_bytes)
+        for cid, flat in index.items():
+            self.counts[cid] += len(flat) // 2
         if not self._chunk_indexes:
-            self.start_time = self.chunk_start
-        self.start_time = min(self.start_time, self.chunk_start)
-        self.end_time = max(self.end_time, self.chunk_end)
+            self.start_time = start
+        self.start_time = min(self.start_time, start)
+        self.end_time = max(self.end_time, end)
         self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self.chunk_start, message_end_time=self.chunk_end,
-            chunk_start_offset=chunk_offset, chunk_length=len(chunk_bytes),
+            message_start_time=start, message_end_time=end,
+            chunk_start_offset=chunk_offset, chunk_length=chunk_len,
             message_index_offsets=index_offsets, message_index_length=len(index_bytes),
             compression=compression, compressed_size=len(data), uncompressed_size=len(raw)))
         self.good_pos = self.pos
-        self._reset_chunk()
 
     # -- end of file ----------------------------------------------------------
     def finish(self) -> None:
@@ -294,7 +327,7 @@ class _ChunkFile:
                 pass  # nothing more can be done; the prefix before good_pos is intact
             return False
 
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, flush: bool = True) -> None:
         view = memoryview(data)
         while view:
             n = self._f.write(view)
@@ -302,9 +335,8 @@ class _ChunkFile:
                 raise BlockingIOError("stream would block")
             self.pos += n
             view = view[n:]
-        flush = getattr(self._f, "flush", None)
-        if flush is not None:
-            flush()
+        if flush and hasattr(self._f, "flush"):
+            self._f.flush()
 
 
 class OnboardLog:
@@ -404,7 +436,7 @@ class OnboardLog:
         return {
             "ticks": self.ticks,
             "messages": sum(f.counts.values()) if f else 0,
-            "chunks": len(f._chunk_indexes) if f else 0,
+            "chunks": f.chunk_count if f else 0,
             "bytes": f.pos if f else 0,
             "dropped": self.dropped,
             "queued": len(self._queue),
@@ -425,19 +457,21 @@ class OnboardLog:
             if self._failed:
                 return
             try:
-                self._drain(YIELD_EVERY)
+                self._drain(SLICE)
             except OSError as exc:
                 self._fail(exc)
                 return
 
-    def _drain(self, yield_every: int) -> None:
+    def _drain(self, slice_len: int) -> None:
         q = self._queue
         pop = q.popleft
         encode = self._encode_unguarded
         for i in range(len(q)):
             encode(pop())
-            if yield_every and i % yield_every == yield_every - 1:
-                time.sleep(0)  # let the 1 kHz thread take the GIL (DESIGN section 5)
+            if slice_len and i % slice_len == slice_len - 1:
+                # A real pause, not sleep(0): a waiting thread needs time to take the GIL,
+                # or it waits for the 5 ms switch interval (DESIGN section 5).
+                time.sleep(SLICE_PAUSE_S)
 
     def _encode(self, item) -> None:
         try:
@@ -448,10 +482,13 @@ class OnboardLog:
     def _encode_unguarded(self, item) -> None:
         f = self._file
         if type(item) is dict:
-            t = item.get("t_ns")
-            if not isinstance(t, int) or t < 0:
+            try:
+                t = operator.index(item.get("t_ns"))  # int or numpy integer
+            except TypeError:
+                t = -1
+            if t < 0:
                 t = self._last_t
-                item["t_ns"] = t
+            item["t_ns"] = t
             self._roll_chunk(f, t)
             f.add(CH_LOOP, t, self._dumps(item, default=_json_default, option=_JSON_OPTS))
             return
@@ -467,7 +504,7 @@ class OnboardLog:
     def _roll_chunk(f: _ChunkFile, t: int) -> None:
         """End the chunk in progress when t leaves its whole second of vehicle time or it
         is full; depends on the records only, so both modes give the same bytes."""
-        if f.parts and (t // MAX_CHUNK_SPAN_NS != f.chunk_start // MAX_CHUNK_SPAN_NS
+        if f.buf and (t // MAX_CHUNK_SPAN_NS != f.chunk_start // MAX_CHUNK_SPAN_NS
                         or t < f.chunk_start or f.offset >= MAX_CHUNK_BYTES):
             f.end_chunk()
 

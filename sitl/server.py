@@ -1,14 +1,382 @@
-"""The real-time SITL: placeholder until the MAVLink endpoint lands."""
+"""The real-time SITL: the vehicle behind a MAVLink 2 UDP endpoint (`sitl` with no sub-command).
+
+    sitl [--listen HOST:PORT] [--lockstep] [--signing-key FILE] [--log-dir DIR | --no-log] ...
+
+One process. In real time the 1 kHz loop runs in the main thread on absolute
+deadlines (sitl.clock.DeadlineScheduler: sleep to `--spin-us` before the deadline,
+spin the rest; thread timer slack 1 ns where permitted; `--realtime` adds SCHED_FIFO
+and CPU pinning, falling back quietly). Each tick: drain the socket (bounded), act on
+the messages, one vehicle tick, telemetry when due, the onboard log (queued; a writer
+thread encodes), HEARTBEAT and SYS_STATUS once a second, /fc/loop once a second.
+
+In lockstep (`--lockstep`) the vehicle clock moves only with setpoints
+(sitl.link_handler); the process waits on the socket, HEARTBEAT goes out on wall time.
+
+The bound address is printed on stdout as `listening on HOST:PORT` (port 0 picks a free
+one). A port in use exits with status 2 and a clear message. SIGINT/SIGTERM stop the
+loop cleanly: the log is closed and the loop statistics are logged.
+"""
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
+import gc
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from protocol import telemetry as tm
+from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT, HEARTBEAT_PERIOD_NS
+from protocol.params import ParamError, ParamStore
+from sitl.clock import (DEFAULT_SPIN_NS, DeadlineScheduler, WallTimer, get_timer_slack_ns, set_timer_slack_ns,
+                        try_realtime_scheduling)
+from sitl.endpoint import EndpointError, UdpEndpoint, load_signing_key, parse_host_port
+from sitl.link_handler import SEV_WARNING, LinkHandler
+from sitl.loopstats import LoopStats
+from sitl.vehicle import TICK_NS, Vehicle
+
+log = logging.getLogger("sitl.server")
+
+EXIT_USAGE = 2
+#: Datagrams drained per tick at most (the rest wait for the next tick).
+MAX_DATAGRAMS_PER_TICK = 16
+#: Work budget for draining the socket in one tick, ns.
+RECEIVE_BUDGET_NS = 300_000
+#: PARAM_VALUEs of a parameter list sent per tick.
+BULK_PER_TICK = 4
+#: Lockstep: datagrams handled per wake-up; parameter-list messages per pass.
+LOCKSTEP_BATCH = 256
+LOCKSTEP_BULK_PER_PASS = 64
+#: Lockstep: longest idle wait before the loop looks at its timers and stop flag, s.
+LOCKSTEP_IDLE_S = 0.05
+DEFAULT_SWITCH_INTERVAL_US = 100.0
 
 
 def add_server_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--listen", default="127.0.0.1:14560", help="HOST:PORT to bind (default 127.0.0.1:14560)")
-    parser.add_argument("--lockstep", action="store_true", help="advance the vehicle clock only on setpoints")
+    """The real-time SITL's options (sitl.cli adds --param, --baselines, --seed)."""
+    g = parser.add_argument_group("flight controller (sitl with no sub-command)")
+    g.add_argument("--listen", default=f"{DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}", metavar="HOST:PORT",
+                   help=f"address to bind (default {DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}; port 0 = any free "
+                        "port, printed as 'listening on HOST:PORT')")
+    g.add_argument("--lockstep", action="store_true",
+                   help="the vehicle clock advances only with setpoints, to their time_boot_ms (acknowledged "
+                        "with SYSTEM_TIME)")
+    g.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: FILE holds 32 raw bytes or a passphrase (key = its SHA-256)")
+    g.add_argument("--log-dir", default="logs", help="folder of the onboard log (default logs/)")
+    g.add_argument("--no-log", action="store_true", help="do not write the onboard log")
+    g.add_argument("--duration", type=float, default=0.0, metavar="S",
+                   help="stop after S seconds of wall time (default 0: run until SIGINT/SIGTERM)")
+    g.add_argument("--stats-json", metavar="FILE", default=None,
+                   help="write the loop statistics and link counters to FILE as JSON at exit")
+    g.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
+                   help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})")
+    g.add_argument("--no-timer-slack", action="store_true",
+                   help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns")
+    g.add_argument("--realtime", action="store_true",
+                   help="try SCHED_FIFO and pinning to one CPU (falls back quietly where not permitted)")
+    g.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority with --realtime (default 50)")
+    g.add_argument("--cpu", type=int, default=None, help="CPU to pin to with --realtime (default: the last one)")
+    g.add_argument("--switch-interval-us", type=float, default=DEFAULT_SWITCH_INTERVAL_US, metavar="US",
+                   help="the interpreter's thread switch interval (default 100 us; Python's own is 5000)")
+
+
+@dataclass(slots=True)
+class ServerConfig:
+    """Everything run_server needs, from the command line or a test."""
+
+    host: str = DEFAULT_LISTEN_HOST
+    port: int = DEFAULT_LISTEN_PORT
+    lockstep: bool = False
+    signing_key: bytes | None = None
+    log_dir: Path | None = Path("logs")
+    duration_s: float = 0.0
+    stats_json: Path | None = None
+    spin_ns: int = DEFAULT_SPIN_NS
+    timer_slack: bool = True
+    realtime: bool = False
+    rt_priority: int = 50
+    cpu: int | None = None
+    switch_interval_s: float = DEFAULT_SWITCH_INTERVAL_US * 1e-6
+    params: ParamStore = field(default_factory=ParamStore)
+    metadata: dict = field(default_factory=dict)
+    install_signals: bool = True
+    gc_freeze: bool = True
+
+
+class Server:
+    """The SITL process's body: endpoint, vehicle, link handler, log, and the loop.
+
+    `run()` blocks until `stop()` (any thread), a signal, or duration_s; returns the
+    exit status. `address` is the bound (host, port) once constructed; construction
+    raises EndpointError when the address cannot be bound.
+    """
+
+    def __init__(self, cfg: ServerConfig, on_listening: Callable[[tuple[str, int]], None] | None = None) -> None:
+        self.cfg = cfg
+        self.endpoint = UdpEndpoint(cfg.host, cfg.port, cfg.signing_key)
+        self.address = self.endpoint.address
+        self._stop = threading.Event()
+        self.vehicle = Vehicle(cfg.params)
+        self.onboard = None
+        self.summary: dict = {}
+        self._wall0_ns = time.monotonic_ns()
+        hb_clock = (lambda: time.monotonic_ns()) if cfg.lockstep else None
+        self.handler = LinkHandler(self.vehicle, lockstep=cfg.lockstep, hb_clock_ns=hb_clock,
+                                   require_auth_heartbeat=cfg.signing_key is not None)
+        self.handler.message_providers[1] = self._sys_status  # MAVLINK_MSG_ID_SYS_STATUS
+        self._load = 0.0
+        self._cpu_mark = (time.monotonic_ns(), time.process_time_ns())
+        if on_listening is not None:
+            on_listening(self.address)
+
+    # --- control ----------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    @property
+    def errors_comm(self) -> int:
+        return self.endpoint.counters.rejected + self.handler.counters.rejected
+
+    def _sys_status(self):
+        return tm.sys_status(self._load * 1000.0, self.errors_comm, self.vehicle.guard.rejected_count)
+
+    def _open_log(self) -> None:
+        if self.cfg.log_dir is None:
+            return
+        from sitl.onboard_log import OnboardLog, default_log_path
+
+        folder = Path(self.cfg.log_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        now = dt.datetime.now(dt.timezone.utc)
+        meta = dict(self.cfg.metadata)
+        meta.update({"mode": "lockstep" if self.cfg.lockstep else "realtime",
+                     "controller": self.vehicle.ctrl_name, "params": self.vehicle.params.as_dict()})
+        if not self.cfg.lockstep:
+            meta["started_utc"] = now.isoformat()  # lockstep logs hold vehicle time only (bit-identical runs)
+        self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=True)
+        self.handler.on_record = self.onboard.append
+        log.info("onboard log %s", self.onboard.path)
+
+    def run(self) -> int:
+        cfg = self.cfg
+        old_handlers = self._install_signals() if cfg.install_signals else {}
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(cfg.switch_interval_s)
+        try:
+            self._open_log()
+            if cfg.gc_freeze:
+                gc.collect()
+                gc.freeze()
+            if cfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            sys.setswitchinterval(old_switch)
+            if self.onboard is not None:
+                self.onboard.close()
+                if self.onboard.error:
+                    log.error("%s", self.onboard.error)
+            self.endpoint.close()
+            for sig, h in old_handlers.items():
+                signal.signal(sig, h)
+        self._report()
+        return 0
+
+    def _install_signals(self) -> dict:
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda signum, frame: self._stop.set())
+        return old
+
+    # --- shared pieces ----------------------------------------------------------------------
+
+    def _flush(self, max_bulk: int) -> None:
+        ob = self.handler.outbox
+        ep = self.endpoint
+        urgent = ob.urgent
+        while urgent:
+            msg, also = urgent.popleft()
+            ep.send(msg, also)
+        bulk = ob.bulk
+        for _ in range(min(max_bulk, len(bulk))):
+            msg, also = bulk.popleft()
+            ep.send(msg, also)
+
+    def _after_receive(self) -> None:
+        refusal = self.endpoint.last_refusal
+        if refusal is not None:
+            self.endpoint.last_refusal = None
+            self.handler.notify("signing", SEV_WARNING, f"signing: {refusal}")
+
+    def _once_a_second(self) -> None:
+        ep = self.endpoint
+        ep.send(tm.heartbeat(self.vehicle.armed))
+        ep.send(self._sys_status())
+        gone = ep.prune_peers()
+        for addr in gone:
+            log.info("peer %s:%d silent, dropped", *addr)
+
+    def _deadline_reached(self) -> bool:
+        d = self.cfg.duration_s
+        return d > 0 and time.monotonic_ns() - self._wall0_ns >= d * 1e9
+
+    # --- real time --------------------------------------------------------------------------
+
+    def _run_realtime(self) -> None:
+        cfg = self.cfg
+        if cfg.timer_slack:
+            ok = set_timer_slack_ns(1)
+            log.info("timer slack %s (%s ns)", "set to 1 ns" if ok else "unchanged (not permitted)",
+                     get_timer_slack_ns())
+        if cfg.realtime:
+            rt = try_realtime_scheduling(cfg.rt_priority, cfg.cpu)
+            log.info("real-time scheduling: SCHED_FIFO %s, CPUs %s (%s)",
+                     rt.fifo_priority or "not set", rt.cpus or "all", rt.message)
+        sched = DeadlineScheduler(TICK_NS, cfg.spin_ns)
+        stats = LoopStats(TICK_NS)
+        self.loop_stats = stats
+        ep = self.endpoint
+        handler = self.handler
+        onboard = self.onboard
+        stop = self._stop
+        now = time.perf_counter_ns
+        timer = WallTimer(HEARTBEAT_PERIOD_NS, now())
+        receive = ep.receive
+        handle = handler.handle
+        duration_ns = int(cfg.duration_s * 1e9) if cfg.duration_s > 0 else None
+        t_begin = sched.start()
+        while not stop.is_set():
+            deadline, start = sched.wait()
+            rxs = receive(MAX_DATAGRAMS_PER_TICK, RECEIVE_BUDGET_NS)
+            if rxs:
+                for rx in rxs:
+                    handle(rx)
+                self._after_receive()
+            handler.tick()
+            handler.check_heartbeat()
+            self._flush(BULK_PER_TICK)
+            if timer.due(start):
+                self._load = stats.current_load
+                self._once_a_second()
+            stats.record(deadline, start, now())
+            if stats.window_ready:
+                window = stats.take_window(self.vehicle.t_ns)
+                if onboard is not None:
+                    onboard.append_loop(window)
+            if duration_ns is not None and start - t_begin >= duration_ns:
+                break
+        stats.skipped_ticks = sched.skipped_ticks
+
+    # --- lockstep ---------------------------------------------------------------------------
+
+    def _run_lockstep(self) -> None:
+        ep = self.endpoint
+        handler = self.handler
+        stop = self._stop
+        timer = WallTimer(HEARTBEAT_PERIOD_NS, time.monotonic_ns())
+        wall0 = time.perf_counter_ns()
+        while not stop.is_set():
+            if handler.outbox.bulk:
+                wait_s = 0.0
+            else:
+                wait_s = min(LOCKSTEP_IDLE_S, max(0.0, (timer.next_ns - time.monotonic_ns()) * 1e-9))
+            if ep.wait_readable(wait_s):
+                for rx in ep.receive(LOCKSTEP_BATCH):
+                    handler.handle(rx)
+                    self._flush(0)
+                self._after_receive()
+            handler.check_heartbeat()
+            self._flush(LOCKSTEP_BULK_PER_PASS)
+            now = time.monotonic_ns()
+            if timer.due(now):
+                self._update_lockstep_load(now)
+                self._once_a_second()
+            if self._deadline_reached():
+                break
+        self.lockstep_wall_s = (time.perf_counter_ns() - wall0) * 1e-9
+
+    def _update_lockstep_load(self, now_ns: int) -> None:
+        cpu = time.process_time_ns()
+        t0, c0 = self._cpu_mark
+        self._load = (cpu - c0) / max(1, now_ns - t0)
+        self._cpu_mark = (now_ns, cpu)
+
+    # --- exit -------------------------------------------------------------------------------
+
+    def _report(self) -> None:
+        out: dict = {
+            "mode": "lockstep" if self.cfg.lockstep else "realtime",
+            "vehicle_time_s": self.vehicle.t_ns * 1e-9,
+            "errors_comm": self.errors_comm,
+            "endpoint": self.endpoint.counters.as_dict(),
+            "link": self.handler.counters.as_dict(),
+            "rejected_measurements": self.vehicle.guard.rejected_count,
+        }
+        stats = getattr(self, "loop_stats", None)
+        if stats is not None:
+            summary = stats.summary()
+            out["loop"] = summary.as_dict()
+            log.info("loop: %s", summary.format())
+        if self.cfg.lockstep:
+            log.info("lockstep: %.3f s of vehicle time, %d ticks", self.vehicle.t_ns * 1e-9,
+                     self.handler.counters.lockstep_ticks)
+        if self.onboard is not None:
+            out["onboard_log"] = {"path": str(self.onboard.path), **self.onboard.stats()}
+        log.info("link: errors_comm %d; endpoint %s; handler %s", self.errors_comm,
+                 self.endpoint.counters.as_dict(), self.handler.counters.as_dict())
+        self.summary = out
+        if self.cfg.stats_json is not None:
+            try:
+                Path(self.cfg.stats_json).write_text(json.dumps(out, indent=2))
+            except OSError as exc:
+                log.error("cannot write %s: %s", self.cfg.stats_json, exc.strerror)
+
+
+def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    """ServerConfig from the parsed command line; ValueError/ParamError with the reason."""
+    from sitl.cli import build_params
+
+    host, port = parse_host_port(args.listen)
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    params = build_params(args.baselines, args.param, args.seed)
+    return ServerConfig(
+        host=host, port=port, lockstep=args.lockstep, signing_key=key,
+        log_dir=None if args.no_log else Path(args.log_dir),
+        duration_s=max(0.0, args.duration), stats_json=Path(args.stats_json) if args.stats_json else None,
+        spin_ns=int(max(0.0, args.spin_us) * 1000), timer_slack=not args.no_timer_slack,
+        realtime=args.realtime, rt_priority=args.rt_priority, cpu=args.cpu,
+        switch_interval_s=max(1e-6, args.switch_interval_us * 1e-6), params=params,
+        metadata={"baselines": args.baselines, "signing": bool(key)},
+    )
 
 
 def run_server(args: argparse.Namespace) -> int:
-    raise NotImplementedError("the real-time SITL is not built yet")
+    """`sitl` with no sub-command: serve until SIGINT/SIGTERM (or --duration). Exit status."""
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, ParamError) as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    try:
+        server = Server(cfg)
+    except EndpointError as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    host, port = server.address
+    sys.stdout.write(f"listening on {host}:{port}\n")
+    sys.stdout.flush()
+    log.info("vehicle %s, %s, serving MAVLink on udp %s:%d%s", server.vehicle.ctrl_name.upper(),
+             "lockstep" if cfg.lockstep else "real time", host, port, ", signed" if cfg.signing_key else "")
+    return server.run()

@@ -1,0 +1,266 @@
+"""The ground station's Textual app and its entry points.
+
+    run_tui(args) -> int      `gcs` with no sub-command: fly screen on a live vehicle
+    run_replay(path) -> int   `gcs replay LOG.mcap`: the replay screen, no vehicle
+
+The app is the hub of the messages (gcs.tui.messages): the engine adapter posts them
+from the engine's threads, the app updates its model (live plot store, parameter rows,
+log history, status, flight results) and the screens draw from it. Plots redraw on
+their own timer (TelemetryPlots), never per message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+from textual.app import App
+from textual.binding import Binding
+
+from gcs.tui.engine_adapter import EngineAdapter, UiEngine
+from gcs.tui.messages import (CommandDone, LinkNotice, ParamSetDone, ParamValue, ScenarioFinished, ScenarioResult,
+                              StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText)
+from gcs.tui.screens.params import ParamRow
+from gcs.tui.telemetry import PlotStore
+
+APP_KEYS = [
+    Binding("f1,question_mark", "help", "Help", key_display="?"),
+    Binding("f2", "switch('fly')", "Fly"),
+    Binding("f3", "switch('params')", "Params"),
+    Binding("f4", "switch('replay')", "Replay"),
+    Binding("f5", "switch('compare')", "Compare"),
+    Binding("q", "quit", "Quit"),
+]
+
+
+class GroundStationApp(App):
+    """The TUI. engine: a UiEngine (EngineAdapter for a live vehicle; UiEngine() for none).
+
+    replay: open this recording on the replay screen at start. plot_fps: plot redraw
+    rate (0: only on demand, for snapshots). log_clock: time stamps in the log pane
+    (off for snapshots). auto_compare: show the comparison view when a scenario ends.
+    """
+
+    CSS_PATH = "gcs.tcss"
+    TITLE = "rdcdrc ground station"
+    BINDINGS = APP_KEYS
+    ENABLE_COMMAND_PALETTE = False
+
+    def __init__(self, engine: UiEngine | None = None, *, replay: str | None = None, plot_fps: float = 12.0,
+                 log_clock: bool = True, log_dir: str | Path = "logs", auto_compare: bool = True,
+                 start: str = "fly", replay_speed: float = 1.0, replay_playing: bool = True) -> None:
+        super().__init__()
+        self.engine = engine if engine is not None else UiEngine()
+        self.replay_path = replay
+        self.plot_fps = plot_fps
+        self.log_clock = log_clock
+        self.log_dir = Path(log_dir)
+        self.auto_compare = auto_compare
+        self.start_screen = start
+        self.replay_speed = replay_speed
+        self.replay_playing = replay_playing
+        self.live_store = PlotStore()
+        self.status = StatusSnapshot(link="replay" if start == "replay" else "connecting")
+        self.param_rows: dict[str, ParamRow] = {}
+        self.log_history: list[tuple] = []
+        self.results: list[ScenarioResult] = []
+        self.telemetry_batches = 0
+
+    # --- life cycle --------------------------------------------------------------------------
+
+    def on_mount(self) -> None:
+        from gcs.tui.screens.compare import CompareScreen
+        from gcs.tui.screens.fly import FlyScreen
+        from gcs.tui.screens.params import ParamsScreen
+
+        self.install_screen(FlyScreen(), "fly")
+        self.install_screen(ParamsScreen(), "params")
+        self.install_screen(CompareScreen(), "compare")
+        self.push_screen("fly")
+        if self.replay_path is not None or self.start_screen == "replay":
+            self.open_replay(self.replay_path)
+        elif self.start_screen != "fly":
+            self.switch_to(self.start_screen)
+        self.engine.bind(self.post_message)
+        self.engine.start()
+
+    def on_unmount(self) -> None:
+        self.engine.close()
+
+    # --- navigation ----------------------------------------------------------------------------
+
+    def switch_to(self, name: str) -> None:
+        if name == "replay" and not self.is_screen_installed("replay"):
+            self.open_replay(None)
+            return
+        if self.screen.id == name:
+            return
+        while len(self.screen_stack) > 1 and self.screen.is_modal:
+            self.pop_screen()
+        self.switch_screen(name)
+
+    def open_replay(self, path: str | None) -> None:
+        from gcs.tui.screens.replay import ReplayScreen
+
+        if self.is_screen_installed("replay"):
+            old = self.get_screen("replay")
+            if self.screen is old:
+                self.switch_screen("fly")
+            self.uninstall_screen("replay")
+        self.install_screen(ReplayScreen(path, speed=self.replay_speed, playing=self.replay_playing), "replay")
+        self.switch_screen("replay")
+
+    def action_switch(self, name: str) -> None:
+        self.switch_to(name)
+
+    def action_help(self) -> None:
+        from gcs.tui.screens.help import HelpScreen
+
+        if not isinstance(self.screen, HelpScreen):
+            self.push_screen(HelpScreen())
+
+    # --- the model ------------------------------------------------------------------------------
+
+    def _screen(self, name: str):
+        return self.get_screen(name) if self.is_screen_installed(name) else None
+
+    def log_add(self, kind: str, sev_or_level, text: str, wall_ns: int = 0) -> None:
+        entry = (kind, sev_or_level, text, wall_ns)
+        self.log_history.append(entry)
+        if len(self.log_history) > 1000:
+            del self.log_history[:200]
+        fly = self._screen("fly")
+        if fly is not None and fly.is_mounted:
+            from gcs.tui.widgets.logpane import LogPane
+
+            fly.query_one(LogPane).add(*entry)
+
+    def on_telemetry_batch(self, msg: TelemetryBatch) -> None:
+        if msg.origin == "live":
+            self.live_store.extend(msg.samples)
+            self.telemetry_batches += 1
+
+    def on_vehicle_text(self, msg: VehicleText) -> None:
+        if msg.origin == "live":
+            self.log_add("vehicle", msg.severity, msg.text, msg.wall_ns)
+
+    def on_link_notice(self, msg: LinkNotice) -> None:
+        self.log_add("gcs", msg.level, msg.text)
+        if msg.level == "error" and msg.kind == "start":
+            self.notify(msg.text, severity="error", timeout=8)
+
+    def on_status_update(self, msg: StatusUpdate) -> None:
+        self.status = msg.status
+        fly = self._screen("fly")
+        if fly is not None:
+            fly.update_status()
+
+    def on_param_value(self, msg: ParamValue) -> None:
+        r = self.param_rows.setdefault(msg.name, ParamRow())
+        r.value = msg.value
+        if msg.name == "CTRL_TYPE" or msg.name == "CTRL_PRESET":
+            from protocol.params import CONTROLLER_NAMES, PRESET_NAMES
+
+            names = CONTROLLER_NAMES if msg.name == "CTRL_TYPE" else PRESET_NAMES
+            if 0 <= int(msg.value) < len(names):
+                key = "controller" if msg.name == "CTRL_TYPE" else "preset"
+                self.status = replace(self.status, **{key: names[int(msg.value)]})
+                fly = self._screen("fly")
+                if fly is not None:
+                    fly.update_status()
+        self._param_changed(msg.name)
+
+    def on_param_set_done(self, msg: ParamSetDone) -> None:
+        o = msg.outcome
+        r = self.param_rows.setdefault(o.name, ParamRow())
+        if o.value is not None:
+            r.value = o.value
+        r.requested = o.requested
+        if o.accepted:
+            r.state, r.reason = "accepted", ""
+            self.log_add("gcs", "info", f"{o.name} = {o.value:.7g} accepted")
+        else:
+            r.state, r.reason = "refused", o.reason
+            why = o.reason or "the vehicle kept its value"
+            self.log_add("gcs", "error", f"{o.name} = {o.requested:.7g} refused: {why}")
+            self.notify(f"{o.name} = {o.requested:.7g} refused: {why}", severity="error", timeout=6)
+        self._param_changed(o.name)
+
+    def _param_changed(self, name: str) -> None:
+        params = self._screen("params")
+        if params is not None:
+            params.update_param(name)
+
+    def on_command_done(self, msg: CommandDone) -> None:
+        self.log_add("gcs", "info" if msg.accepted else "warning", msg.text)
+        if not msg.accepted:
+            self.notify(msg.text, severity="warning", timeout=5)
+
+    def on_scenario_finished(self, msg: ScenarioFinished) -> None:
+        from gcs.tui.screens.compare import result_table
+
+        r = msg.result
+        self.results.append(r)
+        for line in result_table(r).splitlines():
+            self.log_add("gcs", "info" if r.ok else "warning", line)
+        compare = self._screen("compare")
+        if compare is not None:
+            compare.refresh_tables()
+        if self.auto_compare and r.ok and self.screen.id == "fly":
+            self.switch_to("compare")
+
+
+class _LogToPane(logging.Handler):
+    """While the TUI runs, log records go to its log pane, not to the terminal under it."""
+
+    def __init__(self, app: App) -> None:
+        super().__init__(logging.WARNING)
+        self.app = app
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            level = "error" if record.levelno >= logging.ERROR else "warning"
+            self.app.post_message(LinkNotice(f"{record.name}: {record.getMessage()}", level, "log"))
+        except Exception:
+            pass
+
+
+@contextlib.contextmanager
+def _logs_into(app: App):
+    root = logging.getLogger()
+    saved = root.handlers[:]
+    for h in saved:
+        root.removeHandler(h)
+    handler = _LogToPane(app)
+    root.addHandler(handler)
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        for h in saved:
+            root.addHandler(h)
+
+
+def run_tui(args) -> int:
+    """`gcs` with no sub-command. args: --connect, --lockstep, --signing-key, --vehicle-timeout
+    (and, if present, --log-dir, --record, --replay). Blocks until the user quits; returns 0."""
+    replay = getattr(args, "replay", None) or getattr(args, "log", None)
+    if replay:
+        return run_replay(replay, args)
+    engine = EngineAdapter.from_args(args)
+    app = GroundStationApp(engine, log_dir=getattr(args, "log_dir", None) or "logs")
+    with _logs_into(app):
+        app.run()
+    return int(app.return_code or 0)
+
+
+def run_replay(path: str | Path, args=None) -> int:
+    """`gcs replay LOG.mcap`: the replay screen on `path` (no vehicle). Bad files are
+    reported on the screen (a truncated one offers recovery); returns 0."""
+    app = GroundStationApp(UiEngine(), replay=str(path), start="replay",
+                           log_dir=getattr(args, "log_dir", None) or Path(path).parent or "logs")
+    with _logs_into(app):
+        app.run()
+    return int(app.return_code or 0)

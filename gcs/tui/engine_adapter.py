@@ -1,0 +1,604 @@
+"""The one place where the TUI meets the ground station's engine (gcs.session.GcsSession).
+
+The UI calls the methods of `UiEngine` (all non-blocking) and receives everything as
+Textual messages (gcs.tui.messages) through the `post` callable given to `bind`
+(Textual's post_message is thread-safe). Nothing in gcs.tui outside this file imports
+the engine, so only this file changes when the engine does.
+
+`EngineAdapter` runs on the engine's threads only:
+- its own "tui-engine" thread starts the embedded SITL (when no --connect), the session,
+  waits for the vehicle, fetches the parameters, starts the level manual stream, then
+  stays alive as the status poller (5 Hz `session.health()` -> StatusUpdate; it also
+  flushes telemetry). It lives as long as the adapter, which matters: the embedded
+  SITL's PR_SET_PDEATHSIG fires when the thread that started the child exits.
+- the session's dispatcher thread delivers received frames (subscribe_messages: the
+  telemetry is decoded by gcs.tui.telemetry.decode_message, the same decoder replay
+  uses, and posted in coalesced TelemetryBatch messages, at most ~30 a second) and
+  events (subscribe: STATUSTEXT, link lost/regained, flight events...).
+- Future callbacks (commands, PARAM_SET) run where the future resolves.
+A lost link is shown when no frame came for `stale_s` (0.5 s; telemetry comes every
+66 ms), before the link's own 1 s timeout fires.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import math
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from gcs.tui.messages import (CommandDone, LinkNotice, ParamOutcome, ParamSetDone, ParamValue, ScenarioFinished,
+                              ScenarioResult, StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText)
+from gcs.tui.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
+from protocol.metrics import error_stats
+from protocol.params import CONTROLLER_NAMES, PRESET_NAMES, controller_index, preset_index
+from protocol.scenario import Event, Scenario, ScenarioError, load_scenario
+
+log = logging.getLogger(__name__)
+
+Post = Callable[[Any], None]
+
+#: Disturbance buttons (DESIGN section 3; the paper's scenario 2 weights and scenario 3 gust).
+ROLL_WEIGHT = Event(0.0, "load", mass_kg=0.1, x_m=0.0, y_m=0.1, duration_s=0.0)
+PITCH_WEIGHT = Event(0.0, "load", mass_kg=0.2, x_m=0.1, y_m=0.0, duration_s=0.0)
+GUST = Event(0.0, "gust", peak1_N=0.60, peak2_N=0.40, decay_s=2.0)
+CLEAR = Event(0.0, "clear")
+DISTURBANCES = {"roll_weight": ("hang the roll weight (0.1 kg at y = 0.1 m)", ROLL_WEIGHT),
+                "pitch_weight": ("hang the pitch weight (0.2 kg at x = 0.1 m)", PITCH_WEIGHT),
+                "gust": ("fire the gust (0.60 N / 0.40 N, decay 2 s)", GUST),
+                "clear": ("clear the disturbances", CLEAR)}
+
+_SHOWN_EVENT_LEVELS = {"link_lost": "error", "link_regained": "info", "vehicle_found": "info",
+                       "link_fault": "warning", "recv_error": "error", "command_failed": "warning",
+                       "recorder_error": "error", "arm": "info", "disarm": "info", "scenario_start": "info",
+                       "scenario_event": "info", "scenario_end": "info"}
+
+
+class UiEngine:
+    """What the UI may ask of the ground station; every call returns at once.
+
+    This base does nothing (a UI with no vehicle: replay only, tests, snapshots); the
+    answers come as messages through `post`.
+    """
+
+    lockstep = False
+    connection = ""
+
+    def __init__(self) -> None:
+        self._post: Post = lambda msg: None
+
+    def bind(self, post: Post) -> None:
+        self._post = post
+
+    def post(self, msg: Any) -> None:
+        try:
+            self._post(msg)
+        except Exception:  # the app is closing
+            log.debug("post failed", exc_info=True)
+
+    def start(self) -> None: ...
+    def close(self) -> None: ...
+
+    def status(self) -> StatusSnapshot:
+        return StatusSnapshot()
+
+    def param_values(self) -> dict[str, float]:
+        return {}
+
+    def _none(self, what: str) -> None:
+        self.post(LinkNotice(f"{what}: no vehicle (replay only)", "warning"))
+
+    def arm(self, on: bool) -> None: self._none("arm" if on else "disarm")
+    def run_scenario(self, name_or_path: str) -> None: self._none("scenario")
+    def stop_scenario(self) -> None: self._none("stop")
+    def set_reference_deg(self, roll: float, pitch: float, yaw: float) -> None: ...
+    def disturbance(self, key: str) -> None: self._none("disturbance")
+    def set_param(self, name: str, value: float) -> None: self._none(f"set {name}")
+    def fetch_params(self) -> None: ...
+    def set_controller(self, name: str) -> None: self._none("controller")
+    def set_preset(self, name: str) -> None: self._none("preset")
+    def toggle_recording(self) -> None: self._none("recording")
+
+    @property
+    def recording(self) -> str:
+        return ""
+
+    @property
+    def flying(self) -> bool:
+        return False
+
+
+def _describe_command(res) -> tuple[bool, str]:
+    accepted = bool(getattr(res, "accepted", False))
+    return accepted, res.describe() if hasattr(res, "describe") else str(res)
+
+
+class EngineAdapter(UiEngine):
+    """The live engine behind the TUI (see the module docstring).
+
+    connection: pymavlink string of a running SITL, or None to start a local SITL child
+    (gcs.embedded.EmbeddedSitl, lockstep if `lockstep`). log_dir: folder of the
+    recordings. record: start recording at once. session_config: extra SessionConfig
+    fields (tests). stale_s: silence after which the link is shown lost.
+    """
+
+    def __init__(self, *, connection: str | None = None, lockstep: bool = False, signing_key_path: str | None = None,
+                 log_dir: str | Path = "logs", record: bool = False, vehicle_timeout_s: float = 15.0,
+                 sitl_args: tuple[str, ...] = (), session_config: dict | None = None,
+                 stale_s: float = 0.5, status_hz: float = 5.0) -> None:
+        super().__init__()
+        self.connection = connection or ""
+        self.lockstep = lockstep
+        self.signing_key_path = signing_key_path
+        self.log_dir = Path(log_dir)
+        self.record_at_start = record
+        self.vehicle_timeout_s = vehicle_timeout_s
+        self.sitl_args = tuple(sitl_args)
+        self.session_config = dict(session_config or {})
+        self.stale_s = stale_s
+        self.status_period_s = 1.0 / status_hz
+        self.session = None
+        self.sitl = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._state = "connecting"
+        self._start_error = ""
+        self._lock = threading.Lock()
+        self._pending: list[Sample] = []
+        self._last_flush = 0.0
+        self._reference_deg = (0.0, 0.0, 0.0)
+        self._failsafe = ""
+        self._unsubs: list[Callable[[], None]] = []
+        # the flight in progress: its scenario, and ATTITUDE samples (vehicle ms, eta) for its error table
+        self._scenario: Scenario | None = None
+        self._flight: dict | None = None
+        self._flight_samples: list[tuple[int, float, float, float]] = []
+        self._last_status = StatusSnapshot(link="connecting", connection=self.connection,
+                                           mode="lockstep" if lockstep else "realtime")
+        self.telemetry_posts = 0
+        self.samples_posted = 0
+
+    @classmethod
+    def from_args(cls, args) -> "EngineAdapter":
+        """From `gcs` command-line arguments (--connect, --lockstep, --signing-key, --log-dir, --record)."""
+        return cls(connection=getattr(args, "connect", None), lockstep=bool(getattr(args, "lockstep", False)),
+                   signing_key_path=getattr(args, "signing_key", None), log_dir=getattr(args, "log_dir", None) or "logs",
+                   record=bool(getattr(args, "record", False)),
+                   vehicle_timeout_s=float(getattr(args, "vehicle_timeout", 15.0) or 15.0))
+
+    # --- life cycle ------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._thread = threading.Thread(target=self._run, name="tui-engine", daemon=True)
+        self._thread.start()
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Tests: block until the vehicle was found and the parameters fetched (or start failed)."""
+        return self._ready.wait(timeout_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(10.0)
+
+    def _run(self) -> None:
+        try:
+            self._start_engine()
+        except Exception as exc:  # shown in the UI, never a traceback
+            log.exception("engine start failed")
+            self._start_error = str(exc)
+            self._state = "no link"
+            self.post(LinkNotice(f"cannot start the ground station's link: {exc}", "error", "start"))
+            self._ready.set()
+            self._post_status()
+            self._stop.wait()
+        else:
+            self._ready.set()
+            while not self._stop.wait(self.status_period_s):
+                self._flush(force=True)
+                self._post_status()
+        finally:
+            self._shutdown()
+
+    def _start_engine(self) -> None:
+        from gcs.session import GcsSession, SessionConfig
+
+        key = None
+        if self.signing_key_path:
+            from gcs.link import load_signing_key
+
+            key = load_signing_key(self.signing_key_path)
+        if not self.connection:
+            from gcs.embedded import EmbeddedSitl
+
+            self.post(LinkNotice(f"starting a local SITL{' (lockstep)' if self.lockstep else ''}...", "info", "start"))
+            self.sitl = EmbeddedSitl(lockstep=self.lockstep, signing_key_path=self.signing_key_path, log_dir=None,
+                                     extra_args=self.sitl_args)
+            self.sitl.start()
+            self.connection = self.sitl.connection_string
+        cfg = SessionConfig(connection=self.connection, lockstep=self.lockstep, signing_key=key, **self.session_config)
+        self.session = session = GcsSession(cfg)
+        self._unsubs.append(session.subscribe(self._on_event))
+        self._unsubs.append(session.subscribe_messages(self._on_message))
+        session.start()
+        self.post(LinkNotice(f"link {self.connection} open, waiting for the vehicle", "info", "start"))
+        deadline = time.monotonic() + self.vehicle_timeout_s
+        while not session.wait_vehicle(0.2):
+            self._post_status()
+            if self._stop.is_set():
+                return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no vehicle HEARTBEAT on {self.connection} within {self.vehicle_timeout_s:g} s")
+        try:
+            session.fetch_params(15.0)
+        except Exception as exc:
+            self.post(LinkNotice(f"parameter list incomplete: {exc}", "warning", "params"))
+        for name, value in session.params().items():
+            self.post(ParamValue(name, value))
+        session.start_manual(0.0, 0.0, 0.0)
+        if self.record_at_start:
+            self._start_recording()
+
+    def _shutdown(self) -> None:
+        for u in self._unsubs:
+            try:
+                u()
+            except Exception:
+                pass
+        s = self.session
+        if s is not None:
+            try:
+                s.close()
+            except Exception:
+                log.exception("closing the session")
+        if self.sitl is not None:
+            self.sitl.stop()
+
+    # --- engine -> UI ------------------------------------------------------------------------
+
+    def _on_message(self, msg, wall_ns: int) -> None:
+        """Dispatcher thread: every received frame."""
+        mtype = msg.get_type()
+        if mtype in TELEMETRY_MESSAGES:
+            s = decode_message(mtype, msg)
+            if s is None:
+                return
+            with self._lock:
+                self._pending.append(s)
+                if self._flight is not None and mtype == "ATTITUDE":
+                    self._flight_samples.append((int(msg.time_boot_ms), s.values[0], s.values[1], s.values[2]))
+            if mtype == "ACTUATOR_OUTPUT_STATUS":  # the last message of a bundle
+                self._flush()
+        elif mtype == "PARAM_VALUE":
+            from gcs.params_cache import decode_param_value, param_id_text
+
+            self.post(ParamValue(param_id_text(msg.param_id), decode_param_value(msg.param_value, msg.param_type)))
+
+    def _flush(self, force: bool = False) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if not self._pending or (not force and now - self._last_flush < 0.03):
+                return
+            batch, self._pending = self._pending, []
+            self._last_flush = now
+        self.telemetry_posts += 1
+        self.samples_posted += len(batch)
+        self.post(TelemetryBatch(batch, "live"))
+
+    def _on_event(self, ev) -> None:
+        """Dispatcher thread: a GcsEvent."""
+        kind, text = ev.kind, ev.text
+        if kind == "statustext":
+            sev = int(ev.data.get("severity", 6))
+            low = text.lower()
+            if low.startswith("failsafe"):
+                self._failsafe = "setpoint lost" if "setpoint" in low else ("heartbeat lost" if "heartbeat" in low
+                                                                             else text)
+            elif "resumed" in low and "setpoint" in low:
+                self._failsafe = ""
+            self.post(VehicleText(sev, text, ev.wall_ns))
+            return
+        if kind == "param_refused":
+            return  # shown with the ParamSetDone that answers the request
+        if kind == "scenario_start":
+            with self._lock:
+                self._flight = dict(ev.data)
+                self._flight_samples = []
+        if kind == "arm":
+            self._failsafe = ""
+        level = _SHOWN_EVENT_LEVELS.get(kind)
+        if level is not None:
+            self.post(LinkNotice(text, level, kind))
+        if kind == "link_lost":
+            self._post_status()
+        if kind == "scenario_end":
+            self._scenario_ended(ev.data)
+
+    def _scenario_ended(self, data: dict) -> None:
+        with self._lock:
+            flight, self._flight = self._flight, None
+            samples, self._flight_samples = self._flight_samples, []
+        scenario = self._scenario
+        ok = bool(data.get("ok"))
+        ctrl = self._param_name("CTRL_TYPE", CONTROLLER_NAMES) or "?"
+        preset = self._param_name("CTRL_PRESET", PRESET_NAMES) or "?"
+        stats = None
+        if scenario is not None and flight is not None and samples:
+            stats = flight_stats(scenario, int(flight.get("arm_time_boot_ms", 0)),
+                                 int(flight.get("n_ticks", round(scenario.duration_s * 1e3))), samples)
+        result = ScenarioResult(
+            scenario=scenario.name if scenario else str(data.get("scenario", "?")),
+            title=scenario.title if scenario else "", controller=ctrl, preset=preset, ok=ok, stats=stats,
+            paper=dict(scenario.paper_max_error_deg) if scenario else {},
+            paper_table=scenario.paper_table if scenario else "", error=str(data.get("error", "")),
+            recording=self.recording)
+        self.post(ScenarioFinished(result))
+        s = self.session
+        if s is not None and not self._stop.is_set():
+            threading.Thread(target=self._resume_manual, name="tui-resume", daemon=True).start()
+
+    def _resume_manual(self) -> None:
+        s = self.session
+        s.wait_flight(5.0)
+        self._reference_deg = (0.0, 0.0, 0.0)
+        s.start_manual(0.0, 0.0, 0.0)
+
+    def _param_name(self, name: str, names: tuple[str, ...]) -> str | None:
+        s = self.session
+        v = s.params().get(name) if s is not None else None
+        if v is None or not math.isfinite(v) or not 0 <= int(v) < len(names):
+            return None
+        return names[int(v)]
+
+    def status(self) -> StatusSnapshot:
+        s = self.session
+        mode = "lockstep" if self.lockstep else "realtime"
+        if s is None or not self._ready.is_set():
+            return StatusSnapshot(link="no link" if self._start_error else "connecting", connection=self.connection,
+                                  mode=mode, reference_deg=self._reference_deg)
+        h = s.health()
+        lk = h.link
+        age = lk.last_rx_age_s
+        if lk.vehicle is None:
+            link = "connecting"
+        elif lk.link_lost or age is None or age > self.stale_s:
+            link = "lost"
+        else:
+            link = "ok"
+        rec = h.recorder or {}
+        fl = h.flight
+        flying = fl is not None and fl.state.value not in ("done", "failed")
+        return StatusSnapshot(
+            link=link, connection=self.connection, mode=mode, armed=lk.armed,
+            controller=self._param_name("CTRL_TYPE", CONTROLLER_NAMES),
+            preset=self._param_name("CTRL_PRESET", PRESET_NAMES), failsafe=self._failsafe,
+            setpoint_rate_hz=lk.setpoint_rate_hz, telemetry_rate_hz=lk.telemetry_rate_hz,
+            rtt_ms=lk.rtt_p50_ms if lk.rtt_p50_ms is not None else lk.rtt_last_ms, loss_pct=lk.rx_loss_pct,
+            last_rx_age_s=age,
+            recording=Path(h.recording_path).name if h.recorder is not None and h.recording_path else "",
+            recording_bytes=int(rec.get("bytes", 0) or 0), recording_s=float(rec.get("duration_s", 0.0) or 0.0),
+            recording_error=str(rec.get("error") or ""),
+            scenario=self._scenario.name if flying and self._scenario is not None else "",
+            scenario_time_s=fl.scenario_time_s if flying else None,
+            scenario_duration_s=fl.duration_s if flying else None,
+            scenario_state=fl.state.value if flying else "",
+            reference_deg=self._reference_deg,
+            vehicle_time_s=lk.vehicle_time_ms / 1e3 if lk.vehicle_time_ms is not None else None)
+
+    def _post_status(self) -> None:
+        try:
+            st = self.status()
+        except Exception:
+            log.exception("status snapshot failed")
+            return
+        self._last_status = st
+        self.post(StatusUpdate(st))
+
+    def param_values(self) -> dict[str, float]:
+        s = self.session
+        return s.params() if s is not None else {}
+
+    # --- UI -> engine (all non-blocking) -----------------------------------------------------------
+
+    def _session(self, what: str):
+        s = self.session
+        if s is None or not self._ready.is_set() or self._start_error:
+            self.post(LinkNotice(f"{what}: not connected to a vehicle yet", "warning"))
+            return None
+        return s
+
+    def _on_result(self, label: str, fut: Future) -> None:
+        def done(f: Future) -> None:
+            try:
+                res = f.result()
+            except Exception as exc:
+                self.post(CommandDone(label, False, f"{label}: {exc}"))
+                return
+            accepted, text = _describe_command(res)
+            self.post(CommandDone(label, accepted, f"{label}: {'accepted' if accepted else text}"))
+
+        fut.add_done_callback(done)
+
+    @property
+    def flying(self) -> bool:
+        s = self.session
+        p = s.player if s is not None else None
+        return p is not None and p.state.value not in ("done", "failed")
+
+    def arm(self, on: bool) -> None:
+        s = self._session("arm" if on else "disarm")
+        if s is None:
+            return
+        if on and not s.streaming:
+            s.start_manual(*(math.radians(x) for x in self._reference_deg))
+        self._on_result("arm" if on else "disarm", s.arm(on))
+
+    def run_scenario(self, name_or_path: str) -> None:
+        s = self._session("scenario")
+        if s is None:
+            return
+        if self.flying:
+            self.post(LinkNotice("a scenario is already in flight (s stops it)", "warning"))
+            return
+        if s.health().link.armed:
+            self.post(LinkNotice("disarm first: a scenario arms the vehicle itself (its clock starts at arming)",
+                                 "warning"))
+            return
+        try:
+            scenario = load_scenario(name_or_path)
+        except ScenarioError as exc:
+            self.post(LinkNotice(f"scenario: {exc}", "error"))
+            return
+        self._scenario = scenario
+        ctrl = self._param_name("CTRL_TYPE", CONTROLLER_NAMES) or "?"
+        preset = self._param_name("CTRL_PRESET", PRESET_NAMES) or "?"
+        try:
+            text = Path(name_or_path).read_text() if Path(name_or_path).suffix == ".toml" else ""
+        except OSError:
+            text = ""
+        s.update_metadata({"scenario": scenario.name, "scenario_arg": name_or_path, "controller": ctrl,
+                           "baselines": preset, **({"scenario_toml": text} if text else {})})
+        try:
+            s.fly(scenario, info={"controller": ctrl, "baselines": preset})
+        except RuntimeError as exc:
+            self.post(LinkNotice(f"scenario: {exc}", "error"))
+            return
+        self.post(LinkNotice(f"scenario {scenario.name} ({scenario.duration_s:g} s) with {ctrl.upper()}/{preset}",
+                             "info"))
+
+    def stop_scenario(self) -> None:
+        s = self._session("stop")
+        if s is None:
+            return
+        p = s.player
+        if p is None or p.state.value in ("done", "failed"):
+            self.post(LinkNotice("no scenario in flight", "info"))
+            return
+        p.abort("stopped by the user")
+        self.post(LinkNotice("stopping the scenario (disarms)", "warning"))
+
+    def set_reference_deg(self, roll: float, pitch: float, yaw: float) -> None:
+        s = self._session("reference")
+        if s is None:
+            return
+        if self.flying:
+            self.post(LinkNotice("the scenario sets the reference while it flies", "warning"))
+            return
+        self._reference_deg = (float(roll), float(pitch), float(yaw))
+        s.set_manual_reference(math.radians(roll), math.radians(pitch), math.radians(yaw))
+        if not s.streaming:
+            s.start_manual(math.radians(roll), math.radians(pitch), math.radians(yaw))
+
+    def disturbance(self, key: str) -> None:
+        label, event = DISTURBANCES[key]
+        s = self._session(label)
+        if s is None:
+            return
+        self._on_result(label, s.send_event(event))
+
+    def set_param(self, name: str, value: float) -> None:
+        s = self._session(f"set {name}")
+        if s is None:
+            return
+        fut = s.set_param(name, value)
+
+        def done(f: Future) -> None:
+            try:
+                r = f.result()
+            except Exception as exc:
+                self.post(ParamSetDone(ParamOutcome(name, float(value), None, False, str(exc))))
+                return
+            reason = r.reason or ("no answer from the vehicle" if r.timed_out else "")
+            self.post(ParamSetDone(ParamOutcome(r.name, r.requested, r.value, r.accepted, reason)))
+
+        fut.add_done_callback(done)
+
+    def fetch_params(self) -> None:
+        s = self._session("parameters")
+        if s is None:
+            return
+        fut = s.fetch_params_async()
+
+        def done(f: Future) -> None:
+            try:
+                values = f.result()
+            except Exception as exc:
+                self.post(LinkNotice(f"parameter list: {exc}", "warning"))
+                values = s.params()
+            for n, v in values.items():
+                self.post(ParamValue(n, v))
+
+        fut.add_done_callback(done)
+
+    def set_controller(self, name: str) -> None:
+        self.set_param("CTRL_TYPE", float(controller_index(name)))
+
+    def set_preset(self, name: str) -> None:
+        self.set_param("CTRL_PRESET", float(preset_index(name)))
+
+    @property
+    def recording(self) -> str:
+        s = self.session
+        if s is None or s.recorder is None or s.recording_path is None:
+            return ""
+        return str(s.recording_path)
+
+    def toggle_recording(self) -> None:
+        s = self._session("recording")
+        if s is None:
+            return
+        if s.recorder is not None:
+            path = s.recording_path
+            threading.Thread(target=self._stop_recording, args=(path,), name="tui-rec-stop", daemon=True).start()
+        else:
+            self._start_recording()
+
+    def _stop_recording(self, path) -> None:
+        stats = self.session.stop_recording() or {}
+        size = stats.get("bytes", 0)
+        self.post(LinkNotice(f"recording closed: {path} ({size / 1e6:.2f} MB, {stats.get('duration_s', 0):.0f} s)",
+                             "info", "recording"))
+        self._post_status()
+
+    def _start_recording(self) -> None:
+        from sitl.onboard_log import default_log_path
+
+        s = self.session
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            self.post(LinkNotice(f"recording: cannot create {self.log_dir}: {exc.strerror}", "error", "recording"))
+            return
+        path = default_log_path(self.log_dir, "gcs", dt.datetime.now(dt.timezone.utc))
+        meta = {"params": s.params(), "controller": self._param_name("CTRL_TYPE", CONTROLLER_NAMES) or "",
+                "baselines": self._param_name("CTRL_PRESET", PRESET_NAMES) or "", "command": "gcs (tui)"}
+        rec = s.start_recording(path, meta)
+        if getattr(rec, "error", None):
+            return  # reported as a recorder_error event
+        self.post(LinkNotice(f"recording to {path}", "info", "recording"))
+        self._post_status()
+
+
+def flight_stats(scenario: Scenario, arm_ms: int, n_ticks: int, samples: list[tuple[int, float, float, float]]):
+    """Error figures of a flight from its ATTITUDE samples (vehicle ms, roll, pitch, yaw), computed as
+    gcs.errors computes them from a recording: against the reference the vehicle held."""
+    from gcs.errors import held_reference_rad
+
+    arr = np.array(samples, dtype=float).reshape(-1, 4)
+    ticks = arr[:, 0].astype(np.int64) - int(arm_ms)
+    sel = (ticks >= 0) & (ticks < n_ticks)
+    ticks, first = np.unique(ticks[sel], return_index=True)
+    eta = arr[sel][first, 1:]
+    if len(ticks) == 0:
+        return None
+    return error_stats(eta, held_reference_rad(scenario, ticks))

@@ -1,0 +1,1 @@
+"""Screens of the ground station: fly, parameters, replay, comparison, help, dialogs."""

@@ -1,0 +1,1 @@
+"""Widgets of the ground station: plots, status bar, log pane."""

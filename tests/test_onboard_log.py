@@ -1,0 +1,228 @@
+"""The onboard log (sitl/onboard_log.py) read back with mcap's own reader."""
+
+from __future__ import annotations
+
+import datetime as dt
+import errno
+import math
+import time
+
+import orjson
+import pytest
+from mcap.data_stream import RecordBuilder
+from mcap.reader import make_reader
+from mcap.records import Chunk, MessageIndex
+
+from gcs.logread import iter_messages, read_series, schema_errors
+from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP, TOPIC_TRUTH
+from sitl.control.base import ControlOutput
+from sitl.onboard_log import OnboardLog, chunk_header_bytes, default_log_path, message_index_bytes
+from sitl.records import TickRecord
+
+DESIGN_CONTROL_FIELDS = ("t_ns", "ctrl", "eta", "sigma", "eta_ref", "eta_r1", "eta_r2", "xi", "sigma_r",
+                         "u_I", "u_D", "f_c", "fv_hat", "sigma_hat", "gain")
+DESIGN_TRUTH_FIELDS = ("t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm")
+
+
+def _vec(k: int, i: int) -> tuple[float, float, float]:
+    return (math.sin(0.001 * i + k), math.cos(0.002 * i + k) * 0.1, 1e-3 * k * i)
+
+
+def make_records(n: int, start_ns: int = 0) -> list[TickRecord]:
+    """n deterministic 1 ms ticks."""
+    out = []
+    for i in range(n):
+        ctrl = ControlOutput(*[_vec(k, i) for k in range(10)])
+        out.append(TickRecord(start_ns + i * 1_000_000, 2, _vec(11, i), _vec(12, i), _vec(13, i), ctrl,
+                              _vec(14, i), _vec(15, i), (1000.0 + i, 1001.0, 1002.0, 1003.5), _vec(16, i)))
+    return out
+
+
+def write_log(path, records, background=False, loop_every=1000, **kw) -> OnboardLog:
+    log = OnboardLog(path, {"scenario": "step", "params": {"K1": 3.0}, "seed": 7}, background=background, **kw)
+    for i, rec in enumerate(records):
+        log.append(rec)
+        if i % loop_every == loop_every - 1:
+            log.append_loop({"t_ns": rec.t_ns, "ticks": loop_every, "late_ticks": 0, "period_err_p99_us": 12.5})
+    log.close()
+    return log
+
+
+def check_schema_shape(schema: dict) -> None:
+    assert schema["type"] == "object"
+    assert isinstance(schema["properties"], dict) and schema["properties"]
+    for name, prop in schema["properties"].items():
+        assert prop.get("type") in ("integer", "number", "string", "array", "object", "boolean"), name
+    assert set(schema["required"]) <= set(schema["properties"])
+
+
+def test_default_log_path_names_and_counter(tmp_path):
+    now = dt.datetime(2026, 3, 4, 5, 6, 7, tzinfo=dt.timezone.utc)
+    p = default_log_path(tmp_path, "sitl", now)
+    assert p == tmp_path / "sitl-20260304T050607Z.mcap"
+    p.write_bytes(b"")
+    p2 = default_log_path(tmp_path, "sitl", now)
+    assert p2 == tmp_path / "sitl-20260304T050607Z-1.mcap"
+    # an aware time in another zone is converted to UTC
+    cet = dt.timezone(dt.timedelta(hours=1))
+    assert default_log_path(tmp_path, "gcs", now.astimezone(cet)).name == "gcs-20260304T050607Z.mcap"
+
+
+def test_log_reads_back_with_schemas_fields_and_metadata(tmp_path):
+    records = make_records(2500)
+    log = write_log(tmp_path / "sitl.mcap", records)
+    assert log.error is None and log.stats()["ticks"] == 2500
+    with open(log.path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == {TOPIC_CONTROL, TOPIC_TRUTH, TOPIC_LOOP}
+        schemas = {}
+        for ch in topics.values():
+            schema = summary.schemas[ch.schema_id]
+            assert schema.encoding == "jsonschema" and ch.message_encoding == "json"
+            schemas[ch.topic] = orjson.loads(schema.data)
+            check_schema_shape(schemas[ch.topic])
+        counts = {topics_by_id.topic: 0 for topics_by_id in summary.channels.values()}
+        for _, channel, message in reader.iter_messages():
+            counts[channel.topic] += 1
+            decoded = orjson.loads(message.data)
+            assert schema_errors(schemas[channel.topic], decoded) == []
+            assert message.log_time == message.publish_time == decoded["t_ns"]
+            if channel.topic == TOPIC_CONTROL:
+                assert tuple(decoded) == DESIGN_CONTROL_FIELDS
+            elif channel.topic == TOPIC_TRUTH:
+                assert tuple(decoded) == DESIGN_TRUTH_FIELDS
+        assert counts == {TOPIC_CONTROL: 2500, TOPIC_TRUTH: 2500, TOPIC_LOOP: 2}
+        meta = list(reader.iter_metadata())
+        assert [m.name for m in meta] == ["rdcdrc"]
+        assert meta[0].metadata == {"scenario": "step", "params": '{"K1":3.0}', "seed": "7"}
+    # values survive exactly (floats round-trip through JSON)
+    first = next(iter_messages(log.path, TOPIC_CONTROL))
+    assert first[3]["u_D"] == list(records[0].control.u_D)
+    series = read_series(log.path, TOPIC_TRUTH, ["t_ns", "omega_rad_s"])
+    assert series["omega_rad_s"].shape == (2500, 4)
+    assert series["t_ns"][-1] == 2499 * 1_000_000
+
+
+def test_chunks_are_whole_seconds_of_vehicle_time(tmp_path):
+    log = write_log(tmp_path / "sitl.mcap", make_records(3500, start_ns=250_000_000))
+    with open(log.path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) == 4  # [0.25, 1), [1, 2), [2, 3), [3, 3.749]
+    for ci in chunks:
+        assert ci.message_start_time // 10**9 == ci.message_end_time // 10**9
+        assert ci.message_end_time - ci.message_start_time < 10**9
+
+
+def test_same_records_same_bytes_in_both_modes(tmp_path):
+    records = make_records(2200)
+    a = write_log(tmp_path / "a.mcap", records, background=False)
+    b = write_log(tmp_path / "b.mcap", records, background=True)
+    c = write_log(tmp_path / "c.mcap", records, background=False)
+    assert a.path.read_bytes() == b.path.read_bytes() == c.path.read_bytes()
+
+
+def test_background_append_is_cheap(tmp_path):
+    records = make_records(3000)
+    log = OnboardLog(tmp_path / "bg.mcap", {}, background=True)
+    t0 = time.perf_counter()
+    for rec in records:
+        log.append(rec)
+    per_call_us = (time.perf_counter() - t0) / len(records) * 1e6
+    log.close()
+    assert log.stats()["ticks"] == 3000
+    assert per_call_us < 20  # typically ~0.3 us; generous for a loaded CI machine
+
+
+def test_hand_packed_records_match_mcap():
+    entries = [(5, 0), (6, 100), (7, 260)]
+    builder = RecordBuilder()
+    MessageIndex(channel_id=3, records=entries).write(builder)
+    assert message_index_bytes(3, [x for e in entries for x in e]) == builder.end()
+    data = b"compressed bytes"
+    Chunk(compression="zstd", data=data, message_start_time=10, message_end_time=20, uncompressed_crc=99,
+          uncompressed_size=1234).write(builder)
+    assert chunk_header_bytes(10, 20, 1234, 99, "zstd", len(data)) + data == builder.end()
+
+
+def test_unwritable_folder_is_reported_not_raised(tmp_path):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("x")
+    seen = []
+    log = OnboardLog(blocker / "sitl.mcap", {}, background=True, on_error=seen.append)
+    for rec in make_records(10):
+        log.append(rec)
+    log.close()
+    assert log.error is not None and "not_a_folder" in log.error
+    assert seen == [log.error] and log.error_count >= 1
+
+
+class _SmallDisk:
+    """A real file that fails with ENOSPC past `budget` bytes (partial write first), like a
+    full disk; truncate frees space again."""
+
+    def __init__(self, path, budget):
+        self._f = open(path, "wb", buffering=0)
+        self._budget = budget
+
+    def write(self, data):
+        room = self._budget - self._f.tell()
+        if len(data) > room:
+            if room > 0:
+                self._f.write(bytes(data[:room]))
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self._f.write(data)
+
+    def truncate(self, n):
+        return self._f.truncate(n)
+
+    def seek(self, n):
+        return self._f.seek(n)
+
+    def close(self):
+        self._f.close()
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_full_disk_keeps_what_was_written_readable(tmp_path, background):
+    records = make_records(4000)
+    path = tmp_path / "full.mcap"
+    seen = []
+    log = OnboardLog(path, {}, background=background, on_error=seen.append,
+                     opener=lambda p: _SmallDisk(p, budget=1_500_000))
+    for rec in records:
+        log.append(rec)  # never raises
+    log.close()
+    assert log.error is not None and "No space" in log.error and len(seen) == 1
+    # Cut back to its last whole chunk and closed with a summary: a normal indexed file.
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) >= 1
+        times = [m.log_time for _, ch, m in reader.iter_messages(topics=[TOPIC_CONTROL])]
+        total = sum(1 for _ in reader.iter_messages())
+        assert summary.statistics.message_count == total
+    assert times == [r.t_ns for r in records[: len(times)]]
+    assert len(times) % 1000 == 0 and 0 < len(times) < 4000  # whole seconds kept
+
+
+def test_dev_full_reports_error(tmp_path):
+    log = OnboardLog("/dev/full", {}, background=False)
+    for rec in make_records(5):
+        log.append(rec)
+    log.close()
+    assert log.error is not None and log.error_count >= 1
+
+
+def test_killed_onboard_log_recovers_whole_seconds(tmp_path):
+    from gcs.recover import recover
+
+    log = write_log(tmp_path / "sitl.mcap", make_records(4500))
+    data = log.path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    result = recover(cut)
+    assert result.truncated and result.metadata == 1
+    ticks = [t for _, t, _, _ in iter_messages(result.output, TOPIC_CONTROL)]
+    assert ticks == [i * 1_000_000 for i in range(len(ticks))] and len(ticks) in (2000, 3000)

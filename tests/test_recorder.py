@@ -1,0 +1,341 @@
+"""The GCS recorder (gcs/recorder.py): real MAVLink frames, files read back with mcap's reader."""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import orjson
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import common
+
+from gcs.logread import channel_counts, iter_messages, open_log, schema_errors
+from gcs.recorder import Recorder, mavlink_json_schema
+from gcs.recover import recover
+
+REPO = Path(__file__).resolve().parents[1]
+T0 = 1_700_000_000_000_000_000  # fake wall clock start (ns since the epoch)
+
+
+class FakeClock:
+    def __init__(self, t=T0):
+        self.t = t
+
+    def __call__(self) -> int:
+        return self.t
+
+
+def links():
+    return common.MAVLink(None, srcSystem=255, srcComponent=190), common.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def packed(mav, msg):
+    msg.pack(mav)
+    return msg
+
+
+def traffic(rec: Recorder, clock: FakeClock, seconds: float, gcs, fc) -> int:
+    """The real mix at 5 ms steps: setpoints tx, the telemetry bundle every 66 ms, 1 Hz
+    heartbeats and SYS_STATUS. Returns the number of frames recorded."""
+    n = 0
+    for step in range(int(seconds * 200)):
+        clock.t += 5_000_000
+        ms = step * 5
+        rec.record("tx", packed(gcs, gcs.set_attitude_target_encode(ms, 1, 1, 7, [1.0, 0.01, 0.0, 0.0],
+                                                                    0, 0, 0, 0.291)))
+        n += 1
+        if step == 0 or ms // 66 != (ms - 5) // 66:  # a 66 ms boundary crossed in this 5 ms step
+            bundle = [fc.attitude_encode(ms, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03),
+                      fc.attitude_target_encode(ms, 7, [1, 0, 0, 0], 0, 0, 0, 0.291)]
+            bundle += [fc.debug_vect_encode(name, ms * 1000, 1.5, -2.0, 0.25)
+                       for name in (b"FC", b"FV", b"GAIN", b"UD", b"DIST")]
+            bundle.append(fc.actuator_output_status_encode(ms * 1000, 15, [1025.0] * 4 + [0.0] * 28))
+            for m in bundle:
+                rec.record("rx", packed(fc, m))
+            n += len(bundle)
+        if ms % 1000 == 0:
+            rec.record("tx", packed(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4, 3)))
+            rec.record("rx", packed(fc, fc.heartbeat_encode(2, 8, 128, 0, 4, 3)))
+            rec.record("rx", packed(fc, fc.sys_status_encode(0, 0, 0, 250, 0, -1, -1, 0, 3, 0, 0, 0, 0)))
+            n += 3
+    return n
+
+
+def test_channels_schemas_and_times(tmp_path):
+    gcs, fc = links()
+    clock = FakeClock()
+    rec = Recorder(tmp_path / "gcs.mcap", {"scenario": "s2", "controller": "rdcdrc",
+                                           "params": {"K1": 3.0}, "version": "0.1.0"}, clock=clock)
+    att = packed(fc, fc.attitude_encode(1234, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+    dbg = packed(fc, fc.debug_vect_encode(b"FV", 5_000_000, 1.0, 2.0, 3.0))
+    hb = packed(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4, 3))
+    txt = packed(fc, fc.statustext_encode(6, b"failsafe: level"))
+    rtcm = packed(fc, fc.gps_rtcm_data_encode(0, 4, [1, 2, 3, 250] + [0] * 176))
+    sp = packed(gcs, gcs.set_attitude_target_encode(99, 1, 1, 7, [1.0, 0.1, 0.0, 0.0], 0, 0, 0, 0.291))
+    for direction, msg in (("rx", att), ("rx", dbg), ("tx", hb), ("rx", txt), ("rx", rtcm), ("tx", sp)):
+        clock.t += 1_000_000
+        rec.record(direction, msg)
+    rec.record("rx", att, log_time_ns=T0 + 50_000_000)  # caller-given log time
+    rec.record_event("failsafe", "no setpoint for 0.5 s", {"t": 1.5})
+    rec.update_metadata({"result": "max roll 3.5 deg"})
+    rec.close()
+    st = rec.stats()
+    assert st["error"] is None and st["frames"] == 7 and st["dropped"] == 0
+
+    with open(rec.path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: c for c in summary.channels.values()}
+        assert set(topics) == {
+            "/mavlink/raw/rx", "/mavlink/raw/tx", "/gcs/events", "/mavlink/rx/ATTITUDE", "/mavlink/rx/DEBUG_VECT",
+            "/mavlink/tx/HEARTBEAT", "/mavlink/rx/STATUSTEXT", "/mavlink/rx/GPS_RTCM_DATA",
+            "/mavlink/tx/SET_ATTITUDE_TARGET"}
+        for topic in ("/mavlink/raw/rx", "/mavlink/raw/tx"):
+            assert topics[topic].schema_id == 0 and topics[topic].message_encoding == "mavlink"
+        schemas = {t: orjson.loads(summary.schemas[c.schema_id].data) for t, c in topics.items() if c.schema_id}
+        for schema in schemas.values():
+            assert schema["type"] == "object" and schema["properties"]
+        decoded = {}
+        raw = []
+        for _, ch, m in reader.iter_messages():
+            if ch.schema_id:
+                value = orjson.loads(m.data)
+                assert schema_errors(schemas[ch.topic], value) == [], ch.topic
+                decoded.setdefault(ch.topic, []).append((m.log_time, m.publish_time, value))
+            else:
+                raw.append((ch.topic, m.log_time, m.publish_time, m.data))
+        metas = [m.metadata for m in reader.iter_metadata()]
+    assert metas[0] == {"scenario": "s2", "controller": "rdcdrc", "params": '{"K1":3.0}', "version": "0.1.0"}
+    assert metas[1] == {"result": "max roll 3.5 deg"}
+
+    # raw: every frame byte-exact, in order
+    assert [r[3] for r in raw] == [bytes(m.get_msgbuf()) for m in (att, dbg, hb, txt, rtcm, sp, att)]
+    assert [r[0] for r in raw][:3] == ["/mavlink/raw/rx", "/mavlink/raw/rx", "/mavlink/raw/tx"]
+    # log time = the clock (or the caller's); publish time = the vehicle time the message carries
+    lt, pt, a = decoded["/mavlink/rx/ATTITUDE"][0]
+    assert lt == T0 + 1_000_000 and pt == 1234 * 1_000_000
+    assert decoded["/mavlink/rx/ATTITUDE"][1][:2] == (T0 + 50_000_000, 1234 * 1_000_000)
+    assert a["roll"] == pytest.approx(0.1, abs=1e-7) and list(a) == list(common.MAVLink_attitude_message.fieldnames)
+    assert decoded["/mavlink/rx/DEBUG_VECT"][0][1] == 5_000_000 * 1000
+    assert decoded["/mavlink/rx/DEBUG_VECT"][0][2]["name"] == "FV"
+    lt, pt, _ = decoded["/mavlink/tx/HEARTBEAT"][0]
+    assert pt == lt
+    assert decoded["/mavlink/rx/STATUSTEXT"][0][2]["text"] == "failsafe: level"
+    assert decoded["/mavlink/rx/GPS_RTCM_DATA"][0][2]["data"][:5] == [1, 2, 3, 250, 0]
+    # tx decoded from the wire bytes: float32 values, as the vehicle sees them
+    assert decoded["/mavlink/tx/SET_ATTITUDE_TARGET"][0][2]["thrust"] == pytest.approx(0.291, abs=1e-7)
+    assert decoded["/mavlink/tx/SET_ATTITUDE_TARGET"][0][2]["q"][1] != 0.1
+    events = list(iter_messages(rec.path, "/gcs/events"))
+    assert events[0][3] == {"kind": "failsafe", "text": "no setpoint for 0.5 s", "data": {"t": 1.5}}
+    assert open_log(rec.path).metadata["result"] == "max roll 3.5 deg"
+
+
+def test_schemas_of_every_common_message_are_well_formed():
+    for cls in set(common.mavlink_map.values()):
+        schema = mavlink_json_schema(cls)
+        assert schema["type"] == "object" and schema["required"] == list(cls.fieldnames)
+        for name, prop in schema["properties"].items():
+            assert prop["type"] in ("integer", "number", "string", "array"), (cls.msgname, name)
+            if prop["type"] == "array":
+                assert prop["items"]["type"] in ("integer", "number") and prop["minItems"] == prop["maxItems"] > 0
+    s = mavlink_json_schema(common.MAVLink_gps_rtcm_data_message)["properties"]["data"]
+    assert s["items"] == {"type": "integer", "minimum": 0, "maximum": 255} and s["maxItems"] == 180
+    assert mavlink_json_schema(common.MAVLink_statustext_message)["properties"]["text"]["type"] == "string"
+    assert mavlink_json_schema(common.MAVLink_heartbeat_message)["properties"]["base_mode"]["type"] == "integer"
+
+
+def test_nan_is_written_as_null(tmp_path):
+    _, fc = links()
+    rec = Recorder(tmp_path / "nan.mcap", {}, clock=FakeClock())
+    rec.record("rx", packed(fc, fc.debug_vect_encode(b"FC", 1, 1.0, float("nan"), float("inf"))))
+    rec.close()
+    (_, _, _, value), = iter_messages(rec.path, "/mavlink/rx/DEBUG_VECT")
+    assert value["x"] == 1.0 and value["y"] is None and value["z"] is None
+
+
+def test_chunks_hold_at_most_one_second_of_log_time(tmp_path):
+    gcs, fc = links()
+    clock = FakeClock()
+    rec = Recorder(tmp_path / "gcs.mcap", {}, clock=clock)
+    n = traffic(rec, clock, 5.0, gcs, fc)
+    rec.close()
+    with open(rec.path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    chunks = summary.chunk_indexes
+    assert 5 <= len(chunks) <= 6
+    for ci in chunks:
+        assert ci.message_end_time - ci.message_start_time < 1_000_000_000
+    assert summary.statistics.message_count == 2 * n
+    counts = channel_counts(rec.path)
+    assert counts["/mavlink/raw/tx"] == counts["/mavlink/tx/SET_ATTITUDE_TARGET"] + counts["/mavlink/tx/HEARTBEAT"]
+
+
+def test_open_chunk_is_flushed_when_traffic_stops(tmp_path):
+    _, fc = links()
+    clock = FakeClock()
+    rec = Recorder(tmp_path / "idle.mcap", {}, clock=clock)
+    for i in range(10):
+        rec.record("rx", packed(fc, fc.attitude_encode(i, 0, 0, 0, 0, 0, 0)))
+    time.sleep(0.2)
+    size_before = rec.stats()["bytes"]
+    clock.t += 1_500_000_000  # 1.5 s of silence on the link
+    deadline = time.monotonic() + 5
+    while rec.stats()["bytes"] == size_before and time.monotonic() < deadline:
+        time.sleep(0.01)
+    # a copy of the still-open file (as a SIGKILL would leave it) recovers all 10 frames
+    copy = tmp_path / "copy.mcap"
+    shutil.copyfile(rec.path, copy)
+    rec.close()
+    assert recover(copy).messages == 20
+
+
+def test_unwritable_folder_reported_and_caller_goes_on(tmp_path):
+    blocker = tmp_path / "file_not_folder"
+    blocker.write_text("x")
+    seen = []
+    _, fc = links()
+    rec = Recorder(blocker / "gcs.mcap", {}, on_error=seen.append)
+    rec.record("rx", packed(fc, fc.attitude_encode(1, 0, 0, 0, 0, 0, 0)))  # no exception
+    rec.record_event("link", "up")
+    rec.close()
+    st = rec.stats()
+    assert st["error"] and "file_not_folder" in st["error"] and seen == [st["error"]]
+    assert st["error_count"] == 1 and st["messages"] == 0
+
+
+class _SmallDisk:
+    """A real buffered file that fails with ENOSPC past `budget` bytes."""
+
+    def __init__(self, path, budget):
+        self._f = open(path, "wb")
+        self._budget = budget
+
+    def write(self, data):
+        if self._f.tell() + len(data) > self._budget:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self._f.write(data)
+
+    def tell(self):
+        return self._f.tell()
+
+    def flush(self):
+        self._f.flush()
+
+    def close(self):
+        self._f.close()
+
+
+def test_full_disk_stops_cleanly_and_the_file_recovers(tmp_path):
+    gcs, fc = links()
+    clock = FakeClock()
+    seen = []
+    path = tmp_path / "full.mcap"
+    rec = Recorder(path, {"scenario": "s1"}, clock=clock, on_error=seen.append,
+                   opener=lambda p: _SmallDisk(p, budget=60_000))
+    for _ in range(8):
+        traffic(rec, clock, 1.0, gcs, fc)  # the caller goes on, no exception
+        time.sleep(0.06)
+    rec.close()
+    st = rec.stats()
+    assert st["error"] and "No space" in st["error"] and len(seen) == 1
+    assert st["dropped"] > 0
+    assert os.path.getsize(path) == rec._core.good_offset <= 60_000
+    result = recover(path)
+    assert result.messages > 0 and result.bytes_discarded == 0
+    with open_log(result.output) as log:
+        assert log.metadata == {"scenario": "s1"}
+
+
+def test_drops_are_counted_when_the_queue_is_full(tmp_path):
+    gcs, _ = links()
+    rec = Recorder(tmp_path / "q.mcap", {}, clock=FakeClock(), max_queue=50)
+    msg = packed(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4, 3))
+    for _ in range(2000):
+        rec.record("tx", msg)
+    rec.close()
+    st = rec.stats()
+    assert st["dropped"] > 0 and st["frames"] + st["dropped"] == 2000
+
+
+def test_record_is_thread_safe_and_cheap(tmp_path):
+    gcs, _ = links()
+    rec = Recorder(tmp_path / "mt.mcap", {})
+    msgs = [packed(gcs, gcs.heartbeat_encode(6, 8, 0, i, 4, 3)) for i in range(500)]
+    costs = []
+
+    def worker():
+        t0 = time.perf_counter()
+        for m in msgs:
+            rec.record("tx", m)
+        costs.append((time.perf_counter() - t0) / len(msgs))
+
+    threads = [threading.Thread(target=worker) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    rec.close()
+    assert rec.stats()["frames"] == 2000 and rec.stats()["dropped"] == 0
+    assert max(costs) < 100e-6  # typically ~1 us per call
+    with pytest.raises(ValueError):
+        rec.record("up", msgs[0])
+
+
+_CHILD = r"""
+import sys, time
+from pymavlink.dialects.v20 import common
+from gcs.recorder import Recorder
+t = [int(sys.argv[2])]
+rec = Recorder(sys.argv[1], {"scenario": "kill"}, clock=lambda: t[0])
+gcs = common.MAVLink(None, srcSystem=255, srcComponent=190)
+fc = common.MAVLink(None, srcSystem=1, srcComponent=1)
+step = 0
+while True:
+    step += 1
+    t[0] += 5_000_000
+    m = gcs.set_attitude_target_encode(step * 5, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.291)
+    m.pack(gcs)
+    rec.record("tx", m)
+    if step % 13 == 0:
+        a = fc.attitude_encode(step * 5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+        a.pack(fc)
+        rec.record("rx", a)
+    if step % 200 == 0:  # one second of log time: wait for the writer, then say how far it got
+        while rec.stats()["queued"]:
+            time.sleep(0.002)
+        time.sleep(0.005)
+        print(rec.stats()["last_log_time_ns"], flush=True)
+"""
+
+
+def test_sigkilled_recorder_loses_at_most_a_second(tmp_path):
+    path = tmp_path / "killed.mcap"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(T0)], stdout=subprocess.PIPE,
+                             env=env, cwd=REPO, text=True)
+    written = None
+    try:
+        for line in child.stdout:  # wait on the child's own report, not on a timer
+            written = int(line)
+            if written - T0 >= 4_000_000_000:
+                break
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    assert written is not None and written - T0 >= 4_000_000_000
+    result = recover(path)
+    assert result.truncated
+    assert result.last_log_time_ns >= written - 1_000_000_000
+    with open_log(result.output) as log:
+        assert log.metadata == {"scenario": "kill"}
+        times = [t for _, t, _, _ in iter_messages(log, "/mavlink/raw/tx")]
+    assert times == sorted(times) and times[0] == T0 + 5_000_000
+    assert len(times) == (times[-1] - T0) // 5_000_000  # nothing missing before the cut

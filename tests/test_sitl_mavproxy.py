@@ -1,0 +1,93 @@
+"""MAVProxy flies against the SITL: --master=udpout:HOST:PORT sees the vehicle, lists the parameters
+and sets one (skipped when MAVProxy is not installed)."""
+
+from __future__ import annotations
+
+import queue
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from protocol.params import PARAM_SPECS
+from test_sitl_mavclient import MavClient, SitlProcess
+
+pytest.importorskip("MAVProxy")
+
+
+def mavproxy_exe() -> str | None:
+    local = Path(sys.executable).with_name("mavproxy.py")
+    return str(local) if local.exists() else shutil.which("mavproxy.py")
+
+
+class Lines:
+    def __init__(self, stream) -> None:
+        self.q: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, args=(stream,), daemon=True).start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.q.put(line.rstrip("\n"))
+
+    def wait(self, pattern: str, timeout: float = 20.0) -> str:
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"MAVProxy never printed /{pattern}/; output:\n" + "\n".join(self.seen))
+            try:
+                line = self.q.get(timeout=left)
+            except queue.Empty:
+                continue
+            self.seen.append(line)
+            if rx.search(line):
+                return line
+
+
+@pytest.mark.skipif(mavproxy_exe() is None, reason="mavproxy.py not on PATH")
+def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
+    with SitlProcess("--listen", "127.0.0.1:0", "--no-log", stderr_path=tmp_path / "sitl.err") as s:
+        host, port = s.addr
+        proc = subprocess.Popen([mavproxy_exe(), f"--master=udpout:{host}:{port}", "--nowait"],
+                                cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, bufsize=1)
+        out = Lines(proc.stdout)
+        try:
+            out.wait(r"Detected vehicle 1:1")
+            out.wait(rf"Received {len(PARAM_SPECS)} parameters")
+            proc.stdin.write("param show RD_K1\n")
+            proc.stdin.flush()
+            out.wait(r"RD_K1\s+3(\.0+)?\b")
+            proc.stdin.write("param set RD_K2 3.5\n")
+            proc.stdin.flush()
+            for _ in range(40):  # MAVProxy's cache takes the value when the PARAM_VALUE echo arrives
+                proc.stdin.write("param show RD_K2\n")
+                proc.stdin.flush()
+                if re.search(r"RD_K2\s+3\.5", out.wait(r"RD_K2\s+\d")):
+                    break
+                time.sleep(0.1)
+            else:
+                raise AssertionError("MAVProxy never showed RD_K2 3.5:\n" + "\n".join(out.seen))
+            proc.stdin.write("param set RD_K2 1e6\n")
+            proc.stdin.flush()
+            out.wait(r"PARAM_SET refused: RD_K2")
+            proc.stdin.write("exit\n")
+            proc.stdin.close()
+        finally:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:  # MAVProxy's own shutdown is not under test
+                proc.kill()
+                proc.wait()
+        with MavClient(s.addr) as c:
+            c.heartbeat()
+            since = c.mark()
+            c.param_read("RD_K2")
+            assert c.wait_for("PARAM_VALUE", lambda m: m.param_id == "RD_K2", since=since).param_value == 3.5

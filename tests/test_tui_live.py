@@ -1,0 +1,180 @@
+"""The TUI against a real SITL child process (lockstep), through the real engine (gcs.session).
+
+Arming, a parameter edit accepted and one refused, the controller change refused while
+armed, a short scenario flown to the end while recording (its plot data checked against
+the recording), and a lost link shown within 1 s.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.tui.app import GroundStationApp
+from gcs.tui.engine_adapter import EngineAdapter
+from gcs.tui.testing import async_test, start_sitl, wait_for
+from protocol.params import PARAM_SPECS
+
+SHORT_SCENARIO = """
+name = "tui-short"
+title = "TUI test: roll step and a load"
+duration_s = 2.0
+[[setpoint]]
+axis = "roll"
+kind = "step"
+start_s = 0.3
+end_s = 1.5
+value_deg = 8.0
+[[event]]
+at_s = 0.8
+kind = "load"
+mass_kg = 0.1
+x_m = 0.0
+y_m = 0.1
+duration_s = 0.6
+"""
+
+
+@pytest.fixture()
+def sitl():
+    # A fresh SITL per test: a lockstep vehicle whose clock already ran ahead makes the engine's
+    # real-time-paced manual stream sleep for that long after its first acknowledgement.
+    s = start_sitl(lockstep=True)
+    yield s
+    s.stop()
+
+
+def _app(connection: str, tmp_path: Path) -> tuple[GroundStationApp, EngineAdapter]:
+    eng = EngineAdapter(connection=connection, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0)
+    return GroundStationApp(eng, log_dir=tmp_path, auto_compare=True), eng
+
+
+async def _connected(pilot, app, eng):
+    await wait_for(pilot, lambda: eng.wait_ready(0) and app.status.link == "ok", timeout_s=15.0, what="link ok")
+    await wait_for(pilot, lambda: sum(r.value is not None for r in app.param_rows.values()) >= len(PARAM_SPECS), timeout_s=10.0, what="the parameter table")
+
+
+async def _set_param_via_screen(pilot, app, name: str, value: str):
+    from textual.widgets import DataTable
+
+    await pilot.press("f3")
+    await pilot.pause()
+    table = app.screen.query_one(DataTable)
+    table.move_cursor(row=table.get_row_index(name))
+    await pilot.press("enter")
+    await pilot.pause()
+    inp = app.screen.query_one("#value")
+    inp.value = ""
+    await pilot.press(*value, "enter")
+    await wait_for(pilot, lambda: app.param_rows[name].state in ("accepted", "refused"), timeout_s=10.0,
+                   what=f"the answer to {name}")
+    return app.param_rows[name]
+
+
+@async_test
+async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
+    app, eng = _app(sitl.connection, tmp_path)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await _connected(pilot, app, eng)
+        assert app.status.armed is False and app.status.controller == "rdcdrc"
+        # a parameter edit accepted ...
+        row = await _set_param_via_screen(pilot, app, "RD_K3", "2.5")
+        assert row.state == "accepted" and row.value == 2.5
+        # ... and one refused, with the vehicle's reason
+        row = await _set_param_via_screen(pilot, app, "RD_K3", "1e6")
+        assert row.state == "refused" and row.value == 2.5
+        assert "out of range" in row.reason and "RD_K3" in row.reason
+        # arm
+        await pilot.press("f2")
+        await pilot.press("a")
+        await wait_for(pilot, lambda: app.status.armed is True, timeout_s=5.0, what="armed")
+        # the controller change is refused while armed, and the reason shown
+        await pilot.press("t")
+        await pilot.pause()
+        assert "refuses" in str(app.screen.query_one(".warn").render())
+        await pilot.press("enter")  # controller PID
+        await wait_for(pilot, lambda: app.param_rows["CTRL_TYPE"].state == "refused", timeout_s=5.0,
+                       what="CTRL_TYPE refused")
+        reason = app.param_rows["CTRL_TYPE"].reason
+        assert "armed" in reason
+        assert any("armed" in str(e[2]) and "CTRL_TYPE" in str(e[2]) for e in app.log_history)
+        assert app.status.controller == "rdcdrc"
+        await pilot.press("a")
+        await wait_for(pilot, lambda: app.status.armed is False, timeout_s=5.0, what="disarmed")
+        # disarmed, the change is accepted (and put back)
+        eng.set_controller("pid")
+        await wait_for(pilot, lambda: app.status.controller == "pid", timeout_s=5.0, what="PID")
+        eng.set_controller("rdcdrc")
+        await wait_for(pilot, lambda: app.status.controller == "rdcdrc", timeout_s=5.0, what="RDCDRC")
+
+
+@async_test
+async def test_scenario_to_the_end_and_plots_match_the_recording(sitl, tmp_path):
+    from gcs.logread import read_series
+
+    scen = tmp_path / "tui-short.toml"
+    scen.write_text(SHORT_SCENARIO)
+    app, eng = _app(sitl.connection, tmp_path)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await _connected(pilot, app, eng)
+        await pilot.press("R")  # start recording
+        await wait_for(pilot, lambda: app.status.recording.startswith("gcs-"), timeout_s=5.0, what="recording")
+        path = Path(eng.recording)
+        await pilot.press("o")  # a scenario file
+        await pilot.pause()
+        app.screen.query_one("#path").value = str(scen)
+        app.screen.query_one("#path").focus()
+        await pilot.press("enter")
+        await wait_for(pilot, lambda: app.results, timeout_s=30.0, what="the scenario's end")
+        r = app.results[-1]
+        assert r.ok and r.scenario == "tui-short" and r.stats is not None
+        assert 6.0 < r.stats.max_deg[0] < 9.0  # the 8 deg roll step, from zero
+        await wait_for(pilot, lambda: app.screen.id == "compare", what="the comparison view")
+        await pilot.press("f2", "R")  # stop recording
+        await wait_for(pilot, lambda: not app.status.recording, timeout_s=5.0, what="recording closed")
+        await wait_for(pilot, lambda: _closed(path), timeout_s=5.0, what="the file's footer")
+        rec = read_series(path, "/mavlink/rx/ATTITUDE", ["time_boot_ms", "roll", "pitch", "yaw", "rollspeed"])
+        t, v = app.live_store.series("ATTITUDE")
+        rt = rec["time_boot_ms"] / 1e3
+        common = np.intersect1d(np.round(t, 3), np.round(rt, 3))
+        assert len(common) > 25  # the flight's 2 s at 15 Hz, and more
+        i = np.searchsorted(np.round(t, 3), common)
+        j = np.searchsorted(np.round(rt, 3), common)
+        assert np.array_equal(v[i, 0], rec["roll"][j])
+        assert np.array_equal(v[i, 1], rec["pitch"][j])
+        assert np.array_equal(v[i, 3], rec["rollspeed"][j])
+
+
+def _closed(path: Path) -> bool:
+    from gcs.logread import check_mcap_file
+
+    try:
+        return check_mcap_file(path)[1]
+    except Exception:
+        return False
+
+
+@async_test
+async def test_lost_link_shown_within_1s(tmp_path):
+    s = start_sitl(lockstep=True)
+    try:
+        app, eng = _app(s.connection, tmp_path)
+        async with app.run_test(size=(80, 24)) as pilot:
+            await _connected(pilot, app, eng)
+            await pilot.pause(0.5)
+            assert app.status.link == "ok"
+            os.kill(s.proc.pid, signal.SIGKILL)
+            t0 = time.monotonic()
+            await wait_for(pilot, lambda: app.status.link == "lost", timeout_s=3.0, step_s=0.02, what="LINK LOST")
+            shown = time.monotonic() - t0
+            assert shown < 1.0, f"lost link shown after {shown:.2f} s"
+            from gcs.tui.widgets.status import StatusBar
+
+            assert "LINK LOST" in app.screen.query_one(StatusBar).render().plain
+    finally:
+        s.stop()

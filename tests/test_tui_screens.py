@@ -1,0 +1,190 @@
+"""The TUI's screens on fixed data (no vehicle): keys, layout, replay, bad files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs.tui.app import GroundStationApp
+from gcs.tui.demo import StaticEngine, demo_samples, demo_status, write_demo_recording
+from gcs.tui.testing import async_test, wait_for
+from gcs.tui.widgets.plots import SignalPlot
+
+
+@pytest.fixture(scope="module")
+def samples():
+    return demo_samples("paper-2", 30.0)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    return write_demo_recording(tmp_path_factory.mktemp("rec") / "gcs-demo.mcap", seconds=30.0)
+
+
+def _app(samples, **kw):
+    eng = StaticEngine(samples, status=kw.pop("status", demo_status(armed=False)))
+    return GroundStationApp(eng, log_clock=False, auto_compare=False, **kw), eng
+
+
+@async_test
+async def test_fly_keys_reach_the_engine(samples):
+    app, eng = _app(samples)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_for(pilot, lambda: app.live_store.revision > 0, what="demo data")
+        await pilot.press("a", "1", "2", "3", "s", "r", "p", "g", "c", "R")
+        await pilot.press("right", "up", "right_square_bracket", "plus", "left")
+        await pilot.pause()
+        assert ("arm", True) in eng.calls
+        assert [c[1] for c in eng.calls if c[0] == "scenario"] == ["paper-1", "paper-2", "paper-3"]
+        assert [c[1] for c in eng.calls if c[0] == "disturbance"] == ["roll_weight", "pitch_weight", "gust", "clear"]
+        assert ("stop",) in eng.calls and ("record",) in eng.calls
+        refs = [c[1:] for c in eng.calls if c[0] == "ref"]
+        assert refs[:3] == [(5.0, 0.0, 0.0), (5.0, 5.0, 0.0), (5.0, 5.0, 5.0)]
+        assert refs[-1] == (-5.0, 5.0, 5.0)  # step 10 deg after '+'
+        await pilot.press("l")
+        assert eng.calls[-1] == ("ref", 0.0, 0.0, 0.0)
+        # controller dialog: choose PID
+        await pilot.press("t")
+        await pilot.pause()
+        await pilot.press("enter")
+        await pilot.pause()
+        assert ("controller", "pid") in eng.calls
+
+
+@async_test
+async def test_plot_window_and_views(samples):
+    app, _ = _app(samples)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_for(pilot, lambda: app.live_store.revision > 0, what="demo data")
+        fly = app.screen
+        plots = fly.plots
+        assert plots.layout_mode == "single" and len(plots.plots()) == 1
+        assert plots.window_s == 20.0
+        await pilot.press("comma")
+        assert plots.window_s == 10.0
+        await pilot.press("full_stop", "full_stop")
+        assert plots.window_s == 30.0
+        await pilot.press("v")
+        await pilot.pause()
+        assert plots.plots()[0].group == "rates"
+        await pilot.press("v", "v")
+        await pilot.pause()
+        assert plots.plots()[0].group == "disturbance"
+        await pilot.press("x")
+        await pilot.pause()
+        assert plots.plots()[0].axes == (0,)
+        # the plot draws the store's newest window
+        p = plots.plots()[0]
+        await wait_for(pilot, lambda: p.renders > 0, what="a render")
+        assert p.t_end == pytest.approx(app.live_store.t_last)
+
+
+@pytest.mark.parametrize("size,mode,count", [((80, 24), "single", 1), ((120, 34), "quad", 4), ((160, 48), "grid", 6)])
+@async_test
+async def test_responsive_layout(samples, size, mode, count):
+    app, _ = _app(samples)
+    async with app.run_test(size=size) as pilot:
+        await wait_for(pilot, lambda: app.live_store.revision > 0, what="demo data")
+        await pilot.pause()
+        plots = app.screen.plots
+        assert plots.layout_mode == mode
+        assert len(app.screen.query(SignalPlot)) == count
+
+
+@async_test
+async def test_help_lists_every_key(samples):
+    from gcs.tui.screens.help import keymap_text
+
+    text = keymap_text()
+    for needle in ("Arm/Disarm", "Paper 2", "Scenario file", "Roll wt", "Gust", "Ctrl", "Rec", "Play/Pause",
+                   "+5 s", "Next event", "Edit", "Window +"):
+        assert needle in text
+    app, _ = _app(samples)
+    async with app.run_test(size=(100, 40)) as pilot:
+        await pilot.press("question_mark")
+        await pilot.pause()
+        assert type(app.screen).__name__ == "HelpScreen"
+        await pilot.press("escape")
+        await pilot.pause()
+        assert app.screen.id == "fly"
+
+
+@async_test
+async def test_replay_seek_speed_pause_step(recording):
+    app = GroundStationApp(replay=str(recording), start="replay", log_clock=False)
+    async with app.run_test(size=(100, 30)) as pilot:
+        scr = app.screen
+        await wait_for(pilot, lambda: scr.player is not None and scr.position is not None, what="replay open")
+        await wait_for(pilot, lambda: scr.store.t_last is not None and scr.store.t_last > 0.5, what="playback")
+        # speed x4: vehicle time advances about 4x wall time
+        await pilot.press("plus", "plus")
+        assert scr.player.speed == 4.0
+        t0 = scr.store.t_last
+        await pilot.pause(1.0)
+        moved = scr.store.t_last - t0
+        assert 2.0 < moved < 6.5, moved
+        # pause, seek +5 s
+        await pilot.press("space")
+        await wait_for(pilot, lambda: not scr.position.playing, what="pause")
+        before = scr.position.position_s
+        await pilot.press("right")
+        await wait_for(pilot, lambda: abs(scr.position.position_s - (before + 5.0)) < 0.1, what="seek +5 s")
+        assert scr.store.t_last == pytest.approx(before + 5.0, abs=0.1)
+        # the plots hold the window before the new position (read through the index)
+        t, _ = scr.store.series("ATTITUDE")
+        assert t[0] >= scr.store.t_last - scr.plots.window_s - 0.1
+        await pilot.press("left", "left")
+        await wait_for(pilot, lambda: abs(scr.position.position_s - (before - 5.0)) < 0.1, what="seek -10 s")
+        # step one frame
+        pos = scr.position.cursor_ns
+        await pilot.press("full_stop")
+        await wait_for(pilot, lambda: scr.position.cursor_ns != pos, what="step")
+        assert 0 < scr.position.cursor_ns - pos <= 70_000_000
+        # jump to the next event (the 0.2 kg load at 15 s)
+        await pilot.press("n")
+        await wait_for(pilot, lambda: scr.position.position_s > before - 5.0 + 0.1, what="event jump")
+        assert max(r for r in scr.player.read_spans_ns) < 25e9  # windows, never the whole file
+
+
+@async_test
+async def test_replay_feeds_the_same_path_as_live(recording, samples):
+    """The replayed plot data are the recorded telemetry, sample for sample."""
+    app = GroundStationApp(replay=str(recording), start="replay", log_clock=False, replay_speed=16.0)
+    async with app.run_test(size=(80, 24)) as pilot:
+        scr = app.screen
+        await wait_for(pilot, lambda: scr.position is not None and not scr.position.playing
+                       and scr.position.position_s > 29.0, timeout_s=8.0, what="replay to the end")
+        t, v = scr.store.series("ATTITUDE")
+        want = [s for s in samples if s.source == "ATTITUDE"]
+        assert len(t) == len(want)
+        assert np.allclose(t, [s.t_s for s in want])
+        assert np.allclose(v, [s.values for s in want], atol=1e-6)  # float32 on the wire
+        assert app.live_store.revision == 0  # replay never touches the live plots
+
+
+@pytest.mark.parametrize("kind", ["missing", "not-mcap", "truncated"])
+@async_test
+async def test_bad_replay_files(tmp_path, kind):
+    if kind == "missing":
+        path = tmp_path / "gone.mcap"
+    elif kind == "not-mcap":
+        path = tmp_path / "notes.mcap"
+        path.write_text("these are my notes, not a recording\n" * 5)
+    else:
+        path = write_demo_recording(tmp_path / "killed.mcap", seconds=4.0, truncate=True)
+    app = GroundStationApp(replay=str(path), start="replay", log_clock=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        scr = app.screen
+        await wait_for(pilot, lambda: scr.has_class("failed"), what="the error panel")
+        text = scr.error_text
+        recover = scr.query_one("#recover")
+        if kind == "missing":
+            assert "no such log file" in text and not recover.display
+        elif kind == "not-mcap":
+            assert "not an MCAP file" in text and not recover.display
+        else:
+            assert "gcs recover" in text and recover.display
+            await pilot.click("#recover")
+            await wait_for(pilot, lambda: not scr.has_class("failed") and scr.store.t_last is not None,
+                           timeout_s=10.0, what="the recovered file playing")
+            assert scr.path.endswith("killed.recovered.mcap")
