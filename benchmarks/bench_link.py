@@ -132,6 +132,16 @@ class TimedRecorder:
         return getattr(self.inner, name)
 
 
+def _cpu_times() -> tuple[int, int] | None:
+    """(busy, total) jiffies of all CPUs (Linux /proc/stat), to tell how loaded the machine was."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return sum(fields) - idle, sum(fields)
+
+
 def _thread_cpu_s(thread: threading.Thread | None) -> float | None:
     if thread is None or thread.ident is None or not hasattr(time, "pthread_getcpuclockid"):
         return None
@@ -176,6 +186,7 @@ def _phase(sitl_addr: tuple[str, int], seconds: float, record_dir: Path | None, 
         att_ns.clear()
         cpu0 = _thread_cpu_s(rec_thread)
         proc0 = time.process_time()
+        sys0 = _cpu_times()
         n_rec0 = session.recorder.stats()["messages"] if session.recorder is not None else 0
         sent0 = session.streamer.stats().sent
         t0 = time.monotonic()
@@ -183,6 +194,7 @@ def _phase(sitl_addr: tuple[str, int], seconds: float, record_dir: Path | None, 
         elapsed = time.monotonic() - t0
         cpu1 = _thread_cpu_s(rec_thread)
         proc1 = time.process_time()
+        sys1 = _cpu_times()
         sent1 = session.streamer.stats().sent
         st = session.streamer.stats()
         periods = session.streamer._periods_ms()  # the last 2000 send intervals
@@ -221,6 +233,9 @@ def _phase(sitl_addr: tuple[str, int], seconds: float, record_dir: Path | None, 
         "timesync_rtt_ms": dict(zip(("p50", "p99"), _pct(rtts, (50, 99)))) | {"samples": len(rtts)},
         "rx_loss_pct": health.rx_loss_pct,
         "gcs_process_cpu_pct": 100.0 * (proc1 - proc0) / elapsed,
+        "machine_busy_pct": (100.0 * (sys1[0] - sys0[0]) / max(1, sys1[1] - sys0[1])
+                             if sys0 is not None and sys1 is not None else None),
+        "cpus": os.cpu_count(),
     }
     if timed is not None:
         msgs = (rec_stats or {}).get("messages", 0) - n_rec0
@@ -243,8 +258,8 @@ def _check(name: str, ok: bool, text: str) -> str:
 def report(main: dict, base: dict | None, sitl_stats: dict | None) -> str:
     ia, tp, rtt, sp = main["inter_arrival_ms"], main["telemetry_period_ms"], main["timesync_rtt_ms"], \
         main["send_period_ms"]
-    lines = [f"bench_link: {main['seconds']:.1f} s real time, SITL armed, recorder on (2 cores: SITL loop, "
-             f"relay, GCS)",
+    lines = [f"bench_link: {main['seconds']:.1f} s real time, SITL armed{' (--realtime)' if main.get('sitl_realtime') else ''}"
+             f", recorder on; processes: SITL, relay, GCS",
              f"  setpoints at the SITL side: {main['setpoints_arrived']} arrived, {main['setpoint_rate_hz']:.3f} Hz",
              f"  inter-arrival: p50 {ia['p50']:.3f} ms, p99 {ia['p99']:.3f} ms, p99.9 {ia['p99.9']:.3f} ms, "
              f"min {ia['min']:.3f}, max {ia['max']:.3f} ms",
@@ -255,7 +270,8 @@ def report(main: dict, base: dict | None, sitl_stats: dict | None) -> str:
              f"max {tp['max']:.3f} ms ({tp['samples']} intervals)",
              f"  TIMESYNC round trip (via the relay): p50 {rtt['p50']:.3f} ms, p99 {rtt['p99']:.3f} ms "
              f"({rtt['samples']} samples)",
-             f"  GCS process CPU: {main['gcs_process_cpu_pct']:.1f} % of one core; rx loss {main['rx_loss_pct']:.3f} %"]
+             f"  GCS process CPU: {main['gcs_process_cpu_pct']:.1f} % of one core; rx loss {main['rx_loss_pct']:.3f} %; "
+             f"machine busy {main['machine_busy_pct']:.0f} % of {main['cpus']} CPUs (all processes)"]
     rec = main.get("recorder")
     if rec:
         w = rec["writer_cpu_pct"]
@@ -267,7 +283,7 @@ def report(main: dict, base: dict | None, sitl_stats: dict | None) -> str:
         bia = base["inter_arrival_ms"]
         lines.append(f"  without the recorder ({base['seconds']:.1f} s): {base['setpoint_rate_hz']:.3f} Hz, "
                      f"inter-arrival p99 {bia['p99']:.3f} ms, p99.9 {bia['p99.9']:.3f} ms, max {bia['max']:.3f} ms; "
-                     f"GCS CPU {base['gcs_process_cpu_pct']:.1f} %")
+                     f"GCS CPU {base['gcs_process_cpu_pct']:.1f} %; machine busy {base['machine_busy_pct']:.0f} %")
     if sitl_stats and "loop" in sitl_stats:
         loop = sitl_stats["loop"]
         keys = [k for k in ("period_err_p50_us", "period_err_p99_us", "period_err_p999_us", "period_err_max_us",
@@ -290,9 +306,11 @@ def main(argv=None) -> int:
                    help="measured time without the recorder (default a third of --seconds; 0 = skip)")
     p.add_argument("--json", default=None, help="write the figures to this file as JSON")
     p.add_argument("--switch-interval-us", type=float, default=None,
-                   help="the GCS's GIL switch interval (default: the session's, 500 us)")
+                   help="the GCS's GIL switch interval (default: the session's, 100 us)")
     p.add_argument("--fifo", type=int, default=None, metavar="PRIO",
-                   help="ask SCHED_FIFO at PRIO for the streamer's thread")
+                   help="SCHED_FIFO priority of the streamer's thread (default: the session's, 10; 0 = off)")
+    p.add_argument("--sitl-realtime", action="store_true",
+                   help="run the SITL with --realtime (SCHED_FIFO and pinning for its 1 kHz loop)")
     p.add_argument("--relay-to", default=None, help=argparse.SUPPRESS)
     p.add_argument("--relay-out", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -305,16 +323,19 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-link-") as tmp:
         tmpd = Path(tmp)
         stats_json = tmpd / "sitl-stats.json"
-        sitl = EmbeddedSitl(log_dir=tmpd, extra_args=["--stats-json", str(stats_json)])
+        extra = ["--stats-json", str(stats_json)] + (["--realtime"] if args.sitl_realtime else [])
+        sitl = EmbeddedSitl(log_dir=tmpd, extra_args=extra)
         with sitl:
             from gcs.session import SessionConfig
 
             sw = SessionConfig().gil_switch_interval_s if args.switch_interval_us is None \
                 else args.switch_interval_us * 1e-6
-            main_fig = _phase(sitl.address, args.seconds, tmpd, "recorder", sw, args.fifo)
-            base_fig = _phase(sitl.address, base_s, None, "no-recorder", sw, args.fifo) if base_s > 0 else None
-            main_fig["switch_interval_us"] = sw * 1e6 if sw else None
-            main_fig["fifo"] = args.fifo
+            fifo = SessionConfig().streamer_fifo_priority if args.fifo is None else (args.fifo or None)
+            main_fig = _phase(sitl.address, args.seconds, tmpd, "recorder", sw, fifo)
+            base_fig = _phase(sitl.address, base_s, None, "no-recorder", sw, fifo) if base_s > 0 else None
+            main_fig["switch_interval_us"] = round(sw * 1e6, 3) if sw else None
+            main_fig["fifo"] = fifo
+            main_fig["sitl_realtime"] = args.sitl_realtime
         sitl_stats = json.loads(stats_json.read_text()) if stats_json.exists() else None
     text = report(main_fig, base_fig, sitl_stats)
     sys.stdout.write(text + "\n")

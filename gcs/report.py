@@ -10,9 +10,12 @@ Inputs, told apart by their channels (so either kind may be given anywhere):
   ``/gcs/events`` and its "rdcdrc" metadata (scenario: the TOML flown ``scenario_toml``,
   else ``scenario_arg`` / ``scenario`` loaded by name or path; controller);
 - an onboard log (``/fc/control``): the 1 kHz controller and truth fields.
-An onboard log whose vehicle-time span overlaps a recording's (same controller) is
-paired with it: the figures and the 1 kHz figures of the tables then come from the
-onboard log, on the recording's arming time. An unpaired onboard log is a run of its own.
+An onboard log is paired with the recording of the same flight, recognised by its
+measured attitude equalling the telemetry's at the recording's armed ATTITUDE times
+(so file order, names and clocks do not matter; one onboard log of a SITL process may
+serve several recordings): the figures and the 1 kHz columns of the tables then come
+from the onboard log, on the recording's arming time. An unpaired onboard log is a run
+of its own.
 
 Time: seconds since arming. The arming time (vehicle clock) comes, best first, from an
 ``/gcs/events`` event of kind "arm" (``data.time_boot_ms`` as gcs.player writes it, or
@@ -188,7 +191,8 @@ class _Run:
     end_ns: int | None = None
     arm_how: str = ""
     lockstep: bool | None = None  #: as the arm event says (None: not said)
-    span_ns: tuple[int, int] | None = None  #: vehicle-time span of the data (pairing)
+    tel_v: np.ndarray | None = None  #: ATTITUDE vehicle times (ns) and angles, for pairing
+    tel_eta: np.ndarray | None = None
     figures: list[Path] = field(default_factory=list)
 
     @property
@@ -602,10 +606,12 @@ def _reference_at(v_ns: np.ndarray, setpoints, timeout_ns: int):
     return ref, has, stale
 
 
-def _window_trace(v_ns: np.ndarray, values: np.ndarray, run: _Run) -> _Trace:
-    sel = (v_ns >= run.arm_ns) & (v_ns < run.end_ns)
+def _window_trace(v_ns: np.ndarray, values: np.ndarray, run: _Run, window: tuple[int, int] | None = None) -> _Trace:
+    """The samples in [arm, end) of vehicle time, on seconds since arming, sorted."""
+    arm, end = window or (run.arm_ns, run.end_ns)
+    sel = (v_ns >= arm) & (v_ns < end)
     order = np.argsort(v_ns[sel], kind="stable")
-    return _Trace(((v_ns[sel] - run.arm_ns) / 1e9)[order], np.asarray(values, dtype=float)[sel][order])
+    return _Trace(((v_ns[sel] - arm) / 1e9)[order], np.asarray(values, dtype=float)[sel][order])
 
 
 def _duration_cut(run: _Run, t_s: np.ndarray) -> np.ndarray:
@@ -649,9 +655,9 @@ def _load_gcs(inp: _Input, run: _Run) -> None:
         att = cols[_T_ATT]
         att_v = att["publish_time_ns"]
         clock = _ClockMap(att["log_time_ns"], att_v)
-        run.span_ns = (int(att_v.min()), int(att_v.max()))
         _arm_window(log, inp, cols, clock, att_v, run)
         eta = _vec3(att, ("roll", "pitch", "yaw"))
+        run.tel_v, run.tel_eta = att_v, eta
         traces = {"eta": _window_trace(att_v, eta, run),
                   "sigma": _window_trace(att_v, _vec3(att, ("rollspeed", "pitchspeed", "yawspeed")), run)}
         setpoints = _setpoints(inp, cols, clock, run)
@@ -731,6 +737,9 @@ def _exact_step(ref: _Trace, ax: int, t_step: float, settle: float) -> tuple[int
 
 # --- an onboard log -------------------------------------------------------------------------
 
+#: A paired onboard log's own arming tick replaces the recording's arming time (in real
+#: time an estimate of the vehicle's clock) when they are at most this far apart.
+ONBOARD_ARM_MATCH_NS = 500_000_000
 _CONTROL_FIELDS = ("ctrl", "eta", "sigma", "eta_ref", "eta_r1", "sigma_r", "u_I", "u_D", "f_c", "fv_hat", "gain")
 
 
@@ -748,16 +757,8 @@ def _read_onboard(inp: _Input) -> dict[str, np.ndarray]:
     return out
 
 
-def _onboard_span(inp: _Input) -> tuple[int, int] | None:
-    with open_log(inp.path) as log:
-        if log.start_ns is None:
-            return None
-        return int(log.start_ns), int(log.end_ns)
-
-
-def _load_onboard(run: _Run) -> None:
+def _load_onboard(run: _Run, data: dict[str, np.ndarray]) -> None:
     inp = run.onboard_in
-    data = _read_onboard(inp)
     v = data["v"]
     if len(v) == 0:
         run.notes.append(f"onboard log {inp.path.name}: no {TOPIC_CONTROL} messages")
@@ -774,8 +775,17 @@ def _load_onboard(run: _Run) -> None:
         idx = np.nonzero(active)[0]
         run.arm_ns, run.end_ns = int(v[idx[0]]), int(v[idx[-1]]) + _MS
         run.arm_how = "onboard log: first tick with a controller output"
+    window = (run.arm_ns, run.end_ns)
+    starts = np.nonzero(active & ~np.concatenate([[False], active[:-1]]))[0]
+    if len(starts):  # the vehicle's own arming tick: exact where the recording's is an estimate
+        k = int(np.argmin(np.abs(v[starts] - run.arm_ns)))
+        d_ns = int(v[starts[k]]) - run.arm_ns
+        if d_ns != 0 and abs(d_ns) <= ONBOARD_ARM_MATCH_NS:
+            window = (int(v[starts[k]]), run.end_ns)
+            run.notes.append(f"1 kHz onboard log: armed at vehicle time {window[0] / 1e9:.3f} s, {d_ns / 1e6:+.0f} ms "
+                             "from the recording's arming time; its samples count from there")
     if ctrl.dtype.kind in "iu":
-        sel = (v >= run.arm_ns) & (v < run.end_ns)
+        sel = (v >= window[0]) & (v < window[1])
         values = ctrl[sel] if sel.any() else ctrl
         if len(values):
             logged = _controller_name(int(np.bincount(values.astype(np.int64)).argmax()))
@@ -787,10 +797,10 @@ def _load_onboard(run: _Run) -> None:
     for key, field_ in (("eta", "eta"), ("sigma", "sigma"), ("ref", "eta_ref"), ("eta_r1", "eta_r1"),
                         ("sigma_r", "sigma_r"), ("u_D", "u_D"), ("f_c", "f_c"), ("fv_hat", "fv_hat"),
                         ("gain", "gain")):
-        traces[key] = _window_trace(v, data[field_], run)
+        traces[key] = _window_trace(v, data[field_], run, window)
     if "truth_v" in data:
-        traces["dist"] = _window_trace(data["truth_v"], data["dist"], run)
-        traces["omega"] = _window_trace(data["truth_v"], data["omega"], run)
+        traces["dist"] = _window_trace(data["truth_v"], data["dist"], run, window)
+        traces["omega"] = _window_trace(data["truth_v"], data["omega"], run, window)
     flight = _Flight("onboard", traces)
     run.onboard = flight
     t, eta, ref = traces["eta"].t, traces["eta"].v, traces["ref"].v
@@ -800,31 +810,52 @@ def _load_onboard(run: _Run) -> None:
 
 # --- pairing, labels ------------------------------------------------------------------------
 
-def _pair(gcs_runs: list[_Run], onboard_inputs: list[_Input]) -> list[_Run]:
-    """Attach each onboard log to the recording it overlaps most; the rest become runs of their own."""
-    alone: list[_Run] = []
-    taken: set[int] = set()
-    for inp in onboard_inputs:
-        span = _onboard_span(inp)
-        ctrl = _controller_name(inp.metadata.get("controller"))
-        best, best_overlap = None, 0
-        for i, run in enumerate(gcs_runs):
-            if i in taken or span is None or run.span_ns is None:
-                continue
-            if ctrl and run.controller and ctrl != run.controller:
-                continue
-            overlap = min(span[1], run.span_ns[1]) - max(span[0], run.span_ns[0])
-            shorter = min(span[1] - span[0], run.span_ns[1] - run.span_ns[0])
-            if overlap > 0.5 * max(shorter, 1) and overlap > best_overlap:
-                best, best_overlap = i, overlap
+#: An onboard log belongs to a recording when its measured attitude equals the telemetry's
+#: (float32 rounding, ~1e-7 rad) at the recording's armed ATTITUDE times; another flight's
+#: differs by the sensor noise (5e-4 rad, 1 sigma) at least.
+PAIR_TOLERANCE_RAD = 1e-5
+
+
+def _mismatch(run: _Run, data: dict[str, np.ndarray]) -> float:
+    """Median |ATTITUDE - onboard eta| over the recording's armed samples found in the
+    onboard log (inf when fewer than half are there)."""
+    if run.tel_v is None or run.arm_ns is None or len(data["v"]) == 0:
+        return math.inf
+    sel = (run.tel_v >= run.arm_ns) & (run.tel_v < run.end_ns)
+    tv, te = run.tel_v[sel], run.tel_eta[sel]
+    if len(tv) == 0:
+        return math.inf
+    v = data["v"]
+    order = np.argsort(v, kind="stable")
+    vs = v[order]
+    k = np.clip(np.searchsorted(vs, tv), 0, len(vs) - 1)
+    hit = vs[k] == tv
+    if hit.sum() < 0.5 * len(tv):
+        return math.inf
+    eta = np.asarray(data["eta"], dtype=float)[order[k[hit]]]
+    return float(np.nanmedian(np.abs(eta - te[hit]).max(axis=1)))
+
+
+def _pair(gcs_runs: list[_Run], onboard_inputs: list[_Input], load) -> list[_Run]:
+    """Give each recording the onboard log of the same flight (see PAIR_TOLERANCE_RAD; one
+    onboard log may serve several recordings of one SITL process); onboard logs that serve
+    none become runs of their own. load(inp) -> the onboard log's data (cached)."""
+    used: set[Path] = set()
+    for run in gcs_runs:
+        best, best_mis = None, PAIR_TOLERANCE_RAD
+        for inp in onboard_inputs:
+            mis = _mismatch(run, load(inp))
+            if mis <= best_mis:
+                best, best_mis = inp, mis
         if best is not None:
-            taken.add(best)
-            gcs_runs[best].onboard_in = inp
-        else:
+            run.onboard_in = best
+            used.add(best.path)
+    alone = []
+    for inp in onboard_inputs:
+        if inp.path not in used:
             md = inp.metadata
-            run = _Run(onboard_in=inp, scenario_name=md.get("scenario") or None,
-                       controller=_controller_name(md.get("controller")))
-            alone.append(run)
+            alone.append(_Run(onboard_in=inp, scenario_name=md.get("scenario") or None,
+                              controller=_controller_name(md.get("controller"))))
     return alone
 
 
@@ -1212,12 +1243,19 @@ def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] |
             run = _Run(recording=inp)
             _load_gcs(inp, run)
             gcs_runs.append(run)
-    runs = gcs_runs + _pair(gcs_runs, [i for i in inputs if i.kind == "onboard"])
+    cache: dict[Path, dict[str, np.ndarray]] = {}
+
+    def load(inp: _Input) -> dict[str, np.ndarray]:
+        if inp.path not in cache:
+            cache[inp.path] = _read_onboard(inp)
+        return cache[inp.path]
+
+    runs = gcs_runs + _pair(gcs_runs, [i for i in inputs if i.kind == "onboard"], load)
     for run in runs:
         if run.scenario is None and run.recording is None:
             run.scenario = _scenario_from_metadata(run.onboard_in.metadata, run.onboard_in.path, run.notes)
         if run.onboard_in is not None:
-            _load_onboard(run)
+            _load_onboard(run, load(run.onboard_in))
     _assign_labels(runs)
 
     figures: list[Path] = []

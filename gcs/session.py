@@ -50,8 +50,11 @@ class SessionConfig:
     command_timeout_s/retries: COMMAND_LONG (lockstep flights wait longer since the
     vehicle clock stands still). gil_switch_interval_s: sys.setswitchinterval while the
     session runs (None: leave it), so no other thread holds the GIL long enough to delay
-    a setpoint (DESIGN section 5). streamer_fifo_priority: ask SCHED_FIFO for the streamer's
-    thread (None: normal scheduling; falls back quietly where not permitted).
+    a setpoint (DESIGN section 5); 100 us, as the SITL's loop uses. streamer_fifo_priority:
+    SCHED_FIFO priority asked for the real-time streamer's thread (None: normal
+    scheduling; falls back quietly where not permitted). On the 2-core machine under other
+    load it took the setpoint inter-arrival p99 from 5.6-6.3 ms to 5.1 ms
+    (benchmarks/bench_link.py); it sleeps 4.8 ms of every 5, so it cannot starve anything.
     """
 
     connection: str = DEFAULT_CONNECTION
@@ -64,9 +67,9 @@ class SessionConfig:
     command_timeout_s: float = 0.1
     command_retries: int = 3
     lockstep_command_timeout_s: float = 0.5
-    gil_switch_interval_s: float | None = 0.0005
+    gil_switch_interval_s: float | None = 0.0001
     timesync_period_s: float = 1.0
-    streamer_fifo_priority: int | None = None
+    streamer_fifo_priority: int | None = 10
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,7 +133,8 @@ class GcsSession:
         else:
             self.streamer = RealtimeStreamer(self.link.send, boot_ns=self.boot_ns, target=self.link.target,
                                              clock_ns=mono_clock_ns)
-        self.streamer.fifo_priority = config.streamer_fifo_priority
+        if not config.lockstep:  # lockstep waits on acknowledgements: no deadlines to keep
+            self.streamer.fifo_priority = config.streamer_fifo_priority
         self.link.add_listener(self._on_link_event)
         self.link.add_message_listener(self._on_message)
 

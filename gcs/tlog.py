@@ -15,7 +15,7 @@ import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Generator
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -77,7 +77,7 @@ def export_tlog(mcap_path: str | Path, tlog_path: str | Path) -> int:
     return n
 
 
-def iter_tlog(f: BinaryIO) -> Iterator[tuple[int, bytes]]:
+def iter_tlog(f: BinaryIO) -> Generator[tuple[int, bytes], None, bool]:
     """(timestamp in us since the epoch, frame bytes) of each whole record; a cut last
     record ends the iteration (the generator's return value is True then)."""
     offset = 0

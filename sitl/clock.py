@@ -65,17 +65,28 @@ def get_timer_slack_ns() -> int | None:
 
 @dataclass(frozen=True, slots=True)
 class RealtimeResult:
-    """What `try_realtime_scheduling` achieved: SCHED_FIFO priority (0 = not set) and the CPU set."""
+    """What `try_realtime_scheduling` achieved: SCHED_FIFO priority (0 = not set), the nice
+    value it fell back to (None = unchanged) and the CPU set."""
 
     fifo_priority: int
+    nice: int | None
     cpus: tuple[int, ...]
     message: str
 
 
+#: Fallback when SCHED_FIFO is refused: a higher CFS weight.
+FALLBACK_NICE = -10
+
+
 def try_realtime_scheduling(priority: int = 50, cpu: int | None = None) -> RealtimeResult:
-    """Ask for SCHED_FIFO at `priority` and pin to `cpu` (default: the last CPU); fall back quietly."""
+    """Ask for SCHED_FIFO at `priority` (else nice -10) and pin to `cpu` (default: the last CPU).
+
+    Applies to the calling thread (Linux: the process's main thread). Falls back quietly;
+    the result says what took effect.
+    """
     msgs = []
     prio = 0
+    nice = None
     if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO"):
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -84,6 +95,12 @@ def try_realtime_scheduling(priority: int = 50, cpu: int | None = None) -> Realt
             msgs.append(f"SCHED_FIFO refused ({exc})")
     else:
         msgs.append("SCHED_FIFO not available")
+    if prio == 0 and hasattr(os, "setpriority"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, FALLBACK_NICE)
+            nice = FALLBACK_NICE
+        except OSError as exc:
+            msgs.append(f"nice {FALLBACK_NICE} refused ({exc})")
     cpus: tuple[int, ...] = ()
     if hasattr(os, "sched_setaffinity"):
         try:
@@ -95,7 +112,7 @@ def try_realtime_scheduling(priority: int = 50, cpu: int | None = None) -> Realt
             msgs.append(f"CPU affinity refused ({exc})")
     else:
         msgs.append("CPU affinity not available")
-    return RealtimeResult(prio, cpus, "; ".join(msgs) or "ok")
+    return RealtimeResult(prio, nice, cpus, "; ".join(msgs) or "ok")
 
 
 class DeadlineScheduler:

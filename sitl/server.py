@@ -242,8 +242,9 @@ class Server:
                      get_timer_slack_ns())
         if cfg.realtime:
             rt = try_realtime_scheduling(cfg.rt_priority, cfg.cpu)
-            log.info("real-time scheduling: SCHED_FIFO %s, CPUs %s (%s)",
-                     rt.fifo_priority or "not set", rt.cpus or "all", rt.message)
+            log.info("real-time scheduling: SCHED_FIFO %s, nice %s, CPUs %s (%s)",
+                     rt.fifo_priority or "not set", "unchanged" if rt.nice is None else rt.nice,
+                     rt.cpus or "all", rt.message)
         sched = DeadlineScheduler(TICK_NS, cfg.spin_ns)
         stats = LoopStats(TICK_NS)
         self.loop_stats = stats

@@ -53,8 +53,9 @@ class Pane:
 
 def test_tui_in_tmux(tmp_path):
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    cmd = (f"cd {shlex.quote(root)} && PYTHONPATH=. {shlex.quote(sys.executable)} -m gcs --lockstep; "
-           f"echo TUI-EXITED-$?")
+    # COLUMNS/LINES from the tmux server's environment would override the pane's real size
+    cmd = (f"unset COLUMNS LINES; cd {shlex.quote(root)} && exec env PYTHONPATH=. {shlex.quote(sys.executable)} "
+           f"-m gcs --lockstep")
     pane = Pane(cmd, 100, 30)
     try:
         pane.wait("LINK OK", 25.0)
@@ -74,9 +75,19 @@ def test_tui_in_tmux(tmp_path):
         assert "Baseline gain preset" in screen or "Range" in screen
         pane.keys("F2", "?")
         pane.wait("What it does")
-        pane.keys("Escape", "a")
+        pane.keys("Escape")  # alone: ESC then a key at once would read as alt+key
+        t0 = time.monotonic()
+        while "What it does" in pane.text():
+            assert time.monotonic() - t0 < 5.0, "the help screen did not close"
+            time.sleep(0.1)
+        pane.keys("a")
         pane.wait("disarmed")
         pane.keys("q")
-        pane.wait("TUI-EXITED-0", 15.0)
+        t0 = time.monotonic()
+        while not pane.dead():
+            assert time.monotonic() - t0 < 15.0, "the TUI did not quit"
+            time.sleep(0.1)
+        status = _tmux("display-message", "-p", "-t", pane.name, "#{pane_dead_status}").strip()
+        assert status == "0" or "TUI-EXITED-0" in pane.text()
     finally:
         pane.close()

@@ -602,3 +602,203 @@ def flight_stats(scenario: Scenario, arm_ms: int, n_ticks: int, samples: list[tu
     if len(ticks) == 0:
         return None
     return error_stats(eta, held_reference_rad(scenario, ticks))
+
+
+# --- the engine in a child process ---------------------------------------------------------------
+
+#: The UiEngine calls a ProcessEngine forwards to the child's EngineAdapter.
+_FORWARDED = ("arm", "run_scenario", "stop_scenario", "set_reference_deg", "disturbance", "set_param", "fetch_params",
+              "set_controller", "set_preset", "toggle_recording")
+
+
+def _child_main(conn, kwargs: dict) -> None:
+    """The engine's process: an EngineAdapter whose messages go back through `conn`.
+
+    Its state (ready, recording path, flying, connection) goes with every status update.
+    Commands arrive as ("call", name, args); ("close",) ends it. Dies with its parent.
+    """
+    import logging as _logging
+
+    try:
+        from gcs.embedded import _set_pdeathsig
+
+        _set_pdeathsig()
+    except Exception:
+        pass
+    from gcs.tui.messages import to_wire
+
+    send_lock = threading.Lock()
+    eng = EngineAdapter(**kwargs)
+
+    class _WireLog(_logging.Handler):
+        def emit(self, record):
+            try:
+                post(LinkNotice(f"{record.name}: {record.getMessage()}",
+                                "error" if record.levelno >= _logging.ERROR else "warning", "log"))
+            except Exception:
+                pass
+
+    def send(item) -> None:
+        with send_lock:
+            try:
+                conn.send(item)
+            except (OSError, EOFError, BrokenPipeError):
+                pass
+
+    def post(msg) -> None:
+        if isinstance(msg, StatusUpdate):
+            send(("state", {"ready": eng._ready.is_set(), "recording": eng.recording, "flying": eng.flying,
+                            "connection": eng.connection, "error": eng._start_error}))
+        send(("msg", to_wire(msg)))
+
+    root = _logging.getLogger()
+    root.handlers[:] = [_WireLog(_logging.WARNING)]
+    eng.bind(post)
+    eng.start()
+    try:
+        while True:
+            try:
+                item = conn.recv()
+            except (EOFError, OSError):
+                break
+            if item[0] == "close":
+                break
+            if item[0] == "call" and item[1] in _FORWARDED:
+                try:
+                    getattr(eng, item[1])(*item[2])
+                except Exception as exc:  # shown in the UI
+                    post(LinkNotice(f"{item[1]}: {exc}", "error"))
+    finally:
+        eng.close()
+        send(("closed", None))
+
+
+class ProcessEngine(UiEngine):
+    """The engine (EngineAdapter and the whole GcsSession: link, 200 Hz streamer, recorder) in a
+    child process, so the TUI's pure-Python rendering cannot hold the streamer's GIL
+    (DESIGN section 5; benchmarks/bench_tui.py has the figures). Same calls, same messages:
+    commands go down a pipe, messages come back on it and a reader thread posts them.
+    Takes EngineAdapter's keyword arguments.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__()
+        self.kwargs = kwargs
+        self.lockstep = bool(kwargs.get("lockstep", False))
+        self.connection = kwargs.get("connection") or ""
+        self._proc = None
+        self._conn = None
+        self._reader: threading.Thread | None = None
+        self._ready = threading.Event()
+        self._state: dict = {}
+        self._params: dict[str, float] = {}
+        self._status = StatusSnapshot(link="connecting", mode="lockstep" if self.lockstep else "realtime")
+        self._send_lock = threading.Lock()
+
+    @classmethod
+    def from_args(cls, args) -> "ProcessEngine":
+        a = EngineAdapter.from_args(args)
+        return cls(connection=a.connection or None, lockstep=a.lockstep, signing_key_path=a.signing_key_path,
+                   log_dir=str(a.log_dir), record=a.record_at_start, vehicle_timeout_s=a.vehicle_timeout_s)
+
+    def start(self) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=True)
+        self._conn = parent
+        self._proc = ctx.Process(target=_child_main, args=(child, self.kwargs), name="gcs-engine", daemon=True)
+        self._proc.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name="tui-engine-reader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        from gcs.tui.messages import from_wire
+
+        conn = self._conn
+        while True:
+            try:
+                kind, payload = conn.recv()
+            except (EOFError, OSError):
+                break
+            if kind == "msg":
+                msg = from_wire(payload)
+                if isinstance(msg, StatusUpdate):
+                    self._status = msg.status
+                elif isinstance(msg, ParamValue):
+                    self._params[msg.name] = msg.value
+                self.post(msg)
+            elif kind == "state":
+                self._state = payload
+                self.connection = payload.get("connection") or self.connection
+                if payload.get("ready"):
+                    self._ready.set()
+            elif kind == "closed":
+                break
+        self._ready.set()
+
+    def _call(self, name: str, *args) -> None:
+        conn = self._conn
+        if conn is None:
+            self.post(LinkNotice(f"{name}: the engine is not running", "warning"))
+            return
+        with self._send_lock:
+            try:
+                conn.send(("call", name, args))
+            except (OSError, BrokenPipeError):
+                self.post(LinkNotice(f"{name}: the engine process has gone", "error"))
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        return self._ready.wait(timeout_s)
+
+    def close(self) -> None:
+        conn, proc = self._conn, self._proc
+        if conn is not None:
+            with self._send_lock:
+                try:
+                    conn.send(("close",))
+                except (OSError, BrokenPipeError):
+                    pass
+        if proc is not None:
+            proc.join(10.0)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(2.0)
+        if self._reader is not None:
+            self._reader.join(2.0)
+        if conn is not None:
+            conn.close()
+        self._conn = None
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def status(self) -> StatusSnapshot:
+        return self._status
+
+    def param_values(self) -> dict[str, float]:
+        return dict(self._params)
+
+    @property
+    def recording(self) -> str:
+        return self._state.get("recording", "")
+
+    @property
+    def flying(self) -> bool:
+        return bool(self._state.get("flying"))
+
+
+def _forward(name: str):
+    def method(self, *args):
+        self._call(name, *args)
+
+    method.__name__ = name
+    method.__doc__ = f"Forwarded to the engine process's EngineAdapter.{name}."
+    return method
+
+
+for _name in _FORWARDED:
+    setattr(ProcessEngine, _name, _forward(_name))
+del _name

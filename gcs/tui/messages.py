@@ -44,6 +44,8 @@ class StatusSnapshot:
 class TelemetryBatch(Message):
     """Telemetry samples for the plots (live from the link or from a replayed recording)."""
 
+    ARGS = ("samples", "origin", "reset")  #: constructor arguments, in order (the engine's child process sends them)
+
     def __init__(self, samples: list[Sample], origin: str = "live", reset: bool = False) -> None:
         super().__init__()
         self.samples = samples
@@ -53,6 +55,8 @@ class TelemetryBatch(Message):
 
 class VehicleText(Message):
     """A STATUSTEXT from the vehicle (or a recorded one during replay)."""
+
+    ARGS = ("severity", "text", "wall_ns", "origin")  #: constructor arguments, in order (the engine's child process sends them)
 
     def __init__(self, severity: int, text: str, wall_ns: int = 0, origin: str = "live") -> None:
         super().__init__()
@@ -68,6 +72,8 @@ class LinkNotice(Message):
     level: "info", "warning", "error".
     """
 
+    ARGS = ("text", "level", "kind", "wall_ns")  #: constructor arguments, in order (the engine's child process sends them)
+
     def __init__(self, text: str, level: str = "info", kind: str = "", wall_ns: int = 0) -> None:
         super().__init__()
         self.text = text
@@ -79,6 +85,8 @@ class LinkNotice(Message):
 class StatusUpdate(Message):
     """A fresh StatusSnapshot (the adapter posts one a few times a second)."""
 
+    ARGS = ("status",)  #: constructor arguments, in order (the engine's child process sends them)
+
     def __init__(self, status: StatusSnapshot) -> None:
         super().__init__()
         self.status = status
@@ -86,6 +94,8 @@ class StatusUpdate(Message):
 
 class ParamValue(Message):
     """A PARAM_VALUE: the vehicle's value of one parameter."""
+
+    ARGS = ("name", "value")  #: constructor arguments, in order (the engine's child process sends them)
 
     def __init__(self, name: str, value: float) -> None:
         super().__init__()
@@ -105,6 +115,8 @@ class ParamOutcome:
 class ParamSetDone(Message):
     """The vehicle's answer to a PARAM_SET (accepted, or refused with its reason)."""
 
+    ARGS = ("outcome",)  #: constructor arguments, in order (the engine's child process sends them)
+
     def __init__(self, outcome: ParamOutcome) -> None:
         super().__init__()
         self.outcome = outcome
@@ -112,6 +124,8 @@ class ParamSetDone(Message):
 
 class CommandDone(Message):
     """The outcome of a command the user gave (arm, disturbance, scenario start...)."""
+
+    ARGS = ("label", "accepted", "text")  #: constructor arguments, in order (the engine's child process sends them)
 
     def __init__(self, label: str, accepted: bool, text: str) -> None:
         super().__init__()
@@ -137,6 +151,23 @@ class ScenarioResult:
 
 
 class ScenarioFinished(Message):
+    ARGS = ("result",)  #: constructor arguments, in order (the engine's child process sends them)
+
     def __init__(self, result: ScenarioResult) -> None:
         super().__init__()
         self.result = result
+
+
+def to_wire(msg: Message) -> tuple[str, tuple]:
+    """A message as (class name, constructor arguments): picklable, for the engine's child process."""
+    return type(msg).__name__, tuple(getattr(msg, a) for a in type(msg).ARGS)
+
+
+def from_wire(item: tuple[str, tuple]) -> Message:
+    name, args = item
+    cls = WIRE_TYPES[name]
+    return cls(*args)
+
+
+WIRE_TYPES = {c.__name__: c for c in (TelemetryBatch, VehicleText, LinkNotice, StatusUpdate, ParamValue, ParamSetDone,
+                                      CommandDone, ScenarioFinished)}

@@ -124,7 +124,7 @@ class SignalPlot(PlotextPlot):
         plt = self.plt
         plt.clear_figure()
         w = max(10, self.size.width)
-        buckets = max(8, w - 8)  # braille: two points per column
+        buckets = max(8, (w - 8) // 2)  # min and max per bucket: about one point per column
         store, t_end, win = self.store, self.t_end, self.window_s
         if t_end is None or store is None:
             t_end = win
