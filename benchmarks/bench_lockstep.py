@@ -110,7 +110,7 @@ class AckWatcher:
 
 def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: float) -> float:
     """Fly the scenario in lockstep; returns the flight's wall time in s (arming to the last ack)."""
-    from sitl.offline import event_tick
+    from protocol.scenario import event_tick
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))

@@ -15,7 +15,7 @@ machine: p99 <= 100 us, late <= 0.2 %, mean period 1.0000 ms.
 Variants: default (onboard log on, timer slack 1 ns, 200 us spin, 100 us switch
 interval), log-off, slack-off (kernel timer slack 50 us), gil-5ms (Python's default
 5 ms switch interval, log on), spin-0 (sleep only), spin-500, realtime (SCHED_FIFO and
-one CPU, where permitted).
+one CPU, where permitted; nice -10 otherwise) and its rt-* variants.
 """
 
 from __future__ import annotations
@@ -43,8 +43,12 @@ VARIANTS: dict[str, list[str]] = {
     "spin-0": ["--spin-us", "0"],
     "spin-500": ["--spin-us", "500"],
     "realtime": ["--realtime"],
+    "rt-log-off": ["--realtime", "--no-log"],
+    "rt-gil-5ms": ["--realtime", "--switch-interval-us", "5000"],
+    "rt-gil-20us": ["--realtime", "--switch-interval-us", "20"],
+    "rt-slack-off": ["--realtime", "--no-timer-slack"],
 }
-DEFAULT_VARIANTS = "default,log-off,slack-off,gil-5ms,realtime"
+DEFAULT_VARIANTS = "default,log-off,slack-off,gil-5ms,realtime,rt-log-off,rt-slack-off,rt-gil-5ms"
 
 
 def client_main(addr: tuple[str, int], seconds: float) -> int:

@@ -9,10 +9,13 @@ of the link, unaffected by the GCS's own scheduling. Each phase flies the same s
 (roll steps of +-5 deg every 2 s, `--seconds` long) in real time:
 
 1. headless: `python -m gcs --connect ... fly --scenario F` (the headless command);
-2. tui: the TUI (App.run_test, headless Textual, `--size`, plots at 12 Hz) in this process,
-   the scenario started from it; the engine's GIL switch interval as it ships (0.5 ms);
-3. tui-gil5ms: the same with Python's default 5 ms switch interval (what the GIL does to the
-   streamer thread when the UI thread renders in pure Python).
+2. tui, engine child process: the TUI (App.run_test, headless Textual, `--size`, plots at
+   12 Hz) in this process, the engine (gcs.session: link, streamer, recorder) in a child
+   process (gcs.tui.engine_adapter.ProcessEngine, what `gcs` runs), the scenario started
+   from the TUI;
+3. tui, engine in-proc 0.5ms: the engine on threads of the TUI's process
+   (EngineAdapter), with the engine's GIL switch interval (0.5 ms);
+4. tui, engine in-proc 5ms: the same with Python's default 5 ms switch interval.
 
 Figures: setpoint rate, inter-arrival p50/p99/p99.9/max and p99 of |gap - 5 ms| (the
 jitter), the TUI's plot frames per second (each plot's renders per second, the slowest
@@ -172,14 +175,14 @@ def phase_headless(sitl_port: int, scenario: Path, seconds: float, log_dir: Path
 
 
 def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s: float | None,
-              label: str) -> dict:
+              label: str, child: bool = False) -> dict:
     from gcs.tui.app import GroundStationApp
-    from gcs.tui.engine_adapter import EngineAdapter
+    from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine
 
     relay = Relay(sitl_port)
-    eng = EngineAdapter(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
-                        session_config={"gil_switch_interval_s": switch_s} if switch_s is not None
-                        else {"gil_switch_interval_s": None})
+    kw = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
+              session_config={"gil_switch_interval_s": switch_s})
+    eng = ProcessEngine(**kw) if child else EngineAdapter(**kw)
     app = GroundStationApp(eng, auto_compare=False, log_clock=True)
     result: dict = {"label": label}
 
@@ -190,7 +193,7 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
                 if time.monotonic() - t_wait > 20:
                     raise RuntimeError("the TUI found no vehicle")
                 await pilot.pause(0.1)
-            if switch_s is None:
+            if switch_s is None and not child:
                 sys.setswitchinterval(0.005)  # Python's default, whatever the engine set
             await pilot.pause(0.5)
             plots = app.screen.plots
@@ -280,11 +283,15 @@ def main(argv=None) -> int:
         rows.append(phase_headless(sitl.port, scenario, args.seconds, work))
         print(report(rows), flush=True)
         time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
-        rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui (switch 0.5 ms)"))
+        rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine child process",
+                              child=True))
+        print(report(rows), flush=True)
+        time.sleep(6.0)
+        rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine in-proc 0.5ms"))
         print(report(rows), flush=True)
         if not args.skip_gil5ms:
             time.sleep(6.0)
-            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None, "tui (switch 5 ms, default)"))
+            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None, "tui, engine in-proc 5ms"))
     finally:
         sitl.stop()
     text = report(rows)

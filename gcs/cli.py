@@ -21,7 +21,6 @@ import contextlib
 import datetime as dt
 import logging
 import sys
-import time
 from importlib import resources
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -184,8 +183,9 @@ def scenario_text(arg: str) -> str:
 
 
 @contextlib.contextmanager
-def _vehicle_session(args, key: bytes | None) -> Iterator:
-    """An embedded SITL (unless --connect) and a started session with a vehicle found."""
+def _vehicle_session(args, key: bytes | None, first_recording: tuple[Path, dict] | None = None) -> Iterator:
+    """An embedded SITL (unless --connect) and a started session with a vehicle found.
+    first_recording (path, metadata): recorded from the link's first frame on."""
     from gcs.embedded import EmbeddedSitl, EmbeddedSitlError
     from gcs.link import LinkConfigError
     from gcs.session import GcsSession, SessionConfig
@@ -206,6 +206,8 @@ def _vehicle_session(args, key: bytes | None) -> Iterator:
         except LinkConfigError as exc:
             raise UsageError(str(exc)) from None
         stack.callback(session.close)
+        if first_recording is not None:
+            session.start_recording(*first_recording)
         if not session.wait_vehicle(args.vehicle_timeout):
             raise FlightFailed(f"no vehicle HEARTBEAT on {connection} within {args.vehicle_timeout:g} s")
         yield session
@@ -239,12 +241,18 @@ def _prepare_vehicle(session, controller: str, baselines: str, overrides: dict[s
     return session.fetch_params()
 
 
-def _fly_one(session, args, scenario, controller: str, overrides: dict[str, float], path: Path, err) -> bool:
-    """One flight into one recording (closed at the end); returns whether the recording is whole.
-    A recording that fails is reported and the flight goes on."""
-    meta = {"scenario": scenario.name, "scenario_arg": args.scenario, "scenario_toml": scenario_text(args.scenario),
+def _flight_metadata(args, scenario, controller: str) -> dict:
+    return {"scenario": scenario.name, "scenario_arg": args.scenario, "scenario_toml": scenario_text(args.scenario),
             "controller": controller, "baselines": args.baselines, "command": " ".join(sys.argv[1:]) or "gcs"}
-    rec = session.start_recording(path, meta)
+
+
+def _fly_one(session, args, scenario, controller: str, overrides: dict[str, float], path: Path, err) -> bool:
+    """One flight into one recording (closed at the end; started here unless it already runs at
+    `path`); returns whether the recording is whole. A failing recording is reported and the
+    flight goes on."""
+    rec = session.recorder
+    if rec is None or session.recording_path != path:
+        rec = session.start_recording(path, _flight_metadata(args, scenario, controller))
     if rec.error:
         err.print(f"gcs: {rec.error}; flying without a recording", markup=False, highlight=False)
     try:
@@ -310,7 +318,7 @@ def cmd_fly(args) -> int:
     scenario, key, overrides = _load_inputs(args)
     err = _err_console()
     path = _new_recording_path(args, args.record)
-    with _vehicle_session(args, key) as session:
+    with _vehicle_session(args, key, (path, _flight_metadata(args, scenario, controller))) as session:
         recorded = _fly_one(session, args, scenario, controller, overrides, path, err)
     if not recorded:
         raise FlightFailed(f"the flight completed but its recording {path} failed: no error table")
@@ -333,9 +341,10 @@ def cmd_compare(args) -> int:
     err = _err_console()
     stats = {}
     paths = {}
-    with _vehicle_session(args, key) as session:
-        for ctrl in controllers:
-            path = _new_recording_path(args, None)
+    first = _new_recording_path(args, None)
+    with _vehicle_session(args, key, (first, _flight_metadata(args, scenario, controllers[0]))) as session:
+        for i, ctrl in enumerate(controllers):
+            path = first if i == 0 else _new_recording_path(args, None)
             if not _fly_one(session, args, scenario, ctrl, overrides, path, err):
                 raise FlightFailed(f"the {ctrl} flight's recording {path} failed: no table")
             paths[ctrl] = path

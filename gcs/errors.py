@@ -25,11 +25,10 @@ from gcs.logread import iter_messages, read_metadata
 from protocol.logschema import EVENTS_TOPIC, mavlink_topic
 from protocol.mapping import setpoint_roundtrip
 from protocol.metrics import AXIS_NAMES, ErrorStats, error_stats
-from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, tick_time_s, TICK_NS
 
 ATTITUDE_TOPIC = mavlink_topic("rx", "ATTITUDE")
 STEP_MS = 5
-TICK_NS = 1_000_000
 
 
 class RecordingError(ValueError):
@@ -65,7 +64,7 @@ def held_reference_rad(scenario: Scenario, ticks: np.ndarray) -> np.ndarray:
         held = (int(tick) // STEP_MS) * STEP_MS
         ref = cache.get(held)
         if ref is None:
-            ref = cache[held] = setpoint_roundtrip(np.array(scenario.reference_rad(held * TICK_NS * 1e-9)))
+            ref = cache[held] = setpoint_roundtrip(np.array(scenario.reference_rad(tick_time_s(held))))
         out[i] = ref
     return out
 

@@ -31,14 +31,13 @@ from dataclasses import dataclass
 from typing import Callable
 
 from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET, SETPOINT_PERIOD_NS
-from protocol.scenario import Event, Scenario
+from protocol.scenario import TICK_NS, Event, Scenario, event_tick, tick_time_s as scenario_time_s
 
 from gcs.commands import CommandResult
 from gcs.streamer import Setpoint
 
 log = logging.getLogger(__name__)
 
-TICK_NS = 1_000_000  #: the vehicle's 1 ms tick (as sitl.vehicle.TICK_NS)
 STEP_MS = SETPOINT_PERIOD_NS // 1_000_000
 DEFAULT_PREARM_MS = 100
 MAX_PREARM_MS = 500
@@ -62,16 +61,6 @@ class FlightProgress:
     arm_time_boot_ms: int | None
     events_sent: int
     error: str | None
-
-
-def scenario_time_s(tick: int) -> float:
-    """Scenario time of tick `tick` (ms since arming), the same float as sitl.offline computes."""
-    return tick * TICK_NS * 1e-9
-
-
-def event_tick(event: Event) -> int:
-    """The 1 ms tick (counted from arming) at which an event applies (as sitl.offline.event_tick)."""
-    return int(round(event.at_s * 1e9 / TICK_NS))
 
 
 def event_command(event: Event) -> tuple[int, tuple[float, ...]]:

@@ -7,7 +7,8 @@ and the TUI sit on exactly this API. Nothing here blocks its caller except the m
 documented as blocking (`wait_vehicle`, `fetch_params`, `wait_flight`); everything else
 returns at once, with a `concurrent.futures.Future` where an answer comes later.
 
-Events (`GcsEvent`: vehicle found, link lost/regained, STATUSTEXT, arm/disarm,
+Events (`GcsEvent`: vehicle found, link lost/regained, STATUSTEXT (and the vehicle's
+failsafe texts again as `failsafe`), arm/disarm,
 scenario start/event/end, link faults, refused parameters, recorder errors) are
 written to the recording's /gcs/events as they happen and delivered to subscribers on
 the session's own dispatcher thread, never on the link's or the streamer's threads, so a
@@ -206,6 +207,8 @@ class GcsSession:
 
     def _on_link_event(self, ev: LinkEvent) -> None:
         self.record_event(ev.kind, ev.text, ev.data)
+        if ev.kind == "statustext" and ev.text.lower().startswith("failsafe"):
+            self.record_event("failsafe", ev.text, ev.data)  # the vehicle's failsafe, as its own kind
 
     def _on_fault(self, text: str, data: dict) -> None:
         self.record_event("link_fault", text, data)

@@ -279,6 +279,24 @@ def parse_scenario(text: str, source: str = "<text>", base_dir: Path | None = No
                     source=source)
 
 
+#: Scenario time runs on the vehicle's 1 ms control grid, counted from arming.
+TICK_NS = 1_000_000
+
+
+def tick_time_s(tick: int) -> float:
+    """Scenario time (s) of control tick `tick` since arming; exact for whole milliseconds.
+
+    The offline runner and the ground station both sample the reference with this, so
+    a step at 10.0 s switches on the same tick on both sides.
+    """
+    return tick * TICK_NS / 1e9
+
+
+def event_tick(event: Event) -> int:
+    """The control tick (1 ms, since arming) at which an event applies."""
+    return int(round(event.at_s * 1e9 / TICK_NS))
+
+
 def builtin_scenario_names() -> list[str]:
     """Names of the scenarios shipped with the package (paper-1, paper-2, paper-3)."""
     folder = resources.files("protocol") / "scenarios"

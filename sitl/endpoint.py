@@ -54,6 +54,10 @@ SIGNING_EPOCH_UNIX_S = 1_420_070_400
 SIGNING_NEW_STREAM_WINDOW = 6_000_000
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
 DEFAULT_PEER_TIMEOUT_S = 10.0
+#: Peers served at most; heartbeats from further addresses are accepted but get no telemetry.
+MAX_PEERS = 16
+#: Largest datagram send_batch builds: fits a 1500-byte Ethernet MTU (IPv4 + UDP headers).
+MAX_BATCH_BYTES = 1472
 _MAX_DATAGRAM = 65535
 _HEADER_LEN_V1 = 6
 
@@ -212,6 +216,7 @@ class UdpEndpoint:
             self._tx.signing.timestamp = signing_timestamp_now(self._unix())
         self.counters = EndpointCounters()
         self.peers: dict[Address, int] = {}
+        self._peer_limit_warned = False
         self.last_refusal: str | None = None
 
     # --- life cycle -------------------------------------------------------------------------
@@ -292,9 +297,16 @@ class UdpEndpoint:
             authenticated = self._authenticate(m, hdr)
             if authenticated is None:
                 continue
-            if m.id == mav.MAVLINK_MSG_ID_HEARTBEAT:
-                self.peers[addr] = self._mono()
+            if m.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                self._add_peer(addr)
             out.append(Received(m, addr, authenticated))
+
+    def _add_peer(self, addr: Address) -> None:
+        if addr in self.peers or len(self.peers) < MAX_PEERS:
+            self.peers[addr] = self._mono()
+        elif not self._peer_limit_warned:
+            self._peer_limit_warned = True
+            log.warning("more than %d peers: %s:%d gets no telemetry", MAX_PEERS, *addr)
 
     def _authenticate(self, m: mav.MAVLink_message, hdr) -> bool | None:
         """True: valid signature; False: accepted unsigned (or no key); None: refused and counted."""
@@ -303,7 +315,7 @@ class UdpEndpoint:
         if checker is None:
             return False
         if not signed:
-            if m.id in CONTROL_MSG_IDS:
+            if m.get_msgId() in CONTROL_MSG_IDS:
                 self.counters.unsigned_refused += 1
                 self.last_refusal = f"unsigned {m.get_type()} refused"
                 return None
@@ -338,6 +350,28 @@ class UdpEndpoint:
             self._sendto(buf, addr)
         if also is not None and also not in self.peers:
             self._sendto(buf, also)
+
+    def send_batch(self, items: Iterable[tuple[mav.MAVLink_message, Address | None]]) -> None:
+        """Send several messages, in order, packing consecutive frames for one address into one
+        datagram of at most MAX_BATCH_BYTES (MAVLink over UDP allows several frames per datagram;
+        pymavlink, MAVProxy and QGroundControl parse them). Fewer syscalls per tick."""
+        pending: dict[Address, list[bytes]] = {}
+        sizes: dict[Address, int] = {}
+        peers = list(self.peers)
+        for msg, also in items:
+            buf = self.encode(msg)
+            targets = peers if also is None or also in self.peers else peers + [also]
+            for addr in targets:
+                size = sizes.get(addr, 0)
+                if size + len(buf) > MAX_BATCH_BYTES and size:
+                    self._sendto(b"".join(pending[addr]), addr)
+                    pending[addr] = []
+                    size = 0
+                pending.setdefault(addr, []).append(buf)
+                sizes[addr] = size + len(buf)
+        for addr, bufs in pending.items():
+            if bufs:
+                self._sendto(b"".join(bufs), addr)
 
     def send_to(self, msg: mav.MAVLink_message, addr: Address) -> None:
         self._sendto(self.encode(msg), addr)

@@ -43,8 +43,18 @@ TYPEMASK_THRUST_IGNORE = 64
 TYPEMASK_ATTITUDE_IGNORE = 128
 #: Default decay of a 31011 gust whose param 3 is 0, s (the scenario files' default).
 DEFAULT_GUST_DECAY_S = 2.0
-#: MAV_CMD_COMPONENT_ARM_DISARM param 2 value that forces (accepted, not required).
-FORCE_MAGIC = 21196.0
+#: Limits of the simulation commands (a 1e30 kg load is finite, but no rig's): mass kg,
+#: lever arm m, body torque N m, duration s, gust peak N, gust decay s.
+MAX_LOAD_KG = 10.0
+MAX_LOAD_ARM_M = 2.0
+MAX_LOAD_TORQUE_NM = 10.0
+MAX_DURATION_S = 86_400.0
+MAX_GUST_N = 50.0
+MAX_GUST_DECAY_S = 600.0
+
+#: Internal command result: refused for its parameter values (answered DENIED, counted as a
+#: rejected frame, unlike a refusal for the vehicle's state such as arming without setpoints).
+RESULT_INVALID = -1
 
 SEV_INFO = mav.MAV_SEVERITY_INFO
 SEV_WARNING = mav.MAV_SEVERITY_WARNING
@@ -60,8 +70,9 @@ class HandlerCounters:
     setpoints_stale: int = 0
     commands: int = 0
     commands_unsupported: int = 0
-    commands_bad_params: int = 0
+    commands_bad_params: int = 0  # non-finite or out-of-range parameters
     commands_denied: int = 0
+    handler_faults: int = 0
     param_sets: int = 0
     params_refused: int = 0
     params_unknown: int = 0
@@ -77,7 +88,7 @@ class HandlerCounters:
     @property
     def rejected(self) -> int:
         return (self.setpoints_refused + self.commands_unsupported + self.commands_bad_params
-                + self.params_refused + self.params_unknown)
+                + self.params_refused + self.params_unknown + self.handler_faults)
 
     def as_dict(self) -> dict[str, int]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -243,12 +254,22 @@ class LinkHandler:
     # --- messages ---------------------------------------------------------------------------
 
     def handle(self, rx: Received) -> None:
-        """Act on one accepted message."""
+        """Act on one accepted message.
+
+        This is the boundary where untrusted input meets the vehicle: a fault while handling
+        one message (a bug this input found) is logged with its traceback and counted as a
+        rejected frame, and the loop flies on.
+        """
         fn = self._dispatch.get(rx.msg.get_msgId())
         if fn is None:
             self.counters.ignored += 1
             return
-        fn(rx)
+        try:
+            fn(rx)
+        except Exception:  # noqa: BLE001 - see the docstring: the vehicle must outlive any one frame
+            self.counters.handler_faults += 1
+            if self.limiter.allow("fault", self._mono_s()):
+                log.exception("fault while handling %s from %s:%d", rx.msg.get_type(), *rx.addr)
 
     def notify(self, key: str, severity: int, text: str, also: Address | None = None, limit: bool = True) -> None:
         """A STATUSTEXT (rate-limited per key unless limit=False), also logged."""
@@ -329,10 +350,13 @@ class LinkHandler:
             result, reason = mav.MAV_RESULT_UNSUPPORTED, None  # the ACK says it; tools probe often
         elif not _finite(params):
             self.counters.commands_bad_params += 1
-            result, reason = mav.MAV_RESULT_DENIED, f"command {m.command} refused: non-finite parameter"
+            result, reason = mav.MAV_RESULT_DENIED, f"command {m.command} refused: a parameter is not finite"
         else:
             result, reason = handler(params)
-            if result != mav.MAV_RESULT_ACCEPTED:
+            if result == RESULT_INVALID:
+                self.counters.commands_bad_params += 1
+                result = mav.MAV_RESULT_DENIED
+            elif result != mav.MAV_RESULT_ACCEPTED:
                 self.counters.commands_denied += 1
         self.outbox.send(tm.command_ack(m.command, result, hdr.srcSystem, hdr.srcComponent), rx.addr)
         if reason is not None:
@@ -360,7 +384,7 @@ class LinkHandler:
             v.disarm()
             return mav.MAV_RESULT_ACCEPTED, "disarmed" if was else None
         if p[0] != 1.0:
-            return mav.MAV_RESULT_DENIED, f"arm/disarm: param 1 must be 1 (arm) or 0 (disarm), got {p[0]:g}"
+            return RESULT_INVALID, f"arm/disarm: param 1 must be 1 (arm) or 0 (disarm), got {p[0]:g}"
         if v.armed:
             return mav.MAV_RESULT_ACCEPTED, None
         timeout_s = v.params["FS_SP_TIMEOUT"]
@@ -382,24 +406,29 @@ class LinkHandler:
             v.clear_disturbances()
             return mav.MAV_RESULT_ACCEPTED, "loads cleared"
         mass, x, y, dur, tx, ty, tz = (tm.decimal_from_float32(c) for c in p)
-        if mass < 0.0 or dur < 0.0:
-            return mav.MAV_RESULT_DENIED, f"load refused: mass {mass:g} kg and duration {dur:g} s must be >= 0"
+        if not (0.0 <= mass <= MAX_LOAD_KG and 0.0 <= dur <= MAX_DURATION_S):
+            return RESULT_INVALID, (f"load refused: mass {mass:g} kg must be in [0, {MAX_LOAD_KG:g}], "
+                                           f"duration {dur:g} s in [0, {MAX_DURATION_S:g}]")
+        if max(abs(x), abs(y)) > MAX_LOAD_ARM_M or max(abs(tx), abs(ty), abs(tz)) > MAX_LOAD_TORQUE_NM:
+            return RESULT_INVALID, (f"load refused: |x|, |y| must be <= {MAX_LOAD_ARM_M:g} m and "
+                                           f"|torque| <= {MAX_LOAD_TORQUE_NM:g} N m")
         try:
             v.add_load(mass, x, y, dur, (tx, ty, tz))
         except ValueError as exc:
-            return mav.MAV_RESULT_DENIED, f"load refused: {exc}"
+            return RESULT_INVALID, f"load refused: {exc}"
         return mav.MAV_RESULT_ACCEPTED, None
 
     def _cmd_gust(self, p: list[float]) -> tuple[int, str | None]:
         peak1, peak2, decay = (tm.decimal_from_float32(c) for c in p[:3])
         if decay == 0.0:
             decay = DEFAULT_GUST_DECAY_S
-        if peak1 < 0.0 or peak2 < 0.0 or decay < 0.0:
-            return mav.MAV_RESULT_DENIED, "gust refused: peaks must be >= 0 N and decay > 0 s"
+        if not (0.0 <= peak1 <= MAX_GUST_N and 0.0 <= peak2 <= MAX_GUST_N and 0.0 < decay <= MAX_GUST_DECAY_S):
+            return RESULT_INVALID, (f"gust refused: peaks must be in [0, {MAX_GUST_N:g}] N, "
+                                           f"decay in (0, {MAX_GUST_DECAY_S:g}] s")
         try:
             self.vehicle.add_gust(peak1, peak2, decay)
         except ValueError as exc:
-            return mav.MAV_RESULT_DENIED, f"gust refused: {exc}"
+            return RESULT_INVALID, f"gust refused: {exc}"
         return mav.MAV_RESULT_ACCEPTED, None
 
     def _cmd_reset(self, p: list[float]) -> tuple[int, str | None]:

@@ -18,7 +18,7 @@ from protocol.link import SETPOINT_PERIOD_NS
 from protocol.mapping import setpoint_roundtrip
 from protocol.metrics import ErrorStats, error_stats, settling_times_s
 from protocol.params import ParamStore, controller_index
-from protocol.scenario import Event, Scenario
+from protocol.scenario import Event, Scenario, event_tick, tick_time_s
 from sitl.records import TickRecord
 from sitl.vehicle import TICK_NS, Vehicle
 
@@ -34,11 +34,6 @@ class RunResult:
     eta_rad: np.ndarray
     eta_ref_rad: np.ndarray
     rejected_measurements: int
-
-
-def event_tick(event: Event) -> int:
-    """The tick (1 ms, counted from arming) at which an event applies."""
-    return int(round(event.at_s * 1e9 / TICK_NS))
 
 
 def apply_event(vehicle: Vehicle, event: Event) -> None:
@@ -72,7 +67,7 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     ref_log: list = []
     wall0 = time.perf_counter()
     for i in range(n_ticks):
-        t_s = i * TICK_NS / 1e9  # exact for whole milliseconds, as the GCS computes it
+        t_s = tick_time_s(i)
         if i % sp_every == 0:
             vehicle.set_reference(tuple(setpoint_roundtrip(np.array(scenario.reference_rad(t_s)))))
         while ev_i < len(events) and event_tick(events[ev_i]) <= i:

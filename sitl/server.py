@@ -162,7 +162,10 @@ class Server:
                      "controller": self.vehicle.ctrl_name, "params": self.vehicle.params.as_dict()})
         if not self.cfg.lockstep:
             meta["started_utc"] = now.isoformat()  # lockstep logs hold vehicle time only (bit-identical runs)
-        self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=True)
+        # Real time: a writer thread encodes and compresses, so no tick waits for it. Lockstep has no
+        # deadline: encoding in the loop's own thread is cheaper than sharing the GIL with a writer
+        # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread); the bytes are the same.
+        self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep)
         self.handler.on_record = self.onboard.append
         log.info("onboard log %s", self.onboard.path)
 
@@ -204,15 +207,15 @@ class Server:
 
     def _flush(self, max_bulk: int) -> None:
         ob = self.handler.outbox
-        ep = self.endpoint
         urgent = ob.urgent
-        while urgent:
-            msg, also = urgent.popleft()
-            ep.send(msg, also)
         bulk = ob.bulk
+        if not urgent and not bulk:
+            return
+        items = list(urgent)
+        urgent.clear()
         for _ in range(min(max_bulk, len(bulk))):
-            msg, also = bulk.popleft()
-            ep.send(msg, also)
+            items.append(bulk.popleft())
+        self.endpoint.send_batch(items)
 
     def _after_receive(self) -> None:
         refusal = self.endpoint.last_refusal
@@ -296,7 +299,7 @@ class Server:
             if ep.wait_readable(wait_s):
                 for rx in ep.receive(LOCKSTEP_BATCH):
                     handler.handle(rx)
-                    self._flush(0)
+                self._flush(0)
                 self._after_receive()
             handler.check_heartbeat()
             self._flush(LOCKSTEP_BULK_PER_PASS)

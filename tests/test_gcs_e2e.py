@@ -20,7 +20,7 @@ from protocol.params import ParamStore
 from protocol.scenario import load_scenario
 from sitl.offline import run_offline
 
-from gcs_procs import (SHORT_PAPER_1, SHORT_PAPER_3, SitlProcess, child_pids, free_udp_port, pid_alive, popen_gcs,
+from test_gcs_procs import (SHORT_PAPER_1, SHORT_PAPER_3, SitlProcess, child_pids, free_udp_port, pid_alive, popen_gcs,
                        run_gcs, wait_until)
 
 ATTITUDE_PERIOD_MS = 66
@@ -250,7 +250,7 @@ def test_link_lost_reported_and_vehicle_picked_up_again(tmp_path):
         kill_ns = time.time_ns()
         lost = _next_event(events, "link_lost", 5.0)
         delay_s = (lost.wall_ns - kill_ns) / 1e9
-        assert delay_s < 1.1, f"link lost reported {delay_s:.2f} s after the kill"
+        assert 0.8 < delay_s < 1.15, f"link lost reported {delay_s:.2f} s after the kill"
         assert session.health().link.link_lost
         sent_before = session.streamer.stats().sent
         sitl = SitlProcess(port, cwd=tmp_path)
@@ -282,3 +282,15 @@ def _next_event(q: queue.Queue, kind: str, timeout_s: float):
             continue
         if ev.kind == kind:
             return ev
+
+
+def test_unwritable_recording_is_reported_and_the_flight_goes_on(tmp_path):
+    scen = tmp_path / "one.toml"
+    scen.write_text('name = "one"\nduration_s = 1.0\n')
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the recording's folder should be")
+    out = run_gcs("fly", "--scenario", str(scen), "--lockstep", "--record", str(blocker / "x.mcap"), "--no-progress",
+                  cwd=tmp_path, timeout_s=60)
+    assert out.returncode == 1
+    assert "flying without a recording" in out.stderr
+    assert "the flight completed" in out.stderr

@@ -284,7 +284,7 @@ def fly_lockstep(c: MavClient, scenario, thrust_norm: float, window: int = 20, a
     when an event falls between two setpoints), so the SITL applies it before that
     tick, as the offline runner does. At most `window` setpoints are unacknowledged.
     """
-    from sitl.offline import event_tick
+    from protocol.scenario import event_tick
 
     c.heartbeat()
     for t in range(0, arm_at_ms + 1, 5):

@@ -1,4 +1,4 @@
-"""Helpers of the GCS end-to-end tests: running `python -m gcs` / `python -m sitl` as real processes."""
+"""Helpers of the GCS end-to-end tests (no tests here): `python -m gcs` / `python -m sitl` as real processes."""
 
 from __future__ import annotations
 
