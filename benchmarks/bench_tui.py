@@ -205,14 +205,20 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
             cost_samples: list[float] = []
             r0 = [p.renders for p in plots.plots()]
             m0 = time.monotonic()
+            last_probe = 0.0
             while len(app.results) == n_before:
-                await pilot.pause(0.5)
+                await pilot.pause(0.02)
+                if time.monotonic() - last_probe < 0.5:
+                    continue
+                last_probe = time.monotonic()
                 if time.monotonic() - m0 > 3.0:
                     fps_samples.append(plots.fps_measured(2.0))
                     cost_samples.append(plots.render_cost_ms())
                 if time.monotonic() - m0 > seconds + 30:
                     raise RuntimeError("the scenario did not end")
-            t1 = time.time_ns()
+            # the flight's stream ends at disarm, before the result arrives; then the manual stream
+            # restarts: stop the window 30 ms before the result so that restart is not counted
+            t1 = time.time_ns() - 30_000_000
             cpu1 = time.process_time()
             wall = (t1 - t0) / 1e9
             renders = [p.renders - r for p, r in zip(plots.plots(), r0)]

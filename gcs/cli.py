@@ -108,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("tlog", metavar="IN.tlog")
     p.add_argument("--mcap", required=True, metavar="OUT.mcap")
 
+    p = sub.add_parser("replay", help="open a recording in the TUI's replay screen")
+    p.add_argument("log", metavar="LOG.mcap")
+
     p = sub.add_parser("report", help="tables (Markdown) and figures (PNG) from recordings")
     p.add_argument("logs", nargs="+", metavar="LOG.mcap")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -400,19 +403,18 @@ def cmd_report(args) -> int:
 
 
 def cmd_tui(args) -> int:
-    try:
-        from gcs import tui
-    except ImportError:
-        tui = None
-    run = getattr(tui, "run", None) if tui is not None else None
-    if run is None:
-        sys.stdout.write("gcs: the TUI is not built yet; headless commands: gcs fly, gcs compare, gcs recover, "
-                         "gcs export, gcs import, gcs report (gcs --help)\n")
-        return EXIT_OK
-    return int(run(args) or 0)
+    from gcs import tui
+
+    return int(tui.run(args) or 0)
 
 
-_COMMANDS = {"fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover, "export": cmd_export,
+def cmd_replay(args) -> int:
+    from gcs.tui import run_replay
+
+    return int(run_replay(Path(args.log), args) or 0)
+
+
+_COMMANDS = {"replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover, "export": cmd_export,
              "import": cmd_import, "report": cmd_report, None: cmd_tui}
 
 

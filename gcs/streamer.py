@@ -415,6 +415,9 @@ class LockstepStreamer(_StreamerBase):
             acked = self._step(t_ms, sp)
             if acked is None:
                 return  # stopped while waiting
+            if acked > t_ms:
+                # the vehicle's clock was ahead (a GCS joining a running lockstep SITL): pace from here
+                v0, wall0 = acked, self._clock()
             self.vclock_ms = max(t_ms, acked)
             source.after_step(self.vclock_ms)
 

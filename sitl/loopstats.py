@@ -7,7 +7,8 @@ Per tick the runner calls `record(deadline_ns, start_ns, end_ns)`:
 - a *late* tick started more than `late_threshold_ns` (0.5 ms) after its deadline, i.e.
   more than 1.5 ms after the previous deadline; `long_periods` counts gaps > 1.5 ms
   between consecutive tick starts (a stall of n ms gives one long period and ~n late ticks);
-- tick cost = end - start (the work of the tick, without the wait).
+- tick cost = end - start (the work of the tick, without the wait);
+- mean period = least-squares slope of the start times against the tick index.
 
 Every `window_ticks` ticks (1 s) `window_ready` turns True and `take_window()` returns
 the /fc/loop record and folds the window into whole-run histograms (100 ns buckets up
@@ -110,12 +111,12 @@ class LoopStats:
         self._max = {"err": 0, "late": 0, "cost": 0}
         self._prev_start: int | None = None
         self._first_start: int | None = None
-        self._last_start: int | None = None
         self.ticks = 0
         self.late_ticks = 0
         self.long_periods = 0
         self.skipped_ticks = 0
         self._cost_sum_ns = 0
+        self._sx = self._sy = self._sxx = self._sxy = 0
         self._w_late_ticks = 0
         self._w_cost_sum_ns = 0
         self._t_begin_wall = self._wall()
@@ -129,15 +130,22 @@ class LoopStats:
         """One tick: its deadline, when it started and when its work ended (same clock, ns)."""
         lateness = start_ns - deadline_ns
         prev = self._prev_start
+        if self._first_start is not None:
+            # least-squares sums of start time against tick index, for the mean period
+            k = self.ticks
+            y = start_ns - self._first_start
+            self._sx += k
+            self._sy += y
+            self._sxx += k * k
+            self._sxy += k * y
         if prev is not None:
             period = start_ns - prev
             self._w_err.append(period - self.period_ns)
             if period > self.period_ns + self.late_threshold_ns:
                 self.long_periods += 1
         else:
-            self._first_start = start_ns
+            self._first_start = start_ns  # tick 0, at y = 0: adds nothing to the sums
         self._prev_start = start_ns
-        self._last_start = start_ns
         self._w_late.append(lateness if lateness > 0 else 0)
         cost = end_ns - start_ns
         self._w_cost.append(cost)
@@ -206,8 +214,11 @@ class LoopStats:
         cpu = self._cpu() - self._t_begin_cpu
         thread = self._thread_cpu() - self._t_begin_thread
         n = self.ticks
-        if n > 1 and self._first_start is not None and self._last_start is not None:
-            mean_period_ms = (self._last_start - self._first_start) / (n - 1) / 1e6
+        denominator = n * self._sxx - self._sx * self._sx
+        if n > 1 and denominator > 0:
+            # the least-squares slope of start time against tick index: the mean period, robust
+            # to a late first or last tick (a stall moves one end, not the slope of the grid)
+            mean_period_ms = (n * self._sxy - self._sx * self._sy) / denominator / 1e6
         else:
             mean_period_ms = 0.0
         p = _hist_percentile_us

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from pymavlink.dialects.v20 import common as mav
+
 from protocol import telemetry as tm
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT, HEARTBEAT_PERIOD_NS
 from protocol.params import ParamError, ParamStore
@@ -131,7 +133,7 @@ class Server:
         hb_clock = (lambda: time.monotonic_ns()) if cfg.lockstep else None
         self.handler = LinkHandler(self.vehicle, lockstep=cfg.lockstep, hb_clock_ns=hb_clock,
                                    require_auth_heartbeat=cfg.signing_key is not None)
-        self.handler.message_providers[1] = self._sys_status  # MAVLINK_MSG_ID_SYS_STATUS
+        self.handler.message_providers[mav.MAVLINK_MSG_ID_SYS_STATUS] = self._sys_status
         self._load = 0.0
         self._cpu_mark = (time.monotonic_ns(), time.process_time_ns())
         if on_listening is not None:
@@ -146,7 +148,7 @@ class Server:
     def errors_comm(self) -> int:
         return self.endpoint.counters.rejected + self.handler.counters.rejected
 
-    def _sys_status(self):
+    def _sys_status(self) -> mav.MAVLink_sys_status_message:
         return tm.sys_status(self._load * 1000.0, self.errors_comm, self.vehicle.guard.rejected_count)
 
     def _open_log(self) -> None:
@@ -155,7 +157,11 @@ class Server:
         from sitl.onboard_log import OnboardLog, default_log_path
 
         folder = Path(self.cfg.log_dir)
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            log.error("onboard log: cannot create %s: %s; flying without a log", folder, exc.strerror or exc)
+            return
         now = dt.datetime.now(dt.timezone.utc)
         meta = dict(self.cfg.metadata)
         meta.update({"mode": "lockstep" if self.cfg.lockstep else "realtime",
@@ -263,10 +269,9 @@ class Server:
         t_begin = sched.start()
         while not stop.is_set():
             deadline, start = sched.wait()
-            rxs = receive(MAX_DATAGRAMS_PER_TICK, RECEIVE_BUDGET_NS)
-            if rxs:
-                for rx in rxs:
-                    handle(rx)
+            for rx in receive(MAX_DATAGRAMS_PER_TICK, RECEIVE_BUDGET_NS):
+                handle(rx)
+            if ep.last_refusal is not None:
                 self._after_receive()
             handler.tick()
             handler.check_heartbeat()
@@ -299,8 +304,9 @@ class Server:
             if ep.wait_readable(wait_s):
                 for rx in ep.receive(LOCKSTEP_BATCH):
                     handler.handle(rx)
+                if ep.last_refusal is not None:
+                    self._after_receive()
                 self._flush(0)
-                self._after_receive()
             handler.check_heartbeat()
             self._flush(LOCKSTEP_BULK_PER_PASS)
             now = time.monotonic_ns()

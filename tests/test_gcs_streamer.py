@@ -303,3 +303,22 @@ def test_scenario_time_matches_the_offline_runner():
     sc = load_scenario("paper-1")
     assert sc.reference_rad(scenario_time_s(10000)) == (0.0, 0.0, 0.0)
     assert sc.reference_rad(scenario_time_s(10005))[0] == pytest.approx(math.radians(10))
+
+
+def test_lockstep_pacing_rebases_when_the_vehicle_clock_is_ahead():
+    """A GCS joining a lockstep SITL whose clock ran ahead must not sleep the difference away."""
+    v = FakeLockstepVehicle()
+    v.t_ms = 10_000  # the vehicle is 10 s ahead of what the streamer starts from
+    now = [0]
+    sleeps: list[float] = []
+
+    def sleep(s: float) -> None:
+        sleeps.append(s)
+        now[0] += int(s * 1e9)
+
+    src = FunctionSource(lambda t: (0.0, 0.0, 0.0), 0.3, duration_s=10.05)
+    s = LockstepStreamer(v.send, v.wait_ack, src, start_ms=lambda: 0, real_time_factor=1.0,
+                         clock_ns=lambda: now[0], sleep_s=sleep)
+    s.run()
+    assert max(sleeps) <= 0.0051  # paced 5 ms per step, never the 10 s the vehicle was ahead
+    assert len(sleeps) >= 5

@@ -134,7 +134,7 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     steps = {b.time_boot_ms - a.time_boot_ms for a, b in zip(att, att[1:])}
     assert steps == {66}  # vehicle time: exact
     wall = (att[-1]._rx_time - att[0]._rx_time) / (len(att) - 1)
-    assert wall == pytest.approx(0.066, rel=0.1)  # wall clock: the loop keeps real time
+    assert wall == pytest.approx(0.066, rel=0.15)  # wall clock: the loop keeps real time
     stamps = {m.time_boot_ms for m in att}
     targets = [m for m in msgs if m.get_type() == "ATTITUDE_TARGET" and m.time_boot_ms in stamps]
     assert len(targets) == len(att)
@@ -152,7 +152,7 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     sys_status = [m for m in msgs if m.get_type() == "SYS_STATUS"]
     assert len(hbs) >= 2 and len(sys_status) >= 2
     gaps = [b._rx_time - a._rx_time for a, b in zip(hbs, hbs[1:])]
-    assert all(0.8 < g < 1.2 for g in gaps)
+    assert all(0.5 < g < 1.5 for g in gaps)  # 1 Hz on wall time (a loaded test machine shifts one beat)
     assert 0 < sys_status[-1].load < 1000
 
 

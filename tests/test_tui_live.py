@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from gcs.tui.app import GroundStationApp
-from gcs.tui.engine_adapter import EngineAdapter
+from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine
 from gcs.tui.testing import async_test, start_sitl, wait_for
 from protocol.params import PARAM_SPECS
 
@@ -49,8 +49,9 @@ def sitl():
     s.stop()
 
 
-def _app(connection: str, tmp_path: Path) -> tuple[GroundStationApp, EngineAdapter]:
-    eng = EngineAdapter(connection=connection, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0)
+def _app(connection: str, tmp_path: Path, child: bool = False) -> tuple[GroundStationApp, EngineAdapter]:
+    kw = dict(connection=connection, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0)
+    eng = ProcessEngine(**kw) if child else EngineAdapter(**kw)
     return GroundStationApp(eng, log_dir=tmp_path, auto_compare=True), eng
 
 
@@ -78,7 +79,7 @@ async def _set_param_via_screen(pilot, app, name: str, value: str):
 
 @async_test
 async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
-    app, eng = _app(sitl.connection, tmp_path)
+    app, eng = _app(sitl.connection, tmp_path, child=True)
     async with app.run_test(size=(100, 30)) as pilot:
         await _connected(pilot, app, eng)
         assert app.status.armed is False and app.status.controller == "rdcdrc"
@@ -119,7 +120,7 @@ async def test_scenario_to_the_end_and_plots_match_the_recording(sitl, tmp_path)
 
     scen = tmp_path / "tui-short.toml"
     scen.write_text(SHORT_SCENARIO)
-    app, eng = _app(sitl.connection, tmp_path)
+    app, eng = _app(sitl.connection, tmp_path, child=True)  # the engine in its own process, as `gcs` runs it
     async with app.run_test(size=(100, 30)) as pilot:
         await _connected(pilot, app, eng)
         await pilot.press("R")  # start recording
@@ -163,7 +164,7 @@ def _closed(path: Path) -> bool:
 async def test_lost_link_shown_within_1s(tmp_path):
     s = start_sitl(lockstep=True)
     try:
-        app, eng = _app(s.connection, tmp_path)
+        app, eng = _app(s.connection, tmp_path, child=True)
         async with app.run_test(size=(80, 24)) as pilot:
             await _connected(pilot, app, eng)
             await pilot.pause(0.5)

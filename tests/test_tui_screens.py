@@ -96,8 +96,9 @@ async def test_help_lists_every_key(samples):
     from gcs.tui.screens.help import keymap_text
 
     text = keymap_text()
-    for needle in ("Arm/Disarm", "Paper 2", "Scenario file", "Roll wt", "Gust", "Ctrl", "Rec", "Play/Pause",
-                   "+5 s", "Next event", "Edit", "Window +"):
+    for needle in ("arm / disarm", "paper scenario 2", "a scenario file", "hang the roll weight", "fire the gust",
+                   "choose the controller", "start / stop recording", "play / pause", "forward 5 s",
+                   "jump to the next event", "edit the parameter", "longer plot window", "faster (0.25x-16x)"):
         assert needle in text
     app, _ = _app(samples)
     async with app.run_test(size=(100, 40)) as pilot:

@@ -13,20 +13,21 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 from dataclasses import replace
 from pathlib import Path
 
 from textual.app import App
 from textual.binding import Binding
 
-from gcs.tui.engine_adapter import EngineAdapter, UiEngine
+from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine, UiEngine
 from gcs.tui.messages import (CommandDone, LinkNotice, ParamSetDone, ParamValue, ScenarioFinished, ScenarioResult,
                               StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText)
 from gcs.tui.screens.params import ParamRow
 from gcs.tui.telemetry import PlotStore
 
 APP_KEYS = [
-    Binding("f1,question_mark", "help", "Help", key_display="?"),
+    Binding("f1,question_mark", "help", "Help", key_display="?/F1"),
     Binding("f2", "switch('fly')", "Fly"),
     Binding("f3", "switch('params')", "Params"),
     Binding("f4", "switch('replay')", "Replay"),
@@ -135,7 +136,9 @@ class GroundStationApp(App):
         if fly is not None and fly.is_mounted:
             from gcs.tui.widgets.logpane import LogPane
 
-            fly.query_one(LogPane).add(*entry)
+            panes = fly.query(LogPane)
+            if panes:
+                panes.first().add(*entry)
 
     def on_telemetry_batch(self, msg: TelemetryBatch) -> None:
         if msg.origin == "live":
@@ -249,7 +252,12 @@ def run_tui(args) -> int:
     replay = getattr(args, "replay", None) or getattr(args, "log", None)
     if replay:
         return run_replay(replay, args)
-    engine = EngineAdapter.from_args(args)
+    # The engine (link, 200 Hz streamer, recorder) runs in a child process: rendering in this one
+    # cannot hold its GIL (benchmarks/bench_tui.py). RDCDRC_TUI_ENGINE=thread keeps it in-process.
+    if os.environ.get("RDCDRC_TUI_ENGINE", "process") == "thread":
+        engine = EngineAdapter.from_args(args)
+    else:
+        engine = ProcessEngine.from_args(args)
     app = GroundStationApp(engine, log_dir=getattr(args, "log_dir", None) or "logs")
     with _logs_into(app):
         app.run()

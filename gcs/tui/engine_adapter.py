@@ -694,6 +694,14 @@ class ProcessEngine(UiEngine):
         self._params: dict[str, float] = {}
         self._status = StatusSnapshot(link="connecting", mode="lockstep" if self.lockstep else "realtime")
         self._send_lock = threading.Lock()
+        # multiprocessing's resource tracker passes stderr's descriptor to its own child: start it
+        # now, before a running Textual app has replaced sys.stderr with a capture that has none.
+        try:
+            from multiprocessing import resource_tracker
+
+            resource_tracker.ensure_running()
+        except Exception:
+            log.debug("resource tracker", exc_info=True)
 
     @classmethod
     def from_args(cls, args) -> "ProcessEngine":

@@ -87,9 +87,10 @@ class FlyScreen(Screen):
         return f"{view}win {p.window_s:g}s axis {axis} step {self.step_deg:g}\u00b0"
 
     def update_status(self) -> None:
-        if not self.is_mounted:
-            return
-        self.query_one(StatusBar).update_status(self.app.status, self.view_text())
+        bars = self.query(StatusBar) if self.is_mounted else None
+        if not bars or not self.query(TelemetryPlots):
+            return  # not composed yet
+        bars.first().update_status(self.app.status, self.view_text())
 
     # --- actions -----------------------------------------------------------------------------
 

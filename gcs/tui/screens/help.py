@@ -14,7 +14,32 @@ _NAMES = {"left_square_bracket": "[", "right_square_bracket": "]", "full_stop": 
           "up": "\u2191", "down": "\u2193", "escape": "Esc", "enter": "Enter", "delete": "Del", "home": "Home"}
 
 
+LONG = {
+    "help": "this help", "switch('fly')": "fly screen", "switch('params')": "parameter screen",
+    "switch('replay')": "replay screen (a file picker over logs/)", "switch('compare')": "comparison view",
+    "arm": "arm / disarm", "scenario('paper-1')": "fly paper scenario 1 (step references)",
+    "scenario('paper-2')": "fly paper scenario 2 (hanging weights)", "scenario('paper-3')": "fly paper scenario 3 (gust)",
+    "scenario_file": "fly a scenario file", "stop": "stop the scenario (disarms)",
+    "ref(0, -1)": "roll reference - step", "ref(0, 1)": "roll reference + step", "ref(1, 1)": "pitch reference + step",
+    "ref(1, -1)": "pitch reference - step", "ref(2, -1)": "yaw reference - step", "ref(2, 1)": "yaw reference + step",
+    "level": "level reference (0, 0, 0)", "step_size(1)": "larger reference step (1, 2, 5, 10, 15 deg)",
+    "step_size(-1)": "smaller reference step", "disturb('roll_weight')": "hang the roll weight (31010: 0.1 kg, y 0.1 m)",
+    "disturb('pitch_weight')": "hang the pitch weight (31010: 0.2 kg, x 0.1 m)",
+    "disturb('gust')": "fire the gust (31011: 0.60 / 0.40 N, 2 s)", "disturb('clear')": "clear the disturbances",
+    "controller": "choose the controller / preset (PARAM_SET; refused while armed)", "record": "start / stop recording",
+    "view": "next plot group (80x24 shows one)", "axis": "axes shown: all, roll, pitch, yaw",
+    "window(-1)": "shorter plot window (5-120 s)", "window(1)": "longer plot window", "edit": "edit the parameter",
+    "filter": "filter the table", "reload": "read the table from the vehicle again", "leave": "back",
+    "toggle": "play / pause", "speed(1)": "faster (0.25x-16x)", "speed(-1)": "slower", "seek(-5)": "back 5 s",
+    "seek(5)": "forward 5 s", "step(1)": "one telemetry frame forward", "step(-1)": "one frame back",
+    "event(1)": "jump to the next event", "event(-1)": "jump to the previous event", "events": "event list",
+    "home": "to the start", "open": "open another recording", "clear": "forget the flights", "quit": "quit",
+}
+
+
 def key_label(b: Binding) -> str:
+    if b.key_display:
+        return b.key_display
     keys = [k.strip() for k in b.key.split(",")]
     return "/".join(_NAMES.get(k, k.upper() if k.startswith("f") and k[1:].isdigit() else k) for k in keys)
 
@@ -27,11 +52,10 @@ def keymap_rows() -> list[tuple[str, str, str]]:
     from gcs.tui.screens.params import ParamsScreen
     from gcs.tui.screens.replay import ReplayScreen
 
-    rows = [("everywhere", key_label(b), b.description) for b in APP_KEYS]
-    rows += [("fly", key_label(b), b.description) for b in FLY_KEYS]
-    rows += [("parameters", key_label(b), b.description) for b in ParamsScreen.BINDINGS]
-    rows += [("replay", key_label(b), b.description) for b in ReplayScreen.BINDINGS]
-    rows += [("comparison", key_label(b), b.description) for b in CompareScreen.BINDINGS]
+    rows = []
+    for screen, bindings in (("everywhere", APP_KEYS), ("fly", FLY_KEYS), ("parameters", ParamsScreen.BINDINGS),
+                             ("replay", ReplayScreen.BINDINGS), ("comparison", CompareScreen.BINDINGS)):
+        rows += [(screen, key_label(b), LONG.get(b.action, b.description)) for b in bindings]
     return rows
 
 

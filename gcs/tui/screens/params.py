@@ -42,7 +42,7 @@ class ParamsScreen(Screen):
     BINDINGS = [
         Binding("e", "edit", "Edit", key_display="Enter/e"),
         Binding("slash", "filter", "Filter", key_display="/"),
-        Binding("ctrl+r", "reload", "Re-read"),
+        Binding("ctrl+r", "reload", "Re-read", key_display="ctrl+r"),
         Binding("escape", "leave", "Back", show=False),
     ]
 
