@@ -83,7 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     _add_link_options(parser, top=True)
     parser.add_argument("--log-dir", default="logs", help="folder of the recordings (default logs/)")
-    parser.add_argument("--record", action="store_true", help="TUI: record from the start")
+    parser.add_argument("--no-record", dest="record", action="store_false",
+                        help="TUI: do not record from the start (R starts and stops a recording)")
+    parser.set_defaults(record=True)
     sub = parser.add_subparsers(dest="command")
 
     p = sub.add_parser("fly", help="fly a scenario headless and print its error table")

@@ -55,7 +55,7 @@ def test_tui_in_tmux(tmp_path):
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     # COLUMNS/LINES from the tmux server's environment would override the pane's real size
     cmd = (f"unset COLUMNS LINES; cd {shlex.quote(root)} && exec env PYTHONPATH=. {shlex.quote(sys.executable)} "
-           f"-m gcs --lockstep")
+           f"-m gcs --lockstep --log-dir {shlex.quote(str(tmp_path))}")
     pane = Pane(cmd, 100, 30)
     try:
         pane.wait("LINK OK", 25.0)
