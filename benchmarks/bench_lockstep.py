@@ -110,7 +110,7 @@ class AckWatcher:
 
 def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: float) -> float:
     """Fly the scenario in lockstep; returns the flight's wall time in s (arming to the last ack)."""
-    from protocol.scenario import event_tick
+    from protocol.scenario import event_tick, tick_time_s
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -153,7 +153,7 @@ def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: flo
         if not (on_grid or due):
             continue
         if on_grid:
-            held = scenario.reference_rad(tick * 1_000_000 * 1e-9)
+            held = scenario.reference_rad(tick_time_s(tick))  # the offline runner's time grid
         setpoint(tick, held)
         k += 1
         while ei < len(events) and event_tick(events[ei]) <= tick < n_ticks:

@@ -136,7 +136,9 @@ def gap_figures(arrivals_ns: np.ndarray, t0_ns: int, t1_ns: int) -> dict:
             "gap_p99_ms": float(p99), "gap_p999_ms": float(p999), "gap_max_ms": float(gaps.max()),
             "jitter_p99_ms": float(np.percentile(dev, 99)), "jitter_p999_ms": float(np.percentile(dev, 99.9)),
             "jitter_rms_ms": float(np.sqrt(np.mean((gaps - PERIOD_MS) ** 2))),
-            "late_1ms": int(np.sum(gaps > PERIOD_MS + 1.0))}
+            "late_1ms": int(np.sum(gaps > PERIOD_MS + 1.0)),
+            "slow_gaps": [(round(float((a[i + 1] - a[0]) / 1e9), 3), round(float(g), 3))
+                          for i, g in enumerate(gaps) if abs(g - PERIOD_MS) > 0.5]}
 
 
 def bench_scenario(seconds: float) -> str:
@@ -175,7 +177,7 @@ def phase_headless(sitl_port: int, scenario: Path, seconds: float, log_dir: Path
 
 
 def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s: float | None,
-              label: str, child: bool = False) -> dict:
+              label: str, child: bool = False, plot_fps: float = 12.0) -> dict:
     from gcs.tui.app import GroundStationApp
     from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine
 
@@ -183,7 +185,7 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
     kw = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
               session_config={"gil_switch_interval_s": switch_s})
     eng = ProcessEngine(**kw) if child else EngineAdapter(**kw)
-    app = GroundStationApp(eng, auto_compare=False, log_clock=True)
+    app = GroundStationApp(eng, auto_compare=False, log_clock=True, plot_fps=plot_fps)
     result: dict = {"label": label}
 
     async def run() -> None:
@@ -270,6 +272,9 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=30.0, help="length of each phase's flight (default 30)")
     p.add_argument("--size", default="160x48", help="the TUI's terminal size (default 160x48: six plots)")
     p.add_argument("--skip-gil5ms", action="store_true", help="skip the phase with the 5 ms switch interval")
+    p.add_argument("--child-only", action="store_true",
+                   help="only the headless and the engine-child phases (what `gcs` runs); skip the in-proc ones")
+    p.add_argument("--plot-fps", type=float, default=12.0, help="the TUI's plot redraw rate (default 12)")
     p.add_argument("--json", default=None, help="write the figures to this file")
     p.add_argument("--relay-to", default=None, help=argparse.SUPPRESS)
     p.add_argument("--relay-out", default=None, help=argparse.SUPPRESS)
@@ -290,14 +295,17 @@ def main(argv=None) -> int:
         print(report(rows), flush=True)
         time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
         rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine child process",
-                              child=True))
+                              child=True, plot_fps=args.plot_fps))
         print(report(rows), flush=True)
-        time.sleep(6.0)
-        rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine in-proc 0.5ms"))
-        print(report(rows), flush=True)
-        if not args.skip_gil5ms:
+        if not args.child_only:
             time.sleep(6.0)
-            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None, "tui, engine in-proc 5ms"))
+            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine in-proc 0.5ms",
+                                  plot_fps=args.plot_fps))
+            print(report(rows), flush=True)
+        if not args.skip_gil5ms and not args.child_only:
+            time.sleep(6.0)
+            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None, "tui, engine in-proc 5ms",
+                                  plot_fps=args.plot_fps))
     finally:
         sitl.stop()
     text = report(rows)

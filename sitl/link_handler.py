@@ -408,10 +408,10 @@ class LinkHandler:
         mass, x, y, dur, tx, ty, tz = (tm.decimal_from_float32(c) for c in p)
         if not (0.0 <= mass <= MAX_LOAD_KG and 0.0 <= dur <= MAX_DURATION_S):
             return RESULT_INVALID, (f"load refused: mass {mass:g} kg must be in [0, {MAX_LOAD_KG:g}], "
-                                           f"duration {dur:g} s in [0, {MAX_DURATION_S:g}]")
+                                    f"duration {dur:g} s in [0, {MAX_DURATION_S:g}]")
         if max(abs(x), abs(y)) > MAX_LOAD_ARM_M or max(abs(tx), abs(ty), abs(tz)) > MAX_LOAD_TORQUE_NM:
             return RESULT_INVALID, (f"load refused: |x|, |y| must be <= {MAX_LOAD_ARM_M:g} m and "
-                                           f"|torque| <= {MAX_LOAD_TORQUE_NM:g} N m")
+                                    f"|torque| <= {MAX_LOAD_TORQUE_NM:g} N m")
         try:
             v.add_load(mass, x, y, dur, (tx, ty, tz))
         except ValueError as exc:
@@ -424,7 +424,7 @@ class LinkHandler:
             decay = DEFAULT_GUST_DECAY_S
         if not (0.0 <= peak1 <= MAX_GUST_N and 0.0 <= peak2 <= MAX_GUST_N and 0.0 < decay <= MAX_GUST_DECAY_S):
             return RESULT_INVALID, (f"gust refused: peaks must be in [0, {MAX_GUST_N:g}] N, "
-                                           f"decay in (0, {MAX_GUST_DECAY_S:g}] s")
+                                    f"decay in (0, {MAX_GUST_DECAY_S:g}] s")
         try:
             self.vehicle.add_gust(peak1, peak2, decay)
         except ValueError as exc:

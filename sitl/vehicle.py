@@ -53,6 +53,7 @@ class Vehicle:
     def __init__(self, params: ParamStore | None = None) -> None:
         self.params = params if params is not None else ParamStore()
         self.t_ns = 0
+        self._t_arm_ns = 0
         self.armed = False
         self._ticks_since_arm = 0
         self._eta_ref: Vec3 = ZERO3
@@ -113,6 +114,7 @@ class Vehicle:
         self.controller.reset()
         self._saturated = NO_SATURATION
         self._ticks_since_arm = 0
+        self._t_arm_ns = self.t_ns
         self.armed = True
 
     def disarm(self) -> None:
@@ -160,23 +162,31 @@ class Vehicle:
     def add_load(self, mass_kg: float, x_m: float, y_m: float, duration_s: float,
                  torque_body_Nm: Vec3 = ZERO3) -> None:
         """Hang a mass at body (x, y) and/or apply a body torque, from now, for duration_s (0 = until cleared)."""
-        self.airframe.disturbances.add(HangingLoad(mass_kg, x_m, y_m, self.t_ns * 1e-9, duration_s,
+        self.airframe.disturbances.add(HangingLoad(mass_kg, x_m, y_m, self._sim_time_s(), duration_s,
                                                    torque_body_Nm, self.config.load_gravity))
 
     def add_gust(self, peak1_N: float, peak2_N: float, decay_s: float) -> None:
         """Fire the air jets under rotors 1 and 2 now."""
-        self.airframe.disturbances.add(Gust(peak1_N, peak2_N, decay_s, self.t_ns * 1e-9, self._dist_rng,
+        self.airframe.disturbances.add(Gust(peak1_N, peak2_N, decay_s, self._sim_time_s(), self._dist_rng,
                                             arm_m=self.config.arm_length_m, k_f=self.config.k_f,
                                             k_t=self.config.k_t))
 
     def clear_disturbances(self) -> None:
         self.airframe.disturbances.clear()
 
+    def _sim_time_s(self) -> float:
+        """The disturbance models' time: seconds since arming, exact on the 1 ms grid.
+
+        Counting from arming (not from boot) makes a flight armed at any vehicle time
+        give the same floats as the offline runner, which arms at 0.
+        """
+        return (self.t_ns - self._t_arm_ns) / 1e9
+
     # --- the tick -----------------------------------------------------------------------------
 
     def tick(self) -> TickRecord:
         """Advance the vehicle by one 1 ms tick (the order inside is a contract, DESIGN section 1)."""
-        t_s = self.t_ns * 1e-9
+        t_s = self._sim_time_s()
         af = self.airframe
         truth_eta = af.euler()
         truth_sigma = af.omega_body()

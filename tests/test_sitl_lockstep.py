@@ -103,6 +103,6 @@ def test_identical_input_gives_identical_logs_bit_for_bit(tmp_path):
     assert log_a.read_bytes() == log_b.read_bytes()
     t, eta, ref = read_control(log_a, 50_000_000)
     offline = run_offline(scenario, "rdcdrc")
-    # The gust model works on float vehicle time (t - start_s), so arming 50 ms after boot
-    # rounds differently from the offline runner's arming at 0: ~1e-16 rad apart, not bit-equal.
-    assert np.abs(eta[:1500] - offline.eta_rad).max() < 1e-9
+    # The disturbance models count time from arming, so arming 50 ms after boot gives the
+    # offline runner's floats exactly, gust included.
+    assert np.array_equal(eta[:1500], offline.eta_rad)

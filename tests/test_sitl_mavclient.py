@@ -284,7 +284,7 @@ def fly_lockstep(c: MavClient, scenario, thrust_norm: float, window: int = 20, a
     when an event falls between two setpoints), so the SITL applies it before that
     tick, as the offline runner does. At most `window` setpoints are unacknowledged.
     """
-    from protocol.scenario import event_tick
+    from protocol.scenario import event_tick, tick_time_s
 
     c.heartbeat()
     for t in range(0, arm_at_ms + 1, 5):
@@ -320,7 +320,7 @@ def fly_lockstep(c: MavClient, scenario, thrust_norm: float, window: int = 20, a
         if not (on_grid or has_event):
             continue
         if on_grid:
-            held = scenario.reference_rad(tick * 1_000_000 * 1e-9)  # the offline runner's t_s, bit for bit
+            held = scenario.reference_rad(tick_time_s(tick))  # the offline runner's time grid, bit for bit
         c.setpoint(arm_at_ms + tick, held, thrust_norm)
         k += 1
         send_events(tick)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import math
+import os
 import threading
 import time
 from concurrent.futures import Future
@@ -606,6 +607,9 @@ def flight_stats(scenario: Scenario, arm_ms: int, n_ticks: int, samples: list[tu
 
 # --- the engine in a child process ---------------------------------------------------------------
 
+#: How much nicer the UI thread runs than the engine child (ProcessEngine; env RDCDRC_TUI_NICE).
+UI_NICE = 0
+
 #: The UiEngine calls a ProcessEngine forwards to the child's EngineAdapter.
 _FORWARDED = ("arm", "run_scenario", "stop_scenario", "set_reference_deg", "disturbance", "set_param", "fetch_params",
               "set_controller", "set_preset", "toggle_recording")
@@ -681,8 +685,12 @@ class ProcessEngine(UiEngine):
     Takes EngineAdapter's keyword arguments.
     """
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, *, ui_nice: int | None = None, **kwargs) -> None:
         super().__init__()
+        if ui_nice is None:
+            ui_nice = int(os.environ.get("RDCDRC_TUI_NICE", UI_NICE))
+        self.ui_nice = ui_nice
+        self._niced = 0
         self.kwargs = kwargs
         self.lockstep = bool(kwargs.get("lockstep", False))
         self.connection = kwargs.get("connection") or ""
@@ -720,6 +728,25 @@ class ProcessEngine(UiEngine):
         child.close()
         self._reader = threading.Thread(target=self._read, name="tui-engine-reader", daemon=True)
         self._reader.start()
+        self._nice_ui()
+
+    def _nice_ui(self) -> None:
+        """Lower the calling (UI) thread's CPU priority against the engine child (nice is per
+        thread on Linux: the child, spawned before, and the reader thread keep theirs)."""
+        if self.ui_nice > 0 and hasattr(os, "nice"):
+            try:
+                os.nice(self.ui_nice)
+                self._niced = self.ui_nice
+            except OSError:
+                log.debug("nice refused", exc_info=True)
+
+    def _unnice_ui(self) -> None:
+        if self._niced:
+            try:
+                os.nice(-self._niced)  # needs CAP_SYS_NICE; else the process just stays nicer
+            except OSError:
+                pass
+            self._niced = 0
 
     def _read(self) -> None:
         from gcs.tui.messages import from_wire
@@ -778,6 +805,7 @@ class ProcessEngine(UiEngine):
         if conn is not None:
             conn.close()
         self._conn = None
+        self._unnice_ui()
 
     @property
     def pid(self) -> int | None:
