@@ -18,7 +18,6 @@ be short (the session's dispatcher queues them for slower consumers).
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import socket
@@ -36,12 +35,12 @@ from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandManager
 from gcs.params_cache import ParamsCache
+from protocol.signing import SigningKeyError, signing_key_from_bytes
 from protocol.link import GCS_COMPID, GCS_SYSID, VEHICLE_COMPID, VEHICLE_SYSID
 
 log = logging.getLogger(__name__)
 
 DEFAULT_CONNECTION = "udpout:127.0.0.1:14560"
-SIGNING_KEY_BYTES = 32
 
 _UDP_PREFIXES = ("udp:", "udpin:", "udpout:", "udpbcast:")
 _TCP_PREFIXES = ("tcp:", "tcpin:")
@@ -60,23 +59,16 @@ class RecorderLike(Protocol):
 
 
 def load_signing_key(path: str | Path) -> bytes:
-    """The MAVLink 2 signing key in `path`: 32 raw bytes, else SHA-256 of the file's text
-    (stripped of surrounding whitespace), as MAVProxy derives a key from a passphrase."""
+    """The MAVLink 2 signing key in `path` (protocol.signing: 32 raw bytes, else a passphrase)."""
     p = Path(path)
     try:
         data = p.read_bytes()
     except OSError as exc:
         raise LinkConfigError(f"--signing-key {p}: cannot read: {exc.strerror}") from None
-    if len(data) == SIGNING_KEY_BYTES:
-        return data
     try:
-        text = data.decode("utf-8").strip()
-    except UnicodeDecodeError:
-        raise LinkConfigError(f"--signing-key {p}: neither {SIGNING_KEY_BYTES} raw bytes nor a text passphrase "
-                              f"({len(data)} bytes, not UTF-8)") from None
-    if not text:
-        raise LinkConfigError(f"--signing-key {p}: the file is empty")
-    return hashlib.sha256(text.encode("utf-8")).digest()
+        return signing_key_from_bytes(data)
+    except SigningKeyError as exc:
+        raise LinkConfigError(f"--signing-key {p}: {exc}") from None
 
 
 def validate_connection_string(conn: str) -> None:

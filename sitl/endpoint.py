@@ -30,6 +30,7 @@ from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mav
 
+from protocol.signing import SIGNING_KEY_BYTES, SigningKeyError, signing_key_from_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 
 log = logging.getLogger("sitl.endpoint")
@@ -47,7 +48,6 @@ CONTROL_MSG_IDS = frozenset({
     mav.MAVLINK_MSG_ID_SETUP_SIGNING,
 })
 
-SIGNING_KEY_BYTES = 32
 #: MAVLink signing timestamps count 10 us units from 2015-01-01 00:00:00 UTC.
 SIGNING_EPOCH_UNIX_S = 1_420_070_400
 #: A new signed stream may start at most this far (10 us units) behind our timestamp: one minute.
@@ -80,20 +80,6 @@ def parse_host_port(text: str) -> Address:
     return host.strip("[]"), port
 
 
-def signing_key_from_bytes(data: bytes) -> bytes:
-    """The 32-byte secret key: the file's bytes if exactly 32, else SHA-256 of its text (a passphrase).
-
-    The passphrase is the file's text without surrounding whitespace, as MAVProxy's
-    `signing setup PASSPHRASE` hashes it.
-    """
-    if len(data) == SIGNING_KEY_BYTES:
-        return bytes(data)
-    passphrase = data.decode("utf-8", errors="strict").strip()
-    if not passphrase:
-        raise ValueError("signing key file is empty")
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
-
-
 def load_signing_key(path: str | Path) -> bytes:
     """Read a signing key file (see signing_key_from_bytes); ValueError/OSError with the reason."""
     try:
@@ -102,8 +88,8 @@ def load_signing_key(path: str | Path) -> bytes:
         raise ValueError(f"cannot read signing key file {path}: {exc.strerror}") from None
     try:
         return signing_key_from_bytes(data)
-    except UnicodeDecodeError:
-        raise ValueError(f"signing key file {path}: neither 32 raw bytes nor a UTF-8 passphrase") from None
+    except SigningKeyError as exc:
+        raise ValueError(f"signing key file {path}: {exc}") from None
 
 
 def signing_timestamp_now(unix_s: float) -> int:

@@ -15,7 +15,8 @@ from protocol.link import DEBUG_VECT_NAMES, TELEMETRY_PERIOD_NS
 from protocol.mapping import euler_to_quat, quat_to_euler
 from protocol.params import PARAM_SPECS, ParamStore
 from sitl.clock import DeadlineScheduler, WallTimer, lockstep_ticks
-from sitl.endpoint import Received, SignatureChecker, UdpEndpoint, parse_host_port, signing_key_from_bytes
+from protocol.signing import signing_key_from_bytes
+from sitl.endpoint import Received, SignatureChecker, UdpEndpoint, parse_host_port
 from sitl.failsafe import Failsafe, FailsafeEvent
 from sitl.link_handler import LinkHandler
 from sitl.loopstats import LoopStats
