@@ -105,7 +105,8 @@ def _build_table() -> tuple[ParamSpec, ...]:
             _p(f"MC_{axis}RATE_D", rate_d, 0.0, 50.0, "", f"PID {a} rate D (on the measurement)", "pid"),
         ]
     specs += [
-        _p("MC_RATE_INT_LIM", 30.0, 0.0, 1000.0, "rad/s^2", "PID rate integrator clamp (each axis)", "pid"),
+        _p("MC_RATE_INT_LIM", 100.0, 0.0, 1000.0, "rad/s^2",
+           "PID rate integrator clamp (each axis); ~0.3 of the pitch authority, as PX4's MC_*R_INT_LIM 0.3", "pid"),
         _p("MC_DTERM_CUTOFF", 30.0, 0.0, 500.0, "Hz", "PID derivative low-pass cut-off", "pid", min_exclusive=True),
         # Failsafe
         _p("FS_SP_TIMEOUT", 0.5, 0.05, 10.0, "s", "No setpoint for this long: reference becomes level", "failsafe"),

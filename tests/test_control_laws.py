@@ -230,7 +230,7 @@ def test_pid_gains_from_param_table():
     assert g.rate_p == (20.0, 20.0, 12.0)
     assert g.rate_i == (40.0, 40.0, 10.0)
     assert g.rate_d == (0.5, 0.5, 0.0)
-    assert (g.int_lim, g.dterm_cutoff_hz) == (30.0, 30.0)
+    assert (g.int_lim, g.dterm_cutoff_hz) == (100.0, 30.0)
     assert PidGains.from_params(PRESETS["tuned"]).rate_p == (50.0, 50.0, 25.0)
 
 
@@ -283,11 +283,11 @@ def test_pid_hand_worked_two_ticks():
 
 
 def test_pid_integrator_clamp():
-    # Rate error 10 rad/s held for 1 s: I would reach 40 * 10 * 1 = 400, clamped to 30.
+    # Rate error 10 rad/s held for 1 s: I would reach 40 * 10 * 1 = 400, clamped to MC_RATE_INT_LIM = 100.
     c = PidController(PidGains.from_params({}), DT)
     for _ in range(1000):
         c.update(REF, (0.0, 0.0, 0.0), (-10.0, 10.0, 0.0), False)
-    assert c.integral == pytest.approx((30.0, -30.0, 0.0))
+    assert c.integral == pytest.approx((100.0, -100.0, 0.0))
 
 
 def test_pid_reset():
