@@ -252,7 +252,13 @@ def test_sigterm_closes_the_log_and_reports_loop_statistics(tmp_path):
         c.wait_for("HEARTBEAT", timeout=3.0)
         stream(c, 1.3)
     s.proc.send_signal(signal.SIGTERM)
-    assert s.stop() == 0
+    try:
+        rc = s.proc.wait(60.0)  # SIGTERM alone (stop() would add a SIGINT); generous on a loaded machine
+    except subprocess.TimeoutExpired:
+        s.kill()
+        raise AssertionError(f"the SITL did not exit 60 s after SIGTERM:\n{s.stderr()}") from None
+    assert rc == 0, s.stderr()
+    s.stop()
     err = s.stderr()
     assert "loop:" in err and "period error" in err and "Traceback" not in err
     summary = json.loads(stats.read_text())
