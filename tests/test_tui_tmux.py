@@ -87,7 +87,12 @@ def test_tui_in_tmux(tmp_path):
         while not pane.dead():
             assert time.monotonic() - t0 < 15.0, "the TUI did not quit"
             time.sleep(0.1)
-        status = _tmux("display-message", "-p", "-t", pane.name, "#{pane_dead_status}").strip()
-        assert status == "0" or "TUI-EXITED-0" in pane.text()
+        t0 = time.monotonic()
+        status = ""
+        while not status and time.monotonic() - t0 < 5.0:  # tmux can report the pane dead before its status
+            status = _tmux("display-message", "-p", "-t", pane.name, "#{pane_dead_status}").strip()
+            if not status:
+                time.sleep(0.1)
+        assert status == "0", f"exit status {status!r}:\n{pane.text()}"
     finally:
         pane.close()
