@@ -36,19 +36,19 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 VARIANTS: dict[str, list[str]] = {
-    "default": [],
-    "log-off": ["--no-log"],
-    "slack-off": ["--no-timer-slack"],
-    "gil-5ms": ["--switch-interval-us", "5000"],
-    "spin-0": ["--spin-us", "0"],
-    "spin-500": ["--spin-us", "500"],
-    "realtime": ["--realtime"],
+    "plain": ["--no-realtime"],
+    "log-off": ["--no-realtime", "--no-log"],
+    "slack-off": ["--no-realtime", "--no-timer-slack"],
+    "gil-5ms": ["--no-realtime", "--switch-interval-us", "5000"],
+    "spin-0": ["--no-realtime", "--spin-us", "0"],
+    "spin-500": ["--no-realtime", "--spin-us", "500"],
+    "realtime": [],  # the SITL's default
     "rt-log-off": ["--realtime", "--no-log"],
     "rt-gil-5ms": ["--realtime", "--switch-interval-us", "5000"],
     "rt-gil-20us": ["--realtime", "--switch-interval-us", "20"],
     "rt-slack-off": ["--realtime", "--no-timer-slack"],
 }
-DEFAULT_VARIANTS = "default,log-off,slack-off,gil-5ms,realtime,rt-log-off,rt-slack-off,rt-gil-5ms"
+DEFAULT_VARIANTS = "plain,log-off,slack-off,gil-5ms,realtime,rt-log-off,rt-slack-off,rt-gil-5ms"
 
 
 def client_main(addr: tuple[str, int], seconds: float) -> int:

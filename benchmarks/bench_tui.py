@@ -235,8 +235,23 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
     finally:
         sys.setswitchinterval(0.005)
     arrivals = relay.finish()
-    result.update(gap_figures(arrivals, result.get("t0", 0), result.get("t1", 2**62)))
+    t0, t1 = result.get("t0", 0), result.get("t1", 2**62)
+    result["t1"] = t1 = flight_end_ns(arrivals, t0, t1)
+    result.update(gap_figures(arrivals, t0, t1))
     return result
+
+
+def flight_end_ns(arrivals_ns: np.ndarray, t0_ns: int, t1_ns: int, tail_s: float = 1.0) -> int:
+    """The end of the flight's stream within [t0, t1]: the last setpoint before the hand-over
+    gap to the manual stream (the player's stream ends at disarm, the manual one restarts
+    25-50 ms later, before the result reaches the UI), if there is such a gap (> 3 periods) in
+    the window's last `tail_s`; else t1. The headless phase ends with its process: no hand-over."""
+    a = np.sort(arrivals_ns[(arrivals_ns >= t0_ns) & (arrivals_ns <= t1_ns)])
+    if len(a) < 10:
+        return t1_ns
+    gaps = np.diff(a)
+    late = np.nonzero((gaps > 3 * PERIOD_MS * 1e6) & (a[1:] >= a[-1] - tail_s * 1e9))[0]
+    return int(a[late[-1]]) if len(late) else t1_ns
 
 
 # --- main ----------------------------------------------------------------------------------------
@@ -255,8 +270,11 @@ def report(rows: list[dict]) -> str:
                      f"{_fmt(r.get('jitter_p99_ms')):>9}{_fmt(r.get('jitter_rms_ms')):>9}{r.get('late_1ms', 0):>6}"
                      f"{_fmt(r.get('fps_mean'), '.1f'):>7}{_fmt(r.get('frame_build_ms'), '.1f'):>10}"
                      f"{_fmt(r.get('cpu_share'), '.0%'):>6}")
-    base = rows[0].get("jitter_p99_ms")
-    for r in rows[1:]:
+    base = None
+    for r in rows:
+        if r["label"].startswith("headless"):
+            base = r.get("jitter_p99_ms")  # each TUI phase against the headless run before it
+            continue
         j = r.get("jitter_p99_ms")
         if base and j is not None:
             ratio = j / base
@@ -267,6 +285,32 @@ def report(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def median_report(rows: list[dict]) -> str:
+    """Medians per phase over the repeated runs (labels without their ' #i')."""
+    phases: dict[str, list[dict]] = {}
+    for r in rows:
+        phases.setdefault(r["label"].rsplit(" #", 1)[0], []).append(r)
+
+    def med(rs, key):
+        v = [r[key] for r in rs if r.get(key) is not None]
+        return float(np.median(v)) if v else None
+
+    lines = [f"{'median over runs':<30}{'runs':>5}{'jit p99':>9}{'(min-max)':>16}{'gap p99':>9}{'fps':>7}"
+             f"{'build ms':>10}{'cpu':>6}"]
+    base = None
+    for label, rs in phases.items():
+        j = [r.get("jitter_p99_ms") for r in rs if r.get("jitter_p99_ms") is not None]
+        lines.append(f"{label:<30}{len(rs):>5}{_fmt(med(rs, 'jitter_p99_ms')):>9}"
+                     f"{(f'({min(j):.3f}-{max(j):.3f})' if j else ''):>16}{_fmt(med(rs, 'gap_p99_ms')):>9}"
+                     f"{_fmt(med(rs, 'fps_mean'), '.1f'):>7}{_fmt(med(rs, 'frame_build_ms'), '.1f'):>10}"
+                     f"{_fmt(med(rs, 'cpu_share'), '.0%'):>6}")
+        if base is None:
+            base = med(rs, "jitter_p99_ms")
+        elif base:
+            lines.append(f"  {label}: median jitter p99 {med(rs, 'jitter_p99_ms') / base:.2f}x the headless median")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=30.0, help="length of each phase's flight (default 30)")
@@ -274,6 +318,9 @@ def main(argv=None) -> int:
     p.add_argument("--skip-gil5ms", action="store_true", help="skip the phase with the 5 ms switch interval")
     p.add_argument("--child-only", action="store_true",
                    help="only the headless and the engine-child phases (what `gcs` runs); skip the in-proc ones")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="run the phases this many times (alternating) and report the medians too (the jitter of one "
+                        "run varies by 2-3x from run to run on this VM)")
     p.add_argument("--plot-fps", type=float, default=12.0, help="the TUI's plot redraw rate (default 12)")
     p.add_argument("--json", default=None, help="write the figures to this file")
     p.add_argument("--relay-to", default=None, help=argparse.SUPPRESS)
@@ -291,24 +338,30 @@ def main(argv=None) -> int:
     rows = []
     try:
         print(f"SITL real time on port {sitl.port}; {args.seconds:g} s per phase; TUI {w}x{h}", flush=True)
-        rows.append(phase_headless(sitl.port, scenario, args.seconds, work))
-        print(report(rows), flush=True)
-        time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
-        rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine child process",
-                              child=True, plot_fps=args.plot_fps))
-        print(report(rows), flush=True)
-        if not args.child_only:
-            time.sleep(6.0)
-            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005, "tui, engine in-proc 0.5ms",
-                                  plot_fps=args.plot_fps))
+        for rep in range(args.repeat):
+            tag = f" #{rep + 1}" if args.repeat > 1 else ""
+            if rep:
+                time.sleep(6.0)
+            base = phase_headless(sitl.port, scenario, args.seconds, work)
+            base["label"] += tag
+            rows.append(base)
             print(report(rows), flush=True)
-        if not args.skip_gil5ms and not args.child_only:
-            time.sleep(6.0)
-            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None, "tui, engine in-proc 5ms",
-                                  plot_fps=args.plot_fps))
+            time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
+            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005,
+                                  "tui, engine child process" + tag, child=True, plot_fps=args.plot_fps))
+            print(report(rows), flush=True)
+            if not args.child_only:
+                time.sleep(6.0)
+                rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005,
+                                      "tui, engine in-proc 0.5ms" + tag, plot_fps=args.plot_fps))
+                print(report(rows), flush=True)
+            if not args.skip_gil5ms and not args.child_only:
+                time.sleep(6.0)
+                rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None,
+                                      "tui, engine in-proc 5ms" + tag, plot_fps=args.plot_fps))
     finally:
         sitl.stop()
-    text = report(rows)
+    text = report(rows) if args.repeat == 1 else report(rows) + "\n\n" + median_report(rows)
     print("\n" + text)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2, default=str))

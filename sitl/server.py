@@ -82,8 +82,9 @@ def add_server_arguments(parser: argparse.ArgumentParser) -> None:
                    help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})")
     g.add_argument("--no-timer-slack", action="store_true",
                    help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns")
-    g.add_argument("--realtime", action="store_true",
-                   help="try SCHED_FIFO and pinning to one CPU (falls back quietly where not permitted)")
+    g.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
+                   help="SCHED_FIFO and pinning to one CPU, falling back quietly where not permitted "
+                        "(default on: benchmarks/bench_loop.py measured it best; --no-realtime for plain scheduling)")
     g.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority with --realtime (default 50)")
     g.add_argument("--cpu", type=int, default=None, help="CPU to pin to with --realtime (default: the last one)")
     g.add_argument("--switch-interval-us", type=float, default=DEFAULT_SWITCH_INTERVAL_US, metavar="US",

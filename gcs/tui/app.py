@@ -12,6 +12,7 @@ their own timer (TelemetryPlots), never per message.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 from dataclasses import replace
@@ -68,6 +69,7 @@ class GroundStationApp(App):
         self.log_history: list[tuple] = []
         self.results: list[ScenarioResult] = []
         self.telemetry_batches = 0
+        self._gc_frozen = False
 
     # --- life cycle --------------------------------------------------------------------------
 
@@ -86,8 +88,20 @@ class GroundStationApp(App):
             self.switch_to(self.start_screen)
         self.engine.bind(self.post_message)
         self.engine.start()
+        self.set_timer(1.0, self._freeze_gc)
+
+    def _freeze_gc(self) -> None:
+        """Move what start-up built (Textual, the screens, the widgets) out of the collector's
+        reach: each full collection then scans only what came after (~30 ms -> a few ms here,
+        a skipped frame each time). Undone at exit."""
+        if not self._gc_frozen:
+            gc.freeze()
+            self._gc_frozen = True
 
     def on_unmount(self) -> None:
+        if self._gc_frozen:
+            gc.unfreeze()
+            self._gc_frozen = False
         self.engine.close()
 
     # --- navigation ----------------------------------------------------------------------------

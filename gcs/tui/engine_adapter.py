@@ -8,14 +8,20 @@ the engine, so only this file changes when the engine does.
 `EngineAdapter` runs on the engine's threads only:
 - its own "tui-engine" thread starts the embedded SITL (when no --connect), the session,
   waits for the vehicle, fetches the parameters, starts the level manual stream, then
-  stays alive as the status poller (5 Hz `session.health()` -> StatusUpdate; it also
-  flushes telemetry). It lives as long as the adapter, which matters: the embedded
-  SITL's PR_SET_PDEATHSIG fires when the thread that started the child exits.
-- the session's dispatcher thread delivers received frames (subscribe_messages: the
-  telemetry is decoded by gcs.tui.telemetry.decode_message, the same decoder replay
-  uses, and posted in coalesced TelemetryBatch messages, at most ~30 a second) and
-  events (subscribe: STATUSTEXT, link lost/regained, flight events...).
+  stays alive serving the UI (`_serve`): every ~33 ms it decodes the telemetry frames
+  received since (gcs.tui.telemetry.decode_message, the same decoder replay uses) and
+  posts them as one TelemetryBatch, at 5 Hz the status (`session.health()` ->
+  StatusUpdate). In real time these slots start just after a setpoint went out, so this
+  Python work runs while the streamer sleeps. It lives as long as the adapter, which
+  matters: the embedded SITL's PR_SET_PDEATHSIG fires when the thread that started the
+  child exits.
+- the link's receive thread only queues the frames the UI wants (a listener on the link:
+  no hand-over per frame to another thread, each a GIL switch in the streamer's way).
+- the session's dispatcher thread delivers events (subscribe: STATUSTEXT, link
+  lost/regained, flight events...).
 - Future callbacks (commands, PARAM_SET) run where the future resolves.
+In its own process (ProcessEngine) the adapter also runs the garbage collector from its
+slots (`manage_gc`): a collection holds the GIL for its whole run.
 A lost link is shown when no frame came for `stale_s` (0.5 s; telemetry comes every
 66 ms), before the link's own 1 s timeout fires.
 """
@@ -23,11 +29,12 @@ A lost link is shown when no frame came for `stale_s` (0.5 s; telemetry comes ev
 from __future__ import annotations
 
 import datetime as dt
+import gc
 import logging
 import math
-import os
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, Callable
@@ -54,6 +61,9 @@ DISTURBANCES = {"roll_weight": ("hang the roll weight (0.1 kg at y = 0.1 m)", RO
                 "pitch_weight": ("hang the pitch weight (0.2 kg at x = 0.1 m)", PITCH_WEIGHT),
                 "gust": ("fire the gust (0.60 N / 0.40 N, decay 2 s)", GUST),
                 "clear": ("clear the disturbances", CLEAR)}
+
+#: frames the UI wants from the link: the telemetry, and PARAM_VALUE
+_UI_FRAMES = frozenset(TELEMETRY_MESSAGES) | {"PARAM_VALUE"}
 
 _SHOWN_EVENT_LEVELS = {"link_lost": "error", "link_regained": "info", "vehicle_found": "info",
                        "link_fault": "warning", "recv_error": "error", "command_failed": "warning",
@@ -132,7 +142,8 @@ class EngineAdapter(UiEngine):
     def __init__(self, *, connection: str | None = None, lockstep: bool = False, signing_key_path: str | None = None,
                  log_dir: str | Path = "logs", record: bool = False, vehicle_timeout_s: float = 15.0,
                  sitl_args: tuple[str, ...] = (), session_config: dict | None = None,
-                 stale_s: float = 0.5, status_hz: float = 5.0) -> None:
+                 stale_s: float = 0.5, status_hz: float = 5.0, telemetry_hz: float = 30.0,
+                 manage_gc: bool = False) -> None:
         super().__init__()
         self.connection = connection or ""
         self.lockstep = lockstep
@@ -144,6 +155,14 @@ class EngineAdapter(UiEngine):
         self.session_config = dict(session_config or {})
         self.stale_s = stale_s
         self.status_period_s = 1.0 / status_hz
+        self.telemetry_period_s = 1.0 / telemetry_hz
+        self.manage_gc = manage_gc
+        self._gc_managed = False
+        # (type, frame) from the link's receive thread, drained by "tui-engine" (bounded: ~2 min of
+        # telemetry, should that thread not serve, the start having failed)
+        self._frames: deque = deque(maxlen=20000)
+        self._frames_on = False
+        self._drain_lock = threading.Lock()
         self.session = None
         self.sitl = None
         self._thread: threading.Thread | None = None
@@ -152,8 +171,6 @@ class EngineAdapter(UiEngine):
         self._state = "connecting"
         self._start_error = ""
         self._lock = threading.Lock()
-        self._pending: list[Sample] = []
-        self._last_flush = 0.0
         self._reference_deg = (0.0, 0.0, 0.0)
         self._failsafe = ""
         self._unsubs: list[Callable[[], None]] = []
@@ -205,11 +222,99 @@ class EngineAdapter(UiEngine):
             self._stop.wait()
         else:
             self._ready.set()
-            while not self._stop.wait(self.status_period_s):
-                self._flush(force=True)
-                self._post_status()
+            self._serve()
         finally:
             self._shutdown()
+
+    def _serve(self) -> None:
+        """The "tui-engine" thread once connected: every telemetry period (~33 ms) decode the
+        frames received since the last slot and post them, every status period the status,
+        and the collector's work when it is ours (manage_gc). In real time each slot starts
+        just after a setpoint went out (_slot_after): this thread's Python work then runs
+        while the streamer sleeps, not when it needs the GIL for its next setpoint."""
+        next_status = time.monotonic_ns()
+        status_ns = int(self.status_period_s * 1e9)
+        period_ns = int(self.telemetry_period_s * 1e9)
+        target = self._slot_after(time.monotonic_ns() + period_ns)
+        skipped = 0
+        while True:
+            if self._stop.wait(max(0.0, (target - time.monotonic_ns()) / 1e9)):
+                return
+            if not self._in_slot() and skipped < 3:
+                # woke too late in the period (a busy CPU): the streamer is about to wake; take
+                # the next period's slot, at most 3 times in a row
+                skipped += 1
+                target = self._slot_after(time.monotonic_ns())
+                continue
+            skipped = 0
+            target = self._slot_after(time.monotonic_ns() + period_ns)
+            self._drain()
+            now = time.monotonic_ns()
+            if now >= next_status:
+                self._post_status()
+                next_status = max(next_status + status_ns, now)
+            if self._gc_managed:
+                self._gc_step()
+
+    #: the slots of the "tui-engine" thread's work, after the setpoint deadline (ns): late enough that
+    #: the setpoint went out (the streamer spins from 0.2 ms before it, sends in ~0.1 ms), with ~4 ms
+    #: to the streamer's next wake-up
+    SLOT_AFTER_NS = 400_000
+    SLOT_LATEST_NS = 2_500_000
+
+    def _realtime_grid(self) -> tuple[int, int] | None:
+        """(boot_ns, period_ns) of a running real-time stream's deadlines, else None."""
+        s = self.session
+        st = getattr(s, "streamer", None) if s is not None else None
+        period = getattr(st, "period_ns", None)
+        if st is None or period is None or not st.running:
+            return None
+        return int(st.boot_ns), int(period)
+
+    def _slot_after(self, t_ns: int) -> int:
+        """The first slot at or after t_ns (t_ns itself when no real-time stream runs)."""
+        grid = self._realtime_grid()
+        if grid is None:
+            return t_ns
+        boot, period = grid
+        k = -(-(t_ns - boot - self.SLOT_AFTER_NS) // period)
+        return boot + k * period + self.SLOT_AFTER_NS
+
+    def _in_slot(self) -> bool:
+        grid = self._realtime_grid()
+        if grid is None:
+            return True
+        boot, period = grid
+        phase = (time.monotonic_ns() - boot) % period
+        return phase <= self.SLOT_LATEST_NS
+
+    # --- the garbage collector, in the engine's own process ----------------------------------
+
+    def _take_gc(self) -> None:
+        """The engine's process only (ProcessEngine's child): freeze what start-up built (modules,
+        the session: never garbage) and run the collector from the slots instead of wherever an
+        allocation trips it, since a collection holds the GIL for its whole run (gen 1 ~1 ms,
+        gen 2 ~10 ms here) whatever the switch interval."""
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self._gc_managed = True
+
+    def _gc_step(self) -> None:
+        """The collection the automatic thresholds would have run by now (CPython's 700/10/10)."""
+        c0, c1, c2 = gc.get_count()
+        t0, t1, t2 = gc.get_threshold()
+        if c2 >= t2 and c1 >= t1:
+            gc.collect(2)
+        elif c1 >= t1:
+            gc.collect(1)
+        elif c0 >= t0:
+            gc.collect(0)
+
+    def _release_gc(self) -> None:
+        if self._gc_managed:
+            self._gc_managed = False
+            gc.enable()
 
     def _start_engine(self) -> None:
         from gcs.session import GcsSession, SessionConfig
@@ -230,7 +335,12 @@ class EngineAdapter(UiEngine):
         cfg = SessionConfig(connection=self.connection, lockstep=self.lockstep, signing_key=key, **self.session_config)
         self.session = session = GcsSession(cfg)
         self._unsubs.append(session.subscribe(self._on_event))
-        self._unsubs.append(session.subscribe_messages(self._on_message))
+        # frames straight from the link's receive thread, queued as they are: no per-frame hand-over
+        # to the session's dispatcher thread (two threads trading the GIL ~150 times a second, each
+        # time in the streamer's way); "tui-engine" decodes them in its slots (_drain)
+        self._frames_on = True
+        session.link.add_message_listener(self._on_frame)
+        self._unsubs.append(self._frames_off)
         session.start()
         self.post(LinkNotice(f"link {self.connection} open, waiting for the vehicle", "info", "start"))
         deadline = time.monotonic() + self.vehicle_timeout_s
@@ -246,11 +356,14 @@ class EngineAdapter(UiEngine):
             self.post(LinkNotice(f"parameter list incomplete: {exc}", "warning", "params"))
         for name, value in session.params().items():
             self.post(ParamValue(name, value))
+        if self.manage_gc:
+            self._take_gc()  # before streaming: its first full collection takes ~15 ms
         session.start_manual(0.0, 0.0, 0.0)
         if self.record_at_start:
             self._start_recording()
 
     def _shutdown(self) -> None:
+        self._release_gc()
         for u in self._unsubs:
             try:
                 u()
@@ -267,34 +380,43 @@ class EngineAdapter(UiEngine):
 
     # --- engine -> UI ------------------------------------------------------------------------
 
-    def _on_message(self, msg, wall_ns: int) -> None:
-        """Dispatcher thread: every received frame."""
-        mtype = msg.get_type()
-        if mtype in TELEMETRY_MESSAGES:
-            s = decode_message(mtype, msg)
-            if s is None:
-                return
-            with self._lock:
-                self._pending.append(s)
-                if self._flight is not None and mtype == "ATTITUDE":
-                    self._flight_samples.append((int(msg.time_boot_ms), s.values[0], s.values[1], s.values[2]))
-            if mtype == "ACTUATOR_OUTPUT_STATUS":  # the last message of a bundle
-                self._flush()
-        elif mtype == "PARAM_VALUE":
-            from gcs.params_cache import decode_param_value, param_id_text
+    def _on_frame(self, msg, wall_ns: int) -> None:
+        """The link's receive thread, every frame: keep the ones the UI wants (no decoding here)."""
+        if self._frames_on:
+            mtype = msg.get_type()
+            if mtype in _UI_FRAMES:
+                self._frames.append((mtype, msg))
 
-            self.post(ParamValue(param_id_text(msg.param_id), decode_param_value(msg.param_value, msg.param_type)))
+    def _frames_off(self) -> None:
+        self._frames_on = False
 
-    def _flush(self, force: bool = False) -> None:
-        now = time.monotonic()
-        with self._lock:
-            if not self._pending or (not force and now - self._last_flush < 0.03):
-                return
-            batch, self._pending = self._pending, []
-            self._last_flush = now
-        self.telemetry_posts += 1
-        self.samples_posted += len(batch)
-        self.post(TelemetryBatch(batch, "live"))
+    def _drain(self) -> None:
+        """Decode the queued frames and post them: the telemetry as one TelemetryBatch ("tui-engine"
+        thread, every slot; the dispatcher too, before a flight's result is computed)."""
+        with self._drain_lock:
+            frames = self._frames
+            batch: list[Sample] = []
+            for _ in range(len(frames)):
+                mtype, msg = frames.popleft()
+                if mtype == "PARAM_VALUE":
+                    from gcs.params_cache import decode_param_value, param_id_text
+
+                    self.post(ParamValue(param_id_text(msg.param_id),
+                                         decode_param_value(msg.param_value, msg.param_type)))
+                    continue
+                s = decode_message(mtype, msg)
+                if s is None:
+                    continue
+                batch.append(s)
+                if mtype == "ATTITUDE" and self._flight is not None:
+                    with self._lock:
+                        if self._flight is not None:
+                            self._flight_samples.append((int(msg.time_boot_ms), s.values[0], s.values[1],
+                                                         s.values[2]))
+            if batch:
+                self.telemetry_posts += 1
+                self.samples_posted += len(batch)
+                self.post(TelemetryBatch(batch, "live"))
 
     def _on_event(self, ev) -> None:
         """Dispatcher thread: a GcsEvent."""
@@ -326,6 +448,7 @@ class EngineAdapter(UiEngine):
             self._scenario_ended(ev.data)
 
     def _scenario_ended(self, data: dict) -> None:
+        self._drain()  # the flight's last ATTITUDE frames
         with self._lock:
             flight, self._flight = self._flight, None
             samples, self._flight_samples = self._flight_samples, []
@@ -607,9 +730,6 @@ def flight_stats(scenario: Scenario, arm_ms: int, n_ticks: int, samples: list[tu
 
 # --- the engine in a child process ---------------------------------------------------------------
 
-#: How much nicer the UI thread runs than the engine child (ProcessEngine; env RDCDRC_TUI_NICE).
-UI_NICE = 0
-
 #: The UiEngine calls a ProcessEngine forwards to the child's EngineAdapter.
 _FORWARDED = ("arm", "run_scenario", "stop_scenario", "set_reference_deg", "disturbance", "set_param", "fetch_params",
               "set_controller", "set_preset", "toggle_recording")
@@ -632,7 +752,7 @@ def _child_main(conn, kwargs: dict) -> None:
     from gcs.tui.messages import to_wire
 
     send_lock = threading.Lock()
-    eng = EngineAdapter(**kwargs)
+    eng = EngineAdapter(**{"manage_gc": True, **kwargs})
 
     class _WireLog(_logging.Handler):
         def emit(self, record):
@@ -685,12 +805,8 @@ class ProcessEngine(UiEngine):
     Takes EngineAdapter's keyword arguments.
     """
 
-    def __init__(self, *, ui_nice: int | None = None, **kwargs) -> None:
+    def __init__(self, **kwargs) -> None:
         super().__init__()
-        if ui_nice is None:
-            ui_nice = int(os.environ.get("RDCDRC_TUI_NICE", UI_NICE))
-        self.ui_nice = ui_nice
-        self._niced = 0
         self.kwargs = kwargs
         self.lockstep = bool(kwargs.get("lockstep", False))
         self.connection = kwargs.get("connection") or ""
@@ -728,25 +844,6 @@ class ProcessEngine(UiEngine):
         child.close()
         self._reader = threading.Thread(target=self._read, name="tui-engine-reader", daemon=True)
         self._reader.start()
-        self._nice_ui()
-
-    def _nice_ui(self) -> None:
-        """Lower the calling (UI) thread's CPU priority against the engine child (nice is per
-        thread on Linux: the child, spawned before, and the reader thread keep theirs)."""
-        if self.ui_nice > 0 and hasattr(os, "nice"):
-            try:
-                os.nice(self.ui_nice)
-                self._niced = self.ui_nice
-            except OSError:
-                log.debug("nice refused", exc_info=True)
-
-    def _unnice_ui(self) -> None:
-        if self._niced:
-            try:
-                os.nice(-self._niced)  # needs CAP_SYS_NICE; else the process just stays nicer
-            except OSError:
-                pass
-            self._niced = 0
 
     def _read(self) -> None:
         from gcs.tui.messages import from_wire
@@ -805,7 +902,6 @@ class ProcessEngine(UiEngine):
         if conn is not None:
             conn.close()
         self._conn = None
-        self._unnice_ui()
 
     @property
     def pid(self) -> int | None:

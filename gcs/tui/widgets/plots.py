@@ -15,10 +15,19 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from plotext._utility import ansi_end, colors_to_ansi
+from rich.segment import Segment
+from rich.text import Text
 from textual.containers import Container, Grid
+from textual.strip import Strip
+from textual.style import Style
+from textual.visual import Visual
 from textual_plotext import PlotextPlot
 
 from gcs.tui.telemetry import PlotStore, decimate
+from gcs.tui.widgets import _plotext_fast
+
+_plotext_fast.install()
 
 AXES = ("roll", "pitch", "yaw")
 AXIS_COLOR = ("#ff5f5f", "#5fd75f", "#5fafff")
@@ -90,6 +99,51 @@ def _hex_rgb(color: str) -> tuple[int, int, int]:
     return int(c[0:2], 16), int(c[2:4], 16), int(c[4:6], 16)
 
 
+class _PlotCells(Visual):
+    """A built plotext figure as a Visual: its character matrix turned into strips directly.
+
+    textual-plotext renders a figure as an ANSI string (plotext's `set_canvas`) that Rich
+    parses back (`Text.from_ansi`) and Textual converts again (Content): about 40% of a
+    plot's frame. Here each run of cells with the same colours becomes one Segment, styled
+    as that path would style it (`_cell_style`), so the screen is the same.
+    """
+
+    def __init__(self, plot: "SignalPlot", matrix) -> None:
+        self._plot = plot
+        self._matrix = matrix
+
+    def get_optimal_width(self, rules, container_width: int) -> int:
+        return self._matrix.cols
+
+    def get_height(self, rules, width: int) -> int:
+        return self._matrix.rows
+
+    def render_strips(self, width: int, height: int | None, style: Style, options) -> list[Strip]:
+        c0 = time.perf_counter()
+        m = self._matrix
+        cell_style = self._plot._cell_style
+        blank = style.rich_style
+        strips = []
+        for y, r in enumerate(range(m.rows - 1, -1, -1)):
+            markers, fg, bg, st = m.marker[r], m.fullground[r], m.background[r], m.style[r]
+            segments = []
+            start = 0
+            key = (fg[0], st[0], bg[0]) if m.cols else None
+            for c in range(1, m.cols):
+                k = (fg[c], st[c], bg[c])
+                if k != key:
+                    segments.append(Segment("".join(markers[start:c]), cell_style(key, style, start, y)))
+                    start, key = c, k
+            if m.cols:
+                segments.append(Segment("".join(markers[start:]), cell_style(key, style, start, y)))
+            strips.append(Strip(segments, m.cols).adjust_cell_length(width, blank))
+        if height is not None:
+            strips = strips[:height]
+            strips.extend(Strip.blank(width, blank) for _ in range(height - len(strips)))
+        self._plot._add_render_cost(time.perf_counter() - c0)
+        return strips
+
+
 class SignalPlot(PlotextPlot):
     """One plot: a group's signals for the given axes, window [t_end - window_s, t_end]."""
 
@@ -109,6 +163,9 @@ class SignalPlot(PlotextPlot):
         self.render_times: deque[float] = deque(maxlen=200)  # perf_counter of each render
         self.render_cost_s: deque[float] = deque(maxlen=200)  # seconds spent building each frame
         self.border_title = self._title()
+        self._cell_styles: dict = {}
+        self._offset_styles: dict = {}
+        self._cell_styles_base: Style | None = None
 
     def _title(self) -> str:
         head = GROUP_TITLES[self.group]
@@ -153,10 +210,42 @@ class SignalPlot(PlotextPlot):
         plt.xfrequency(max(2, min(6, w // 14)))
         plt.yfrequency(max(2, min(5, self.size.height // 4)))
 
+    def _add_render_cost(self, seconds: float) -> None:
+        """The strips of the last render (built after render() returned) count in its cost."""
+        if self.render_cost_s:
+            self.render_cost_s[-1] += seconds
+
+    def _cell_style(self, key: tuple, base: Style, x: int, y: int):
+        """The Rich style of the plotext cells coloured `key` (fullground, style, background)
+        from (x, y) on `base`, as textual-plotext's path (ANSI -> Text.from_ansi -> Content)
+        gives it: with the offset (text selection) in its meta. Cached: most runs (axes,
+        labels, background) start at the same cell frame after frame."""
+        if base is not self._cell_styles_base or len(self._offset_styles) > 20000:
+            self._cell_styles.clear()
+            self._offset_styles.clear()
+            self._cell_styles_base = base
+        rich_style = self._offset_styles.get((key, x, y))
+        if rich_style is None:
+            cell = self._cell_styles.get(key)
+            if cell is None:
+                text = Text.from_ansi(colors_to_ansi(*key) + "x" + ansi_end)
+                span = text.get_style_at_offset(self.app.console, 0)
+                cell = self._cell_styles[key] = base + Style.from_rich_style(span, self.app.ansi_theme)
+            rich_style = self._offset_styles[(key, x, y)] = cell.rich_style_with_offset(x, y)
+        return rich_style
+
     def render(self):
         c0 = time.perf_counter()
         self._prepare()
-        out = super().render()
+        plot = self._plot
+        w, h = self.size
+        # as PlotextPlot.render, then plotext's Figure.build without its ANSI canvas
+        plot.plotsize(w, h)
+        plot._set_size(w, h)
+        plot.theme(self._get_plotext_theme_name(self.app.theme))
+        plot._set_sizes()
+        plot._build_matrix()
+        out = _PlotCells(self, plot.monitor.matrix)
         c1 = time.perf_counter()
         self.renders += 1
         self.render_times.append(c1)
