@@ -1,6 +1,7 @@
 """Benchmark of the TUI: does rendering the plots delay the 200 Hz setpoint stream?
 
     .venv/bin/python benchmarks/bench_tui.py [--seconds 30] [--size 160x48] [--json OUT]
+        [--child-only] [--repeat N] [--plot-fps HZ]
 
 One real-time SITL (`python -m sitl`, its own process) and, between it and the GCS, a
 relay process that takes the kernel's receive timestamp (SO_TIMESTAMPNS) of every
@@ -21,6 +22,11 @@ Figures: setpoint rate, inter-arrival p50/p99/p99.9/max and p99 of |gap - 5 ms| 
 jitter), the TUI's plot frames per second (each plot's renders per second, the slowest
 plot's) and build cost per frame, and the GCS process's CPU share. Targets: the TUI's
 jitter p99 no worse than 1.2x the headless figure; plots >= 10 frames per second.
+
+The jitter p99 of one 15-30 s run varies 2-3x from run to run on the 2-core VM (the
+headless figure alone from ~0.1 to ~0.5 ms): `--repeat N` runs the phases N times, in
+turn, and reports the medians; `--child-only` skips the in-process phases. The TUI phases
+end at the flight's last setpoint (`flight_end_ns`), not at the manual stream's restart.
 """
 
 from __future__ import annotations
