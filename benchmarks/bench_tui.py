@@ -1,7 +1,7 @@
 """Benchmark of the TUI: does rendering the plots delay the 200 Hz setpoint stream?
 
     .venv/bin/python benchmarks/bench_tui.py [--seconds 30] [--size 160x48] [--json OUT]
-        [--child-only] [--repeat N] [--plot-fps HZ]
+        [--child-only] [--repeat N] [--child-switch-ms MS|session] [--plot-fps HZ]
 
 One real-time SITL (`python -m sitl`, its own process) and, between it and the GCS, a
 relay process that takes the kernel's receive timestamp (SO_TIMESTAMPNS) of every
@@ -13,7 +13,8 @@ of the link, unaffected by the GCS's own scheduling. Each phase flies the same s
 2. tui, engine child process: the TUI (App.run_test, headless Textual, `--size`, plots at
    12 Hz) in this process, the engine (gcs.session: link, streamer, recorder) in a child
    process (gcs.tui.engine_adapter.ProcessEngine, what `gcs` runs), the scenario started
-   from the TUI;
+   from the TUI, the engine's GIL switch interval 0.5 ms (`--child-switch-ms session`: the
+   session's own 0.1 ms, what `gcs` and the headless phase run with);
 3. tui, engine in-proc 0.5ms: the engine on threads of the TUI's process
    (EngineAdapter), with the engine's GIL switch interval (0.5 ms);
 4. tui, engine in-proc 5ms: the same with Python's default 5 ms switch interval.
@@ -182,14 +183,20 @@ def phase_headless(sitl_port: int, scenario: Path, seconds: float, log_dir: Path
     return out
 
 
-def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s: float | None,
+#: phase_tui's switch_s for the session's default switch interval
+SESSION_DEFAULT = object()
+
+
+def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s,
               label: str, child: bool = False, plot_fps: float = 12.0) -> dict:
     from gcs.tui.app import GroundStationApp
     from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine
 
     relay = Relay(sitl_port)
+    # switch_s: the engine's GIL switch interval (None: Python's 5 ms); SESSION_DEFAULT: the
+    # session's own (SessionConfig, 0.1 ms), what `gcs` and `gcs fly` run with
     kw = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
-              session_config={"gil_switch_interval_s": switch_s})
+              session_config={} if switch_s is SESSION_DEFAULT else {"gil_switch_interval_s": switch_s})
     eng = ProcessEngine(**kw) if child else EngineAdapter(**kw)
     app = GroundStationApp(eng, auto_compare=False, log_clock=True, plot_fps=plot_fps)
     result: dict = {"label": label}
@@ -327,6 +334,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, default=1,
                    help="run the phases this many times (alternating) and report the medians too (the jitter of one "
                         "run varies by 2-3x from run to run on this VM)")
+    p.add_argument("--child-switch-ms", default="0.5",
+                   help="the engine child's GIL switch interval, ms, or 'session' for the session's own (0.1 ms: "
+                        "what `gcs` and the headless phase run with); default 0.5")
     p.add_argument("--plot-fps", type=float, default=12.0, help="the TUI's plot redraw rate (default 12)")
     p.add_argument("--json", default=None, help="write the figures to this file")
     p.add_argument("--relay-to", default=None, help=argparse.SUPPRESS)
@@ -353,7 +363,9 @@ def main(argv=None) -> int:
             rows.append(base)
             print(report(rows), flush=True)
             time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
-            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005,
+            child_switch = (SESSION_DEFAULT if args.child_switch_ms == "session"
+                            else float(args.child_switch_ms) / 1e3)
+            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), child_switch,
                                   "tui, engine child process" + tag, child=True, plot_fps=args.plot_fps))
             print(report(rows), flush=True)
             if not args.child_only:
