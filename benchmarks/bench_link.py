@@ -258,8 +258,9 @@ def _check(name: str, ok: bool, text: str) -> str:
 def report(main: dict, base: dict | None, sitl_stats: dict | None) -> str:
     ia, tp, rtt, sp = main["inter_arrival_ms"], main["telemetry_period_ms"], main["timesync_rtt_ms"], \
         main["send_period_ms"]
-    lines = [f"bench_link: {main['seconds']:.1f} s real time, SITL armed{' (--realtime)' if main.get('sitl_realtime') else ''}"
-             f", recorder on; processes: SITL, relay, GCS",
+    realtime = " (--realtime)" if main.get("sitl_realtime") else ""
+    lines = [f"bench_link: {main['seconds']:.1f} s real time, SITL armed{realtime}, recorder on; "
+             "processes: SITL, relay, GCS",
              f"  setpoints at the SITL side: {main['setpoints_arrived']} arrived, {main['setpoint_rate_hz']:.3f} Hz",
              f"  inter-arrival: p50 {ia['p50']:.3f} ms, p99 {ia['p99']:.3f} ms, p99.9 {ia['p99.9']:.3f} ms, "
              f"min {ia['min']:.3f}, max {ia['max']:.3f} ms",
@@ -270,7 +271,8 @@ def report(main: dict, base: dict | None, sitl_stats: dict | None) -> str:
              f"max {tp['max']:.3f} ms ({tp['samples']} intervals)",
              f"  TIMESYNC round trip (via the relay): p50 {rtt['p50']:.3f} ms, p99 {rtt['p99']:.3f} ms "
              f"({rtt['samples']} samples)",
-             f"  GCS process CPU: {main['gcs_process_cpu_pct']:.1f} % of one core; rx loss {main['rx_loss_pct']:.3f} %; "
+             f"  GCS process CPU: {main['gcs_process_cpu_pct']:.1f} % of one core; "
+             f"rx loss {main['rx_loss_pct']:.3f} %; "
              f"machine busy {main['machine_busy_pct']:.0f} % of {main['cpus']} CPUs (all processes)"]
     rec = main.get("recorder")
     if rec:

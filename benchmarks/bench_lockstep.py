@@ -28,8 +28,8 @@ sys.path.insert(0, str(REPO))
 
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET  # noqa: E402
-from protocol.mapping import euler_to_quat, max_total_thrust_n, thrust_to_normalised  # noqa: E402
+from protocol import telemetry as tm  # noqa: E402
+from protocol.mapping import max_total_thrust_n, thrust_to_normalised  # noqa: E402
 from protocol.params import ParamStore  # noqa: E402
 from protocol.scenario import Scenario, load_scenario  # noqa: E402
 
@@ -124,8 +124,7 @@ def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: flo
         tx.seq = (tx.seq + 1) % 256
 
     def setpoint(t_ms: int, ref) -> None:
-        send(mav.MAVLink_set_attitude_target_message(t_ms, 1, 1, 7, list(euler_to_quat(*ref)), 0, 0, 0,
-                                                     thrust_norm))
+        send(tm.setpoint_message(t_ms, ref, thrust_norm))
 
     def command(cmd: int, *p: float) -> None:
         q = list(p) + [0.0] * (7 - len(p))
@@ -157,16 +156,9 @@ def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: flo
         setpoint(tick, held)
         k += 1
         while ei < len(events) and event_tick(events[ei]) <= tick < n_ticks:
-            e = events[ei]
+            cmd, params = events[ei].command()  # what the event means, defined once (protocol.scenario)
             ei += 1
-            if e.kind == "load":
-                command(CMD_SIM_LOAD, e.mass_kg, e.x_m, e.y_m, e.duration_s, *e.torque_Nm)
-            elif e.kind == "gust":
-                command(CMD_SIM_GUST, e.peak1_N, e.peak2_N, e.decay_s)
-            elif e.kind == "clear":
-                command(CMD_SIM_LOAD)
-            elif e.kind == "reset":
-                command(CMD_SIM_RESET)
+            command(cmd, *params)
         if k >= window:
             watcher.wait_ms(tick - 5 * window)
         now = time.perf_counter()

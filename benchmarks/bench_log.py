@@ -1,4 +1,4 @@
-"""Figures for the logs (DESIGN sections 4 and 5).
+"""Figures for the logs (docs/architecture.md, "The logs" and "Timing and threads").
 
 GCS recording: a synthetic recording of the real traffic mix (200 Hz SET_ATTITUDE_TARGET
 tx; every 66 ms ATTITUDE, ATTITUDE_TARGET, 5 DEBUG_VECT, ACTUATOR_OUTPUT_STATUS rx;
@@ -7,19 +7,23 @@ one hour. Prints the file size, the writer thread's rate per CPU second, the cal
 cost per record() call, and the time to open the file and read the 10 s around random
 instants (target <= 0.5 s).
 
-Onboard log: a 60 s offline run (60 000 ticks, synchronous mode), the background mode's
-append() cost, and the lateness of a 1 kHz timing thread with and without the
-background writer running.
+Onboard log: a 60 s offline run (60 000 ticks, synchronous mode), reading it back
+(logio.reader.read_columns, the fast column path, against read_series), the background
+mode's append() cost, and the lateness of a 1 kHz timing thread with and without the
+background writer running. --sim: wall time of ``sitl sim --scenario paper-2
+--controller rdcdrc`` with and without its onboard log (budget: <= 1.9 s with it).
 
-    .venv/bin/python benchmarks/bench_log.py [--hours 1] [--keep DIR] [--no-onboard] [--read MCAP]
+    .venv/bin/python benchmarks/bench_log.py [--hours 1] [--keep DIR] [--no-onboard] [--read MCAP] [--sim]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import random
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -30,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common  # noqa: E402
 
-from gcs.logread import channel_counts, iter_messages, open_log  # noqa: E402
 from gcs.recorder import Recorder  # noqa: E402
+from logio.reader import channel_counts, iter_messages, open_log, read_columns_detailed, read_series  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000  # fake wall clock (ns since the epoch)
 DEBUG_NAMES = (b"FC", b"FV", b"GAIN", b"UD", b"DIST")
@@ -92,7 +96,7 @@ def record_gcs(path: Path, hours: float, rng: random.Random) -> dict:
                 time.sleep(0.01)
     while rec.stats()["queued"]:
         time.sleep(0.01)
-    writer_cpu = _thread_cpu_s(rec._thread)
+    writer_cpu = _thread_cpu_s(rec.writer_thread)
     t = time.process_time()
     rec.close()
     close_s = time.process_time() - t
@@ -215,6 +219,18 @@ def bench_onboard(folder: Path) -> None:
     print(f"  encode + write: {min(runs):.3f} s best of 3 ({statistics.mean(runs):.3f} s mean), "
           f"file {size / 1e6:.1f} MB, {120_000 / min(runs):,.0f} messages/s")
 
+    wanted = {"/fc/control": ("ctrl", "eta", "sigma", "eta_ref", "eta_r1", "sigma_r", "u_I", "u_D", "f_c", "fv_hat",
+                              "gain"), "/fc/truth": ("dist_torque_Nm", "omega_rad_s")}
+    t0 = time.perf_counter()
+    got = read_columns_detailed(folder / "sitl-bench-0.mcap", wanted)
+    t_fast = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for topic, fields in wanted.items():
+        read_series(folder / "sitl-bench-0.mcap", topic, fields)
+    t_slow = time.perf_counter() - t0
+    print(f"  read back (the report's columns): read_columns {t_fast:.2f} s (fast path for "
+          f"{len(got.fast_topics)}/{len(wanted)} topics), read_series {t_slow:.2f} s")
+
     log = OnboardLog(folder / "sitl-bench-bg.mcap", {}, background=True)
     t0 = time.perf_counter()
     for rec in ticks[:20_000]:
@@ -225,14 +241,36 @@ def bench_onboard(folder: Path) -> None:
 
     seconds = 5.0
     print(f"  1 kHz loop lateness (us), {seconds:g} s per run, alternating (this VM's own pauses set p99.9):")
-    for rep in range(3):
+    for _ in range(3):
         base = _timing_loop(seconds, lambda i: None)
         log = OnboardLog(folder / "sitl-bench-jitter.mcap", {}, background=True)
-        with_log = _timing_loop(seconds, lambda i: log.append(ticks[i % len(ticks)]))
+        with_log = _timing_loop(seconds, lambda i, log=log: log.append(ticks[i % len(ticks)]))
         log.close()
         for name, xs in (("loop alone       ", base), ("with log writer  ", with_log)):
             print(f"    {name} p50 {_pct(xs, 0.5):4.0f}  p99 {_pct(xs, 0.99):5.0f}  p99.9 {_pct(xs, 0.999):5.0f}  "
                   f"max {max(xs):5.0f}")
+
+
+def bench_sim(folder: Path, repeats: int = 2) -> None:
+    """Wall time of the real command, alternating with and without the onboard log."""
+    repo = Path(__file__).resolve().parents[1]
+    exe = Path(sys.executable).with_name("sitl")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "sitl"]
+    cmd += ["sim", "--scenario", "paper-2", "--controller", "rdcdrc", "--log-dir", str(folder)]
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    print("sitl sim --scenario paper-2 --controller rdcdrc (wall s, whole process):")
+    times: dict[str, list[float]] = {"with the log": [], "--no-log": []}
+    for _ in range(repeats):
+        for name, extra in (("with the log", []), ("--no-log", ["--no-log"])):
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd + extra, cwd=repo, env=env, capture_output=True, text=True)
+            times[name].append(time.perf_counter() - t0)
+            if done.returncode != 0:
+                print(f"  failed: {done.stderr.strip().splitlines()[-1:]}")
+                return
+    for name, xs in times.items():
+        runs = "  ".join(f"{x:.2f}" for x in xs)
+        print(f"  {name:<13} {runs}   (best {min(xs):.2f}; budget 1.9 with the log)")
 
 
 def main(argv=None) -> int:
@@ -243,10 +281,14 @@ def main(argv=None) -> int:
     parser.add_argument("--no-onboard", action="store_true", help="skip the onboard log figures")
     parser.add_argument("--no-gcs", action="store_true", help="skip the GCS recording figures")
     parser.add_argument("--read", metavar="MCAP", type=Path, help="only time reading this (kept) recording")
+    parser.add_argument("--sim", action="store_true", help="only time `sitl sim` with and without its log")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.keep) if args.keep else Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
+        if args.sim:
+            bench_sim(folder)
+            return 0
         if not args.no_onboard and args.read is None:
             bench_onboard(folder)
         if not args.no_gcs:

@@ -4,7 +4,7 @@
 
 For each variant the SITL runs as a child process (`python -m sitl --listen 127.0.0.1:0
 --stats-json F ...`) and a client runs as another process on its own absolute-deadline
-loop (sitl.clock.DeadlineScheduler): HEARTBEAT at 1 Hz, SET_ATTITUDE_TARGET at 200 Hz
+loop (runtime.realtime.DeadlineScheduler): HEARTBEAT at 1 Hz, SET_ATTITUDE_TARGET at 200 Hz
 (a 0.5 Hz, 5 degree roll sine), arming after 0.25 s. When the client ends the SITL gets
 SIGINT and writes its loop statistics; the table gives the period error (|start - previous
 start - 1 ms|) percentiles, ticks that started more than 0.5 ms after their deadline
@@ -56,7 +56,7 @@ def client_main(addr: tuple[str, int], seconds: float) -> int:
     from pymavlink.dialects.v20 import common as mav
 
     from protocol.mapping import euler_to_quat
-    from sitl.clock import DeadlineScheduler, set_timer_slack_ns
+    from runtime.realtime import DeadlineScheduler, set_timer_slack_ns
 
     set_timer_slack_ns(1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -89,7 +89,8 @@ def client_main(addr: tuple[str, int], seconds: float) -> int:
             pass
     send(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
     late = sched.skipped_ticks
-    sys.stdout.write(json.dumps({"setpoints": n, "wall_s": (time.perf_counter_ns() - t0) / 1e9, "skipped": late}) + "\n")
+    wall_s = (time.perf_counter_ns() - t0) / 1e9
+    sys.stdout.write(json.dumps({"setpoints": n, "wall_s": wall_s, "skipped": late}) + "\n")
     return 0
 
 
@@ -150,7 +151,7 @@ def main(argv=None) -> int:
     print(HEADER, flush=True)
     with tempfile.TemporaryDirectory() as d:
         for name in names:
-            for r in range(args.repeat):
+            for _ in range(args.repeat):
                 s = run_variant(name, VARIANTS[name], args.seconds, Path(d))
                 print(format_row(name, s), flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} at the end; targets: p99 <= 100 us, late <= 0.2 %, "

@@ -12,11 +12,11 @@ of the link, unaffected by the GCS's own scheduling. Each phase flies the same s
 1. headless: `python -m gcs --connect ... fly --scenario F` (the headless command);
 2. tui, engine child process: the TUI (App.run_test, headless Textual, `--size`, plots at
    12 Hz) in this process, the engine (gcs.session: link, streamer, recorder) in a child
-   process (gcs.tui.engine_adapter.ProcessEngine, what `gcs` runs), the scenario started
+   process (gcs.tui.engine.process.ProcessEngine, what `gcs` runs), the scenario started
    from the TUI, the engine's GIL switch interval 0.5 ms (`--child-switch-ms session`: the
    session's own 0.1 ms, what `gcs` and the headless phase run with);
 3. tui, engine in-proc 0.5ms: the engine on threads of the TUI's process
-   (EngineAdapter), with the engine's GIL switch interval (0.5 ms);
+   (gcs.tui.engine.local.LocalEngine), with the engine's GIL switch interval (0.5 ms);
 4. tui, engine in-proc 5ms: the same with Python's default 5 ms switch interval.
 
 Figures: setpoint rate, inter-arrival p50/p99/p99.9/max and p99 of |gap - 5 ms| (the
@@ -190,14 +190,15 @@ SESSION_DEFAULT = object()
 def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s,
               label: str, child: bool = False, plot_fps: float = 12.0) -> dict:
     from gcs.tui.app import GroundStationApp
-    from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine
+    from gcs.tui.engine.local import LocalEngine
+    from gcs.tui.engine.process import ProcessEngine
 
     relay = Relay(sitl_port)
     # switch_s: the engine's GIL switch interval (None: Python's 5 ms); SESSION_DEFAULT: the
     # session's own (SessionConfig, 0.1 ms), what `gcs` and `gcs fly` run with
     kw = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
               session_config={} if switch_s is SESSION_DEFAULT else {"gil_switch_interval_s": switch_s})
-    eng = ProcessEngine(**kw) if child else EngineAdapter(**kw)
+    eng = ProcessEngine(**kw) if child else LocalEngine(**kw)
     app = GroundStationApp(eng, auto_compare=False, log_clock=True, plot_fps=plot_fps)
     result: dict = {"label": label}
 
@@ -279,7 +280,8 @@ def report(rows: list[dict]) -> str:
              f"{'jit rms':>9}{'>6ms':>6}{'fps':>7}{'build ms':>10}{'cpu':>6}"]
     for r in rows:
         lines.append(f"{r['label']:<30}{_fmt(r.get('rate_hz'), '.1f'):>9}{_fmt(r.get('gap_p50_ms')):>9}"
-                     f"{_fmt(r.get('gap_p99_ms')):>8}{_fmt(r.get('gap_p999_ms')):>8}{_fmt(r.get('gap_max_ms'), '.2f'):>8}"
+                     f"{_fmt(r.get('gap_p99_ms')):>8}{_fmt(r.get('gap_p999_ms')):>8}"
+                     f"{_fmt(r.get('gap_max_ms'), '.2f'):>8}"
                      f"{_fmt(r.get('jitter_p99_ms')):>9}{_fmt(r.get('jitter_rms_ms')):>9}{r.get('late_1ms', 0):>6}"
                      f"{_fmt(r.get('fps_mean'), '.1f'):>7}{_fmt(r.get('frame_build_ms'), '.1f'):>10}"
                      f"{_fmt(r.get('cpu_share'), '.0%'):>6}")
@@ -293,7 +295,8 @@ def report(rows: list[dict]) -> str:
             ratio = j / base
             lines.append(f"{r['label']}: jitter p99 {ratio:.2f}x the headless figure "
                          f"({'OK' if ratio <= 1.2 else 'ABOVE'} the 1.2x target); plots "
-                         f"{_fmt(r.get('fps_mean'), '.1f')} frames/s ({'OK' if (r.get('fps_mean') or 0) >= 10 else 'BELOW'}"
+                         f"{_fmt(r.get('fps_mean'), '.1f')} frames/s "
+                         f"({'OK' if (r.get('fps_mean') or 0) >= 10 else 'BELOW'}"
                          f" the 10/s target), {r.get('plots')} plots in the {r.get('layout')} layout")
     return "\n".join(lines)
 
@@ -353,29 +356,29 @@ def main(argv=None) -> int:
     sitl = start_sitl(lockstep=False)
     rows = []
     try:
-        print(f"SITL real time on port {sitl.port}; {args.seconds:g} s per phase; TUI {w}x{h}", flush=True)
+        print(f"SITL real time on port {sitl.address[1]}; {args.seconds:g} s per phase; TUI {w}x{h}", flush=True)
         for rep in range(args.repeat):
             tag = f" #{rep + 1}" if args.repeat > 1 else ""
             if rep:
                 time.sleep(6.0)
-            base = phase_headless(sitl.port, scenario, args.seconds, work)
+            base = phase_headless(sitl.address[1], scenario, args.seconds, work)
             base["label"] += tag
             rows.append(base)
             print(report(rows), flush=True)
             time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
             child_switch = (SESSION_DEFAULT if args.child_switch_ms == "session"
                             else float(args.child_switch_ms) / 1e3)
-            rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), child_switch,
+            rows.append(phase_tui(sitl.address[1], scenario, args.seconds, (w, h), child_switch,
                                   "tui, engine child process" + tag, child=True, plot_fps=args.plot_fps))
             print(report(rows), flush=True)
             if not args.child_only:
                 time.sleep(6.0)
-                rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), 0.0005,
+                rows.append(phase_tui(sitl.address[1], scenario, args.seconds, (w, h), 0.0005,
                                       "tui, engine in-proc 0.5ms" + tag, plot_fps=args.plot_fps))
                 print(report(rows), flush=True)
             if not args.skip_gil5ms and not args.child_only:
                 time.sleep(6.0)
-                rows.append(phase_tui(sitl.port, scenario, args.seconds, (w, h), None,
+                rows.append(phase_tui(sitl.address[1], scenario, args.seconds, (w, h), None,
                                       "tui, engine in-proc 5ms" + tag, plot_fps=args.plot_fps))
     finally:
         sitl.stop()

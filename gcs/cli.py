@@ -1,17 +1,30 @@
 """`gcs`: the ground station's command line (thin: the engine is gcs.session).
 
-    gcs [--connect S] [--lockstep] [--signing-key F]      the TUI (gcs.tui.run(args))
+    gcs [--connect S] [--lockstep] [--signing-key F] [--no-record]   the TUI (gcs.tui.run(args))
     gcs fly --scenario paper-2 --controller rdcdrc [--baselines paper|tuned] [--lockstep]
-            [--connect S] [--record PATH] [--signing-key F]
-    gcs compare --scenario paper-2 [--baselines paper|tuned] [--lockstep] ...
+            [--connect S] [--record PATH] [--signing-key F] [--json]
+    gcs compare --scenario paper-2 [--controllers pid,cdrc,rdcdrc] [--lockstep] [--json] ...
     gcs recover LOG.mcap
     gcs export LOG.mcap --tlog OUT.tlog
     gcs import IN.tlog --mcap OUT.mcap
-    gcs report LOG.mcap... --out DIR [--onboard SITL.mcap]
+    gcs report LOG.mcap... --out DIR [--onboard SITL.mcap] [--json]
+    gcs replay LOG.mcap
 
-With no --connect, fly and compare start a local SITL child (gcs.embedded). Exit codes:
-0 done, 1 the flight or the tool failed, 2 bad input (a malformed scenario, a bad
---connect string, an unreadable key file, a bad parameter), 130 interrupted.
+Options anywhere: every option means the same before or after the sub-command
+(`gcs --lockstep fly ...` = `gcs fly ... --lockstep`); one that does not apply to the
+sub-command is refused with exit 2 and one line saying so, never ignored. `OPTIONS`
+is the one table of options and of the sub-commands each applies to.
+
+`--json` (fly, compare, report): stdout is exactly one JSON document,
+protocol.results.results_document(runs); everything for people goes to stderr. The
+figures of fly and compare come from their recordings, computed as `gcs report` computes
+them, so `gcs fly --json` and `gcs report --json` on the same recording agree.
+
+With no --connect, fly and compare start a local SITL child (gcs.embedded), which
+writes its onboard log into the log folder (--sitl-log-dir DIR elsewhere, --no-sitl-log
+none). Exit codes: 0 done, 1 the flight or the tool failed, 2 bad input (a malformed
+scenario, a bad --connect string, an unreadable key file, a bad parameter, a misplaced
+option), 130 interrupted (Ctrl-C: the flight is disarmed and the link closed quietly).
 """
 
 from __future__ import annotations
@@ -21,9 +34,12 @@ import contextlib
 import datetime as dt
 import logging
 import sys
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Any, NoReturn
 
 from gcs import __version__
 
@@ -34,99 +50,210 @@ EXIT_INTERRUPTED = 130
 
 log = logging.getLogger("gcs")
 
-#: Events worth a line on stderr during a headless flight.
-_SHOWN_EVENTS = ("link_lost", "link_regained", "link_fault", "recv_error", "command_failed", "param_refused",
-                 "recorder_error", "vehicle_found")
-
 
 class UsageError(Exception):
-    """Bad input: reported on stderr with exit code 2."""
+    """Bad input: reported on stderr in one line with exit code 2."""
 
 
 class FlightFailed(Exception):
     """The vehicle or the flight failed: reported on stderr with exit code 1."""
 
 
-# --- parser --------------------------------------------------------------------------------
+# --- the options -----------------------------------------------------------------------------
+
+TUI = "tui"  #: `gcs` with no sub-command
+COMMANDS = ("fly", "compare", "recover", "export", "import", "report", "replay")
+_LINKED = frozenset({TUI, "fly", "compare"})
+_FLIGHTS = frozenset({"fly", "compare"})
+_ALL = frozenset({TUI, *COMMANDS})
 
 
-def _add_link_options(p: argparse.ArgumentParser, top: bool = False) -> None:
-    # On the sub-commands the defaults are suppressed so `gcs --connect X fly` keeps X.
-    d = (lambda value: value) if top else (lambda value: argparse.SUPPRESS)
-    p.add_argument("--connect", metavar="CONN", default=d(None),
-                   help="pymavlink connection string of a running SITL (e.g. udpout:127.0.0.1:14560); "
-                        "default: start a local SITL child")
-    p.add_argument("--lockstep", action="store_true", default=d(False),
-                   help="the vehicle runs lockstep: a virtual clock, as fast as the link allows")
-    p.add_argument("--signing-key", metavar="FILE", default=d(None),
-                   help="MAVLink 2 signing key: 32 raw bytes, or a passphrase (its SHA-256)")
-    p.add_argument("--vehicle-timeout", type=float, default=d(15.0), metavar="S",
-                   help="seconds to wait for the vehicle's HEARTBEAT (default 15)")
+@dataclass(frozen=True)
+class Option:
+    """One command-line option: its flags, argparse keywords, default, and where it applies."""
+
+    flags: tuple[str, ...]
+    commands: frozenset[str]
+    default: Any = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def dest(self) -> str:
+        return str(self.kwargs.get("dest") or self.flags[-1].lstrip("-").replace("-", "_"))
+
+    @property
+    def action(self) -> str | None:
+        return self.kwargs.get("action")
 
 
-def _add_flight_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", required=True, help="paper-1, paper-2, paper-3 or a scenario .toml file")
-    p.add_argument("--baselines", default="paper", choices=("paper", "tuned"),
-                   help="gain preset of the PID and CDRC baselines (CTRL_PRESET, default paper)")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a vehicle parameter before flying (repeatable)")
-    p.add_argument("--log-dir", default=argparse.SUPPRESS, help="folder of the recordings (default logs/)")
-    p.add_argument("--sitl-log-dir", default=None, metavar="DIR",
-                   help="embedded SITL: write its onboard log into DIR (default: none)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _add_link_options(p)
+OPTIONS: tuple[Option, ...] = (
+    Option(("-v", "--verbose"), _ALL, 0, {"action": "count", "help": "more log output (-vv: debug)"}),
+    Option(("--connect",), _LINKED, None,
+           {"metavar": "CONN", "help": "pymavlink connection string of a running SITL (e.g. udpout:127.0.0.1:14560); "
+                                       "default: start a local SITL child"}),
+    Option(("--lockstep",), _LINKED, False,
+           {"action": "store_true", "help": "the vehicle runs lockstep: a virtual clock, as fast as the link allows"}),
+    Option(("--signing-key",), _LINKED, None,
+           {"metavar": "FILE", "help": "MAVLink 2 signing key: 32 raw bytes, or a passphrase (its SHA-256)"}),
+    Option(("--target-system",), _LINKED, 1,
+           {"type": int, "metavar": "N", "help": "the vehicle's MAVLink system id on a link several systems share "
+                                                 "(default 1); the others are counted and ignored"}),
+    Option(("--vehicle-timeout",), _LINKED, 15.0,
+           {"type": float, "metavar": "S", "help": "seconds to wait for the vehicle's HEARTBEAT (default 15)"}),
+    Option(("--log-dir",), _LINKED, "logs",
+           {"metavar": "DIR", "help": "folder of the recordings and of the embedded SITL's onboard log "
+                                      "(default logs/)"}),
+    Option(("--no-record",), _LINKED, False,
+           {"action": "store_true", "help": "keep no recording (TUI: R starts one; fly/compare: the table is "
+                                            "computed from a temporary one, deleted afterwards)"}),
+    Option(("--scenario",), _FLIGHTS, None,
+           {"metavar": "NAME|FILE", "help": "paper-1, paper-2, paper-3 or a scenario .toml file (required)"}),
+    Option(("--baselines",), _FLIGHTS, "paper",
+           {"choices": ("paper", "tuned"), "help": "gain preset of the PID and CDRC baselines (CTRL_PRESET, "
+                                                   "default paper)"}),
+    Option(("--param",), _FLIGHTS, None,
+           {"action": "append", "metavar": "NAME=VALUE", "help": "set a vehicle parameter before flying (repeatable)"}),
+    Option(("--sitl-log-dir",), _LINKED, None,
+           {"metavar": "DIR", "help": "embedded SITL: write its onboard log into DIR (default: the --log-dir)"}),
+    Option(("--no-sitl-log",), _LINKED, False,
+           {"action": "store_true", "help": "embedded SITL: write no onboard log"}),
+    Option(("--no-progress",), _FLIGHTS, False, {"action": "store_true", "help": "no progress bar"}),
+    Option(("--json",), frozenset({"fly", "compare", "report"}), False,
+           {"action": "store_true", "help": "print one JSON document of the runs' metrics on stdout "
+                                            "(human text on stderr)"}),
+    Option(("--controller",), frozenset({"fly"}), "rdcdrc",
+           {"help": "pid, cdrc or rdcdrc (default rdcdrc)"}),
+    Option(("--record",), frozenset({"fly"}), None,
+           {"metavar": "PATH", "dest": "record_path",
+            "help": "the recording's path (default <log-dir>/gcs-<UTC time>.mcap)"}),
+    Option(("--controllers",), frozenset({"compare"}), "pid,cdrc,rdcdrc",
+           {"help": "comma-separated (default pid,cdrc,rdcdrc)"}),
+    Option(("-o", "--output"), frozenset({"recover"}), None,
+           {"metavar": "PATH", "help": "output path (default LOG.recovered.mcap)"}),
+    Option(("--tlog",), frozenset({"export"}), None,
+           {"metavar": "OUT.tlog", "dest": "tlog_out", "help": "the tlog to write (required)"}),
+    Option(("--mcap",), frozenset({"import"}), None,
+           {"metavar": "OUT.mcap", "dest": "mcap_out", "help": "the recording to write (required)"}),
+    Option(("--out",), frozenset({"report"}), None,
+           {"metavar": "DIR", "help": "folder of the report (required unless --json)"}),
+    Option(("--onboard",), frozenset({"report"}), None,
+           {"action": "append", "metavar": "SITL.mcap", "help": "an onboard log of the SITL (repeatable)"}),
+)
+
+#: options a sub-command cannot do without (checked after merging both places)
+REQUIRED: dict[str, tuple[str, ...]] = {"fly": ("scenario",), "compare": ("scenario",), "export": ("tlog_out",),
+                                        "import": ("mcap_out",)}
+
+_TOP = "top__"  # the dest prefix of options given before the sub-command
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (exit 2), no usage dump, no traceback."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def _add_options(p: argparse.ArgumentParser, prefix: str, commands: str) -> None:
+    for opt in OPTIONS:
+        kw = dict(opt.kwargs)
+        kw["dest"] = prefix + opt.dest
+        kw["default"] = argparse.SUPPRESS
+        where = ", ".join(sorted("gcs" if c == TUI else c for c in opt.commands))
+        if commands == "*":
+            kw["help"] = f"{kw.get('help', '')} [{where}]"
+        elif commands not in opt.commands:
+            kw["help"] = argparse.SUPPRESS
+        p.add_argument(*opt.flags, **kw)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gcs", description="rdcdrc ground station")
+    """The parser: every option on the top level and on every sub-command (see `parse_args`)."""
+    parser = _Parser(prog="gcs", description="rdcdrc ground station",
+                     epilog="Options may come before or after the sub-command; one that does not apply is refused.")
     parser.add_argument("--version", action="version", version=f"gcs {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
-    _add_link_options(parser, top=True)
-    parser.add_argument("--log-dir", default="logs", help="folder of the recordings (default logs/)")
-    parser.add_argument("--no-record", dest="record", action="store_false",
-                        help="TUI: do not record from the start (R starts and stops a recording)")
-    parser.set_defaults(record=True)
-    sub = parser.add_subparsers(dest="command")
-
-    p = sub.add_parser("fly", help="fly a scenario headless and print its error table")
-    p.add_argument("--controller", default="rdcdrc", help="pid, cdrc or rdcdrc (default rdcdrc)")
-    p.add_argument("--record", metavar="PATH", default=None,
-                   help="the recording's path (default logs/gcs-<UTC time>.mcap)")
-    _add_flight_options(p)
-
-    p = sub.add_parser("compare", help="fly a scenario with PID, CDRC and RDCDRC and print the paper's table")
-    p.add_argument("--controllers", default="pid,cdrc,rdcdrc", help="comma-separated (default pid,cdrc,rdcdrc)")
-    _add_flight_options(p)
-
-    p = sub.add_parser("recover", help="rebuild LOG.recovered.mcap from a recording whose writer was killed")
-    p.add_argument("log", metavar="LOG.mcap")
-    p.add_argument("--output", "-o", default=None, help="output path (default LOG.recovered.mcap)")
-
-    p = sub.add_parser("export", help="write a recording's frames as a MAVProxy tlog")
-    p.add_argument("log", metavar="LOG.mcap")
-    p.add_argument("--tlog", required=True, metavar="OUT.tlog")
-
-    p = sub.add_parser("import", help="write a recording from a MAVProxy tlog")
-    p.add_argument("tlog", metavar="IN.tlog")
-    p.add_argument("--mcap", required=True, metavar="OUT.mcap")
-
-    p = sub.add_parser("replay", help="open a recording in the TUI's replay screen")
-    p.add_argument("log", metavar="LOG.mcap")
-
-    p = sub.add_parser("report", help="tables (Markdown) and figures (PNG) from recordings")
-    p.add_argument("logs", nargs="+", metavar="LOG.mcap")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--onboard", action="append", default=None, metavar="SITL.mcap",
-                   help="an onboard log of the SITL (repeatable)")
+    _add_options(parser, _TOP, "*")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    helps = {"fly": "fly a scenario headless and print its error table",
+             "compare": "fly a scenario with PID, CDRC and RDCDRC and print the paper's table",
+             "recover": "rebuild LOG.recovered.mcap from a recording whose writer was killed",
+             "export": "write a recording's frames as a MAVProxy tlog",
+             "import": "write a recording from a MAVProxy tlog",
+             "report": "tables (Markdown) and figures (PNG) from recordings",
+             "replay": "open a recording in the TUI's replay screen"}
+    for name in COMMANDS:
+        p = sub.add_parser(name, help=helps[name], description=helps[name])
+        if name in ("recover", "export", "replay"):
+            p.add_argument("log", metavar="LOG.mcap")
+        elif name == "import":
+            p.add_argument("tlog", metavar="IN.tlog")
+        elif name == "report":
+            p.add_argument("logs", nargs="+", metavar="LOG.mcap")
+        _add_options(p, "", name)
     return parser
+
+
+POSITIONALS = ("log", "tlog", "logs")
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse and merge: each option's value whether given before or after the sub-command
+    (repeatable ones from both places, in order), its default when absent. UsageError for an
+    option that does not apply to the sub-command or a required one missing."""
+    ns = build_parser().parse_args(argv)
+    command = ns.command or TUI
+    shown = "gcs" if command == TUI else f"gcs {command}"
+    out = argparse.Namespace(command=ns.command)
+    for key in POSITIONALS:
+        if hasattr(ns, key):
+            setattr(out, key, getattr(ns, key))
+    for opt in OPTIONS:
+        missing: Any = object()
+        top: Any = getattr(ns, _TOP + opt.dest, missing)
+        sub: Any = getattr(ns, opt.dest, missing)
+        given = top is not missing or sub is not missing
+        if given and command not in opt.commands:
+            where = ", ".join(sorted("gcs" if c == TUI else f"gcs {c}" for c in opt.commands))
+            raise UsageError(f"{'/'.join(opt.flags)} does not apply to `{shown}` (it is an option of {where})")
+        if not given:
+            value = list(opt.default) if isinstance(opt.default, list) else opt.default
+            if opt.action == "append":
+                value = []
+        elif opt.action == "append":
+            value = (top if top is not missing else []) + (sub if sub is not missing else [])
+        elif opt.action == "count":
+            value = (top if top is not missing else 0) + (sub if sub is not missing else 0)
+        else:
+            value = sub if sub is not missing else top
+        setattr(out, opt.dest, value)
+    for name in REQUIRED.get(command, ()):
+        if getattr(out, name) is None:
+            flag = next(o.flags[-1] for o in OPTIONS if o.dest == name)
+            raise UsageError(f"`{shown}` needs {flag}")
+    if command == "report" and out.out is None and not out.json:
+        raise UsageError("`gcs report` needs --out DIR (or --json)")
+    # the TUI's engine reads args.record: record from the start
+    out.record = not out.no_record
+    return out
 
 
 # --- inputs --------------------------------------------------------------------------------
 
 
-def _load_inputs(args) -> tuple:
-    """Scenario, signing key and connection checked before anything starts (UsageError)."""
-    from gcs.link import LinkConfigError, load_signing_key, validate_connection_string
+@dataclass(frozen=True)
+class FlightInputs:
+    """What fly and compare check before anything starts."""
+
+    scenario: Any
+    scenario_toml: str
+    signing_key: bytes | None
+    overrides: dict[str, float]
+
+
+def _load_inputs(args: argparse.Namespace) -> FlightInputs:
+    """Scenario, signing key, connection and parameters checked before anything starts (UsageError)."""
+    from gcs.link import LinkConfigError, SigningKeyFileError, load_signing_key, validate_connection_string
     from protocol.scenario import ScenarioError, load_scenario
 
     try:
@@ -137,15 +264,17 @@ def _load_inputs(args) -> tuple:
     if args.signing_key:
         try:
             key = load_signing_key(args.signing_key)
-        except LinkConfigError as exc:
-            raise UsageError(str(exc)) from None
+        except SigningKeyFileError as exc:
+            raise UsageError(f"--signing-key: {exc}") from None
     if args.connect is not None:
         try:
             validate_connection_string(args.connect)
         except LinkConfigError as exc:
             raise UsageError(str(exc)) from None
+    if not 1 <= args.target_system <= 255:
+        raise UsageError(f"--target-system {args.target_system}: a MAVLink system id is 1-255")
     overrides = _parse_params(args.param)
-    return scenario, key, overrides
+    return FlightInputs(scenario, scenario_text(args.scenario), key, overrides)
 
 
 def _parse_params(items: Sequence[str]) -> dict[str, float]:
@@ -177,18 +306,41 @@ def _controller(name: str) -> str:
 
 
 def scenario_text(arg: str) -> str:
-    """The TOML text of a scenario argument (a shipped name or a file), for the recording's metadata."""
+    """The TOML text of a scenario argument (a shipped name or a file), for the recording."""
     path = Path(arg)
     if path.suffix == ".toml" or path.exists():
         return path.read_text()
     return (resources.files("protocol") / "scenarios" / f"{arg}.toml").read_text()
 
 
+def timestamped_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime | None = None) -> Path:
+    """`<folder>/<prefix>-<YYYYmmddTHHMMSSZ>.mcap`, with `-1`, `-2`... added if it exists
+    (the name the SITL's onboard logs have too)."""
+    now = now_utc or dt.datetime.now(dt.UTC)
+    if now.tzinfo is not None:
+        now = now.astimezone(dt.UTC)
+    stamp = now.strftime("%Y%m%dT%H%M%SZ")
+    base = Path(folder)
+    path = base / f"{prefix}-{stamp}.mcap"
+    n = 1
+    while path.exists():
+        path = base / f"{prefix}-{stamp}-{n}.mcap"
+        n += 1
+    return path
+
+
 # --- the vehicle -----------------------------------------------------------------------------
 
 
+def _sitl_log_dir(args: argparse.Namespace) -> Path | None:
+    if args.no_sitl_log:
+        return None
+    return Path(args.sitl_log_dir or args.log_dir)
+
+
 @contextlib.contextmanager
-def _vehicle_session(args, key: bytes | None, first_recording: tuple[Path, dict] | None = None) -> Iterator:
+def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recording: tuple[Path, dict] | None,
+                     err: Any) -> Iterator[Any]:
     """An embedded SITL (unless --connect) and a started session with a vehicle found.
     first_recording (path, metadata): recorded from the link's first frame on."""
     from gcs.embedded import EmbeddedSitl, EmbeddedSitlError
@@ -197,15 +349,20 @@ def _vehicle_session(args, key: bytes | None, first_recording: tuple[Path, dict]
 
     with contextlib.ExitStack() as stack:
         connection = args.connect
+        sitl = None
         if connection is None:
-            sitl = EmbeddedSitl(lockstep=args.lockstep, signing_key_path=args.signing_key,
-                                log_dir=args.sitl_log_dir)
+            sitl_logs = _sitl_log_dir(args)
+            if sitl_logs is not None:
+                sitl_logs.mkdir(parents=True, exist_ok=True)
+            sitl = EmbeddedSitl(lockstep=args.lockstep, signing_key_path=args.signing_key, log_dir=sitl_logs)
             try:
                 stack.enter_context(sitl)
             except EmbeddedSitlError as exc:
                 raise FlightFailed(str(exc)) from None
             connection = sitl.connection_string
-        session = GcsSession(SessionConfig(connection=connection, lockstep=args.lockstep, signing_key=key))
+            stack.callback(_say_onboard_logs, sitl, err)
+        session = GcsSession(SessionConfig(connection=connection, lockstep=args.lockstep,
+                                           signing_key=inputs.signing_key, target_system=args.target_system))
         try:
             session.start()
         except LinkConfigError as exc:
@@ -214,70 +371,145 @@ def _vehicle_session(args, key: bytes | None, first_recording: tuple[Path, dict]
         if first_recording is not None:
             session.start_recording(*first_recording)
         if not session.wait_vehicle(args.vehicle_timeout):
-            raise FlightFailed(f"no vehicle HEARTBEAT on {connection} within {args.vehicle_timeout:g} s")
+            raise FlightFailed(f"{session.link.state_text()[1]}: giving up after {args.vehicle_timeout:g} s "
+                               f"(--vehicle-timeout S waits longer)")
+        identity = session.link.identity
+        refusal = identity.refusal() if identity is not None else None
+        if refusal is not None:
+            raise FlightFailed(f"{refusal}; `gcs {args.command}` flies only the rdcdrc SITL")
+        stack.callback(_say_link_counts, session, err)
         yield session
 
 
-def _new_recording_path(args, explicit: str | None) -> Path:
-    if explicit:
-        return Path(explicit)
-    from sitl.onboard_log import default_log_path
-
-    folder = Path(args.log_dir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return default_log_path(folder, "gcs", dt.datetime.now(dt.timezone.utc))
+def _say_onboard_logs(sitl: Any, err: Any) -> None:
+    for p in sitl.onboard_logs():
+        _say(err, f"onboard log: {p}")
 
 
-def _set_param(session, name: str, value: float, timeout_s: float = 10.0) -> None:
+def _say(err: Any, text: str) -> None:
+    """Text for people on stderr: each line made safe (a vehicle's words may hold escape sequences), no markup."""
+    from protocol.text_safety import safe_text
+
+    err.print("\n".join(safe_text(line, max_chars=2000) for line in text.split("\n")), markup=False,
+              highlight=False)
+
+
+def _say_link_counts(session: Any, err: Any) -> None:
+    """After the flights: what the link carried that was not the vehicle's good frames, and who else was heard."""
+    h = session.link.health()
+    counts = h.counters.describe()
+    if counts:
+        _say(err, f"gcs: warning: the link carried {counts} (counted and ignored; the vehicle's own frames were kept)")
+    if h.other_systems:
+        others = ", ".join(f"sysid {s} ({name})" for s, name in h.other_systems)
+        _say(err, f"gcs: warning: other systems on the link: {others}; followed sysid {h.target_system} only "
+                  "(--target-system N follows another)")
+
+
+def _set_param(session: Any, name: str, value: float, timeout_s: float = 10.0) -> None:
     res = session.set_param(name, value).result(timeout_s)
     if not res.accepted:
         raise FlightFailed(f"parameter {res.describe()}")
 
 
-def _prepare_vehicle(session, controller: str, baselines: str, overrides: dict[str, float]) -> dict[str, float]:
-    """Controller, preset and overrides set by PARAM_SET while disarmed; returns the table after."""
+def _fetch_params(session: Any, timeout_s: float = 15.0) -> dict[str, float]:
+    """The vehicle's parameter table; FlightFailed naming what the vehicle did not answer."""
+    from concurrent.futures import TimeoutError as FutureTimeout
+
+    from gcs.params_cache import ParamFetchError
+
+    try:
+        return session.fetch_params(timeout_s)
+    except ParamFetchError as exc:
+        raise FlightFailed(f"parameters: {exc}") from None
+    except FutureTimeout:
+        raise FlightFailed(f"parameters: the vehicle did not answer PARAM_REQUEST_LIST within {timeout_s:g} s"
+                           ) from None
+
+
+def _prepare_vehicle(session: Any, controller: str, baselines: str, overrides: dict[str, float],
+                     err: Any = None) -> dict[str, float]:
+    """Controller, preset and overrides set by PARAM_SET while disarmed; returns the table after
+    (the table before, with a warning, if the vehicle does not send it again: the flight does not need it)."""
     from protocol.params import controller_index, preset_index
 
-    session.fetch_params()
+    _fetch_params(session)
     _set_param(session, "CTRL_PRESET", preset_index(baselines))
     _set_param(session, "CTRL_TYPE", controller_index(controller))
     for name, value in overrides.items():
         _set_param(session, name, value)
-    return session.fetch_params()
+    try:
+        return _fetch_params(session)
+    except FlightFailed as exc:
+        if err is not None:
+            _say(err, f"gcs: warning: {exc}; the parameters recorded are the ones known before the sets")
+        return session.params()
 
 
-def _flight_metadata(args, scenario, controller: str) -> dict:
-    return {"scenario": scenario.name, "scenario_arg": args.scenario, "scenario_toml": scenario_text(args.scenario),
-            "controller": controller, "baselines": args.baselines, "command": " ".join(sys.argv[1:]) or "gcs"}
+def _flight_metadata(args: argparse.Namespace, inputs: FlightInputs, controller: str) -> dict:
+    return {"scenario": inputs.scenario.name, "scenario_arg": args.scenario, "scenario_toml": inputs.scenario_toml,
+            "controller": controller, "baselines": args.baselines, "preset": args.baselines,
+            "command": " ".join(sys.argv[1:]) or "gcs"}
 
 
-def _fly_one(session, args, scenario, controller: str, overrides: dict[str, float], path: Path, err) -> bool:
+def _seed(params: dict[str, float]) -> int | None:
+    v = params.get("SIM_SEED")
+    return None if v is None else int(v)
+
+
+def _fly_one(session: Any, args: argparse.Namespace, inputs: FlightInputs, controller: str, path: Path,
+             err: Any) -> bool:
     """One flight into one recording (closed at the end; started here unless it already runs at
     `path`); returns whether the recording is whole. A failing recording is reported and the
     flight goes on."""
+    from gcs.player import FlightInfo, FlightState
+
     rec = session.recorder
     if rec is None or session.recording_path != path:
-        rec = session.start_recording(path, _flight_metadata(args, scenario, controller))
+        rec = session.start_recording(path, _flight_metadata(args, inputs, controller))
     if rec.error:
-        err.print(f"gcs: {rec.error}; flying without a recording", markup=False, highlight=False)
+        _say(err, f"gcs: {rec.error}; flying without a recording")
     try:
-        params = _prepare_vehicle(session, controller, args.baselines, overrides)
+        params = _prepare_vehicle(session, controller, args.baselines, inputs.overrides, err)
         session.update_metadata({"params": params, "thrust_norm": session.thrust_norm()})
-        player = session.fly(scenario, info={"controller": controller, "baselines": args.baselines})
-        _show_progress(session, player, f"{scenario.name} {controller.upper()}", err, args.no_progress)
+        info = FlightInfo(controller=controller, preset=args.baselines, seed=_seed(params),
+                          scenario_toml=inputs.scenario_toml)
+        player = session.fly(inputs.scenario, info)
+        _show_progress(session, player, f"{inputs.scenario.name} {controller.upper()}", err, args.no_progress)
         progress = session.wait_flight(10.0)
-        if progress is None or progress.state.value != "done":
-            raise FlightFailed(f"flight {scenario.name}/{controller} failed: "
-                               f"{progress.error if progress else 'no flight'}")
+        if progress is None or progress.state is not FlightState.DONE:
+            hint = session.link.no_answer_hint()
+            raise FlightFailed(f"flight {inputs.scenario.name}/{controller} failed: "
+                               f"{progress.error if progress else 'no flight'}" + (f"; {hint}" if hint else ""))
     finally:
         stats = session.stop_recording()
     error = (stats or {}).get("error")
     if error and not rec.error:
-        err.print(f"gcs: {error}", markup=False, highlight=False)
+        _say(err, f"gcs: {error}")
     return not error
 
 
-def _show_progress(session, player, label: str, err, quiet: bool) -> None:
+def _shown(ev: Any) -> bool:
+    """Events worth a line on stderr during a headless flight."""
+    from gcs.events import (
+        CommandFailed,
+        FailsafeChanged,
+        LinkFault,
+        LinkLost,
+        LinkRegained,
+        ParamRefused,
+        RecorderError,
+        StatusText,
+        VehicleFound,
+    )
+
+    if isinstance(ev, StatusText):
+        return ev.severity <= 4
+    return isinstance(ev, (LinkLost, LinkRegained, LinkFault, CommandFailed, ParamRefused, RecorderError,
+                           VehicleFound, FailsafeChanged))
+
+
+def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool) -> None:
     from rich.progress import BarColumn, Progress, TextColumn
 
     def status() -> str:
@@ -286,20 +518,22 @@ def _show_progress(session, player, label: str, err, quiet: bool) -> None:
         return (f"sp {h.setpoint_rate_hz:5.0f}/s  tel {h.telemetry_rate_hz:5.1f}/s  rtt {rtt}  "
                 f"loss {h.rx_loss_pct:.2f}%")
 
-    def on_event(ev) -> None:
-        if ev.kind in _SHOWN_EVENTS or (ev.kind == "statustext" and ev.data.get("severity", 6) <= 4):
-            err.print(f"[{ev.kind}] {ev.text}", markup=False, highlight=False)
+    def on_event(ev: Any) -> None:
+        if _shown(ev):
+            _say(err, f"[{ev.kind}] {ev.text}")
 
     unsubscribe = session.subscribe(on_event)
     try:
         total = player.scenario.duration_s
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:6.1f}/{task.total:g} s"),
-                      TextColumn("{task.fields[status]}"), console=err, disable=quiet, transient=False) as bar:
+        with Progress(TextColumn("{task.description}"), BarColumn(),
+                      TextColumn("{task.completed:6.1f}/{task.total:g} s"), TextColumn("{task.fields[status]}"),
+                      console=err, disable=quiet, transient=False) as bar:
             task = bar.add_task(label, total=total, status="")
             while not player.wait(0.1):
                 bar.update(task, completed=player.progress().scenario_time_s, status=status())
             bar.update(task, completed=player.progress().scenario_time_s, status=status())
     except KeyboardInterrupt:
+        unsubscribe()  # stopping on purpose: nothing of the shutdown is news
         player.abort("interrupted")
         player.wait(5.0)
         raise
@@ -307,122 +541,206 @@ def _show_progress(session, player, label: str, err, quiet: bool) -> None:
         unsubscribe()
 
 
+# --- results ---------------------------------------------------------------------------------
+
+
+def runs_from_recording(path: Path) -> list:
+    """The runs (protocol.results.RunResult, source "telemetry") of every flight in a recording,
+    computed by gcs.flights, as `gcs report` computes them."""
+    from gcs.flights import SOURCE_TELEMETRY, flight_result, flights_from_recording
+
+    return [flight_result(f, SOURCE_TELEMETRY) for f in flights_from_recording(path)]
+
+
+def _error_stats(run: Any) -> Any:
+    from protocol.metrics import ErrorStats
+    from protocol.results import MAX_ABS_ERROR_DEG, RMS_ERROR_DEG
+
+    def axes(name: str) -> tuple[float, float, float]:
+        v = run.metrics.get(name)
+        vals = v.as_tuple() if v is not None else (None, None, None)
+        return tuple(float("nan") if x is None else float(x) for x in vals)  # type: ignore[return-value]
+
+    return ErrorStats(axes(MAX_ABS_ERROR_DEG), axes(RMS_ERROR_DEG), run.metrics.samples)
+
+
+def format_run_table(run: Any, title: str = "") -> str:
+    """Max |error| and RMS per axis of one run, degrees."""
+    from protocol.results import AXIS_NAMES
+
+    st = _error_stats(run)
+    lines = [title] if title else []
+    lines.append(f"{'Axis':<8}{'max |e| (deg)':>15}{'RMS (deg)':>12}")
+    for ax, name in enumerate(AXIS_NAMES):
+        lines.append(f"{name:<8}{_f(st.max_deg[ax]):>15}{_f(st.rms_deg[ax]):>12}")
+    lines.append(f"({st.samples} ATTITUDE samples over {run.armed_s:g} s since arming"
+                 f"{'' if run.complete else '; the flight did not complete'})")
+    return "\n".join(lines)
+
+
+def _f(x: float) -> str:
+    return "n/a" if x != x else f"{x:.3f}"
+
+
+def _write_results(args: argparse.Namespace, runs: list, human: str, err: Any) -> None:
+    """--json: the document on stdout and the human text on stderr; else the text on stdout."""
+    if args.json:
+        from protocol.results import results_document
+
+        _say(err, human)
+        sys.stdout.write(results_document(runs) + "\n")
+    else:
+        sys.stdout.write(human + "\n")
+
+
+@contextlib.contextmanager
+def _recording_folder(args: argparse.Namespace) -> Iterator[Path]:
+    """The folder recordings go to: --log-dir, or with --no-record a temporary one removed after."""
+    if args.no_record:
+        with tempfile.TemporaryDirectory(prefix="gcs-norecord-") as tmp:
+            yield Path(tmp)
+    else:
+        folder = Path(args.log_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        yield folder
+
+
 # --- commands ----------------------------------------------------------------------------------
 
 
-def _err_console():
+def _err_console() -> Any:
     from rich.console import Console
 
     return Console(stderr=True, soft_wrap=True)
 
 
-def cmd_fly(args) -> int:
-    from gcs.errors import format_error_table, last_flight_errors
-
+def cmd_fly(args: argparse.Namespace) -> int:
     controller = _controller(args.controller)
-    scenario, key, overrides = _load_inputs(args)
+    inputs = _load_inputs(args)
     err = _err_console()
-    path = _new_recording_path(args, args.record)
-    with _vehicle_session(args, key, (path, _flight_metadata(args, scenario, controller))) as session:
-        recorded = _fly_one(session, args, scenario, controller, overrides, path, err)
-    if not recorded:
-        raise FlightFailed(f"the flight completed but its recording {path} failed: no error table")
-    fl = last_flight_errors(path, scenario)
+    with _recording_folder(args) as folder:
+        path = Path(args.record_path) if args.record_path and not args.no_record else timestamped_log_path(folder,
+                                                                                                             "gcs")
+        with _vehicle_session(args, inputs, (path, _flight_metadata(args, inputs, controller)), err) as session:
+            recorded = _fly_one(session, args, inputs, controller, path, err)
+        if not recorded:
+            raise FlightFailed(f"the flight completed but its recording {path} failed: no error table")
+        runs = runs_from_recording(path)
+    if not runs:
+        raise FlightFailed(f"{path}: no flight in the recording")
+    run = runs[-1]
     mode = "lockstep" if args.lockstep else "real time"
-    sys.stdout.write(format_error_table(fl, f"{scenario.name} / {controller.upper()} ({mode}, baselines "
-                                            f"{args.baselines}): tracking error from the recording") + "\n")
-    sys.stdout.write(f"recording: {path}\n")
+    human = format_run_table(run, f"{inputs.scenario.name} / {controller.upper()} ({mode}, baselines "
+                                  f"{args.baselines}): tracking error from the recording")
+    human += "\nrecording: " + ("none (--no-record)" if args.no_record else str(path))
+    _write_results(args, [run], human, err)
     return EXIT_OK
 
 
-def cmd_compare(args) -> int:
-    from gcs.errors import last_flight_errors
+def cmd_compare(args: argparse.Namespace) -> int:
     from protocol.metrics import format_table
 
     controllers = [_controller(c) for c in args.controllers.split(",") if c.strip()]
     if not controllers:
         raise UsageError("--controllers: none given")
-    scenario, key, overrides = _load_inputs(args)
+    inputs = _load_inputs(args)
     err = _err_console()
-    stats = {}
-    paths = {}
-    first = _new_recording_path(args, None)
-    with _vehicle_session(args, key, (first, _flight_metadata(args, scenario, controllers[0]))) as session:
-        for i, ctrl in enumerate(controllers):
-            path = first if i == 0 else _new_recording_path(args, None)
-            if not _fly_one(session, args, scenario, ctrl, overrides, path, err):
-                raise FlightFailed(f"the {ctrl} flight's recording {path} failed: no table")
-            paths[ctrl] = path
-    for ctrl, path in paths.items():
-        stats[ctrl] = last_flight_errors(path, scenario).stats
+    runs: dict[str, Any] = {}
+    paths: dict[str, Path] = {}
+    with _recording_folder(args) as folder:
+        first = timestamped_log_path(folder, "gcs")
+        with _vehicle_session(args, inputs, (first, _flight_metadata(args, inputs, controllers[0])), err) as session:
+            for i, ctrl in enumerate(controllers):
+                path = first if i == 0 else timestamped_log_path(folder, "gcs")
+                if not _fly_one(session, args, inputs, ctrl, path, err):
+                    raise FlightFailed(f"the {ctrl} flight's recording {path} failed: no table")
+                paths[ctrl] = path
+        for ctrl, path in paths.items():
+            found = runs_from_recording(path)
+            if not found:
+                raise FlightFailed(f"{path}: no flight in the recording")
+            runs[ctrl] = found[-1]
+    scenario = inputs.scenario
     title = (f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, baselines "
              f"{args.baselines}, {'lockstep' if args.lockstep else 'real time'}, from the recordings)")
-    sys.stdout.write(format_table(stats, scenario.paper_max_error_deg or None, title) + "\n")
+    human = format_table({c: _error_stats(r) for c, r in runs.items()}, scenario.paper_max_error_deg or None, title)
     for ctrl, path in paths.items():
-        sys.stdout.write(f"recording {ctrl}: {path}\n")
+        human += f"\nrecording {ctrl}: " + ("none (--no-record)" if args.no_record else str(path))
+    _write_results(args, list(runs.values()), human, err)
     return EXIT_OK
 
 
-def cmd_recover(args) -> int:
+def cmd_recover(args: argparse.Namespace) -> int:
     from gcs.recover import recover
 
     res = recover(args.log, args.output)
-    span = ""
-    if res.first_log_time_ns is not None and res.last_log_time_ns is not None:
-        span = f", {(res.last_log_time_ns - res.first_log_time_ns) / 1e9:.1f} s"
-    sys.stdout.write(f"{res.output}: {res.messages} messages in {res.chunks} chunks{span}"
-                     f"{f'; {res.bytes_discarded} bytes of a cut tail dropped' if res.truncated else ''}\n")
+    sys.stdout.write(res.describe() + "\n")  # an intact file: nothing written, and it says so
     return EXIT_OK
 
 
-def cmd_export(args) -> int:
+def cmd_export(args: argparse.Namespace) -> int:
     from gcs.tlog import export_tlog
 
-    n = export_tlog(args.log, args.tlog)
-    sys.stdout.write(f"{args.tlog}: {n} frames\n")
+    n = export_tlog(args.log, args.tlog_out)
+    sys.stdout.write(f"{args.tlog_out}: {n} frames\n")
     return EXIT_OK
 
 
-def cmd_import(args) -> int:
+def cmd_import(args: argparse.Namespace) -> int:
     from gcs.tlog import import_tlog
 
-    res = import_tlog(args.tlog, args.mcap)
-    sys.stdout.write(f"{args.mcap}: {res.frames} frames ({res.decoded} decoded, {res.undecoded} kept raw only)"
+    res = import_tlog(args.tlog, args.mcap_out)
+    sys.stdout.write(f"{args.mcap_out}: {res.frames} frames ({res.decoded} decoded, {res.undecoded} kept raw only)"
                      f"{'; the last frame was cut' if res.truncated else ''}\n")
     return EXIT_OK
 
 
-def cmd_report(args) -> int:
-    try:
-        from gcs.report import build_report
-    except ImportError as exc:
-        raise FlightFailed(f"gcs report is not available in this build ({exc})") from None
+def cmd_report(args: argparse.Namespace) -> int:
+    paths = [Path(p) for p in args.logs]
     onboard = [Path(p) for p in args.onboard] if args.onboard else None
-    res = build_report([Path(p) for p in args.logs], Path(args.out), onboard=onboard)
-    text = getattr(res, "text", None)
-    sys.stdout.write((text if text else str(res)).rstrip("\n") + "\n")
+    err = _err_console()
+    human = ""
+    if args.out is not None:
+        from gcs.report import build_report
+
+        res = build_report(paths, Path(args.out), onboard=onboard)
+        text = getattr(res, "text", None)
+        human = (text if text else str(res)).rstrip("\n")
+    if args.json:
+        from gcs.report import report_runs
+
+        _write_results(args, report_runs(paths, onboard or ()), human, err)
+    else:
+        sys.stdout.write(human + "\n")
     return EXIT_OK
 
 
-def cmd_tui(args) -> int:
+def cmd_tui(args: argparse.Namespace) -> int:
     from gcs import tui
 
     return int(tui.run(args) or 0)
 
 
-def cmd_replay(args) -> int:
+def cmd_replay(args: argparse.Namespace) -> int:
+    """The replay screen; a file that cannot be replayed (missing, not MCAP, cut short, not a
+    GCS recording) is a LogError before the screen opens: one line, exit 1."""
     from gcs.tui import run_replay
 
     return int(run_replay(Path(args.log), args) or 0)
 
 
-_COMMANDS = {"replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover, "export": cmd_export,
-             "import": cmd_import, "report": cmd_report, None: cmd_tui}
+_COMMANDS = {"replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover,
+             "export": cmd_export, "import": cmd_import, "report": cmd_report, None: cmd_tui}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parse_args(argv)
+    except UsageError as exc:
+        sys.stderr.write(f"gcs: error: {exc}\n")
+        return EXIT_USAGE
+    except SystemExit as exc:  # argparse: --help, --version, or its one-line error
+        return int(exc.code or 0) if isinstance(exc.code, int) else EXIT_USAGE
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     from gcs.logerrors import LogError
@@ -433,7 +751,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"gcs: error: {exc}\n")
         return EXIT_USAGE
     except (FlightFailed, LogError, OSError) as exc:
-        sys.stderr.write(f"gcs: {exc}\n")
+        from protocol.text_safety import safe_text
+
+        sys.stderr.write(f"gcs: {safe_text(str(exc), max_chars=2000)}\n")
         return EXIT_FAILED
     except KeyboardInterrupt:
         sys.stderr.write("gcs: interrupted\n")

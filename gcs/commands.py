@@ -5,7 +5,8 @@ id, so two outstanding commands with the same id could not be told apart); later
 with the same id wait in a FIFO and go out when the one ahead is answered or gives up.
 A retry goes out with `confirmation` incremented. MAV_RESULT_IN_PROGRESS extends the
 wait. Results arrive as `concurrent.futures.Future[CommandResult]`; the future never
-raises, a timeout is a result with `timed_out=True`.
+raises, a timeout is a result with `timed_out=True` whose `describe()` names the command
+that went unanswered and, when the link can see why (`hint`), says so.
 
 Thread use: `submit` from any thread, `on_ack` from the receive thread, `poll` from the
 housekeeping thread; one internal lock; sends go through the injected `send` callable
@@ -17,9 +18,9 @@ from __future__ import annotations
 import logging
 import threading
 from collections import deque
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -37,16 +38,31 @@ class CommandResult:
     attempts: int
     timed_out: bool = False
     result_param2: int = 0
+    #: what probably kept the vehicle from answering, when the link could see it
+    #: (gcs.link.LinkClient.no_answer_hint), e.g. "the vehicle signs its frames: give --signing-key FILE"
+    hint: str = ""
 
     @property
     def accepted(self) -> bool:
         return self.result == mav.MAV_RESULT_ACCEPTED
 
+    @property
+    def command_name(self) -> str:
+        """'MAV_CMD_COMPONENT_ARM_DISARM (400)', or the number alone for a command the dialect does not name."""
+        return command_name(self.command)
+
     def describe(self) -> str:
         if self.timed_out:
-            return f"command {self.command}: no COMMAND_ACK after {self.attempts} attempt(s)"
-        name = MAV_RESULT_NAMES.get(self.result, str(self.result))
-        return f"command {self.command}: {name}"
+            text = f"{self.command_name}: the vehicle did not answer (no COMMAND_ACK after {self.attempts} attempt(s))"
+            return f"{text}; {self.hint}" if self.hint else text
+        name = MAV_RESULT_NAMES.get(self.result, str(self.result)) if self.result is not None else "no result"
+        return f"{self.command_name}: {name}"
+
+
+def command_name(command: int) -> str:
+    """A command id as people read it: its MAV_CMD name and number, or 'command N' (31010: ours)."""
+    entry = mav.enums["MAV_CMD"].get(int(command))
+    return f"{entry.name} ({int(command)})" if entry is not None else f"command {int(command)}"
 
 
 @dataclass(slots=True)
@@ -65,9 +81,11 @@ class _Pending:
 class CommandManager:
     """Tracks outstanding COMMAND_LONGs; see the module docstring."""
 
-    def __init__(self, send: Callable[[mav.MAVLink_message], None], clock_ns: Callable[[], int]) -> None:
+    def __init__(self, send: Callable[[mav.MAVLink_message], object], clock_ns: Callable[[], int], *,
+                 hint: Callable[[], str | None] = lambda: None) -> None:
         self._send = send
         self._clock_ns = clock_ns
+        self._hint = hint
         self._lock = threading.Lock()
         self._queues: dict[int, deque[_Pending]] = {}
 
@@ -126,7 +144,8 @@ class CommandManager:
                     if q:
                         resend.append(q[0])
         for item in failed:
-            item.future.set_result(CommandResult(item.command, None, item.attempts, timed_out=True))
+            item.future.set_result(CommandResult(item.command, None, item.attempts, timed_out=True,
+                                                 hint=self._hint() or ""))
         for item in resend:
             self._transmit(item)
 

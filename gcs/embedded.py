@@ -1,15 +1,27 @@
-"""The embedded SITL: with no --connect, the GCS runs `python -m sitl` as a child process.
+"""The one way to start a SITL child: `python -m sitl` as a process (not an import of `sitl`).
 
-`EmbeddedSitl` starts ``sys.executable -m sitl --listen 127.0.0.1:0 [--lockstep]
-[--signing-key F] [--no-log | --log-dir D]``, reads the ``listening on HOST:PORT`` line
-from its stdout, and gives the connection string ``udpout:HOST:PORT``. The child is
-stopped on `stop()` / leaving the context, at interpreter exit (atexit), and, through
-PR_SET_PDEATHSIG set in the child before exec, when the GCS dies without cleaning up
-(SIGKILL). The child's stdout and stderr are drained on threads into the log (the last
-lines are kept for error messages).
+`EmbeddedSitl` is used by `gcs` itself (no --connect), by the TUI and by the tests. It starts
 
-PR_SET_PDEATHSIG fires when the *thread* that forked the child exits: start the child
-from a thread that lives as long as the GCS (the main thread).
+    sys.executable -m sitl --listen HOST:PORT [--lockstep] [--signing-key F]
+                           [--log-dir D | --no-log] [extra args...]
+
+with port 0 by default (the SITL binds a free port and says which), reads the
+`listening on HOST:PORT` line from its stdout and gives `connection_string`
+(`udpout:HOST:PORT`). `log_dir` is the folder of the SITL's onboard log (None: no onboard
+log); `onboard_logs()` lists the onboard logs this child wrote.
+
+The child never outlives its parent:
+- PR_SET_PDEATHSIG (SIGTERM), set in the child between fork and exec, fires when the GCS
+  dies without cleaning up (SIGKILL). It fires when the *thread* that forked the child
+  exits: start the child from a thread that lives as long as the GCS (the main thread);
+- it runs in its own session, so a Ctrl-C in the terminal reaches only the GCS, which then
+  disarms and stops the child itself, quietly;
+- `stop()` (also on leaving the context, and at interpreter exit through atexit) sends
+  SIGTERM, on which the SITL closes its onboard log, then SIGKILL after `stop_timeout_s`.
+
+The child's stdout and stderr are drained on threads into the log (the last lines are
+kept for error messages). `set_parent_death_signal()` is the same PR_SET_PDEATHSIG for a
+process that starts itself some other way (the TUI's engine child).
 """
 
 from __future__ import annotations
@@ -26,53 +38,69 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
-from typing import IO, Sequence
+from typing import IO
 
 log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1
 _LISTEN_RE = re.compile(r"listening on\s+(\S+):(\d+)")
+#: the onboard log's file names (sitl-<UTC time>.mcap)
+ONBOARD_LOG_GLOB = "sitl-*.mcap"
 
 
 class EmbeddedSitlError(RuntimeError):
     """The child SITL did not start (its last output lines are in the message)."""
 
 
-def _set_pdeathsig() -> None:  # runs in the child between fork and exec
+def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
+    """Linux: have the calling process get `sig` when the thread that forked it exits.
+    False where not available (then atexit and stop() still apply)."""
+    if not sys.platform.startswith("linux"):
+        return False
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name or "libc.so.6", use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except OSError:
-        pass  # not Linux: atexit and stop() still apply
+        return libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _in_child() -> None:  # runs in the child between fork and exec
+    set_parent_death_signal(signal.SIGTERM)
 
 
 class EmbeddedSitl:
-    """A local SITL child process (see the module docstring).
+    """A local SITL child process (see the module docstring); a context manager.
 
-    lockstep, signing_key_path: passed through. log_dir: the onboard log's folder (None:
-    --no-log). extra_args: more SITL arguments. start_timeout_s: how long to wait for
-    the `listening on` line.
+    lockstep: the SITL's lockstep clock. signing_key_path: its --signing-key. log_dir:
+    the onboard log's folder (None: --no-log). extra_args: more SITL arguments (e.g.
+    ["--param", "SIM_SEED=3"]). host/port: where it listens (port 0: a free one).
+    start_timeout_s: how long to wait for `listening on`. cwd: its working folder.
     """
 
     def __init__(self, *, lockstep: bool = False, signing_key_path: str | Path | None = None,
                  log_dir: str | Path | None = None, extra_args: Sequence[str] = (),
                  host: str = "127.0.0.1", port: int = 0, start_timeout_s: float = 20.0,
+                 stop_timeout_s: float = 5.0, cwd: str | Path | None = None,
                  python: str = sys.executable) -> None:
         self.lockstep = lockstep
         self.signing_key_path = signing_key_path
-        self.log_dir = log_dir
+        self.log_dir = None if log_dir is None else Path(log_dir)
         self.extra_args = list(extra_args)
         self.host = host
         self.port = port
         self.start_timeout_s = start_timeout_s
+        self.stop_timeout_s = stop_timeout_s
+        self.cwd = cwd
         self.python = python
         self.proc: subprocess.Popen | None = None
         self.address: tuple[str, int] | None = None
         self._lines: deque[str] = deque(maxlen=40)
         self._listen = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._logs_before: set[Path] = set()
 
     def command_line(self) -> list[str]:
         cmd = [self.python, "-m", "sitl", "--listen", f"{self.host}:{self.port}"]
@@ -96,14 +124,30 @@ class EmbeddedSitl:
     def pid(self) -> int | None:
         return self.proc.pid if self.proc is not None else None
 
-    def start(self) -> "EmbeddedSitl":
+    def _onboard_files(self) -> set[Path]:
+        if self.log_dir is None:
+            return set()
+        folder = self.log_dir if self.log_dir.is_absolute() or self.cwd is None else Path(self.cwd) / self.log_dir
+        folder = folder.absolute()
+        try:
+            return set(folder.glob(ONBOARD_LOG_GLOB))
+        except OSError:
+            return set()
+
+    def onboard_logs(self) -> list[Path]:
+        """The onboard logs that appeared in log_dir since this child started (sorted by name)."""
+        return sorted(self._onboard_files() - self._logs_before)
+
+    def start(self) -> EmbeddedSitl:
+        """Start the child and wait for its address; EmbeddedSitlError if it does not come up."""
         cmd = self.command_line()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self._logs_before = self._onboard_files()
         log.info("starting the embedded SITL: %s", " ".join(cmd))
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                         stderr=subprocess.PIPE, text=True, bufsize=1, env=env,
-                                         preexec_fn=_set_pdeathsig if sys.platform.startswith("linux") else None)
+                                         stderr=subprocess.PIPE, text=True, bufsize=1, env=env, cwd=self.cwd,
+                                         start_new_session=True, preexec_fn=_in_child)
         except OSError as exc:
             raise EmbeddedSitlError(f"cannot start the SITL ({' '.join(cmd)}): {exc}") from None
         atexit.register(self.stop)
@@ -141,16 +185,18 @@ class EmbeddedSitl:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
-    def stop(self, timeout_s: float = 5.0) -> int | None:
-        """Terminate the child (SIGTERM, then SIGKILL after timeout_s); returns its exit code."""
+    def stop(self, timeout_s: float | None = None) -> int | None:
+        """Terminate the child (SIGTERM, then SIGKILL after timeout_s, default stop_timeout_s);
+        returns its exit code (None if it never started). Idempotent."""
         proc = self.proc
         if proc is None:
             return None
         atexit.unregister(self.stop)
+        wait_s = self.stop_timeout_s if timeout_s is None else timeout_s
         if proc.poll() is None:
             proc.terminate()
             try:
-                proc.wait(timeout_s)
+                proc.wait(wait_s)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
@@ -158,8 +204,18 @@ class EmbeddedSitl:
             t.join(1.0)
         return proc.returncode
 
-    def __enter__(self) -> "EmbeddedSitl":
+    def kill(self) -> int | None:
+        """SIGKILL the child at once (a vehicle that vanishes, for tests); returns its exit code."""
+        proc = self.proc
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        return self.stop()
+
+    def __enter__(self) -> EmbeddedSitl:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()

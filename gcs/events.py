@@ -18,6 +18,9 @@ import types
 from dataclasses import dataclass
 from typing import Any, ClassVar, Union, get_args, get_origin, get_type_hints
 
+#: how a non-finite float is written in JSON (the same strings as the recorder's MAVLink fields)
+NON_FINITE_NAMES: dict[str, str] = {"nan": "NaN", "inf": "Infinity", "-inf": "-Infinity"}
+
 
 class EventDecodeError(ValueError):
     """A `/gcs/events` record that is not one of the kinds below, or lacks a field."""
@@ -195,11 +198,11 @@ class RecorderError(GcsEventBase):
     path: str = ""
 
 
-GcsEvent = Union[
-    VehicleFound, LinkLost, LinkRegained, LinkFault, StatusText, FailsafeChanged,
-    ParamChanged, ParamRefused, ManualCommand, CommandFailed,
-    Armed, Disarmed, ScenarioStarted, ScenarioEventSent, ScenarioEnded, RecorderError,
-]
+GcsEvent = (
+    VehicleFound | LinkLost | LinkRegained | LinkFault | StatusText | FailsafeChanged
+    | ParamChanged | ParamRefused | ManualCommand | CommandFailed
+    | Armed | Disarmed | ScenarioStarted | ScenarioEventSent | ScenarioEnded | RecorderError
+)
 
 EVENT_TYPES: tuple[type[GcsEventBase], ...] = get_args(GcsEvent)
 
@@ -211,7 +214,7 @@ def event_types_by_kind() -> dict[str, type[GcsEventBase]]:
 
 def _jsonable(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
-        return None if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+        return NON_FINITE_NAMES["nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")]
     if isinstance(value, tuple):
         return [_jsonable(v) for v in value]
     return value
@@ -220,7 +223,8 @@ def _jsonable(value: Any) -> Any:
 def to_json(event: GcsEventBase) -> dict[str, Any]:
     """The JSON object written to /gcs/events: {"kind": ..., "text": ..., fields...}.
 
-    A non-finite float is written as null (NaN) or the strings "Infinity"/"-Infinity".
+    A non-finite float is written as the string "NaN", "Infinity" or "-Infinity", as the
+    recorder writes MAVLink fields (docs/architecture.md, "The logs"); None as null.
     """
     out: dict[str, Any] = {"kind": event.kind}
     for f in dataclasses.fields(event):
@@ -258,7 +262,7 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
             return int(value)
         raise EventDecodeError(f"{where}: expected an integer, got {value!r}")
     if tp is float:
-        if value is None:
+        if value is None or value == "NaN":
             return math.nan
         if value == "Infinity":
             return math.inf
@@ -292,27 +296,31 @@ def from_json(obj: Any) -> GcsEventBase:
     return cls(**kwargs)
 
 
-def _schema_of(tp: Any) -> dict[str, Any]:
+def _base_schema(tp: Any) -> dict[str, Any]:
+    """A field's schema in the plain form Foxglove's JSON Schema reader takes: one `type`,
+    no `anyOf`/`oneOf`/type lists. An optional field's null and a float's non-finite
+    strings are allowed by the convention above, stated in the keywords `nullable` and
+    `nonFinite` (annotations, which validators ignore)."""
     origin = get_origin(tp)
     if origin in (Union, types.UnionType):
-        return {"anyOf": [_schema_of(a) for a in get_args(tp)]}
+        args = [a for a in get_args(tp) if a is not type(None)]
+        out = _base_schema(args[0])
+        out["nullable"] = True
+        return out
     if origin is tuple:
-        return {"type": "array", "items": _schema_of(get_args(tp)[0])}
-    if tp is type(None):
-        return {"type": "null"}
+        return {"type": "array", "items": _base_schema(get_args(tp)[0])}
     if tp is float:
-        # non-finite values are written as null or "Infinity"/"-Infinity"
-        return {"anyOf": [{"type": "number"}, {"type": "null"}, {"enum": ["Infinity", "-Infinity"]}]}
+        return {"type": "number", "nonFinite": list(NON_FINITE_NAMES.values())}
     return {"type": {bool: "boolean", int: "integer", str: "string"}[tp]}
 
 
 def event_json_schema(cls: type[GcsEventBase]) -> dict[str, Any]:
-    """The JSON Schema of one event kind, generated from its dataclass."""
+    """The JSON Schema of one event kind alone, generated from its dataclass."""
     hints = get_type_hints(cls)
-    props: dict[str, Any] = {"kind": {"const": cls.kind}}
+    props: dict[str, Any] = {"kind": {"type": "string", "const": cls.kind}}
     required = ["kind"]
     for f in dataclasses.fields(cls):
-        props[f.name] = _schema_of(hints[f.name])
+        props[f.name] = _base_schema(hints[f.name])
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             required.append(f.name)
     return {"type": "object", "title": cls.__name__, "description": (cls.__doc__ or "").strip(),
@@ -320,7 +328,26 @@ def event_json_schema(cls: type[GcsEventBase]) -> dict[str, Any]:
 
 
 def events_json_schema() -> dict[str, Any]:
-    """The JSON Schema of a /gcs/events message: one of the kinds, told apart by `kind`."""
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": "gcs.events",
-            "oneOf": [event_json_schema(cls) for cls in EVENT_TYPES]}
+    """The JSON Schema of a /gcs/events message, generated from the dataclasses.
 
+    One flat object (Foxglove and PlotJuggler take no `oneOf` at the top): `kind` names
+    the event; `properties` holds every field of every kind (a field name has one type
+    across kinds, checked here); `description` lists which fields each kind has.
+    """
+    props: dict[str, Any] = {"kind": {"type": "string", "enum": [c.kind for c in EVENT_TYPES]},
+                             "text": {"type": "string"}}
+    lines = []
+    for cls in EVENT_TYPES:
+        one = event_json_schema(cls)
+        names = [n for n in one["properties"] if n not in ("kind", "text")]
+        lines.append(f"{cls.kind}: {', '.join(names) if names else '(text only)'}")
+        for name in names:
+            field_schema = one["properties"][name]
+            known = props.get(name)
+            if known is not None and known.get("type") != field_schema.get("type"):
+                raise TypeError(f"event field {name!r} has two types: {known} and {field_schema}")
+            if known is None or field_schema.get("nullable"):
+                props[name] = field_schema
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": "gcs.events",
+            "type": "object", "description": "One ground-station event; fields by kind:\n" + "\n".join(lines),
+            "properties": props, "required": ["kind", "text"]}

@@ -1,42 +1,81 @@
 """The link client: one pymavlink connection to the vehicle, its threads and its health.
 
-Threads (DESIGN section 5):
-- the receive thread parses every frame, records it, and feeds the parameter cache, the
-  command manager, the lockstep acknowledgement, the health figures and the listeners;
+Threads (docs/architecture.md, "Timing and threads"):
+- the receive thread reads one datagram at a time and parses it on its own
+  (protocol.framing: what one datagram holds never changes how the next is read), checks
+  signatures, records every frame of the followed system, and feeds the parameter cache,
+  the command manager, the lockstep acknowledgement, the health figures and the listeners;
 - the housekeeping thread (every 20 ms) sends the 1 Hz HEARTBEAT and TIMESYNC, declares
   the link lost after `link_timeout_s` without a frame from the vehicle, and drives the
-  command and parameter retries.
+  command and parameter retries. It keeps sending HEARTBEATs while no vehicle answers, so
+  a vehicle started later is found; `health().state_text` says what the link waits for.
 Sends from any thread are serialised by one lock (a pymavlink connection is not safe
-for concurrent sends: sequence numbers, signing timestamps); with signing on, parsing
-takes the same lock, since checking a signature moves the signing timestamp too.
+for concurrent sends: sequence numbers, signing timestamps).
 
-Every frame sent and received goes to the recorder (`set_recorder`), whose `record`
-never blocks. Events (vehicle found, link lost/regained, STATUSTEXT, faults) go to the
-listeners as `LinkEvent`s; listeners run on the thread that raised the event and must
-be short (the session's dispatcher queues them for slower consumers).
+A vehicle that lies (docs/architecture.md, "The link"): everything that is not simply the
+vehicle's good frames is counted in `LinkCounters` and never stops the receive thread:
+- garbage, bad CRCs, bad lengths, datagrams cut inside a frame (`bad_frames`,
+  `truncated`); a good frame after a bad one in the same datagram is kept;
+- frames from another system than `target_system` (sysid 1 by default) are counted in
+  `foreign_frames`, neither recorded nor delivered; the systems that sent a HEARTBEAT are
+  listed in `LinkHealth.other_systems`;
+- the vehicle's frames with a NaN or infinite field are kept and recorded (the recorder
+  writes the strings "NaN"/"Infinity"/"-Infinity") and counted in `nonfinite_frames`; their
+  time_boot_ms does not move the link's vehicle clock;
+- with a key, unsigned, badly signed and replayed frames are refused (`signing_rejected`;
+  the stream's timestamp moves only on a good signature); without one, signed frames from
+  the vehicle are counted (`signed_unverified`) and every "no answer" says
+  `the vehicle signs its frames: give --signing-key FILE` (`no_answer_hint`);
+- text from the vehicle is made safe (protocol.text_safety.safe_text) before it becomes
+  an event, a log entry or a `statustexts()` entry;
+- the vehicle's first HEARTBEAT says what it is (`VehicleIdentity`): a PX4 or ArduPilot
+  autopilot is named as such (`identity.refusal()` says why a scenario cannot be flown).
+
+Every frame sent, and every frame received from the followed system, goes to the
+recorder (`set_recorder`), whose `record` never blocks. Events go to the listeners as the
+typed events of gcs.events: `VehicleFound`, `LinkLost`, `LinkRegained`, `LinkFault` (a
+send or receive failure), `StatusText` (reassembled by protocol.statustext) and
+`FailsafeChanged`. Listeners run on the thread that raised the event and must be short
+(the session's dispatcher queues them for slower consumers).
+
+Vehicle state comes from MAVLink fields, never from STATUSTEXT words: armed from HEARTBEAT
+base_mode, the failsafe and its causes from HEARTBEAT system_status and custom_mode
+(protocol.vehicle_state.failsafe_causes), kept in `LinkHealth.failsafe_causes`; a change
+raises `FailsafeChanged`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import logging
 import os
 import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future
-from contextlib import nullcontext
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Protocol
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandManager
+from gcs.events import FailsafeChanged, GcsEventBase, LinkFault, LinkLost, LinkRegained, StatusText, VehicleFound
 from gcs.params_cache import ParamsCache
-from protocol.signing import SigningKeyError, signing_key_from_bytes
+from protocol.framing import CRC_BYTES, HEADER_V2, SIGNATURE_BYTES, Frame, has_nonfinite, parse_bytes
 from protocol.link import GCS_COMPID, GCS_SYSID, VEHICLE_COMPID, VEHICLE_SYSID
+from protocol.statustext import StatustextAssembler
+from protocol.text_safety import is_safe, safe_text
+from protocol.vehicle_state import failsafe_causes
+from runtime.signing_key import SigningKeyFileError, load_signing_key
+
+__all__ = ["DEFAULT_CONNECTION", "SIGNED_VEHICLE_HINT", "LinkClient", "LinkConfigError", "LinkCounters", "LinkHealth",
+           "SignatureCheck", "SigningKeyFileError", "VehicleIdentity", "autopilot_name", "load_signing_key",
+           "open_connection", "safe_text", "validate_connection_string"]
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +87,10 @@ _OUTGOING = ("udpout:", "udpbcast:", "tcp:")
 
 
 class LinkConfigError(ValueError):
-    """A connection string, or a signing key file, that cannot be used; the message says why."""
+    """A connection string that cannot be used; the message says why.
+
+    (A signing key file that cannot be used raises runtime.signing_key.SigningKeyFileError,
+    re-exported here with `load_signing_key`.)"""
 
 
 class RecorderLike(Protocol):
@@ -56,19 +98,6 @@ class RecorderLike(Protocol):
 
 
 # --- configuration -------------------------------------------------------------------------
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """The MAVLink 2 signing key in `path` (protocol.signing: 32 raw bytes, else a passphrase)."""
-    p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise LinkConfigError(f"--signing-key {p}: cannot read: {exc.strerror}") from None
-    try:
-        return signing_key_from_bytes(data)
-    except SigningKeyError as exc:
-        raise LinkConfigError(f"--signing-key {p}: {exc}") from None
 
 
 def validate_connection_string(conn: str) -> None:
@@ -111,8 +140,6 @@ def validate_connection_string(conn: str) -> None:
 def open_connection(conn: str, source_system: int = GCS_SYSID, source_component: int = GCS_COMPID):
     """A pymavlink connection speaking MAVLink 2 with the common dialect; LinkConfigError if it fails."""
     validate_connection_string(conn)
-    from pymavlink import mavutil
-
     # mavutil picks the MAVLink 2 dialect module by this variable when the dialect is set.
     os.environ["MAVLINK20"] = "1"
     try:
@@ -128,16 +155,89 @@ def open_connection(conn: str, source_system: int = GCS_SYSID, source_component:
 
 # --- events and health ---------------------------------------------------------------------
 
+#: the autopilot this project's SITL says it is in its HEARTBEAT
+OUR_AUTOPILOT = mav.MAV_AUTOPILOT_GENERIC
+#: autopilots named as people know them
+AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_PX4: "PX4", mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}
+#: what the GCS says when a vehicle signs its frames and the GCS has no key
+SIGNED_VEHICLE_HINT = "the vehicle signs its frames: give --signing-key FILE"
+#: bytes of socket receive buffer asked for (a burst of hostile datagrams must not push out the vehicle's)
+RCVBUF_BYTES = 4 * 1024 * 1024
+#: MAVLink signing timestamps count 10 us units from 2015-01-01 00:00:00 UTC
+SIGNING_EPOCH_UNIX_S = 1_420_070_400
+#: a new signed stream may start at most one minute (10 us units) behind our clock
+SIGNING_NEW_STREAM_WINDOW = 6_000_000
+
+
+def _a(name: str) -> str:
+    return f"an {name}" if name[:1] in "AEIOU" else f"a {name}"
+
+
+def autopilot_name(autopilot: int) -> str:
+    """'PX4', 'ArduPilot', or the MAV_AUTOPILOT enum's name without its prefix ('GENERIC')."""
+    if autopilot in AUTOPILOT_NAMES:
+        return AUTOPILOT_NAMES[autopilot]
+    entry = mav.enums["MAV_AUTOPILOT"].get(autopilot)
+    return entry.name.removeprefix("MAV_AUTOPILOT_") if entry is not None else f"autopilot {autopilot}"
+
 
 @dataclass(frozen=True, slots=True)
-class LinkEvent:
-    """Something that happened on the link. kind: vehicle_found, link_lost, link_regained,
-    statustext, link_fault, recv_error. wall_ns: wall clock (ns since the Unix epoch)."""
+class VehicleIdentity:
+    """The vehicle the link follows, from its first HEARTBEAT."""
 
-    kind: str
-    text: str
-    data: dict = field(default_factory=dict)
-    wall_ns: int = 0
+    sysid: int
+    compid: int
+    autopilot: int
+    vehicle_type: int
+
+    @property
+    def foreign(self) -> bool:
+        """Another autopilot than this project's SITL (PX4, ArduPilot...)."""
+        return self.autopilot != OUR_AUTOPILOT
+
+    def describe(self) -> str:
+        what = f"{_a(autopilot_name(self.autopilot))} autopilot" if self.foreign else "the rdcdrc SITL"
+        return f"vehicle {self.sysid}/{self.compid} ({what})"
+
+    def refusal(self) -> str | None:
+        """Why a scenario cannot be flown on this vehicle (None: it can)."""
+        if not self.foreign:
+            return None
+        return (f"vehicle {self.sysid}/{self.compid} is {_a(autopilot_name(self.autopilot))} autopilot "
+                f"(HEARTBEAT autopilot {self.autopilot}), not the rdcdrc SITL: its parameters, simulation "
+                f"commands and lockstep are not this project's")
+
+
+@dataclass(frozen=True, slots=True)
+class LinkCounters:
+    """What came in that was not simply the vehicle's good frames (counts since the link started).
+
+    A datagram is parsed on its own (protocol.framing), so none of these ever costs the
+    vehicle a frame in another datagram.
+    """
+
+    datagrams: int = 0  #: datagrams received (a stream: reads)
+    flagged_datagrams: int = 0  #: datagrams holding anything counted below except signed_unverified
+    bad_frames: int = 0  #: pieces that are not a frame: garbage, bad CRC, bad length, bad flags
+    truncated: int = 0  #: datagrams that end inside a frame
+    unknown_frames: int = 0  #: frames of a message id the common dialect does not know
+    foreign_frames: int = 0  #: frames from another system than the vehicle followed
+    nonfinite_frames: int = 0  #: the vehicle's frames with a NaN or infinite field (kept and recorded)
+    signing_rejected: int = 0  #: with a key: unsigned, badly signed or replayed frames refused
+    signed_unverified: int = 0  #: without a key: signed frames from the vehicle, taken unchecked
+    escaped_texts: int = 0  #: vehicle texts that held characters shown escaped
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def describe(self) -> str:
+        """One line of the non-zero counts ('' when all are zero), for people."""
+        parts = [(self.bad_frames + self.truncated, "bad frame(s)"), (self.unknown_frames, "unknown frame(s)"),
+                 (self.foreign_frames, "frame(s) from other systems"),
+                 (self.nonfinite_frames, "frame(s) with NaN/inf fields"),
+                 (self.signing_rejected, "frame(s) refused for their signature"),
+                 (self.escaped_texts, "text(s) with control characters (shown escaped)")]
+        return ", ".join(f"{n} {what}" for n, what in parts if n)
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +258,7 @@ class LinkHealth:
     tx_frames: int
     rx_lost: int
     rx_loss_pct: float
+    #: every piece refused: not a frame, cut short, or (with a key) refused for its signature
     bad_frames: int
     signing: bool
     signing_rejected: int
@@ -170,6 +271,26 @@ class LinkHealth:
     rtt_p99_ms: float | None
     vehicle_time_ms: int | None
     statustexts: int
+    #: the vehicle's HEARTBEAT system_status (MAV_STATE), None before its first HEARTBEAT
+    system_status: int | None = None
+    #: the active failsafe causes from the vehicle's HEARTBEAT (protocol.vehicle_state.FAILSAFE_BITS
+    #: names, e.g. ("setpoint_timeout",)); empty: none
+    failsafe_causes: tuple[str, ...] = ()
+    #: "waiting" (no vehicle yet), "connected" or "lost"; `state_text` says it in words
+    state: str = "waiting"
+    #: e.g. "waiting for a vehicle on udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"
+    state_text: str = ""
+    counters: LinkCounters = LinkCounters()
+    #: the system id followed (--target-system)
+    target_system: int = VEHICLE_SYSID
+    identity: VehicleIdentity | None = None
+    #: other systems that sent a HEARTBEAT on this link (sysid -> autopilot name), ignored
+    other_systems: tuple[tuple[int, str], ...] = ()
+
+    @property
+    def failsafe(self) -> bool:
+        """Whether the vehicle reports an active failsafe."""
+        return bool(self.failsafe_causes)
 
 
 class _Window:
@@ -180,6 +301,9 @@ class _Window:
 
     def add(self, t_ns: int) -> None:
         self._t.append(t_ns)
+
+    def times(self) -> list[int]:
+        return list(self._t)
 
     def rate_hz(self, now_ns: int, window_ns: int) -> float:
         ts = list(self._t)
@@ -195,9 +319,34 @@ class _Window:
 
 
 def _text(value: str | bytes) -> str:
-    if isinstance(value, bytes):
-        return value.rstrip(b"\0").decode("ascii", errors="replace")
-    return value.rstrip("\0")
+    return safe_text(value)
+
+
+class SignatureCheck:
+    """Incoming MAVLink 2 signatures with one key: the digest, and a timestamp per (link id,
+    sysid, compid) stream that only moves on a good signature (so a forged frame can never
+    make the vehicle's next frames look like replays)."""
+
+    def __init__(self, key: bytes) -> None:
+        self._key = bytes(key)
+        self._streams: dict[tuple[int, int, int], int] = {}
+
+    def check(self, frame: bytes, sysid: int, compid: int, our_timestamp: int) -> bool:
+        if len(frame) < HEADER_V2 + CRC_BYTES + SIGNATURE_BYTES:
+            return False
+        link_id = frame[-13]
+        ts = int.from_bytes(frame[-12:-6], "little")
+        if hashlib.sha256(self._key + bytes(frame[:-6])).digest()[:6] != bytes(frame[-6:]):
+            return False
+        key = (link_id, sysid, compid)
+        last = self._streams.get(key)
+        if last is not None:
+            if ts <= last:
+                return False
+        elif ts + SIGNING_NEW_STREAM_WINDOW < our_timestamp:
+            return False
+        self._streams[key] = ts
+        return True
 
 
 # --- the client ----------------------------------------------------------------------------
@@ -208,17 +357,23 @@ class LinkClient:
 
     connection: any pymavlink connection string (default udpout:127.0.0.1:14560).
     signing_key: 32-byte key (see load_signing_key) or None. recorder: anything with
-    record(direction, msg, log_time_ns). wall_clock_ns / mono_clock_ns: injected clocks.
+    record(direction, msg, log_time_ns). target_system: the system id followed (others are
+    counted and ignored). wall_clock_ns / mono_clock_ns: injected clocks.
     """
 
     def __init__(self, connection: str = DEFAULT_CONNECTION, *, signing_key: bytes | None = None,
                  recorder: RecorderLike | None = None, link_timeout_s: float = 1.0,
                  heartbeat_period_s: float = 1.0, timesync_period_s: float = 1.0,
-                 housekeeping_period_s: float = 0.02, wall_clock_ns: Callable[[], int] = time.time_ns,
+                 housekeeping_period_s: float = 0.02, target_system: int = VEHICLE_SYSID,
+                 wall_clock_ns: Callable[[], int] = time.time_ns,
                  mono_clock_ns: Callable[[], int] = time.monotonic_ns,
                  opener: Callable[[str], Any] = open_connection) -> None:
+        if not 1 <= int(target_system) <= 255:
+            raise LinkConfigError(f"--target-system {target_system}: a MAVLink system id is 1-255")
         self.connection_string = connection
+        self.target_system = int(target_system)
         self._signing_key = signing_key
+        self._checker = SignatureCheck(signing_key) if signing_key is not None else None
         self._recorder = recorder
         self._link_timeout_ns = int(link_timeout_s * 1e9)
         self._hb_period_ns = int(heartbeat_period_s * 1e9)
@@ -227,12 +382,13 @@ class LinkClient:
         self._wall = wall_clock_ns
         self._mono = mono_clock_ns
         self._opener = opener
-        self._conn = None
+        self._conn: Any = None
+        self._decoder = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)  # only its stateless decode() is used
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._listeners: list[Callable[[LinkEvent], None]] = []
+        self._listeners: list[Callable[[GcsEventBase], None]] = []
         self._msg_listeners: list[Callable[[Any, int], None]] = []
         self._waiters: list[tuple[Callable[[Any], bool], Future]] = []
         self._vehicle_event = threading.Event()
@@ -240,21 +396,27 @@ class LinkClient:
         self._acked_time_ms: int | None = None  # last SYSTEM_TIME time_boot_ms (lockstep ack)
         self._reset_vehicle_state()
         self._vehicle: tuple[int, int] | None = None
+        self._identity: VehicleIdentity | None = None
+        self._others: dict[int, str] = {}
+        self._started_ns: int | None = None
         self._lost = False
         self._lost_count = 0
         self._rx_frames = 0
         self._tx_frames = 0
-        self._bad_frames = 0
+        self._counts: dict[str, int] = {f.name: 0 for f in dataclasses.fields(LinkCounters)}
         self._statustexts: deque[tuple[int, int, str]] = deque(maxlen=500)
         self._statustext_count = 0
-        self._chunks: dict[int, list] = {}
+        self._assembler = StatustextAssembler()
+        self._system_status: int | None = None
+        self._failsafe: tuple[str, ...] = ()
+        self._quiet = False
         self._telemetry = _Window(200)
         self._setpoints = _Window(4000)
         self._rtt_ms: deque[float] = deque(maxlen=300)
         self._timesync_sent: dict[int, int] = {}
         self._latest: dict[str, Any] = {}
-        self.commands = CommandManager(self.send, self._mono)
-        self.params = ParamsCache(self.send, self._mono, self.target)
+        self.commands = CommandManager(self.send, self._mono, hint=self.no_answer_hint)
+        self.params = ParamsCache(self.send, self._mono, self.target, hint=self.no_answer_hint)
 
     def _reset_vehicle_state(self) -> None:
         self._last_rx_ns: int | None = None
@@ -267,13 +429,19 @@ class LinkClient:
 
     # --- life cycle ------------------------------------------------------------------------
 
-    def start(self) -> "LinkClient":
+    def start(self) -> LinkClient:
         """Open the connection (LinkConfigError if it cannot) and start the threads."""
         self._conn = self._opener(self.connection_string)
         if self._signing_key is not None:
-            # the callback refuses every unsigned or badly signed frame; pymavlink then counts them
-            self._conn.setup_signing(self._signing_key, sign_outgoing=True,
-                                     allow_unsigned_callback=lambda _mav, _msg_id: False)
+            # signs what we send; what we receive is checked here (SignatureCheck), not by pymavlink
+            self._conn.setup_signing(self._signing_key, sign_outgoing=True)
+        sock = getattr(self._conn, "port", None)
+        if isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+            except OSError as exc:  # a smaller buffer still works
+                log.debug("SO_RCVBUF: %s", exc)
+        self._started_ns = self._mono()
         self._stop.clear()
         for name, target in (("gcs-link-rx", self._rx_loop), ("gcs-link-hk", self._housekeeping_loop)):
             t = threading.Thread(target=target, name=name, daemon=True)
@@ -282,7 +450,9 @@ class LinkClient:
         return self
 
     def close(self) -> None:
-        """Stop the threads, fail outstanding requests and close the connection."""
+        """Stop the threads, fail outstanding requests and close the connection. Closing on purpose
+        is quiet: no `LinkLost` or `LinkFault` is raised from here on."""
+        self._quiet = True
         self._stop.set()
         for t in self._threads:
             if t is not threading.current_thread():
@@ -299,7 +469,7 @@ class LinkClient:
             with self._send_lock:
                 self._conn.close()
 
-    def __enter__(self) -> "LinkClient":
+    def __enter__(self) -> LinkClient:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -311,20 +481,40 @@ class LinkClient:
         """Record every frame from now on into `recorder` (None: stop recording)."""
         self._recorder = recorder
 
-    def add_listener(self, callback: Callable[[LinkEvent], None]) -> None:
+    def add_listener(self, callback: Callable[[GcsEventBase], None]) -> None:
+        """callback(event) for every link event (a gcs.events dataclass; on the raising thread: keep it short)."""
         self._listeners.append(callback)
 
     def add_message_listener(self, callback: Callable[[Any, int], None]) -> None:
-        """callback(msg, rx_wall_ns) for every frame received (receive thread: keep it short)."""
+        """callback(msg, rx_wall_ns) for every frame of the followed system (receive thread: keep it short)."""
         self._msg_listeners.append(callback)
 
     def target(self) -> tuple[int, int]:
         """(sysid, compid) that commands and parameter requests go to."""
-        return self._vehicle or (VEHICLE_SYSID, VEHICLE_COMPID)
+        return self._vehicle or (self.target_system, VEHICLE_COMPID)
 
     @property
     def signing(self) -> bool:
         return self._signing_key is not None
+
+    @property
+    def identity(self) -> VehicleIdentity | None:
+        """The followed vehicle as its first HEARTBEAT told it (None before)."""
+        return self._identity
+
+    def counters(self) -> LinkCounters:
+        """The link's counts of what was not simply the vehicle's good frames."""
+        return LinkCounters(**self._counts)
+
+    def no_answer_hint(self) -> str | None:
+        """What probably keeps the vehicle from answering, when the link can see it (None: nothing seen):
+        the vehicle signs its frames and the GCS has no key, or the vehicle's signatures do not check."""
+        c = self._counts
+        if not self.signing and c["signed_unverified"]:
+            return SIGNED_VEHICLE_HINT
+        if self.signing and c["signing_rejected"] and self._vehicle is None:
+            return "the vehicle's frames fail the signature check: is --signing-key the vehicle's key?"
+        return None
 
     # --- sending ---------------------------------------------------------------------------
 
@@ -402,18 +592,49 @@ class LinkClient:
             return self._latest.get(name) if name else dict(self._latest)
 
     def statustexts(self) -> list[tuple[int, int, str]]:
-        """(wall ns, severity, text) of the STATUSTEXTs received (the last 500)."""
+        """(wall ns, severity, text) of the STATUSTEXTs received (the last 500), texts made safe."""
         with self._state_lock:
             return list(self._statustexts)
+
+    def state_text(self, now_ns: int | None = None) -> tuple[str, str]:
+        """(state, words): "waiting" / "connected" / "lost" and what that means on this link."""
+        now = self._mono() if now_ns is None else now_ns
+        conn = self.connection_string
+        if self._vehicle is None:
+            since = (now - self._started_ns) / 1e9 if self._started_ns is not None else 0.0
+            who = "a vehicle" if self.target_system == VEHICLE_SYSID else f"vehicle sysid {self.target_system}"
+            text = f"waiting for {who} on {conn} (no HEARTBEAT for {since:.0f} s)"
+            others = self._others_text()
+            if others:
+                text += f"; heard {others}: --target-system N follows another"
+            hint = self.no_answer_hint()
+            if hint:
+                text += f"; {hint}"
+            return "waiting", text
+        sysid, compid = self._vehicle
+        if self._lost:
+            last = self._last_rx_ns
+            silence = (now - last) / 1e9 if last is not None else 0.0
+            return "lost", f"no frame from vehicle {sysid}/{compid} for {silence:.0f} s on {conn}; still listening"
+        ident = self._identity
+        return "connected", f"{ident.describe() if ident else f'vehicle {sysid}/{compid}'} on {conn}"
+
+    def _others_text(self) -> str:
+        with self._state_lock:
+            items = sorted(self._others.items())
+        return ", ".join(f"sysid {s} ({name})" for s, name in items)
 
     def health(self) -> LinkHealth:
         now = self._mono()
         p50, p99 = self._telemetry.period_percentiles_ms((50.0, 99.0), 60)
         rtts = list(self._rtt_ms)
         r50, r99 = (float(x) for x in np.percentile(rtts, (50.0, 99.0))) if rtts else (None, None)
-        sig = self._conn.mav.signing if self._conn is not None and self.signing else None
         expected = self._rx_vehicle_frames + self._rx_lost
         last = self._last_rx_ns
+        counters = self.counters()
+        state, text = self.state_text(now)
+        with self._state_lock:
+            others = tuple(sorted(self._others.items()))
         return LinkHealth(
             connection=self.connection_string,
             vehicle=self._vehicle,
@@ -426,9 +647,9 @@ class LinkClient:
             tx_frames=self._tx_frames,
             rx_lost=self._rx_lost,
             rx_loss_pct=100.0 * self._rx_lost / expected if expected else 0.0,
-            bad_frames=self._bad_frames,
+            bad_frames=counters.bad_frames + counters.truncated + counters.signing_rejected,
             signing=self.signing,
-            signing_rejected=int(sig.reject_count) if sig is not None else 0,
+            signing_rejected=counters.signing_rejected,
             telemetry_rate_hz=self._telemetry.rate_hz(now, 2_000_000_000),
             telemetry_period_p50_ms=p50,
             telemetry_period_p99_ms=p99,
@@ -438,6 +659,14 @@ class LinkClient:
             rtt_p99_ms=r99,
             vehicle_time_ms=self._vehicle_time_ms,
             statustexts=self._statustext_count,
+            system_status=self._system_status,
+            failsafe_causes=self._failsafe,
+            state=state,
+            state_text=text,
+            counters=counters,
+            target_system=self.target_system,
+            identity=self._identity,
+            other_systems=others,
         )
 
     def rtt_samples_ms(self) -> list[float]:
@@ -446,43 +675,100 @@ class LinkClient:
 
     def telemetry_periods_ms(self) -> list[float]:
         """Inter-arrival times of ATTITUDE frames (the last 200), ms."""
-        ts = list(self._telemetry._t)
+        ts = self._telemetry.times()
         return [(b - a) / 1e6 for a, b in zip(ts, ts[1:])]
 
     # --- receive thread --------------------------------------------------------------------
 
     def _rx_loop(self) -> None:
         conn = self._conn
-        lock = self._send_lock if self.signing else nullcontext()
+        datagrams = isinstance(conn, (mavutil.mavudp, mavutil.mavmcast))
+        tail = b""
         while not self._stop.is_set():
             try:
                 conn.select(0.05)
                 while not self._stop.is_set():
-                    with lock:
-                        msg = conn.recv_msg()
-                    if msg is None:
-                        break
-                    self._handle(msg, self._wall(), self._mono())
+                    data = conn.recv() if datagrams else conn.recv(4096)
+                    if isinstance(data, str) or data is None:
+                        break  # pymavlink's "nothing waiting"
+                    if not datagrams:
+                        if not data:
+                            break
+                        data, tail = tail + bytes(data), b""
+                    tail = self._bytes_in(bytes(data), self._wall(), self._mono(), stream=not datagrams)
             except OSError as exc:
-                self._emit("recv_error", f"receive failed: {exc}")
+                if not self._stop.is_set():
+                    self._emit(LinkFault(f"receive failed: {exc}"))
                 self._stop.wait(0.1)
 
-    def _handle(self, msg, wall_ns: int, mono_ns: int) -> None:
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            self._bad_frames += 1
-            return
+    def receive_datagram(self, data: bytes, wall_ns: int | None = None, mono_ns: int | None = None) -> None:
+        """Handle one datagram as if it had arrived now (the receive thread's path; also for tests)."""
+        self._bytes_in(bytes(data), self._wall() if wall_ns is None else wall_ns,
+                       self._mono() if mono_ns is None else mono_ns, stream=False)
+
+    def _bytes_in(self, data: bytes, wall_ns: int, mono_ns: int, *, stream: bool) -> bytes:
+        """One datagram (or one read of a stream): parse it on its own, handle its frames; the
+        stream's unfinished frame is returned."""
+        c = self._counts
+        c["datagrams"] += 1
+        try:
+            parsed = parse_bytes(data, self._decoder, stream=stream)
+        except Exception:  # a hostile datagram must never stop the receive thread
+            log.debug("datagram of %d bytes could not be parsed", len(data), exc_info=True)
+            c["bad_frames"] += 1
+            c["flagged_datagrams"] += 1
+            return b""
+        flagged = parsed.faulty or (not stream and not data)
+        c["bad_frames"] += parsed.bad + (1 if not stream and not data else 0)
+        c["truncated"] += parsed.truncated
+        for frame in parsed.frames:
+            try:
+                if not self._frame(frame, wall_ns, mono_ns):
+                    flagged = True
+            except Exception:  # a frame's odd content must never stop the receive thread
+                log.warning("a %s frame from %d/%d could not be handled", frame.msg.get_type(), frame.sysid,
+                            frame.compid, exc_info=True)
+                flagged = True
+        if flagged:
+            c["flagged_datagrams"] += 1
+        return parsed.tail
+
+    def _frame(self, frame: Frame, wall_ns: int, mono_ns: int) -> bool:
+        """Handle one decoded frame; False when it is counted as not the vehicle's good frame."""
+        c = self._counts
+        msg = frame.msg
+        if self._checker is not None:
+            our_ts = int((wall_ns / 1e9 - SIGNING_EPOCH_UNIX_S) * 100_000)
+            if not frame.signed or not self._checker.check(bytes(msg.get_msgbuf()), frame.sysid, frame.compid,
+                                                            our_ts):
+                c["signing_rejected"] += 1
+                return False
+        if frame.sysid != self.target_system:
+            c["foreign_frames"] += 1
+            if frame.known and msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                self._other_heartbeat(frame)
+            return False
+        good = True
+        if not frame.known:
+            c["unknown_frames"] += 1
+            good = False
+        elif has_nonfinite(msg):
+            c["nonfinite_frames"] += 1
+            good = False
+        if frame.signed and self._checker is None:
+            c["signed_unverified"] += 1
         self._rx_frames += 1
         rec = self._recorder
         if rec is not None:
             rec.record("rx", msg, log_time_ns=wall_ns)
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if not frame.known:
+            return False
+        mtype = msg.get_type()
         if self._vehicle is None and mtype == "HEARTBEAT" and msg.type != mav.MAV_TYPE_GCS:
-            self._vehicle = src
-            self._vehicle_event.set()
-            self._emit("vehicle_found", f"vehicle {src[0]}/{src[1]} found", {"sysid": src[0], "compid": src[1]})
-        if self._vehicle is not None and src[0] == self._vehicle[0]:
-            self._vehicle_frame(msg, mtype, mono_ns)
+            self._found(frame)
+        vehicle = self._vehicle
+        if vehicle is not None and (frame.sysid, frame.compid) == vehicle:
+            self._vehicle_frame(msg, mtype, mono_ns, trusted=good)
         key = mtype if mtype != "DEBUG_VECT" else f"DEBUG_VECT[{_text(msg.name)}]"
         with self._state_lock:
             self._latest[key] = msg
@@ -501,21 +787,50 @@ class LinkClient:
                 cb(msg, wall_ns)
             except Exception:  # a listener's fault must not stop the receive thread
                 log.exception("message listener failed")
+        return good
 
-    def _vehicle_frame(self, msg, mtype: str, mono_ns: int) -> None:
+    def _found(self, frame: Frame) -> None:
+        msg = frame.msg
+        ident = VehicleIdentity(frame.sysid, frame.compid, int(msg.autopilot), int(msg.type))
+        self._identity = ident
+        self._vehicle = (frame.sysid, frame.compid)
+        self._vehicle_event.set()
+        text = f"vehicle {frame.sysid}/{frame.compid} found"
+        if ident.foreign:
+            text += f": {_a(autopilot_name(ident.autopilot))} autopilot, not the rdcdrc SITL"
+        if not self.signing and frame.signed:
+            text += f"; {SIGNED_VEHICLE_HINT}"
+        self._emit(VehicleFound(text, sysid=frame.sysid, compid=frame.compid, autopilot=ident.autopilot,
+                                vehicle_type=ident.vehicle_type))
+
+    def _other_heartbeat(self, frame: Frame) -> None:
+        msg = frame.msg
+        name = "a GCS" if msg.type == mav.MAV_TYPE_GCS else autopilot_name(int(msg.autopilot))
+        with self._state_lock:
+            new = frame.sysid not in self._others and len(self._others) < 255
+            if new:
+                self._others[frame.sysid] = name
+        if new:
+            log.info("another system (sysid %d, %s) sends HEARTBEATs on %s; following sysid %d only",
+                        frame.sysid, name, self.connection_string, self.target_system)
+
+    def _vehicle_frame(self, msg, mtype: str, mono_ns: int, *, trusted: bool = True) -> None:
+        """The followed vehicle's frame. trusted=False (a NaN/inf field): it still counts as a sign
+        of life, but its sequence number and time_boot_ms move neither the loss figure nor the clock."""
         if self._lost:
             self._lost = False
             self._reset_vehicle_state()
-            self._emit("link_regained", "link to the vehicle regained", {"lost_count": self._lost_count})
+            self._emit(LinkRegained("link to the vehicle regained", lost_count=self._lost_count))
         self._last_rx_ns = mono_ns
-        self._rx_vehicle_frames += 1
-        seq = msg.get_seq()
-        if self._last_seq is not None:
-            gap = (seq - self._last_seq - 1) % 256
-            self._rx_lost += gap
-        self._last_seq = seq
+        if trusted:
+            self._rx_vehicle_frames += 1
+            seq = msg.get_seq()
+            if self._last_seq is not None:
+                gap = (seq - self._last_seq - 1) % 256
+                self._rx_lost += gap
+            self._last_seq = seq
         t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None:
+        if t_ms is not None and trusted:
             if self._vehicle_time_ms is None or t_ms > self._vehicle_time_ms:
                 self._vehicle_time_ms = int(t_ms)
             off = mono_ns - int(t_ms) * 1_000_000
@@ -528,7 +843,7 @@ class LinkClient:
                 self._acked_time_ms = int(msg.time_boot_ms)
                 self._time_cond.notify_all()
         elif mtype == "HEARTBEAT":
-            self._armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._heartbeat(msg)
         elif mtype == "COMMAND_ACK":
             self.commands.on_ack(msg)
         elif mtype == "PARAM_VALUE":
@@ -538,27 +853,29 @@ class LinkClient:
         elif mtype == "TIMESYNC":
             self._timesync(msg, mono_ns)
 
-    def _statustext(self, msg) -> None:
-        from protocol.telemetry import join_statustext
+    def _heartbeat(self, msg) -> None:
+        self._armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        status, mode = int(msg.system_status), int(msg.custom_mode)
+        self._system_status = status
+        causes = failsafe_causes(status, mode)
+        if causes != self._failsafe:
+            self._failsafe = causes
+            text = f"failsafe: {', '.join(causes)}" if causes else "failsafe cleared"
+            self._emit(FailsafeChanged(text, active=bool(causes), causes=causes))
 
-        chunk_id = int(getattr(msg, "id", 0) or 0)
-        if chunk_id == 0:
-            parts = [msg]
-        else:
-            parts = self._chunks.setdefault(chunk_id, [])
-            parts.append(msg)
-            raw = msg.text.encode() if isinstance(msg.text, str) else msg.text
-            if len(raw.rstrip(b"\0")) >= 50:
-                return  # more chunks to come
-            del self._chunks[chunk_id]
-        text = join_statustext(parts)
+    def _statustext(self, msg) -> None:
+        done = self._assembler.feed_message(msg)
+        if done is None:
+            return  # more chunks to come
+        text = safe_text(done.text)
+        if not is_safe(done.text):
+            self._counts["escaped_texts"] += 1
         wall = self._wall()
         with self._state_lock:
-            self._statustexts.append((wall, int(msg.severity), text))
+            self._statustexts.append((wall, done.severity, text))
             self._statustext_count += 1
-        self.params.on_statustext(text)
-        self._emit("statustext", text, {"severity": int(msg.severity)})
-
+        self.params.on_statustext(text)  # made safe: a refusal's reason is shown to people
+        self._emit(StatusText(text, severity=done.severity))
     def _timesync(self, msg, mono_ns: int) -> None:
         if msg.tc1 == 0:  # a request from the vehicle: answer with our clock
             self.send(mav.MAVLink_timesync_message(self._mono(), msg.ts1))
@@ -586,7 +903,8 @@ class LinkClient:
                 self.commands.poll()
                 self.params.poll()
             except OSError as exc:
-                self._emit("link_fault", f"send failed: {exc}")
+                if not self._stop.is_set():
+                    self._emit(LinkFault(f"send failed: {exc}"))
             self._stop.wait(self._hk_period_s)
 
     def send_timesync(self) -> None:
@@ -603,18 +921,18 @@ class LinkClient:
         if self._vehicle is None or self._lost or last is None:
             return
         silence = now_ns - last
-        if silence > self._link_timeout_ns:
+        if silence > self._link_timeout_ns and not self._stop.is_set():
             self._lost = True
             self._lost_count += 1
-            self._emit("link_lost", f"no frame from the vehicle for {silence / 1e9:.2f} s",
-                       {"silence_s": silence / 1e9, "lost_count": self._lost_count})
+            self._emit(LinkLost(f"no frame from the vehicle for {silence / 1e9:.2f} s", silence_s=silence / 1e9))
 
-    def _emit(self, kind: str, text: str, data: dict | None = None) -> None:
-        ev = LinkEvent(kind, text, data or {}, self._wall())
-        if kind in ("link_lost", "link_fault", "recv_error"):
-            log.warning("%s", text)
+    def _emit(self, ev: GcsEventBase) -> None:
+        if self._quiet and isinstance(ev, (LinkLost, LinkFault)):
+            return  # the link is being closed on purpose
+        if isinstance(ev, (LinkLost, LinkFault)):
+            log.warning("%s", ev.text)
         else:
-            log.debug("%s: %s", kind, text)
+            log.debug("%s: %s", ev.kind, ev.text)
         for cb in list(self._listeners):
             try:
                 cb(ev)

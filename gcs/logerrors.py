@@ -1,30 +1,16 @@
-"""The one exception tree of the log tools (reading, recovering, tlog import/export).
-
-Writers (the GCS recorder, the onboard log) never raise these into their caller's loop:
-they report write failures through an ``error`` attribute and a callback instead.
-"""
+"""The log tools' exceptions, as the GCS code imports them: logio.errors is the one tree
+(docs/architecture.md, "The logs"); this module only re-exports it."""
 
 from __future__ import annotations
 
+from logio.errors import (
+    DamagedLogError,
+    LogError,
+    LogNotFoundError,
+    NotMcapError,
+    TlogFormatError,
+    TruncatedLogError,
+)
 
-class LogError(Exception):
-    """Root of every error the log tools raise."""
-
-
-class LogNotFoundError(LogError, FileNotFoundError):
-    """The log file does not exist (also a FileNotFoundError, for callers that catch OSError)."""
-
-
-class NotMcapError(LogError):
-    """The file is not MCAP (wrong magic bytes at its start)."""
-
-
-class TruncatedLogError(LogError):
-    """The MCAP file ends early (a killed writer): no footer/summary, or nothing complete.
-
-    ``gcs recover LOG.mcap`` (gcs.recover.recover) rebuilds a valid indexed file from it.
-    """
-
-
-class TlogFormatError(LogError):
-    """A tlog that is not a sequence of (8-byte big-endian timestamp, MAVLink frame)."""
+__all__ = ["DamagedLogError", "LogError", "LogNotFoundError", "NotMcapError", "TlogFormatError",
+           "TruncatedLogError"]

@@ -1,12 +1,15 @@
 """The ground station's copy of the vehicle's parameters and the MAVLink parameter protocol.
 
 - `fetch_all`: PARAM_REQUEST_LIST, then PARAM_REQUEST_READ by index for every index still
-  missing once the stream has gone quiet, for a few rounds; the future gets the whole
-  table or a `ParamFetchError` naming what is missing.
+  missing once the stream has gone quiet (at most MAX_READS_PER_ROUND a round), for a few
+  rounds; the future gets the whole table or a `ParamFetchError` naming what the vehicle
+  did not answer. A param_count above MAX_PARAMS is not believed.
 - `read`: PARAM_REQUEST_READ by name, retried.
 - `set`: PARAM_SET, retried until a PARAM_VALUE for the name answers. The vehicle answers
-  a refused value with the unchanged value and a STATUSTEXT saying why (DESIGN section
-  3); the result carries that text as `reason`.
+  a refused value with the unchanged value and a STATUSTEXT in the fixed form
+  `PARAM_SET refused: <NAME>: <reason>` (protocol.vehicle_state; docs/architecture.md,
+  "The link"), matched to the pending set by its exact name; the result carries the
+  reason.
 
 Values arrive as float32. Integers are read either C-cast (the SITL's convention, see
 protocol.telemetry) or byte-wise (if an integer-typed value is not a whole number it is
@@ -20,18 +23,21 @@ STATUSTEXT come in through `on_param_value` / `on_statustext` (receive thread), 
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import struct
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from protocol.params import PARAMS
+from protocol.text_safety import safe_text
+from protocol.vehicle_state import parse_param_refusal
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +45,12 @@ _INT_TYPES = {
     mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16, mav.MAV_PARAM_TYPE_INT16,
     mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32,
 }
+
+
+#: a param_count above this is not believed (a vehicle that lies would make the GCS ask for 65534 indexes)
+MAX_PARAMS = 4096
+#: PARAM_REQUEST_READs sent at most per retry round
+MAX_READS_PER_ROUND = 64
 
 
 class ParamFetchError(RuntimeError):
@@ -59,11 +71,18 @@ class ParamSetResult:
     accepted: bool
     reason: str = ""
     timed_out: bool = False
+    #: what probably kept the vehicle from answering, when the link could see it (see ParamsCache)
+    hint: str = ""
 
     def describe(self) -> str:
         if self.accepted:
             return f"{self.name} = {self.value:g}"
-        why = self.reason or ("no answer from the vehicle" if self.timed_out else "refused")
+        if self.timed_out and not self.reason:
+            why = "the vehicle did not answer PARAM_SET (no PARAM_VALUE)"
+            if self.hint:
+                why += f"; {self.hint}"
+            return f"{self.name} = {self.requested:g} not set: {why}"
+        why = self.reason or "refused"
         shown = "none" if self.value is None else f"{self.value:g}"
         return f"{self.name} = {self.requested:g} refused (value stays {shown}): {why}"
 
@@ -84,9 +103,8 @@ def same_float32(a: float, b: float) -> bool:
 
 
 def param_id_text(field_value: str | bytes) -> str:
-    if isinstance(field_value, bytes):
-        return field_value.rstrip(b"\0").decode("ascii", errors="replace")
-    return field_value.rstrip("\0")
+    """A PARAM_VALUE's param_id as text safe to show (protocol.text_safety: control characters escaped)."""
+    return safe_text(field_value)
 
 
 @dataclass(slots=True)
@@ -124,13 +142,16 @@ class ParamsCache:
     """The parameter table as the vehicle reports it; thread-safe (see the module docstring).
 
     send: sends one message (serialised by the link). clock_ns: monotonic ns.
-    target: () -> (sysid, compid) of the vehicle. Timeouts in seconds.
+    target: () -> (sysid, compid) of the vehicle. Timeouts in seconds. hint: () -> what
+    probably keeps the vehicle from answering (gcs.link.LinkClient.no_answer_hint), added to
+    every "did not answer" result and error.
     """
 
-    def __init__(self, send: Callable[[mav.MAVLink_message], None], clock_ns: Callable[[], int],
+    def __init__(self, send: Callable[[mav.MAVLink_message], object], clock_ns: Callable[[], int],
                  target: Callable[[], tuple[int, int]] = lambda: (1, 1), *, quiet_s: float = 0.25,
                  item_timeout_s: float = 0.5, retries: int = 5, reason_wait_s: float = 0.3,
-                 fetch_timeout_s: float = 10.0) -> None:
+                 fetch_timeout_s: float = 10.0, hint: Callable[[], str | None] = lambda: None) -> None:
+        self._hint = hint
         self._send = send
         self._clock_ns = clock_ns
         self._target = target
@@ -200,10 +221,10 @@ class ParamsCache:
         """Request one value by name; Future[float] (ParamTimeout if unanswered)."""
         fut: Future = Future()
         with self._lock:
-            op = self._reads.get(name)
-            first = op is None
-            if first:
-                op = self._reads[name] = _ReadOp(name)
+            found = self._reads.get(name)
+            first = found is None
+            op = found if found is not None else _ReadOp(name)
+            self._reads[name] = op
             op.futures.append(fut)
         if first:
             self._send_read(op)
@@ -237,7 +258,7 @@ class ParamsCache:
             self._types[name] = int(msg.param_type)
             if 0 <= msg.param_index < 0xFFFF:
                 self._by_index[int(msg.param_index)] = name
-            if msg.param_count and msg.param_count != 0xFFFF:
+            if msg.param_count and msg.param_count != 0xFFFF and msg.param_count <= MAX_PARAMS:
                 self._count = int(msg.param_count)
             f = self._fetch
             if f is not None and not f.future.done():
@@ -269,18 +290,23 @@ class ParamsCache:
                 log.exception("parameter listener failed")
 
     def on_statustext(self, text: str) -> None:
-        """A complete STATUSTEXT from the vehicle: the reason of a refused set names the parameter."""
+        """A complete STATUSTEXT from the vehicle. Only a refusal in the fixed form
+        `PARAM_SET refused: <NAME>: <reason>` (protocol.vehicle_state) counts, and only for a
+        pending set of exactly <NAME>: a refusal of TD_H0 never fails a pending TD_H."""
+        refusal = parse_param_refusal(text)
+        if refusal is None:
+            return
+        name, reason = refusal
         done: list[tuple[Future, ParamSetResult]] = []
         now = self._clock_ns()
         with self._lock:
-            for name, op in list(self._sets.items()):
-                if name not in text:
-                    continue
-                op.reason = text
+            op = self._sets.get(name)
+            if op is not None:
+                op.reason = reason
                 op.reason_at_ns = now
                 if op.value is not None:
                     del self._sets[name]
-                    done.append((op.future, ParamSetResult(name, op.requested, op.value, False, text)))
+                    done.append((op.future, ParamSetResult(name, op.requested, op.value, False, reason)))
         for fut, result in done:
             if not fut.done():
                 fut.set_result(result)
@@ -307,7 +333,8 @@ class ParamsCache:
                             actions.append(self._send_list_request)
                         else:
                             missing = [i for i in range(self._count) if i not in self._by_index]
-                            actions.append(lambda m=missing: self._send_index_reads(m))
+                            missing = missing[:MAX_READS_PER_ROUND]
+                            actions.append(functools.partial(self._send_index_reads, missing))
             for name, op in list(self._sets.items()):
                 if op.value is not None:
                     if now - op.refused_at_ns >= self._reason_wait_ns:
@@ -321,24 +348,25 @@ class ParamsCache:
                                                               op.reason), False))
                 elif now >= op.deadline_ns:
                     if op.attempts <= self._retries:
-                        actions.append(lambda o=op: self._send_set(o))
+                        actions.append(functools.partial(self._send_set, op))
                     else:
                         del self._sets[name]
                         resolve.append((op.future, ParamSetResult(name, op.requested, None, False, op.reason,
-                                                                  timed_out=True), False))
+                                                                  timed_out=True, hint=self._hint() or ""), False))
             for name, r in list(self._reads.items()):
                 if now >= r.deadline_ns:
                     if r.attempts <= self._retries:
-                        actions.append(lambda o=r: self._send_read(o))
+                        actions.append(functools.partial(self._send_read, r))
                     else:
                         del self._reads[name]
                         for fut in r.futures:
-                            resolve.append((fut, ParamTimeout(f"{name}: no PARAM_VALUE after {r.attempts} requests"),
-                                            True))
+                            resolve.append((fut, ParamTimeout(self._with_hint(
+                                f"{name}: the vehicle did not answer PARAM_REQUEST_READ (no PARAM_VALUE after "
+                                f"{r.attempts} requests)")), True))
         for fut, value, is_exc in resolve:
             if fut.done():
                 continue
-            if is_exc:
+            if is_exc and isinstance(value, BaseException):
                 fut.set_exception(value)
             else:
                 fut.set_result(value)
@@ -369,11 +397,17 @@ class ParamsCache:
             return round(op.requested) == round(value)
         return same_float32(op.requested, value)
 
+    def _with_hint(self, text: str) -> str:
+        hint = self._hint()
+        return f"{text}; {hint}" if hint else text
+
     def _missing_text(self) -> str:
         if self._count is None:
-            return "no PARAM_VALUE received (is the vehicle there?)"
+            return self._with_hint("the vehicle did not answer PARAM_REQUEST_LIST (no PARAM_VALUE received)")
         missing = [i for i in range(self._count) if i not in self._by_index]
-        return f"{len(missing)} of {self._count} parameters missing (indexes {missing[:10]}...)"
+        more = "..." if len(missing) > 10 else ""
+        return self._with_hint(f"the parameter list stayed incomplete: {len(missing)} of {self._count} parameters "
+                               f"missing (indexes {missing[:10]}{more})")
 
     def _send_list_request(self) -> None:
         sysid, compid = self._target()

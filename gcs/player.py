@@ -1,4 +1,4 @@
-"""The scenario player: a `SetpointSource` that flies one scenario (DESIGN sections 3, 4).
+"""The scenario player: a `SetpointSource` that flies one scenario (docs/architecture.md, "The link", "The logs").
 
 A scenario's clock starts at arming. The player streams the scenario's reference at
 t = 0 for `prearm_ms` (100 ms; at most 0.5 s in all), arms (COMMAND_LONG
@@ -16,9 +16,12 @@ step of its own, carrying the held reference.
 Real time: the same sequence on the GCS's clock; commands are sent without blocking the
 streamer and their acknowledgements are checked at the following steps.
 
-Events: load -> 31010 (p1 mass kg, p2 x m, p3 y m, p4 duration s, p5-7 torque N m),
-gust -> 31011 (p1, p2 peak N, p3 decay s), clear -> 31010 with every param 0,
-reset -> 31012.
+Scenario events become their simulation commands through `event_command`, which is
+the event's own `command()` (protocol.scenario: load -> 31010, gust -> 31011, clear ->
+31010 with every param 0, reset -> 31012). What the player
+reports goes to `report(event)` as the typed events of gcs.events: `Armed`,
+`ScenarioStarted` (with the flight's `FlightInfo`: controller, preset, seed, the scenario
+file's text), `ScenarioEventSent`, `CommandFailed`, `Disarmed`, `ScenarioEnded`.
 """
 
 from __future__ import annotations
@@ -26,15 +29,18 @@ from __future__ import annotations
 import enum
 import logging
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
-from typing import Callable
 
-from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET, SETPOINT_PERIOD_NS
-from protocol.scenario import TICK_NS, Event, Scenario, event_tick, tick_time_s as scenario_time_s
+from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandResult
+from gcs.events import Armed, CommandFailed, Disarmed, GcsEventBase, ScenarioEnded, ScenarioEventSent, ScenarioStarted
 from gcs.streamer import Setpoint
+from protocol.link import SETPOINT_PERIOD_NS
+from protocol.scenario import TICK_NS, Event, Scenario, event_tick
+from protocol.scenario import tick_time_s as scenario_time_s
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +58,17 @@ class FlightState(enum.Enum):
 
 
 @dataclass(frozen=True, slots=True)
+class FlightInfo:
+    """What the ScenarioStarted event says of a flight beyond the scenario itself."""
+
+    controller: str = ""
+    preset: str = ""
+    seed: int | None = None
+    #: the scenario file's text, so a report can rebuild the reference exactly
+    scenario_toml: str = ""
+
+
+@dataclass(frozen=True, slots=True)
 class FlightProgress:
     """Where the flight is: scenario time since arming (s) of the last step, and the outcome."""
 
@@ -64,36 +81,30 @@ class FlightProgress:
 
 
 def event_command(event: Event) -> tuple[int, tuple[float, ...]]:
-    """The simulation command (id, params 1-7) of a scenario event."""
-    if event.kind == "load":
-        t = event.torque_Nm
-        return CMD_SIM_LOAD, (event.mass_kg, event.x_m, event.y_m, event.duration_s, t[0], t[1], t[2])
-    if event.kind == "gust":
-        return CMD_SIM_GUST, (event.peak1_N, event.peak2_N, event.decay_s)
-    if event.kind == "clear":
-        return CMD_SIM_LOAD, (0.0,) * 7
-    if event.kind == "reset":
-        return CMD_SIM_RESET, ()
-    raise ValueError(f"unknown event kind {event.kind!r}")
+    """The simulation command (id, params 1-7) of a scenario event: what `event.command()`
+    says (protocol.scenario: the one place an event's meaning is coded)."""
+    cid, params = event.command()
+    return int(cid), tuple(float(x) for x in params)
 
 
-Reporter = Callable[[str, str, dict], None]
+Reporter = Callable[[GcsEventBase], None]
 
 
 class ScenarioPlayer:
     """Flies `scenario`; plug it into a streamer with `set_source` (see the module docstring).
 
     arm(bool) -> Future[CommandResult]; command(cmd, params) -> Future[CommandResult];
-    report(kind, text, data): flight events for /gcs/events; vehicle_time_now(): the
-    vehicle clock's estimate in real time (unused in lockstep); info: extra data for the
-    scenario_start event (controller, preset...).
+    report(event): flight events (gcs.events) for /gcs/events; vehicle_time_now(): the
+    vehicle clock's estimate in real time (unused in lockstep); info: the flight's
+    controller, preset, seed and scenario text for the ScenarioStarted event.
     """
 
     def __init__(self, scenario: Scenario, *, thrust_norm: float, lockstep: bool,
-                 arm: Callable[[bool], Future], command: Callable[[int, tuple[float, ...]], Future],
-                 report: Reporter = lambda kind, text, data: None,
+                 arm: Callable[[bool], Future[CommandResult]],
+                 command: Callable[[int, tuple[float, ...]], Future[CommandResult]],
+                 report: Reporter = lambda event: None,
                  vehicle_time_now: Callable[[], int | None] = lambda: None,
-                 info: dict | None = None, prearm_ms: int = DEFAULT_PREARM_MS,
+                 info: FlightInfo | None = None, prearm_ms: int = DEFAULT_PREARM_MS,
                  command_wait_s: float = 3.0) -> None:
         if not 0 < prearm_ms <= MAX_PREARM_MS - 5 * STEP_MS:
             raise ValueError(f"prearm_ms must be in (0, {MAX_PREARM_MS - 5 * STEP_MS}], got {prearm_ms}")
@@ -104,7 +115,7 @@ class ScenarioPlayer:
         self._command = command
         self._report = report
         self._vehicle_time_now = vehicle_time_now
-        self._info = dict(info or {})
+        self._info = info if info is not None else FlightInfo()
         self._prearm_steps = -(-prearm_ms // STEP_MS)
         self._command_wait_s = command_wait_s
         self.n_ticks = int(round(scenario.duration_s * 1e9 / TICK_NS))
@@ -115,9 +126,9 @@ class ScenarioPlayer:
         self._done = threading.Event()
         self._prearm_start_ms: int | None = None
         self._prearm_count = 0
-        self._arm_future: Future | None = None
-        self._disarm_future: Future | None = None
-        self._pending: list[tuple[Event, int, Future]] = []
+        self._arm_future: Future[CommandResult] | None = None
+        self._disarm_future: Future[CommandResult] | None = None
+        self._pending: list[tuple[Event, int, Future[CommandResult]]] = []
         self._t_arm_ms: int | None = None  # stamp of the arming step (GCS clock = vehicle clock in lockstep)
         self._arm_vehicle_ms: int | None = None
         self._tick = 0
@@ -171,7 +182,7 @@ class ScenarioPlayer:
             if self._prearm_start_ms is None:
                 self._prearm_start_ms = t_ms
             return Setpoint(self._hold, self.thrust_norm)
-        tick = t_ms - self._t_arm_ms
+        tick = t_ms - (self._t_arm_ms or 0)
         if st is FlightState.PLAYING and tick <= self.n_ticks:
             held = (tick // STEP_MS) * STEP_MS if self.lockstep else tick
             self._hold = self._reference(held)
@@ -217,18 +228,19 @@ class ScenarioPlayer:
         self._arm_vehicle_ms = vt if vt is not None else t_ms
         self._tick = 0
         self._state = FlightState.PLAYING
-        data = {"time_boot_ms": self._arm_vehicle_ms, "gcs_time_boot_ms": t_ms, "lockstep": self.lockstep,
-                "prearm_setpoints": self._prearm_count, "vehicle_time_estimated": not self.lockstep}
-        self._report("arm", f"armed at vehicle time {self._arm_vehicle_ms} ms", data)
-        start = {"scenario": self.scenario.name, "title": self.scenario.title, "source": self.scenario.source,
-                 "duration_s": self.scenario.duration_s, "n_ticks": self.n_ticks,
-                 "arm_time_boot_ms": self._arm_vehicle_ms, "lockstep": self.lockstep,
-                 "thrust_norm": self.thrust_norm, **self._info}
-        self._report("scenario_start", f"scenario {self.scenario.name} started", start)
+        self._report(Armed(f"armed at vehicle time {self._arm_vehicle_ms} ms", time_boot_ms=self._arm_vehicle_ms,
+                           gcs_time_boot_ms=t_ms, lockstep=self.lockstep, prearm_setpoints=self._prearm_count,
+                           vehicle_time_estimated=not self.lockstep))
+        info = self._info
+        self._report(ScenarioStarted(
+            f"scenario {self.scenario.name} started", scenario=self.scenario.name, title=self.scenario.title,
+            source=self.scenario.source, duration_s=self.scenario.duration_s, n_ticks=self.n_ticks,
+            arm_time_boot_ms=self._arm_vehicle_ms, lockstep=self.lockstep, thrust_norm=self.thrust_norm,
+            controller=info.controller, preset=info.preset, seed=info.seed, scenario_toml=info.scenario_toml))
         self._play_step(t_ms)
 
     def _play_step(self, t_ms: int) -> None:
-        tick = t_ms - self._t_arm_ms
+        tick = t_ms - (self._t_arm_ms or 0)
         self._tick = max(0, min(tick, self.n_ticks))
         self._check_pending()
         while self._next_event < len(self._events) and event_tick(self._events[self._next_event]) <= tick:
@@ -251,12 +263,13 @@ class ScenarioPlayer:
                 continue
             res = self._result(fut)
             cmd, params = event_command(ev)
-            data = {"event": ev.kind, "at_s": ev.at_s, "time_boot_ms": t_ms, "command": cmd, "params": list(params),
-                    "result": res.result, "accepted": res.accepted}
             if res.accepted:
-                self._report("scenario_event", f"{ev.kind} at {ev.at_s:g} s sent", data)
+                self._report(ScenarioEventSent(f"{ev.kind} at {ev.at_s:g} s sent", event=ev.kind, at_s=ev.at_s,
+                                               time_boot_ms=t_ms, command=cmd, params=params, result=res.result,
+                                               accepted=True))
             else:
-                self._report("command_failed", f"{ev.kind} at {ev.at_s:g} s: {res.describe()}", data)
+                self._report(CommandFailed(f"{ev.kind} at {ev.at_s:g} s: {res.describe()}", command=cmd,
+                                           result=res.result, event=ev.kind, at_s=ev.at_s))
         self._pending = still
 
     def _start_disarm(self, t_ms: int) -> None:
@@ -276,10 +289,11 @@ class ScenarioPlayer:
         self._check_pending()
         res = self._result(fut)
         if not res.accepted:
-            self._report("command_failed", f"disarm: {res.describe()}", {"result": res.result})
+            self._report(CommandFailed(f"disarm: {res.describe()}", command=mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                                       result=res.result))
         else:
             vt = t_ms if self.lockstep else self._vehicle_time_now()
-            self._report("disarm", "disarmed", {"time_boot_ms": vt, "gcs_time_boot_ms": t_ms})
+            self._report(Disarmed("disarmed", time_boot_ms=vt, gcs_time_boot_ms=t_ms))
         if self._abort:
             self._finish(FlightState.FAILED, t_ms, self._abort)
         else:
@@ -288,22 +302,20 @@ class ScenarioPlayer:
     def _finish(self, state: FlightState, t_ms: int, error: str | None) -> None:
         self._error = error
         self._state = state
-        data = {"time_boot_ms": t_ms, "ok": state is FlightState.DONE, "scenario": self.scenario.name,
-                "arm_time_boot_ms": self._arm_vehicle_ms, "scenario_time_s": self._tick * 1e-3}
-        if error:
-            data["error"] = error
         text = f"scenario {self.scenario.name} " + ("ended" if state is FlightState.DONE else f"failed: {error}")
-        self._report("scenario_end", text, data)
+        self._report(ScenarioEnded(text, scenario=self.scenario.name, ok=state is FlightState.DONE, time_boot_ms=t_ms,
+                                   arm_time_boot_ms=self._arm_vehicle_ms or 0, scenario_time_s=self._tick * 1e-3,
+                                   error=error))
         self._done.set()
 
-    def _wait(self, fut: Future) -> None:
+    def _wait(self, fut: Future[CommandResult]) -> None:
         try:
             fut.result(self._command_wait_s)
         except TimeoutError:
             return
 
     @staticmethod
-    def _result(fut: Future) -> CommandResult:
+    def _result(fut: Future[CommandResult]) -> CommandResult:
         try:
             return fut.result(0)
         except TimeoutError:

@@ -1,67 +1,63 @@
-"""The GCS recording ``logs/gcs-<UTC time>.mcap`` (DESIGN section 4).
+"""The GCS recording ``logs/gcs-<UTC time>.mcap`` (docs/architecture.md, "The logs").
 
 Channels:
 - ``/mavlink/rx/<NAME>``, ``/mavlink/tx/<NAME>``: one per message type and direction,
   the decoded fields as JSON (message encoding "json"), with a jsonschema schema built
-  from pymavlink's message definition (``mavlink_json_schema``).
+  from pymavlink's message definition (``mavlink_json_schema``). A float field that is
+  NaN or infinite is written as the string "NaN", "Infinity" or "-Infinity": its schema
+  says so with the annotation ``"nonFinite"`` beside ``"type": "number"`` (logio.schema
+  explains why the type stays "number": Foxglove), and logio's reader gives the float back.
 - ``/mavlink/raw/rx``, ``/mavlink/raw/tx``: each frame's bytes exactly as on the wire
   (message encoding "mavlink", schema id 0), so a tlog can be rebuilt losslessly.
-- ``/gcs/events``: link, failsafe and scenario events.
+- ``/gcs/events``: the typed events of gcs.events (``gcs.events.to_json``), schema
+  ``gcs.events.events_json_schema()``.
 - metadata record(s) "rdcdrc": scenario, controller, parameters, version (the caller's).
 
 Times (ns): log_time = wall clock when the frame was sent or received (the caller's
 clock, since the Unix epoch); publish_time = the vehicle's time where the message
 carries one (time_boot_ms * 1e6 or time_usec * 1e3), else log_time.
 
-Chunks hold less than ``MAX_CHUNK_SPAN_NS`` (1 s) of log time (and at most
-``CHUNK_BYTES``); after every chunk the file is flushed to the OS, so a SIGKILLed GCS
-loses at most the chunk in progress (``gcs recover`` rebuilds the index).
+Written through logio.writer: chunks of one second of log time, each flushed to the OS
+when sealed (and a stale one sealed by the writer thread when traffic stops), so a
+SIGKILLed GCS loses at most about a second (``gcs recover`` keeps the rest).
 
-``MavlinkLogWriter`` is the synchronous core (also used by the tlog import);
-``Recorder`` wraps it with a queue and a writer thread for the live GCS.
+``MavlinkLogWriter`` is the synchronous core (also used by the tlog import and the demo
+recording); ``Recorder`` runs it on logio's BackgroundWriter for the live GCS.
 """
 
 from __future__ import annotations
 
 import functools
 import logging
-import os
-import threading
 import time
-from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import BinaryIO
 
 import orjson
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.events import GcsEventBase, events_json_schema, to_json
+from logio.schema import encode_non_finite, number_or_non_finite_schema
+from logio.writer import JSON_OPTIONS, BackgroundWriter, McapWriter, json_default
 from protocol.logschema import (
-    EVENT_SCHEMA,
     EVENTS_TOPIC,
     MAVLINK_SCHEMA_PREFIX,
-    MAX_CHUNK_SPAN_NS,
-    MESSAGE_ENCODING,
     METADATA_NAME,
     RAW_ENCODING,
     RAW_RX_TOPIC,
     RAW_TX_TOPIC,
-    SCHEMA_ENCODING,
     mavlink_topic,
     metadata_strings,
 )
 
 logger = logging.getLogger(__name__)
 
-LIBRARY = f"rdcdrc-gcs-recorder/1; {LIBRARY_IDENTIFIER}"
-CHUNK_BYTES = 4 * 1024 * 1024  #: uncompressed bytes before a chunk is ended regardless of time
+LIBRARY = "rdcdrc-gcs-recorder/2 (logio)"
+CHUNK_BYTES = 4 * 1024 * 1024  #: uncompressed bytes before a chunk is sealed regardless of time
 MAX_QUEUE = 100_000  #: queued items (minutes of traffic) before record() counts drops
-POLL_S = 0.05  #: writer thread's wake-up period (s)
-SLICE = 4  #: items the writer thread encodes per slice (~100 us holding the GIL) ...
-SLICE_PAUSE_S = 100e-6  #: ... then it pauses, so the streamer's thread gets the GIL (DESIGN section 5)
-_MESSAGE_RECORD_OVERHEAD = 31  # bytes of an MCAP Message record besides its data
+SLICE = 4  #: items the writer thread encodes per slice (~100 us holding the GIL), then it pauses
 _UINT64_MAX = 2**64 - 1
-_JSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 _INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1),
@@ -95,8 +91,8 @@ def _field_schema(ftype: str, length: int, unit: str, enum: str, display: str) -
             notes.append(f"char[{length}]")
     else:
         if ftype in ("float", "double"):
-            item: dict = {"type": "number"}
-            notes.append("NaN/inf written as null")
+            item: dict = number_or_non_finite_schema()
+            notes.append('NaN/inf written as "NaN", "Infinity", "-Infinity"')
         else:
             lo, hi = _INT_RANGES.get(ftype, (None, None))
             item = {"type": "integer"}
@@ -108,7 +104,7 @@ def _field_schema(ftype: str, length: int, unit: str, enum: str, display: str) -
     return schema
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _schema_for_class(cls) -> dict:
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
     types = dict(zip(cls.fieldnames, cls.fieldtypes))
@@ -132,7 +128,8 @@ def _schema_for_class(cls) -> dict:
 def mavlink_json_schema(msg_or_class) -> dict:
     """The jsonschema of a MAVLink message type's decoded fields (fieldnames order).
 
-    Integers with their C range; float/double as number; char[n] as string;
+    Integers with their C range; float/double as number, marked as possibly one of the
+    strings "NaN", "Infinity", "-Infinity" (logio.schema); char[n] as string;
     other arrays (uint8_t[n] included) as arrays of n numbers or integers; enum and
     bitmask fields as integers (their enum named in the description, with the unit).
     """
@@ -140,7 +137,7 @@ def mavlink_json_schema(msg_or_class) -> dict:
     return _schema_for_class(cls)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _char_fields(cls) -> frozenset:
     return frozenset(n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char")
 
@@ -151,7 +148,7 @@ def mavlink_fields(msg) -> dict:
     for name in msg.fieldnames:
         value = getattr(msg, name)
         if isinstance(value, (bytes, bytearray)):  # an encoded, not decoded, message
-            if name in _char_fields(type(msg)):
+            if name in _char_fields(msg.__class__):
                 value = bytes(value).split(b"\0", 1)[0].decode("ascii", errors="replace")
             else:
                 value = list(value)
@@ -170,28 +167,30 @@ def vehicle_time_ns(msg, default_ns: int) -> int:
     return default_ns
 
 
-def _json_default(obj):
-    if isinstance(obj, (bytes, bytearray)):
-        return bytes(obj).decode("ascii", errors="replace")
-    try:
-        return float(obj)
-    except (TypeError, ValueError):
-        return str(obj)
+@functools.cache
+def _float_fields(cls) -> tuple[str, ...]:
+    return tuple(n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t in ("float", "double"))
 
 
-def end_chunk(writer: Writer, stream: BinaryIO) -> None:
-    """Close the MCAP chunk in progress and push everything to the OS (no fsync).
+def _with_non_finite_strings(fields: dict, cls) -> dict:
+    """fields with every NaN/inf float (scalar or in an array) as its string."""
+    out = dict(fields)
+    for name in _float_fields(cls):
+        value = out.get(name)
+        if isinstance(value, float):
+            out[name] = encode_non_finite(value)
+        elif isinstance(value, (list, tuple)):
+            out[name] = [encode_non_finite(v) if isinstance(v, float) else v for v in value]
+    return out
 
-    mcap's Writer chunks by size only. mcap >= 1.2 has the public Writer.flush(), which
-    does exactly this; for older versions this is the one place that calls the Writer's
-    private (name-mangled) chunk finaliser.
-    """
-    flush = getattr(writer, "flush", None)
-    if flush is not None:
-        flush()
-    else:
-        writer._Writer__finalize_chunk()  # noqa: SLF001 - see docstring
-        stream.flush()
+
+def mavlink_json_bytes(msg) -> bytes:
+    """The JSON bytes of a decoded message's fields (non-finite floats as strings)."""
+    fields = mavlink_fields(msg)
+    data = orjson.dumps(fields, default=json_default, option=JSON_OPTIONS)
+    if b"null" in data:  # orjson wrote a NaN/inf as null (or a text says "null"): write them as strings
+        data = orjson.dumps(_with_non_finite_strings(fields, type(msg)), default=json_default, option=JSON_OPTIONS)
+    return data
 
 
 # --- the synchronous core ------------------------------------------------------------
@@ -199,58 +198,35 @@ def end_chunk(writer: Writer, stream: BinaryIO) -> None:
 class MavlinkLogWriter:
     """Writes a GCS recording to an open binary stream; not thread-safe.
 
-    Every method may raise OSError from the stream. Schemas and channels are registered
-    on first use. ``end_chunk_if_older(now_ns)`` ends a chunk that has been open for
-    MAX_CHUNK_SPAN_NS of log time even when no new message arrives.
+    Every method may raise OSError from the stream (then only ``salvage`` may be called).
+    Decoded channels are registered on first use. ``end_chunk_if_stale(now_ns)`` seals a
+    chunk whose second of log time has passed even when no new message arrives.
     """
 
-    def __init__(self, stream: BinaryIO, metadata: dict | None = None,
-                 compression: CompressionType = CompressionType.ZSTD):
-        self._stream = stream
-        self._writer = Writer(stream, chunk_size=2 * CHUNK_BYTES, compression=compression)
-        self._writer.start(profile="", library=LIBRARY)
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._raw = {
-            "rx": self._writer.register_channel(RAW_RX_TOPIC, RAW_ENCODING, 0),
-            "tx": self._writer.register_channel(RAW_TX_TOPIC, RAW_ENCODING, 0),
-        }
-        self._events = self._channel(EVENTS_TOPIC, EVENT_SCHEMA)
-        self.messages = 0  #: MCAP messages written (decoded + raw + events)
+    def __init__(self, stream: BinaryIO, metadata: dict | None = None, compression: str = "zstd"):
+        self._w = McapWriter(stream, library=LIBRARY, compression=compression, chunk_bytes=CHUNK_BYTES)
+        w = self._w
+        if metadata is not None:  # first: a file cut anywhere after its first kilobyte still names its flight
+            self.write_metadata(metadata)
+        self._raw = {"rx": w.raw_channel(RAW_RX_TOPIC, RAW_ENCODING), "tx": w.raw_channel(RAW_TX_TOPIC, RAW_ENCODING)}
+        self._events = w.json_channel(EVENTS_TOPIC, events_json_schema())
+        self._decoded: dict[tuple[str, type], int] = {}
+        self.messages = 0  #: MCAP messages written (decoded + raw + events), sealed or not
         self.frames = 0  #: raw frames written
         self.first_log_time_ns: int | None = None
         self.last_log_time_ns: int | None = None
-        self.good_offset = 0  #: file offset up to which everything is whole records
-        self._chunk_bytes = 0
-        self._chunk_min = 0
-        self._chunk_max = 0
-        if metadata is not None:
-            self.write_metadata(metadata)
-        self._sync()
 
-    def _channel(self, topic: str, schema: dict) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            name = schema["title"]
-            sid = self._schemas.get(name)
-            if sid is None:
-                sid = self._schemas[name] = self._writer.register_schema(
-                    name, SCHEMA_ENCODING, orjson.dumps(schema))
-            cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
-        return cid
+    @property
+    def good_offset(self) -> int:
+        """File offset up to which everything is whole records."""
+        return self._w.good_pos
+
+    @property
+    def chunk_count(self) -> int:
+        return self._w.chunk_count
 
     def _add(self, channel_id: int, log_time: int, publish_time: int, data: bytes) -> None:
-        if self._chunk_bytes:
-            lo = min(self._chunk_min, log_time)
-            hi = max(self._chunk_max, log_time)
-            if hi - lo >= MAX_CHUNK_SPAN_NS or self._chunk_bytes >= CHUNK_BYTES:
-                self.end_chunk()
-                lo = hi = log_time
-        else:
-            lo = hi = log_time
-        self._chunk_min, self._chunk_max = lo, hi
-        self._writer.add_message(channel_id, log_time, data, publish_time)
-        self._chunk_bytes += len(data) + _MESSAGE_RECORD_OVERHEAD
+        self._w.add(channel_id, log_time, publish_time, data)
         self.messages += 1
         if self.first_log_time_ns is None:
             self.first_log_time_ns = log_time
@@ -261,64 +237,64 @@ class MavlinkLogWriter:
         message decoded from those bytes (None or BAD_DATA/UNKNOWN: no decoded record)."""
         publish = vehicle_time_ns(msg, log_time_ns) if msg is not None else log_time_ns
         if msg is not None and is_decodable(msg):
-            cid = self._channel(mavlink_topic(direction, msg.msgname), mavlink_json_schema(msg))
-            data = orjson.dumps(mavlink_fields(msg), default=_json_default, option=_JSON_OPTS)
-            self._add(cid, log_time_ns, publish, data)
+            key = (direction, type(msg))
+            cid = self._decoded.get(key)
+            if cid is None:
+                cid = self._decoded[key] = self._w.json_channel(mavlink_topic(direction, msg.msgname),
+                                                                mavlink_json_schema(msg))
+            self._add(cid, log_time_ns, publish, mavlink_json_bytes(msg))
         if frame:
             self._add(self._raw[direction], log_time_ns, publish, bytes(frame))
             self.frames += 1
 
-    def write_event(self, kind: str, text: str, data: dict | None, log_time_ns: int) -> None:
-        """One /gcs/events message."""
-        event: dict = {"kind": str(kind), "text": str(text)}
-        if data is not None:
-            event["data"] = data if isinstance(data, dict) else {"value": data}
+    def write_gcs_event(self, event: GcsEventBase, log_time_ns: int) -> None:
+        """One typed /gcs/events message (gcs.events.to_json)."""
         self._add(self._events, log_time_ns, log_time_ns,
-                  orjson.dumps(event, default=_json_default, option=_JSON_OPTS))
+                  orjson.dumps(to_json(event), default=json_default, option=JSON_OPTIONS))
 
     def write_metadata(self, metadata: dict) -> None:
         """A metadata record "rdcdrc" (values as strings; later records override earlier keys)."""
-        self._writer.add_metadata(METADATA_NAME, metadata_strings(metadata))
+        self._w.add_metadata(METADATA_NAME, metadata_strings(metadata))
 
     def end_chunk(self) -> None:
-        """End the chunk in progress and flush the file to the OS."""
-        end_chunk(self._writer, self._stream)
-        self._chunk_bytes = 0
-        self._sync()
+        """Seal the chunk in progress and hand it to the OS."""
+        self._w.end_chunk()
 
-    def end_chunk_if_older(self, now_ns: int) -> None:
-        """End the chunk in progress if its first message is MAX_CHUNK_SPAN_NS older than now_ns."""
-        if self._chunk_bytes and now_ns - self._chunk_min >= MAX_CHUNK_SPAN_NS:
-            self.end_chunk()
+    def end_chunk_if_stale(self, now_ns: int) -> None:
+        """Seal the chunk in progress if now_ns has left its second of log time."""
+        self._w.end_chunk_if_stale(now_ns)
+
+    end_chunk_if_older = end_chunk_if_stale  #: the former name
 
     def finish(self) -> None:
-        """Write the last chunk, the summary (indexes, statistics) and the footer."""
-        self._writer.finish()
-        self._stream.flush()
-        self._chunk_bytes = 0
-        self._sync()
+        """Seal the last chunk; write the summary (indexes, statistics) and the footer."""
+        self._w.finish()
 
-    def _sync(self) -> None:
-        self._stream.flush()
-        self.good_offset = self._stream.tell()
+    def salvage(self) -> bool:
+        """After a write error: keep the whole chunks, close with a summary if the disk lets us."""
+        return self._w.salvage()
 
 
 # --- the live recorder -----------------------------------------------------------------
+
+def _open_unbuffered(path: Path) -> BinaryIO:
+    return open(path, "wb", buffering=0)
+
 
 class Recorder:
     """Records a GCS session without ever blocking or raising into the caller.
 
     path: the .mcap file to create (its folder must exist). metadata: scenario,
     controller, parameters, version... (values become strings). clock: wall clock in ns
-    since the Unix epoch, used when the caller gives no log time and for ending idle
+    since the Unix epoch, used when the caller gives no log time and for sealing idle
     chunks. on_error: called once with the error text when writing fails (from the
     writer thread, or from the constructor). opener: how the file is opened (tests).
 
-    record() and record_event() are thread-safe: they stamp the time and append to a
-    deque; the writer thread encodes and writes. Past ``max_queue`` queued items they
-    count a drop instead. On a write error (full disk, unwritable folder) recording stops,
-    ``error`` holds the text, the file is cut back to its last whole chunk (recoverable
-    with gcs recover), and the caller goes on.
+    record() and record_event() are thread-safe: they stamp the time and queue the item;
+    logio's BackgroundWriter thread encodes and writes. Past ``max_queue`` queued items
+    they count a drop instead. On a write error (full disk, unwritable folder) recording
+    stops, ``error`` holds the text, the file keeps its whole chunks (closed with a summary
+    when the disk allows, else recoverable with gcs recover), and the caller goes on.
     """
 
     def __init__(
@@ -334,28 +310,24 @@ class Recorder:
         self.path = Path(path)
         self.error: str | None = None
         self.error_count = 0
-        self.dropped = 0
+        self._dropped_early = 0
         self._clock = clock
         self._on_error = on_error
-        self._max_queue = max_queue
-        self._queue: deque = deque()
-        self._drop_lock = threading.Lock()
-        self._stop = threading.Event()
         self._failed = False
         self._closed = False
         self._core: MavlinkLogWriter | None = None
         self._stream: BinaryIO | None = None
-        self._thread: threading.Thread | None = None
+        self._bg: BackgroundWriter | None = None
         self._decoder = mavlink.MAVLink(None)  # writer thread only: decodes frames from their bytes
         self._decoder.robust_parsing = True
         try:
-            self._stream = (opener or (lambda p: open(p, "wb")))(self.path)
+            self._stream = (opener or _open_unbuffered)(self.path)
             self._core = MavlinkLogWriter(self._stream, metadata)
         except OSError as exc:
             self._fail(exc)
             return
-        self._thread = threading.Thread(target=self._run, name="gcs-recorder", daemon=True)
-        self._thread.start()
+        self._bg = BackgroundWriter("gcs-recorder", self._handle, on_finish=self._core.finish, on_error=self._fail,
+                                    on_idle=self._idle, max_queue=max_queue, slice_len=SLICE)
 
     # -- the callers' side ----------------------------------------------------------
     def record(self, direction: str, msg, log_time_ns: int | None = None) -> None:
@@ -365,21 +337,28 @@ class Recorder:
             raise ValueError(f"direction must be 'rx' or 'tx', got {direction!r}")
         self._put(("f", direction, msg, self._clock() if log_time_ns is None else log_time_ns))
 
-    def record_event(self, kind: str, text: str, data: dict | None = None,
-                     log_time_ns: int | None = None) -> None:
-        """Record a /gcs/events message (kind e.g. 'link', 'failsafe', 'scenario')."""
-        self._put(("e", kind, text, data, self._clock() if log_time_ns is None else log_time_ns))
+    def record_event(self, event: GcsEventBase, log_time_ns: int | None = None) -> None:
+        """Record a typed event (gcs.events) on /gcs/events as ``gcs.events.to_json(event)``.
+        log_time_ns: wall clock ns, default clock()."""
+        if not isinstance(event, GcsEventBase):
+            raise TypeError(f"record_event takes a gcs.events event, got {type(event).__name__}")
+        self._put(("e", event, self._clock() if log_time_ns is None else log_time_ns))
 
     def update_metadata(self, metadata: dict) -> None:
         """Add another "rdcdrc" metadata record (e.g. results at the end); call before close()."""
         self._put(("m", dict(metadata)))
 
     def _put(self, item: tuple) -> None:
-        if self._failed or self._closed or len(self._queue) >= self._max_queue:
-            with self._drop_lock:
-                self.dropped += 1
-            return
-        self._queue.append(item)
+        bg = self._bg
+        if bg is None:
+            self._dropped_early += 1
+        else:
+            bg.put(item)
+
+    @property
+    def dropped(self) -> int:
+        """Items not recorded (queue full, recording stopped by an error, or closed)."""
+        return self._dropped_early + (self._bg.dropped if self._bg is not None else 0)
 
     def stats(self) -> dict:
         """messages (MCAP messages written), frames, bytes (file size so far), duration_s
@@ -394,62 +373,51 @@ class Recorder:
             "duration_s": (last - first) / 1e9 if first is not None and last is not None else 0.0,
             "last_log_time_ns": last,
             "dropped": self.dropped,
-            "queued": len(self._queue),
+            "queued": self._bg.queued if self._bg is not None else 0,
             "error": self.error,
             "error_count": self.error_count,
         }
+
+    @property
+    def writer_thread(self):
+        """The writer thread (benchmarks read its CPU time), or None."""
+        return self._bg.thread if self._bg is not None else None
 
     def close(self) -> None:
         """Write what is queued, the summary and the footer; stop the thread. Idempotent."""
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
+        if self._bg is not None:
+            self._bg.close()
         self._close_stream()
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
     # -- the writer thread -------------------------------------------------------------
-    def _run(self) -> None:
+    def _handle(self, item: tuple) -> None:
         core = self._core
-        try:
-            while True:
-                stopping = self._stop.wait(POLL_S)
-                self._drain(core)
-                core.end_chunk_if_older(self._clock())
-                if stopping:
-                    break
-            self._drain(core)
-            core.finish()
-        except OSError as exc:
-            self._fail(exc)
+        if core is None:  # pragma: no cover - the thread runs only with a core
+            return
+        kind = item[0]
+        if kind == "f":
+            _, direction, msg, t = item
+            frame = msg.get_msgbuf()
+            if frame:
+                msg = self._wire_decode(frame, msg)
+            core.write_frame(direction, frame, msg, t)
+        elif kind == "e":
+            core.write_gcs_event(item[1], item[2])
+        else:
+            core.write_metadata(item[1])
 
-    def _drain(self, core: MavlinkLogWriter) -> None:
-        q = self._queue
-        pop = q.popleft
-        for i in range(len(q)):
-            item = pop()
-            kind = item[0]
-            if kind == "f":
-                _, direction, msg, t = item
-                frame = msg.get_msgbuf()
-                if frame:
-                    msg = self._wire_decode(frame, msg)
-                core.write_frame(direction, frame, msg, t)
-            elif kind == "e":
-                core.write_event(item[1], item[2], item[3], item[4])
-            else:
-                core.write_metadata(item[1])
-            if i % SLICE == SLICE - 1:
-                # A real pause, not sleep(0): a waiting thread needs time to take the GIL,
-                # or it waits for the 5 ms switch interval.
-                time.sleep(SLICE_PAUSE_S)
+    def _idle(self) -> None:
+        if self._core is not None:
+            self._core.end_chunk_if_stale(self._clock())
 
     def _wire_decode(self, frame, msg):
         """The message as its bytes say: a sent message's fields float32-rounded as the
@@ -468,8 +436,8 @@ class Recorder:
         self._failed = True
         self.error = f"recording {self.path}: {exc.strerror or exc}"
         logger.error("%s; recording stopped", self.error)
-        self._queue.clear()
-        self._close_stream()
+        if self._core is not None:
+            self._core.salvage()
         if self._on_error is not None:
             self._on_error(self.error)
 
@@ -482,9 +450,3 @@ class Recorder:
         except OSError as exc:
             logger.warning("recording %s: closing: %s", self.path, exc)
             self.error_count += 1
-        if self._failed and self._core is not None:
-            # Cut the half-written chunk so the file is whole records (gcs recover indexes it).
-            try:
-                os.truncate(self.path, self._core.good_offset)
-            except OSError as exc:
-                logger.warning("recording %s: could not cut the partial chunk: %s", self.path, exc)

@@ -7,14 +7,15 @@ and the TUI sit on exactly this API. Nothing here blocks its caller except the m
 documented as blocking (`wait_vehicle`, `fetch_params`, `wait_flight`); everything else
 returns at once, with a `concurrent.futures.Future` where an answer comes later.
 
-Events (`GcsEvent`: vehicle found, link lost/regained, STATUSTEXT (and the vehicle's
-failsafe texts again as `failsafe`), arm/disarm,
-scenario start/event/end, link faults, refused parameters, recorder errors) are
-written to the recording's /gcs/events as they happen and delivered to subscribers on
-the session's own dispatcher thread, never on the link's or the streamer's threads, so a
-slow subscriber cannot delay a setpoint. A Textual app subscribes with a callback that
-calls `app.call_from_thread(...)`, or polls `events()` (a queue), and polls `health()`
-for the link's figures.
+Events are the typed dataclasses of gcs.events (one per kind: `VehicleFound`,
+`LinkLost`, `FailsafeChanged` (from the vehicle's HEARTBEAT fields), `StatusText`,
+`Armed`, `ScenarioStarted`, `ParamChanged` (a user's accepted PARAM_SET), `ParamRefused`,
+`ManualCommand` (a simulation command sent by hand), `RecorderError`, ...). Each is written
+to the recording's /gcs/events as it happens (`recorder.record_event(event, log_time_ns)`)
+and delivered to subscribers on the session's own dispatcher thread, never on the link's
+or the streamer's threads, so a slow subscriber cannot delay a setpoint. A Textual app
+subscribes with a callback that calls `app.call_from_thread(...)`, or polls `events()`
+(a queue), and polls `health()` for the link's figures (`health().link.failsafe_causes`).
 """
 
 from __future__ import annotations
@@ -25,15 +26,26 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from gcs import __version__
-from gcs.link import DEFAULT_CONNECTION, LinkClient, LinkEvent, LinkHealth
-from gcs.player import FlightProgress, ScenarioPlayer, event_command
-from gcs.streamer import (LockstepStreamer, ManualSource, RealtimeStreamer, StreamerStats, nominal_thrust_norm)
+from gcs.commands import CommandResult
+from gcs.events import GcsEventBase, LinkFault, ManualCommand, ParamChanged, ParamRefused, RecorderError
+from gcs.link import DEFAULT_CONNECTION, LinkClient, LinkHealth
+from gcs.params_cache import ParamSetResult
+from gcs.player import FlightInfo, FlightProgress, FlightState, ScenarioPlayer, event_command
+from gcs.streamer import (
+    LockstepFault,
+    LockstepStreamer,
+    ManualSource,
+    RealtimeStreamer,
+    StreamerStats,
+    nominal_thrust_norm,
+)
 from protocol.scenario import Event, Scenario
 
 log = logging.getLogger(__name__)
@@ -51,11 +63,12 @@ class SessionConfig:
     command_timeout_s/retries: COMMAND_LONG (lockstep flights wait longer since the
     vehicle clock stands still). gil_switch_interval_s: sys.setswitchinterval while the
     session runs (None: leave it), so no other thread holds the GIL long enough to delay
-    a setpoint (DESIGN section 5); 100 us, as the SITL's loop uses. streamer_fifo_priority:
+    a setpoint (docs/architecture.md, "Timing and threads"); 100 us, as the SITL's loop uses. streamer_fifo_priority:
     SCHED_FIFO priority asked for the real-time streamer's thread (None: normal
     scheduling; falls back quietly where not permitted). On the 2-core machine under other
     load it took the setpoint inter-arrival p99 from 5.6-6.3 ms to 5.1 ms
     (benchmarks/bench_link.py); it sleeps 4.8 ms of every 5, so it cannot starve anything.
+    target_system: the system id followed on a link that several vehicles share.
     """
 
     connection: str = DEFAULT_CONNECTION
@@ -71,16 +84,11 @@ class SessionConfig:
     gil_switch_interval_s: float | None = 0.0001
     timesync_period_s: float = 1.0
     streamer_fifo_priority: int | None = 10
+    #: the vehicle's system id (--target-system): frames of other systems are counted and ignored
+    target_system: int = 1
 
 
-@dataclass(frozen=True, slots=True)
-class GcsEvent:
-    """One event: kind, human text, data (JSON-able), wall clock ns since the Unix epoch."""
-
-    kind: str
-    text: str
-    data: dict = field(default_factory=dict)
-    wall_ns: int = 0
+_DONE_STATES = (FlightState.DONE, FlightState.FAILED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,11 +122,11 @@ class GcsSession:
         self._recorder_factory = recorder_factory
         self.boot_ns = mono_clock_ns()  # the GCS clock's zero: time_boot_ms of real-time setpoints
         self.link = LinkClient(config.connection, signing_key=config.signing_key, link_timeout_s=config.link_timeout_s,
-                               timesync_period_s=config.timesync_period_s, wall_clock_ns=wall_clock_ns,
-                               mono_clock_ns=mono_clock_ns)
+                               timesync_period_s=config.timesync_period_s, target_system=config.target_system,
+                               wall_clock_ns=wall_clock_ns, mono_clock_ns=mono_clock_ns)
         self._recorder = None
         self._recording_path: Path | None = None
-        self._subscribers: list[Callable[[GcsEvent], None]] = []
+        self._subscribers: list[Callable[[GcsEventBase], None]] = []
         self._msg_subscribers: list[Callable[[Any, int], None]] = []
         self._queues: list[queue.Queue] = []
         self._dispatch_q: queue.SimpleQueue = queue.SimpleQueue()
@@ -127,6 +135,7 @@ class GcsSession:
         self._player: ScenarioPlayer | None = None
         self._old_switch: float | None = None
         self._started = False
+        self.streamer: LockstepStreamer | RealtimeStreamer
         if config.lockstep:
             self.streamer = LockstepStreamer(self.link.send, self.link.wait_vehicle_time, start_ms=self._vehicle_ms,
                                              ack_timeout_s=config.lockstep_ack_timeout_s, on_fault=self._on_fault,
@@ -141,7 +150,7 @@ class GcsSession:
 
     # --- life cycle ------------------------------------------------------------------------
 
-    def start(self) -> "GcsSession":
+    def start(self) -> GcsSession:
         """Open the link (gcs.link.LinkConfigError if the connection cannot be opened)."""
         if self.config.gil_switch_interval_s is not None:
             self._old_switch = sys.getswitchinterval()
@@ -158,7 +167,7 @@ class GcsSession:
 
     def close(self) -> None:
         """Stop streaming (aborting a flight), close the link, then the recording."""
-        if self._player is not None and self._player.state.value not in ("done", "failed"):
+        if self._player is not None and self._player.state not in _DONE_STATES:
             self._player.abort("session closed")
             self.streamer.wait_done(2.0)
         self.streamer.stop()
@@ -173,7 +182,7 @@ class GcsSession:
             self._old_switch = None
         self._started = False
 
-    def __enter__(self) -> "GcsSession":
+    def __enter__(self) -> GcsSession:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -181,8 +190,9 @@ class GcsSession:
 
     # --- events ----------------------------------------------------------------------------
 
-    def subscribe(self, callback: Callable[[GcsEvent], None]) -> Callable[[], None]:
-        """callback(GcsEvent) on the dispatcher thread for every event; returns an unsubscribe function."""
+    def subscribe(self, callback: Callable[[GcsEventBase], None]) -> Callable[[], None]:
+        """callback(event) on the dispatcher thread for every event (a gcs.events dataclass);
+        returns an unsubscribe function."""
         self._subscribers.append(callback)
         return lambda: self._subscribers.remove(callback) if callback in self._subscribers else None
 
@@ -192,26 +202,25 @@ class GcsSession:
         return lambda: self._msg_subscribers.remove(callback) if callback in self._msg_subscribers else None
 
     def events(self, maxsize: int = 10_000) -> queue.Queue:
-        """A queue that receives every GcsEvent from now on (oldest dropped when full)."""
+        """A queue that receives every event (gcs.events dataclasses) from now on (oldest dropped when full)."""
         q: queue.Queue = queue.Queue(maxsize)
         self._queues.append(q)
         return q
 
-    def record_event(self, kind: str, text: str, data: dict | None = None) -> None:
+    def record_event(self, event: GcsEventBase) -> None:
         """Write an event to /gcs/events and deliver it to subscribers (any thread, non-blocking)."""
-        ev = GcsEvent(kind, text, dict(data or {}), self._wall())
+        if not isinstance(event, GcsEventBase):
+            raise TypeError(f"record_event takes a gcs.events event, got {type(event).__name__}")
         rec = self._recorder
         if rec is not None:
-            rec.record_event(kind, text, ev.data, log_time_ns=ev.wall_ns)
-        self._dispatch_q.put(("event", ev))
+            rec.record_event(event, log_time_ns=self._wall())
+        self._dispatch_q.put(("event", event))
 
-    def _on_link_event(self, ev: LinkEvent) -> None:
-        self.record_event(ev.kind, ev.text, ev.data)
-        if ev.kind == "statustext" and ev.text.lower().startswith("failsafe"):
-            self.record_event("failsafe", ev.text, ev.data)  # the vehicle's failsafe, as its own kind
+    def _on_link_event(self, ev: GcsEventBase) -> None:
+        self.record_event(ev)
 
-    def _on_fault(self, text: str, data: dict) -> None:
-        self.record_event("link_fault", text, data)
+    def _on_fault(self, fault: LockstepFault) -> None:
+        self.record_event(LinkFault(fault.text))
 
     def _on_message(self, msg: Any, wall_ns: int) -> None:
         if self._msg_subscribers:
@@ -233,8 +242,8 @@ class GcsSession:
                             q.put_nowait(ev)
                         except (queue.Empty, queue.Full):
                             pass
-                targets = list(self._subscribers)
-                args = (ev,)
+                targets: list[Callable[..., None]] = list(self._subscribers)
+                args: tuple[Any, ...] = (ev,)
             else:
                 targets = list(self._msg_subscribers)
                 args = (item[1], item[2])
@@ -248,8 +257,9 @@ class GcsSession:
 
     def default_metadata(self) -> dict:
         return {"version": __version__, "tool": "rdcdrc gcs", "connection": self.config.connection,
-                "lockstep": self.config.lockstep, "signing": self.config.signing_key is not None,
-                "started_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+                "target_system": self.config.target_system, "lockstep": self.config.lockstep,
+                "signing": self.config.signing_key is not None,
+                "started_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
 
     def start_recording(self, path: str | Path, metadata: dict | None = None):
         """Record every frame and event from now on into a new MCAP file at `path` (its folder
@@ -261,7 +271,7 @@ class GcsSession:
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            self.record_event("recorder_error", f"recording {p}: cannot create the folder: {exc.strerror}", {})
+            self.record_event(RecorderError(f"recording {p}: cannot create the folder: {exc.strerror}", path=str(p)))
         factory = self._recorder_factory
         if factory is None:
             from gcs.recorder import Recorder
@@ -269,13 +279,13 @@ class GcsSession:
             def factory(path_, metadata_, on_error):
                 return Recorder(path_, metadata_, clock=self._wall, on_error=on_error)
 
-        rec = factory(p, meta, lambda text: self.record_event("recorder_error", text, {"path": str(p)}))
+        rec = factory(p, meta, lambda text: self.record_event(RecorderError(text, path=str(p))))
         self._recorder = rec
         self._recording_path = p
         self.link.set_recorder(rec)
         err = getattr(rec, "error", None)
         if err:
-            self.record_event("recorder_error", err, {"path": str(p)})
+            self.record_event(RecorderError(err, path=str(p)))
         return rec
 
     def update_metadata(self, metadata: dict) -> None:
@@ -284,11 +294,16 @@ class GcsSession:
             rec.update_metadata(metadata)
 
     def stop_recording(self) -> dict | None:
-        """Close the recording (summary and footer written); returns its final stats."""
+        """Close the recording (summary and footer written); returns its final stats. The link's
+        counts of what was not the vehicle's good frames (gcs.link.LinkCounters) are written first,
+        as the metadata key `link_counters` (with `link_other_systems`, the other systems heard)."""
         rec, self._recorder = self._recorder, None
         self.link.set_recorder(None)
         if rec is None:
             return None
+        health = self.link.health()
+        rec.update_metadata({"link_counters": health.counters.as_dict(),
+                             "link_other_systems": {str(s): name for s, name in health.other_systems}})
         rec.close()
         return rec.stats()
 
@@ -319,16 +334,18 @@ class GcsSession:
         return self.link.params.values()
 
     def set_param(self, name: str, value: float) -> Future:
-        """PARAM_SET; Future[ParamSetResult]. A refusal is also reported as a `param_refused` event."""
+        """PARAM_SET; Future[ParamSetResult]. The answer is also an event: `ParamChanged` when
+        the vehicle accepted it, `ParamRefused` (with its reason) when it did not."""
         fut = self.link.params.set(name, value)
 
         def done(f: Future) -> None:
-            res = f.result()
+            res: ParamSetResult = f.result()
             if not res.accepted:
-                self.record_event("param_refused", res.describe(),
-                                  {"name": name, "requested": float(value), "value": res.value,
-                                   "reason": res.reason, "timed_out": res.timed_out})
+                self.record_event(ParamRefused(res.describe(), name=name, requested=float(value), value=res.value,
+                                               reason=res.reason, timed_out=res.timed_out))
             else:
+                self.record_event(ParamChanged(res.describe(), name=name,
+                                               value=float(res.value if res.value is not None else value)))
                 self._manual.set_thrust(self.thrust_norm())
 
         fut.add_done_callback(done)
@@ -348,15 +365,34 @@ class GcsSession:
     def disarm(self) -> Future:
         return self.arm(False)
 
-    def command(self, command: int, params=()) -> Future:
-        """Any COMMAND_LONG; Future[CommandResult]."""
+    def command(self, command: int, params=(), text: str = "") -> Future:
+        """A COMMAND_LONG sent by hand (a simulation command: load, gust, clear, reset...);
+        Future[CommandResult]. Its answer is recorded as a `ManualCommand` event (text: what
+        it was, for people; default the command id)."""
         timeout, retries = self._command_timing()
-        return self.link.command(command, params, timeout, retries)
+        p = tuple(float(x) for x in params)
+        sent_ms = self._vehicle_ms_now()
+        fut = self.link.command(command, p, timeout, retries)
+        label = text or f"command {int(command)}"
+
+        def done(f: Future) -> None:
+            res: CommandResult = f.result()
+            self.record_event(ManualCommand(f"{label}: {res.describe()}", command=int(command), params=p,
+                                            accepted=res.accepted, time_boot_ms=sent_ms))
+
+        fut.add_done_callback(done)
+        return fut
 
     def send_event(self, event: Event) -> Future:
-        """A scenario disturbance event (load/gust/clear/reset) now, as its simulation command."""
+        """A scenario disturbance event (load/gust/clear/reset) now, by hand, as its simulation command."""
         cmd, params = event_command(event)
-        return self.command(cmd, params)
+        return self.command(cmd, params, text=f"{event.kind} (by hand)")
+
+    def _vehicle_ms_now(self) -> int | None:
+        if self.config.lockstep:
+            t = self._vehicle_ms()
+            return t if t or self.link.vehicle_time_ms() is not None else None
+        return self.link.estimate_vehicle_time_ms()
 
     def thrust_norm(self) -> float:
         """The normalised thrust to stream: SIM_MASS * SIM_THRUST_ACC / max total thrust, from the
@@ -403,10 +439,11 @@ class GcsSession:
 
     # --- flights ---------------------------------------------------------------------------
 
-    def fly(self, scenario: Scenario, info: dict | None = None) -> ScenarioPlayer:
+    def fly(self, scenario: Scenario, info: FlightInfo | None = None) -> ScenarioPlayer:
         """Start flying `scenario` (non-blocking): pre-arm stream, arm, play, disarm, stop.
-        Returns the player (progress(), wait(), abort()). info: extra scenario_start data."""
-        if self._player is not None and self._player.state.value not in ("done", "failed"):
+        Returns the player (progress(), wait(), abort()). info: what the ScenarioStarted
+        event says of the flight (controller, preset, seed, the scenario file's text)."""
+        if self._player is not None and self._player.state not in _DONE_STATES:
             raise RuntimeError("a flight is already in progress")
         lockstep = self.config.lockstep
         timeout, retries = self._command_timing()

@@ -1,8 +1,11 @@
-"""The setpoint streamer: SET_ATTITUDE_TARGET every 5 ms on its own thread (DESIGN sections 3, 5).
+"""The setpoint streamer: SET_ATTITUDE_TARGET every 5 ms on its own thread.
+
+(docs/architecture.md, "The link" and "Timing and threads".)
 
 Real time (`RealtimeStreamer`): absolute deadlines t0 + k * 5 ms on the GCS's monotonic
 clock, not asyncio timers. It sleeps until `spin_ns` (200 us) before a deadline and
-busy-waits the rest; the thread's timer slack is set to 1 ns with prctl where permitted.
+busy-waits the rest, and sets the thread's timer slack to 1 ns where permitted: the
+SITL's loop does the same through the same module, runtime.realtime.
 A deadline missed by a whole period or more is skipped (a burst of stale setpoints
 would help nobody) and counted. time_boot_ms is the deadline on the GCS's own clock (ms
 since the session's start), so setpoints are stamped on an exact 5 ms grid.
@@ -11,7 +14,8 @@ Lockstep (`LockstepStreamer`): a virtual clock. It sends the setpoint stamped T,
 for the vehicle's SYSTEM_TIME with time_boot_ms >= T, then calls the source's
 `after_step` (where scenario events go out, so they apply exactly at their tick), then
 sends the next, as fast as the link allows (or paced to a real-time factor). A missing
-acknowledgement is a link fault: reported through `on_fault`, the setpoint is sent again.
+acknowledgement is a link fault: reported through `on_fault` as a `LockstepFault`, and
+the setpoint is sent again.
 
 The reference comes from a `SetpointSource`: a scenario player, a script
 (`FunctionSource`) or the user (`ManualSource.set_reference`, thread-safe). A source
@@ -21,16 +25,14 @@ injected, so tests drive the loop with a fake clock.
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import logging
 import math
-import os
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -38,40 +40,14 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.link import SETPOINT_PERIOD_NS, SETPOINT_TYPE_MASK
 from protocol.mapping import euler_to_quat, max_total_thrust_n, thrust_to_normalised
 from protocol.params import default
+from runtime.realtime import DEFAULT_SPIN_NS, set_timer_slack_ns, try_fifo_priority, wait_until_ns
 
 log = logging.getLogger(__name__)
 
-PR_SET_TIMERSLACK = 29
-DEFAULT_SPIN_NS = 200_000
 SETPOINT_PERIOD_MS = SETPOINT_PERIOD_NS // 1_000_000
 _UINT32 = 0xFFFF_FFFF
 
 Vec3 = tuple[float, float, float]
-
-
-def set_timer_slack_ns(slack_ns: int) -> bool:
-    """Set the calling thread's timer slack (Linux prctl); False where not permitted."""
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name or "libc.so.6", use_errno=True)
-    except OSError:
-        return False
-    if not hasattr(libc, "prctl"):
-        return False
-    rc = libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(int(slack_ns)), ctypes.c_ulong(0), ctypes.c_ulong(0),
-                    ctypes.c_ulong(0))
-    return rc == 0
-
-
-def try_fifo_priority(priority: int) -> bool:
-    """Put the calling thread under SCHED_FIFO at `priority` (Linux, permission needed); False if refused."""
-    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-    except (OSError, ValueError):
-        return False
-    return True
 
 
 def nominal_thrust_norm(values: Mapping[str, float] | None = None) -> float:
@@ -91,6 +67,23 @@ def nominal_thrust_norm(values: Mapping[str, float] | None = None) -> float:
 
 
 @dataclass(frozen=True, slots=True)
+class LockstepFault:
+    """A lockstep setpoint not acknowledged in time (recovered: acknowledged after `resends`)."""
+
+    time_boot_ms: int
+    ack_timeout_s: float
+    resends: int = 0
+    recovered: bool = False
+
+    @property
+    def text(self) -> str:
+        if self.recovered:
+            return f"lockstep: setpoint {self.time_boot_ms} ms acknowledged after {self.resends} resend(s)"
+        return (f"lockstep: no SYSTEM_TIME for the setpoint stamped {self.time_boot_ms} ms within "
+                f"{self.ack_timeout_s:g} s; resending")
+
+
+@dataclass(frozen=True, slots=True)
 class Setpoint:
     """One reference: Euler angles (roll, pitch, yaw) in rad and normalised thrust in [0, 1]."""
 
@@ -98,7 +91,8 @@ class Setpoint:
     thrust_norm: float
 
 
-def setpoint_message(time_boot_ms: int, sp: Setpoint, target: tuple[int, int]) -> mav.MAVLink_set_attitude_target_message:
+def setpoint_message(time_boot_ms: int, sp: Setpoint,
+                     target: tuple[int, int]) -> mav.MAVLink_set_attitude_target_message:
     """SET_ATTITUDE_TARGET: q from the Euler reference, body rates ignored, thrust normalised."""
     q = euler_to_quat(sp.eta_ref_rad[0], sp.eta_ref_rad[1], sp.eta_ref_rad[2])
     return mav.MAVLink_set_attitude_target_message(int(time_boot_ms) & _UINT32, target[0], target[1],
@@ -121,7 +115,8 @@ class ManualSource:
 
     def __init__(self, thrust_norm: float, eta_ref_rad: Vec3 = (0.0, 0.0, 0.0)) -> None:
         self._lock = threading.Lock()
-        self._sp = Setpoint(tuple(float(x) for x in eta_ref_rad), float(thrust_norm))
+        r, p, y = (float(x) for x in eta_ref_rad)
+        self._sp = Setpoint((r, p, y), float(thrust_norm))
 
     def set_reference(self, roll_rad: float, pitch_rad: float, yaw_rad: float) -> None:
         r = (float(roll_rad), float(pitch_rad), float(yaw_rad))
@@ -303,24 +298,15 @@ class RealtimeStreamer(_StreamerBase):
     def __init__(self, send: Callable[[Any], Any], source: SetpointSource | None = None, *,
                  boot_ns: int | None = None, period_ns: int = SETPOINT_PERIOD_NS, spin_ns: int = DEFAULT_SPIN_NS,
                  target: Callable[[], tuple[int, int]] = lambda: (1, 1),
-                 clock_ns: Callable[[], int] = time.monotonic_ns, sleep_s: Callable[[float], None] = time.sleep) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 sleep_s: Callable[[float], None] = time.sleep) -> None:
         super().__init__(send, source, target, clock_ns, sleep_s)
         self.period_ns = int(period_ns)
         self.spin_ns = int(spin_ns)
         self.boot_ns = clock_ns() if boot_ns is None else int(boot_ns)
 
     def _wait_until(self, deadline_ns: int) -> None:
-        clock = self._clock
-        while True:
-            remaining = deadline_ns - clock()
-            if remaining <= 0:
-                return
-            if remaining > self.spin_ns:
-                self._sleep((remaining - self.spin_ns) / 1e9)
-                continue
-            while clock() < deadline_ns:
-                pass
-            return
+        wait_until_ns(deadline_ns, self.spin_ns, self._clock, self._sleep)
 
     def _loop(self) -> None:
         period = self.period_ns
@@ -361,7 +347,7 @@ class LockstepStreamer(_StreamerBase):
 
     wait_ack(t_ms, timeout_s) -> acknowledged vehicle time (>= t_ms) or None: the link's
     wait_vehicle_time. start_ms() -> the vehicle time to continue from (the session
-    passes what it knows of the vehicle clock). on_fault(text, data): a link fault.
+    passes what it knows of the vehicle clock). on_fault(LockstepFault): a link fault.
     real_time_factor: None = as fast as the link allows; 1.0 = vehicle time paced to the
     wall clock, etc. The source may define next_step_ms(t_ms) to choose the next stamp
     (default: the next multiple of step_ms).
@@ -372,9 +358,10 @@ class LockstepStreamer(_StreamerBase):
     def __init__(self, send: Callable[[Any], Any], wait_ack: Callable[[int, float], int | None],
                  source: SetpointSource | None = None, *, start_ms: Callable[[], int] = lambda: 0,
                  step_ms: int = SETPOINT_PERIOD_MS, ack_timeout_s: float = 1.0,
-                 on_fault: Callable[[str, dict], None] | None = None, real_time_factor: float | None = None,
+                 on_fault: Callable[[LockstepFault], None] | None = None, real_time_factor: float | None = None,
                  target: Callable[[], tuple[int, int]] = lambda: (1, 1),
-                 clock_ns: Callable[[], int] = time.monotonic_ns, sleep_s: Callable[[float], None] = time.sleep) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 sleep_s: Callable[[float], None] = time.sleep) -> None:
         super().__init__(send, source, target, clock_ns, sleep_s)
         self._wait_ack = wait_ack
         self._start_ms = start_ms
@@ -430,14 +417,12 @@ class LockstepStreamer(_StreamerBase):
             if acked is not None:
                 self._ack_waits.append(self._clock() - t_sent)
                 if faults and self._on_fault is not None:
-                    self._on_fault(f"lockstep: setpoint {t_ms} ms acknowledged after {faults} resend(s)",
-                                   {"time_boot_ms": t_ms, "resends": faults, "recovered": True})
+                    self._on_fault(LockstepFault(t_ms, self.ack_timeout_s, faults, recovered=True))
                 return acked
             faults += 1
             self._ack_timeouts += 1
             if self._on_fault is not None and faults == 1:
-                self._on_fault(f"lockstep: no SYSTEM_TIME for the setpoint stamped {t_ms} ms within "
-                               f"{self.ack_timeout_s:g} s; resending", {"time_boot_ms": t_ms})
+                self._on_fault(LockstepFault(t_ms, self.ack_timeout_s))
         return None
 
     def stats(self) -> StreamerStats:

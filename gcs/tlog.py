@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Generator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Generator
+from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.logerrors import LogNotFoundError, TlogFormatError
-from gcs.logread import iter_messages
 from gcs.recorder import MavlinkLogWriter
+from logio.errors import LogNotFoundError, TlogFormatError
+from logio.reader import iter_messages
 from protocol.link import GCS_SYSID
 from protocol.logschema import RAW_RX_TOPIC, RAW_TX_TOPIC
 
@@ -66,7 +67,9 @@ def export_tlog(mcap_path: str | Path, tlog_path: str | Path) -> int:
     try:
         with open(part, "wb") as out:
             pack = _TS.pack
-            for _, log_time, _, frame in iter_messages(mcap_path, [RAW_RX_TOPIC, RAW_TX_TOPIC]):
+            for topic, log_time, _, frame in iter_messages(mcap_path, [RAW_RX_TOPIC, RAW_TX_TOPIC]):
+                if not isinstance(frame, bytes):
+                    raise TlogFormatError(f"{mcap_path}: {topic} holds decoded JSON, not raw frames")
                 out.write(pack(log_time // 1000))
                 out.write(frame)
                 n += 1
@@ -99,7 +102,8 @@ def iter_tlog(f: BinaryIO) -> Generator[tuple[int, bytes], None, bool]:
         offset += _TS.size + length
 
 
-def import_tlog(tlog_path: str | Path, mcap_path: str | Path, metadata: dict | None = None) -> TlogImportResult:
+def import_tlog(tlog_path: str | Path, mcap_path: str | Path,
+                metadata: dict[str, Any] | None = None) -> TlogImportResult:
     """Write a GCS recording from a tlog (log_time = the tlog's timestamp, us -> ns).
 
     metadata: added to the "rdcdrc" metadata record (which names the source tlog).

@@ -1,4 +1,4 @@
-"""The link's fixed facts: identities, periods, ports and simulation command ids (DESIGN section 3)."""
+"""The link's fixed facts: identities, periods, ports and simulation command ids (docs/architecture.md, "The link")."""
 
 from __future__ import annotations
 

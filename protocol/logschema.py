@@ -1,6 +1,9 @@
-"""Topic names and JSON schemas of the MCAP logs (DESIGN section 4). Pure data."""
+"""Topic names and JSON schemas of the MCAP logs (docs/architecture.md, "The logs"). Pure data."""
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 _VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 
@@ -17,7 +20,8 @@ CONTROL_SCHEMA = {
     "title": "fc.Control",
     "description": "One 1 ms control tick; angles rad, rates rad/s, controller signals rad/s^2",
     "type": "object",
-    "properties": {"t_ns": {"type": "integer"}, "ctrl": {"type": "integer"}, **{k: _VEC3 for k in CONTROL_VECTOR_FIELDS}},
+    "properties": {"t_ns": {"type": "integer"}, "ctrl": {"type": "integer"},
+                   **{k: _VEC3 for k in CONTROL_VECTOR_FIELDS}},
     "required": ["t_ns", "ctrl", *CONTROL_VECTOR_FIELDS],
 }
 
@@ -78,11 +82,11 @@ def mavlink_topic(direction: str, msg_name: str) -> str:
 SCHEMA_ENCODING = "jsonschema"  #: MCAP schema encoding of every JSON channel
 MESSAGE_ENCODING = "json"  #: MCAP message encoding of every decoded channel
 METADATA_NAME = "rdcdrc"  #: name of the metadata record(s); later records override earlier keys
-MAX_CHUNK_SPAN_NS = 1_000_000_000  #: a chunk holds at most this much log time (DESIGN section 4)
+MAX_CHUNK_SPAN_NS = 1_000_000_000  #: a chunk holds at most this much log time (docs/architecture.md, "The logs")
 MAVLINK_SCHEMA_PREFIX = "mavlink.common."  #: schema name of a decoded channel: prefix + message name
 
 
-def metadata_strings(metadata: dict) -> dict[str, str]:
+def metadata_strings(metadata: Mapping[str, Any]) -> dict[str, str]:
     """MCAP metadata wants str -> str: strings stay, anything else becomes compact JSON
     (keys sorted, so the same dict gives the same bytes; unknown types via str())."""
     import json  # local: this module stays import-light

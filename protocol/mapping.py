@@ -7,8 +7,11 @@ Hamilton (w, x, y, z), body to world (NED), as MAVLink's ATTITUDE_TARGET uses.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
+
+from protocol.params import default
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -70,10 +73,10 @@ def checked_quat_to_euler(q: tuple[float, float, float, float] | list[float]) ->
 
 
 def setpoint_roundtrip(eta_ref_rad: np.ndarray) -> np.ndarray:
-    """The reference as the vehicle sees it after the link: Euler -> float32 quaternion -> Euler.
+    """The reference as the vehicle holds it after the link: Euler -> float32 quaternion -> Euler.
 
-    The offline runner passes its reference through this so that a lockstep flight
-    over MAVLink gives the same numbers bit for bit.
+    For reading a recording: the raw setpoint the vehicle held, rebuilt from the scenario.
+    (The offline runner does not need it: it sends its setpoints through the link.)
     """
     q = np.asarray(euler_to_quat(float(eta_ref_rad[0]), float(eta_ref_rad[1]), float(eta_ref_rad[2])), dtype=np.float32)
     return np.array(checked_quat_to_euler([float(c) for c in q]))
@@ -92,3 +95,19 @@ def thrust_to_normalised(total_thrust_n: float, max_thrust_n: float) -> float:
 def normalised_to_thrust(thrust_norm: float, max_thrust_n: float) -> float:
     """MAVLink's normalised thrust in [0, 1] to total thrust in N."""
     return thrust_norm * max_thrust_n
+
+
+def nominal_thrust_norm(values: Mapping[str, float] | None = None) -> float:
+    """Total thrust / maximum total thrust: SIM_MASS * SIM_THRUST_ACC / (4 SIM_KF SIM_OMEGA_MAX^2).
+
+    `values` are parameter values (the vehicle's); missing or non-finite names take the
+    table's defaults. 0.291 for the paper's 11 m/s^2. The thrust a scenario flight streams.
+    """
+    v = values or {}
+
+    def get(name: str) -> float:
+        x = v.get(name)
+        return default(name) if x is None or not math.isfinite(x) else float(x)
+
+    total_n = get("SIM_MASS") * get("SIM_THRUST_ACC")
+    return thrust_to_normalised(total_n, max_total_thrust_n(get("SIM_KF"), get("SIM_OMEGA_MAX")))

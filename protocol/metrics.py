@@ -1,15 +1,30 @@
-"""Tracking-error figures shared by the offline runner, the ground station and the report. Pure."""
+"""The paper's table layout for the console (`format_table`), and the older error helpers. Pure.
+
+Every metric is computed by protocol.results.flight_metrics (docs/architecture.md,
+"Results and metrics"). `error_stats` and `ErrorStats` remain, computed through it, for
+callers not yet moved to protocol.results (sitl.offline, the TUI, some tests and
+benchmarks); new code uses protocol.results.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.mapping import wrap_pi_array
+from protocol.results import (
+    AXIS_NAMES,
+    MAX_ABS_ERROR_DEG,
+    RMS_ERROR_DEG,
+    FlightMetrics,
+    FlightSeries,
+    flight_metrics,
+    tracking_errors_rad,
+)
 
-AXIS_NAMES = ("roll", "pitch", "yaw")
+__all__ = ["AXIS_NAMES", "ErrorStats", "error_stats", "format_table", "settling_times_s", "tracking_errors_rad"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -21,31 +36,28 @@ class ErrorStats:
     samples: int
 
 
-def tracking_errors_rad(eta_rad: np.ndarray, eta_ref_rad: np.ndarray) -> np.ndarray:
-    """eta - eta_ref per sample (N x 3), the yaw column wrapped to (-pi, pi]."""
-    e = np.asarray(eta_rad, dtype=float) - np.asarray(eta_ref_rad, dtype=float)
-    e[:, 2] = wrap_pi_array(e[:, 2])
-    return e
+def _three(m: FlightMetrics, name: str) -> tuple[float, float, float]:
+    v = m.get(name)
+    if v is None:
+        return (math.nan, math.nan, math.nan)
+    a, b, c = (math.nan if x is None else float(x) for x in v.as_tuple())
+    return (a, b, c)
 
 
 def error_stats(eta_rad: np.ndarray, eta_ref_rad: np.ndarray) -> ErrorStats:
-    """Max |error| and RMS error per axis, in degrees."""
-    e = np.degrees(tracking_errors_rad(eta_rad, eta_ref_rad))
-    if e.shape[0] == 0:
-        nan3 = (math.nan, math.nan, math.nan)
-        return ErrorStats(nan3, nan3, 0)
-    mx = np.max(np.abs(e), axis=0)
-    rms = np.sqrt(np.mean(e * e, axis=0))
-    return ErrorStats(tuple(float(x) for x in mx), tuple(float(x) for x in rms), int(e.shape[0]))
+    """Max |error| and RMS error per axis, in degrees (protocol.results.flight_metrics on these samples)."""
+    eta = np.asarray(eta_rad, dtype=float).reshape(-1, 3)
+    ref = np.asarray(eta_ref_rad, dtype=float).reshape(-1, 3)
+    m = flight_metrics(FlightSeries(np.arange(len(eta), dtype=float), eta, ref))
+    return ErrorStats(_three(m, MAX_ABS_ERROR_DEG), _three(m, RMS_ERROR_DEG), m.samples)
 
 
 def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarray, band_deg: float = 1.0,
                      min_step_deg: float = 1.0) -> list[tuple[int, float, float]]:
-    """For every step of the reference: (axis, step time s, settling time s).
+    """For every step of the reference: (axis, step time s, settling time s) into an absolute band.
 
-    The settling time is how long after the step the error on that axis enters
-    band_deg and stays there until the next step on any axis (the other axes' steps
-    disturb it through the coupling); inf if it never does.
+    Kept for sitl.offline until it moves to protocol.results (whose `settling_s` uses a
+    2 % band of the step's size: docs/architecture.md, "Results and metrics").
     """
     t = np.asarray(t_s, dtype=float)
     e = np.degrees(np.abs(tracking_errors_rad(eta_rad, eta_ref_rad)))
@@ -67,11 +79,26 @@ def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarr
     return sorted(out, key=lambda x: x[1])
 
 
-def format_table(columns: dict[str, ErrorStats], paper: dict[str, tuple[float, float, float]] | None = None,
-                 title: str = "", rms: bool = False) -> str:
-    """The paper's Table 1/2 layout: one column per controller, rows roll/pitch/yaw, max |error| deg.
+Column = FlightMetrics | ErrorStats
 
-    With `paper`, each cell shows our figure and the paper's in parentheses.
+
+def _column_values(col: Column, rms: bool) -> tuple[float, float, float]:
+    if isinstance(col, FlightMetrics):
+        return _three(col, RMS_ERROR_DEG if rms else MAX_ABS_ERROR_DEG)
+    return col.rms_deg if rms else col.max_deg
+
+
+def _cell(v: float, width: int = 8) -> str:
+    return f"{'n/a':>{width}}" if not math.isfinite(v) else f"{v:{width}.2f}"
+
+
+def format_table(columns: Mapping[str, Column], paper: Mapping[str, tuple[float, float, float]] | None = None,
+                 title: str = "", rms: bool = False) -> str:
+    """The paper's Table 1/2 layout: one column per run (its key as the heading), rows
+    roll/pitch/yaw, max |error| in degrees (RMS with rms=True); "n/a" where a value is not finite.
+
+    columns: protocol.results.FlightMetrics (or ErrorStats) by heading. With `paper`, each
+    cell shows our figure and the paper's in parentheses.
     """
     names = list(columns)
     head = f"{'Angles (deg)':<14}" + "".join(f"{n.upper():>18}" for n in names)
@@ -80,10 +107,9 @@ def format_table(columns: dict[str, ErrorStats], paper: dict[str, tuple[float, f
     for ax, axis in enumerate(AXIS_NAMES):
         cells = []
         for n in names:
-            st = columns[n]
-            v = st.rms_deg[ax] if rms else st.max_deg[ax]
+            v = _column_values(columns[n], rms)[ax]
             p = paper.get(n) if paper else None
-            cells.append(f"{v:8.2f} ({p[ax]:6.2f})" if p else f"{v:8.2f}{'':9}")
+            cells.append(f"{_cell(v)} ({p[ax]:6.2f})" if p else f"{_cell(v)}{'':9}")
         lines.append(f"{axis.capitalize():<14}" + "".join(f"{c:>18}" for c in cells))
     if paper:
         lines.append("(in parentheses: the paper's figure)")

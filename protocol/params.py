@@ -1,16 +1,30 @@
 """The vehicle's parameter table: the one source of truth for every tunable value.
 
 Each entry gives the name (at most 16 characters, the MAVLink PARAM_VALUE limit),
-the type, the unit, the default, the valid range and a description. The flight
-controller, the offline runner, the ground station and the TUI all read it from
-here. Pure: no I/O.
+the type, the unit, the default, the valid range, a description and, for a gain
+that the baseline presets set, its value in each preset. The flight controller,
+the offline runner, the ground station and the TUI all read it from here.
+
+The table is the core parameters (controller choice, tracking differentiator,
+failsafe, simulation) plus every registered controller's own parameters
+(protocol.controllers; docs/controllers.md): a law declares its parameters in its
+ControllerSpec and they appear here, with no other edit. The table is built on
+first use and cached. Pure: no I/O beyond reading the controller registry.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from protocol.controllers import ControllerSpec
+
+MAX_NAME_LEN = 16
+PRESET_NAMES = ("paper", "tuned")  # index = CTRL_PRESET value
 
 
 class ParamError(ValueError):
@@ -19,7 +33,12 @@ class ParamError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ParamSpec:
-    """One parameter: name, type, unit, default and valid range."""
+    """One parameter: name, default, valid range, unit and description.
+
+    presets: (preset name, value) pairs, for a gain that CTRL_PRESET sets (e.g.
+    (("paper", 6.5), ("tuned", 12.0))); choices: for an integer with gaps in its
+    range, the only values it takes (empty = every value in the range).
+    """
 
     name: str
     default: float
@@ -30,10 +49,28 @@ class ParamSpec:
     is_int: bool = False
     min_exclusive: bool = False
     group: str = ""
+    presets: tuple[tuple[str, float], ...] = ()
+    choices: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.name or len(self.name) > MAX_NAME_LEN or not self.name.isascii() or " " in self.name:
+            raise ParamError(f"parameter name {self.name!r} must be 1 to {MAX_NAME_LEN} ASCII characters, no spaces")
+        for p, _ in self.presets:
+            if p not in PRESET_NAMES:
+                raise ParamError(f"{self.name}: unknown preset {p!r}; valid: {', '.join(PRESET_NAMES)}")
+        for v in (self.default, *(v for _, v in self.presets)):
+            self.validate(v)
 
     def range_text(self) -> str:
         lo = "(" if self.min_exclusive else "["
         return f"{lo}{_fmt(self.minimum)}, {_fmt(self.maximum)}]"
+
+    def preset(self, preset_name: str) -> float | None:
+        """This parameter's value in a preset, or None when the preset does not set it."""
+        for p, v in self.presets:
+            if p == preset_name:
+                return v
+        return None
 
     def validate(self, value: float) -> float:
         """Return the value as stored (int-rounded for integers) or raise ParamError."""
@@ -52,6 +89,8 @@ class ParamSpec:
             raise ParamError(
                 f"{self.name}: {_fmt(v)} is out of range; valid range {self.range_text()} {self.unit}".rstrip()
             )
+        if self.choices and v not in self.choices:
+            raise ParamError(f"{self.name}: {_fmt(v)} is not one of {', '.join(_fmt(c) for c in self.choices)}")
         return v
 
 
@@ -59,60 +98,35 @@ def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-def _p(name, default, lo, hi, unit, desc, group, *, is_int=False, min_exclusive=False) -> ParamSpec:
-    if len(name) > 16:
-        raise AssertionError(f"parameter name {name} is longer than 16 characters")
-    return ParamSpec(name, float(default), float(lo), float(hi), unit, desc, is_int, min_exclusive, group)
+def param(name: str, default: float, lo: float, hi: float, unit: str, desc: str, group: str = "", *,
+          is_int: bool = False, min_exclusive: bool = False,
+          paper: float | None = None, tuned: float | None = None) -> ParamSpec:
+    """A ParamSpec, positional as the table reads; paper/tuned: the value in each preset, if it sets one."""
+    presets = tuple((p, float(v)) for p, v in (("paper", paper), ("tuned", tuned)) if v is not None)
+    return ParamSpec(name, float(default), float(lo), float(hi), unit, desc, is_int, min_exclusive, group, presets)
 
 
-CONTROLLER_NAMES = ("pid", "cdrc", "rdcdrc")  # index = CTRL_TYPE value
-PRESET_NAMES = ("paper", "tuned")  # index = CTRL_PRESET value
+_p = param
 
 
-def _build_table() -> tuple[ParamSpec, ...]:
-    specs = [
-        _p("CTRL_TYPE", 2, 0, 2, "", "Attitude controller: 0 PID, 1 CDRC, 2 RDCDRC", "control", is_int=True),
-        _p("CTRL_PRESET", 0, 0, 1, "", "Baseline gain preset: 0 paper, 1 tuned (setting it loads the preset's PID and CDRC gains)", "control", is_int=True),
-        # Tracking differentiator (eqs. 14-15)
+def _core_head() -> tuple[ParamSpec, ...]:
+    """The tracking differentiator (eqs. 14-15): every built-in law uses it, and the
+    vehicle steps it every TD_H, so it is a core parameter rather than one law's."""
+    return (
         _p("TD_H", 0.005, 0.001, 0.1, "s", "TD step period h (the setpoint period)", "td"),
         _p("TD_H0", 0.1, 0.001, 1.0, "s", "TD filter factor h0 (h0 >= h)", "td"),
         _p("TD_R0", 10.0, 0.0, 1000.0, "1/s^2", "TD speed factor r0", "td", min_exclusive=True),
-        # RDCDRC (eqs. 18-19, 24, 28-32)
-        _p("RD_K1", 3.0, 0.0, 100.0, "1/s", "RDCDRC outer-loop gain k1", "rdcdrc", min_exclusive=True),
-        _p("RD_K2", 2.5, 0.0, 500.0, "1/s", "RDCDRC inner-loop gain k2", "rdcdrc", min_exclusive=True),
-        _p("RD_K3", 2.0, 0.0, 100.0, "rad/s^2", "RDCDRC constant switching gain k3", "rdcdrc", min_exclusive=True),
-        _p("RD_DELTA", 0.3, 0.0, 10.0, "rad/s", "RDCDRC boundary layer delta of sat()", "rdcdrc", min_exclusive=True),
-        _p("RD_KW", 10.0, 0.0, 1000.0, "rad/s", "RDCDRC DRC gain k_w (low-pass cut-off)", "rdcdrc", min_exclusive=True),
-        _p("RD_ZETA", 50.0, 0.0, 1000.0, "rad/s", "RDCDRC observer bandwidth zeta (alpha1 = 2 zeta, alpha2 = zeta^2)", "rdcdrc", min_exclusive=True),
-        _p("RD_D", -0.1, -1.0, 0.0, "", "RDCDRC observer exponent parameter d", "rdcdrc"),
-        # CDRC baseline
-        _p("CDRC_K1", 3.0, 0.0, 100.0, "1/s", "CDRC outer-loop gain k1", "cdrc", min_exclusive=True),
-        _p("CDRC_K2", 2.5, 0.0, 500.0, "1/s", "CDRC linear inner-loop gain k2", "cdrc", min_exclusive=True),
-        _p("CDRC_ZETA", 50.0, 0.0, 1000.0, "rad/s", "CDRC observer bandwidth zeta", "cdrc", min_exclusive=True),
-        _p("CDRC_D", -0.1, -1.0, 0.0, "", "CDRC observer exponent parameter d", "cdrc"),
-    ]
-    # PID baseline, PX4 names and structure.
-    for axis, ang_p, rate_p, rate_i, rate_d in (
-        ("ROLL", 6.5, 20.0, 40.0, 0.5),
-        ("PITCH", 6.5, 20.0, 40.0, 0.5),
-        ("YAW", 4.0, 12.0, 10.0, 0.0),
-    ):
-        a = axis.lower()
-        specs += [
-            _p(f"MC_{axis}_P", ang_p, 0.0, 100.0, "1/s", f"PID {a} angle P (angle error to rate setpoint)", "pid"),
-            _p(f"MC_{axis}RATE_P", rate_p, 0.0, 1000.0, "1/s", f"PID {a} rate P (rad/s^2 per rad/s)", "pid"),
-            _p(f"MC_{axis}RATE_I", rate_i, 0.0, 5000.0, "1/s^2", f"PID {a} rate I", "pid"),
-            _p(f"MC_{axis}RATE_D", rate_d, 0.0, 50.0, "", f"PID {a} rate D (on the measurement)", "pid"),
-        ]
-    specs += [
-        _p("MC_RATE_INT_LIM", 100.0, 0.0, 1000.0, "rad/s^2",
-           "PID rate integrator clamp (each axis); ~0.3 of the pitch authority, as PX4's MC_*R_INT_LIM 0.3", "pid"),
-        _p("MC_DTERM_CUTOFF", 30.0, 0.0, 500.0, "Hz", "PID derivative low-pass cut-off", "pid", min_exclusive=True),
+    )
+
+
+def _core_tail() -> tuple[ParamSpec, ...]:
+    return (
         # Failsafe
         _p("FS_SP_TIMEOUT", 0.5, 0.05, 10.0, "s", "No setpoint for this long: reference becomes level", "failsafe"),
         _p("FS_HB_TIMEOUT", 5.0, 0.5, 60.0, "s", "No GCS heartbeat for this long: disarm", "failsafe"),
         # Simulation
-        _p("SIM_SEED", 1, 0, 2**24, "", "Seed of the sensor-noise and turbulence generator (reseeded at every arm)", "sim", is_int=True),
+        _p("SIM_SEED", 1, 0, 2**24, "", "Seed of the sensor-noise and turbulence generator (reseeded at every arm)",
+           "sim", is_int=True),
         _p("SIM_J_SCALE", 1.10, 0.5, 2.0, "", "True inertia / the controller's nominal inertia", "sim"),
         _p("SIM_JXX", 3.83e-3, 1e-5, 1.0, "kg m^2", "Nominal inertia Jxx", "sim"),
         _p("SIM_JYY", 3.67e-3, 1e-5, 1.0, "kg m^2", "Nominal inertia Jyy", "sim"),
@@ -136,36 +150,117 @@ def _build_table() -> tuple[ParamSpec, ...]:
         _p("SIM_ATT_NOISE", 0.0005, 0.0, 0.1, "rad", "Attitude estimate white noise (1 sigma)", "sim"),
         _p("SIM_GRAVITY", 9.81, 0.0, 20.0, "m/s^2", "Gravity acting on the rig's centre-of-mass offset", "sim"),
         _p("SIM_LOAD_G", 10.0, 0.0, 20.0, "m/s^2", "Gravity acting on hung loads (the paper approximates 10)", "sim"),
-    ]
-    return tuple(specs)
+    )
 
 
-PARAM_SPECS: tuple[ParamSpec, ...] = _build_table()
-PARAMS: Mapping[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}
+def _controller_params(specs: tuple[ControllerSpec, ...]) -> tuple[ParamSpec, ParamSpec]:
+    """CTRL_TYPE (range and description follow the registry) and CTRL_PRESET."""
+    types = tuple(float(c.ctrl_type) for c in specs)
+    contiguous = types == tuple(float(t) for t in range(int(types[0]), int(types[-1]) + 1))
+    listing = ", ".join(f"{c.ctrl_type} {c.title}" for c in specs)
+    ctrl = ParamSpec("CTRL_TYPE", 2.0 if 2.0 in types else types[0], types[0], types[-1], "",
+                     f"Attitude controller: {listing}", True, False, "control",
+                     choices=() if contiguous else types)
+    with_presets = [c.title for c in specs if any(p.presets for p in c.params)]
+    loads = " and ".join(with_presets) if len(with_presets) <= 2 else ", ".join(with_presets)
+    preset = _p("CTRL_PRESET", 0, 0, len(PRESET_NAMES) - 1, "",
+                f"Baseline gain preset: 0 paper, 1 tuned (setting it loads the preset's {loads} gains)",
+                "control", is_int=True)
+    return ctrl, preset
 
-#: Baseline presets (DESIGN section 1). Keys are parameter names.
-PRESETS: Mapping[str, Mapping[str, float]] = {
-    "paper": {
-        "MC_ROLL_P": 6.5, "MC_PITCH_P": 6.5, "MC_YAW_P": 4.0,
-        "MC_ROLLRATE_P": 20.0, "MC_PITCHRATE_P": 20.0, "MC_YAWRATE_P": 12.0,
-        "MC_ROLLRATE_I": 40.0, "MC_PITCHRATE_I": 40.0, "MC_YAWRATE_I": 10.0,
-        "MC_ROLLRATE_D": 0.5, "MC_PITCHRATE_D": 0.5, "MC_YAWRATE_D": 0.0,
-        "CDRC_K1": 3.0, "CDRC_K2": 2.5, "CDRC_ZETA": 50.0, "CDRC_D": -0.1,
-    },
-    "tuned": {
-        "MC_ROLL_P": 12.0, "MC_PITCH_P": 12.0, "MC_YAW_P": 6.0,
-        "MC_ROLLRATE_P": 50.0, "MC_PITCHRATE_P": 50.0, "MC_YAWRATE_P": 25.0,
-        "MC_ROLLRATE_I": 100.0, "MC_PITCHRATE_I": 100.0, "MC_YAWRATE_I": 25.0,
-        "MC_ROLLRATE_D": 1.0, "MC_PITCHRATE_D": 1.0, "MC_YAWRATE_D": 0.0,
-        "CDRC_K1": 3.0, "CDRC_K2": 40.0, "CDRC_ZETA": 12.0, "CDRC_D": -0.1,
-    },
-}
+
+def build_table(specs: tuple[ControllerSpec, ...]) -> tuple[ParamSpec, ...]:
+    """The whole table for these controllers (ordered by ctrl_type), refusing a clash of names.
+
+    Order: CTRL_TYPE, CTRL_PRESET, the TD, the built-in laws' parameters (RDCDRC,
+    CDRC, PID: the order the table always had), failsafe and simulation, then the
+    plug-ins' parameters in CTRL_TYPE order. So installing a plug-in never moves the
+    index (PARAM_VALUE param_index) of a built-in parameter.
+    """
+    from protocol.builtin_controllers import BUILTIN_TABLE_ORDER
+
+    if not specs:
+        raise ParamError("no controller is registered")
+    builtin_names = [c.name for c in BUILTIN_TABLE_ORDER]
+    builtins = [c for name in builtin_names for c in specs if c.name == name]
+    plugins = [c for c in specs if c.name not in builtin_names]
+    table = [*_controller_params(specs), *_core_head()]
+    for c in builtins:
+        table += c.params
+    table += _core_tail()
+    for c in plugins:
+        table += c.params
+    owner: dict[str, str] = {}
+    core = {s.name for s in (*_controller_params(specs), *_core_head(), *_core_tail())}
+    for c in specs:
+        for s in c.params:
+            if s.name in core:
+                raise ParamError(f"controller {c.name!r} declares {s.name}, a core parameter")
+            if s.name in owner:
+                raise ParamError(f"controller {c.name!r} declares {s.name}, already declared by {owner[s.name]!r}")
+            owner[s.name] = c.name
+    return tuple(table)
+
+
+@functools.cache
+def param_specs() -> tuple[ParamSpec, ...]:
+    """The table in PARAM_VALUE index order, for every registered controller (built on first use)."""
+    from protocol.controllers import controllers
+
+    return build_table(controllers())
+
+
+@functools.cache
+def _by_name() -> Mapping[str, ParamSpec]:
+    return {s.name: s for s in param_specs()}
+
+
+@functools.cache
+def _presets() -> Mapping[str, Mapping[str, float]]:
+    return {p: {s.name: v for s in param_specs() for n, v in s.presets if n == p} for p in PRESET_NAMES}
+
+
+@functools.cache
+def _controller_names() -> tuple[str, ...]:
+    from protocol.controllers import controllers
+
+    return tuple(c.name for c in controllers())
+
+
+@functools.cache
+def _gain_names() -> frozenset[str]:
+    from protocol.controllers import controllers
+
+    return frozenset(["CTRL_PRESET", *(s.name for s in _core_head()),
+                      *(s.name for c in controllers() for s in c.params)])
+
+
+def __getattr__(name: str) -> object:
+    """PARAM_SPECS, PARAMS, PRESETS and CONTROLLER_NAMES, built from the registry on first use."""
+    if name == "PARAM_SPECS":
+        return param_specs()
+    if name == "PARAMS":
+        return _by_name()
+    if name == "PRESETS":
+        return _presets()
+    if name == "CONTROLLER_NAMES":
+        # Ordered by CTRL_TYPE; index = CTRL_TYPE while the registered ctrl_types are 0, 1, 2, ...
+        # (use controller_name() / controller_index() to be right in every case).
+        return _controller_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+if TYPE_CHECKING:
+    PARAM_SPECS: tuple[ParamSpec, ...]
+    PARAMS: Mapping[str, ParamSpec]
+    PRESETS: Mapping[str, Mapping[str, float]]
+    CONTROLLER_NAMES: tuple[str, ...]
 
 
 def spec(name: str) -> ParamSpec:
     """The spec of `name`, or ParamError naming the unknown parameter."""
     try:
-        return PARAMS[name]
+        return _by_name()[name]
     except KeyError:
         raise ParamError(f"unknown parameter {name!r}") from None
 
@@ -174,12 +269,24 @@ def default(name: str) -> float:
     return spec(name).default
 
 
+def is_gain_param(name: str) -> bool:
+    """True for a parameter that changes the controller's gains live (no reset): the TD,
+    CTRL_PRESET and every registered controller's own parameters."""
+    return name in _gain_names()
+
+
 def controller_index(name: str) -> int:
-    """CTRL_TYPE value of a controller name ('pid', 'cdrc', 'rdcdrc')."""
-    key = name.strip().lower()
-    if key not in CONTROLLER_NAMES:
-        raise ParamError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLER_NAMES)}")
-    return CONTROLLER_NAMES.index(key)
+    """CTRL_TYPE value of a registered controller name ('pid', 'cdrc', 'rdcdrc', or a plug-in's)."""
+    from protocol.controllers import controller
+
+    return controller(name).ctrl_type
+
+
+def controller_name(ctrl_type: float) -> str:
+    """Name of the registered controller with this CTRL_TYPE value (2 and 2.0 both work)."""
+    from protocol.controllers import controller
+
+    return controller(ctrl_type).name
 
 
 def preset_index(name: str) -> int:
@@ -187,7 +294,6 @@ def preset_index(name: str) -> int:
     if key not in PRESET_NAMES:
         raise ParamError(f"unknown preset {name!r}; valid: {', '.join(PRESET_NAMES)}")
     return PRESET_NAMES.index(key)
-
 
 class ParamStore:
     """Current values of every parameter, validated on every write.
@@ -197,7 +303,7 @@ class ParamStore:
     """
 
     def __init__(self, overrides: Mapping[str, float] | None = None) -> None:
-        self._values: dict[str, float] = {s.name: s.default for s in PARAM_SPECS}
+        self._values: dict[str, float] = {s.name: s.default for s in param_specs()}
         self._revision = 0
         if overrides:
             self.update(overrides)
@@ -215,7 +321,7 @@ class ParamStore:
         return self[name]
 
     def names(self) -> list[str]:
-        return [s.name for s in PARAM_SPECS]
+        return [s.name for s in param_specs()]
 
     def as_dict(self) -> dict[str, float]:
         return dict(self._values)
@@ -226,7 +332,7 @@ class ParamStore:
         trial = dict(self._values)
         trial[name] = v
         if name == "CTRL_PRESET":
-            trial.update(PRESETS[PRESET_NAMES[int(v)]])
+            trial.update(_presets()[PRESET_NAMES[int(v)]])
         _check_cross_rules(trial)
         self._values = trial
         self._revision += 1
@@ -240,7 +346,7 @@ class ParamStore:
             v = spec(name).validate(value)
             trial[name] = v
             if name == "CTRL_PRESET":
-                trial.update(PRESETS[PRESET_NAMES[int(v)]])
+                trial.update(_presets()[PRESET_NAMES[int(v)]])
         _check_cross_rules(trial)
         self._values = trial
         self._revision += 1

@@ -1,4 +1,4 @@
-"""Scenarios as data: time-stamped setpoint segments and disturbance events.
+"""Scenarios as data: time-stamped setpoint segments and disturbance events. Pure.
 
 A scenario file is TOML (see protocol/scenarios/*.toml). Parsing is pure (text in,
 Scenario out); `load_scenario` only reads the file or the packaged resource.
@@ -10,14 +10,25 @@ Scenario out); `load_scenario` only reads the file or the packaged resource.
     kind = "step"             # step | ramp | sine | csv
     start_s = 10.0            # active for start_s < t <= end_s
     end_s = 25.0
-    value_deg = 10.0          # step: value; ramp: from_deg/to_deg; sine: amplitude_deg, freq_hz, phase_deg
+    value_deg = 10.0          # step: value_deg; ramp: from_deg, to_deg; sine: amplitude_deg,
+                              # freq_hz, phase_deg; csv: file or data ("t_s,value_deg" rows)
     [[event]]
     at_s = 10.0
     kind = "load"             # load | gust | clear | reset
-    mass_kg = 0.1
-    x_m = 0.0
+    mass_kg = 0.1             # load: mass_kg, x_m, y_m, duration_s, torque_Nm = [x, y, z]
+    x_m = 0.0                 # gust: peak1_N, peak2_N, decay_s
     y_m = 0.1
     duration_s = 10.0
+
+Segments and events are tagged types, one dataclass per kind (`StepSegment`, ...,
+`LoadEvent`, ...), each with a class-level `kind`. What an event means is defined once,
+by `Event.command()`: the MAVLink simulation command (id, params 1-7) that the ground
+station sends and the SITL acts on; the offline runner sends the same command through
+the same link handler (docs/architecture.md, "The link").
+
+Every fault is refused with file, line and field: a missing or mistyped value, a kind
+that does not exist, and a key the kind does not have (a misspelt `duraton_s` would
+otherwise be silently ignored).
 """
 
 from __future__ import annotations
@@ -31,46 +42,93 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any, ClassVar
+
+from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET
 
 AXES = ("roll", "pitch", "yaw")
 SEGMENT_KINDS = ("step", "ramp", "sine", "csv")
 EVENT_KINDS = ("load", "gust", "clear", "reset")
+
+#: Default decay of a gust, s (also what the SITL uses for a 31011 whose param 3 is 0).
+DEFAULT_GUST_DECAY_S = 2.0
+
+Params7 = tuple[float, float, float, float, float, float, float]
+_NO_PARAMS: Params7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot be played; the message names the file, line and field."""
 
 
-@dataclass(frozen=True, slots=True)
-class Segment:
-    """One reference segment on one axis; contributes for start_s < t <= end_s."""
+# --- setpoint segments ------------------------------------------------------------------------
 
+
+@dataclass(frozen=True, slots=True)
+class StepSegment:
+    """A constant value_rad on one axis (0 roll, 1 pitch, 2 yaw) for start_s < t <= end_s."""
+
+    kind: ClassVar[str] = "step"
     axis: int
-    kind: str
     start_s: float
     end_s: float
-    value_rad: float = 0.0
-    from_rad: float = 0.0
-    to_rad: float = 0.0
-    amplitude_rad: float = 0.0
-    freq_hz: float = 0.0
-    phase_rad: float = 0.0
-    csv_t_s: tuple[float, ...] = ()
-    csv_value_rad: tuple[float, ...] = ()
+    value_rad: float
+
+    def value(self, t_s: float) -> float:
+        return self.value_rad if self.start_s < t_s <= self.end_s else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class RampSegment:
+    """A straight line from from_rad at start_s to to_rad at end_s."""
+
+    kind: ClassVar[str] = "ramp"
+    axis: int
+    start_s: float
+    end_s: float
+    from_rad: float
+    to_rad: float
 
     def value(self, t_s: float) -> float:
         if not (self.start_s < t_s <= self.end_s):
             return 0.0
-        if self.kind == "step":
-            return self.value_rad
-        if self.kind == "ramp":
-            span = self.end_s - self.start_s
-            return self.from_rad + (self.to_rad - self.from_rad) * (t_s - self.start_s) / span
-        if self.kind == "sine":
-            return self.amplitude_rad * math.sin(2 * math.pi * self.freq_hz * (t_s - self.start_s) + self.phase_rad)
-        # csv: piecewise linear through the samples (times relative to start_s), held at the ends
+        return self.from_rad + (self.to_rad - self.from_rad) * (t_s - self.start_s) / (self.end_s - self.start_s)
+
+
+@dataclass(frozen=True, slots=True)
+class SineSegment:
+    """amplitude_rad * sin(2 pi freq_hz (t - start_s) + phase_rad)."""
+
+    kind: ClassVar[str] = "sine"
+    axis: int
+    start_s: float
+    end_s: float
+    amplitude_rad: float
+    freq_hz: float
+    phase_rad: float = 0.0
+
+    def value(self, t_s: float) -> float:
+        if not (self.start_s < t_s <= self.end_s):
+            return 0.0
+        return self.amplitude_rad * math.sin(2 * math.pi * self.freq_hz * (t_s - self.start_s) + self.phase_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class CsvSegment:
+    """Piecewise linear through samples (t_s relative to start_s, value_rad), held at the ends."""
+
+    kind: ClassVar[str] = "csv"
+    axis: int
+    start_s: float
+    end_s: float
+    t_s: tuple[float, ...]
+    value_rad: tuple[float, ...]
+
+    def value(self, t_s: float) -> float:
+        if not (self.start_s < t_s <= self.end_s):
+            return 0.0
         rel = t_s - self.start_s
-        ts, vs = self.csv_t_s, self.csv_value_rad
+        ts, vs = self.t_s, self.value_rad
         i = bisect.bisect_right(ts, rel)
         if i == 0:
             return vs[0]
@@ -80,20 +138,106 @@ class Segment:
         return vs[i - 1] + f * (vs[i] - vs[i - 1])
 
 
-@dataclass(frozen=True, slots=True)
-class Event:
-    """A disturbance event sent as a simulation command at scenario time at_s."""
+Segment = StepSegment | RampSegment | SineSegment | CsvSegment
 
+
+# --- events -----------------------------------------------------------------------------------
+
+
+class _EventMeta(type):
+    """Lets the legacy call `Event(at_s, kind, **fields)` build the tagged event of that kind.
+
+    Kept while callers move to the tagged classes (`LoadEvent(at_s, mass_kg=...)`); the
+    tagged classes themselves are built as usual.
+    """
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        if cls is Event:
+            if len(args) < 2 and "kind" not in kwargs:
+                raise TypeError("Event(at_s, kind, **fields): give the kind, or build LoadEvent, GustEvent, ...")
+            kind = kwargs.pop("kind") if "kind" in kwargs else args[1]
+            at_s = kwargs.pop("at_s") if "at_s" in kwargs else args[0]
+            try:
+                sub = EVENT_TYPES[kind]
+            except KeyError:
+                raise ValueError(f"unknown event kind {kind!r}; valid: {', '.join(EVENT_KINDS)}") from None
+            return sub(at_s, *args[2:], **kwargs)  # type: ignore[call-arg]
+        return super().__call__(*args, **kwargs)
+
+
+class Event(metaclass=_EventMeta):
+    """A disturbance event at scenario time at_s (s since arming); one subclass per kind.
+
+    `command()` is what the event means: the MAVLink command (id, params 1-7) that makes
+    the vehicle do it. The ground station sends it at the event's tick, and so does the
+    offline runner, through the same link handler.
+    """
+
+    __slots__ = ()
+    kind: ClassVar[str]
     at_s: float
-    kind: str
+
+    def command(self) -> tuple[int, Params7]:
+        raise NotImplementedError
+
+
+
+@dataclass(frozen=True, slots=True)
+class LoadEvent(Event):
+    """Hang mass_kg at body (x_m, y_m), acting along gravity, and/or apply a body torque (N m),
+    for duration_s (0 = until cleared). Loads add up."""
+
+    kind: ClassVar[str] = "load"
+    at_s: float
     mass_kg: float = 0.0
     x_m: float = 0.0
     y_m: float = 0.0
     duration_s: float = 0.0
     torque_Nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    peak1_N: float = 0.0
-    peak2_N: float = 0.0
-    decay_s: float = 2.0
+
+    def command(self) -> tuple[int, Params7]:
+        t = self.torque_Nm
+        return CMD_SIM_LOAD, (self.mass_kg, self.x_m, self.y_m, self.duration_s, t[0], t[1], t[2])
+
+
+@dataclass(frozen=True, slots=True)
+class GustEvent(Event):
+    """Fire the air jets: peak1_N, peak2_N upward under rotors 1 and 2, decaying over decay_s."""
+
+    kind: ClassVar[str] = "gust"
+    at_s: float
+    peak1_N: float
+    peak2_N: float
+    decay_s: float = DEFAULT_GUST_DECAY_S
+
+    def command(self) -> tuple[int, Params7]:
+        return CMD_SIM_GUST, (self.peak1_N, self.peak2_N, self.decay_s, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class ClearEvent(Event):
+    """Remove every load and gust (a 31010 with every parameter zero)."""
+
+    kind: ClassVar[str] = "clear"
+    at_s: float
+
+    def command(self) -> tuple[int, Params7]:
+        return CMD_SIM_LOAD, _NO_PARAMS
+
+
+@dataclass(frozen=True, slots=True)
+class ResetEvent(Event):
+    """Reset the vehicle: level, at rest, controller states zeroed, loads cleared; stays armed."""
+
+    kind: ClassVar[str] = "reset"
+    at_s: float
+
+    def command(self) -> tuple[int, Params7]:
+        return CMD_SIM_RESET, _NO_PARAMS
+
+
+#: kind -> event class
+EVENT_TYPES: dict[str, type[Event]] = {c.kind: c for c in (LoadEvent, GustEvent, ClearEvent, ResetEvent)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,8 +259,34 @@ class Scenario:
             out[seg.axis] += seg.value(t_s)
         return out[0], out[1], out[2]
 
+    @property
+    def n_ticks(self) -> int:
+        """Control ticks (1 ms) from arming to the scenario's end."""
+        return int(round(self.duration_s * 1e9 / TICK_NS))
+
+    @property
+    def step_reference(self) -> bool:
+        """The reference is made of steps only (settling time and overshoot apply)."""
+        return bool(self.segments) and all(isinstance(s, StepSegment) for s in self.segments)
+
 
 _NUMBER = (int, float)
+
+_SEGMENT_COMMON = ("axis", "kind", "start_s", "end_s")
+_SEGMENT_KEYS: dict[str, tuple[str, ...]] = {
+    "step": ("value_deg",),
+    "ramp": ("from_deg", "to_deg"),
+    "sine": ("amplitude_deg", "freq_hz", "phase_deg"),
+    "csv": ("file", "data"),
+}
+_EVENT_COMMON = ("at_s", "kind")
+_EVENT_KEYS: dict[str, tuple[str, ...]] = {
+    "load": ("mass_kg", "x_m", "y_m", "duration_s", "torque_Nm"),
+    "gust": ("peak1_N", "peak2_N", "decay_s"),
+    "clear": (),
+    "reset": (),
+}
+_TOP_KEYS = ("name", "title", "duration_s", "paper_table", "paper_max_error_deg", "setpoint", "event")
 
 
 class _Ctx:
@@ -137,20 +307,28 @@ class _Ctx:
         return 0
 
     def line_of_key(self, key: str, after_line: int = 0) -> int:
+        """The line of `key = ...` in the table starting at after_line (0: the top level); after_line if absent."""
         pat = re.compile(rf"^\s*{re.escape(key)}\s*=")
         for i in range(max(after_line, 1), len(self.lines) + 1):
-            if pat.match(self.lines[i - 1]):
-                return i
-            if i > after_line and after_line and self.lines[i - 1].lstrip().startswith("[") and i != after_line:
+            text = self.lines[i - 1]
+            if i > after_line and text.lstrip().startswith("["):
                 break
+            if pat.match(text):
+                return i
         return after_line
 
     def error(self, line: int, fieldname: str, why: str) -> ScenarioError:
         where = f"{self.source}:{line}" if line else self.source
         return ScenarioError(f"{where}: field '{fieldname}': {why}")
 
+    def refuse_unknown(self, table: dict[str, Any], allowed: tuple[str, ...], line: int, what: str) -> None:
+        for key in table:
+            if key not in allowed:
+                raise self.error(self.line_of_key(key, line) or line, key,
+                                 f"unknown field of {what}; valid: {', '.join(allowed)}")
 
-def _num(table: dict, key: str, ctx: _Ctx, line: int, *, required: bool = True, default: float = 0.0,
+
+def _num(table: dict[str, Any], key: str, ctx: _Ctx, line: int, *, required: bool = True, default: float = 0.0,
          positive: bool = False, nonneg: bool = False) -> float:
     if key not in table:
         if required:
@@ -170,30 +348,41 @@ def _num(table: dict, key: str, ctx: _Ctx, line: int, *, required: bool = True, 
     return v
 
 
-def _parse_segment(tab: dict, i: int, ctx: _Ctx, duration_s: float, base_dir: Path | None) -> Segment:
+def _kind(tab: dict[str, Any], kinds: tuple[str, ...], ctx: _Ctx, line: int) -> str:
+    kind = tab.get("kind")
+    if kind not in kinds:
+        raise ctx.error(ctx.line_of_key("kind", line) or line, "kind", f"{kind!r} is not one of {', '.join(kinds)}")
+    return str(kind)
+
+
+def _parse_segment(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float, base_dir: Path | None) -> Segment:
     line = ctx.line_of_table("setpoint", i)
     axis = tab.get("axis")
     if axis not in AXES:
         raise ctx.error(ctx.line_of_key("axis", line) or line, "axis", f"{axis!r} is not one of {', '.join(AXES)}")
-    kind = tab.get("kind")
-    if kind not in SEGMENT_KINDS:
-        raise ctx.error(ctx.line_of_key("kind", line) or line, "kind", f"{kind!r} is not one of {', '.join(SEGMENT_KINDS)}")
+    kind = _kind(tab, SEGMENT_KINDS, ctx, line)
+    ctx.refuse_unknown(tab, _SEGMENT_COMMON + _SEGMENT_KEYS[kind], line, f"a {kind} setpoint")
     start = _num(tab, "start_s", ctx, line, required=False, default=0.0, nonneg=True)
     end = _num(tab, "end_s", ctx, line, required=False, default=duration_s)
     if end <= start:
         raise ctx.error(ctx.line_of_key("end_s", line), "end_s", f"{end} must be after start_s ({start})")
     d2r = math.radians
-    ax = AXES.index(axis)
+    ax = AXES.index(str(axis))
     if kind == "step":
-        return Segment(ax, kind, start, end, value_rad=d2r(_num(tab, "value_deg", ctx, line)))
+        return StepSegment(ax, start, end, d2r(_num(tab, "value_deg", ctx, line)))
     if kind == "ramp":
-        return Segment(ax, kind, start, end, from_rad=d2r(_num(tab, "from_deg", ctx, line)),
-                       to_rad=d2r(_num(tab, "to_deg", ctx, line)))
+        return RampSegment(ax, start, end, d2r(_num(tab, "from_deg", ctx, line)), d2r(_num(tab, "to_deg", ctx, line)))
     if kind == "sine":
-        return Segment(ax, kind, start, end, amplitude_rad=d2r(_num(tab, "amplitude_deg", ctx, line)),
-                       freq_hz=_num(tab, "freq_hz", ctx, line, positive=True),
-                       phase_rad=d2r(_num(tab, "phase_deg", ctx, line, required=False)))
-    # csv: a file of "t_s,value_deg" rows (times relative to start_s), or inline text under `data`
+        return SineSegment(ax, start, end, d2r(_num(tab, "amplitude_deg", ctx, line)),
+                           _num(tab, "freq_hz", ctx, line, positive=True),
+                           d2r(_num(tab, "phase_deg", ctx, line, required=False)))
+    ts, vs = _csv_samples(tab, ctx, line, base_dir)
+    return CsvSegment(ax, start, end, ts, vs)
+
+
+def _csv_samples(tab: dict[str, Any], ctx: _Ctx, line: int,
+                 base_dir: Path | None) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A csv segment's samples: a file of "t_s,value_deg" rows (times relative to start_s), or inline `data`."""
     if "file" in tab:
         name = tab["file"]
         path = Path(name) if base_dir is None else base_dir / name
@@ -215,7 +404,8 @@ def _parse_segment(tab: dict, i: int, ctx: _Ctx, duration_s: float, base_dir: Pa
         except (ValueError, IndexError):
             if row_no == 1:
                 continue  # a header row
-            raise ctx.error(line, "data", f"csv row {row_no}: expected 't_s,value_deg', got {','.join(row)!r}") from None
+            raise ctx.error(line, "data",
+                            f"csv row {row_no}: expected 't_s,value_deg', got {','.join(row)!r}") from None
         if not (math.isfinite(t) and math.isfinite(v)):
             raise ctx.error(line, "data", f"csv row {row_no}: non-finite value")
         if ts and t <= ts[-1]:
@@ -224,28 +414,42 @@ def _parse_segment(tab: dict, i: int, ctx: _Ctx, duration_s: float, base_dir: Pa
         vs.append(math.radians(v))
     if len(ts) < 1:
         raise ctx.error(line, "data", "csv has no samples")
-    return Segment(ax, kind, start, end, csv_t_s=tuple(ts), csv_value_rad=tuple(vs))
+    return tuple(ts), tuple(vs)
 
 
-def _parse_event(tab: dict, i: int, ctx: _Ctx) -> Event:
+def _parse_event(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float) -> Event:
     line = ctx.line_of_table("event", i)
-    kind = tab.get("kind")
-    if kind not in EVENT_KINDS:
-        raise ctx.error(ctx.line_of_key("kind", line) or line, "kind", f"{kind!r} is not one of {', '.join(EVENT_KINDS)}")
+    kind = _kind(tab, EVENT_KINDS, ctx, line)
+    ctx.refuse_unknown(tab, _EVENT_COMMON + _EVENT_KEYS[kind], line, f"a {kind} event")
     at = _num(tab, "at_s", ctx, line, nonneg=True)
+    if at > duration_s:
+        raise ctx.error(ctx.line_of_key("at_s", line), "at_s", f"{at} is after the end ({duration_s} s)")
     if kind == "load":
         torque = tab.get("torque_Nm", [0.0, 0.0, 0.0])
-        if not (isinstance(torque, list) and len(torque) == 3 and all(isinstance(x, _NUMBER) and math.isfinite(x) for x in torque)):
-            raise ctx.error(ctx.line_of_key("torque_Nm", line), "torque_Nm", f"expected 3 finite numbers, got {torque!r}")
-        return Event(at, kind, mass_kg=_num(tab, "mass_kg", ctx, line, required=False, nonneg=True),
-                     x_m=_num(tab, "x_m", ctx, line, required=False), y_m=_num(tab, "y_m", ctx, line, required=False),
-                     duration_s=_num(tab, "duration_s", ctx, line, required=False, nonneg=True),
-                     torque_Nm=(float(torque[0]), float(torque[1]), float(torque[2])))
+        if not (isinstance(torque, list) and len(torque) == 3
+                and all(isinstance(x, _NUMBER) and not isinstance(x, bool) and math.isfinite(x) for x in torque)):
+            raise ctx.error(ctx.line_of_key("torque_Nm", line), "torque_Nm",
+                            f"expected 3 finite numbers, got {torque!r}")
+        return LoadEvent(at, mass_kg=_num(tab, "mass_kg", ctx, line, required=False, nonneg=True),
+                         x_m=_num(tab, "x_m", ctx, line, required=False),
+                         y_m=_num(tab, "y_m", ctx, line, required=False),
+                         duration_s=_num(tab, "duration_s", ctx, line, required=False, nonneg=True),
+                         torque_Nm=(float(torque[0]), float(torque[1]), float(torque[2])))
     if kind == "gust":
-        return Event(at, kind, peak1_N=_num(tab, "peak1_N", ctx, line, nonneg=True),
-                     peak2_N=_num(tab, "peak2_N", ctx, line, nonneg=True),
-                     decay_s=_num(tab, "decay_s", ctx, line, required=False, default=2.0, positive=True))
-    return Event(at, kind)
+        return GustEvent(at, peak1_N=_num(tab, "peak1_N", ctx, line, nonneg=True),
+                         peak2_N=_num(tab, "peak2_N", ctx, line, nonneg=True),
+                         decay_s=_num(tab, "decay_s", ctx, line, required=False, default=DEFAULT_GUST_DECAY_S,
+                                      positive=True))
+    if kind == "clear":
+        return ClearEvent(at)
+    return ResetEvent(at)
+
+
+def _tables(doc: dict[str, Any], key: str, ctx: _Ctx) -> list[dict[str, Any]]:
+    value = doc.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+        raise ctx.error(ctx.line_of_key(key), key, f"must be an array of tables ([[{key}]])")
+    return value
 
 
 def parse_scenario(text: str, source: str = "<text>", base_dir: Path | None = None) -> Scenario:
@@ -255,22 +459,25 @@ def parse_scenario(text: str, source: str = "<text>", base_dir: Path | None = No
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    for key in doc:
+        if key not in _TOP_KEYS:
+            line = ctx.line_of_key(key) or next((i for i, t in enumerate(ctx.lines, start=1)
+                                                 if re.match(rf"^\s*\[+\s*{re.escape(key)}\b", t)), 0)
+            raise ctx.error(line, key, f"unknown field of a scenario; valid: {', '.join(_TOP_KEYS)}")
     name = doc.get("name")
     if not isinstance(name, str) or not name:
         raise ctx.error(ctx.line_of_key("name"), "name", "missing or not a string")
     duration = _num(doc, "duration_s", ctx, ctx.line_of_key("duration_s"), positive=True)
-    segs = doc.get("setpoint", [])
-    evs = doc.get("event", [])
-    if not isinstance(segs, list) or not isinstance(evs, list):
-        raise ctx.error(0, "setpoint", "setpoint and event must be arrays of tables ([[setpoint]], [[event]])")
-    segments = tuple(_parse_segment(t, i, ctx, duration, base_dir) for i, t in enumerate(segs))
-    events = tuple(sorted((_parse_event(t, i, ctx) for i, t in enumerate(evs)), key=lambda e: e.at_s))
-    for i, e in enumerate(events):
-        if e.at_s > duration:
-            raise ctx.error(ctx.line_of_table("event", i), "at_s", f"{e.at_s} is after the end ({duration} s)")
+    segments = tuple(_parse_segment(t, i, ctx, duration, base_dir) for i, t in enumerate(_tables(doc, "setpoint", ctx)))
+    parsed = [_parse_event(t, i, ctx, duration) for i, t in enumerate(_tables(doc, "event", ctx))]
+    events = tuple(sorted(parsed, key=lambda e: e.at_s))
     paper: dict[str, tuple[float, float, float]] = {}
-    for ctrl, vals in doc.get("paper_max_error_deg", {}).items():
-        if isinstance(vals, list) and len(vals) == 3:
+    table = doc.get("paper_max_error_deg", {})
+    if not isinstance(table, dict):
+        raise ctx.error(ctx.line_of_key("paper_max_error_deg"), "paper_max_error_deg", "expected a table")
+    for ctrl, vals in table.items():
+        if (isinstance(vals, list) and len(vals) == 3
+                and all(isinstance(x, _NUMBER) and not isinstance(x, bool) for x in vals)):
             paper[ctrl] = (float(vals[0]), float(vals[1]), float(vals[2]))
         else:
             raise ctx.error(ctx.line_of_key(ctrl), f"paper_max_error_deg.{ctrl}", "expected [roll, pitch, yaw]")
@@ -293,7 +500,8 @@ def tick_time_s(tick: int) -> float:
 
 
 def event_tick(event: Event) -> int:
-    """The control tick (1 ms, since arming) at which an event applies."""
+    """The control tick (1 ms, since arming) at which an event applies: its command is
+    acted on after tick event_tick - 1 and before tick event_tick."""
     return int(round(event.at_s * 1e9 / TICK_NS))
 
 

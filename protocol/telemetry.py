@@ -1,4 +1,4 @@
-"""The vehicle's outgoing MAVLink messages, built from a controller snapshot (DESIGN section 3). Pure.
+"""The link's MAVLink messages, built from values (docs/architecture.md, "The link"). Pure.
 
 No sockets, no clocks: every function turns values into pymavlink message objects
 (`pymavlink.dialects.v20.common`), which the endpoint packs and sends. The ground
@@ -10,7 +10,10 @@ station decodes the same messages, so the field mapping lives here once:
   ACTUATOR_OUTPUT_STATUS (rotor speeds, rad/s, in actuator[0..3]);
 - HEARTBEAT, SYS_STATUS, STATUSTEXT (chunked above 50 characters), PARAM_VALUE
   (integers as their value cast to float, the ArduPilot convention), COMMAND_ACK,
-  SYSTEM_TIME (the lockstep acknowledgement), TIMESYNC, AUTOPILOT_VERSION.
+  SYSTEM_TIME (the lockstep acknowledgement), TIMESYNC, AUTOPILOT_VERSION;
+- what the ground station sends that the vehicle acts on: `setpoint_message`
+  (SET_ATTITUDE_TARGET), `command_long`; the GCS and the offline runner both build
+  them here, so the vehicle gets the same frames from either.
 
 Times: time_boot_ms / time_usec are vehicle time (ns since boot in, truncated).
 """
@@ -18,14 +21,16 @@ Times: time_boot_ms / time_usec are vehicle time (ns since boot in, truncated).
 from __future__ import annotations
 
 import math
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from protocol.link import DEBUG_VECT_NAMES
+from protocol.link import DEBUG_VECT_NAMES, SETPOINT_TYPE_MASK, VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.mapping import euler_to_quat
 from protocol.params import PARAM_SPECS, ParamSpec
+from protocol.vehicle_state import heartbeat_state
 
 Vec3 = tuple[float, float, float]
 
@@ -36,12 +41,6 @@ ROTOR_COUNT = 4
 _ACTUATOR_SLOTS = 32
 _UINT32_MASK = 0xFFFF_FFFF
 _UINT16_MAX = 0xFFFF
-
-#: The decoded setpoint thrust is resolved to this (N): finer than the float32 link's own
-#: resolution (about 0.9 uN at hover), so a thrust given in whole uN (the paper's 8.91 N)
-#: survives the link exactly and lockstep matches the offline runner bit for bit.
-THRUST_RESOLUTION_N = 1e-6
-THRUST_DECIMALS = 6
 
 #: Message types of one telemetry bundle and how many of each.
 BUNDLE_COUNTS: dict[str, int] = {
@@ -63,23 +62,35 @@ CAPABILITIES = (
 class ControlSnapshot(Protocol):
     """What the bundle needs from a controller output (sitl.control.base.ControlOutput fits)."""
 
-    eta_r1: Vec3
-    sigma_r: Vec3
-    u_D: Vec3
-    f_c: Vec3
-    fv_hat: Vec3
-    gain: Vec3
+    @property
+    def eta_r1(self) -> Vec3: ...
+    @property
+    def sigma_r(self) -> Vec3: ...
+    @property
+    def u_D(self) -> Vec3: ...
+    @property
+    def f_c(self) -> Vec3: ...
+    @property
+    def fv_hat(self) -> Vec3: ...
+    @property
+    def gain(self) -> Vec3: ...
 
 
 class TickSnapshot(Protocol):
     """What the bundle needs from one tick (sitl.records.TickRecord fits)."""
 
-    t_ns: int
-    eta: Vec3
-    sigma: Vec3
-    control: ControlSnapshot
-    omega_rad_s: Sequence[float]
-    dist_torque_Nm: Vec3
+    @property
+    def t_ns(self) -> int: ...
+    @property
+    def eta(self) -> Vec3: ...
+    @property
+    def sigma(self) -> Vec3: ...
+    @property
+    def control(self) -> ControlSnapshot: ...
+    @property
+    def omega_rad_s(self) -> Sequence[float]: ...
+    @property
+    def dist_torque_Nm(self) -> Vec3: ...
 
 
 def time_boot_ms(t_ns: int) -> int:
@@ -108,13 +119,16 @@ def telemetry_bundle(tick: TickSnapshot, thrust_norm: float) -> list[mav.MAVLink
     return out
 
 
-def heartbeat(armed: bool) -> mav.MAVLink_heartbeat_message:
-    """The vehicle's HEARTBEAT: a generic-autopilot quadrotor, armed flag in base_mode."""
+def heartbeat(armed: bool, failsafe_bits: int = 0) -> mav.MAVLink_heartbeat_message:
+    """The vehicle's HEARTBEAT: a generic-autopilot quadrotor, armed flag in base_mode;
+    system_status and custom_mode from `protocol.vehicle_state.heartbeat_state` (MAV_STATE_CRITICAL
+    and the causes' bits while a failsafe is active)."""
     base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
     if armed:
         base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
-    state = mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY
-    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC, base, 0, state, 3)
+    state, custom_mode = heartbeat_state(armed, failsafe_bits)
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC, base, custom_mode,
+                                         state, 3)
 
 
 def is_armed(msg: mav.MAVLink_heartbeat_message) -> bool:
@@ -133,7 +147,8 @@ SENSORS_PRESENT = (
 SENSORS_HEALTHY = SENSORS_PRESENT | mav.MAV_SYS_STATUS_GEOFENCE
 
 
-def sys_status(load_permille: float, errors_comm: int, rejected_measurements: int = 0) -> mav.MAVLink_sys_status_message:
+def sys_status(load_permille: float, errors_comm: int,
+               rejected_measurements: int = 0) -> mav.MAVLink_sys_status_message:
     """SYS_STATUS: load = loop CPU use in per mille (d%), errors_comm = rejected frames.
 
     errors_count1 carries the measurement guard's rejected samples. No battery.
@@ -244,16 +259,38 @@ def autopilot_version(sw_version: int = 0x0001_0000) -> mav.MAVLink_autopilot_ve
                                                  0, 0, 0, [0] * 18)
 
 
+# --- what the ground station sends -------------------------------------------------------------
+
+
+def setpoint_message(time_boot_ms: int, eta_ref_rad: Sequence[float], thrust_norm: float,
+                     target_system: int = VEHICLE_SYSID, target_component: int = VEHICLE_COMPID
+                     ) -> mav.MAVLink_set_attitude_target_message:
+    """SET_ATTITUDE_TARGET: q from the Euler reference (rad), body rates ignored, thrust normalised to [0, 1].
+
+    time_boot_ms is the sender's clock (in lockstep: the vehicle time to advance to).
+    """
+    q = euler_to_quat(float(eta_ref_rad[0]), float(eta_ref_rad[1]), float(eta_ref_rad[2]))
+    return mav.MAVLink_set_attitude_target_message(int(time_boot_ms) & _UINT32_MASK, target_system, target_component,
+                                                   SETPOINT_TYPE_MASK, list(q), 0.0, 0.0, 0.0, float(thrust_norm))
+
+
+def command_long(command: int, params: Sequence[float] = (), target_system: int = VEHICLE_SYSID,
+                 target_component: int = VEHICLE_COMPID, confirmation: int = 0) -> mav.MAVLink_command_long_message:
+    """COMMAND_LONG with params 1-7 (missing ones 0)."""
+    p = [float(x) for x in params][:7]
+    p += [0.0] * (7 - len(p))
+    return mav.MAVLink_command_long_message(target_system, target_component, int(command), confirmation, *p)
+
+
 # --- decoding what the ground station sends ----------------------------------------------------
 
 
 def decimal_from_float32(value: float) -> float:
     """A float32 link field as the shortest decimal that gives the same float32.
 
-    COMMAND_LONG carries its parameters as float32: 0.1 kg arrives as 0.10000000149.
-    Read back as the decimal the sender typed (0.1), a scenario value sent over the
-    link equals the one the offline runner reads from the scenario file. Non-finite
-    values are returned unchanged.
+    PARAM_SET carries its value as float32: 0.1 arrives as 0.10000000149. The parameter
+    protocol reads it back as the decimal the sender typed (0.1), so a parameter set from
+    a ground station reads back as typed. Non-finite values are returned unchanged.
     """
     if not math.isfinite(value):
         return value
@@ -261,5 +298,5 @@ def decimal_from_float32(value: float) -> float:
 
 
 def thrust_from_link(thrust_norm: float, max_thrust_N: float) -> float:
-    """SET_ATTITUDE_TARGET's normalised thrust to total thrust in N (resolved to THRUST_RESOLUTION_N)."""
-    return round(thrust_norm * max_thrust_N, THRUST_DECIMALS)
+    """SET_ATTITUDE_TARGET's normalised thrust to total thrust in N."""
+    return thrust_norm * max_thrust_N

@@ -3,6 +3,16 @@
     sitl [--listen HOST:PORT] [--lockstep] ...        the real-time SITL behind MAVLink (see sitl.server)
     sitl sim --scenario paper-2 --controller rdcdrc   the offline runner
     sitl sim --scenario paper-2 --compare             PID, CDRC and RDCDRC side by side (Table 1 layout)
+    sitl sim --scenario paper-2 --json                one JSON document on stdout (protocol.results)
+
+Options anywhere: every option means the same before or after the sub-command
+(`sitl --seed 7 sim ...` = `sitl sim --seed 7 ...`). One that does not apply to the
+command is refused with exit status 2 and one line saying so, never ignored. Faults in
+the input (a scenario, a parameter) exit 2 with one line; a flight that fails exits 1.
+
+The sub-command is the first word that is not an option or an option's value; the rest of
+the line is parsed by that command's own parser, which holds the options of every sitl
+command (sitl.options) and its own.
 """
 
 from __future__ import annotations
@@ -11,124 +21,217 @@ import argparse
 import datetime as dt
 import logging
 import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
-from protocol.metrics import AXIS_NAMES, format_table
-from protocol.params import CONTROLLER_NAMES, PRESET_NAMES, ParamError, ParamStore, preset_index
+from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
+from sitl.options import add_common_arguments, build_params
 
 EXIT_USAGE = 2
+EXIT_FAILED = 1
 
 log = logging.getLogger("sitl")
 
 
-def parse_param_assignments(items: Sequence[str]) -> dict[str, float]:
-    """NAME=VALUE strings to a dict; ParamError on a malformed one."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise ParamError(f"--param {item!r}: expected NAME=VALUE")
-        try:
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise ParamError(f"--param {item!r}: {value!r} is not a number") from None
-    return out
+class UsageError(Exception):
+    """A command line that cannot run; the message is the one line to print."""
 
 
-def build_params(baselines: str, assignments: Sequence[str], seed: int | None) -> ParamStore:
-    store = ParamStore()
-    store.set("CTRL_PRESET", preset_index(baselines))
-    if seed is not None:
-        store.set("SIM_SEED", seed)
-    store.update(parse_param_assignments(assignments))
-    return store
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage fault as one line (and exit status 2), pointing to --help."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
 
 
-def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--baselines", default="paper", choices=PRESET_NAMES,
-                   help="gain preset of the PID and CDRC baselines (default paper)")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a parameter before starting (repeatable)")
-    p.add_argument("--seed", type=int, default=None, help="SIM_SEED: sensor noise and turbulence seed")
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One sitl command: its name ('' = no sub-command), help, own options and runner."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], list[argparse.Action]]
+    run: Callable[[argparse.Namespace], int]
 
 
-def _sim_parser(sub) -> None:
-    p = sub.add_parser("sim", help="fly a scenario offline, as fast as the CPU allows")
-    p.add_argument("--scenario", required=True, help="paper-1, paper-2, paper-3 or a scenario .toml file")
-    p.add_argument("--controller", default="rdcdrc", help=f"one of {', '.join(CONTROLLER_NAMES)}")
-    p.add_argument("--compare", action="store_true", help="run all three controllers and print the paper's table")
-    p.add_argument("--log-dir", default="logs", help="folder of the onboard log (default logs/)")
-    p.add_argument("--no-log", action="store_true", help="do not write the onboard log")
-    _add_common(p)
+def _controller_names() -> tuple[str, ...]:
+    """The registered controllers' names (the registry loads here: a broken plug-in is a ParamError)."""
+    from protocol.controllers import controllers
+
+    return tuple(c.name for c in controllers())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sitl", description="rdcdrc SITL flight controller")
-    sub = parser.add_subparsers(dest="command")
-    _sim_parser(sub)
-    from sitl.server import add_server_arguments  # the real-time SITL's own options
+def _add_sim_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    g = p.add_argument_group("offline runner (sitl sim)")
+    return [
+        g.add_argument("--scenario", required=True, help="paper-1, paper-2, paper-3 or a scenario .toml file"),
+        g.add_argument("--controller", default="rdcdrc", help=f"one of {', '.join(_controller_names())}"),
+        g.add_argument("--compare", action="store_true", help="run all three controllers and print the paper's table"),
+        g.add_argument("--json", action="store_true",
+                       help="print one JSON document of the runs' metrics on stdout (human text goes to stderr)"),
+    ]
 
-    add_server_arguments(parser)
-    _add_common(parser)
-    return parser
+
+def _add_server_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
+    from sitl.server import add_server_arguments
+
+    return add_server_arguments(p)
 
 
-def _run_sim(args) -> int:
-    from sitl.offline import run_offline
+def _run_server(args: argparse.Namespace) -> int:
+    from sitl.server import run_server
+
+    return run_server(args)
+
+
+def _run_sim(args: argparse.Namespace) -> int:
+    from protocol.results import results_document
+    from sitl.offline import OfflineFlightError, run_offline
     from sitl.onboard_log import OnboardLog, default_log_path
 
     scenario = load_scenario(args.scenario)
+    names = _controller_names()
     if args.compare:
-        controllers = list(CONTROLLER_NAMES)
+        controllers = list(names)
     else:
-        if args.controller.strip().lower() not in CONTROLLER_NAMES:
-            raise ParamError(f"unknown controller {args.controller!r}; valid: {', '.join(CONTROLLER_NAMES)}")
-        controllers = [args.controller.strip().lower()]
-    results = {}
+        name = args.controller.strip().lower()
+        if name not in names:
+            raise ParamError(f"unknown controller {args.controller!r}; valid: {', '.join(names)}")
+        controllers = [name]
+    human = sys.stderr if args.json else sys.stdout
+    # the link handler's routine notices (armed, disarmed) are the offline ground station's business;
+    # what the vehicle refuses still reaches the user as the run's notes
+    logging.getLogger("sitl.link").setLevel(logging.WARNING)
+    runs = {}
     for ctrl in controllers:
         params = build_params(args.baselines, args.param, args.seed)
         onboard = None
         if not args.no_log:
-            Path(args.log_dir).mkdir(parents=True, exist_ok=True)
-            path = default_log_path(Path(args.log_dir), "sitl", dt.datetime.now(dt.timezone.utc))
+            folder = Path(args.log_dir)
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UsageError(f"sitl sim: error: cannot create the log folder {folder}: "
+                                 f"{exc.strerror or exc} (use --log-dir DIR or --no-log)") from None
+            path = default_log_path(folder, "sitl", dt.datetime.now(dt.UTC))
             onboard = OnboardLog(path, {"scenario": scenario.name, "controller": ctrl, "mode": "offline",
                                         "baselines": args.baselines, "params": params.as_dict()},
                                  background=False)
         try:
-            res = run_offline(scenario, ctrl, params, on_tick=onboard.append if onboard else None)
+            run = run_offline(scenario, ctrl, params, on_tick=onboard.append if onboard else None)
+        except OfflineFlightError as exc:
+            sys.stderr.write(f"sitl sim: {scenario.name} / {ctrl} failed: {exc}\n")
+            return EXIT_FAILED
         finally:
             if onboard is not None:
                 onboard.close()
-        results[ctrl] = res
-        out = sys.stdout
-        out.write(f"{scenario.name} / {ctrl}: 60 s simulated in {res.wall_s:.2f} s wall "
-                  f"({scenario.duration_s / max(res.wall_s, 1e-9):.0f}x real time)\n")
-        for ax, name in enumerate(AXIS_NAMES):
-            out.write(f"  {name:<5}  max |e| {res.stats.max_deg[ax]:7.3f} deg   rms {res.stats.rms_deg[ax]:7.3f} deg\n")
+        runs[ctrl] = run
+        human.write(f"{scenario.name} / {ctrl}: {run.duration_s:g} s simulated in {run.wall_s:.2f} s wall "
+                    f"({run.duration_s / max(run.wall_s, 1e-9):.0f}x real time)\n")
+        for ax, axis in enumerate(AXIS_NAMES):
+            human.write(f"  {axis:<5}  max |e| {run.stats.max_deg[ax]:7.3f} deg   "
+                        f"rms {run.stats.rms_deg[ax]:7.3f} deg\n")
+        for note in run.notes:
+            human.write(f"  vehicle: {note}\n")
         if onboard is not None:
-            out.write(f"  onboard log: {onboard.path}\n")
+            human.write(f"  onboard log: {onboard.path}\n")
     if args.compare:
-        title = f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, baselines {args.baselines})"
-        sys.stdout.write("\n" + format_table({c: r.stats for c, r in results.items()},
-                                             scenario.paper_max_error_deg or None, title) + "\n")
+        title = (f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, "
+                 f"baselines {args.baselines})")
+        human.write("\n" + format_table({c: r.stats for c, r in runs.items()},
+                                        scenario.paper_max_error_deg or None, title) + "\n")
+    if args.json:
+        sys.stdout.write(results_document([r.run_result() for r in runs.values()]) + "\n")
     return 0
+
+
+SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", _add_server_arguments, _run_server)
+#: the sub-commands, by name
+COMMANDS: dict[str, Command] = {
+    "sim": Command("sim", "fly a scenario offline, as fast as the CPU allows", _add_sim_arguments, _run_sim),
+}
+
+
+def build_parser(command: str = "") -> tuple[argparse.ArgumentParser, list[argparse.Action]]:
+    """The parser of one command ('' = sitl with no sub-command) and the actions of its options."""
+    cmd = COMMANDS[command] if command else SERVE
+    if command:
+        parser = _Parser(prog=f"sitl {command}", description=cmd.help, allow_abbrev=False)
+    else:
+        subs = "\n".join(f"  sitl {c.name:<6} {c.help} (sitl {c.name} --help)" for c in COMMANDS.values())
+        parser = _Parser(prog="sitl", description="rdcdrc SITL flight controller. With no sub-command: "
+                         f"{SERVE.help}.\n\nsub-commands:\n{subs}", allow_abbrev=False,
+                         formatter_class=argparse.RawDescriptionHelpFormatter,
+                         epilog="Every option means the same before or after the sub-command; one that does not "
+                                "apply to a command is refused.")
+    actions = cmd.add_arguments(parser) + add_common_arguments(parser)
+    return parser, actions
+
+
+def _option_strings(actions: Sequence[argparse.Action]) -> dict[str, argparse.Action]:
+    return {s: a for a in actions for s in a.option_strings}
+
+
+def split_command(argv: Sequence[str]) -> tuple[str, list[str]]:
+    """(sub-command or '', the other words): the first word that is no option nor an option's value."""
+    known: dict[str, argparse.Action] = {}
+    for name in ("", *COMMANDS):
+        known.update(_option_strings(build_parser(name)[1]))
+    words = list(argv)
+    i = 0
+    while i < len(words):
+        w = words[i]
+        if w == "--":
+            break
+        if w.startswith("-"):
+            action = known.get(w.split("=", 1)[0])
+            takes_value = action is not None and action.nargs != 0 and "=" not in w
+            i += 2 if takes_value else 1
+            continue
+        if w in COMMANDS:
+            return w, words[:i] + words[i + 1:]
+        return "", words  # a stray word: the parser of `sitl` refuses it
+    return "", words
+
+
+def _refuse_foreign(command: str, leftovers: list[str]) -> None:
+    """An option of another command: say where it applies."""
+    mine = "sitl " + command if command else "sitl"
+    for word in leftovers:
+        opt = word.split("=", 1)[0]
+        for other in ("", *COMMANDS):
+            if other == command:
+                continue
+            if opt in _option_strings(build_parser(other)[1]):
+                where = f"sitl {other}" if other else "sitl (serving MAVLink, no sub-command)"
+                raise UsageError(f"{mine}: error: {opt} does not apply to '{mine}'; it is an option of {where}")
+    raise UsageError(f"{mine}: error: unrecognized arguments: {' '.join(leftovers)} (see {mine} --help)")
+
+
+def parse_args(argv: Sequence[str]) -> tuple[Command, argparse.Namespace]:
+    """The command and its options; UsageError with the one line to print."""
+    command, words = split_command(argv)
+    parser, _ = build_parser(command)
+    args, leftovers = parser.parse_known_args(words)
+    if leftovers:
+        _refuse_foreign(command, leftovers)
+    args.command = command or None
+    return (COMMANDS[command] if command else SERVE), args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
-        if args.command == "sim":
-            return _run_sim(args)
-        from sitl.server import run_server
-
-        return run_server(args)
+        cmd, args = parse_args(sys.argv[1:] if argv is None else argv)
+        return cmd.run(args)
+    except UsageError as exc:
+        sys.stderr.write(f"{exc}\n")
+        return EXIT_USAGE
     except (ParamError, ScenarioError) as exc:
-        parser.exit(EXIT_USAGE, f"sitl: error: {exc}\n")
-    return 0
+        sys.stderr.write(f"sitl: error: {exc}\n")
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

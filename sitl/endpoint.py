@@ -1,4 +1,8 @@
-"""The vehicle's MAVLink 2 UDP endpoint: one socket, pymavlink's generated codec, peers, signing.
+"""The vehicle's MAVLink 2 endpoints: pymavlink's generated codec, peers, signing, and a transport.
+
+`MavEndpoint` is the codec and the bookkeeping; `UdpEndpoint` carries it over one UDP
+socket (the SITL server), `MemoryEndpoint` through in-process queues (the offline
+runner), so both feed the link handler through the same parse path.
 
 - Parsing uses `pymavlink.dialects.v20.common.MAVLink` with robust_parsing, one
   datagram at a time (a truncated frame never swallows the next datagram). Garbage
@@ -14,6 +18,8 @@
   The signature check is done here rather than by pymavlink's, so that a frame with
   a bad signature never moves a stream's timestamp.
 
+The key file is read by `runtime.signing_key.load_signing_key` (shared with the GCS).
+
 Nothing here knows the vehicle; the link handler decides what a message means.
 """
 
@@ -24,14 +30,14 @@ import logging
 import select
 import socket
 import time
+from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
-from pathlib import Path
-from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mav
 
-from protocol.signing import SIGNING_KEY_BYTES, SigningKeyError, signing_key_from_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
+from protocol.signing import SIGNING_KEY_BYTES
 
 log = logging.getLogger("sitl.endpoint")
 
@@ -78,18 +84,6 @@ def parse_host_port(text: str) -> Address:
     if not 0 <= port <= 65535:
         raise ValueError(f"--listen {text!r}: port {port} is out of range 0-65535")
     return host.strip("[]"), port
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a signing key file (see signing_key_from_bytes); ValueError/OSError with the reason."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ValueError(f"cannot read signing key file {path}: {exc.strerror}") from None
-    try:
-        return signing_key_from_bytes(data)
-    except SigningKeyError as exc:
-        raise ValueError(f"signing key file {path}: {exc}") from None
 
 
 def signing_timestamp_now(unix_s: float) -> int:
@@ -163,33 +157,20 @@ class Received:
     authenticated: bool
 
 
-class UdpEndpoint:
-    """The vehicle's UDP socket (non-blocking) with the MAVLink codec; see the module docstring."""
+class MavEndpoint:
+    """The MAVLink codec of the vehicle's link without a transport: parsing, signing, peers, counters.
 
-    def __init__(self, host: str, port: int, signing_key: bytes | None = None, *,
-                 rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES, peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S,
+    Subclasses move the bytes: `UdpEndpoint` over a socket, `MemoryEndpoint` through
+    in-process queues (the offline runner). Both parse every datagram with
+    `_parse_datagram` and pack every frame with `encode`, so a message reaches the link
+    handler the same way whichever transport carried it.
+    """
+
+    def __init__(self, signing_key: bytes | None = None, *, peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S,
                  mono_ns: Callable[[], int] = time.monotonic_ns, unix_s: Callable[[], float] = time.time) -> None:
         self._mono = mono_ns
         self._unix = unix_s
         self.peer_timeout_ns = int(peer_timeout_s * 1e9)
-        try:
-            infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
-        except socket.gaierror as exc:
-            raise EndpointError(f"cannot resolve {host}: {exc.strerror}") from None
-        family, _, _, _, sockaddr = infos[0]
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            sock.bind(sockaddr)
-        except OSError as exc:
-            sock.close()
-            raise EndpointError(f"cannot bind {host}:{port}: {exc.strerror or exc}") from None
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
-        except OSError as exc:
-            log.debug("SO_RCVBUF %d refused: %s", rcvbuf_bytes, exc)
-        sock.setblocking(False)
-        self._sock = sock
-        self.address: Address = sock.getsockname()[:2]
         self._tx = mav.MAVLink(None, VEHICLE_SYSID, VEHICLE_COMPID)
         self._rx = mav.MAVLink(None, 0, 0)
         self._rx.robust_parsing = True
@@ -205,46 +186,23 @@ class UdpEndpoint:
         self._peer_limit_warned = False
         self.last_refusal: str | None = None
 
-    # --- life cycle -------------------------------------------------------------------------
+    # --- transport (subclasses) ---------------------------------------------------------------
 
     def close(self) -> None:
-        self._sock.close()
-
-    def __enter__(self) -> UdpEndpoint:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def fileno(self) -> int:
-        return self._sock.fileno()
+        """Release the transport."""
 
     def wait_readable(self, timeout_s: float) -> bool:
-        """Block until a datagram is waiting or timeout_s passes (lockstep's idle wait)."""
-        r, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
-        return bool(r)
-
-    # --- receive ----------------------------------------------------------------------------
+        """Block until a datagram is waiting or timeout_s passes."""
+        raise NotImplementedError
 
     def receive(self, max_datagrams: int, budget_ns: int | None = None) -> list[Received]:
         """Drain up to max_datagrams waiting datagrams (and at most budget_ns of work); the accepted messages."""
-        out: list[Received] = []
-        t0 = self._mono() if budget_ns is not None else 0
-        for _ in range(max_datagrams):
-            try:
-                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                break
-            except ConnectionRefusedError:
-                continue  # an ICMP port-unreachable from an earlier send to a vanished peer
-            except OSError as exc:
-                log.debug("recvfrom failed: %s", exc)
-                break
-            self.counters.datagrams += 1
-            self._parse_datagram(data, addr[:2], out)
-            if budget_ns is not None and self._mono() - t0 > budget_ns:
-                break
-        return out
+        raise NotImplementedError
+
+    def _sendto(self, buf: bytes, addr: Address) -> None:
+        raise NotImplementedError
+
+    # --- receive ----------------------------------------------------------------------------
 
     def parse(self, data: bytes, addr: Address) -> list[Received]:
         """Parse one datagram as if received from addr (also used by tests)."""
@@ -366,6 +324,82 @@ class UdpEndpoint:
         for m in msgs:
             self.send(m, also)
 
+    def prune_peers(self) -> list[Address]:
+        """Drop peers silent for longer than the peer timeout; returns the dropped addresses."""
+        now = self._mono()
+        gone = [a for a, t in self.peers.items() if now - t > self.peer_timeout_ns]
+        for a in gone:
+            del self.peers[a]
+        return gone
+
+
+class UdpEndpoint(MavEndpoint):
+    """The vehicle's UDP socket (non-blocking) with the MAVLink codec; see the module docstring."""
+
+    def __init__(self, host: str, port: int, signing_key: bytes | None = None, *,
+                 rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES, peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S,
+                 mono_ns: Callable[[], int] = time.monotonic_ns, unix_s: Callable[[], float] = time.time) -> None:
+        super().__init__(signing_key, peer_timeout_s=peer_timeout_s, mono_ns=mono_ns, unix_s=unix_s)
+        try:
+            infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            raise EndpointError(f"cannot resolve {host}: {exc.strerror}") from None
+        family, _, _, _, sockaddr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.bind(sockaddr)
+        except OSError as exc:
+            sock.close()
+            raise EndpointError(f"cannot bind {host}:{port}: {exc.strerror or exc}") from None
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        except OSError as exc:
+            log.debug("SO_RCVBUF %d refused: %s", rcvbuf_bytes, exc)
+        sock.setblocking(False)
+        self._sock = sock
+        self.address: Address = sock.getsockname()[:2]
+
+    # --- life cycle -------------------------------------------------------------------------
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> UdpEndpoint:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Block until a datagram is waiting or timeout_s passes (lockstep's idle wait)."""
+        r, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
+        return bool(r)
+
+    # --- transport -------------------------------------------------------------------------
+
+    def receive(self, max_datagrams: int, budget_ns: int | None = None) -> list[Received]:
+        """Drain up to max_datagrams waiting datagrams (and at most budget_ns of work); the accepted messages."""
+        out: list[Received] = []
+        t0 = self._mono() if budget_ns is not None else 0
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:
+                continue  # an ICMP port-unreachable from an earlier send to a vanished peer
+            except OSError as exc:
+                log.debug("recvfrom failed: %s", exc)
+                break
+            self.counters.datagrams += 1
+            self._parse_datagram(data, addr[:2], out)
+            if budget_ns is not None and self._mono() - t0 > budget_ns:
+                break
+        return out
+
     def _sendto(self, buf: bytes, addr: Address) -> None:
         try:
             self._sock.sendto(buf, addr)
@@ -376,10 +410,72 @@ class UdpEndpoint:
             self.counters.send_errors += 1
             log.debug("sendto %s failed: %s", addr, exc)
 
-    def prune_peers(self) -> list[Address]:
-        """Drop peers silent for longer than the peer timeout; returns the dropped addresses."""
-        now = self._mono()
-        gone = [a for a, t in self.peers.items() if now - t > self.peer_timeout_ns]
-        for a in gone:
-            del self.peers[a]
-        return gone
+
+#: The address the offline runner's in-process ground station sends from.
+MEMORY_PEER: Address = ("memory", 1)
+
+
+class MemoryEndpoint(MavEndpoint):
+    """The link without a socket: datagrams in through `deliver`, frames out into `sent`.
+
+    The offline runner's transport. What comes in is parsed and authenticated exactly as
+    a UDP datagram is (`_parse_datagram`). What the vehicle sends goes to `sent` as
+    (frame bytes, address), or, with encode_outgoing=False, as (message, address) without
+    packing: nothing on the vehicle's side depends on its outgoing bytes, and the reader
+    in the same process needs only the acknowledgements.
+    """
+
+    def __init__(self, signing_key: bytes | None = None, *, encode_outgoing: bool = True,
+                 address: Address = ("memory", 0), peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S,
+                 mono_ns: Callable[[], int] = time.monotonic_ns, unix_s: Callable[[], float] = time.time) -> None:
+        super().__init__(signing_key, peer_timeout_s=peer_timeout_s, mono_ns=mono_ns, unix_s=unix_s)
+        self.address = address
+        self.encode_outgoing = encode_outgoing
+        self._inbox: deque[tuple[bytes, Address]] = deque()
+        #: what the vehicle sent: (bytes, address) with encode_outgoing, else (message, address)
+        self.sent: deque[tuple[bytes | mav.MAVLink_message, Address]] = deque()
+
+    def deliver(self, data: bytes, addr: Address = MEMORY_PEER) -> None:
+        """One datagram for the vehicle, as if received from addr."""
+        self._inbox.append((bytes(data), addr))
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        return bool(self._inbox)
+
+    def receive(self, max_datagrams: int, budget_ns: int | None = None) -> list[Received]:
+        out: list[Received] = []
+        inbox = self._inbox
+        for _ in range(max_datagrams):
+            if not inbox:
+                break
+            data, addr = inbox.popleft()
+            self.counters.datagrams += 1
+            self._parse_datagram(data, addr, out)
+        return out
+
+    def _targets(self, also: Address | None) -> list[Address]:
+        peers = list(self.peers)
+        return peers if also is None or also in self.peers else peers + [also]
+
+    def send(self, msg: mav.MAVLink_message, also: Address | None = None) -> None:
+        if self.encode_outgoing:
+            super().send(msg, also)
+            return
+        for addr in self._targets(also):
+            self.sent.append((msg, addr))
+            self.counters.sent_frames += 1
+
+    def send_batch(self, items: Iterable[tuple[mav.MAVLink_message, Address | None]]) -> None:
+        for msg, also in items:
+            self.send(msg, also)
+
+    def send_to(self, msg: mav.MAVLink_message, addr: Address) -> None:
+        if self.encode_outgoing:
+            super().send_to(msg, addr)
+            return
+        self.sent.append((msg, addr))
+        self.counters.sent_frames += 1
+
+    def _sendto(self, buf: bytes, addr: Address) -> None:
+        self.sent.append((buf, addr))
+        self.counters.sent_frames += 1

@@ -1,4 +1,8 @@
-"""Failsafes (DESIGN section 3): setpoint loss -> level reference; GCS heartbeat loss -> disarm. Pure.
+"""Failsafes: setpoint loss -> level reference; GCS heartbeat loss -> disarm. Pure.
+
+See docs/architecture.md, "The link". What is active is reported as the HEARTBEAT's
+bits (`bits`, protocol.vehicle_state): the setpoint bit while the stream is lost, the
+heartbeat bit from the disarm it caused until the next arming.
 
 Every method takes its times from the caller: the setpoint timeout always on the
 vehicle clock (ns since boot), the heartbeat timeout on whatever clock the runner
@@ -11,6 +15,8 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+
+from protocol.vehicle_state import FAILSAFE_HEARTBEAT_LOST, FAILSAFE_SETPOINT_LOST
 
 
 class FailsafeEvent(enum.Enum):
@@ -28,6 +34,8 @@ class Failsafe:
     last_heartbeat_ns: int | None = None
     _armed_at_ns: int | None = None
     heartbeat_lost: bool = False
+    #: the heartbeat failsafe disarmed the vehicle; cleared at the next arming
+    disarmed_by_heartbeat_loss: bool = False
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -48,6 +56,7 @@ class Failsafe:
         """Arming: without any heartbeat so far, the heartbeat timeout counts from now."""
         self._armed_at_ns = hb_now_ns
         self.heartbeat_lost = False
+        self.disarmed_by_heartbeat_loss = False
 
     def reset_setpoint_clock(self) -> None:
         """Forget the setpoint stream (the vehicle clock restarted)."""
@@ -79,5 +88,15 @@ class Failsafe:
             return None
         if hb_now_ns - ref >= timeout_s * 1e9:
             self.heartbeat_lost = True
+            self.disarmed_by_heartbeat_loss = True
             return FailsafeEvent.HEARTBEAT_LOST
         return None
+
+    def bits(self, armed: bool) -> int:
+        """The active causes as HEARTBEAT custom_mode bits (protocol.vehicle_state.FAILSAFE_BITS)."""
+        out = 0
+        if armed and self.setpoint_lost:
+            out |= FAILSAFE_SETPOINT_LOST
+        if self.disarmed_by_heartbeat_loss:
+            out |= FAILSAFE_HEARTBEAT_LOST
+        return out

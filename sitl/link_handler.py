@@ -1,4 +1,8 @@
-"""What the vehicle does with each MAVLink message, and the tick that feeds the link (DESIGN section 3).
+"""What the vehicle does with each MAVLink message, and the tick that feeds the link.
+
+See docs/architecture.md, "The link". The UDP server and the offline runner both drive
+this handler (through `sitl.service.VehicleService`), so a scenario flown offline and one
+flown over UDP in lockstep get the same treatment, failsafes included.
 
 `LinkHandler` owns the vehicle's side of the link: setpoints into the TD's
 sample-and-hold (lockstep: the vehicle clock advances to the setpoint's stamp first),
@@ -12,6 +16,11 @@ ticks), and the runner passes the heartbeat-failsafe clock (`hb_clock_ns`).
 did not parse or authenticate, refused setpoints, refused or unknown parameters, and
 unsupported commands or commands with non-finite parameters. A state refusal (arming
 without a setpoint stream) is answered DENIED but is not a bad frame.
+
+Vehicle state goes out in MAVLink fields, not prose (protocol.vehicle_state): HEARTBEAT
+system_status / custom_mode carry the active failsafes (`failsafe_bits`; the 1 Hz
+HEARTBEAT reports them, the STATUSTEXT goes out at once), and every refused PARAM_SET is answered with
+PARAM_VALUE (the unchanged value) and the STATUSTEXT `PARAM_SET refused: <NAME>: <reason>`.
 """
 
 from __future__ import annotations
@@ -20,16 +29,25 @@ import logging
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Callable
 
 from pymavlink.dialects.v20 import common as mav
 
 from protocol import telemetry as tm
-from protocol.link import (CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET, LOCKSTEP_MAX_STEP_NS, TELEMETRY_PERIOD_NS,
-                           VEHICLE_COMPID, VEHICLE_SYSID)
+from protocol.link import (
+    CMD_SIM_GUST,
+    CMD_SIM_LOAD,
+    CMD_SIM_RESET,
+    LOCKSTEP_MAX_STEP_NS,
+    TELEMETRY_PERIOD_NS,
+    VEHICLE_COMPID,
+    VEHICLE_SYSID,
+)
 from protocol.mapping import QuaternionError, checked_quat_to_euler
 from protocol.params import PARAM_SPECS, ParamError, spec
+from protocol.scenario import DEFAULT_GUST_DECAY_S
+from protocol.vehicle_state import param_refusal_text
 from sitl.clock import lockstep_ticks
 from sitl.endpoint import Address, Received
 from sitl.failsafe import Failsafe, FailsafeEvent
@@ -41,8 +59,6 @@ log = logging.getLogger("sitl.link")
 #: SET_ATTITUDE_TARGET type_mask bits (MAVLink ATTITUDE_TARGET_TYPEMASK).
 TYPEMASK_THRUST_IGNORE = 64
 TYPEMASK_ATTITUDE_IGNORE = 128
-#: Default decay of a 31011 gust whose param 3 is 0, s (the scenario files' default).
-DEFAULT_GUST_DECAY_S = 2.0
 #: Limits of the simulation commands (a 1e30 kg load is finite, but no rig's): mass kg,
 #: lever arm m, body torque N m, duration s, gust peak N, gust decay s.
 MAX_LOAD_KG = 10.0
@@ -147,6 +163,13 @@ def _finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+def _refusal_reason(name: str, exc: Exception) -> str:
+    """The reason of a refused parameter, without the parameter's own name in front."""
+    text = str(exc)
+    prefix = f"{name}: "
+    return text[len(prefix):] if text.startswith(prefix) else text
+
+
 def _for_us(target_system: int, target_component: int | None = None) -> bool:
     if target_system not in (0, VEHICLE_SYSID):
         return False
@@ -184,6 +207,8 @@ class LinkHandler:
         self.last_setpoint_stamp_ms: int | None = None
         self._chunk_id = 0
         self._max_thrust_N = vehicle.max_thrust_N
+        #: no setpoint timeout can be shorter than this (the table's lower limit of FS_SP_TIMEOUT), ns
+        self._sp_timeout_floor_ns = max(0, int(spec("FS_SP_TIMEOUT").minimum * 1e9))
         self._dispatch: dict[int, Callable[[Received], None]] = {
             mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_setpoint,
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
@@ -206,10 +231,20 @@ class LinkHandler:
         self._followup: mav.MAVLink_message | None = None
         #: extra message builders for MAV_CMD_REQUEST_MESSAGE (the runner adds SYS_STATUS)
         self.message_providers: dict[int, Callable[[], mav.MAVLink_message]] = {
-            mav.MAVLINK_MSG_ID_HEARTBEAT: lambda: tm.heartbeat(self.vehicle.armed),
+            mav.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: tm.autopilot_version,
             mav.MAVLINK_MSG_ID_SYSTEM_TIME: lambda: tm.system_time(self.vehicle.t_ns, self._unix_us()),
         }
+
+    # --- state ------------------------------------------------------------------------------
+
+    def failsafe_bits(self) -> int:
+        """The active failsafes as HEARTBEAT custom_mode bits."""
+        return self.failsafe.bits(self.vehicle.armed)
+
+    def heartbeat(self) -> mav.MAVLink_heartbeat_message:
+        """The vehicle's HEARTBEAT now: armed flag, failsafe state and causes."""
+        return tm.heartbeat(self.vehicle.armed, self.failsafe_bits())
 
     # --- the tick -------------------------------------------------------------------------
 
@@ -217,7 +252,10 @@ class LinkHandler:
         """One vehicle tick: setpoint failsafe, vehicle.tick(), telemetry when due, the record to on_record."""
         v = self.vehicle
         fs = self.failsafe
-        if not fs.setpoint_lost and v.armed and fs.last_setpoint_ns is not None:
+        last = fs.last_setpoint_ns
+        # cheap test first (every tick): the timeout is read from the table only when it may have run out
+        if (last is not None and not fs.setpoint_lost and v.armed
+                and v.t_ns - last >= self._sp_timeout_floor_ns):
             timeout_s = v.params["FS_SP_TIMEOUT"]
             if fs.check_setpoint(v.t_ns, timeout_s, True) is FailsafeEvent.SETPOINT_LOST:
                 ref = v.eta_ref
@@ -405,7 +443,7 @@ class LinkHandler:
         if all(x == 0.0 for x in p):
             v.clear_disturbances()
             return mav.MAV_RESULT_ACCEPTED, "loads cleared"
-        mass, x, y, dur, tx, ty, tz = (tm.decimal_from_float32(c) for c in p)
+        mass, x, y, dur, tx, ty, tz = p
         if not (0.0 <= mass <= MAX_LOAD_KG and 0.0 <= dur <= MAX_DURATION_S):
             return RESULT_INVALID, (f"load refused: mass {mass:g} kg must be in [0, {MAX_LOAD_KG:g}], "
                                     f"duration {dur:g} s in [0, {MAX_DURATION_S:g}]")
@@ -419,7 +457,7 @@ class LinkHandler:
         return mav.MAV_RESULT_ACCEPTED, None
 
     def _cmd_gust(self, p: list[float]) -> tuple[int, str | None]:
-        peak1, peak2, decay = (tm.decimal_from_float32(c) for c in p[:3])
+        peak1, peak2, decay = p[:3]
         if decay == 0.0:
             decay = DEFAULT_GUST_DECAY_S
         if not (0.0 <= peak1 <= MAX_GUST_N and 0.0 <= peak2 <= MAX_GUST_N and 0.0 < decay <= MAX_GUST_DECAY_S):
@@ -489,9 +527,9 @@ class LinkHandler:
         name = tm.param_id(m.param_id)
         try:
             spec(name)
-        except ParamError as exc:
+        except ParamError:
             self.counters.params_unknown += 1
-            self.notify("param:?", SEV_WARNING, f"PARAM_SET refused: {exc}", rx.addr)
+            self.notify("param:?", SEV_WARNING, param_refusal_text(name, "unknown parameter"), rx.addr)
             return
         params = self.vehicle.params
         before = params.as_dict()
@@ -503,7 +541,7 @@ class LinkHandler:
         except ParamError as exc:
             self.counters.params_refused += 1
             self.outbox.send(tm.param_value(name, params[name]), rx.addr)
-            self.notify(f"param:{name}", SEV_WARNING, f"PARAM_SET refused: {exc}", rx.addr)
+            self.notify(f"param:{name}", SEV_WARNING, param_refusal_text(name, _refusal_reason(name, exc)), rx.addr)
             return
         after = params.as_dict()
         self.outbox.send(tm.param_value(name, after[name]), rx.addr)

@@ -1,86 +1,249 @@
 """The offline runner: a scenario flown against the simulated airframe as fast as the CPU allows.
 
-It feeds the vehicle exactly what a lockstep flight over MAVLink does: the reference
-sampled every 5 ms and passed through the link's float32 quaternion, disturbance
-events at their scenario time, the paper's 11 m/s^2 total thrust. So `sitl sim` and
-`gcs fly --lockstep` give the same numbers.
+It is a lockstep flight without a socket. An in-process ground station sends the
+vehicle the frames a lockstep GCS sends (`protocol.telemetry`): a GCS HEARTBEAT every
+second of vehicle time, a SET_ATTITUDE_TARGET stamped every 5 ms carrying the scenario's
+reference and the nominal thrust, MAV_CMD_COMPONENT_ARM_DISARM, and each event's
+`Event.command()` as COMMAND_LONG after the setpoint of its tick. The frames are packed
+and go through a `MemoryEndpoint` into the same `VehicleService` and `LinkHandler` as
+the UDP server's, which parse them, advance the vehicle to each setpoint's stamp and
+acknowledge it with SYSTEM_TIME. So `sitl sim` and a lockstep flight over UDP agree by
+construction, failsafes and refusals included (docs/architecture.md, "The link").
+
+The flight arms at vehicle time 0; tick k of the scenario is vehicle tick k.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mav
 
-from protocol.link import SETPOINT_PERIOD_NS
-from protocol.mapping import setpoint_roundtrip
-from protocol.metrics import ErrorStats, error_stats, settling_times_s
-from protocol.params import ParamStore, controller_index
-from protocol.scenario import Event, Scenario, event_tick, tick_time_s
+from protocol import telemetry as tm
+from protocol.link import GCS_COMPID, GCS_SYSID, HEARTBEAT_PERIOD_NS, SETPOINT_PERIOD_NS
+from protocol.mapping import nominal_thrust_norm
+from protocol.metrics import ErrorStats, settling_times_s
+from protocol.params import PRESET_NAMES, ParamStore, controller_index
+from protocol.results import (
+    MAX_ABS_ERROR_DEG,
+    RMS_ERROR_DEG,
+    FlightMetrics,
+    FlightSeries,
+    RunResult,
+    flight_metrics,
+    run_name,
+)
+from protocol.scenario import Scenario, event_tick, tick_time_s
+from sitl.endpoint import MEMORY_PEER, MemoryEndpoint
+from sitl.link_handler import LinkHandler
 from sitl.records import TickRecord
+from sitl.service import VehicleService
 from sitl.vehicle import TICK_NS, Vehicle
+
+SETPOINT_EVERY_TICKS = SETPOINT_PERIOD_NS // TICK_NS
+HEARTBEAT_EVERY_TICKS = HEARTBEAT_PERIOD_NS // TICK_NS
+_SYSTEM_TIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
+_STATUSTEXT = mav.MAVLINK_MSG_ID_STATUSTEXT
+
+
+class OfflineFlightError(RuntimeError):
+    """The vehicle did not fly the scenario (arming refused, a setpoint not acknowledged); says why."""
 
 
 @dataclass(frozen=True, slots=True)
-class RunResult:
+class OfflineRun:
+    """One offline flight: its samples (every tick from arming), metrics and facts.
+
+    t_s: time since arming (s); eta_rad: the attitude estimate the controller saw;
+    eta_ref_rad: the raw setpoint the vehicle held; eta_true_rad: the true attitude;
+    u_D_rad_s2: the control output; saturated: a rotor at a limit, per tick. stats:
+    max and RMS of the estimate's error (from `protocol.results.flight_metrics`).
+    notes: what the vehicle refused or reported on the way (STATUSTEXT of warnings).
+    """
+
     scenario: str
     controller: str
+    preset: str
+    seed: int
     stats: ErrorStats
+    metrics: FlightMetrics
     settling: list[tuple[int, float, float]]
     wall_s: float
+    duration_s: float
     t_s: np.ndarray
     eta_rad: np.ndarray
     eta_ref_rad: np.ndarray
+    eta_true_rad: np.ndarray
+    u_D_rad_s2: np.ndarray
+    saturated: np.ndarray
     rejected_measurements: int
+    complete: bool
+    notes: tuple[str, ...] = ()
+
+    def run_result(self) -> RunResult:
+        """This flight as a run of the `--json` document (source "offline")."""
+        return RunResult(name=run_name(self.scenario, self.controller), scenario=self.scenario,
+                         controller=self.controller, preset=self.preset, seed=self.seed, source="offline",
+                         armed_s=self.t_s.shape[0] * TICK_NS / 1e9, complete=self.complete, metrics=self.metrics,
+                         notes=self.notes)
 
 
-def apply_event(vehicle: Vehicle, event: Event) -> None:
-    """A scenario event applied to the vehicle (the SITL applies the matching commands the same way)."""
-    if event.kind == "load":
-        vehicle.add_load(event.mass_kg, event.x_m, event.y_m, event.duration_s, event.torque_Nm)
-    elif event.kind == "gust":
-        vehicle.add_gust(event.peak1_N, event.peak2_N, event.decay_s)
-    elif event.kind == "clear":
-        vehicle.clear_disturbances()
-    elif event.kind == "reset":
-        vehicle.reset()
-    else:
-        raise ValueError(f"unknown event kind {event.kind!r}")
+class _GroundStation:
+    """The in-process ground station of an offline flight: packs frames, delivers them, reads the answers."""
+
+    def __init__(self, endpoint: MemoryEndpoint, service: VehicleService) -> None:
+        self._ep = endpoint
+        self._service = service
+        self._codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
+        self.notes: list[str] = []
+
+    def send(self, msg: mav.MAVLink_message) -> list[mav.MAVLink_message]:
+        """Deliver one frame, let the vehicle act on it; the messages the vehicle sent back."""
+        codec = self._codec
+        self._ep.deliver(msg.pack(codec), MEMORY_PEER)
+        codec.seq = (codec.seq + 1) & 0xFF
+        self._service.lockstep_pass()
+        sent = self._ep.sent
+        out = [m for m, _ in sent]  # type: ignore[misc]
+        sent.clear()
+        return out
+
+    def _read(self, replies: list[mav.MAVLink_message]) -> None:
+        for m in replies:
+            if m.get_msgId() == mav.MAVLINK_MSG_ID_STATUSTEXT and m.severity <= mav.MAV_SEVERITY_WARNING:
+                self.notes.append(tm.join_statustext([m]))
+
+    def setpoint(self, stamp_ms: int, eta_ref_rad: tuple[float, float, float], thrust_norm: float) -> None:
+        replies = self.send(tm.setpoint_message(stamp_ms, eta_ref_rad, thrust_norm))
+        acked = None
+        for m in replies:
+            mid = m.get_msgId()
+            if mid == _SYSTEM_TIME:
+                acked = m.time_boot_ms
+            elif mid == _STATUSTEXT:
+                self._read([m])
+        if acked != stamp_ms:
+            raise OfflineFlightError(f"the setpoint stamped {stamp_ms} ms was acknowledged at {acked} ms")
+
+    def command(self, command: int, params: tuple[float, ...]) -> int:
+        """Send a COMMAND_LONG; its MAV_RESULT."""
+        replies = self.send(tm.command_long(command, params))
+        self._read(replies)
+        for m in replies:
+            if m.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_ACK and m.command == command:
+                return int(m.result)
+        raise OfflineFlightError(f"command {command} was not acknowledged")
+
+    def heartbeat(self) -> None:
+        self._read(self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                           mav.MAV_STATE_ACTIVE, 3)))
 
 
 def run_offline(scenario: Scenario, controller: str, params: ParamStore | None = None,
-                on_tick: Callable[[TickRecord], None] | None = None) -> RunResult:
-    """Fly `scenario` with `controller` ('pid', 'cdrc', 'rdcdrc'); on_tick receives every tick's record."""
+                on_tick: Callable[[TickRecord], None] | None = None) -> OfflineRun:
+    """Fly `scenario` with `controller` ('pid', 'cdrc', 'rdcdrc'); on_tick receives every tick's record.
+
+    OfflineFlightError when the vehicle refuses to arm or does not follow the setpoints.
+    A refused event command does not stop the flight; its STATUSTEXT is in `notes`.
+    """
     params = params if params is not None else ParamStore()
     params.set("CTRL_TYPE", controller_index(controller))
     vehicle = Vehicle(params)
-    vehicle.set_thrust(vehicle.config.hover_thrust_n(params["SIM_THRUST_ACC"]))
-    vehicle.set_reference(tuple(setpoint_roundtrip(np.array(scenario.reference_rad(0.0)))))
-    vehicle.arm()
-    n_ticks = int(round(scenario.duration_s * 1e9 / TICK_NS))
-    sp_every = SETPOINT_PERIOD_NS // TICK_NS
-    events = list(scenario.events)
-    ev_i = 0
-    eta_log: list = []
-    ref_log: list = []
-    wall0 = time.perf_counter()
-    for i in range(n_ticks):
-        t_s = tick_time_s(i)
-        if i % sp_every == 0:
-            vehicle.set_reference(tuple(setpoint_roundtrip(np.array(scenario.reference_rad(t_s)))))
-        while ev_i < len(events) and event_tick(events[ev_i]) <= i:
-            apply_event(vehicle, events[ev_i])
-            ev_i += 1
-        rec = vehicle.tick()
-        eta_log.append(rec.eta)
-        ref_log.append(rec.eta_ref)
-        if on_tick is not None:
+    handler = LinkHandler(vehicle, lockstep=True, unix_us=lambda: 0, monotonic_s=lambda: vehicle.t_ns * 1e-9)
+    endpoint = MemoryEndpoint(encode_outgoing=False)
+    gcs = _GroundStation(endpoint, VehicleService(endpoint, handler))
+    rec_log = _TickLog()
+    keep = rec_log.append
+    if on_tick is None:
+        handler.on_record = keep
+    else:
+        def both(rec: TickRecord) -> None:
+            keep(rec)
             on_tick(rec)
+
+        handler.on_record = both
+    thrust_norm = nominal_thrust_norm(params.as_dict())
+    n_ticks = scenario.n_ticks
+    events = sorted(scenario.events, key=event_tick)
+    ei = 0
+    wall0 = time.perf_counter()
+
+    def send_events(tick: int) -> None:
+        nonlocal ei
+        while ei < len(events) and event_tick(events[ei]) <= tick:
+            command, p = events[ei].command()
+            ei += 1
+            gcs.command(command, p)
+
+    gcs.heartbeat()
+    held = scenario.reference_rad(0.0)
+    gcs.setpoint(0, held, thrust_norm)
+    result = gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+    if result != mav.MAV_RESULT_ACCEPTED:
+        raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or f"MAV_RESULT {result}"))
+    send_events(0)
+    next_event = event_tick(events[ei]) if ei < len(events) else -1
+    every = SETPOINT_EVERY_TICKS
+    for tick in range(1, n_ticks + 1):
+        on_grid = tick % every == 0
+        if not on_grid and tick != next_event:
+            continue
+        if on_grid:
+            held = scenario.reference_rad(tick_time_s(tick))
+        gcs.setpoint(tick, held, thrust_norm)
+        if tick % HEARTBEAT_EVERY_TICKS == 0:
+            gcs.heartbeat()
+        if tick >= next_event >= 0:
+            send_events(tick)
+            next_event = event_tick(events[ei]) if ei < len(events) else -1
+    complete = vehicle.armed
+    gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
     wall = time.perf_counter() - wall0
-    eta = np.array(eta_log)
-    ref = np.array(ref_log)
-    t = np.arange(n_ticks) * TICK_NS / 1e9
-    return RunResult(scenario.name, controller, error_stats(eta, ref), settling_times_s(t, eta, ref), wall, t,
-                     eta, ref, vehicle.guard.rejected_count)
+    preset = PRESET_NAMES[int(params["CTRL_PRESET"])]
+    return _result(scenario, controller, preset, int(params["SIM_SEED"]), rec_log, wall, complete,
+                   vehicle.guard.rejected_count, tuple(gcs.notes))
+
+
+class _TickLog:
+    """What the metrics need of every tick, kept as flat float lists (floats are not tracked by
+    the garbage collector, so a long flight does not slow every later collection)."""
+
+    __slots__ = ("eta", "ref", "true", "u_d", "sat")
+
+    def __init__(self) -> None:
+        self.eta: list[float] = []
+        self.ref: list[float] = []
+        self.true: list[float] = []
+        self.u_d: list[float] = []
+        self.sat: list[bool] = []
+
+    def append(self, rec: TickRecord) -> None:
+        self.eta.extend(rec.eta)
+        self.ref.extend(rec.eta_ref)
+        self.true.extend(rec.truth_eta)
+        self.u_d.extend(rec.control.u_D)
+        self.sat.append(rec.saturated)
+
+
+def _result(scenario: Scenario, controller: str, preset: str, seed: int, log: _TickLog, wall_s: float,
+            complete: bool, rejected: int, notes: tuple[str, ...]) -> OfflineRun:
+    n = len(log.sat)
+    t = np.arange(n) * TICK_NS / 1e9
+    eta = np.array(log.eta, dtype=float).reshape(n, 3)
+    ref = np.array(log.ref, dtype=float).reshape(n, 3)
+    true = np.array(log.true, dtype=float).reshape(n, 3)
+    u_d = np.array(log.u_d, dtype=float).reshape(n, 3)
+    sat = np.array(log.sat, dtype=bool)
+    metrics = flight_metrics(FlightSeries(t, eta, ref, eta_true_rad=true, u_D_rad_s2=u_d, saturated=sat,
+                                          per_tick=True, step_reference=scenario.step_reference))
+    mx, rms = metrics.get(MAX_ABS_ERROR_DEG), metrics.get(RMS_ERROR_DEG)
+    assert mx is not None and rms is not None
+    stats = ErrorStats(tuple(float(x) for x in mx.as_tuple()), tuple(float(x) for x in rms.as_tuple()),  # type: ignore[arg-type]
+                       metrics.samples)
+    return OfflineRun(scenario.name, controller, preset, seed, stats, metrics, settling_times_s(t, eta, ref),
+                      wall_s, scenario.duration_s, t, eta, ref, true, u_d, sat, rejected, complete, notes)
+
+

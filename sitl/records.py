@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sitl.control.base import ControlOutput, Vec3
+from sitl.control.base import ControlOutput
+from sitl.vectors import Vec3
 
 
 @dataclass(slots=True, frozen=True)
@@ -15,7 +16,8 @@ class TickRecord:
     2 RDCDRC). eta (rad), sigma (rad/s): the measurements the controller saw.
     eta_ref: the reference it was given (rad). control: the law's output.
     truth_eta, truth_sigma: the true attitude and rates; omega_rad_s: rotor speeds;
-    dist_torque_Nm: the true torque of the disturbance models (loads, gusts).
+    dist_torque_Nm: the true torque of the disturbance models (loads, gusts);
+    saturated: the mixer clipped a rotor command on this tick.
     """
 
     t_ns: int
@@ -28,9 +30,10 @@ class TickRecord:
     truth_sigma: Vec3
     omega_rad_s: tuple[float, float, float, float]
     dist_torque_Nm: Vec3
+    saturated: bool = False
 
     def control_fields(self) -> dict:
-        """The /fc/control message (DESIGN section 4 field names)."""
+        """The /fc/control message (field names: docs/architecture.md, "The logs")."""
         c = self.control
         return {
             "t_ns": self.t_ns,

@@ -3,7 +3,7 @@
     sitl [--listen HOST:PORT] [--lockstep] [--signing-key FILE] [--log-dir DIR | --no-log] ...
 
 One process. In real time the 1 kHz loop runs in the main thread on absolute
-deadlines (sitl.clock.DeadlineScheduler: sleep to `--spin-us` before the deadline,
+deadlines (runtime.realtime.DeadlineScheduler: sleep to `--spin-us` before the deadline,
 spin the rest; thread timer slack 1 ns where permitted; `--realtime` adds SCHED_FIFO
 and CPU pinning, falling back quietly). Each tick: drain the socket (bounded), act on
 the messages, one vehicle tick, telemetry when due, the onboard log (queued; a writer
@@ -28,20 +28,29 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
-from protocol import telemetry as tm
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT, HEARTBEAT_PERIOD_NS
 from protocol.params import ParamError, ParamStore
-from sitl.clock import (DEFAULT_SPIN_NS, DeadlineScheduler, WallTimer, get_timer_slack_ns, set_timer_slack_ns,
-                        try_realtime_scheduling)
-from sitl.endpoint import EndpointError, UdpEndpoint, load_signing_key, parse_host_port
-from sitl.link_handler import SEV_WARNING, LinkHandler
+from runtime.realtime import (
+    DEFAULT_SPIN_NS,
+    DeadlineScheduler,
+    WallTimer,
+    get_timer_slack_ns,
+    set_timer_slack_ns,
+    try_realtime_scheduling,
+)
+from runtime.signing_key import load_signing_key
+from sitl.endpoint import EndpointError, UdpEndpoint, parse_host_port
+from sitl.link_handler import LinkHandler
 from sitl.loopstats import LoopStats
+from sitl.options import build_params
+from sitl.service import VehicleService
 from sitl.vehicle import TICK_NS, Vehicle
 
 log = logging.getLogger("sitl.server")
@@ -53,42 +62,40 @@ MAX_DATAGRAMS_PER_TICK = 16
 RECEIVE_BUDGET_NS = 300_000
 #: PARAM_VALUEs of a parameter list sent per tick.
 BULK_PER_TICK = 4
-#: Lockstep: datagrams handled per wake-up; parameter-list messages per pass.
-LOCKSTEP_BATCH = 256
-LOCKSTEP_BULK_PER_PASS = 64
 #: Lockstep: longest idle wait before the loop looks at its timers and stop flag, s.
 LOCKSTEP_IDLE_S = 0.05
 DEFAULT_SWITCH_INTERVAL_US = 100.0
 
 
-def add_server_arguments(parser: argparse.ArgumentParser) -> None:
-    """The real-time SITL's options (sitl.cli adds --param, --baselines, --seed)."""
+def add_server_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The real-time SITL's own options (sitl.options adds those every command takes); their actions."""
     g = parser.add_argument_group("flight controller (sitl with no sub-command)")
-    g.add_argument("--listen", default=f"{DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}", metavar="HOST:PORT",
-                   help=f"address to bind (default {DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}; port 0 = any free "
-                        "port, printed as 'listening on HOST:PORT')")
-    g.add_argument("--lockstep", action="store_true",
-                   help="the vehicle clock advances only with setpoints, to their time_boot_ms (acknowledged "
-                        "with SYSTEM_TIME)")
-    g.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="MAVLink 2 signing: FILE holds 32 raw bytes or a passphrase (key = its SHA-256)")
-    g.add_argument("--log-dir", default="logs", help="folder of the onboard log (default logs/)")
-    g.add_argument("--no-log", action="store_true", help="do not write the onboard log")
-    g.add_argument("--duration", type=float, default=0.0, metavar="S",
-                   help="stop after S seconds of wall time (default 0: run until SIGINT/SIGTERM)")
-    g.add_argument("--stats-json", metavar="FILE", default=None,
-                   help="write the loop statistics and link counters to FILE as JSON at exit")
-    g.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
-                   help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})")
-    g.add_argument("--no-timer-slack", action="store_true",
-                   help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns")
-    g.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
-                   help="SCHED_FIFO and pinning to one CPU, falling back quietly where not permitted "
-                        "(default on: benchmarks/bench_loop.py measured it best; --no-realtime for plain scheduling)")
-    g.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority with --realtime (default 50)")
-    g.add_argument("--cpu", type=int, default=None, help="CPU to pin to with --realtime (default: the last one)")
-    g.add_argument("--switch-interval-us", type=float, default=DEFAULT_SWITCH_INTERVAL_US, metavar="US",
-                   help="the interpreter's thread switch interval (default 100 us; Python's own is 5000)")
+    add = g.add_argument
+    return [
+        add("--listen", default=f"{DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}", metavar="HOST:PORT",
+            help=f"address to bind (default {DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}; port 0 = any free "
+                 "port, printed as 'listening on HOST:PORT')"),
+        add("--lockstep", action="store_true",
+            help="the vehicle clock advances only with setpoints, to their time_boot_ms (acknowledged "
+                 "with SYSTEM_TIME)"),
+        add("--signing-key", metavar="FILE", default=None,
+            help="MAVLink 2 signing: FILE holds 32 raw bytes or a passphrase (key = its SHA-256)"),
+        add("--duration", type=float, default=0.0, metavar="S",
+            help="stop after S seconds of wall time (default 0: run until SIGINT/SIGTERM)"),
+        add("--stats-json", metavar="FILE", default=None,
+            help="write the loop statistics and link counters to FILE as JSON at exit"),
+        add("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
+            help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})"),
+        add("--no-timer-slack", action="store_true",
+            help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns"),
+        add("--realtime", action=argparse.BooleanOptionalAction, default=True,
+            help="SCHED_FIFO and pinning to one CPU, falling back quietly where not permitted "
+                 "(default on: benchmarks/bench_loop.py measured it best; --no-realtime for plain scheduling)"),
+        add("--rt-priority", type=int, default=50, help="SCHED_FIFO priority with --realtime (default 50)"),
+        add("--cpu", type=int, default=None, help="CPU to pin to with --realtime (default: the last one)"),
+        add("--switch-interval-us", type=float, default=DEFAULT_SWITCH_INTERVAL_US, metavar="US",
+            help="the interpreter's thread switch interval (default 100 us; Python's own is 5000)"),
+    ]
 
 
 @dataclass(slots=True)
@@ -128,13 +135,14 @@ class Server:
         self.address = self.endpoint.address
         self._stop = threading.Event()
         self.vehicle = Vehicle(cfg.params)
-        self.onboard = None
+        self.onboard: Any = None  # sitl.onboard_log.OnboardLog once opened
         self.summary: dict = {}
         self._wall0_ns = time.monotonic_ns()
         hb_clock = (lambda: time.monotonic_ns()) if cfg.lockstep else None
         self.handler = LinkHandler(self.vehicle, lockstep=cfg.lockstep, hb_clock_ns=hb_clock,
                                    require_auth_heartbeat=cfg.signing_key is not None)
         self.handler.message_providers[mav.MAVLINK_MSG_ID_SYS_STATUS] = self._sys_status
+        self.service = VehicleService(self.endpoint, self.handler)
         self._load = 0.0
         self._cpu_mark = (time.monotonic_ns(), time.process_time_ns())
         if on_listening is not None:
@@ -147,10 +155,10 @@ class Server:
 
     @property
     def errors_comm(self) -> int:
-        return self.endpoint.counters.rejected + self.handler.counters.rejected
+        return self.service.errors_comm
 
     def _sys_status(self) -> mav.MAVLink_sys_status_message:
-        return tm.sys_status(self._load * 1000.0, self.errors_comm, self.vehicle.guard.rejected_count)
+        return self.service.status_messages(self._load * 1000.0)[1]
 
     def _open_log(self) -> None:
         if self.cfg.log_dir is None:
@@ -163,7 +171,7 @@ class Server:
         except OSError as exc:
             log.error("onboard log: cannot create %s: %s; flying without a log", folder, exc.strerror or exc)
             return
-        now = dt.datetime.now(dt.timezone.utc)
+        now = dt.datetime.now(dt.UTC)
         meta = dict(self.cfg.metadata)
         meta.update({"mode": "lockstep" if self.cfg.lockstep else "realtime",
                      "controller": self.vehicle.ctrl_name, "params": self.vehicle.params.as_dict()})
@@ -212,28 +220,10 @@ class Server:
 
     # --- shared pieces ----------------------------------------------------------------------
 
-    def _flush(self, max_bulk: int) -> None:
-        ob = self.handler.outbox
-        urgent = ob.urgent
-        bulk = ob.bulk
-        if not urgent and not bulk:
-            return
-        items = list(urgent)
-        urgent.clear()
-        for _ in range(min(max_bulk, len(bulk))):
-            items.append(bulk.popleft())
-        self.endpoint.send_batch(items)
-
-    def _after_receive(self) -> None:
-        refusal = self.endpoint.last_refusal
-        if refusal is not None:
-            self.endpoint.last_refusal = None
-            self.handler.notify("signing", SEV_WARNING, f"signing: {refusal}")
-
     def _once_a_second(self) -> None:
         ep = self.endpoint
-        ep.send(tm.heartbeat(self.vehicle.armed))
-        ep.send(self._sys_status())
+        for msg in self.service.status_messages(self._load * 1000.0):
+            ep.send(msg)
         gone = ep.prune_peers()
         for addr in gone:
             log.info("peer %s:%d silent, dropped", *addr)
@@ -258,25 +248,27 @@ class Server:
         sched = DeadlineScheduler(TICK_NS, cfg.spin_ns)
         stats = LoopStats(TICK_NS)
         self.loop_stats = stats
-        ep = self.endpoint
         handler = self.handler
         onboard = self.onboard
         stop = self._stop
         now = time.perf_counter_ns
         timer = WallTimer(HEARTBEAT_PERIOD_NS, now())
-        receive = ep.receive
-        handle = handler.handle
+        service = self.service
+        receive_and_handle = service.receive_and_handle
+        flush = service.flush
         duration_ns = int(cfg.duration_s * 1e9) if cfg.duration_s > 0 else None
         t_begin = sched.start()
+        resyncs = 0
         while not stop.is_set():
             deadline, start = sched.wait()
-            for rx in receive(MAX_DATAGRAMS_PER_TICK, RECEIVE_BUDGET_NS):
-                handle(rx)
-            if ep.last_refusal is not None:
-                self._after_receive()
+            if sched.resyncs != resyncs:
+                resyncs = sched.resyncs
+                log.warning("loop stalled for %.1f ms: tick grid re-anchored, %d ticks skipped so far",
+                            sched.last_stall_ns / 1e6, sched.skipped_ticks)
+            receive_and_handle(MAX_DATAGRAMS_PER_TICK, RECEIVE_BUDGET_NS)
             handler.tick()
             handler.check_heartbeat()
-            self._flush(BULK_PER_TICK)
+            flush(BULK_PER_TICK)
             if timer.due(start):
                 self._load = stats.current_load
                 self._once_a_second()
@@ -302,14 +294,8 @@ class Server:
                 wait_s = 0.0
             else:
                 wait_s = min(LOCKSTEP_IDLE_S, max(0.0, (timer.next_ns - time.monotonic_ns()) * 1e-9))
-            if ep.wait_readable(wait_s):
-                for rx in ep.receive(LOCKSTEP_BATCH):
-                    handler.handle(rx)
-                if ep.last_refusal is not None:
-                    self._after_receive()
-                self._flush(0)
-            handler.check_heartbeat()
-            self._flush(LOCKSTEP_BULK_PER_PASS)
+            ep.wait_readable(wait_s)
+            self.service.lockstep_pass()
             now = time.monotonic_ns()
             if timer.due(now):
                 self._update_lockstep_load(now)
@@ -357,8 +343,6 @@ class Server:
 
 def config_from_args(args: argparse.Namespace) -> ServerConfig:
     """ServerConfig from the parsed command line; ValueError/ParamError with the reason."""
-    from sitl.cli import build_params
-
     host, port = parse_host_port(args.listen)
     key = load_signing_key(args.signing_key) if args.signing_key else None
     params = build_params(args.baselines, args.param, args.seed)

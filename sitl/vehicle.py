@@ -13,23 +13,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.mapping import max_total_thrust_n
-from protocol.params import CONTROLLER_NAMES, ParamError, ParamStore, spec
-from sitl.control.base import NO_SATURATION, ZERO3, ControlOutput, Vec3
-from sitl.control.factory import gains_from_params, make_controller
+from protocol.params import ParamError, ParamStore, controller_name, is_gain_param, spec
+from sitl.control.base import ControlOutput
+from sitl.control.factory import make_controller
 from sitl.control.guard import MeasurementGuard
 from sitl.plant.airframe import Airframe
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import Gust, HangingLoad
 from sitl.plant.motors import Mixer
 from sitl.records import TickRecord
+from sitl.vectors import NO_SATURATION, ZERO3, Vec3
 
 TICK_NS = 1_000_000
 TICK_S = TICK_NS * 1e-9
 
 _ZERO_OUTPUT = ControlOutput(ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3)
-
-#: Parameters that change the controller's gains live (no reset).
-_GAIN_PREFIXES = ("TD_", "RD_", "CDRC_", "MC_", "CTRL_PRESET")
 
 
 class ArmingError(RuntimeError):
@@ -91,7 +89,7 @@ class Vehicle:
 
     @property
     def ctrl_name(self) -> str:
-        return CONTROLLER_NAMES[self._ctrl_type]
+        return controller_name(self._ctrl_type)
 
     @property
     def eta_ref(self) -> Vec3:
@@ -153,8 +151,9 @@ class Vehicle:
         if name == "CTRL_TYPE":
             self._ctrl_type = int(stored)
             self.controller = make_controller(self._ctrl_type, self.params.as_dict(), dt_s=TICK_S)
-        elif name.startswith(_GAIN_PREFIXES):
-            self.controller.set_gains(gains_from_params(self._ctrl_type, self.params.as_dict()))
+        elif is_gain_param(name):
+            # the TD, the preset and every registered law's own rows (plug-ins' included) reach the law live
+            self.controller.set_params(self.params.as_dict())
             self._td_every = max(1, round(self.params["TD_H"] / TICK_S))
         # SIM_* parameters take effect at the next arm (the airframe is rebuilt there).
         return stored
@@ -185,7 +184,10 @@ class Vehicle:
     # --- the tick -----------------------------------------------------------------------------
 
     def tick(self) -> TickRecord:
-        """Advance the vehicle by one 1 ms tick (the order inside is a contract, DESIGN section 1)."""
+        """Advance the vehicle by one 1 ms tick.
+
+        The order inside is a contract (docs/architecture.md, "The one tick").
+        """
         t_s = self._sim_time_s()
         af = self.airframe
         truth_eta = af.euler()
@@ -206,7 +208,7 @@ class Vehicle:
             out = _ZERO_OUTPUT
         self._last_output = out
         rec = TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, truth_eta, truth_sigma,
-                         af.omega_rotor(), af.dist_torque_Nm())
+                         af.omega_rotor(), af.dist_torque_Nm(), self.armed and self._saturated[2])
         self._last_record = rec
         self.t_ns += TICK_NS
         return rec

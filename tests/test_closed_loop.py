@@ -1,4 +1,10 @@
-"""Closed-loop behaviour of the three controllers on the simulated rig (issue: flight-control core)."""
+"""Closed-loop behaviour of the three controllers on the simulated rig (issue: flight-control core).
+
+What each run must show whatever the controller: loads move the attitude when they hang
+and not before, steps are tracked, runs repeat from their seed, bad measurements are held.
+How large the errors are is pinned by tests/test_regression.py; why the disturbance is
+rejected, by tests/test_mechanisms.py. No test here compares one controller with another.
+"""
 
 from __future__ import annotations
 
@@ -7,45 +13,39 @@ import math
 import numpy as np
 import pytest
 
+from protocol.mapping import wrap_pi_array
 from protocol.params import ParamStore
-from protocol.scenario import load_scenario
-from sitl.offline import run_offline
 from sitl.vehicle import Vehicle
 
 
-@pytest.fixture(scope="module")
-def paper2():
-    sc = load_scenario("paper-2")
-    return {c: run_offline(sc, c) for c in ("pid", "cdrc", "rdcdrc")}
+def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarray,
+                     band_deg: float = 1.0) -> list[tuple[int, float, float]]:
+    """For every step of the reference (a jump of 1 deg or more on one axis): (axis, step time s,
+    time after it until that axis's |error| stays within band_deg up to the next step on any axis)."""
+    err = np.degrees(eta_rad - eta_ref_rad)
+    err[:, 2] = np.degrees(wrap_pi_array(eta_rad[:, 2] - eta_ref_rad[:, 2]))
+    jumps = [np.nonzero(np.abs(np.degrees(np.diff(eta_ref_rad[:, ax]))) >= 1.0)[0] + 1 for ax in range(3)]
+    ends = np.unique(np.concatenate(jumps + [np.array([len(t_s)])]))
+    out = []
+    for ax in range(3):
+        for start in jumps[ax]:
+            end = int(ends[np.searchsorted(ends, start, side="right")])
+            outside = np.nonzero(np.abs(err[start:end, ax]) > band_deg)[0]
+            if len(outside) == 0:
+                settle = 0.0
+            elif start + outside[-1] + 1 >= end:
+                settle = math.inf
+            else:
+                settle = float(t_s[start + outside[-1] + 1] - t_s[start])
+            out.append((ax, float(t_s[start]), settle))
+    return sorted(out, key=lambda x: x[1])
 
 
-@pytest.fixture(scope="module")
-def paper3():
-    sc = load_scenario("paper-3")
-    return {c: run_offline(sc, c) for c in ("pid", "cdrc", "rdcdrc")}
-
-
-@pytest.mark.parametrize("axis", [0, 1])
-def test_scenario2_paper_ordering(paper2, axis):
-    pid, cdrc, rd = (paper2[c].stats.max_deg[axis] for c in ("pid", "cdrc", "rdcdrc"))
-    assert pid > cdrc > rd
-
-
-@pytest.mark.parametrize("axis", [0, 1])
-def test_scenario3_paper_ordering(paper3, axis):
-    pid, cdrc, rd = (paper3[c].stats.max_deg[axis] for c in ("pid", "cdrc", "rdcdrc"))
-    assert pid > cdrc > rd
-
-
-def test_scenario2_rdcdrc_errors_in_paper_band(paper2):
-    roll, pitch, _ = paper2["rdcdrc"].stats.max_deg
-    assert 2.0 <= roll <= 6.0  # paper Table 1: 3.67
-    assert 5.0 <= pitch <= 12.0  # paper Table 1: 8.11
-
-
-def test_scenario2_loads_move_the_attitude_when_applied(paper2):
+@pytest.mark.parametrize("controller", ["pid", "cdrc", "rdcdrc"])
+def test_scenario2_loads_move_the_attitude_when_applied(offline_flight, controller):
     """The roll weight hangs at 10 s, the pitch weight at 15 s: errors appear then, not before."""
-    r = paper2["rdcdrc"]
+    r = offline_flight("paper-2", controller)
+    assert len(r.t_s) == 60_000
     e = np.degrees(np.abs(r.eta_rad - r.eta_ref_rad))
     settled_before = e[(r.t_s > 2.0) & (r.t_s < 9.99)]
     assert settled_before.max() < 0.5  # rig disturbances only (the start-up transient is over by 2 s)
@@ -62,19 +62,22 @@ def test_scenario2_loads_move_the_attitude_when_applied(paper2):
 
 
 @pytest.mark.parametrize("controller", ["pid", "cdrc", "rdcdrc"])
-def test_scenario1_every_step_tracked_within_1deg_in_under_2s(controller):
-    r = run_offline(load_scenario("paper-1"), controller)
-    assert len(r.settling) == 9  # three steps on each of three axes
-    for axis, t_step, settle in r.settling:
+def test_scenario1_every_step_tracked_within_1deg_in_under_2s(offline_flight, controller):
+    r = offline_flight("paper-1", controller)
+    settling = settling_times_s(r.t_s, r.eta_rad, r.eta_ref_rad)
+    assert len(settling) == 9  # three steps on each of three axes
+    for axis, t_step, settle in settling:
         assert settle < 2.0, f"axis {axis} step at {t_step} s settled in {settle} s"
 
 
 def test_same_seed_same_run_and_other_seed_differs():
-    sc = load_scenario("paper-3")
-    a = run_offline(sc, "rdcdrc", ParamStore({"SIM_SEED": 7}))
-    b = run_offline(sc, "rdcdrc", ParamStore({"SIM_SEED": 7}))
-    c = run_offline(sc, "rdcdrc", ParamStore({"SIM_SEED": 8}))
-    assert np.array_equal(a.eta_rad, b.eta_rad)
+    from offline_runs import fly_offline  # uncached: the point is to fly the same seed twice
+
+    a = fly_offline("paper-3", "rdcdrc", seed=7, duration_s=15.0)
+    b = fly_offline("paper-3", "rdcdrc", seed=7, duration_s=15.0)
+    c = fly_offline("paper-3", "rdcdrc", seed=8, duration_s=15.0)
+    assert len(a.eta_rad) == 15_000
+    assert np.array_equal(a.eta_rad, b.eta_rad) and np.array_equal(a.eta_true_rad, b.eta_true_rad)
     assert not np.array_equal(a.eta_rad, c.eta_rad)
 
 

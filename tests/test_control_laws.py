@@ -25,7 +25,7 @@ from sitl.control.factory import gains_from_params, make_controller
 from sitl.control.guard import MeasurementGuard
 from sitl.control.pid import PidController, PidGains, lowpass_alpha
 from sitl.control.rdcdrc import RdcdrcController, RdcdrcGains, sat
-from sitl.control.td import sign
+from sitl.control.td import TdGains, sign
 
 DT = 0.001
 TWO_PI = 2.0 * math.pi
@@ -76,7 +76,7 @@ def _rdcdrc_in_state() -> RdcdrcController:
 def test_rdcdrc_gains_from_param_table():
     g = _paper_rdcdrc()
     assert (g.k1, g.k2, g.k3, g.delta, g.k_w) == (3.0, 2.5, 2.0, 0.3, 10.0)
-    assert (g.zeta, g.d, g.r0, g.h0, g.h) == (50.0, -0.1, 10.0, 0.1, 0.005)
+    assert (g.zeta, g.d, g.td.r0, g.td.h0, g.td.h) == (50.0, -0.1, 10.0, 0.1, 0.005)
     assert RdcdrcGains.from_params({"RD_K3": 4.0}).k3 == 4.0
     with pytest.raises(ParamError):
         RdcdrcGains.from_params({"RD_K1": -1.0})
@@ -353,7 +353,10 @@ def test_factory_builds_each_controller_with_table_defaults(ctrl_type, cls, gain
     assert make_controller(ctrl_type, {}).gains == c.gains
     # set_gains takes the controller's own gains class.
     c.set_gains(gains_from_params(ctrl_type, {"TD_R0": 20.0}))
-    assert c.gains.r0 == 20.0 and c.td.r0 == 20.0
+    assert c.gains.td.r0 == 20.0 and c.td.r0 == 20.0
+    # set_params does the same from parameter values, keeping the states.
+    c.set_params({"TD_R0": 30.0})
+    assert c.gains.td.r0 == 30.0 and c.td.r0 == 30.0
     out = c.update((0.1, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
     assert isinstance(out, ControlOutput)
 
@@ -361,7 +364,9 @@ def test_factory_builds_each_controller_with_table_defaults(ctrl_type, cls, gain
 def test_factory_defaults_match_the_param_table():
     g = gains_from_params(2, {})
     assert g.k1 == params.default("RD_K1") and g.zeta == params.default("RD_ZETA")
-    assert g.h == params.default("TD_H")
+    assert g.td.h == params.default("TD_H")
+    # The three laws share one TdGains, read from the same TD_* rows.
+    assert gains_from_params(0, {}).td == gains_from_params(1, {}).td == g.td == TdGains(10.0, 0.1, 0.005)
     p = gains_from_params(0, {})
     assert p.rate_i[2] == params.default("MC_YAWRATE_I")
 
@@ -377,13 +382,16 @@ def test_factory_refuses_unknown_type():
 
 def test_gains_refuse_values_that_would_make_nan():
     g = RdcdrcGains.from_params({})
-    for bad in ({"delta": 0.0}, {"d": 0.5}, {"k1": float("nan")}, {"h0": -0.1}):
+    for bad in ({"delta": 0.0}, {"d": 0.5}, {"k1": float("nan")}):
         with pytest.raises(ValueError):
             dataclasses.replace(g, **bad)
     with pytest.raises(ValueError):
         dataclasses.replace(PidGains.from_params({}), rate_p=(1.0, -1.0, 1.0))
     with pytest.raises(ValueError):
         dataclasses.replace(CdrcGains.from_params({}), zeta=0.0)
+    for bad_td in ({"h0": -0.1}, {"r0": 0.0}, {"h": float("inf")}):
+        with pytest.raises(ValueError):
+            dataclasses.replace(g.td, **bad_td)
 
 
 # --------------------------------------------------------------------------- closed loop

@@ -1,8 +1,10 @@
 """The link client, parameter cache and commands against a scripted vehicle on a real UDP socket.
 
 `FakeVehicle` is a small MAVLink peer (a thread, a socket on 127.0.0.1, pymavlink's codec)
-that can drop parameter indexes, swallow command acks and refuse values, so the
-protocol's retries and refusals can be tested without the SITL.
+that can drop parameter indexes, swallow command acks and parameter sets, refuse values
+(with the fixed-form STATUSTEXT of protocol.vehicle_state) and report a failsafe in its
+HEARTBEAT, so the protocol's retries, refusals and vehicle state can be tested without
+the SITL.
 """
 
 from __future__ import annotations
@@ -16,8 +18,12 @@ from concurrent.futures import Future
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.link import LinkClient, LinkConfigError, load_signing_key, validate_connection_string
+from gcs.events import FailsafeChanged, LinkLost, LinkRegained, StatusText, VehicleFound
+from gcs.link import LinkClient, LinkConfigError, SigningKeyFileError, load_signing_key, validate_connection_string
 from gcs.params_cache import decode_param_value
+from protocol.statustext import CHUNK_BYTES, StatustextAssembler, StatustextFields
+from protocol.telemetry import statustext
+from protocol.vehicle_state import FAILSAFE_HEARTBEAT_LOST, FAILSAFE_SETPOINT_LOST, heartbeat_state, param_refusal_text
 
 
 class FakeVehicle:
@@ -31,6 +37,8 @@ class FakeVehicle:
         self.limits = {"B_LIMIT": (0.0, 100.0)}
         self.drop_param_indexes = set(drop_param_indexes)
         self.drop_acks = drop_acks
+        self.drop_sets: dict[str, int] = {}  # name -> PARAM_SETs of it to swallow (lost frames)
+        self.failsafe_bits = 0
         self.lockstep = lockstep
         self.t_ms = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -58,7 +66,7 @@ class FakeVehicle:
     def connection(self) -> str:
         return f"udpout:127.0.0.1:{self.port}"
 
-    def start(self) -> "FakeVehicle":
+    def start(self) -> FakeVehicle:
         self._thread.start()
         return self
 
@@ -81,6 +89,12 @@ class FakeVehicle:
             self.mav.seq = (self.mav.seq + 1) % 256
         self.sock.sendto(buf, self.peer)
 
+    def say(self, text: str, severity: int = 4) -> None:
+        """A STATUSTEXT, in 50-byte chunks when longer (as the SITL sends them)."""
+        self._chunk_id = getattr(self, "_chunk_id", 0) + 1
+        for m in statustext(severity, text, self._chunk_id):
+            self.send(m)
+
     def _param_value(self, name: str) -> mav.MAVLink_param_value_message:
         names = list(self.params)
         ptype = mav.MAV_PARAM_TYPE_INT32 if name in self.int_params else mav.MAV_PARAM_TYPE_REAL32
@@ -92,11 +106,12 @@ class FakeVehicle:
             now = time.monotonic()
             if now >= next_hb:
                 next_hb = now + self._hb_period
+                status, mode = heartbeat_state(self.armed, self.failsafe_bits)
                 self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC,
-                                                        128 if self.armed else 0, 0, 3, 3))
+                                                        128 if self.armed else 0, mode, status, 3))
             try:
                 data, addr = self.sock.recvfrom(4096)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             try:
                 msgs = self.mav.parse_buffer(data) or []
@@ -129,13 +144,16 @@ class FakeVehicle:
                     self.send(self._param_value(name))
         elif t == "PARAM_SET":
             name = m.param_id.rstrip("\0") if isinstance(m.param_id, str) else m.param_id.decode()
+            if self.drop_sets.get(name, 0) > 0:
+                self.drop_sets[name] -= 1
+                return
             if name not in self.params:
-                self.send(mav.MAVLink_statustext_message(4, f"PARAM_SET refused: unknown parameter {name!r}".encode()[:50]))
+                self.say(param_refusal_text(name, "unknown parameter"))
                 return
             lo, hi = self.limits.get(name, (-1e9, 1e9))
             if not lo <= m.param_value <= hi:
                 self.send(self._param_value(name))
-                self.send(mav.MAVLink_statustext_message(4, f"{name}: {m.param_value:g} is out of range".encode()))
+                self.say(param_refusal_text(name, f"{m.param_value:g} is out of range [{lo:g}, {hi:g}]"))
                 return
             self.params[name] = m.param_value
             self.send(self._param_value(name))
@@ -194,12 +212,15 @@ def test_finds_vehicle_and_records_every_frame(vehicle):
         assert _wait(lambda: link.health().rtt_last_ms is not None)
         h = link.health()
         assert h.connected and not h.link_lost
-        assert 0 < h.rtt_last_ms < 100
+        assert h.rtt_last_ms > 0
         assert h.rx_lost == 0
+        assert h.failsafe_causes == () and not h.failsafe
     dirs = {d for d, _, _ in rec.frames}
     assert dirs == {"rx", "tx"}
     assert all(t is not None and t > 1.6e18 for _, _, t in rec.frames)
     assert any(m.get_type() == "HEARTBEAT" for d, m, _ in rec.frames if d == "tx")
+    found = [e for e in events if isinstance(e, VehicleFound)]
+    assert found == [] or (found[0].sysid, found[0].compid, found[0].vehicle_type) == (1, 1, mav.MAV_TYPE_QUADROTOR)
 
 
 def test_param_list_fills_missing_indexes(vehicle):
@@ -222,9 +243,9 @@ def test_param_set_accepted_and_refused_with_reason(vehicle):
         bad = link.params.set("B_LIMIT", 500.0).result(5.0)
         assert not bad.accepted
         assert bad.value == 10.0
-        assert "out of range" in bad.reason
+        assert bad.reason == "500 is out of range [0, 100]"
         unknown = link.params.set("NOPE", 1.0).result(5.0)
-        assert not unknown.accepted and "unknown parameter" in unknown.reason
+        assert not unknown.accepted and unknown.reason == "unknown parameter"
         assert link.params.read("D_X").result(5.0) == 0.25
 
 
@@ -264,15 +285,28 @@ def test_link_lost_and_regained():
     try:
         assert link.wait_vehicle(3.0)
         v.stop()
-        t_stop = time.monotonic()
-        assert _wait(lambda: any(e.kind == "link_lost" for e in events), 3.0)
-        assert time.monotonic() - t_stop < 0.3 + 0.25
+        assert _wait(lambda: any(isinstance(e, LinkLost) for e in events), 3.0)
+        lost = next(e for e in events if isinstance(e, LinkLost))
+        assert lost.silence_s > 0.3
         assert link.health().link_lost
         with FakeVehicle(port=port):
-            assert _wait(lambda: any(e.kind == "link_regained" for e in events), 5.0)
+            assert _wait(lambda: any(isinstance(e, LinkRegained) for e in events), 5.0)
             assert link.health().connected
+            assert next(e for e in events if isinstance(e, LinkRegained)).lost_count == 1
     finally:
         link.close()
+
+
+def test_closing_on_purpose_is_quiet():
+    """Closing the link (Ctrl-C, the end of a flight) while the vehicle goes silent raises no link_lost."""
+    events = []
+    with FakeVehicle() as v:
+        link = LinkClient(v.connection, link_timeout_s=0.2).start()
+        link.add_listener(events.append)
+        assert link.wait_vehicle(3.0)
+    link.close()  # the vehicle went away just before: still no event from the closing link
+    time.sleep(0.3)
+    assert not any(isinstance(e, LinkLost) for e in events)
 
 
 def test_signing_signs_and_rejects_unsigned(tmp_path):
@@ -301,7 +335,7 @@ def test_raw_key_file(tmp_path):
     p = tmp_path / "k.bin"
     p.write_bytes(bytes(range(32)))
     assert load_signing_key(p) == bytes(range(32))
-    with pytest.raises(LinkConfigError):
+    with pytest.raises(SigningKeyFileError, match="missing"):
         load_signing_key(tmp_path / "missing")
 
 
@@ -325,3 +359,153 @@ def test_decode_param_values():
     assert decode_param_value(bytewise, mav.MAV_PARAM_TYPE_INT32) == 7.0
     f32 = struct.unpack("<f", struct.pack("<f", 2.12e-6))[0]
     assert decode_param_value(f32, mav.MAV_PARAM_TYPE_REAL32) == 2.12e-6
+
+
+# --- refusals matched by exact name ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("pending,refused", [("TD_H", "TD_H0"), ("RD_D", "RD_DELTA"), ("RD_DELTA", "RD_D")])
+def test_a_refusal_fails_only_the_parameter_it_names(pending, refused):
+    """A refusal of TD_H0 while a set of TD_H waits (its first PARAM_SET lost) leaves TD_H pending:
+    it is accepted on the retry. (Matching by `name in text` failed it: "TD_H" is in "TD_H0".)"""
+    params = {"TD_H": 0.005, "TD_H0": 0.1, "RD_D": -0.1, "RD_DELTA": 0.3}
+    with FakeVehicle(params) as v:
+        v.limits = {refused: (0.0, 1.0)}
+        v.drop_sets = {pending: 1}
+        with LinkClient(v.connection) as link:
+            assert link.wait_vehicle(3.0)
+            ok = link.params.set(pending, -0.5 if pending == "RD_D" else 0.5)
+            bad = link.params.set(refused, 7.0).result(5.0)
+            assert not bad.accepted and bad.name == refused
+            assert bad.reason == "7 is out of range [0, 1]" and bad.value == params[refused]
+            res = ok.result(5.0)
+    assert res.accepted, res.describe()
+    assert res.name == pending and res.value == (-0.5 if pending == "RD_D" else 0.5)
+
+
+def test_only_the_fixed_form_refuses():
+    """A STATUSTEXT that merely mentions a parameter (not `PARAM_SET refused: NAME: reason`) does not
+    fail its pending set, nor does a refusal whose reason names it."""
+    with FakeVehicle({"RD_D": -0.1, "RD_DELTA": 0.3}) as v:
+        v.drop_sets = {"RD_DELTA": 1}
+        with LinkClient(v.connection) as link:
+            assert link.wait_vehicle(3.0)
+            fut = link.params.set("RD_DELTA", 0.5)
+            v.say("RD_DELTA is being changed")
+            v.say(param_refusal_text("RD_D", "must stay below RD_DELTA"))
+            res = fut.result(5.0)
+    assert res.accepted and res.value == 0.5
+
+
+# --- vehicle state from HEARTBEAT fields -------------------------------------------------------
+
+
+def test_failsafe_from_heartbeat_fields_not_words():
+    events = []
+    with FakeVehicle(heartbeat_period_s=0.05) as v:
+        with LinkClient(v.connection) as link:
+            link.add_listener(events.append)
+            assert link.wait_vehicle(3.0)
+            v.say("failsafe: setpoint stream lost")  # words only: no failsafe state
+            assert _wait(lambda: any(isinstance(e, StatusText) for e in events))
+            time.sleep(0.15)
+            assert link.health().failsafe_causes == ()
+            v.failsafe_bits = FAILSAFE_SETPOINT_LOST
+            assert _wait(lambda: link.health().failsafe_causes == ("setpoint_timeout",))
+            assert link.health().system_status == mav.MAV_STATE_CRITICAL and link.health().failsafe
+            v.failsafe_bits = FAILSAFE_SETPOINT_LOST | FAILSAFE_HEARTBEAT_LOST
+            assert _wait(lambda: len(link.health().failsafe_causes) == 2)
+            v.failsafe_bits = 0
+            assert _wait(lambda: link.health().failsafe_causes == ())
+    changes = [e for e in events if isinstance(e, FailsafeChanged)]
+    assert [(e.active, e.causes) for e in changes] == [
+        (True, ("setpoint_timeout",)), (True, ("setpoint_timeout", "gcs_heartbeat_timeout")), (False, ())]
+
+
+# --- STATUSTEXT reassembly (protocol.statustext) -----------------------------------------------
+
+
+def test_long_statustext_reassembled_over_udp():
+    text = "PARAM_SET refused: TD_H0: " + "x" * 80 + " end"
+    events = []
+    with FakeVehicle() as v:
+        with LinkClient(v.connection) as link:
+            link.add_listener(events.append)
+            assert link.wait_vehicle(3.0)
+            v.say(text, severity=3)
+            v.say("y" * CHUNK_BYTES)  # exactly one chunk's worth: ends with an empty chunk
+            assert _wait(lambda: sum(isinstance(e, StatusText) for e in events) == 2)
+    got = [(e.severity, e.text) for e in events if isinstance(e, StatusText)]
+    assert got == [(3, text), (4, "y" * CHUNK_BYTES)]
+
+
+def _chunks(text: str, chunk_id: int = 7):
+    return [StatustextFields(m.severity, m.text, m.id, m.chunk_seq) for m in statustext(5, text, chunk_id)]
+
+
+def test_assembler_single_and_chunked():
+    a = StatustextAssembler()
+    assert a.feed({"severity": 6, "text": b"short\0\0\0", "id": 0, "chunk_seq": 0}) == "short"
+    text = "abc" * 40  # 120 bytes: chunks of 50, 50, 20
+    parts = _chunks(text)
+    assert len(parts) == 3
+    assert [a.feed(p) for p in parts] == [None, None, text]
+    assert a.pending() == 0
+
+
+def test_assembler_out_of_order_interleaved_and_exact_multiple():
+    a = StatustextAssembler()
+    one, two = _chunks("1" * 75, 1), _chunks("2" * 100, 2)  # 100 bytes: 50, 50 and an empty last chunk
+    assert len(two) == 3 and two[-1].text in (b"", "")
+    assert a.feed(one[1]) is None
+    assert a.feed(two[0]) is None
+    assert a.feed(one[0]) == "1" * 75
+    assert a.feed(two[2]) is None and a.feed(two[1]) == "2" * 100
+
+
+def test_assembler_drops_texts_whose_last_chunk_never_comes():
+    a = StatustextAssembler(max_pending=2)
+    for cid in (1, 2, 3):
+        assert a.feed(_chunks("z" * 60, cid)[0]) is None
+    assert a.pending() == 2
+    assert a.feed(_chunks("z" * 60, 1)[1]) is None  # id 1 was dropped: its tail alone is incomplete
+
+
+# --- the session's typed events ----------------------------------------------------------------
+
+
+def test_session_events_are_typed_and_recorded(vehicle, tmp_path):
+    """The session against the scripted vehicle, recording into a real MCAP file: what subscribers get
+    are gcs.events dataclasses, and the recording reads back as the same typed events."""
+    from gcs.events import ManualCommand, ParamChanged, ParamRefused
+    from gcs.logread import read_events
+    from gcs.session import GcsSession, SessionConfig
+    from protocol.scenario import GustEvent
+
+    session = GcsSession(SessionConfig(connection=vehicle.connection, gil_switch_interval_s=None))
+    got = []
+    session.subscribe(got.append)
+    path = tmp_path / "session.mcap"
+    with session:
+        session.start_recording(path)
+        assert session.wait_vehicle(3.0)
+        session.fetch_params(10.0)
+        assert session.set_param("A_GAIN", 3.5).result(5.0).accepted
+        assert not session.set_param("B_LIMIT", 500.0).result(5.0).accepted
+        assert session.send_event(GustEvent(0.0, peak1_N=0.6, peak2_N=0.4, decay_s=2.0)).result(5.0).accepted
+        vehicle.failsafe_bits = FAILSAFE_SETPOINT_LOST
+        assert _wait(lambda: any(isinstance(e, FailsafeChanged) for e in got))
+        assert _wait(lambda: any(isinstance(e, ManualCommand) for e in got))
+    timed = read_events(path)
+    recorded = [e for _, e in timed]
+    assert all(t > 1.6e18 for t, _ in timed)  # log time: the wall clock
+    assert recorded == got  # every delivered event was recorded, typed, in order
+    changed = next(e for e in recorded if isinstance(e, ParamChanged))
+    assert (changed.name, changed.value) == ("A_GAIN", 3.5)
+    refused = next(e for e in recorded if isinstance(e, ParamRefused))
+    assert (refused.name, refused.requested, refused.value, refused.timed_out) == ("B_LIMIT", 500.0, 10.0, False)
+    manual = next(e for e in recorded if isinstance(e, ManualCommand))
+    assert manual.accepted and manual.command == 31011 and manual.params == (0.6, 0.4, 2.0, 0.0, 0.0, 0.0, 0.0)
+    fs = next(e for e in recorded if isinstance(e, FailsafeChanged))
+    assert fs.active and fs.causes == ("setpoint_timeout",)
+    assert not any(isinstance(e, LinkLost) for e in recorded)  # closing the session is quiet

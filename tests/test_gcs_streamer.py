@@ -10,12 +10,21 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandResult
-from gcs.player import FlightState, ScenarioPlayer, event_command, scenario_time_s
-from gcs.streamer import (FunctionSource, LockstepStreamer, ManualSource, RealtimeStreamer, Setpoint,
-                          nominal_thrust_norm, setpoint_message)
+from gcs.events import Armed, Disarmed, ScenarioEnded, ScenarioEventSent, ScenarioStarted
+from gcs.player import FlightInfo, FlightState, ScenarioPlayer, event_command, scenario_time_s
+from gcs.streamer import (
+    FunctionSource,
+    LockstepFault,
+    LockstepStreamer,
+    ManualSource,
+    RealtimeStreamer,
+    Setpoint,
+    nominal_thrust_norm,
+    setpoint_message,
+)
 from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET, SETPOINT_TYPE_MASK
 from protocol.mapping import quat_to_euler
-from protocol.scenario import Event, load_scenario, parse_scenario
+from protocol.scenario import ClearEvent, GustEvent, LoadEvent, ResetEvent, load_scenario, parse_scenario
 
 
 class FakeClock:
@@ -97,16 +106,25 @@ def test_manual_source_is_thread_safe_and_checked():
         src.set_thrust(1.5)
 
 
-def test_realtime_thread_runs_at_200hz():
+def test_realtime_thread_streams_on_the_grid_until_stopped():
+    """The real thread and clock: setpoints stamped on the 5 ms grid, in order, none after stop().
+    (How close to 5 ms they go out is measured in benchmarks/bench_link.py, not asserted here.)"""
     sent = []
     src = ManualSource(0.29)
-    s = RealtimeStreamer(lambda m: sent.append(time.monotonic_ns()), src)
+    s = RealtimeStreamer(lambda m: sent.append(m.time_boot_ms), src)
     s.start()
-    time.sleep(0.5)
+    deadline = time.monotonic() + 10.0
+    while len(sent) < 20 and time.monotonic() < deadline:
+        time.sleep(0.01)
     s.stop()
-    assert not s.running
-    rate = (len(sent) - 1) / ((sent[-1] - sent[0]) / 1e9)
-    assert rate == pytest.approx(200.0, rel=0.05)
+    assert not s.running and s.error is None
+    n = len(sent)
+    assert n >= 20
+    assert all(t % 5 == 0 for t in sent)
+    assert all(b > a for a, b in zip(sent, sent[1:]))
+    assert s.stats().sent == n
+    time.sleep(0.05)
+    assert len(sent) == n
 
 
 class FakeLockstepVehicle:
@@ -132,13 +150,14 @@ def test_lockstep_steps_and_resends_on_timeout():
     v = FakeLockstepVehicle(drop_first=2)
     faults = []
     src = FunctionSource(lambda t: (0.0, 0.0, 0.0), 0.3, duration_s=0.05)
-    s = LockstepStreamer(v.send, v.wait_ack, src, ack_timeout_s=0.0, on_fault=lambda t, d: faults.append(d))
+    s = LockstepStreamer(v.send, v.wait_ack, src, ack_timeout_s=0.0, on_fault=faults.append)
     s.run()
     stamps = [t for _, t in v.log]
     assert stamps[:3] == [5, 5, 5]  # resent twice
     assert stamps[3:] == list(range(10, 60, 5))
     assert s.stats().ack_timeouts == 2
-    assert faults[0] == {"time_boot_ms": 5} and faults[-1]["recovered"]
+    assert faults == [LockstepFault(5, 0.0), LockstepFault(5, 0.0, resends=2, recovered=True)]
+    assert "resending" in faults[0].text and "after 2 resend(s)" in faults[1].text
 
 
 def test_lockstep_continues_from_the_vehicle_clock():
@@ -159,7 +178,7 @@ def _done(result: int = mav.MAV_RESULT_ACCEPTED, command: int = 0) -> Future:
 class Recorded:
     def __init__(self, vehicle: FakeLockstepVehicle):
         self.v = vehicle
-        self.events: list[tuple[str, str, dict]] = []
+        self.events: list = []
 
     def arm(self, on: bool) -> Future:
         self.v.log.append(("arm" if on else "disarm", self.v.t_ms))
@@ -169,8 +188,8 @@ class Recorded:
         self.v.log.append((f"cmd{cmd}", self.v.t_ms))
         return _done(command=cmd)
 
-    def report(self, kind, text, data):
-        self.events.append((kind, text, data))
+    def report(self, event):
+        self.events.append(event)
 
 
 SHORT = """
@@ -202,7 +221,8 @@ def test_player_lockstep_sequence():
     v.t_ms = 7  # the vehicle is not on the 5 ms grid yet
     rec = Recorded(v)
     player = ScenarioPlayer(scenario, thrust_norm=0.291, lockstep=True, arm=rec.arm, command=rec.command,
-                            report=rec.report, info={"controller": "rdcdrc"})
+                            report=rec.report, info=FlightInfo(controller="rdcdrc", preset="paper", seed=3,
+                                                                scenario_toml=SHORT))
     refs = []
 
     def send(msg):
@@ -238,11 +258,17 @@ def test_player_lockstep_sequence():
     # t = 150 ms is exactly 0.15 s (protocol.scenario.tick_time_s), the segment's closed end: still on
     assert by_t[t_arm + 150] == pytest.approx(math.radians(10), abs=1e-9)
     assert by_t[t_arm + 155] == pytest.approx(0.0, abs=1e-12)
-    kinds = [k for k, _, _ in rec.events]
-    assert kinds == ["arm", "scenario_start", "scenario_event", "scenario_event", "disarm", "scenario_end"]
-    start = rec.events[1][2]
-    assert start["arm_time_boot_ms"] == t_arm and start["n_ticks"] == 200 and start["controller"] == "rdcdrc"
-    assert rec.events[-1][2]["ok"]
+    types = [type(e) for e in rec.events]
+    assert types == [Armed, ScenarioStarted, ScenarioEventSent, ScenarioEventSent, Disarmed, ScenarioEnded]
+    armed, start = rec.events[0], rec.events[1]
+    assert armed.time_boot_ms == t_arm and armed.lockstep and armed.prearm_setpoints == 20
+    assert start.arm_time_boot_ms == t_arm and start.n_ticks == 200 and start.controller == "rdcdrc"
+    assert (start.preset, start.seed, start.scenario_toml) == ("paper", 3, SHORT)
+    load, gust = rec.events[2], rec.events[3]
+    assert (load.event, load.command, load.time_boot_ms) == ("load", CMD_SIM_LOAD, t_arm + 100)
+    assert load.params == (0.1, 0.0, 0.1, 0.05, 0.0, 0.0, 0.0)
+    assert (gust.event, gust.command, gust.time_boot_ms) == ("gust", CMD_SIM_GUST, t_arm + 123)
+    assert rec.events[-1].ok and rec.events[-1].error is None
 
 
 def test_player_arm_refused_ends_the_stream():
@@ -251,11 +277,12 @@ def test_player_arm_refused_ends_the_stream():
     events = []
     player = ScenarioPlayer(scenario, thrust_norm=0.3, lockstep=True,
                             arm=lambda on: _done(mav.MAV_RESULT_DENIED), command=lambda c, p: _done(),
-                            report=lambda k, t, d: events.append((k, d)))
+                            report=events.append)
     LockstepStreamer(v.send, v.wait_ack, player).run()
     assert player.state is FlightState.FAILED
     assert "arming refused" in player.progress().error
-    assert events[-1][0] == "scenario_end" and not events[-1][1]["ok"]
+    assert [type(e) for e in events] == [ScenarioEnded]
+    assert not events[-1].ok and "arming refused" in events[-1].error
     assert len(v.log) == 20
 
 
@@ -288,11 +315,12 @@ def test_player_realtime_arms_without_blocking_the_stream():
 
 
 def test_event_commands():
-    assert event_command(Event(1.0, "load", mass_kg=0.1, y_m=0.1, duration_s=10.0)) == \
+    assert event_command(LoadEvent(1.0, mass_kg=0.1, y_m=0.1, duration_s=10.0)) == \
         (CMD_SIM_LOAD, (0.1, 0.0, 0.1, 10.0, 0.0, 0.0, 0.0))
-    assert event_command(Event(1.0, "gust", peak1_N=0.6, peak2_N=0.4, decay_s=2.0)) == (CMD_SIM_GUST, (0.6, 0.4, 2.0))
-    assert event_command(Event(1.0, "clear")) == (CMD_SIM_LOAD, (0.0,) * 7)
-    assert event_command(Event(1.0, "reset")) == (CMD_SIM_RESET, ())
+    assert event_command(GustEvent(1.0, peak1_N=0.6, peak2_N=0.4, decay_s=2.0)) == \
+        (CMD_SIM_GUST, (0.6, 0.4, 2.0, 0.0, 0.0, 0.0, 0.0))
+    assert event_command(ClearEvent(1.0)) == (CMD_SIM_LOAD, (0.0,) * 7)
+    assert event_command(ResetEvent(1.0)) == (CMD_SIM_RESET, (0.0,) * 7)
 
 
 def test_scenario_time_matches_the_offline_runner():

@@ -1,27 +1,36 @@
-"""The onboard log (sitl/onboard_log.py) read back with mcap's own reader."""
+"""The onboard log (sitl/onboard_log.py, on logio.writer) read back with mcap's own reader
+and with logio's; killed and full-disk writers."""
 
 from __future__ import annotations
 
 import datetime as dt
 import errno
 import math
-import time
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
+import numpy as np
 import orjson
 import pytest
 from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
 
-from gcs.logread import iter_messages, read_series, schema_errors
+from logio.reader import iter_messages, read_columns_detailed, read_series
+from logio.recover import recover
+from logio.schema import schema_errors
 from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP, TOPIC_TRUTH
 from sitl.control.base import ControlOutput
 from sitl.onboard_log import OnboardLog, chunk_header_bytes, default_log_path, message_index_bytes
 from sitl.records import TickRecord
 
-DESIGN_CONTROL_FIELDS = ("t_ns", "ctrl", "eta", "sigma", "eta_ref", "eta_r1", "eta_r2", "xi", "sigma_r",
+DOCUMENTED_CONTROL_FIELDS = ("t_ns", "ctrl", "eta", "sigma", "eta_ref", "eta_r1", "eta_r2", "xi", "sigma_r",
                          "u_I", "u_D", "f_c", "fv_hat", "sigma_hat", "gain")
-DESIGN_TRUTH_FIELDS = ("t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm")
+DOCUMENTED_TRUTH_FIELDS = ("t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm")
 
 
 def _vec(k: int, i: int) -> tuple[float, float, float]:
@@ -57,7 +66,7 @@ def check_schema_shape(schema: dict) -> None:
 
 
 def test_default_log_path_names_and_counter(tmp_path):
-    now = dt.datetime(2026, 3, 4, 5, 6, 7, tzinfo=dt.timezone.utc)
+    now = dt.datetime(2026, 3, 4, 5, 6, 7, tzinfo=dt.UTC)
     p = default_log_path(tmp_path, "sitl", now)
     assert p == tmp_path / "sitl-20260304T050607Z.mcap"
     p.write_bytes(b"")
@@ -90,9 +99,9 @@ def test_log_reads_back_with_schemas_fields_and_metadata(tmp_path):
             assert schema_errors(schemas[channel.topic], decoded) == []
             assert message.log_time == message.publish_time == decoded["t_ns"]
             if channel.topic == TOPIC_CONTROL:
-                assert tuple(decoded) == DESIGN_CONTROL_FIELDS
+                assert tuple(decoded) == DOCUMENTED_CONTROL_FIELDS
             elif channel.topic == TOPIC_TRUTH:
-                assert tuple(decoded) == DESIGN_TRUTH_FIELDS
+                assert tuple(decoded) == DOCUMENTED_TRUTH_FIELDS
         assert counts == {TOPIC_CONTROL: 2500, TOPIC_TRUTH: 2500, TOPIC_LOOP: 2}
         meta = list(reader.iter_metadata())
         assert [m.name for m in meta] == ["rdcdrc"]
@@ -123,16 +132,20 @@ def test_same_records_same_bytes_in_both_modes(tmp_path):
     assert a.path.read_bytes() == b.path.read_bytes() == c.path.read_bytes()
 
 
-def test_background_append_is_cheap(tmp_path):
-    records = make_records(3000)
-    log = OnboardLog(tmp_path / "bg.mcap", {}, background=True)
-    t0 = time.perf_counter()
-    for rec in records:
-        log.append(rec)
-    per_call_us = (time.perf_counter() - t0) / len(records) * 1e6
-    log.close()
-    assert log.stats()["ticks"] == 3000
-    assert per_call_us < 20  # typically ~0.3 us; generous for a loaded CI machine
+def test_fast_column_path_gives_what_the_slow_decode_gives(tmp_path):
+    log = write_log(tmp_path / "sitl.mcap", make_records(2500))
+    wanted = {TOPIC_CONTROL: ("ctrl", "eta", "u_D", "gain"), TOPIC_TRUTH: ("omega_rad_s", "dist_torque_Nm"),
+              TOPIC_LOOP: ("ticks", "late_ticks"), "/fc/absent": ("x",)}
+    got = read_columns_detailed(log.path, wanted)
+    assert got.fast_topics == {TOPIC_CONTROL, TOPIC_TRUTH, TOPIC_LOOP}  # the fast path ran for these
+    for topic, fields in wanted.items():
+        slow = read_series(log.path, topic, fields)
+        cols = got.columns[topic]
+        assert set(cols) == set(slow) == {"log_time_ns", "publish_time_ns", *fields}
+        for k, v in slow.items():
+            assert cols[k].dtype == v.dtype and cols[k].shape == v.shape, (topic, k)
+            assert np.array_equal(cols[k], v), (topic, k)
+    assert got.columns[TOPIC_CONTROL]["eta"].shape == (2500, 3) and len(got.columns["/fc/absent"]["x"]) == 0
 
 
 def test_hand_packed_records_match_mcap():
@@ -216,8 +229,6 @@ def test_dev_full_reports_error(tmp_path):
 
 
 def test_killed_onboard_log_recovers_whole_seconds(tmp_path):
-    from gcs.recover import recover
-
     log = write_log(tmp_path / "sitl.mcap", make_records(4500))
     data = log.path.read_bytes()
     cut = tmp_path / "cut.mcap"
@@ -226,3 +237,84 @@ def test_killed_onboard_log_recovers_whole_seconds(tmp_path):
     assert result.truncated and result.metadata == 1
     ticks = [t for _, t, _, _ in iter_messages(result.output, TOPIC_CONTROL)]
     assert ticks == [i * 1_000_000 for i in range(len(ticks))] and len(ticks) in (2000, 3000)
+
+
+REPO = Path(__file__).resolve().parents[1]
+_CHILD = r"""
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from test_onboard_log import make_records
+from sitl.onboard_log import OnboardLog
+log = OnboardLog(sys.argv[1], {"scenario": "kill"}, background=True)
+records = make_records(60_000)
+for i, rec in enumerate(records):
+    log.append(rec)
+    if i and i % 1000 == 0:  # the first tick of a new second: it seals the previous second's chunk
+        while log.stats()["chunks"] < i // 1000:  # the writer thread has sealed and written it
+            time.sleep(0.002)
+        print(rec.t_ns, log.stats()["chunks"], flush=True)
+time.sleep(60)
+"""
+
+
+def test_sigkilled_background_log_loses_at_most_a_second(tmp_path):
+    path = tmp_path / "killed.mcap"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(REPO / "tests")], stdout=subprocess.PIPE,
+                             env=env, cwd=REPO, text=True)
+    sealed_before = None
+    try:
+        for line in child.stdout:  # the child's own report, not a timer
+            t_ns, chunks = map(int, line.split())
+            if chunks >= 3:
+                sealed_before = t_ns
+                break
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    assert sealed_before is not None
+    result = recover(path)
+    assert result.truncated and result.metadata == 1
+    ticks = [t for _, t, _, _ in iter_messages(result.output, TOPIC_CONTROL)]
+    # every tick before the last sealed second is there, in order, none missing
+    assert ticks == [i * 1_000_000 for i in range(len(ticks))] and ticks[-1] >= sealed_before - 1_000_000
+
+
+def _can_mount_tmpfs() -> bool:
+    return hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("mount") is not None
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A real 512 KiB tmpfs (root only), unmounted afterwards."""
+    if not _can_mount_tmpfs():
+        pytest.skip("mounting a tmpfs needs root")
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(mnt)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_a_really_full_disk_is_reported_and_the_log_stays_readable(tiny_disk):
+    path = tiny_disk / "sitl.mcap"
+    seen = []
+    records = make_records(4000)
+    log = write_log(path, records, background=True, on_error=seen.append)
+    assert log.error is not None and "No space" in log.error and seen == [log.error]
+    if path.stat().st_size and recover_needed(path):
+        kept = recover(path, tiny_disk.parent / "kept.mcap").output
+    else:
+        kept = path
+    times = [t for _, t, _, _ in iter_messages(kept, TOPIC_CONTROL)]
+    assert times == [r.t_ns for r in records[: len(times)]] and len(times) % 1000 == 0
+
+
+def recover_needed(path) -> bool:
+    from logio.reader import check_mcap_file
+
+    return not check_mcap_file(path)[1]

@@ -1,8 +1,10 @@
-"""The GCS recorder (gcs/recorder.py): real MAVLink frames, files read back with mcap's reader."""
+"""The GCS recorder (gcs/recorder.py, on logio.writer): real MAVLink frames, files read back
+with mcap's own reader and with logio's."""
 
 from __future__ import annotations
 
 import errno
+import math
 import os
 import shutil
 import signal
@@ -12,61 +14,32 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import orjson
 import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common
+from recorder_helpers import T0, FakeClock, links, packed, traffic
 
-from gcs.logread import channel_counts, iter_messages, open_log, schema_errors
+from gcs.events import FailsafeChanged, ParamRefused, events_json_schema, to_json
+from gcs.logread import (
+    channel_counts,
+    check_mcap_file,
+    iter_messages,
+    open_log,
+    read_columns_detailed,
+    read_events,
+    read_events_detailed,
+    read_series,
+    schema_errors,
+)
 from gcs.recorder import Recorder, mavlink_json_schema
 from gcs.recover import recover
+from logio.schema import non_finite_fields
+from logio.writer import McapWriter
+from protocol.logschema import EVENT_SCHEMA, EVENTS_TOPIC
 
 REPO = Path(__file__).resolve().parents[1]
-T0 = 1_700_000_000_000_000_000  # fake wall clock start (ns since the epoch)
-
-
-class FakeClock:
-    def __init__(self, t=T0):
-        self.t = t
-
-    def __call__(self) -> int:
-        return self.t
-
-
-def links():
-    return common.MAVLink(None, srcSystem=255, srcComponent=190), common.MAVLink(None, srcSystem=1, srcComponent=1)
-
-
-def packed(mav, msg):
-    msg.pack(mav)
-    return msg
-
-
-def traffic(rec: Recorder, clock: FakeClock, seconds: float, gcs, fc) -> int:
-    """The real mix at 5 ms steps: setpoints tx, the telemetry bundle every 66 ms, 1 Hz
-    heartbeats and SYS_STATUS. Returns the number of frames recorded."""
-    n = 0
-    for step in range(int(seconds * 200)):
-        clock.t += 5_000_000
-        ms = step * 5
-        rec.record("tx", packed(gcs, gcs.set_attitude_target_encode(ms, 1, 1, 7, [1.0, 0.01, 0.0, 0.0],
-                                                                    0, 0, 0, 0.291)))
-        n += 1
-        if step == 0 or ms // 66 != (ms - 5) // 66:  # a 66 ms boundary crossed in this 5 ms step
-            bundle = [fc.attitude_encode(ms, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03),
-                      fc.attitude_target_encode(ms, 7, [1, 0, 0, 0], 0, 0, 0, 0.291)]
-            bundle += [fc.debug_vect_encode(name, ms * 1000, 1.5, -2.0, 0.25)
-                       for name in (b"FC", b"FV", b"GAIN", b"UD", b"DIST")]
-            bundle.append(fc.actuator_output_status_encode(ms * 1000, 15, [1025.0] * 4 + [0.0] * 28))
-            for m in bundle:
-                rec.record("rx", packed(fc, m))
-            n += len(bundle)
-        if ms % 1000 == 0:
-            rec.record("tx", packed(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4, 3)))
-            rec.record("rx", packed(fc, fc.heartbeat_encode(2, 8, 128, 0, 4, 3)))
-            rec.record("rx", packed(fc, fc.sys_status_encode(0, 0, 0, 250, 0, -1, -1, 0, 3, 0, 0, 0, 0)))
-            n += 3
-    return n
 
 
 def test_channels_schemas_and_times(tmp_path):
@@ -84,7 +57,11 @@ def test_channels_schemas_and_times(tmp_path):
         clock.t += 1_000_000
         rec.record(direction, msg)
     rec.record("rx", att, log_time_ns=T0 + 50_000_000)  # caller-given log time
-    rec.record_event("failsafe", "no setpoint for 0.5 s", {"t": 1.5})
+    failsafe = FailsafeChanged(text="no setpoint for 0.5 s", active=True, causes=("setpoint_timeout",))
+    rec.record_event(failsafe)
+    refused = ParamRefused(text="PARAM_SET refused: K1: out of range", name="K1", requested=99.0, value=math.inf,
+                           reason="out of range")
+    rec.record_event(refused, T0 + 60_000_000)  # log time given positionally
     rec.update_metadata({"result": "max roll 3.5 deg"})
     rec.close()
     st = rec.stats()
@@ -101,8 +78,10 @@ def test_channels_schemas_and_times(tmp_path):
         for topic in ("/mavlink/raw/rx", "/mavlink/raw/tx"):
             assert topics[topic].schema_id == 0 and topics[topic].message_encoding == "mavlink"
         schemas = {t: orjson.loads(summary.schemas[c.schema_id].data) for t, c in topics.items() if c.schema_id}
+        assert schemas.pop("/gcs/events") == events_json_schema()
         for schema in schemas.values():
             assert schema["type"] == "object" and schema["properties"]
+        schemas["/gcs/events"] = events_json_schema()
         decoded = {}
         raw = []
         for _, ch, m in reader.iter_messages():
@@ -133,8 +112,9 @@ def test_channels_schemas_and_times(tmp_path):
     # tx decoded from the wire bytes: float32 values, as the vehicle sees them
     assert decoded["/mavlink/tx/SET_ATTITUDE_TARGET"][0][2]["thrust"] == pytest.approx(0.291, abs=1e-7)
     assert decoded["/mavlink/tx/SET_ATTITUDE_TARGET"][0][2]["q"][1] != 0.1
-    events = list(iter_messages(rec.path, "/gcs/events"))
-    assert events[0][3] == {"kind": "failsafe", "text": "no setpoint for 0.5 s", "data": {"t": 1.5}}
+    events = read_events(rec.path)
+    assert events[0] == (T0 + 6_000_000, failsafe)  # stamped by the clock at record_event
+    assert events[1][0] == T0 + 60_000_000 and events[1][1].name == "K1" and events[1][1].value == math.inf
     assert open_log(rec.path).metadata["result"] == "max roll 3.5 deg"
 
 
@@ -143,6 +123,7 @@ def test_schemas_of_every_common_message_are_well_formed():
         schema = mavlink_json_schema(cls)
         assert schema["type"] == "object" and schema["required"] == list(cls.fieldnames)
         for name, prop in schema["properties"].items():
+            # one type per field: Foxglove's JSON Schema parser takes nothing else
             assert prop["type"] in ("integer", "number", "string", "array"), (cls.msgname, name)
             if prop["type"] == "array":
                 assert prop["items"]["type"] in ("integer", "number") and prop["minItems"] == prop["maxItems"] > 0
@@ -150,15 +131,49 @@ def test_schemas_of_every_common_message_are_well_formed():
     assert s["items"] == {"type": "integer", "minimum": 0, "maximum": 255} and s["maxItems"] == 180
     assert mavlink_json_schema(common.MAVLink_statustext_message)["properties"]["text"]["type"] == "string"
     assert mavlink_json_schema(common.MAVLink_heartbeat_message)["properties"]["base_mode"]["type"] == "integer"
+    att = mavlink_json_schema(common.MAVLink_attitude_message)
+    assert att["properties"]["roll"]["nonFinite"] == ["NaN", "Infinity", "-Infinity"]
+    assert non_finite_fields(att) == {"roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"}
+    assert non_finite_fields(mavlink_json_schema(common.MAVLink_attitude_target_message)) >= {"q", "thrust"}
+    assert non_finite_fields(mavlink_json_schema(common.MAVLink_statustext_message)) == set()
 
 
-def test_nan_is_written_as_null(tmp_path):
+def test_non_finite_floats_round_trip(tmp_path):
     _, fc = links()
-    rec = Recorder(tmp_path / "nan.mcap", {}, clock=FakeClock())
-    rec.record("rx", packed(fc, fc.debug_vect_encode(b"FC", 1, 1.0, float("nan"), float("inf"))))
+    clock = FakeClock()
+    rec = Recorder(tmp_path / "nan.mcap", {}, clock=clock)
+    frames = [packed(fc, fc.debug_vect_encode(b"FC", 1, 1.0, math.nan, math.inf)),
+              packed(fc, fc.debug_vect_encode(b"FV", 2, -math.inf, 2.0, 3.0)),
+              packed(fc, fc.attitude_target_encode(3, 7, [1.0, math.nan, 0.0, 0.0], 0, 0, 0, 0.5)),
+              packed(fc, fc.statustext_encode(6, b"NaN"))]  # a text that says NaN stays a text
+    for m in frames:
+        clock.t += 1_000_000
+        rec.record("rx", m)
     rec.close()
-    (_, _, _, value), = iter_messages(rec.path, "/mavlink/rx/DEBUG_VECT")
-    assert value["x"] == 1.0 and value["y"] is None and value["z"] is None
+    raw: dict = {}
+    with open(rec.path, "rb") as f:  # on disk: the strings the schema allows
+        for _, ch, m in make_reader(f).iter_messages():
+            if ch.schema_id:
+                raw.setdefault(ch.topic, []).append(orjson.loads(m.data))
+    assert raw["/mavlink/rx/DEBUG_VECT"][0] | {"time_usec": 0} == {"name": "FC", "time_usec": 0, "x": 1.0,
+                                                                    "y": "NaN", "z": "Infinity"}
+    assert raw["/mavlink/rx/DEBUG_VECT"][1]["x"] == "-Infinity"
+    assert raw["/mavlink/rx/ATTITUDE_TARGET"][0]["q"][1] == "NaN"
+    # read back: floats again, in dicts and in columns (fast and slow path alike)
+    dv = [v for _, _, _, v in iter_messages(rec.path, "/mavlink/rx/DEBUG_VECT")]
+    assert dv[0]["x"] == 1.0 and math.isnan(dv[0]["y"]) and dv[0]["z"] == math.inf and dv[1]["x"] == -math.inf
+    (_, _, _, text), = iter_messages(rec.path, "/mavlink/rx/STATUSTEXT")
+    assert text["text"] == "NaN"
+    got = read_columns_detailed(rec.path, {"/mavlink/rx/DEBUG_VECT": ("x", "y", "z"),
+                                           "/mavlink/rx/ATTITUDE_TARGET": ("q",)})
+    assert got.fast_topics == {"/mavlink/rx/DEBUG_VECT", "/mavlink/rx/ATTITUDE_TARGET"}
+    cols = got.columns["/mavlink/rx/DEBUG_VECT"]
+    slow = read_series(rec.path, "/mavlink/rx/DEBUG_VECT", ("x", "y", "z"))
+    for k in ("x", "y", "z"):
+        assert cols[k].dtype.kind == "f" and np.array_equal(cols[k], slow[k], equal_nan=True)
+    assert cols["z"].tolist() == [math.inf, 3.0] and math.isnan(got.columns["/mavlink/rx/ATTITUDE_TARGET"]["q"][0, 1])
+    # and the raw frames are kept byte for byte
+    assert [v for _, _, _, v in iter_messages(rec.path, "/mavlink/raw/rx")] == [bytes(m.get_msgbuf()) for m in frames]
 
 
 def test_chunks_hold_at_most_one_second_of_log_time(tmp_path):
@@ -204,7 +219,7 @@ def test_unwritable_folder_reported_and_caller_goes_on(tmp_path):
     _, fc = links()
     rec = Recorder(blocker / "gcs.mcap", {}, on_error=seen.append)
     rec.record("rx", packed(fc, fc.attitude_encode(1, 0, 0, 0, 0, 0, 0)))  # no exception
-    rec.record_event("link", "up")
+    rec.record_event(FailsafeChanged(text="cleared"))
     rec.close()
     st = rec.stats()
     assert st["error"] and "file_not_folder" in st["error"] and seen == [st["error"]]
@@ -212,22 +227,26 @@ def test_unwritable_folder_reported_and_caller_goes_on(tmp_path):
 
 
 class _SmallDisk:
-    """A real buffered file that fails with ENOSPC past `budget` bytes."""
+    """A real file that fails with ENOSPC past `budget` bytes (a partial write first), like
+    a full disk; truncate frees space again."""
 
     def __init__(self, path, budget):
-        self._f = open(path, "wb")
+        self._f = open(path, "wb", buffering=0)
         self._budget = budget
 
     def write(self, data):
-        if self._f.tell() + len(data) > self._budget:
+        room = self._budget - self._f.tell()
+        if len(data) > room:
+            if room > 0:
+                self._f.write(bytes(data[:room]))
             raise OSError(errno.ENOSPC, "No space left on device")
         return self._f.write(data)
 
-    def tell(self):
-        return self._f.tell()
+    def truncate(self, n):
+        return self._f.truncate(n)
 
-    def flush(self):
-        self._f.flush()
+    def seek(self, n):
+        return self._f.seek(n)
 
     def close(self):
         self._f.close()
@@ -247,11 +266,18 @@ def test_full_disk_stops_cleanly_and_the_file_recovers(tmp_path):
     st = rec.stats()
     assert st["error"] and "No space" in st["error"] and len(seen) == 1
     assert st["dropped"] > 0
-    assert os.path.getsize(path) == rec._core.good_offset <= 60_000
+    assert os.path.getsize(path) <= 60_000
+    # cut back to its last whole chunk; closed with a summary if that fitted, else recoverable
+    _, complete = check_mcap_file(path)
     result = recover(path)
-    assert result.messages > 0 and result.bytes_discarded == 0
-    with open_log(result.output) as log:
-        assert log.metadata == {"scenario": "s1"}
+    if complete:
+        assert result.intact and result.output is None and not (tmp_path / "full.recovered.mcap").exists()
+    else:
+        assert result.truncated and result.bytes_discarded == 0  # nothing but whole records on disk
+    with open_log(path if complete else result.output) as log:
+        assert log.metadata == {"scenario": "s1"} and log.summary.chunk_indexes
+        times = [t for _, t, _, _ in iter_messages(log, "/mavlink/raw/tx")]
+    assert times and times == sorted(times) and times[0] == T0 + 5_000_000
 
 
 def test_drops_are_counted_when_the_queue_is_full(tmp_path):
@@ -265,17 +291,14 @@ def test_drops_are_counted_when_the_queue_is_full(tmp_path):
     assert st["dropped"] > 0 and st["frames"] + st["dropped"] == 2000
 
 
-def test_record_is_thread_safe_and_cheap(tmp_path):
+def test_record_is_thread_safe(tmp_path):
     gcs, _ = links()
     rec = Recorder(tmp_path / "mt.mcap", {})
     msgs = [packed(gcs, gcs.heartbeat_encode(6, 8, 0, i, 4, 3)) for i in range(500)]
-    costs = []
 
     def worker():
-        t0 = time.perf_counter()
         for m in msgs:
             rec.record("tx", m)
-        costs.append((time.perf_counter() - t0) / len(msgs))
 
     threads = [threading.Thread(target=worker) for _ in range(4)]
     for t in threads:
@@ -284,7 +307,7 @@ def test_record_is_thread_safe_and_cheap(tmp_path):
         t.join()
     rec.close()
     assert rec.stats()["frames"] == 2000 and rec.stats()["dropped"] == 0
-    assert max(costs) < 100e-6  # typically ~1 us per call
+    # (the cost per record() call is a figure of benchmarks/bench_log.py, not a test)
     with pytest.raises(ValueError):
         rec.record("up", msgs[0])
 
@@ -292,6 +315,7 @@ def test_record_is_thread_safe_and_cheap(tmp_path):
 _CHILD = r"""
 import sys, time
 from pymavlink.dialects.v20 import common
+from recorder_helpers import T0, FakeClock, links, packed, traffic
 from gcs.recorder import Recorder
 t = [int(sys.argv[2])]
 rec = Recorder(sys.argv[1], {"scenario": "kill"}, clock=lambda: t[0])
@@ -339,3 +363,22 @@ def test_sigkilled_recorder_loses_at_most_a_second(tmp_path):
         times = [t for _, t, _, _ in iter_messages(log, "/mavlink/raw/tx")]
     assert times == sorted(times) and times[0] == T0 + 5_000_000
     assert len(times) == (times[-1] - T0) // 5_000_000  # nothing missing before the cut
+
+
+def test_undecodable_events_are_skipped_and_counted_never_guessed(tmp_path):
+    """An older recording's free-form /gcs/events records next to a typed one."""
+    path = tmp_path / "old.mcap"
+    failsafe = FailsafeChanged(text="failsafe: level", active=True, causes=("setpoint_timeout",))
+    with open(path, "wb") as f:
+        w = McapWriter(f, library="test")
+        cid = w.json_channel(EVENTS_TOPIC, EVENT_SCHEMA)  # the schema the first recorder wrote
+        for k, obj in enumerate([{"kind": "link", "text": "up", "data": {"port": 14550}}, to_json(failsafe),
+                                 {"kind": "arm", "text": "armed", "time_boot_ms": "soon"},  # a field of the wrong type
+                                 {"kind": "failsafe"}]):  # a known kind, its text missing
+            w.add(cid, T0 + k, T0 + k, orjson.dumps(obj))
+        w.finish()
+    got = read_events_detailed(path)
+    assert got.undecodable == 3 and got.events == [(T0 + 1, failsafe)]
+    assert read_events(path) == got.events
+    with pytest.raises(TypeError):
+        Recorder(tmp_path / "x.mcap", {}).record_event("link")  # a kind string is not an event

@@ -10,6 +10,7 @@ into a real GCS recording written by gcs.recorder.Recorder.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import time
 from pathlib import Path
@@ -18,11 +19,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.logerrors import LogError
+from gcs.events import Armed, Disarmed, ScenarioEnded, ScenarioStarted
 from gcs.recorder import Recorder
+from logio.errors import LogError
 from protocol.link import SETPOINT_TYPE_MASK
 from protocol.mapping import euler_to_quat
-from protocol.metrics import error_stats, settling_times_s
+from protocol.metrics import error_stats
+from protocol.results import MAX_ABS_ERROR_DEG, RMS_ERROR_DEG, step_responses
 from protocol.scenario import Scenario, parse_scenario
 from protocol.telemetry import heartbeat, telemetry_bundle
 from sitl.control.base import ControlOutput
@@ -111,13 +114,16 @@ def bundle_ticks(ticks: list[TickRecord]) -> list[TickRecord]:
 
 def write_gcs_recording(path: Path, ticks: list[TickRecord], scenario: Scenario | str, controller: str,
                         *, arm_event: bool = True, telemetry: bool = True, lockstep: bool = False,
-                        lockstep_in_event: bool = True) -> Path:
+                        lockstep_in_event: bool = True, nan_every: int = 0) -> Path:
     """A GCS recording as the ground station makes it (see the module docstring).
 
     scenario: the Scenario flown, or the path of its file. The metadata and the events are
     those of gcs.cli / gcs.player: scenario name, argument and TOML text, controller, then
-    a second record with the parameters; "arm" with the vehicle's time_boot_ms, the GCS's
-    own and the lockstep flag (left out with lockstep_in_event=False), "disarm".
+    a second record with the parameters; the typed events Armed (the vehicle's
+    time_boot_ms, the GCS's own, the lockstep flag: False with lockstep_in_event=False, as
+    a GCS that does not say it), ScenarioStarted, ScenarioEnded, Disarmed. Without
+    arm_event, only Disarmed. nan_every: every nan_every-th armed ATTITUDE carries NaN
+    roll and pitch (a faulty vehicle).
 
     Real time: wall clock W0 at arming, the vehicle's clock runs with it; frames from the
     vehicle arrive LATENCY_NS after their vehicle time; the setpoint for scenario time t
@@ -143,7 +149,13 @@ def write_gcs_recording(path: Path, ticks: list[TickRecord], scenario: Scenario 
     def wall(v_ns: int) -> int:
         return w0 + ((v_ns - v_arm_ns) // 10 if lockstep else v_ns - v_arm_ns)
 
+    armed_attitudes = [0]
+
     def rx(msg, v_ns: int) -> None:
+        if nan_every and msg.get_type() == "ATTITUDE" and v_ns >= v_arm_ns:
+            armed_attitudes[0] += 1
+            if armed_attitudes[0] % nan_every == 0:
+                msg.roll = msg.pitch = math.nan
         decoded = parser.decode(bytearray(msg.pack(vmav)))
         items.append((wall(v_ns) + LATENCY_NS, len(items), "rx", decoded))
 
@@ -175,17 +187,24 @@ def write_gcs_recording(path: Path, ticks: list[TickRecord], scenario: Scenario 
             tx(sp, w0 + t_ms * 1_000_000 - 300_000)
     tx(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
        wall(v_arm_ns - 1_000_000))
-    events = []
+    events: list[tuple[int, object]] = []
+    n_ticks = int(round(scenario.duration_s * 1000))
     if arm_event:
-        data = {"time_boot_ms": V_ARM_MS, "gcs_time_boot_ms": V_ARM_MS if lockstep else G_ARM_MS,
-                "prearm_setpoints": PRE_ARM_MS // 5, "vehicle_time_estimated": not lockstep}
-        if lockstep_in_event:
-            data["lockstep"] = lockstep
-        events.append((w0, "arm", f"armed at vehicle time {V_ARM_MS} ms", data))
-        events.append((w0, "scenario_start", f"scenario {scenario.name} started",
-                       {"scenario": scenario.name, "duration_s": scenario.duration_s}))
+        events.append((w0, Armed(f"armed at vehicle time {V_ARM_MS} ms", time_boot_ms=V_ARM_MS,
+                                 gcs_time_boot_ms=V_ARM_MS if lockstep else G_ARM_MS,
+                                 lockstep=lockstep and lockstep_in_event,
+                                 prearm_setpoints=PRE_ARM_MS // 5, vehicle_time_estimated=not lockstep)))
+        events.append((w0, ScenarioStarted(f"scenario {scenario.name} started", scenario=scenario.name,
+                                           title=scenario.title, duration_s=scenario.duration_s, n_ticks=n_ticks,
+                                           arm_time_boot_ms=V_ARM_MS, lockstep=lockstep, thrust_norm=THRUST_NORM,
+                                           controller=controller, preset="paper", scenario_toml=toml)))
     v_end = (last_ms + 1) * 1_000_000
-    events.append((wall(v_end), "disarm", "disarmed", {"time_boot_ms": v_end // 1_000_000}))
+    if arm_event:
+        events.append((wall(v_end), ScenarioEnded(f"scenario {scenario.name} ended", scenario=scenario.name, ok=True,
+                                                  time_boot_ms=v_end // 1_000_000, arm_time_boot_ms=V_ARM_MS,
+                                                  scenario_time_s=n_ticks / 1000)))
+    events.append((wall(v_end), Disarmed("disarmed", time_boot_ms=v_end // 1_000_000,
+                                         gcs_time_boot_ms=v_end // 1_000_000)))
     meta = {"scenario": scenario.name, "scenario_arg": scenario_arg, "scenario_toml": toml,
             "controller": controller, "baselines": "paper", "command": "fly (test stand-in)"}
     with Recorder(path, meta) as rec:
@@ -193,8 +212,8 @@ def write_gcs_recording(path: Path, ticks: list[TickRecord], scenario: Scenario 
                              "thrust_norm": THRUST_NORM})
         for w, _, direction, msg in sorted(items, key=lambda x: (x[0], x[1])):
             rec.record(direction, msg, log_time_ns=w)
-        for w, kind, text, data in events:
-            rec.record_event(kind, text, data, log_time_ns=w)
+        for w, ev in events:
+            rec.record_event(ev, log_time_ns=w)
     assert rec.error is None
     return path
 
@@ -283,6 +302,12 @@ def comparison_report(logs, tmp_path_factory):
 
 # --- tests ------------------------------------------------------------------------------------
 
+def figures_of(run, source: str):
+    """(max |e| per axis, RMS per axis, samples) of one run's source, from its RunResult."""
+    m = run.results[source].metrics
+    return m.get(MAX_ABS_ERROR_DEG).as_tuple(), m.get(RMS_ERROR_DEG).as_tuple(), m.samples
+
+
 def test_table_equals_error_stats_on_the_telemetry_samples(logs, tmp_path):
     from gcs.report import build_report
 
@@ -290,12 +315,13 @@ def test_table_equals_error_stats_on_the_telemetry_samples(logs, tmp_path):
     _, ticks = logs["steps_run"]
     want, _, _, _ = expected_telemetry_stats(ticks)
     (run,) = result.runs
-    assert run.scenario == "short-steps" and run.controller == "rdcdrc"
+    assert run.scenario == "short-steps" and run.controller == "rdcdrc" and run.label == "short-steps-rdcdrc"
+    assert run.complete and run.preset == "paper"
     assert run.armed_at_s == pytest.approx(V_ARM_MS / 1e3) and "arm event" in run.armed_from
-    got = run.stats["telemetry"]
-    assert got.samples == want.samples == len(bundle_ticks(ticks))  # the disarmed bundles before arming left out
-    np.testing.assert_allclose(got.max_deg, want.max_deg, atol=1e-4)
-    np.testing.assert_allclose(got.rms_deg, want.rms_deg, atol=1e-4)
+    mx, rms, n = figures_of(run, "telemetry")
+    assert n == want.samples == len(bundle_ticks(ticks))  # the disarmed bundles before arming left out
+    np.testing.assert_allclose(mx, want.max_deg, atol=1e-4)
+    np.testing.assert_allclose(rms, want.rms_deg, atol=1e-4)
     md = result.report.read_text()
     rows = axis_rows(section(md, f"Run {run.label}"), "Axis")
     for ax, axis in enumerate(("Roll", "Pitch", "Yaw")):
@@ -308,15 +334,21 @@ def test_onboard_log_gives_the_offline_runners_figures(logs, paired_report):
     res, _ = logs["steps_run"]
     (run,) = paired_report.runs
     assert run.onboard == logs["steps_onboard"] and run.recording == logs["steps_gcs"]
-    got = run.stats["onboard"]
-    assert got.samples == res.stats.samples == 3000
-    np.testing.assert_allclose(got.max_deg, res.stats.max_deg, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(got.rms_deg, res.stats.rms_deg, rtol=0, atol=1e-9)
-    # settling times (steps in the reference: the scenario-1 table) from the 1 kHz data
-    want = settling_times_s(res.t_s, res.eta_rad, res.eta_ref_rad)
-    assert len(run.settling["onboard"]) == len(want) == 2
-    for (ax, t, s), (wax, wt, ws) in zip(run.settling["onboard"], want):
-        assert ax == wax and t == pytest.approx(wt) and (s == ws or s == pytest.approx(ws))
+    mx, rms, n = figures_of(run, "onboard")
+    assert n == res.stats.samples == 3000
+    np.testing.assert_allclose(mx, res.stats.max_deg, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rms, res.stats.rms_deg, rtol=0, atol=1e-9)
+    # the 1 kHz source has what the telemetry cannot give: the true attitude, chatter, saturation
+    onboard = run.results["onboard"].metrics.to_json()
+    for metric in ("max_abs_error_true_deg", "chatter_rms_rad_s2", "saturation_pct", "settling_s"):
+        assert metric in onboard, metric
+    assert "max_abs_error_true_deg" not in run.results["telemetry"].metrics.to_json()
+    # the steps of the reference (the scenario-1 table) from the 1 kHz data
+    want = step_responses(res.t_s, res.eta_rad, res.eta_ref_rad)
+    got = run.steps["onboard"]
+    assert len(got) == len(want) == 2
+    for (ax, t, s, o), (wax, wt, ws, wo) in zip(got, want):
+        assert ax == wax and t == pytest.approx(wt) and (s == ws or s == pytest.approx(ws)) and o == pytest.approx(wo)
     md = paired_report.report.read_text()
     rows = axis_rows(section(md, f"Run {run.label}"), "Axis")
     for ax, axis in enumerate(("Roll", "Pitch", "Yaw")):  # columns: 66 ms max, RMS, then 1 kHz max, RMS
@@ -367,8 +399,9 @@ def test_standalone_onboard_log_as_a_positional_path(logs, tmp_path):
     (run,) = result.runs
     assert run.recording is None and run.controller == "rdcdrc" and run.scenario == "short-steps"
     assert run.armed_at_s == pytest.approx(V_ARM_MS / 1e3)
-    assert run.stats["onboard"].samples == 3000
-    np.testing.assert_allclose(run.stats["onboard"].max_deg, res.stats.max_deg, atol=1e-9)
+    mx, _, n = figures_of(run, "onboard")
+    assert n == 3000
+    np.testing.assert_allclose(mx, res.stats.max_deg, atol=1e-9)
     assert len(result.figures) == 5
 
 
@@ -382,7 +415,7 @@ def test_arming_from_the_arm_command_without_an_arm_event(logs, tmp_path):
     assert "COMMAND_LONG" in run.armed_from
     assert abs(run.armed_at_s - V_ARM_MS / 1e3) < 0.005
     want, _, _, _ = expected_telemetry_stats(ticks)
-    np.testing.assert_allclose(run.stats["telemetry"].max_deg, want.max_deg, atol=1e-4)
+    np.testing.assert_allclose(figures_of(run, "telemetry")[0], want.max_deg, atol=1e-4)
 
 
 @pytest.mark.parametrize("flag_in_event", [True, False], ids=["arm-event-says", "system-time-acks"])
@@ -397,9 +430,10 @@ def test_lockstep_recording_places_setpoints_at_their_vehicle_time(logs, tmp_pat
     why = "the arm event says so" if flag_in_event else "SYSTEM_TIME acknowledges"
     assert any(n.startswith(f"lockstep ({why}") for n in run.notes), run.notes
     want, _, _, _ = expected_telemetry_stats(ticks)
-    assert run.stats["telemetry"].samples == want.samples
-    np.testing.assert_allclose(run.stats["telemetry"].max_deg, want.max_deg, atol=1e-4)
-    np.testing.assert_allclose(run.stats["telemetry"].rms_deg, want.rms_deg, atol=1e-4)
+    mx, rms, n = figures_of(run, "telemetry")
+    assert n == want.samples
+    np.testing.assert_allclose(mx, want.max_deg, atol=1e-4)
+    np.testing.assert_allclose(rms, want.rms_deg, atol=1e-4)
 
 
 def test_recording_without_telemetry_gives_a_report_saying_so(logs, tmp_path):
@@ -409,7 +443,8 @@ def test_recording_without_telemetry_gives_a_report_saying_so(logs, tmp_path):
     path = write_gcs_recording(tmp_path / "gcs-quiet.mcap", ticks, logs["steps"], "rdcdrc", telemetry=False)
     result = build_report([path], tmp_path / "out")
     (run,) = result.runs
-    assert run.stats == {} and result.figures == ()
+    assert result.figures == ()
+    assert run.results["telemetry"].metrics.samples == 0
     md = result.report.read_text()
     assert "no telemetry" in md.lower() and "/mavlink/rx/ATTITUDE" in md
     assert "no telemetry" in result.text
@@ -418,8 +453,8 @@ def test_recording_without_telemetry_gives_a_report_saying_so(logs, tmp_path):
 def test_bad_inputs_are_refused_clearly(logs, tmp_path):
     from mcap.writer import Writer
 
-    from gcs.logerrors import LogNotFoundError, NotMcapError
     from gcs.report import ReportError, UnknownLogError, build_report
+    from logio.errors import LogNotFoundError, NotMcapError
 
     text = tmp_path / "notes.mcap"
     text.write_text("this is not a log\n")
@@ -445,17 +480,110 @@ def test_bad_inputs_are_refused_clearly(logs, tmp_path):
     assert issubclass(ReportError, LogError)
 
 
-def test_fast_reader_gives_what_read_series_gives(logs):
-    from gcs.logread import open_log, read_series
-    from gcs.report import _CONTROL_FIELDS, _GCS_TOPICS, _read_topics
+def test_the_readers_columns_are_what_read_series_gives(logs):
+    from gcs.logread import open_log, read_columns, read_series
+    from gcs.report.onboard import CONTROL_FIELDS, TRUTH_FIELDS
+    from gcs.report.recording import RECORDING_TOPICS
 
-    wanted = {"/fc/control": _CONTROL_FIELDS, "/fc/truth": ("dist_torque_Nm", "omega_rad_s")}
-    for path, topics in ((logs["steps_onboard"], wanted), (logs["steps_gcs"], _GCS_TOPICS)):
+    wanted = {"/fc/control": CONTROL_FIELDS, "/fc/truth": TRUTH_FIELDS}
+    for path, topics in ((logs["steps_onboard"], wanted), (logs["steps_gcs"], RECORDING_TOPICS)):
         with open_log(path) as log:
-            fast = _read_topics(log, topics)
+            fast = read_columns(log, topics)
             for topic, fields in topics.items():
                 slow = read_series(log, topic, fields)
                 assert set(fast[topic]) == set(slow)
                 for key, col in slow.items():
                     assert fast[topic][key].dtype == col.dtype, (topic, key)
                     np.testing.assert_array_equal(fast[topic][key], col, err_msg=f"{topic} {key}")
+
+
+def test_recording_metrics_are_flight_metrics_on_its_samples(logs):
+    """flight_result's metrics are flight_metrics on exactly the samples the flight holds,
+    and the --json of the report equals the one gcs fly prints from the same recording."""
+    from gcs.flights import flight_result, flights_from_recording
+    from gcs.report import report_runs
+    from protocol.results import FlightSeries, flight_metrics, results_document
+
+    (fl,) = flights_from_recording(logs["steps_gcs"])
+    tel = fl.telemetry
+    assert tel is not None and tel.samples > 40
+    series = FlightSeries(tel.t_s.copy(), tel.eta_rad.copy(), tel.eta_ref_rad.copy(), u_D_rad_s2=tel.u_D_rad_s2,
+                          step_reference=True)
+    assert flight_result(fl).metrics == flight_metrics(series)
+    runs = report_runs([logs["steps_gcs"]])
+    assert results_document(runs) == results_document([flight_result(fl)])
+    assert [r.name for r in runs] == ["short-steps-rdcdrc"] and runs[0].source == "telemetry"
+
+
+def test_nan_telemetry_still_reports(logs, tmp_path):
+    from gcs.report import build_report, report_runs
+
+    _, ticks = logs["steps_run"]
+    spoiled_path = write_gcs_recording(tmp_path / "gcs-nan.mcap", ticks, logs["steps"], "rdcdrc", nan_every=7)
+    armed_bundles = len(bundle_ticks(ticks))
+    spoiled = sum(1 for k in range(armed_bundles) if k % 7 == 6)  # the vehicle's NaN rows after arming
+    assert spoiled > 3
+    (res,) = report_runs([spoiled_path])
+    assert res.metrics.skipped_nonfinite == spoiled
+    mx = res.metrics.get(MAX_ABS_ERROR_DEG).as_tuple()
+    assert all(v is not None and math.isfinite(v) for v in mx)
+    result = build_report([spoiled_path], tmp_path / "out")
+    md = result.report.read_text()
+    assert f"{spoiled} with non-finite values left out" in md
+    assert len(result.figures) == 5
+
+
+def test_a_recovered_copy_beside_its_original_counts_once(logs, tmp_path):
+    import shutil
+
+    from gcs.report import build_report
+
+    orig = tmp_path / "gcs-x.mcap"
+    shutil.copy(logs["steps_gcs"], orig)
+    twin = tmp_path / "gcs-x.recovered.mcap"
+    shutil.copy(logs["steps_gcs"], twin)
+    result = build_report([orig, twin], tmp_path / "out")
+    (run,) = result.runs
+    assert run.recording == orig
+    assert "counted once" in result.report.read_text()
+    # the original cut short (no footer): its recovered copy is read instead, even when only the original is named
+    data = orig.read_bytes()
+    orig.write_bytes(data[: len(data) // 2])
+    for given in ([orig, twin], [orig]):
+        result = build_report(given, tmp_path / "out2")
+        (run,) = result.runs
+        assert run.recording == twin, given
+
+
+def test_a_recording_that_never_armed_is_left_out(logs, tmp_path):
+    from gcs.report import build_report
+
+    quiet = tmp_path / "gcs-idle.mcap"
+    with Recorder(quiet, {"scenario": "short-steps"}) as rec:
+        vmav = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        parser = mav.MAVLink(None)
+        for k in range(3):
+            rec.record("rx", parser.decode(bytearray(heartbeat(False).pack(vmav))), log_time_ns=10**18 + k * 10**9)
+    result = build_report([quiet, logs["steps_gcs"]], tmp_path / "out")
+    assert [r.label for r in result.runs] == ["short-steps-rdcdrc"]
+    assert len(result.left_out) == 1 and "gcs-idle.mcap" in result.left_out[0]
+    assert "Left out" in result.report.read_text()
+
+
+def test_repeated_runs_get_their_own_names_and_colours(logs, tmp_path):
+    import shutil
+
+    from gcs.report import build_report
+    from gcs.report.controllers import controller_info, run_colors
+
+    again = tmp_path / "gcs-steps-again.mcap"
+    shutil.copy(logs["steps_gcs"], again)  # another file holding the same kind of flight
+    result = build_report([logs["steps_gcs"], again], tmp_path / "out")
+    assert [r.label for r in result.runs] == ["short-steps-rdcdrc", "short-steps-rdcdrc-2"]
+    assert result.compared == ("short-steps",)
+    comp = section(result.report.read_text(), "Comparison: short steps and a load (short-steps)")
+    header = next(line for line in comp.splitlines() if line.startswith("| Angles (deg)"))
+    assert [c.strip() for c in header.strip("|").split("|")] == ["Angles (deg)", "RDCDRC", "RDCDRC (2)"]
+    colors = run_colors([("a", "rdcdrc"), ("b", "rdcdrc"), ("c", "pid"), ("d", "some_new_law")])
+    assert len(set(colors.values())) == 4
+    assert colors["a"] == controller_info("rdcdrc").color and colors["c"] == controller_info("pid").color

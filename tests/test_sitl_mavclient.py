@@ -16,8 +16,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -63,7 +63,7 @@ class MavClient:
         while not self._closed:
             try:
                 data, _ = self.sock.recvfrom(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 if self._closed:
@@ -301,14 +301,8 @@ def fly_lockstep(c: MavClient, scenario, thrust_norm: float, window: int = 20, a
         while ei < len(events) and event_tick(events[ei]) <= tick and tick < n_ticks:
             e = events[ei]
             ei += 1
-            if e.kind == "load":
-                c.command(31010, e.mass_kg, e.x_m, e.y_m, e.duration_s, *e.torque_Nm)
-            elif e.kind == "gust":
-                c.command(31011, e.peak1_N, e.peak2_N, e.decay_s)
-            elif e.kind == "clear":
-                c.command(31010)
-            elif e.kind == "reset":
-                c.command(31012)
+            command, params = e.command()  # what the event means, defined once (protocol.scenario)
+            c.command(command, *params)
 
     send_events(0)
     last_hb = time.monotonic()

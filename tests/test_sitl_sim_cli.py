@@ -39,7 +39,7 @@ def test_sim_prints_errors_and_writes_a_readable_onboard_log(sim_run):
     counts = {"/fc/control": 0, "/fc/truth": 0}
     with open(logs[0], "rb") as f:
         reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=["/fc/control", "/fc/truth"]):
+        for _schema, channel, message in reader.iter_messages(topics=["/fc/control", "/fc/truth"]):
             rec = orjson.loads(message.data)
             want = CONTROL_SCHEMA if channel.topic == "/fc/control" else TRUTH_SCHEMA
             assert set(want["required"]) <= set(rec), channel.topic
@@ -79,3 +79,87 @@ def test_bad_input_is_refused_with_exit_code_2(tmp_path, args, needle):
     assert proc.returncode == 2
     assert needle in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+# --- options anywhere, --json, the simulated duration ------------------------------------------
+
+SHORT_STEP = ('name = "short-step"\nduration_s = 1.5\n[[setpoint]]\naxis = "roll"\nkind = "step"\nstart_s = 0.2\n'
+              'end_s = 1.5\nvalue_deg = 5.0\n')
+
+
+def _json_runs(proc: subprocess.CompletedProcess) -> list[dict]:
+    import json
+
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)["runs"]  # stdout is exactly one JSON document
+
+
+def test_json_document_on_stdout_and_human_text_on_stderr(tmp_path):
+    scen = tmp_path / "short-step.toml"
+    scen.write_text(SHORT_STEP)
+    proc = run_sitl("sim", "--scenario", str(scen), "--controller", "rdcdrc", "--no-log", "--json", cwd=tmp_path)
+    (run,) = _json_runs(proc)
+    assert (run["name"], run["scenario"], run["controller"], run["preset"], run["seed"], run["source"]) == \
+        ("short-step-rdcdrc", "short-step", "rdcdrc", "paper", 1, "offline")
+    assert run["armed_s"] == 1.5 and run["complete"] is True
+    m = run["metrics"]
+    for name in ("max_abs_error_deg", "rms_error_deg", "max_abs_error_true_deg", "rms_error_true_deg",
+                 "effort_rms_rad_s2", "chatter_rms_rad_s2", "saturation_pct", "settling_s", "overshoot_pct"):
+        assert set(m[name]) == {"roll", "pitch", "yaw"}, name
+    assert m["max_abs_error_deg"]["roll"] >= 5.0 - 1e-9  # the step itself is an error of 5 deg at first
+    assert m["settling_s"]["roll"] is not None and m["settling_s"]["pitch"] is None  # no step on pitch
+    assert "1.5 s simulated" in proc.stderr and "max |e|" in proc.stderr
+
+
+def test_the_simulated_duration_is_the_scenarios(sim_run):
+    _, proc = sim_run
+    assert "short / rdcdrc: 3 s simulated in " in proc.stdout
+
+
+def test_options_mean_the_same_before_and_after_the_sub_command(tmp_path):
+    scen = tmp_path / "short-step.toml"
+    scen.write_text(SHORT_STEP)
+    common = ["--scenario", str(scen), "--controller", "pid", "--json"]
+    before = run_sitl("--seed", "7", "--param", "SIM_GYRO_NOISE=0.02", "--no-log", "sim", *common, cwd=tmp_path)
+    after = run_sitl("sim", *common, "--no-log", "--seed", "7", "--param", "SIM_GYRO_NOISE=0.02", cwd=tmp_path)
+    other = run_sitl("sim", *common, "--no-log", "--seed", "8", "--param", "SIM_GYRO_NOISE=0.02", cwd=tmp_path)
+    (a,), (b,), (c,) = _json_runs(before), _json_runs(after), _json_runs(other)
+    assert a["seed"] == b["seed"] == 7 and a["metrics"] == b["metrics"]
+    assert c["metrics"] != a["metrics"]  # the seed was applied, not ignored
+    tuned = run_sitl("--baselines", "tuned", "sim", *common, "--no-log", cwd=tmp_path)
+    (t,) = _json_runs(tuned)
+    assert t["preset"] == "tuned" and t["metrics"] != a["metrics"]
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["sim", "--scenario", "paper-2", "--lockstep"], "--lockstep does not apply to 'sitl sim'"),
+    (["--listen", "127.0.0.1:0", "sim", "--scenario", "paper-2"], "--listen does not apply to 'sitl sim'"),
+    (["--scenario", "paper-2"], "--scenario does not apply to 'sitl'"),
+    (["--json"], "--json does not apply to 'sitl'"),
+])
+def test_an_option_that_does_not_apply_is_refused_in_one_line(tmp_path, args, needle):
+    proc = run_sitl(*args, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_misspelt_scenario_key_is_refused_with_file_line_and_field(tmp_path):
+    scen = tmp_path / "typo.toml"
+    scen.write_text('name = "typo"\nduration_s = 3.0\n[[event]]\nat_s = 1.0\nkind = "load"\nmass_kg = 0.1\n'
+                    'duraton_s = 1.0\n')
+    proc = run_sitl("sim", "--scenario", str(scen), "--no-log", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert f"{scen}:7: field 'duraton_s': unknown field of a load event" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_an_event_the_vehicle_refuses_is_reported_and_the_flight_completes(tmp_path):
+    scen = tmp_path / "heavy.toml"
+    scen.write_text('name = "heavy"\nduration_s = 0.5\n[[event]]\nat_s = 0.1\nkind = "load"\nmass_kg = 50.0\n'
+                    'y_m = 0.1\n')
+    proc = run_sitl("sim", "--scenario", str(scen), "--no-log", "--json", cwd=tmp_path)
+    (run,) = _json_runs(proc)
+    assert run["complete"] is True
+    assert any("load refused" in n for n in run["notes"])
+    assert "vehicle: load refused" in proc.stderr

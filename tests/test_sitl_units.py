@@ -14,8 +14,9 @@ from protocol import telemetry as tm
 from protocol.link import DEBUG_VECT_NAMES, TELEMETRY_PERIOD_NS
 from protocol.mapping import euler_to_quat, quat_to_euler
 from protocol.params import PARAM_SPECS, ParamStore
-from sitl.clock import DeadlineScheduler, WallTimer, lockstep_ticks
 from protocol.signing import signing_key_from_bytes
+from runtime.realtime import DeadlineScheduler, WallTimer
+from sitl.clock import lockstep_ticks
 from sitl.endpoint import Received, SignatureChecker, UdpEndpoint, parse_host_port
 from sitl.failsafe import Failsafe, FailsafeEvent
 from sitl.link_handler import LinkHandler
@@ -75,10 +76,13 @@ def test_heartbeat_statustext_and_param_value_encodings():
 
 
 def test_link_float_decoding():
+    # a parameter set over the link reads back as the decimal the sender typed
     assert tm.decimal_from_float32(float(np.float32(0.1))) == 0.1
     assert math.isnan(tm.decimal_from_float32(float("nan")))
+    # thrust: exactly what the float32 field carries, times the maximum (no rounding to mirror anything)
     f32 = float(np.float32(8.91 / 30.6128))
-    assert tm.thrust_from_link(f32, 30.6128) == 8.91
+    assert tm.thrust_from_link(f32, 30.6128) == f32 * 30.6128
+    assert tm.thrust_from_link(f32, 30.6128) == pytest.approx(8.91, abs=1e-5)
 
 
 # --- clocks -----------------------------------------------------------------------------------

@@ -1,21 +1,22 @@
-"""tlog export/import (gcs/tlog.py), recovery of cut recordings (gcs/recover.py) and the
-reading helpers' errors and time windows (gcs/logread.py)."""
+"""tlog export/import (gcs/tlog.py), recovery of cut recordings (logio/recover.py) and the
+reader's errors, time windows and fast column path (logio/reader.py, through gcs/logread.py)."""
 
 from __future__ import annotations
 
 import struct
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common
+from recorder_helpers import T0, FakeClock, links, packed, traffic
 
-from gcs.logerrors import LogError, LogNotFoundError, NotMcapError, TlogFormatError, TruncatedLogError
-from gcs.logread import channel_counts, iter_messages, open_log, read_series
+from gcs.events import ScenarioEventSent
+from gcs.logread import channel_counts, iter_messages, open_log, read_columns, read_columns_detailed, read_series
 from gcs.recorder import Recorder
 from gcs.recover import recover, recovered_path
 from gcs.tlog import export_tlog, import_tlog
-
-from test_recorder import T0, FakeClock, links, packed, traffic
+from logio.errors import LogError, LogNotFoundError, NotMcapError, TlogFormatError, TruncatedLogError
 
 
 def signed_link(srcSystem, srcComponent):
@@ -36,13 +37,13 @@ def recording(tmp_path_factory):
     rec = Recorder(path, {"scenario": "s1", "controller": "pid"}, clock=clock)
     traffic(rec, clock, 3.0, gcs, fc)
     sgcs = signed_link(255, 190)
-    for i in range(5):
+    for _ in range(5):
         clock.t += 1_000_000
         rec.record("tx", packed(sgcs, sgcs.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)))
     v1 = fc.heartbeat_encode(2, 8, 128, 0, 4, 3)
     v1.pack(fc, force_mavlink1=True)
     rec.record("rx", v1)
-    rec.record_event("scenario", "halfway")
+    rec.record_event(ScenarioEventSent(text="halfway", event="halfway", at_s=3.0))
     traffic(rec, clock, 3.0, gcs, fc)
     rec.update_metadata({"done": "yes"})
     rec.close()
@@ -142,11 +143,60 @@ def test_cut_recording_recovers_to_a_valid_indexed_file(recording, tmp_path, fra
         assert result.last_log_time_ns >= max(c.message_start_time for c in cut_chunks) - 1_000_000_000
 
 
-def test_recover_of_a_complete_file_keeps_everything(recording, tmp_path):
+def test_recover_of_a_complete_file_writes_nothing_and_says_so(recording, tmp_path):
     result = recover(recording, tmp_path / "copy.mcap")
+    assert result.intact and result.output is None and not (tmp_path / "copy.mcap").exists()
     assert not result.truncated and result.bytes_discarded == 0 and result.metadata == 2
-    assert list(iter_messages(result.output)) == list(iter_messages(recording))
+    assert result.messages == sum(channel_counts(recording).values())
+    assert "nothing to recover" in result.describe()
     assert recovered_path("logs/gcs-x.mcap").name == "gcs-x.recovered.mcap"
+
+
+def test_recover_of_a_file_with_a_lost_footer_keeps_every_chunk(recording, tmp_path):
+    data = recording.read_bytes()
+    cut = tmp_path / "nofooter.mcap"
+    cut.write_bytes(data[:-40])  # the footer and closing magic lost, the summary torn
+    result = recover(cut)
+    assert result.truncated and not result.intact and result.output.exists()
+    assert list(iter_messages(result.output)) == list(iter_messages(recording))
+    assert "messages in" in result.describe()
+
+
+_GCS_FIELDS = {"/mavlink/rx/ATTITUDE": ("time_boot_ms", "roll", "pitch", "yaw"),
+               "/mavlink/rx/DEBUG_VECT": ("name", "x", "y", "z"),
+               "/mavlink/rx/ACTUATOR_OUTPUT_STATUS": ("actuator",),
+               "/mavlink/tx/SET_ATTITUDE_TARGET": ("q", "thrust"),
+               "/mavlink/rx/NOT_THERE": ("x",)}
+
+
+def test_read_columns_fast_path_equals_the_slow_decode(recording):
+    got = read_columns_detailed(recording, _GCS_FIELDS)
+    assert got.fast_topics == set(_GCS_FIELDS) - {"/mavlink/rx/NOT_THERE"}  # the fast path ran
+    assert read_columns(recording, _GCS_FIELDS).keys() == got.columns.keys()
+    for topic, fields in _GCS_FIELDS.items():
+        slow = read_series(recording, topic, fields)
+        cols = got.columns[topic]
+        assert set(cols) == set(slow)
+        for k, v in slow.items():
+            assert cols[k].dtype == v.dtype and cols[k].shape == v.shape, (topic, k)
+            assert np.array_equal(cols[k], v) if v.dtype == object else np.array_equal(cols[k], v, equal_nan=True)
+    assert got.columns["/mavlink/rx/ACTUATOR_OUTPUT_STATUS"]["actuator"].shape[1] == 32
+
+
+def test_read_columns_falls_back_where_the_fast_path_cannot(tmp_path):
+    """A field missing in some messages (an older recording's JSON): read_series's answer."""
+    gcs, fc = links()
+    clock = FakeClock()
+    rec = Recorder(tmp_path / "mixed.mcap", {}, clock=clock)
+    for k in range(5):
+        clock.t += 1_000_000
+        rec.record("rx", packed(fc, fc.attitude_encode(k, 0.1 * k, 0, 0, 0, 0, 0)))
+    rec.close()
+    wanted = {"/mavlink/rx/ATTITUDE": ("roll", "no_such_field")}
+    got = read_columns_detailed(rec.path, wanted)
+    assert got.fast_topics == set()
+    cols = got.columns["/mavlink/rx/ATTITUDE"]
+    assert np.isnan(cols["no_such_field"]).all() and cols["roll"].tolist() == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
 
 
 def test_clear_errors_for_missing_non_mcap_and_empty_files(tmp_path):
@@ -173,7 +223,10 @@ def test_clear_errors_for_missing_non_mcap_and_empty_files(tmp_path):
 def test_time_windows_use_the_index(recording):
     everything = list(iter_messages(recording, "/mavlink/rx/ATTITUDE"))
     lo, hi = T0 + 2_000_000_000, T0 + 3_500_000_000
-    window = list(iter_messages(recording, "/mavlink/rx/ATTITUDE", lo, hi))
+    with open_log(recording) as log:
+        window = list(iter_messages(log, "/mavlink/rx/ATTITUDE", lo, hi))
+        overlapping = [c for c in log.summary.chunk_indexes if c.message_end_time >= lo and c.message_start_time < hi]
+        assert log.chunks_read == len(overlapping) < len(log.summary.chunk_indexes)  # only those were decompressed
     assert window == [m for m in everything if lo <= m[1] < hi] and window
     series = read_series(recording, "/mavlink/rx/ATTITUDE", ["time_boot_ms", "roll"], lo, hi)
     assert series["time_boot_ms"].dtype.kind == "i" and len(series["roll"]) == len(window)
@@ -199,9 +252,14 @@ def test_log_time_order_matches_mcaps_reader(recording, tmp_path):
     gcs, _ = links()
     clock = FakeClock()
     rec = Recorder(tmp_path / "jumbled.mcap", {}, clock=clock)
-    for k, dt_ms in enumerate([0, 400, 800, 1200, 700, 1300, 2500, 2400]):
+    for k, dt_ms in enumerate([0, 400, 800, 1200, 700, 1300, 800, 2500, 2400, 1300]):
         rec.record("tx", packed(gcs, gcs.heartbeat_encode(6, 8, 0, k, 4, 3)), log_time_ns=T0 + dt_ms * 1_000_000)
     rec.close()
+    with open_log(rec.path) as log:
+        spans = sorted((c.message_start_time, c.message_end_time) for c in log.summary.chunk_indexes)
+    assert any(b[0] < a[1] for a, b in zip(spans, spans[1:]))  # the chunks do overlap in time
     times = [lt for _, lt, _, _ in iter_messages(rec.path, "/mavlink/raw/tx")]
-    assert times == sorted(times) and len(times) == 8
-    assert ours(rec.path) == strip(by_mcap(rec.path))
+    assert times == sorted(times) and len(times) == 10
+    assert ours(rec.path) == strip(by_mcap(rec.path))  # ties (two at 800 ms, two at 1300 ms) in mcap's order
+    lo, hi = T0 + 700_000_000, T0 + 2_400_000_000
+    assert ours(rec.path, lo, hi) == strip(by_mcap(rec.path, starting_at=lo, ending_before=hi))

@@ -13,7 +13,7 @@ from gcs.tui.widgets.plots import SignalPlot
 
 @pytest.fixture(scope="module")
 def samples():
-    return demo_samples("paper-2", 30.0)
+    return demo_samples(30.0)
 
 
 @pytest.fixture(scope="module")
@@ -117,13 +117,10 @@ async def test_replay_seek_speed_pause_step(recording):
         scr = app.screen
         await wait_for(pilot, lambda: scr.player is not None and scr.position is not None, what="replay open")
         await wait_for(pilot, lambda: scr.store.t_last is not None and scr.store.t_last > 0.5, what="playback")
-        # speed x4: vehicle time advances about 4x wall time
+        # speed x4 (how far the cursor moves per second of the clock: tests/test_tui_units.py, on an injected clock)
         await pilot.press("plus", "plus")
         assert scr.player.speed == 4.0
-        t0 = scr.store.t_last
-        await pilot.pause(1.0)
-        moved = scr.store.t_last - t0
-        assert 2.0 < moved < 6.5, moved
+        await wait_for(pilot, lambda: scr.store.t_last > 6.0, what="playback at x4 past 6 s")
         # pause, seek +5 s
         await pilot.press("space")
         await wait_for(pilot, lambda: not scr.position.playing, what="pause")
@@ -189,3 +186,22 @@ async def test_bad_replay_files(tmp_path, kind):
             await wait_for(pilot, lambda: not scr.has_class("failed") and scr.store.t_last is not None,
                            timeout_s=10.0, what="the recovered file playing")
             assert scr.path.endswith("killed.recovered.mcap")
+
+
+@async_test
+async def test_log_records_reach_the_log_pane_not_the_terminal(samples):
+    import logging
+
+    from gcs.tui.app import logs_into
+
+    root_handlers = logging.getLogger().handlers[:]
+    gcs_log = logging.getLogger("gcs")
+    app, _ = _app(samples)
+    async with app.run_test(size=(80, 24)) as pilot:
+        with logs_into(app):
+            assert gcs_log.propagate is False  # not up to the terminal's handlers
+            logging.getLogger("gcs.link").warning("socket trouble %d", 7)
+            await wait_for(pilot, lambda: any("socket trouble 7" == e[2] for e in app.log_history),
+                           what="the warning in the log pane, in words, without the module's name")
+        assert gcs_log.propagate is True and not gcs_log.handlers
+    assert logging.getLogger().handlers == root_handlers  # the root logger untouched

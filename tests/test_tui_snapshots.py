@@ -20,7 +20,7 @@ SIZES = [(80, 24), (160, 48)]
 
 @pytest.fixture(scope="module")
 def samples():
-    return demo_samples("paper-2", 30.0)
+    return demo_samples(30.0)
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """`python -m gcs.tui [--demo] [--replay LOG.mcap] [--connect S] [--lockstep] ...`
 
---demo shows the screens on fixed data (an offline flight), with no vehicle; otherwise
+--demo shows the screens on fixed data (a recorded flight, gcs/tui/data), with no vehicle; otherwise
 the same as `gcs` with no sub-command.
 """
 
@@ -28,10 +28,15 @@ def main(argv=None) -> int:
         app = GroundStationApp(StaticEngine(), log_dir=args.log_dir, auto_compare=False)
         app.run()
         return 0
+    from gcs.logerrors import LogError
     from gcs.tui.app import run_replay, run_tui
 
     if args.replay:
-        return run_replay(args.replay, args)
+        try:
+            return run_replay(args.replay, args)
+        except LogError as exc:
+            sys.stderr.write(f"gcs.tui: {exc}\n")
+            return 1
     return run_tui(args)
 
 

@@ -3,8 +3,8 @@
     run_tui(args) -> int      `gcs` with no sub-command: fly screen on a live vehicle
     run_replay(path) -> int   `gcs replay LOG.mcap`: the replay screen, no vehicle
 
-The app is the hub of the messages (gcs.tui.messages): the engine adapter posts them
-from the engine's threads, the app updates its model (live plot store, parameter rows,
+The app is the hub of the messages (gcs.tui.messages): the engine (gcs.tui.engine) posts
+them from its threads, the app updates its model (live plot store, parameter rows,
 log history, status, flight results) and the screens draw from it. Plots redraw on
 their own timer (TelemetryPlots), never per message.
 """
@@ -15,30 +15,34 @@ import contextlib
 import gc
 import logging
 import os
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from textual.app import App
-from textual.binding import Binding
 
-from gcs.tui.engine_adapter import EngineAdapter, ProcessEngine, UiEngine
-from gcs.tui.messages import (CommandDone, LinkNotice, ParamSetDone, ParamValue, ScenarioFinished, ScenarioResult,
-                              StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText)
-from gcs.tui.screens.params import ParamRow
+from gcs.tui.engine.interface import UiEngine
+from gcs.tui.keys import APP_KEYS
+from gcs.tui.messages import (
+    CommandDone,
+    LinkNotice,
+    ParamSetDone,
+    ParamValue,
+    PlotOrigin,
+    ScenarioFinished,
+    ScenarioResult,
+    StatusSnapshot,
+    StatusUpdate,
+    TelemetryBatch,
+    VehicleText,
+)
+from gcs.tui.model import ParamRow
 from gcs.tui.telemetry import PlotStore
-
-APP_KEYS = [
-    Binding("f1,question_mark", "help", "Help", key_display="?/F1"),
-    Binding("f2", "switch('fly')", "Fly"),
-    Binding("f3", "switch('params')", "Params"),
-    Binding("f4", "switch('replay')", "Replay"),
-    Binding("f5", "switch('compare')", "Compare"),
-    Binding("q", "quit", "Quit"),
-]
 
 
 class GroundStationApp(App):
-    """The TUI. engine: a UiEngine (EngineAdapter for a live vehicle; UiEngine() for none).
+    """The TUI. engine: a UiEngine (ProcessEngine or LocalEngine for a live vehicle; UiEngine() for none).
 
     replay: open this recording on the replay screen at start. plot_fps: plot redraw
     rate (0: only on demand, for snapshots). log_clock: time stamps in the log pane
@@ -130,6 +134,24 @@ class GroundStationApp(App):
     def action_switch(self, name: str) -> None:
         self.switch_to(name)
 
+    async def action_quit(self) -> None:
+        """q: quit at once when disarmed; while armed (or a scenario flies) ask first."""
+        from gcs.tui.screens.dialogs import ConfirmQuit
+
+        st = self.status
+        if not (st.armed or self.engine.flying):
+            self.exit()
+            return
+        if isinstance(self.screen, ConfirmQuit):
+            return
+
+        def chosen(yes: bool | None) -> None:
+            if yes:
+                self.exit()
+
+        what = f"scenario {st.scenario} in flight" if st.scenario else "armed"
+        self.push_screen(ConfirmQuit(what), chosen)
+
     def action_help(self) -> None:
         from gcs.tui.screens.help import HelpScreen
 
@@ -174,16 +196,19 @@ class GroundStationApp(App):
         if fly is not None:
             fly.update_status()
 
+    def on_plot_origin(self, msg: PlotOrigin) -> None:
+        self.live_store.set_origin(msg.t_s)
+
     def on_param_value(self, msg: ParamValue) -> None:
         r = self.param_rows.setdefault(msg.name, ParamRow())
         r.value = msg.value
         if msg.name == "CTRL_TYPE" or msg.name == "CTRL_PRESET":
-            from protocol.params import CONTROLLER_NAMES, PRESET_NAMES
-
-            names = CONTROLLER_NAMES if msg.name == "CTRL_TYPE" else PRESET_NAMES
-            if 0 <= int(msg.value) < len(names):
-                key = "controller" if msg.name == "CTRL_TYPE" else "preset"
-                self.status = replace(self.status, **{key: names[int(msg.value)]})
+            name = _choice_name(msg.name, msg.value)
+            if name is not None:
+                if msg.name == "CTRL_TYPE":
+                    self.status = replace(self.status, controller=name)
+                else:
+                    self.status = replace(self.status, preset=name)
                 fly = self._screen("fly")
                 if fly is not None:
                     fly.update_status()
@@ -216,21 +241,22 @@ class GroundStationApp(App):
             self.notify(msg.text, severity="warning", timeout=5)
 
     def on_scenario_finished(self, msg: ScenarioFinished) -> None:
-        from gcs.tui.screens.compare import result_table
-
+        """A flight's error table goes to the comparison screen (shown at once from the fly
+        screen, completed or not); the log pane gets one line pointing there."""
         r = msg.result
         self.results.append(r)
-        for line in result_table(r).splitlines():
-            self.log_add("gcs", "info" if r.ok else "warning", line)
+        ended = "ended" if r.ok else f"did not complete{f' ({r.error})' if r.error else ''}"
+        self.log_add("gcs", "info" if r.ok else "warning",
+                     f"scenario {r.scenario} / {r.controller.upper()} {ended}: its error table is on F5")
         compare = self._screen("compare")
         if compare is not None:
             compare.refresh_tables()
-        if self.auto_compare and r.ok and self.screen.id == "fly":
+        if self.auto_compare and self.screen.id == "fly":
             self.switch_to("compare")
 
 
 class _LogToPane(logging.Handler):
-    """While the TUI runs, log records go to its log pane, not to the terminal under it."""
+    """While the TUI runs, the `gcs` loggers' warnings go to its log pane, not to the terminal under it."""
 
     def __init__(self, app: App) -> None:
         super().__init__(logging.WARNING)
@@ -239,28 +265,61 @@ class _LogToPane(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         try:
             level = "error" if record.levelno >= logging.ERROR else "warning"
-            self.app.post_message(LinkNotice(f"{record.name}: {record.getMessage()}", level, "log"))
-        except Exception:
-            pass
+            self.app.post_message(LinkNotice(record.getMessage(), level, "log"))
+        except Exception:  # a log handler never raises
+            self.handleError(record)
+
+
+#: the project's loggers, whose records the TUI shows in its log pane
+PROJECT_LOGGERS = ("gcs", "logio", "protocol", "runtime")
 
 
 @contextlib.contextmanager
-def _logs_into(app: App):
-    root = logging.getLogger()
-    saved = root.handlers[:]
-    for h in saved:
-        root.removeHandler(h)
+def logs_into(app: App, logger_names: tuple[str, ...] = PROJECT_LOGGERS) -> Iterator[None]:
+    """While in the block, the named loggers' records go to the app's log pane only: a handler
+    of its own on each, which stops passing them up to the root's (terminal) handlers; all
+    undone on leaving. The root logger is not touched."""
     handler = _LogToPane(app)
-    root.addHandler(handler)
+    saved = []
+    for name in logger_names:
+        logger = logging.getLogger(name)
+        saved.append((logger, logger.propagate))
+        logger.addHandler(handler)
+        logger.propagate = False
     try:
         yield
     finally:
-        root.removeHandler(handler)
-        for h in saved:
-            root.addHandler(h)
+        for logger, propagate in saved:
+            logger.removeHandler(handler)
+            logger.propagate = propagate
 
 
-def run_tui(args) -> int:
+def _choice_name(param: str, value: float) -> str | None:
+    """The controller (registry) or preset name of a CTRL_TYPE / CTRL_PRESET value, None if none."""
+    from protocol.controllers import ControllerError
+    from protocol.params import PRESET_NAMES, controller_name
+
+    if param == "CTRL_TYPE":
+        try:
+            return controller_name(value)
+        except ControllerError:
+            return None
+    return PRESET_NAMES[int(value)] if 0 <= int(value) < len(PRESET_NAMES) else None
+
+
+def engine_kwargs(args: Any) -> dict[str, Any]:
+    """LocalEngine's keyword arguments from `gcs` command-line arguments (--connect, --lockstep,
+    --signing-key, --log-dir, --record, --vehicle-timeout, --sitl-log-dir, --no-sitl-log: the
+    embedded SITL writes its onboard log into the log folder, as `gcs fly`'s does)."""
+    log_dir = getattr(args, "log_dir", None) or "logs"
+    sitl_log_dir = None if getattr(args, "no_sitl_log", False) else (getattr(args, "sitl_log_dir", None) or log_dir)
+    return dict(connection=getattr(args, "connect", None), lockstep=bool(getattr(args, "lockstep", False)),
+                signing_key_path=getattr(args, "signing_key", None), log_dir=log_dir,
+                record=bool(getattr(args, "record", False)), sitl_log_dir=sitl_log_dir,
+                vehicle_timeout_s=float(getattr(args, "vehicle_timeout", 15.0) or 15.0))
+
+
+def run_tui(args: Any) -> int:
     """`gcs` with no sub-command. args: --connect, --lockstep, --signing-key, --vehicle-timeout
     (and, if present, --log-dir, --record, --replay). Blocks until the user quits; returns 0."""
     replay = getattr(args, "replay", None) or getattr(args, "log", None)
@@ -268,21 +327,37 @@ def run_tui(args) -> int:
         return run_replay(replay, args)
     # The engine (link, 200 Hz streamer, recorder) runs in a child process: rendering in this one
     # cannot hold its GIL (benchmarks/bench_tui.py). RDCDRC_TUI_ENGINE=thread keeps it in-process.
+    engine: UiEngine
     if os.environ.get("RDCDRC_TUI_ENGINE", "process") == "thread":
-        engine = EngineAdapter.from_args(args)
+        from gcs.tui.engine.local import LocalEngine
+
+        engine = LocalEngine(**engine_kwargs(args))
     else:
-        engine = ProcessEngine.from_args(args)
+        from gcs.tui.engine.process import ProcessEngine
+
+        engine = ProcessEngine(**engine_kwargs(args))
     app = GroundStationApp(engine, log_dir=getattr(args, "log_dir", None) or "logs")
-    with _logs_into(app):
+    with logs_into(app):
         app.run()
     return int(app.return_code or 0)
 
 
-def run_replay(path: str | Path, args=None) -> int:
-    """`gcs replay LOG.mcap`: the replay screen on `path` (no vehicle). Bad files are
-    reported on the screen (a truncated one offers recovery); returns 0."""
+def check_replayable(path: str | Path) -> None:
+    """Raise gcs.logerrors.LogError (LogNotFoundError, NotMcapError, TruncatedLogError naming
+    `gcs recover`, or not a GCS recording) when `path` cannot be replayed; the message is one
+    line for the user."""
+    from gcs.tui.replay import ReplaySource
+
+    ReplaySource(path).close()
+
+
+def run_replay(path: str | Path, args: Any = None) -> int:
+    """`gcs replay LOG.mcap`: the replay screen on `path` (no vehicle). The file is checked
+    first: a bad one raises LogError (the CLI prints its one line and exits 1), as every other
+    command does with a bad file; returns the app's exit code."""
+    check_replayable(path)
     app = GroundStationApp(UiEngine(), replay=str(path), start="replay",
                            log_dir=getattr(args, "log_dir", None) or Path(path).parent or "logs")
-    with _logs_into(app):
+    with logs_into(app):
         app.run()
     return int(app.return_code or 0)

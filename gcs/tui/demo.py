@@ -1,57 +1,75 @@
-"""Fixed, realistic data for snapshots, tests and the README: a flight of the offline
-simulator (sitl.offline) turned into the link's telemetry bundles (protocol.telemetry),
-so demo data take the same decode path as live telemetry and replay.
+"""Fixed, realistic data for snapshots, tests and the README: a recorded flight (30 s of
+paper-2 with RDCDRC, flown by the offline simulator once and shipped as a gzipped tlog,
+`gcs/tui/data/demo-paper-2-rdcdrc.tlog.gz`: the link's telemetry bundles as their MAVLink
+frames), so demo data take the same decode path as live telemetry and replay, and nothing
+here imports the simulator. tests/test_tui_units.py checks the file and rewrites it
+(RDCDRC_WRITE_DEMO=1).
 
-`StaticEngine` posts those data through the same messages the live adapter posts,
-once, with no threads and no clock: a screen fed by it is the same every time.
+`StaticEngine` posts those data through the same messages the live engine posts, once,
+with no threads and no clock: a screen fed by it is the same every time.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import gzip
+from importlib import resources
 from pathlib import Path
+from typing import Any, BinaryIO, cast
 
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.tui.engine_adapter import UiEngine
+from gcs.events import ScenarioEnded, ScenarioEventSent, ScenarioStarted
+from gcs.tlog import iter_tlog
+from gcs.tui.engine.interface import UiEngine
 from gcs.tui.messages import LinkNotice, ParamValue, StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText
 from gcs.tui.telemetry import Sample, decode_message
 
 TELEMETRY_EVERY_TICKS = 66
 DEMO_WALL0_NS = 1_780_000_000_000_000_000  # a fixed wall clock for demo recordings
+#: the shipped flight: scenario, controller, seconds, file name (in gcs/tui/data)
+DEMO_SCENARIO = "paper-2"
+DEMO_CONTROLLER = "rdcdrc"
+DEMO_SECONDS = 30.0
+DEMO_FILE = "demo-paper-2-rdcdrc.tlog.gz"
 
 
-@functools.lru_cache(maxsize=8)
-def demo_bundles(scenario: str = "paper-2", seconds: float = 30.0, controller: str = "rdcdrc",
-                 every: int = TELEMETRY_EVERY_TICKS) -> tuple[tuple[int, tuple], ...]:
-    """((vehicle t_ns, bundle messages), ...) of an offline flight, one bundle every `every` ticks."""
-    from dataclasses import replace as dc_replace
-
-    from protocol.mapping import max_total_thrust_n
-    from protocol.params import ParamStore
-    from protocol.scenario import load_scenario
-    from protocol.telemetry import telemetry_bundle
-    from sitl.offline import run_offline
-
-    scen = load_scenario(scenario)
-    scen = dc_replace(scen, duration_s=min(seconds, scen.duration_s),
-                      events=tuple(e for e in scen.events if e.at_s <= seconds))
-    params = ParamStore()
-    thrust = params["SIM_MASS"] * params["SIM_THRUST_ACC"] / max_total_thrust_n(params["SIM_KF"],
-                                                                                 params["SIM_OMEGA_MAX"])
-    out: list[tuple[int, tuple]] = []
-
-    def on_tick(rec) -> None:
-        if rec.t_ns % (every * 1_000_000) == 0:
-            out.append((rec.t_ns, tuple(telemetry_bundle(rec, thrust))))
-
-    run_offline(scen, controller, params, on_tick=on_tick)
-    return tuple(out)
+def demo_file() -> Path:
+    """The shipped demo flight's path."""
+    return Path(str(resources.files("gcs.tui").joinpath("data", DEMO_FILE)))
 
 
-def demo_samples(scenario: str = "paper-2", seconds: float = 30.0, controller: str = "rdcdrc") -> list[Sample]:
+def _bundle_time_ns(msg) -> int:
+    """The vehicle time (ns) a telemetry message carries."""
+    if hasattr(msg, "time_boot_ms"):
+        return int(msg.time_boot_ms) * 1_000_000
+    return int(msg.time_usec) * 1000
+
+
+@functools.lru_cache(maxsize=4)
+def demo_bundles(seconds: float = DEMO_SECONDS) -> tuple[tuple[int, tuple], ...]:
+    """((vehicle t_ns, bundle messages), ...) of the shipped flight, the first `seconds` of it."""
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    out: list[tuple[int, list]] = []
+    with gzip.open(demo_file(), "rb") as f:
+        for _us, frame in iter_tlog(cast(BinaryIO, f)):
+            msg = parser.decode(bytearray(frame))
+            t_ns = _bundle_time_ns(msg)
+            if t_ns > seconds * 1e9:
+                break
+            if out and out[-1][0] == t_ns:
+                out[-1][1].append(msg)
+            else:
+                out.append((t_ns, [msg]))
+    return tuple((t, tuple(msgs)) for t, msgs in out)
+
+
+def demo_samples(seconds: float = DEMO_SECONDS) -> list[Sample]:
+    """The shipped flight's telemetry samples (the first `seconds`)."""
     out = []
-    for _t, msgs in demo_bundles(scenario, seconds, controller):
+    for _t, msgs in demo_bundles(seconds):
         for m in msgs:
             s = decode_message(m.get_type(), m)
             if s is not None:
@@ -59,15 +77,15 @@ def demo_samples(scenario: str = "paper-2", seconds: float = 30.0, controller: s
     return out
 
 
-def demo_status(**over) -> StatusSnapshot:
-    base = dict(link="ok", connection="udpout:127.0.0.1:14560", mode="lockstep", armed=True, controller="rdcdrc",
-                preset="paper", failsafe="", setpoint_rate_hz=200.0, telemetry_rate_hz=15.2, rtt_ms=0.4,
-                loss_pct=0.0, last_rx_age_s=0.02, recording="gcs-20260101T120000Z.mcap",
-                recording_bytes=1_234_567, recording_s=42.0, scenario="paper-2", scenario_time_s=30.0,
-                scenario_duration_s=60.0, scenario_state="playing", reference_deg=(0.0, 0.0, 0.0),
-                vehicle_time_s=30.0)
-    base.update(over)
-    return StatusSnapshot(**base)
+def demo_status(**over: Any) -> StatusSnapshot:
+    """A fixed status bar (fields of StatusSnapshot in `over` replace the demo's)."""
+    base = StatusSnapshot(link="ok", connection="udpout:127.0.0.1:14560", mode="lockstep", armed=True,
+                          controller="rdcdrc", preset="paper", failsafe_causes=(), setpoint_rate_hz=200.0,
+                          telemetry_rate_hz=15.2, rtt_ms=0.4, loss_pct=0.0, last_rx_age_s=0.02,
+                          recording="gcs-20260101T120000Z.mcap", recording_bytes=1_234_567, recording_s=42.0,
+                          scenario="paper-2", scenario_time_s=30.0, scenario_duration_s=60.0,
+                          scenario_state="playing", reference_deg=(0.0, 0.0, 0.0), vehicle_time_s=30.0)
+    return dataclasses.replace(base, **over)
 
 
 DEMO_TEXTS = [
@@ -100,7 +118,7 @@ class StaticEngine(UiEngine):
             self.post(ParamValue(n, v))
         for sev, text in self.texts:
             self.post(VehicleText(sev, text, 0))
-        self.post(LinkNotice("demo data: an offline flight of paper-2, 30 s", "info"))
+        self.post(LinkNotice(f"demo data: a recorded flight of {DEMO_SCENARIO}, {DEMO_SECONDS:g} s", "info"))
 
     def status(self) -> StatusSnapshot:
         return self.fixed_status
@@ -118,9 +136,9 @@ class StaticEngine(UiEngine):
     def fetch_params(self): self.calls.append(("fetch",))
 
 
-def write_demo_recording(path: str | Path, scenario: str = "paper-2", seconds: float = 30.0,
-                         controller: str = "rdcdrc", wall0_ns: int = DEMO_WALL0_NS, truncate: bool = False) -> Path:
-    """A GCS recording (gcs.recorder's format) of an offline flight: every bundle as rx frames at
+def write_demo_recording(path: str | Path, seconds: float = DEMO_SECONDS, wall0_ns: int = DEMO_WALL0_NS,
+                         truncate: bool = False) -> Path:
+    """A GCS recording (gcs.recorder's format) of the shipped flight: every bundle as rx frames at
     wall0 + vehicle time, a HEARTBEAT a second, STATUSTEXTs and scenario events. truncate: cut
     the file before its footer, as a killed writer leaves it."""
     from gcs.recorder import MavlinkLogWriter
@@ -134,12 +152,14 @@ def write_demo_recording(path: str | Path, scenario: str = "paper-2", seconds: f
         enc.seq = (enc.seq + 1) % 256
         return m
 
-    bundles = demo_bundles(scenario, seconds, controller)
+    scenario = DEMO_SCENARIO
+    bundles = demo_bundles(seconds)
     with open(path, "wb") as f:
-        w = MavlinkLogWriter(f, {"scenario": scenario, "controller": controller, "baselines": "paper",
+        w = MavlinkLogWriter(f, {"scenario": scenario, "controller": DEMO_CONTROLLER, "baselines": "paper",
                                  "tool": "gcs.tui.demo"})
-        w.write_event("scenario_start", f"scenario {scenario} started", {"scenario": scenario, "arm_time_boot_ms": 0,
-                                                                          "n_ticks": int(seconds * 1000)}, wall0_ns)
+        w.write_gcs_event(ScenarioStarted(f"scenario {scenario} started", scenario=scenario, duration_s=seconds,
+                                        n_ticks=int(seconds * 1000), arm_time_boot_ms=0, lockstep=True,
+                                        controller=DEMO_CONTROLLER, preset="paper"), wall0_ns)
         next_hb = 0
         texts = {10_000_000_000: (6, "load 0.1 kg at (0, 0.1) m for 10 s"),
                  15_000_000_000: (6, "load 0.2 kg at (0.1, 0) m for 10 s")}
@@ -154,11 +174,14 @@ def write_demo_recording(path: str | Path, scenario: str = "paper-2", seconds: f
                 if t_ns >= at:
                     st = mav.MAVLink_statustext_message(sev, text.encode(), 0, 0)
                     w.write_frame("rx", packed(st).get_msgbuf(), st, wall)
-                    w.write_event("scenario_event", text, {"at_s": at / 1e9}, wall)
+                    sent = ScenarioEventSent(text, event="load", at_s=at / 1e9, time_boot_ms=at // 1_000_000)
+                    w.write_gcs_event(sent, wall)
                     del texts[at]
             for m in msgs:
                 w.write_frame("rx", packed(m).get_msgbuf(), m, wall)
-        w.write_event("scenario_end", f"scenario {scenario} ended", {"ok": True}, wall0_ns + bundles[-1][0] + 1_000_000)
+        end_ms = bundles[-1][0] // 1_000_000
+        w.write_gcs_event(ScenarioEnded(f"scenario {scenario} ended", scenario=scenario, ok=True, time_boot_ms=end_ms,
+                                      scenario_time_s=end_ms / 1e3), wall0_ns + bundles[-1][0] + 1_000_000)
         if truncate:
             w.end_chunk()
             f.flush()
@@ -166,6 +189,6 @@ def write_demo_recording(path: str | Path, scenario: str = "paper-2", seconds: f
         else:
             w.finish()
     if truncate:
-        with open(path, "r+b") as f:
-            f.truncate(cut - 7)  # mid-record, as a killed writer leaves it
+        with open(path, "r+b") as cut_file:
+            cut_file.truncate(cut - 7)  # mid-record, as a killed writer leaves it
     return path

@@ -1,16 +1,25 @@
-"""What reaches the UI: Textual messages posted by the engine adapter and the replay workers.
+"""What reaches the UI: Textual messages posted by the engine (gcs.tui.engine) and the replay workers.
 
-All of them may be posted from any thread (Textual's post_message is thread-safe).
+All of them may be posted from any thread (Textual's post_message is thread-safe). Each
+message class lists its constructor arguments in `ARGS`, so `to_wire`/`from_wire` carry
+it across the engine's process boundary as a picklable tuple.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import ClassVar
 
 from textual.message import Message
 
 from gcs.tui.telemetry import Sample
+from protocol.results import FlightMetrics
+
+
+class WireMessage(Message):
+    """A message that can cross to and from the engine's process: ARGS names its constructor arguments."""
+
+    ARGS: ClassVar[tuple[str, ...]] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,7 +32,8 @@ class StatusSnapshot:
     armed: bool | None = None
     controller: str | None = None  #: pid, cdrc, rdcdrc
     preset: str | None = None  #: paper, tuned
-    failsafe: str = ""  #: "" when none is active
+    #: the vehicle's active failsafe causes (protocol.vehicle_state.FAILSAFE_BITS names); empty: none
+    failsafe_causes: tuple[str, ...] = ()
     setpoint_rate_hz: float | None = None
     telemetry_rate_hz: float | None = None
     rtt_ms: float | None = None
@@ -39,12 +49,18 @@ class StatusSnapshot:
     scenario_state: str = ""
     reference_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vehicle_time_s: float | None = None
+    #: the link's own words for its state (gcs.link LinkHealth.state_text), e.g. "waiting for a
+    #: vehicle on udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"
+    link_text: str = ""
+    bad_frames: int = 0  #: pieces on the link that were not frames (gcs.link.LinkCounters)
+    nonfinite_frames: int = 0  #: the vehicle's frames with NaN/inf fields
+    other_systems: int = 0  #: other systems heard on the link (ignored)
 
 
-class TelemetryBatch(Message):
+class TelemetryBatch(WireMessage):
     """Telemetry samples for the plots (live from the link or from a replayed recording)."""
 
-    ARGS = ("samples", "origin", "reset")  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("samples", "origin", "reset")  #: constructor arguments, in order (to_wire)
 
     def __init__(self, samples: list[Sample], origin: str = "live", reset: bool = False) -> None:
         super().__init__()
@@ -53,10 +69,10 @@ class TelemetryBatch(Message):
         self.reset = reset  #: replay: clear the plots first (a seek)
 
 
-class VehicleText(Message):
+class VehicleText(WireMessage):
     """A STATUSTEXT from the vehicle (or a recorded one during replay)."""
 
-    ARGS = ("severity", "text", "wall_ns", "origin")  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("severity", "text", "wall_ns", "origin")  #: constructor arguments, in order (to_wire)
 
     def __init__(self, severity: int, text: str, wall_ns: int = 0, origin: str = "live") -> None:
         super().__init__()
@@ -66,13 +82,13 @@ class VehicleText(Message):
         self.origin = origin
 
 
-class LinkNotice(Message):
+class LinkNotice(WireMessage):
     """Something the ground station itself says: link events, command results, errors.
 
     level: "info", "warning", "error".
     """
 
-    ARGS = ("text", "level", "kind", "wall_ns")  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("text", "level", "kind", "wall_ns")  #: constructor arguments, in order (to_wire)
 
     def __init__(self, text: str, level: str = "info", kind: str = "", wall_ns: int = 0) -> None:
         super().__init__()
@@ -82,20 +98,20 @@ class LinkNotice(Message):
         self.wall_ns = wall_ns
 
 
-class StatusUpdate(Message):
+class StatusUpdate(WireMessage):
     """A fresh StatusSnapshot (the adapter posts one a few times a second)."""
 
-    ARGS = ("status",)  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("status",)  #: constructor arguments, in order (to_wire)
 
     def __init__(self, status: StatusSnapshot) -> None:
         super().__init__()
         self.status = status
 
 
-class ParamValue(Message):
+class ParamValue(WireMessage):
     """A PARAM_VALUE: the vehicle's value of one parameter."""
 
-    ARGS = ("name", "value")  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("name", "value")  #: constructor arguments, in order (to_wire)
 
     def __init__(self, name: str, value: float) -> None:
         super().__init__()
@@ -112,20 +128,20 @@ class ParamOutcome:
     reason: str = ""
 
 
-class ParamSetDone(Message):
+class ParamSetDone(WireMessage):
     """The vehicle's answer to a PARAM_SET (accepted, or refused with its reason)."""
 
-    ARGS = ("outcome",)  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("outcome",)  #: constructor arguments, in order (to_wire)
 
     def __init__(self, outcome: ParamOutcome) -> None:
         super().__init__()
         self.outcome = outcome
 
 
-class CommandDone(Message):
+class CommandDone(WireMessage):
     """The outcome of a command the user gave (arm, disturbance, scenario start...)."""
 
-    ARGS = ("label", "accepted", "text")  #: constructor arguments, in order (the engine's child process sends them)
+    ARGS = ("label", "accepted", "text")  #: constructor arguments, in order (to_wire)
 
     def __init__(self, label: str, accepted: bool, text: str) -> None:
         super().__init__()
@@ -136,38 +152,58 @@ class CommandDone(Message):
 
 @dataclass(frozen=True, slots=True)
 class ScenarioResult:
-    """A finished scenario flight: error figures (protocol.metrics.ErrorStats) and where it came from."""
+    """A finished scenario flight: its metrics (protocol.results.flight_metrics; None: no samples)
+    and where it came from."""
 
     scenario: str
     title: str
     controller: str
     preset: str
     ok: bool
-    stats: Any  # protocol.metrics.ErrorStats | None
-    paper: dict = field(default_factory=dict)  #: controller -> (roll, pitch, yaw) deg
+    metrics: FlightMetrics | None
+    #: controller -> (roll, pitch, yaw) max |error| deg, as printed in the paper
+    paper: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     paper_table: str = ""
     error: str = ""
     recording: str = ""
+    #: what was added by hand while the scenario flew (a weight, a gust, a parameter change: the
+    #: session's ManualCommand and ParamChanged events), in words; empty: the scenario alone
+    manual: tuple[str, ...] = ()
+
+    @property
+    def by_hand(self) -> bool:
+        """Whether something was added by hand during the flight (its figures are not the scenario's alone)."""
+        return bool(self.manual)
 
 
-class ScenarioFinished(Message):
-    ARGS = ("result",)  #: constructor arguments, in order (the engine's child process sends them)
+class ScenarioFinished(WireMessage):
+    ARGS = ("result",)  #: constructor arguments, in order (to_wire)
 
     def __init__(self, result: ScenarioResult) -> None:
         super().__init__()
         self.result = result
 
 
-def to_wire(msg: Message) -> tuple[str, tuple]:
+class PlotOrigin(WireMessage):
+    """The vehicle armed: the live plots' x axis counts seconds from vehicle time t_s."""
+
+    ARGS = ("t_s",)  #: constructor arguments, in order (to_wire)
+
+    def __init__(self, t_s: float) -> None:
+        super().__init__()
+        self.t_s = t_s
+
+
+def to_wire(msg: WireMessage) -> tuple[str, tuple]:
     """A message as (class name, constructor arguments): picklable, for the engine's child process."""
     return type(msg).__name__, tuple(getattr(msg, a) for a in type(msg).ARGS)
 
 
-def from_wire(item: tuple[str, tuple]) -> Message:
+def from_wire(item: tuple[str, tuple]) -> WireMessage:
     name, args = item
     cls = WIRE_TYPES[name]
     return cls(*args)
 
 
 WIRE_TYPES = {c.__name__: c for c in (TelemetryBatch, VehicleText, LinkNotice, StatusUpdate, ParamValue, ParamSetDone,
-                                      CommandDone, ScenarioFinished)}
+                                      CommandDone, ScenarioFinished, PlotOrigin)}

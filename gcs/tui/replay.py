@@ -7,8 +7,13 @@ file: playback reads blocks of about a second of log time ahead of the cursor, a
 reads the plot window before the new position, the event list reads only the small
 /gcs/events and STATUSTEXT channels.
 
-Times: the cursor is in log time (ns, the GCS's wall clock when the frame arrived);
-the plots use the vehicle time the messages carry.
+Times: a recording's log time is the GCS's wall clock when a frame arrived, but a lockstep
+vehicle runs faster than the wall (60 s of flight in ~11 s), so playback runs on the
+*vehicle's* clock: `VehicleClock` maps log time <-> vehicle time through the recorded
+ATTITUDE frames (their log time and time_boot_ms), the player's cursor moves in vehicle
+time and reads the log-time window it maps to. The plots use the vehicle time the
+messages carry, their x axis counted from the arming at or before the cursor
+(`ReplayPosition.origin_s`, from the recording's Armed events), as on the live screen.
 """
 
 from __future__ import annotations
@@ -16,18 +21,24 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
+import numpy as np
+
+from gcs.events import Armed, EventDecodeError, GcsEventBase, ScenarioStarted, from_json
 from gcs.logerrors import LogError, TruncatedLogError
-from gcs.logread import LogFile, iter_messages, open_log
+from gcs.logread import LogFile, check_mcap_file, iter_messages, open_log, read_columns
+from gcs.logread import read_events as logread_events
 from gcs.tui.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
 from protocol.logschema import EVENTS_TOPIC, mavlink_topic
+from protocol.statustext import StatustextAssembler
 
 TELEMETRY_TOPICS = tuple(mavlink_topic("rx", n) for n in TELEMETRY_MESSAGES)
 TEXT_TOPIC = mavlink_topic("rx", "STATUSTEXT")
 HEARTBEAT_TOPIC = mavlink_topic("rx", "HEARTBEAT")
+ATTITUDE_TOPIC = mavlink_topic("rx", "ATTITUDE")
 PLAY_TOPICS = TELEMETRY_TOPICS + (TEXT_TOPIC, EVENTS_TOPIC)
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 SEEK_STEP_S = 5.0
@@ -46,19 +57,140 @@ class ReplayEvent:
 
 @dataclass(frozen=True, slots=True)
 class ReplayPosition:
+    """Where playback is. cursor/start/end: log time (ns, wall clock of the recording);
+    vehicle_ns/vehicle_start_ns/vehicle_end_ns: the same on the vehicle's clock;
+    origin_s: vehicle time (s) the plots' x axis counts from (the arming at or before the
+    cursor, else the first one; the vehicle's boot when the recording has no arming);
+    armed: whether that arming is at or before the cursor."""
+
     cursor_ns: int
     start_ns: int
     end_ns: int
     playing: bool
     speed: float
+    vehicle_ns: int = 0
+    vehicle_start_ns: int = 0
+    vehicle_end_ns: int = 0
+    origin_s: float = 0.0
+    armed: bool = False
 
     @property
     def position_s(self) -> float:
-        return (self.cursor_ns - self.start_ns) / 1e9
+        """Seconds into the recording on the vehicle's clock."""
+        return (self.vehicle_ns - self.vehicle_start_ns) / 1e9
 
     @property
     def duration_s(self) -> float:
-        return (self.end_ns - self.start_ns) / 1e9
+        """The recording's length on the vehicle's clock (s)."""
+        return (self.vehicle_end_ns - self.vehicle_start_ns) / 1e9
+
+    @property
+    def since_origin_s(self) -> float:
+        """Vehicle seconds since the arming the x axis counts from (negative before it)."""
+        return self.vehicle_ns / 1e9 - self.origin_s
+
+
+class VehicleClock:
+    """Log time (ns) <-> vehicle time (ns) of one recording, from pairs (log_ns, vehicle_ns)
+    of the frames that carry the vehicle's time (ATTITUDE's time_boot_ms). Pure.
+
+    Between pairs the map is linear; beyond the first and last pair it runs at the wall's
+    rate. A vehicle clock that goes back (a restarted vehicle) is held at its highest
+    value so the map stays monotonic. No pairs: vehicle time = log time - the first log time.
+    """
+
+    def __init__(self, log_ns: np.ndarray, vehicle_ns: np.ndarray, start_ns: int) -> None:
+        lt = np.asarray(log_ns, dtype=np.int64)
+        vt = np.asarray(vehicle_ns, dtype=np.int64)
+        order = np.argsort(lt, kind="stable")
+        lt, vt = lt[order], np.maximum.accumulate(vt[order]) if len(vt) else vt[order]
+        keep = np.ones(len(lt), dtype=bool)
+        if len(lt) > 1:  # strictly increasing in both, for interpolation both ways
+            keep[1:] = (np.diff(lt) > 0) & (np.diff(vt) > 0)
+        self.log_ns, self.vehicle_ns = lt[keep], vt[keep]
+        self.start_ns = int(start_ns)
+
+    @classmethod
+    def of_log(cls, log: LogFile, start_ns: int) -> VehicleClock:
+        if ATTITUDE_TOPIC not in log.channels:
+            return cls(np.empty(0), np.empty(0), start_ns)
+        cols = read_columns(log, {ATTITUDE_TOPIC: ["time_boot_ms"]})[ATTITUDE_TOPIC]
+        ms = np.asarray(cols.get("time_boot_ms", np.empty(0)), dtype=float)
+        lt = np.asarray(cols.get("log_time_ns", np.empty(0)), dtype=np.int64)
+        ok = np.isfinite(ms)
+        return cls(lt[ok], (ms[ok] * 1e6).astype(np.int64), start_ns)
+
+    def vehicle_at(self, log_ns: int) -> int:
+        lt, vt = self.log_ns, self.vehicle_ns
+        if len(lt) == 0:
+            return int(log_ns) - self.start_ns
+        if log_ns <= lt[0]:
+            return int(vt[0] - (lt[0] - log_ns))
+        if log_ns >= lt[-1]:
+            return int(vt[-1] + (log_ns - lt[-1]))
+        return int(round(float(np.interp(float(log_ns), lt.astype(float), vt.astype(float)))))
+
+    def log_at(self, vehicle_ns: int) -> int:
+        lt, vt = self.log_ns, self.vehicle_ns
+        if len(lt) == 0:
+            return int(vehicle_ns) + self.start_ns
+        if vehicle_ns <= vt[0]:
+            return int(lt[0] - (vt[0] - vehicle_ns))
+        if vehicle_ns >= vt[-1]:
+            return int(lt[-1] + (vehicle_ns - vt[-1]))
+        i = int(np.searchsorted(vt, vehicle_ns, side="right"))  # vt[i-1] <= v < vt[i]
+        v0, v1, l0, l1 = int(vt[i - 1]), int(vt[i]), int(lt[i - 1]), int(lt[i])
+        return l0 + (l1 - l0) * (int(vehicle_ns) - v0) // (v1 - v0)
+
+
+def arming_times_s(events: list[tuple[int, GcsEventBase]]) -> list[float]:
+    """The vehicle times (s) of the recording's armings, in order: its Armed events, and the
+    arming a ScenarioStarted names (the same arming counted once)."""
+    times = {ev.time_boot_ms for _lt, ev in events if isinstance(ev, Armed)}
+    times |= {ev.arm_time_boot_ms for _lt, ev in events if isinstance(ev, ScenarioStarted)}
+    return [ms / 1e3 for ms in sorted(times)]
+
+
+def axis_origin_s(armings_s: list[float], vehicle_s: float) -> tuple[float, bool]:
+    """(origin, armed): the last arming at or before vehicle_s, else the first arming
+    (not armed yet), else 0 (the vehicle's boot)."""
+    before = [a for a in armings_s if a <= vehicle_s + 1e-9]
+    if before:
+        return before[-1], True
+    return (armings_s[0], False) if armings_s else (0.0, False)
+
+
+def recording_state(path: str | Path, live: str | Path = "") -> str:
+    """"live" (`live`: the recording this ground station is writing), "whole" (ends with
+    its footer), "cut" (no footer: a killed writer, `gcs recover` helps) or "bad" (not
+    readable as MCAP at all). Only the writer knows a file is live: a cut file and one
+    being written look alike on disk."""
+    p = Path(path)
+    if live and _same_file(p, Path(live)):
+        return "live"
+    try:
+        _size, complete = check_mcap_file(p)
+    except (LogError, OSError):
+        return "bad"
+    return "whole" if complete else "cut"
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def live_snapshot(path: str | Path, folder: str | Path) -> Path:
+    """A readable copy of a recording still being written, up to its last flushed chunk,
+    in `folder` (a temporary one: nothing is left beside the recording); LogError when
+    nothing is readable yet."""
+    from gcs.recover import recover
+
+    out = Path(folder) / f"{Path(path).stem}.live.mcap"
+    res = recover(path, out)
+    return Path(path) if res.intact else out
 
 
 def describe_open_error(exc: BaseException) -> tuple[str, bool]:
@@ -70,26 +202,6 @@ def describe_open_error(exc: BaseException) -> tuple[str, bool]:
     if isinstance(exc, OSError):
         return f"cannot open the log: {exc.strerror or exc}", False
     return f"cannot read the log: {exc}", False
-
-
-class StatusTextJoiner:
-    """Joins chunked STATUSTEXT (MAVLink 2 id/chunk_seq) from decoded field dicts."""
-
-    def __init__(self) -> None:
-        self._parts: dict[int, list[tuple[int, str]]] = {}
-
-    def feed(self, fields: dict) -> tuple[int, str] | None:
-        text = str(fields.get("text", "")).split("\0", 1)[0]
-        sev = int(fields.get("severity", 6))
-        cid = int(fields.get("id", 0) or 0)
-        if cid == 0:
-            return sev, text
-        parts = self._parts.setdefault(cid, [])
-        parts.append((int(fields.get("chunk_seq", 0) or 0), text))
-        if len(text) >= 50:
-            return None
-        del self._parts[cid]
-        return sev, "".join(t for _, t in sorted(parts))
 
 
 class ReplaySource:
@@ -108,6 +220,14 @@ class ReplaySource:
             self.log.close()
             raise LogError(f"{self.path}: no telemetry channels (/mavlink/rx/ATTITUDE ...): "
                            "is it a GCS recording? (an onboard log has /fc/control)")
+        try:
+            self.clock = VehicleClock.of_log(self.log, self.start_ns)
+            self.armings_s = arming_times_s(logread_events(self.log)) if EVENTS_TOPIC in topics else []
+        except Exception:
+            self.log.close()
+            raise
+        self.vehicle_start_ns = self.clock.vehicle_at(self.start_ns)
+        self.vehicle_end_ns = self.clock.vehicle_at(self.end_ns)
 
     def read(self, t0_ns: int, t1_ns: int) -> list[tuple[int, str, object]]:
         """(log_ns, topic, payload) with t0 <= log time < t1, in log-time order."""
@@ -121,39 +241,40 @@ class ReplaySource:
 
 
 def read_events(path: str | Path) -> list[ReplayEvent]:
-    """The recording's /gcs/events and STATUSTEXT messages (only those channels' chunks are read)."""
+    """The recording's typed /gcs/events (gcs.logread.read_events) and whole STATUSTEXTs
+    (protocol.statustext), in log-time order; only those channels' chunks are read."""
     out: list[ReplayEvent] = []
     with open_log(path) as log:
-        topics = [t for t in (EVENTS_TOPIC, TEXT_TOPIC) if t in log.channels]
-        if not topics:
-            return out
-        joiner = StatusTextJoiner()
-        for topic, lt, _pt, payload in iter_messages(log, topics):
-            if not isinstance(payload, dict):
-                continue
-            if topic == TEXT_TOPIC:
-                got = joiner.feed(payload)
+        if EVENTS_TOPIC in log.channels:
+            out += [ReplayEvent(lt, ev.kind, ev.text) for lt, ev in logread_events(log)]
+        if TEXT_TOPIC in log.channels:
+            assembler = StatustextAssembler()
+            for _topic, lt, _pt, payload in iter_messages(log, [TEXT_TOPIC]):
+                got = assembler.feed_message(payload) if isinstance(payload, dict) else None
                 if got is not None:
-                    out.append(ReplayEvent(lt, "statustext", got[1], got[0]))
-            else:
-                out.append(ReplayEvent(lt, str(payload.get("kind", "event")), str(payload.get("text", ""))))
-    return out
+                    out.append(ReplayEvent(lt, "statustext", got.text, got.severity))
+    return sorted(out, key=lambda e: e.log_ns)
 
 
-def decode_records(records, joiner: StatusTextJoiner) -> tuple[list[Sample], list[tuple[int, int, str]], list[tuple[int, str, str]]]:
-    """Split read records into plot samples, (log_ns, severity, text) and (log_ns, kind, text) events."""
+def decode_records(records, assembler: StatustextAssembler) -> tuple[list[Sample], list[tuple[int, int, str]],
+                                                                     list[tuple[int, GcsEventBase]]]:
+    """Split read records into plot samples, (log_ns, severity, text) and (log_ns, typed event);
+    an /gcs/events record that is not a known kind is left out."""
     samples: list[Sample] = []
     texts: list[tuple[int, int, str]] = []
-    events: list[tuple[int, str, str]] = []
+    events: list[tuple[int, GcsEventBase]] = []
     for lt, topic, payload in records:
         if not isinstance(payload, dict):
             continue
         if topic == TEXT_TOPIC:
-            got = joiner.feed(payload)
+            got = assembler.feed_message(payload)
             if got is not None:
-                texts.append((lt, got[0], got[1]))
+                texts.append((lt, got.severity, got.text))
         elif topic == EVENTS_TOPIC:
-            events.append((lt, str(payload.get("kind", "")), str(payload.get("text", ""))))
+            try:
+                events.append((lt, from_json(payload)))
+            except EventDecodeError:
+                continue
         else:
             s = decode_message(topic.rsplit("/", 1)[1], payload)
             if s is not None:
@@ -162,10 +283,12 @@ def decode_records(records, joiner: StatusTextJoiner) -> tuple[list[Sample], lis
 
 
 class ReplayPlayer:
-    """Plays a ReplaySource (see the module docstring). Controls are thread-safe.
+    """Plays a ReplaySource on the vehicle's clock (see the module docstring). Controls are
+    thread-safe.
 
-    emit(kind, payload): kind 'samples' (list[Sample], reset: bool), 'texts', 'events',
-    'position' (ReplayPosition), 'end'.
+    emit(kind, payload): kind 'samples' (list[Sample], reset: bool), 'texts' (list of
+    (log_ns, severity, text)), 'events' (list of (log_ns, gcs.events event)), 'position'
+    (ReplayPosition), 'end'.
     """
 
     def __init__(self, source: ReplaySource, emit: Callable[..., None], *, window_s: float = 20.0,
@@ -181,10 +304,11 @@ class ReplayPlayer:
         self._playing = playing
         self._seek_to: int | None = source.start_ns
         self._step = 0
-        self.cursor_ns = source.start_ns
+        self.cursor_ns = source.start_ns  #: log time of the cursor
+        self.vehicle_ns = source.vehicle_start_ns  #: the cursor on the vehicle's clock
         self._buffer: deque[tuple[int, str, object]] = deque()
         self._buffered_until = source.start_ns
-        self._joiner = StatusTextJoiner()
+        self._assembler = StatustextAssembler()
         self.reads = 0  # windows read (tests: no whole-file reads)
         self.read_spans_ns: list[int] = []
 
@@ -200,7 +324,7 @@ class ReplayPlayer:
 
     def play(self) -> None:
         with self._lock:
-            if self.cursor_ns >= self.source.end_ns:
+            if self.vehicle_ns >= self.source.vehicle_end_ns:
                 self._seek_to = self.source.start_ns
             self._playing = True
 
@@ -225,13 +349,16 @@ class ReplayPlayer:
         return self.set_speed(SPEEDS[max(0, min(len(SPEEDS) - 1, i + step))])
 
     def seek(self, log_ns: int) -> None:
+        """Move the cursor to this log time (an event's)."""
         with self._lock:
             self._seek_to = int(min(max(log_ns, self.source.start_ns), self.source.end_ns))
 
     def seek_relative(self, seconds: float) -> None:
+        """Move the cursor by seconds of the vehicle's clock."""
+        clock = self.source.clock
         with self._lock:
-            base = self._seek_to if self._seek_to is not None else self.cursor_ns
-        self.seek(base + int(seconds * 1e9))
+            base = clock.vehicle_at(self._seek_to) if self._seek_to is not None else self.vehicle_ns
+        self.seek(clock.log_at(base + int(seconds * 1e9)))
 
     def step(self, frames: int = 1) -> None:
         """One telemetry frame forward (or back); pauses."""
@@ -255,34 +382,46 @@ class ReplayPlayer:
         self._emit("position", self.position())
 
     def position(self) -> ReplayPosition:
-        return ReplayPosition(self.cursor_ns, self.source.start_ns, self.source.end_ns, self._playing, self._speed)
+        src = self.source
+        origin, armed = axis_origin_s(src.armings_s, self.vehicle_ns / 1e9)
+        return ReplayPosition(self.cursor_ns, src.start_ns, src.end_ns, self._playing, self._speed,
+                              self.vehicle_ns, src.vehicle_start_ns, src.vehicle_end_ns, origin, armed)
+
+    def _set_cursor_log(self, log_ns: int) -> None:
+        self.cursor_ns = int(log_ns)
+        self.vehicle_ns = min(max(self.source.clock.vehicle_at(log_ns), self.source.vehicle_start_ns),
+                              self.source.vehicle_end_ns)
 
     def advance(self, dt_s: float) -> None:
-        """One step of the loop: apply controls, move the cursor by dt_s * speed, emit what it passed."""
+        """One step of the loop: apply controls, move the cursor by dt_s * speed seconds of the
+        vehicle's clock, emit what it passed."""
         with self._lock:
             seek, self._seek_to = self._seek_to, None
             step, self._step = self._step, 0
             playing, speed = self._playing, self._speed
         if step > 0 and seek is None:
-            self.cursor_ns = self._next_frame_ns(self.cursor_ns, step)
+            self._set_cursor_log(self._next_frame_ns(self.cursor_ns, step))
             self._release(self.cursor_ns + 1)
             self._emit("position", self.position())
             return
         if step < 0 and seek is None:
-            seek = max(self.source.start_ns, self.cursor_ns + int(step * FRAME_S * 1e9))
+            seek = max(self.source.start_ns,
+                       self.source.clock.log_at(self.vehicle_ns + int(step * FRAME_S * 1e9)))
         if seek is not None:
             self._do_seek(seek)
             return
         if playing:
-            end = self.source.end_ns
-            self.cursor_ns = min(end, self.cursor_ns + int(dt_s * speed * 1e9))
-            if self.cursor_ns >= end:
+            src = self.source
+            self.vehicle_ns = min(src.vehicle_end_ns, self.vehicle_ns + int(dt_s * speed * 1e9))
+            if self.vehicle_ns >= src.vehicle_end_ns:
+                self.cursor_ns = src.end_ns
                 with self._lock:
                     self._playing = False
-                self._release(end + 1)
+                self._release(src.end_ns + 1)
                 self._emit("position", self.position())
                 self._emit("end", None)
                 return
+            self.cursor_ns = min(src.end_ns, max(src.start_ns, src.clock.log_at(self.vehicle_ns)))
             self._release(self.cursor_ns + 1)
 
     def _read(self, t0: int, t1: int) -> list:
@@ -307,7 +446,7 @@ class ReplayPlayer:
             self._send(out, reset=False)
 
     def _send(self, records, reset: bool) -> None:
-        samples, texts, events = decode_records(records, self._joiner)
+        samples, texts, events = decode_records(records, self._assembler)
         if samples or reset:
             self._emit("samples", samples, reset)
         if texts:
@@ -316,12 +455,13 @@ class ReplayPlayer:
             self._emit("events", events)
 
     def _do_seek(self, target: int) -> None:
-        t0 = max(self.source.start_ns, target - int(self.window_s * 1e9))
+        clock = self.source.clock
+        t0 = max(self.source.start_ns, clock.log_at(clock.vehicle_at(target) - int(self.window_s * 1e9)))
         records = self._read(t0, target + 1)
         self._buffer.clear()
         self._buffered_until = target + 1
-        self._joiner = StatusTextJoiner()
-        self.cursor_ns = target
+        self._assembler = StatustextAssembler()
+        self._set_cursor_log(target)
         self._send(records, reset=True)
         self._emit("position", self.position())
 

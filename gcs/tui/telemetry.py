@@ -17,8 +17,9 @@ Times are vehicle time in seconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -123,7 +124,7 @@ class Ring:
     def append(self, t: float, values: Iterable[float]) -> None:
         i = self._head
         self._t[i] = t
-        self._v[i, :] = values
+        self._v[i, :] = tuple(values)
         self._head = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
         self.total += 1
@@ -157,6 +158,8 @@ class PlotStore:
 
     capacity: rows kept per source (4096 bundles = 270 s of the 66 ms telemetry).
     ``revision`` counts appended rows, ``epoch`` counts restarts (time jumped back).
+    ``origin_s``: the vehicle time (s) the plots' x axis counts from, the latest arming
+    (0: the vehicle's boot, before any); samples keep their vehicle time.
     """
 
     def __init__(self, capacity: int = 4096) -> None:
@@ -165,6 +168,13 @@ class PlotStore:
         self.revision = 0
         self.epoch = 0
         self.t_last: float | None = None
+        self.origin_s = 0.0
+
+    def set_origin(self, t_s: float) -> None:
+        """Count the x axis from vehicle time t_s (an arming); redraws when it changes."""
+        if math.isfinite(t_s) and t_s != self.origin_s:
+            self.origin_s = float(t_s)
+            self.revision += 1
 
     def clear(self) -> None:
         for r in self.rings.values():

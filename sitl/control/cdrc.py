@@ -1,4 +1,4 @@
-"""CDRC baseline: composite disturbance rejection control (DESIGN section 1, baselines).
+"""CDRC baseline: composite disturbance rejection control (docs/controllers.md, "The built-in laws").
 
 The same TD and outer loop as RDCDRC; a linear inner loop; the SMO, fed the full
 u_D, estimates the whole lumped disturbance, which is subtracted directly:
@@ -8,70 +8,58 @@ u_D = u_lin - f_hat. No DRC integral, no switching terms.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 from protocol.mapping import wrap_pi
-from sitl.control.base import NO_SATURATION, ZERO3, ControlOutput, Vec3
+from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.observer import SlidingModeObserver, check_observer_exponent
-from sitl.control.td import TrackingDifferentiator, check_gains, read_param
+from sitl.control.td import TdGains, check_gains, read_param
+from sitl.vectors import NO_SATURATION, ZERO3, Vec3
 
 _PI = math.pi
 
 
 @dataclass(frozen=True, slots=True)
 class CdrcGains:
-    """CDRC gains: k1 (1/s), k2 (1/s), zeta (rad/s), d (-); TD r0 (rad/s^2), h0 (s), h (s)."""
+    """CDRC gains: k1 (1/s), k2 (1/s), zeta (rad/s), d (-), and the TD's gains."""
 
     k1: float
     k2: float
     zeta: float
     d: float
-    r0: float
-    h0: float
-    h: float
+    td: TdGains
 
     @classmethod
-    def from_params(cls, values: Mapping[str, float]) -> "CdrcGains":
+    def from_params(cls, values: Mapping[str, float]) -> CdrcGains:
         """Gains from parameter values (CDRC_*, TD_*); missing names take the table's default."""
         return cls(
             k1=read_param(values, "CDRC_K1"),
             k2=read_param(values, "CDRC_K2"),
             zeta=read_param(values, "CDRC_ZETA"),
             d=read_param(values, "CDRC_D"),
-            r0=read_param(values, "TD_R0"),
-            h0=read_param(values, "TD_H0"),
-            h=read_param(values, "TD_H"),
+            td=TdGains.from_params(values),
         )
 
     def __post_init__(self) -> None:
-        check_gains(self, positive=("k1", "k2", "zeta", "r0", "h0", "h"))
+        check_gains(self, positive=("k1", "k2", "zeta"))
         check_observer_exponent(self.d)
 
 
-class CdrcController:
+class CdrcController(TdLaw[CdrcGains]):
     """The CDRC attitude law (implements sitl.control.base.AttitudeController).
 
     Output: u_I = u_lin (the linear law before compensation), fv_hat = the
     observer's estimate of the whole disturbance used this tick, f_c = gain = 0.
     """
 
-    __slots__ = ("dt_s", "_gains", "_td", "_smo", "_k1", "_k2")
+    Gains = CdrcGains
+    __slots__ = ("_smo", "_k1", "_k2")
 
     def __init__(self, gains: CdrcGains, dt_s: float = 0.001) -> None:
         """gains: see CdrcGains; dt_s: control period (s)."""
-        self.dt_s = dt_s
-        self._td = TrackingDifferentiator(gains.r0, gains.h0, gains.h)
         self._smo = SlidingModeObserver(gains.zeta, gains.d, dt_s)
-        self.set_gains(gains)
-
-    @property
-    def gains(self) -> CdrcGains:
-        return self._gains
-
-    @property
-    def td(self) -> TrackingDifferentiator:
-        return self._td
+        super().__init__(gains, dt_s)
 
     @property
     def observer(self) -> SlidingModeObserver:
@@ -79,15 +67,14 @@ class CdrcController:
 
     def set_gains(self, gains: CdrcGains) -> None:
         """Use new gains from the next update on; every state is kept."""
-        self._gains = gains
+        super().set_gains(gains)
         self._k1 = gains.k1
         self._k2 = gains.k2
-        self._td.set_gains(gains.r0, gains.h0, gains.h)
         self._smo.set_gains(gains.zeta, gains.d)
 
     def reset(self) -> None:
         """Zero the TD and the observer."""
-        self._td.reset()
+        super().reset()
         self._smo.reset()
 
     def update(

@@ -1,4 +1,4 @@
-"""PID baseline: a PX4-style attitude cascade (DESIGN section 1, baselines).
+"""PID baseline: a PX4-style attitude cascade (docs/controllers.md, "The built-in laws").
 
 Angle loop: sigma_r = eta_r2 + P_angle (eta_r1 - eta), yaw error wrapped, with the
 TD's rate as feed-forward. Rate loop, per axis, in rad/s^2:
@@ -12,12 +12,13 @@ saturated on the previous tick whenever integrating would grow its magnitude.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 from protocol.mapping import wrap_pi
-from sitl.control.base import NO_SATURATION, ZERO3, ControlOutput, Vec3
-from sitl.control.td import TrackingDifferentiator, check_gains, read_param
+from sitl.control.base import ControlOutput, TdLaw
+from sitl.control.td import TdGains, check_gains, read_param
+from sitl.vectors import NO_SATURATION, ZERO3, Vec3
 
 _PI = math.pi
 
@@ -35,7 +36,7 @@ class PidGains:
     """PID gains per axis (roll, pitch, yaw).
 
     angle_p (1/s), rate_p (1/s), rate_i (1/s^2), rate_d (-), int_lim (rad/s^2),
-    dterm_cutoff_hz (Hz), and the TD's r0 (rad/s^2), h0 (s), h (s).
+    dterm_cutoff_hz (Hz), and the TD's gains.
     """
 
     angle_p: Vec3
@@ -44,12 +45,10 @@ class PidGains:
     rate_d: Vec3
     int_lim: float
     dterm_cutoff_hz: float
-    r0: float
-    h0: float
-    h: float
+    td: TdGains
 
     @classmethod
-    def from_params(cls, values: Mapping[str, float]) -> "PidGains":
+    def from_params(cls, values: Mapping[str, float]) -> PidGains:
         """Gains from parameter values (MC_*, TD_*); missing names take the table's default."""
         return cls(
             angle_p=_axes(values, "MC_{}_P"),
@@ -58,13 +57,11 @@ class PidGains:
             rate_d=_axes(values, "MC_{}RATE_D"),
             int_lim=read_param(values, "MC_RATE_INT_LIM"),
             dterm_cutoff_hz=read_param(values, "MC_DTERM_CUTOFF"),
-            r0=read_param(values, "TD_R0"),
-            h0=read_param(values, "TD_H0"),
-            h=read_param(values, "TD_H"),
+            td=TdGains.from_params(values),
         )
 
     def __post_init__(self) -> None:
-        check_gains(self, positive=("dterm_cutoff_hz", "r0", "h0", "h"))
+        check_gains(self, positive=("dterm_cutoff_hz",))
         for name in ("angle_p", "rate_p", "rate_i", "rate_d"):
             if len(getattr(self, name)) != 3:
                 raise ValueError(f"PidGains.{name} needs three values (roll, pitch, yaw)")
@@ -76,7 +73,7 @@ def lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
     return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt_s)
 
 
-class PidController:
+class PidController(TdLaw[PidGains]):
     """The PID cascade (implements sitl.control.base.AttitudeController).
 
     Output: u_I = u_D (rad/s^2), xi = the TD's xi, f_c = fv_hat = sigma_hat = gain = 0.
@@ -84,27 +81,15 @@ class PidController:
     at the measured rate, so it gives no derivative kick.
     """
 
-    __slots__ = (
-        "dt_s", "_gains", "_td", "_integral", "_sigma_f", "_primed",
-        "_ap", "_rp", "_ri_dt", "_rd_over_dt", "_lim", "_alpha",
-    )
+    Gains = PidGains
+    __slots__ = ("_integral", "_sigma_f", "_primed", "_ap", "_rp", "_ri_dt", "_rd_over_dt", "_lim", "_alpha")
 
     def __init__(self, gains: PidGains, dt_s: float = 0.001) -> None:
         """gains: see PidGains; dt_s: control period (s)."""
-        self.dt_s = dt_s
-        self._td = TrackingDifferentiator(gains.r0, gains.h0, gains.h)
         self._integral: Vec3 = ZERO3
         self._sigma_f: Vec3 = ZERO3
         self._primed = False
-        self.set_gains(gains)
-
-    @property
-    def gains(self) -> PidGains:
-        return self._gains
-
-    @property
-    def td(self) -> TrackingDifferentiator:
-        return self._td
+        super().__init__(gains, dt_s)
 
     @property
     def integral(self) -> Vec3:
@@ -118,7 +103,7 @@ class PidController:
 
     def set_gains(self, gains: PidGains) -> None:
         """Use new gains from the next update on; integrators and filter state are kept."""
-        self._gains = gains
+        super().set_gains(gains)
         dt = self.dt_s
         self._ap = gains.angle_p
         self._rp = gains.rate_p
@@ -126,11 +111,10 @@ class PidController:
         self._rd_over_dt = (gains.rate_d[0] / dt, gains.rate_d[1] / dt, gains.rate_d[2] / dt)
         self._lim = gains.int_lim
         self._alpha = lowpass_alpha(gains.dterm_cutoff_hz, dt)
-        self._td.set_gains(gains.r0, gains.h0, gains.h)
 
     def reset(self) -> None:
         """Zero the TD, the integrators and the derivative filter."""
-        self._td.reset()
+        super().reset()
         self._integral = ZERO3
         self._sigma_f = ZERO3
         self._primed = False

@@ -1,6 +1,6 @@
 """RDCDRC: robust dual-channel disturbance rejection control (paper section 4, eqs. 12-32).
 
-One update, in the order DESIGN section 1 makes a contract:
+One update, in the order docs/architecture.md, "The one tick" makes a contract:
 TD step if due -> outer loop (eq. 32) -> inner loop (eq. 28) with fv_hat and f_c
 from the previous tick -> u_D = u_I - f_c (eq. 29) -> SMO update with this tick's
 u_I and sigma (eqs. 18-19) -> DRC integral update with the new fv_hat (eq. 24).
@@ -9,13 +9,14 @@ u_I and sigma (eqs. 18-19) -> DRC integral update with the new fv_hat (eq. 24).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 from protocol.mapping import wrap_pi
-from sitl.control.base import NO_SATURATION, ControlOutput, Vec3
+from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.observer import DisturbanceRejectionCompensator, SlidingModeObserver, check_observer_exponent
-from sitl.control.td import TrackingDifferentiator, check_gains, read_param, sign
+from sitl.control.td import TdGains, check_gains, read_param, sign
+from sitl.vectors import NO_SATURATION, Vec3
 
 _PI = math.pi
 
@@ -30,7 +31,7 @@ def sat(x: float, delta: float) -> float:
 @dataclass(frozen=True, slots=True)
 class RdcdrcGains:
     """RDCDRC gains. k1 (1/s), k2 (1/s), k3 (rad/s^2), delta (rad/s), k_w (rad/s),
-    zeta (rad/s), d (-), and the TD's r0 (rad/s^2), h0 (s), h (s)."""
+    zeta (rad/s), d (-), and the TD's gains."""
 
     k1: float
     k2: float
@@ -39,12 +40,10 @@ class RdcdrcGains:
     k_w: float
     zeta: float
     d: float
-    r0: float
-    h0: float
-    h: float
+    td: TdGains
 
     @classmethod
-    def from_params(cls, values: Mapping[str, float]) -> "RdcdrcGains":
+    def from_params(cls, values: Mapping[str, float]) -> RdcdrcGains:
         """Gains from parameter values (RD_*, TD_*); missing names take the table's default."""
         return cls(
             k1=read_param(values, "RD_K1"),
@@ -54,43 +53,29 @@ class RdcdrcGains:
             k_w=read_param(values, "RD_KW"),
             zeta=read_param(values, "RD_ZETA"),
             d=read_param(values, "RD_D"),
-            r0=read_param(values, "TD_R0"),
-            h0=read_param(values, "TD_H0"),
-            h=read_param(values, "TD_H"),
+            td=TdGains.from_params(values),
         )
 
     def __post_init__(self) -> None:
-        check_gains(self, positive=("k1", "k2", "k3", "delta", "k_w", "zeta", "r0", "h0", "h"))
+        check_gains(self, positive=("k1", "k2", "k3", "delta", "k_w", "zeta"))
         check_observer_exponent(self.d)
 
 
-class RdcdrcController:
+class RdcdrcController(TdLaw[RdcdrcGains]):
     """The RDCDRC attitude law (implements sitl.control.base.AttitudeController).
 
     Stepped every dt_s seconds (1 ms); the TD steps on the ticks the caller marks
-    td_due (every gains.h seconds). Returns u_D in rad/s^2 per axis.
+    td_due (every gains.td.h seconds). Returns u_D in rad/s^2 per axis.
     """
 
-    __slots__ = (
-        "dt_s", "_gains", "_td", "_smo", "_drc",
-        "_k1", "_k2", "_k3", "_delta", "_inv_delta",
-    )
+    Gains = RdcdrcGains
+    __slots__ = ("_smo", "_drc", "_k1", "_k2", "_k3", "_delta", "_inv_delta")
 
     def __init__(self, gains: RdcdrcGains, dt_s: float = 0.001) -> None:
         """gains: see RdcdrcGains; dt_s: control period (s)."""
-        self.dt_s = dt_s
-        self._td = TrackingDifferentiator(gains.r0, gains.h0, gains.h)
         self._smo = SlidingModeObserver(gains.zeta, gains.d, dt_s)
         self._drc = DisturbanceRejectionCompensator(gains.k_w, dt_s)
-        self.set_gains(gains)
-
-    @property
-    def gains(self) -> RdcdrcGains:
-        return self._gains
-
-    @property
-    def td(self) -> TrackingDifferentiator:
-        return self._td
+        super().__init__(gains, dt_s)
 
     @property
     def observer(self) -> SlidingModeObserver:
@@ -102,19 +87,18 @@ class RdcdrcController:
 
     def set_gains(self, gains: RdcdrcGains) -> None:
         """Use new gains from the next update on; every state is kept."""
-        self._gains = gains
+        super().set_gains(gains)
         self._k1 = gains.k1
         self._k2 = gains.k2
         self._k3 = gains.k3
         self._delta = gains.delta
         self._inv_delta = 1.0 / gains.delta
-        self._td.set_gains(gains.r0, gains.h0, gains.h)
         self._smo.set_gains(gains.zeta, gains.d)
         self._drc.set_gains(gains.k_w)
 
     def reset(self) -> None:
         """Zero the TD, the observer and the DRC integral."""
-        self._td.reset()
+        super().reset()
         self._smo.reset()
         self._drc.reset()
 

@@ -4,17 +4,18 @@ The TD turns the sample-and-hold attitude reference (rad) into a smooth referenc
 eta_r1 (rad), its rate eta_r2 (rad/s) and its acceleration xi (rad/s^2). It is
 stepped every h seconds (TD_H, the setpoint period, 5 ms); between steps the
 controller reads eta_r1 advanced linearly by eta_r2 and holds eta_r2 and xi
-(DESIGN section 1).
+(docs/architecture.md, "The control law").
 """
 
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from collections.abc import Mapping
+from dataclasses import dataclass
 
 from protocol import params
 from protocol.mapping import wrap_pi
-from sitl.control.base import Vec3
+from sitl.vectors import Vec3
 
 _PI = math.pi
 _sqrt = math.sqrt
@@ -178,7 +179,8 @@ def read_param(values: Mapping[str, float], name: str) -> float:
 
 def check_gains(gains: object, positive: tuple[str, ...], signed: tuple[str, ...] = ("d",)) -> None:
     """Raise ValueError unless every field of a gains dataclass (floats or 3-tuples) is
-    finite and >= 0, the `positive` ones > 0; `signed` fields may be negative.
+    finite and >= 0, the `positive` ones > 0; `signed` fields may be negative. A field
+    holding a TdGains is skipped: TdGains checks itself.
 
     Guards direct construction; values from the parameter table already passed its
     ranges.
@@ -186,6 +188,8 @@ def check_gains(gains: object, positive: tuple[str, ...], signed: tuple[str, ...
     cls = type(gains).__name__
     for name in getattr(gains, "__slots__", ()):
         value = getattr(gains, name)
+        if isinstance(value, TdGains):
+            continue
         for v in value if isinstance(value, tuple) else (value,):
             if not math.isfinite(v):
                 raise ValueError(f"{cls}.{name} = {value!r} is not finite")
@@ -193,3 +197,29 @@ def check_gains(gains: object, positive: tuple[str, ...], signed: tuple[str, ...
                 raise ValueError(f"{cls}.{name} = {value!r} must be > 0")
             if name not in signed and v < 0.0:
                 raise ValueError(f"{cls}.{name} = {value!r} must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class TdGains:
+    """The tracking differentiator's gains, shared by every law built on it:
+    r0 speed factor (rad/s^2), h0 filter factor (s), h step period (s)."""
+
+    r0: float
+    h0: float
+    h: float
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, float]) -> TdGains:
+        """From TD_R0, TD_H0, TD_H; missing names take the table's default."""
+        return cls(r0=read_param(values, "TD_R0"), h0=read_param(values, "TD_H0"), h=read_param(values, "TD_H"))
+
+    def __post_init__(self) -> None:
+        check_gains(self, positive=("r0", "h0", "h"), signed=())
+
+    def make(self) -> TrackingDifferentiator:
+        """A new, zeroed TD with these gains."""
+        return TrackingDifferentiator(self.r0, self.h0, self.h)
+
+    def apply(self, td: TrackingDifferentiator) -> None:
+        """Give td these gains, keeping its state."""
+        td.set_gains(self.r0, self.h0, self.h)

@@ -13,17 +13,17 @@ import math
 import numpy as np
 
 from protocol.mapping import quat_to_euler
-from sitl.control.base import Vec3, ZERO3
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import DisturbanceSet
 from sitl.plant.motors import Motors, Rotor4
 from sitl.plant.rig import Quat, Rig, lever_torque_Nm
 from sitl.plant.rigid_body import LEVEL, RigidBody, TorqueFn
 from sitl.plant.sensors import Sensors
+from sitl.vectors import ZERO3, Vec3
 
 
 class Airframe:
-    """The quadrotor on its 3-DOF gimbal rig (DESIGN section 2).
+    """The quadrotor on its 3-DOF gimbal rig (docs/architecture.md, "The plant").
 
     rng is the simulation's generator: the sensors draw their noise from it and each
     gust's turbulence generator is spawned from it.

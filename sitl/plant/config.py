@@ -1,4 +1,4 @@
-"""The airframe's constants, read from the parameter table (DESIGN section 2).
+"""The airframe's constants, read from the parameter table (docs/architecture.md, "The plant").
 
 Every constant that is a parameter takes its default from `protocol.params`; the
 few that are not parameters (the Coulomb smoothing speed) are defined here. SI units.
@@ -6,15 +6,15 @@ few that are not parameters (the Coulomb smoothing speed) are defined here. SI u
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 from protocol.mapping import max_total_thrust_n as _max_total_thrust_n
 from protocol.params import ParamError, default, spec
-from sitl.control.base import Vec3
+from sitl.vectors import Vec3
 
 #: Speed at which the smoothed Coulomb friction c * tanh(omega / omega_s) reaches 76 %
-#: of c, rad/s. Not a parameter (DESIGN is silent): 0.01 rad/s keeps the friction's
+#: of c, rad/s. Not a parameter (the design leaves it open): 0.01 rad/s keeps the friction's
 #: slope c / omega_s (0.4 N m s on roll) far from RK4's stability limit at 1 ms.
 COULOMB_SMOOTHING_RAD_S = 0.01
 

@@ -1,4 +1,4 @@
-"""Pluggable external disturbances: hung loads and the rotor-jet gust (DESIGN sections 2, 3).
+"""Pluggable external disturbances: hung loads and the rotor-jet gust (docs/architecture.md, "The plant").
 
 Every model's torque on the body has the affine form
 
@@ -21,9 +21,9 @@ from typing import Protocol
 import numpy as np
 
 from protocol.params import default
-from sitl.control.base import Vec3, ZERO3
 from sitl.plant.config import AirframeConfig
 from sitl.plant.rig import Quat, lever_torque_Nm
+from sitl.vectors import ZERO3, Vec3
 
 Affine = tuple[Vec3, Vec3]
 _ZERO_AFFINE: Affine = (ZERO3, ZERO3)
@@ -34,7 +34,7 @@ JET_PEAK_M_S = 26.0
 JET_FLOOR_M_S = 7.0
 #: Gust jet: duration of the linear opening 0 -> JET_PEAK_M_S, s.
 JET_OPENING_S = 0.04
-#: Turbulence: relative amplitude (the +-30 % of DESIGN section 2).
+#: Turbulence: relative amplitude (the +-30 % of the scenario-3 gust; docs/architecture.md, "The plant").
 TURBULENCE_GAIN = 0.3
 #: Turbulence: first-order filter cut-off, Hz.
 TURBULENCE_CUTOFF_HZ = 5.0

@@ -1,4 +1,4 @@
-"""The '+' frame's mixer and rotors (DESIGN section 2). Plain floats, SI units.
+"""The '+' frame's mixer and rotors (docs/architecture.md, "The plant"). Plain floats, SI units.
 
 Body FRD: rotor 1 front (+x), 2 right (+y), 3 back (-x), 4 left (-y). Rotor i
 pushes T_i = k_F w_i^2 along -z body, so
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import math
 
-from sitl.control.base import Vec3
 from sitl.plant.config import AirframeConfig
+from sitl.vectors import Vec3
 
 Rotor4 = tuple[float, float, float, float]
 

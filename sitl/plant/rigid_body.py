@@ -13,10 +13,10 @@ this runs four stages per 1 ms tick.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 from protocol.mapping import quat_to_euler
-from sitl.control.base import Vec3
+from sitl.vectors import Vec3
 
 Quat = tuple[float, float, float, float]
 TorqueFn = Callable[[Quat, Vec3], Vec3]

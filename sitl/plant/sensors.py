@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from sitl.control.base import Vec3
 from sitl.plant.config import AirframeConfig
+from sitl.vectors import Vec3
 
 #: Ticks of noise drawn per call to the generator.
 BLOCK = 1024

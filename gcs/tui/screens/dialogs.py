@@ -1,4 +1,5 @@
-"""Modal dialogs: scenario and log file pickers, controller/preset choice, parameter editor.
+"""Modal dialogs: scenario and log file pickers (filtered as you type), controller/preset
+choice, parameter editor, the quit question while armed.
 
 Directory listings run in thread workers (the UI never waits on the file system).
 """
@@ -16,7 +17,8 @@ from textual.screen import ModalScreen
 from textual.widgets import Input, Label, OptionList, Static
 from textual.widgets.option_list import Option
 
-from protocol.params import CONTROLLER_NAMES, PRESET_NAMES, ParamSpec
+from protocol.controllers import controllers
+from protocol.params import PRESET_NAMES, ParamSpec
 from protocol.scenario import builtin_scenario_names
 
 
@@ -27,22 +29,118 @@ class Dialog(ModalScreen):
         self.dismiss(None)
 
 
-class ScenarioPicker(Dialog):
-    """Choose a scenario: the paper's three, a .toml in ., ./scenarios or logs/, or a typed path."""
+class FilterPicker(Dialog):
+    """A list filtered as you type: the typed words (any case) must all be in an entry;
+    up/down move the highlight, Enter opens what is highlighted (or, when nothing matches,
+    the typed text as a path), Esc cancels. Entries come from `entries()` and, later, from
+    `add_entries` (a scan in a worker)."""
+
+    TITLE = ""
+    PLACEHOLDER = "type to filter, or a path"
+    BINDINGS = [
+        Binding("escape", "cancel", "Cancel"),
+        Binding("down", "move(1)", "Down", show=False),
+        Binding("up", "move(-1)", "Up", show=False),
+        Binding("pagedown", "move(10)", "Page down", show=False),
+        Binding("pageup", "move(-10)", "Page up", show=False),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._entries: list[tuple[str, str]] = []  # (label, value)
+
+    def compose(self) -> ComposeResult:
+        with Vertical(classes="dialog"):
+            yield Label(self.TITLE)
+            yield Input(placeholder=self.PLACEHOLDER, id="filter")
+            yield OptionList(id="choices")
+            yield Static("", classes="hint", id="hint")
+
+    def on_mount(self) -> None:
+        self._entries = list(self.entries())
+        self._refilter()
+        self.query_one("#filter", Input).focus()
+
+    def entries(self) -> list[tuple[str, str]]:
+        """The first entries (label, value), before any scan."""
+        return []
+
+    def add_entries(self, rows: list[tuple[str, str]]) -> None:
+        self._entries += rows
+        self._refilter()
+
+    @property
+    def typed(self) -> str:
+        return self.query_one("#filter", Input).value.strip()
+
+    def matches(self) -> list[tuple[str, str]]:
+        words = self.typed.lower().split()
+        return [(label, value) for label, value in self._entries
+                if all(w in label.lower() or w in value.lower() for w in words)]
+
+    def _refilter(self) -> None:
+        ol = self.query_one("#choices", OptionList)
+        ol.clear_options()
+        shown = self.matches()
+        ol.add_options([Option(label, id=value) for label, value in shown])
+        if shown:
+            ol.highlighted = 0
+        self.show_hint(len(shown))
+
+    def show_hint(self, shown: int) -> None:
+        hint = self.query_one("#hint", Static)
+        if shown:
+            hint.update(f"{shown} of {len(self._entries)}: Enter opens the highlighted one")
+        elif self.typed:
+            hint.update(f"nothing matches {self.typed!r}: Enter opens it as a path")
+        else:
+            hint.update("nothing to choose: type a path")
+
+    @on(Input.Changed, "#filter")
+    def _changed(self, ev: Input.Changed) -> None:
+        self._refilter()
+
+    def action_move(self, step: int) -> None:
+        ol = self.query_one("#choices", OptionList)
+        if ol.option_count == 0:
+            return
+        cur = ol.highlighted if ol.highlighted is not None else -1
+        ol.highlighted = max(0, min(ol.option_count - 1, cur + step))
+
+    def highlighted_value(self) -> str | None:
+        ol = self.query_one("#choices", OptionList)
+        if ol.highlighted is None or ol.option_count == 0:
+            return None
+        return str(ol.get_option_at_index(ol.highlighted).id)
+
+    @on(Input.Submitted, "#filter")
+    def _submitted(self, ev: Input.Submitted) -> None:
+        value = self.highlighted_value()
+        if value is not None:
+            self.dismiss(value)
+        elif self.typed:
+            self.dismiss(self.typed)
+
+    @on(OptionList.OptionSelected)
+    def _picked(self, ev: OptionList.OptionSelected) -> None:
+        self.dismiss(str(ev.option.id))
+
+
+class ScenarioPicker(FilterPicker):
+    """Choose a scenario: the shipped ones, a .toml in ., ./scenarios or logs/, or a typed path."""
+
+    TITLE = "[b]Run a scenario[/b]  (type to filter, Enter runs the highlighted one, Esc cancels)"
+    PLACEHOLDER = "type to filter (e.g. 2), or the path of a scenario .toml file"
 
     def __init__(self, folders: tuple[str, ...] = (".", "scenarios", "logs")) -> None:
         super().__init__()
         self.folders = folders
 
-    def compose(self) -> ComposeResult:
-        with Vertical(classes="dialog"):
-            yield Label("[b]Run a scenario[/b]  (Enter runs, Esc cancels)")
-            yield OptionList(*[Option(f"{n}  (shipped)", id=n) for n in builtin_scenario_names()], id="choices")
-            yield Input(placeholder="or type the path of a scenario .toml file", id="path")
-            yield Static("", classes="error", id="err")
+    def entries(self) -> list[tuple[str, str]]:
+        return [(f"{n}  (shipped)", n) for n in builtin_scenario_names()]
 
     def on_mount(self) -> None:
-        self.query_one(OptionList).focus()
+        super().on_mount()
         self._scan()
 
     @work(thread=True, exclusive=True)
@@ -53,49 +151,36 @@ class ScenarioPicker(Dialog):
                 found += sorted(str(p) for p in Path(folder).glob("*.toml") if p.name != "pyproject.toml")
             except OSError:
                 continue
-        self.app.call_from_thread(self._add, found)
-
-    def _add(self, paths: list[str]) -> None:
-        ol = self.query_one(OptionList)
-        for p in paths:
-            ol.add_option(Option(p, id=p))
-
-    @on(OptionList.OptionSelected)
-    def _picked(self, ev: OptionList.OptionSelected) -> None:
-        self.dismiss(ev.option.id)
-
-    @on(Input.Submitted, "#path")
-    def _typed(self, ev: Input.Submitted) -> None:
-        text = ev.value.strip()
-        if not text:
-            self.query_one("#err", Static).update("type a path, or pick one above")
-            return
-        self.dismiss(text)
+        self.app.call_from_thread(self.add_entries, [(p, p) for p in found])
 
 
 def _size(n: int) -> str:
     return f"{n / 1e6:7.1f} MB" if n >= 1e5 else f"{n / 1e3:7.1f} kB"
 
 
-class LogPicker(Dialog):
-    """Choose a recording to replay: the .mcap files of the log folder (newest first) or a typed path."""
+class LogPicker(FilterPicker):
+    """Choose a recording to replay: the .mcap files of the log folder (newest first) or a
+    typed path. The one being written (`live`, the engine's recording) is marked
+    "recording now": it opens readable up to its last flushed chunk, never as a file to
+    recover; one without its footer otherwise is marked for recovery."""
 
-    def __init__(self, folder: str | Path = "logs") -> None:
+    PLACEHOLDER = "type to filter, or the path of an .mcap recording"
+
+    def __init__(self, folder: str | Path = "logs", live: str = "") -> None:
         super().__init__()
         self.folder = Path(folder)
-
-    def compose(self) -> ComposeResult:
-        with Vertical(classes="dialog"):
-            yield Label(f"[b]Replay a recording[/b] from {self.folder}/  (Enter opens, Esc cancels)")
-            yield Static("scanning...", classes="hint", id="hint")
-            yield OptionList(id="choices")
-            yield Input(placeholder="or type the path of an .mcap recording", id="path")
+        self.live = live
+        self.TITLE = f"[b]Replay a recording[/b] from {self.folder}/  (type to filter, Enter opens, Esc cancels)"
 
     def on_mount(self) -> None:
+        super().on_mount()
+        self.query_one("#hint", Static).update("scanning...")
         self._scan()
 
     @work(thread=True, exclusive=True)
     def _scan(self) -> None:
+        from gcs.tui.replay import recording_state
+
         rows = []
         try:
             for p in self.folder.glob("*.mcap"):
@@ -103,29 +188,52 @@ class LogPicker(Dialog):
                     st = p.stat()
                 except OSError:
                     continue
-                rows.append((st.st_mtime, p, st.st_size))
+                rows.append((st.st_mtime, p, st.st_size, recording_state(p, self.live)))
         except OSError:
             pass
         rows.sort(reverse=True)
-        self.app.call_from_thread(self._show, rows)
-
-    def _show(self, rows) -> None:
-        ol = self.query_one(OptionList)
-        for mtime, p, size in rows[:200]:
+        out = []
+        for mtime, p, size, state in rows[:200]:
             when = time.strftime("%Y-%m-%d %H:%M", time.localtime(mtime))
-            ol.add_option(Option(f"{p.name:<40} {_size(size)}  {when}", id=str(p)))
-        hint = self.query_one("#hint", Static)
-        hint.update(f"{len(rows)} recording(s)" if rows else f"no .mcap recordings in {self.folder}/")
-        (ol if rows else self.query_one(Input)).focus()
+            note = {"live": "  \u25cf recording now", "cut": "  no footer (recover)"}.get(state, "")
+            out.append((f"{p.name:<40} {_size(size)}  {when}{note}", str(p)))
+        self.app.call_from_thread(self.add_entries, out)
+
+    def show_hint(self, shown: int) -> None:
+        if not self._entries and not self.typed:
+            self.query_one("#hint", Static).update(f"no .mcap recordings in {self.folder}/: type a path")
+            return
+        super().show_hint(shown)
+
+
+class ConfirmQuit(Dialog):
+    """q while armed: quit only when the user says so (y / Enter on Quit); n or Esc stays."""
+
+    BINDINGS = [Binding("escape,n", "cancel", "Stay"), Binding("y", "quit_now", "Quit")]
+
+    def __init__(self, what: str) -> None:
+        super().__init__()
+        self.what = what
+
+    def compose(self) -> ComposeResult:
+        with Vertical(classes="dialog"):
+            yield Label(f"[b]Quit while {self.what}?[/b]")
+            yield Static("Quitting disarms the vehicle and closes the link; a scenario in flight stops and "
+                         "its table is lost.", classes="warn")
+            yield OptionList(Option("Stay (n, Esc)", id="stay"), Option("Quit (y)", id="quit"), id="choices")
+
+    def on_mount(self) -> None:
+        self.query_one(OptionList).focus()
+
+    def action_quit_now(self) -> None:
+        self.dismiss(True)
+
+    def action_cancel(self) -> None:
+        self.dismiss(False)
 
     @on(OptionList.OptionSelected)
     def _picked(self, ev: OptionList.OptionSelected) -> None:
-        self.dismiss(ev.option.id)
-
-    @on(Input.Submitted, "#path")
-    def _typed(self, ev: Input.Submitted) -> None:
-        if ev.value.strip():
-            self.dismiss(ev.value.strip())
+        self.dismiss(ev.option.id == "quit")
 
 
 class ControllerPicker(Dialog):
@@ -138,8 +246,8 @@ class ControllerPicker(Dialog):
         self.armed = armed
 
     def compose(self) -> ComposeResult:
-        opts = [Option(f"controller {n.upper()}{'   (now)' if n == self.controller else ''}", id=f"controller:{n}")
-                for n in CONTROLLER_NAMES]
+        opts = [Option(f"controller {c.title}{'   (now)' if c.name == self.controller else ''}",
+                       id=f"controller:{c.name}") for c in controllers()]
         opts += [Option(f"preset {n}{'   (now)' if n == self.preset else ''}", id=f"preset:{n}") for n in PRESET_NAMES]
         with Vertical(classes="dialog"):
             yield Label("[b]Controller and baseline preset[/b]  (sent as PARAM_SET; Esc cancels)")
@@ -153,7 +261,7 @@ class ControllerPicker(Dialog):
 
     @on(OptionList.OptionSelected)
     def _picked(self, ev: OptionList.OptionSelected) -> None:
-        kind, name = ev.option.id.split(":", 1)
+        kind, name = str(ev.option.id).split(":", 1)
         self.dismiss((kind, name))
 
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import cast
 
 from textual.app import ComposeResult
-from textual.binding import Binding
+from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widgets import Footer
 
+from gcs.tui.model import GroundStation
 from gcs.tui.widgets.logpane import LogPane
 from gcs.tui.widgets.plots import GROUPS, TelemetryPlots
 from gcs.tui.widgets.status import StatusBar
@@ -21,7 +23,7 @@ _dist = Binding.Group("Disturb")
 _scen = Binding.Group("Scenario")
 
 #: (key, action, description, shown in the footer, group) -- the help screen lists them all.
-FLY_KEYS = [
+FLY_KEYS: list[BindingType] = [
     Binding("a", "arm", "Arm/Disarm"),
     Binding("1", "scenario('paper-1')", "Paper 1", group=_scen),
     Binding("2", "scenario('paper-2')", "Paper 2", group=_scen),
@@ -55,12 +57,17 @@ class FlyScreen(Screen):
 
     BINDINGS = FLY_KEYS
 
+    @property
+    def station(self) -> GroundStation:
+        """The app's model (gcs.tui.model)."""
+        return cast(GroundStation, self.app)
+
     def __init__(self) -> None:
         super().__init__(name="fly", id="fly")
         self.step_index = 2  # 5 deg
 
     def compose(self) -> ComposeResult:
-        app = self.app
+        app = self.station
         yield StatusBar(id="status")
         yield TelemetryPlots(app.live_store, fps=app.plot_fps, id="plots")
         yield LogPane(id="log", clock=app.log_clock)
@@ -68,7 +75,7 @@ class FlyScreen(Screen):
 
     def on_mount(self) -> None:
         log = self.query_one(LogPane)
-        for entry in self.app.log_history[-200:]:
+        for entry in self.station.log_history[-200:]:
             log.add(*entry)
         self.update_status()
 
@@ -90,31 +97,31 @@ class FlyScreen(Screen):
         bars = self.query(StatusBar) if self.is_mounted else None
         if not bars or not self.query(TelemetryPlots):
             return  # not composed yet
-        bars.first().update_status(self.app.status, self.view_text())
+        bars.first().update_status(self.station.status, self.view_text())
 
     # --- actions -----------------------------------------------------------------------------
 
     def action_arm(self) -> None:
-        armed = bool(self.app.status.armed)
-        self.app.engine.arm(not armed)
+        armed = bool(self.station.status.armed)
+        self.station.engine.arm(not armed)
 
     def action_scenario(self, name: str) -> None:
-        self.app.engine.run_scenario(name)
+        self.station.engine.run_scenario(name)
 
     def action_scenario_file(self) -> None:
         from gcs.tui.screens.dialogs import ScenarioPicker
 
         def chosen(path: str | None) -> None:
             if path:
-                self.app.engine.run_scenario(path)
+                self.station.engine.run_scenario(path)
 
         self.app.push_screen(ScenarioPicker(), chosen)
 
     def action_stop(self) -> None:
-        self.app.engine.stop_scenario()
+        self.station.engine.stop_scenario()
 
     def action_ref(self, axis: int, sign: int) -> None:
-        ref = list(self.app.status.reference_deg)
+        ref = list(self.station.status.reference_deg)
         ref[axis] = max(-REF_LIMIT_DEG, min(REF_LIMIT_DEG, ref[axis] + sign * self.step_deg))
         self._send_reference(ref)
 
@@ -122,11 +129,11 @@ class FlyScreen(Screen):
         self._send_reference([0.0, 0.0, 0.0])
 
     def _send_reference(self, ref: list[float]) -> None:
-        if self.app.engine.flying:
-            self.app.engine.set_reference_deg(*ref)  # refused with a notice
+        if self.station.engine.flying:
+            self.station.engine.set_reference_deg(*ref)  # refused with a notice
             return
-        self.app.engine.set_reference_deg(*ref)
-        self.app.status = replace(self.app.status, reference_deg=tuple(ref))
+        self.station.engine.set_reference_deg(*ref)
+        self.station.status = replace(self.station.status, reference_deg=(ref[0], ref[1], ref[2]))
         self.update_status()
 
     def action_step_size(self, step: int) -> None:
@@ -134,26 +141,26 @@ class FlyScreen(Screen):
         self.update_status()
 
     def action_disturb(self, key: str) -> None:
-        self.app.engine.disturbance(key)
+        self.station.engine.disturbance(key)
 
     def action_controller(self) -> None:
         from gcs.tui.screens.dialogs import ControllerPicker
 
-        st = self.app.status
+        st = self.station.status
 
         def chosen(choice: tuple[str, str] | None) -> None:
             if choice is None:
                 return
             kind, name = choice
             if kind == "controller":
-                self.app.engine.set_controller(name)
+                self.station.engine.set_controller(name)
             else:
-                self.app.engine.set_preset(name)
+                self.station.engine.set_preset(name)
 
         self.app.push_screen(ControllerPicker(st.controller, st.preset, bool(st.armed)), chosen)
 
     def action_record(self) -> None:
-        self.app.engine.toggle_recording()
+        self.station.engine.toggle_recording()
 
     async def action_view(self) -> None:
         await self.plots.cycle_group()

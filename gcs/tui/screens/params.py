@@ -7,7 +7,7 @@ the vehicle gave in STATUSTEXT.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import cast
 
 from rich.text import Text
 from textual import on
@@ -16,17 +16,8 @@ from textual.binding import Binding
 from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Input, Static
 
+from gcs.tui.model import GroundStation, ParamRow
 from protocol.params import PARAM_SPECS, PARAMS
-
-
-@dataclass(slots=True)
-class ParamRow:
-    """What the UI knows of one parameter."""
-
-    value: float | None = None
-    state: str = ""  #: "", "sent", "accepted", "refused"
-    reason: str = ""
-    requested: float | None = None
 
 
 def _fmt(v: float | None) -> str:
@@ -52,6 +43,11 @@ class ParamsScreen(Screen):
     ParamsScreen DataTable { height: 1fr; }
     ParamsScreen #detail { height: 3; background: $boost; padding: 0 1; }
     """
+
+    @property
+    def station(self) -> GroundStation:
+        """The app's model (gcs.tui.model)."""
+        return cast(GroundStation, self.app)
 
     def __init__(self) -> None:
         super().__init__(name="params", id="params")
@@ -86,7 +82,7 @@ class ParamsScreen(Screen):
     def _fill(self) -> None:
         t = self.query_one(DataTable)
         t.clear()
-        rows = self.app.param_rows
+        rows = self.station.param_rows
         for name in self._names():
             s = PARAMS[name]
             r = rows.setdefault(name, ParamRow())
@@ -113,7 +109,7 @@ class ParamsScreen(Screen):
         if not self.is_mounted or name not in PARAMS:
             return
         t = self.query_one(DataTable)
-        r = self.app.param_rows.setdefault(name, ParamRow())
+        r = self.station.param_rows.setdefault(name, ParamRow())
         try:
             t.update_cell(name, "value", self._value_cell(r))
             t.update_cell(name, "answer", self._answer_cell(r))
@@ -141,10 +137,11 @@ class ParamsScreen(Screen):
             detail.update("no parameter matches the filter")
             return
         s = PARAMS[name]
-        r = self.app.param_rows.get(name, ParamRow())
+        r = self.station.param_rows.get(name, ParamRow())
         line = Text()
         line.append(f"{s.name}", "bold")
-        line.append(f" = {_fmt(r.value)} {s.unit}".rstrip() + f"   range {s.range_text()}   default {_fmt(s.default)}\n")
+        line.append(f" = {_fmt(r.value)} {s.unit}".rstrip()
+                    + f"   range {s.range_text()}   default {_fmt(s.default)}\n")
         line.append(s.description)
         if r.state == "refused":
             line.append("\n")
@@ -165,14 +162,14 @@ class ParamsScreen(Screen):
             return
         from gcs.tui.screens.dialogs import ParamEditor
 
-        r = self.app.param_rows.setdefault(name, ParamRow())
+        r = self.station.param_rows.setdefault(name, ParamRow())
 
         def chosen(value: float | None) -> None:
             if value is None:
                 return
             r.state, r.requested, r.reason = "sent", value, ""
             self.update_param(name)
-            self.app.engine.set_param(name, value)
+            self.station.engine.set_param(name, value)
 
         self.app.push_screen(ParamEditor(PARAMS[name], r.value), chosen)
 
@@ -201,7 +198,7 @@ class ParamsScreen(Screen):
             f.remove_class("visible")
             self.query_one(DataTable).focus()
         else:
-            self.app.switch_to("fly")
+            self.station.switch_to("fly")
 
     def action_reload(self) -> None:
-        self.app.engine.fetch_params()
+        self.station.engine.fetch_params()

@@ -1,14 +1,24 @@
 """The replay screen: a recording's telemetry through the same messages and plots as live flight.
 
+Playback runs on the vehicle's clock (gcs.tui.replay.VehicleClock: a lockstep recording
+plays its 60 s in 60 s at x1, not in the ~11 s of wall time it took), the plots' x axis
+in seconds since the arming, as on the live screen.
+
 A thread worker owns the file (gcs.tui.replay.ReplayPlayer) and posts TelemetryBatch /
 VehicleText messages to this screen, exactly the messages the live link produces; the
 plots and the log pane are the fly screen's widgets. A missing, non-MCAP or truncated
-file gives a message (no traceback); a truncated one offers `gcs recover`.
+file gives a message (no traceback); a truncated one offers `gcs recover`. The recording
+being written (the engine's) is never offered for recovery: it plays from a temporary copy of its readable part (up to
+its last flushed chunk), marked RECORDING.
 """
 
 from __future__ import annotations
 
+import shutil
+import tempfile
+import time
 from pathlib import Path
+from typing import cast
 
 from rich.text import Text
 from textual import on, work
@@ -22,18 +32,32 @@ from textual.widgets import Button, Footer, OptionList, Static
 from textual.widgets.option_list import Option
 from textual.worker import get_current_worker
 
-from gcs.tui.screens.dialogs import Dialog
 from gcs.tui.messages import LinkNotice, TelemetryBatch, VehicleText
-from gcs.tui.replay import ReplayEvent, ReplayPlayer, ReplayPosition, ReplaySource, describe_open_error, read_events
+from gcs.tui.model import GroundStation
+from gcs.tui.replay import (
+    ReplayEvent,
+    ReplayPlayer,
+    ReplayPosition,
+    ReplaySource,
+    describe_open_error,
+    live_snapshot,
+    read_events,
+    recording_state,
+)
+from gcs.tui.screens.dialogs import Dialog
 from gcs.tui.telemetry import PlotStore
 from gcs.tui.widgets.logpane import LogPane
 from gcs.tui.widgets.plots import TelemetryPlots
 
 
 class ReplayOpened(Message):
-    def __init__(self, path: str, size: int, duration_s: float, metadata: dict) -> None:
+    """live: the recording is being written; what plays is its readable part, copied at `wall_s`."""
+
+    def __init__(self, path: str, size: int, duration_s: float, metadata: dict, live: bool = False,
+                 wall_s: float = 0.0) -> None:
         super().__init__()
         self.path, self.size, self.duration_s, self.metadata = path, size, duration_s, metadata
+        self.live, self.wall_s = live, wall_s
 
 
 class ReplayFailed(Message):
@@ -87,6 +111,11 @@ class ReplayBar(Widget):
             state = "\u25b6 playing" if p.playing else "\u23f8 paused"
             t.append(f"  {state} x{p.speed:g}", "bold green" if p.playing else "bold yellow")
             t.append(f"  {_clock(p.position_s)} / {_clock(p.duration_s)}")
+            t.append(" vehicle clock", "dim")
+            if p.armed:
+                t.append(f"  armed +{p.since_origin_s:.1f} s", "bold")
+            elif p.origin_s:
+                t.append(f"  arms in {-p.since_origin_s:.1f} s", "dim")
         t.append("\n")
         if p is not None and p.duration_s > 0:
             width = 30
@@ -103,7 +132,7 @@ class ReplayScreen(Screen):
     """Replay of one recording (space play/pause, +/- speed, left/right seek 5 s, . step, n/N events)."""
 
     BINDINGS = [
-        Binding("space", "toggle", "Play/Pause", key_display="space"),
+        Binding("space", "play_pause", "Play/Pause", key_display="space"),
         Binding("plus,equals_sign", "speed(1)", "Faster", key_display="+"),
         Binding("minus", "speed(-1)", "Slower", key_display="-"),
         Binding("left", "seek(-5)", "-5 s", key_display="\u2190"),
@@ -129,6 +158,11 @@ class ReplayScreen(Screen):
     ReplayScreen #error Button { margin-right: 2; }
     """
 
+    @property
+    def station(self) -> GroundStation:
+        """The app's model (gcs.tui.model)."""
+        return cast(GroundStation, self.app)
+
     def __init__(self, path: str | Path | None, *, speed: float = 1.0, playing: bool = True,
                  fps: float | None = None, tick_s: float = 1 / 30) -> None:
         super().__init__(name="replay", id="replay")
@@ -143,7 +177,9 @@ class ReplayScreen(Screen):
         self.position: ReplayPosition | None = None
         self.error_text = ""
         self.recoverable = False
+        self.live = False  #: what plays is the readable part of a recording still being written
         self.batches = 0
+        self._tmp: str | None = None  # the live snapshots' temporary folder
 
     def compose(self) -> ComposeResult:
         yield ReplayBar()
@@ -152,9 +188,14 @@ class ReplayScreen(Screen):
             with Horizontal():
                 yield Button("Recover (gcs recover)", id="recover", variant="warning")
                 yield Button("Open another file", id="open-other")
-        yield TelemetryPlots(self.store, fps=self.fps if self.fps is not None else self.app.plot_fps, id="plots")
-        yield LogPane(id="log", clock=self.app.log_clock)
+        yield TelemetryPlots(self.store, fps=self.fps if self.fps is not None else self.station.plot_fps, id="plots")
+        yield LogPane(id="log", clock=self.station.log_clock)
         yield Footer()
+
+    def on_unmount(self) -> None:
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
 
     def on_mount(self) -> None:
         self.query_one(LogPane).border_title = "Recorded messages and events"
@@ -178,21 +219,32 @@ class ReplayScreen(Screen):
         self.store.clear()
         self.player = None
         self.events = []
-        self._play(path)
+        self._play(path, self.station.engine.recording)
 
     @work(thread=True, exclusive=True, group="replay", exit_on_error=False)
-    def _play(self, path: str) -> None:
+    def _play(self, path: str, live_path: str = "") -> None:
         worker = get_current_worker()
+        readable = path
+        live = recording_state(path, live_path) == "live"
         try:
-            source = ReplaySource(path)
+            if live:
+                if self._tmp is None:
+                    self._tmp = tempfile.mkdtemp(prefix="gcs-live-")
+                readable = str(live_snapshot(path, self._tmp))
+            source = ReplaySource(readable)
         except Exception as exc:  # shown on the screen, never a traceback
+            if live:
+                self.post_message(ReplayFailed(path, f"{Path(path).name} is being recorded and nothing of it is "
+                                               f"readable yet ({exc}); its chunks reach the disk each second: "
+                                               "open it again in a moment", False))
+                return
             text, recoverable = describe_open_error(exc)
             self.post_message(ReplayFailed(path, text, recoverable))
             return
         try:
-            self.post_message(ReplayOpened(path, source.size, (source.end_ns - source.start_ns) / 1e9,
-                                           source.metadata))
-            self._load_events(path)
+            self.post_message(ReplayOpened(path, source.size, (source.vehicle_end_ns - source.vehicle_start_ns) / 1e9,
+                                           source.metadata, live, time.time()))
+            self._load_events(readable)
             player = ReplayPlayer(source, self._emit, window_s=self.plots.window_s, speed=self.start_speed,
                                   playing=self.start_playing, tick_s=self.tick_s)
             self.player = player
@@ -221,8 +273,8 @@ class ReplayScreen(Screen):
             for log_ns, sev, text in payload[0]:
                 self.post_message(VehicleText(sev, text, log_ns, "replay"))
         elif kind == "events":
-            for log_ns, ekind, text in payload[0]:
-                self.post_message(LinkNotice(f"[{ekind}] {text}", "info", "replay-event", log_ns))
+            for log_ns, event in payload[0]:
+                self.post_message(LinkNotice(f"[{event.kind}] {event.text}", "info", "replay-event", log_ns))
         elif kind == "position":
             self.post_message(ReplayMoved(payload[0]))
 
@@ -249,6 +301,10 @@ class ReplayScreen(Screen):
         meta = msg.metadata
         bits = [meta.get("scenario", ""), meta.get("controller", ""), meta.get("baselines", "")]
         bar.note = " ".join(b for b in bits if b) or "recording"
+        self.live = msg.live
+        if msg.live:
+            at = time.strftime("%H:%M:%S", time.localtime(msg.wall_s))
+            bar.note = f"\u25cf RECORDING: read to its last flushed chunk at {at} (o opens it again for more)"
         bar.refresh()
 
     def on_replay_failed(self, msg: ReplayFailed) -> None:
@@ -270,6 +326,7 @@ class ReplayScreen(Screen):
 
     def on_replay_moved(self, msg: ReplayMoved) -> None:
         self.position = msg.position
+        self.store.set_origin(msg.position.origin_s)
         bar = self.query_one(ReplayBar)
         bar.pos = msg.position
         bar.extra = self._view_text()
@@ -279,7 +336,7 @@ class ReplayScreen(Screen):
         self.events = msg.events
 
     def on_replay_recovered(self, msg: ReplayRecovered) -> None:
-        self.app.log_add("gcs", "info", msg.text)
+        self.station.log_add("gcs", "info", msg.text)
         self.query_one(LogPane).add("gcs", "info", msg.text)
         self.open(msg.path)
 
@@ -310,7 +367,7 @@ class ReplayScreen(Screen):
         axis = "all" if p.focus_axis is None else ("roll", "pitch", "yaw")[p.focus_axis]
         return f"win {p.window_s:g}s axis {axis}"
 
-    def action_toggle(self) -> None:
+    def action_play_pause(self) -> None:
         if self.player:
             self.player.toggle()
 
@@ -366,9 +423,9 @@ class ReplayScreen(Screen):
                 self.workers.cancel_group(self, "replay")
                 self.open(path)
             elif self.path is None:
-                self.app.switch_to("fly")
+                self.station.switch_to("fly")
 
-        self.app.push_screen(LogPicker(self.app.log_dir), chosen)
+        self.app.push_screen(LogPicker(self.station.log_dir, live=self.station.engine.recording), chosen)
 
     async def action_view(self) -> None:
         await self.plots.cycle_group()
@@ -402,4 +459,4 @@ class EventPicker(Dialog):
 
     @on(OptionList.OptionSelected)
     def _picked(self, ev: OptionList.OptionSelected) -> None:
-        self.dismiss(int(ev.option.id))
+        self.dismiss(int(str(ev.option.id)))

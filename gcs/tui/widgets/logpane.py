@@ -1,4 +1,8 @@
-"""The log pane: the vehicle's STATUSTEXT messages and the ground station's own notices."""
+"""The log pane: the vehicle's STATUSTEXT messages and the ground station's own notices.
+
+Every text is made safe (protocol.text_safety.safe_text: control characters shown escaped,
+never interpreted) and written as a Rich `Text`, never as markup, so a vehicle's
+`[bold]` or escape sequence shows as the characters it is."""
 
 from __future__ import annotations
 
@@ -6,6 +10,8 @@ import time
 
 from rich.text import Text
 from textual.widgets import RichLog
+
+from protocol.text_safety import safe_text
 
 #: MAV_SEVERITY -> (label, style)
 SEVERITY = {
@@ -16,7 +22,8 @@ LEVEL = {"error": ("GCS!", "bold red"), "warning": ("GCS", "yellow"), "info": ("
 
 
 def format_entry(kind: str, severity_or_level, text: str, wall_ns: int = 0, clock: bool = True) -> Text:
-    """One log line: time, source tag, text."""
+    """One log line: time, source tag, text (made safe here, whoever the caller is)."""
+    text = safe_text(text)
     line = Text(no_wrap=False)
     if clock:
         t = time.localtime(wall_ns / 1e9 if wall_ns else time.time())
@@ -49,7 +56,7 @@ class LogPane(RichLog):
         self.entries: list[str] = []
 
     def add(self, kind: str, severity_or_level, text: str, wall_ns: int = 0) -> None:
-        self.entries.append(text)
+        self.entries.append(safe_text(text))
         if len(self.entries) > 500:
             del self.entries[:100]
         self.write(format_entry(kind, severity_or_level, text, wall_ns, self.clock))

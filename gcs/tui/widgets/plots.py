@@ -1,9 +1,11 @@
-"""Plots of the telemetry (textual-plotext), drawn from a PlotStore on a timer.
+"""Plots of the telemetry, drawn in braille from a PlotStore on a timer.
 
 A `SignalPlot` shows one group of signals (attitude, rates, control inputs, the
 disturbance panel of the paper's Figs. 9 and 12) for one or all three axes over a
-scrolling window. `TelemetryPlots` lays the plots out for the terminal's size and
-redraws them at `fps` Hz when the data or the view changed, never per message.
+scrolling window of vehicle time, its x axis labelled in seconds since the arming
+(`PlotStore.origin_s`), drawn by gcs.tui.widgets.braille (numpy, through Textual's public
+line API: one Strip per row). `TelemetryPlots` lays the plots out for the terminal's
+size and redraws them at `fps` Hz when the data or the view changed, never per message.
 """
 
 from __future__ import annotations
@@ -11,23 +13,19 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
-from plotext._utility import ansi_end, colors_to_ansi
 from rich.segment import Segment
-from rich.text import Text
+from rich.style import Style as RichStyle
 from textual.containers import Container, Grid
 from textual.strip import Strip
-from textual.style import Style
-from textual.visual import Visual
-from textual_plotext import PlotextPlot
+from textual.timer import Timer
+from textual.widget import Widget
 
 from gcs.tui.telemetry import PlotStore, decimate
-from gcs.tui.widgets import _plotext_fast
-
-_plotext_fast.install()
+from gcs.tui.widgets.braille import draw_lines, nice_ticks, row_text, tick_labels, value_range
 
 AXES = ("roll", "pitch", "yaw")
 AXIS_COLOR = ("#ff5f5f", "#5fd75f", "#5fafff")
@@ -57,7 +55,8 @@ def group_series(group: str, axis: int) -> list[Series]:
         return [Series("ATTITUDE_TARGET", axis, f"{name} ref", rc, _DEG), Series("ATTITUDE", axis, name, c, _DEG)]
     if group == "rates":
         sym = "pqr"[axis]
-        return [Series("ATTITUDE_TARGET", 3 + axis, f"\u03c3r {sym}", rc, _DEG), Series("ATTITUDE", 3 + axis, sym, c, _DEG)]
+        return [Series("ATTITUDE_TARGET", 3 + axis, f"\u03c3r {sym}", rc, _DEG),
+                Series("ATTITUDE", 3 + axis, sym, c, _DEG)]
     if group == "inputs":
         return [Series("UD", axis, f"u_D {name}", c)]
     if group == "disturbance":
@@ -94,57 +93,23 @@ def legend(group: str, axes: tuple[int, ...]) -> str:
     return " ".join(parts)
 
 
-def _hex_rgb(color: str) -> tuple[int, int, int]:
-    c = color.lstrip("#")
-    return int(c[0:2], 16), int(c[2:4], 16), int(c[4:6], 16)
+_BLANK = 0x2800
+_SPACE = 0x20
 
 
-class _PlotCells(Visual):
-    """A built plotext figure as a Visual: its character matrix turned into strips directly.
-
-    textual-plotext renders a figure as an ANSI string (plotext's `set_canvas`) that Rich
-    parses back (`Text.from_ansi`) and Textual converts again (Content): about 40% of a
-    plot's frame. Here each run of cells with the same colours becomes one Segment, styled
-    as that path would style it (`_cell_style`), so the screen is the same.
-    """
-
-    def __init__(self, plot: "SignalPlot", matrix) -> None:
-        self._plot = plot
-        self._matrix = matrix
-
-    def get_optimal_width(self, rules, container_width: int) -> int:
-        return self._matrix.cols
-
-    def get_height(self, rules, width: int) -> int:
-        return self._matrix.rows
-
-    def render_strips(self, width: int, height: int | None, style: Style, options) -> list[Strip]:
-        c0 = time.perf_counter()
-        m = self._matrix
-        cell_style = self._plot._cell_style
-        blank = style.rich_style
-        strips = []
-        for y, r in enumerate(range(m.rows - 1, -1, -1)):
-            markers, fg, bg, st = m.marker[r], m.fullground[r], m.background[r], m.style[r]
-            segments = []
-            start = 0
-            key = (fg[0], st[0], bg[0]) if m.cols else None
-            for c in range(1, m.cols):
-                k = (fg[c], st[c], bg[c])
-                if k != key:
-                    segments.append(Segment("".join(markers[start:c]), cell_style(key, style, start, y)))
-                    start, key = c, k
-            if m.cols:
-                segments.append(Segment("".join(markers[start:]), cell_style(key, style, start, y)))
-            strips.append(Strip(segments, m.cols).adjust_cell_length(width, blank))
-        if height is not None:
-            strips = strips[:height]
-            strips.extend(Strip.blank(width, blank) for _ in range(height - len(strips)))
-        self._plot._add_render_cost(time.perf_counter() - c0)
-        return strips
+def _ticks_at(ticks: list[float], lo: float, hi: float, n: int, flip: bool) -> dict[int, float]:
+    """Tick value by cell index (0..n-1): rows from the top when flip, else columns from the left."""
+    out: dict[int, float] = {}
+    span = (hi - lo) or 1.0
+    for v in ticks:
+        f = (hi - v) / span if flip else (v - lo) / span
+        i = int(round(f * (n - 1)))
+        if 0 <= i < n:
+            out.setdefault(i, v)
+    return out
 
 
-class SignalPlot(PlotextPlot):
+class SignalPlot(Widget):
     """One plot: a group's signals for the given axes, window [t_end - window_s, t_end]."""
 
     DEFAULT_CSS = """
@@ -163,9 +128,8 @@ class SignalPlot(PlotextPlot):
         self.render_times: deque[float] = deque(maxlen=200)  # perf_counter of each render
         self.render_cost_s: deque[float] = deque(maxlen=200)  # seconds spent building each frame
         self.border_title = self._title()
-        self._cell_styles: dict = {}
-        self._offset_styles: dict = {}
-        self._cell_styles_base: Style | None = None
+        self._strips: list[Strip] | None = None
+        self._strips_key: tuple | None = None
 
     def _title(self) -> str:
         head = GROUP_TITLES[self.group]
@@ -173,20 +137,27 @@ class SignalPlot(PlotextPlot):
             head = f"{head.split()[0]} {AXES[self.axes[0]]} {' '.join(head.split()[1:])}"
         return f"{head}  {legend(self.group, self.axes)}"
 
-    def on_mount(self) -> None:
-        super().on_mount()
-        self.border_title = self._title()
+    def redraw(self) -> None:
+        """Draw again from the store (the next time the screen is painted)."""
+        self._strips = None
+        self.refresh()
 
-    def _prepare(self) -> None:
-        plt = self.plt
-        plt.clear_figure()
-        w = max(10, self.size.width)
-        buckets = max(8, (w - 8) // 2)  # min and max per bucket: about one point per column
-        store, t_end, win = self.store, self.t_end, self.window_s
-        if t_end is None or store is None:
-            t_end = win
+    def render_line(self, y: int) -> Strip:
+        key = (self.size, self.rich_style)
+        if self._strips is None or self._strips_key != key:
+            self._strips = self._build()
+            self._strips_key = key
+        if 0 <= y < len(self._strips):
+            return self._strips[y]
+        return Strip.blank(self.size.width, self.rich_style)
+
+    def _data(self) -> tuple[float, float, list[tuple[Series, np.ndarray, np.ndarray]]]:
+        """(t0, t_end, [(series, t, values)]) of the window, decimated to about one point per dot column."""
+        store, win = self.store, self.window_s
+        t_end = self.t_end if self.t_end is not None and store is not None else win
         t0 = t_end - win
-        has_right = False
+        buckets = max(8, self.size.width)  # min and max per bucket: two dots per column
+        out = []
         cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for s in self.series:
             if store is None:
@@ -197,60 +168,80 @@ class SignalPlot(PlotextPlot):
             if len(t) == 0:
                 continue
             tt, yy = decimate(t, v[:, s.column] * s.scale, buckets)
-            if len(tt) == 0:
-                continue
-            if len(tt) == 1:
-                tt, yy = np.repeat(tt, 2), np.repeat(yy, 2)
-            plt.plot(tt.tolist(), yy.tolist(), marker="braille", color=_hex_rgb(s.color),
-                     yside="right" if s.right else "left")
-            has_right = has_right or s.right
-        plt.xlim(t0, t_end)
-        if has_right:
-            plt.xlim(t0, t_end, xside="lower")
-        plt.xfrequency(max(2, min(6, w // 14)))
-        plt.yfrequency(max(2, min(5, self.size.height // 4)))
+            if len(tt):
+                out.append((s, tt, yy))
+        return t0, t_end, out
 
-    def _add_render_cost(self, seconds: float) -> None:
-        """The strips of the last render (built after render() returned) count in its cost."""
-        if self.render_cost_s:
-            self.render_cost_s[-1] += seconds
-
-    def _cell_style(self, key: tuple, base: Style, x: int, y: int):
-        """The Rich style of the plotext cells coloured `key` (fullground, style, background)
-        from (x, y) on `base`, as textual-plotext's path (ANSI -> Text.from_ansi -> Content)
-        gives it: with the offset (text selection) in its meta. Cached: most runs (axes,
-        labels, background) start at the same cell frame after frame."""
-        if base is not self._cell_styles_base or len(self._offset_styles) > 20000:
-            self._cell_styles.clear()
-            self._offset_styles.clear()
-            self._cell_styles_base = base
-        rich_style = self._offset_styles.get((key, x, y))
-        if rich_style is None:
-            cell = self._cell_styles.get(key)
-            if cell is None:
-                text = Text.from_ansi(colors_to_ansi(*key) + "x" + ansi_end)
-                span = text.get_style_at_offset(self.app.console, 0)
-                cell = self._cell_styles[key] = base + Style.from_rich_style(span, self.app.ansi_theme)
-            rich_style = self._offset_styles[(key, x, y)] = cell.rich_style_with_offset(x, y)
-        return rich_style
-
-    def render(self):
+    def _build(self) -> list[Strip]:
         c0 = time.perf_counter()
-        self._prepare()
-        plot = self._plot
-        w, h = self.size
-        # as PlotextPlot.render, then plotext's Figure.build without its ANSI canvas
-        plot.plotsize(w, h)
-        plot._set_size(w, h)
-        plot.theme(self._get_plotext_theme_name(self.app.theme))
-        plot._set_sizes()
-        plot._build_matrix()
-        out = _PlotCells(self, plot.monitor.matrix)
+        width, height = self.size
+        base = self.rich_style
+        axis_style = base + RichStyle(dim=True)
+        t0, t_end, data = self._data()
+        left = [(s, t, y) for s, t, y in data if not s.right]
+        right = [(s, t, y) for s, t, y in data if s.right]
+        has_right = any(s.right for s in self.series)
+        lo, hi = value_range([y for _, _, y in left])
+        rlo, rhi = value_range([y for _, _, y in right])
+        rows = max(1, height - 2)
+        yticks = nice_ticks(lo, hi, max(2, min(5, rows // 3)))
+        ylabels = tick_labels(yticks)
+        rticks = nice_ticks(rlo, rhi, max(2, min(5, rows // 3))) if has_right else []
+        rlabels = tick_labels(rticks)
+        lw = max((len(t) for t in ylabels), default=1)
+        rw = max((len(t) for t in rlabels), default=1) if has_right else 0
+        cols = max(1, width - lw - 1 - ((rw + 1) if has_right else 0))
+        drawn = [(t, y) for _, t, y in left] + [(t, y) for _, t, y in right]
+        ranges = [(lo, hi)] * len(left) + [(rlo, rhi)] * len(right)
+        styles = [base + RichStyle(color=s.color) for s, _, _ in left + right]
+        cells = draw_lines(cols, rows, drawn, (t0, t_end), ranges)
+        codes = np.where(cells.codes == _BLANK, _SPACE, cells.codes)
+        yrow = _ticks_at(yticks, lo, hi, rows, True)
+        ylab = dict(zip(yticks, ylabels))
+        rrow = _ticks_at(rticks, rlo, rhi, rows, True)
+        rlab = dict(zip(rticks, rlabels))
+        strips: list[Strip] = []
+        for r in range(rows):
+            segs = [Segment(f"{ylab[yrow[r]]:>{lw}}" if r in yrow else " " * lw, axis_style),
+                    Segment("\u2524" if r in yrow else "\u2502", axis_style)]
+            col = cells.colour[r]
+            text = row_text(codes[r])
+            cuts = np.flatnonzero(np.diff(col)) + 1
+            start = 0
+            for end in [*cuts.tolist(), cols]:
+                ci = int(col[start])
+                segs.append(Segment(text[start:end], styles[ci] if ci >= 0 else base))
+                start = end
+            if has_right:
+                segs.append(Segment("\u251c" if r in rrow else "\u2502", axis_style))
+                segs.append(Segment(f"{rlab[rrow[r]]:<{rw}}" if r in rrow else " " * rw, axis_style))
+            strips.append(Strip(segs).adjust_cell_length(width, base))
+        if height >= 3:
+            # the x axis in seconds since the arming (store.origin_s), as the live screen and replay show it
+            origin = self.store.origin_s if self.store is not None else 0.0
+            x0, x1 = t0 - origin, t_end - origin
+            xticks = nice_ticks(x0, x1, max(2, min(6, cols // 12)))
+            xcol = _ticks_at(xticks, x0, x1, cols, False)
+            axis = ["\u2500"] * cols
+            for c in xcol:
+                axis[c] = "\u252c"
+            line = " " * lw + "\u2514" + "".join(axis) + ("\u2518" + " " * rw if has_right else "")
+            strips.append(Strip([Segment(line, axis_style)]).adjust_cell_length(width, base))
+            labels = [" "] * (lw + 1 + cols)
+            for c, v in sorted(xcol.items()):
+                lab = tick_labels([v, v + (xticks[1] - xticks[0] if len(xticks) > 1 else 1.0)])[0]
+                at = min(max(0, lw + 1 + c - len(lab) // 2), len(labels) - len(lab))
+                clash = any(ch != " " for ch in labels[max(0, at - 1):at + len(lab) + 1])
+                if at < 0 or at + len(lab) > len(labels) or clash:
+                    continue
+                labels[at:at + len(lab)] = list(lab)
+            strips.append(Strip([Segment("".join(labels), axis_style)]).adjust_cell_length(width, base))
+        strips = strips[:height]
         c1 = time.perf_counter()
         self.renders += 1
         self.render_times.append(c1)
         self.render_cost_s.append(c1 - c0)
-        return out
+        return strips
 
 
 def layout_for(width: int, height: int) -> str:
@@ -286,7 +277,7 @@ class TelemetryPlots(Container):
         self.group_index = 0
         self.focus_axis: int | None = None  # None: all three axes
         self._drawn_key: tuple | None = None
-        self._timer = None
+        self._timer: Timer | None = None
         self.frames = 0
         self.frame_times: deque[float] = deque(maxlen=300)
         self.frozen = False  # tests/snapshots: draw once, never again
@@ -369,7 +360,7 @@ class TelemetryPlots(Container):
             p.store = self.store
             p.t_end = t_end if t_end is not None else self.window_s
             p.window_s = self.window_s
-            p.refresh()
+            p.redraw()
         self.frames += 1
         self.frame_times.append(time.perf_counter())
 

@@ -1,4 +1,12 @@
-"""The status bar: link, armed, controller, failsafe, rates, round trip, loss, recording."""
+"""The status bar: link, armed, controller, failsafe, rates, round trip, loss, recording.
+
+Line 2 also shows what the link counted that was not the vehicle's good frames (gcs.link.
+LinkCounters: `bad` frames, frames with NaN/inf fields, other systems heard) and, while the
+link waits for a vehicle or has lost it, the link's own words for it (`LinkHealth.state_text`,
+e.g. "waiting for a vehicle on udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"). Every
+text shown is made safe (protocol.text_safety.safe_text) and appended as plain text, never
+as markup.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +14,7 @@ from rich.text import Text
 from textual.widget import Widget
 
 from gcs.tui.messages import StatusSnapshot
+from protocol.text_safety import safe_text
 
 
 def _size(n: int) -> str:
@@ -25,6 +34,25 @@ def _dur(s: float) -> str:
 
 def _num(v: float | None, fmt: str, none: str = "--") -> str:
     return none if v is None else format(v, fmt)
+
+
+#: failsafe cause (protocol.vehicle_state.FAILSAFE_BITS names) -> the bar's words
+FAILSAFE_LABELS = {"setpoint_timeout": "setpoint lost", "gcs_heartbeat_timeout": "heartbeat lost"}
+
+
+def failsafe_label(causes: tuple[str, ...]) -> str:
+    """The bar's words for the active failsafe causes ("" when none)."""
+    return ", ".join(FAILSAFE_LABELS.get(c, c.replace("_", " ")) for c in causes)
+
+
+def link_figures(st: StatusSnapshot) -> tuple[int, int, int, str]:
+    """(bad frames, frames with NaN/inf fields, other systems heard, the link's words) of a snapshot.
+
+    Read by name with defaults of "nothing counted" so the bar works with a snapshot built
+    before gcs.tui.messages.StatusSnapshot carried these figures (`bad_frames`,
+    `nonfinite_frames`, `other_systems`, `link_text`)."""
+    return (int(getattr(st, "bad_frames", 0) or 0), int(getattr(st, "nonfinite_frames", 0) or 0),
+            int(getattr(st, "other_systems", 0) or 0), str(getattr(st, "link_text", "") or ""))
 
 
 LINK_STYLES = {"ok": "bold black on green", "lost": "bold white on red", "connecting": "black on yellow",
@@ -52,8 +80,8 @@ def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
     if st.preset:
         t.append(f"/{st.preset}", "")
     t.append(" ")
-    if st.failsafe:
-        t.append(f" FAILSAFE {st.failsafe} ", "bold white on red")
+    if st.failsafe_causes:
+        t.append(f" FAILSAFE {failsafe_label(st.failsafe_causes)} ", "bold white on red")
     else:
         t.append("fs ok", "dim")
     t.append(f" sp {_num(st.setpoint_rate_hz, '.0f')}/s", "")
@@ -62,7 +90,7 @@ def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
     t.append(f" loss {_num(st.loss_pct, '.1f')}%", "bold red" if (st.loss_pct or 0) >= 1.0 else "")
     t.append("\n")
     if st.recording_error:
-        t.append(f" REC ERROR {st.recording_error} ", "bold white on red")
+        t.append(f" REC ERROR {safe_text(st.recording_error, max_chars=120)} ", "bold white on red")
     elif st.recording:
         t.append(" \u25cf REC ", "bold white on red")
         t.append(f" {st.recording} {_size(st.recording_bytes)} {_dur(st.recording_s)}", "")
@@ -77,8 +105,17 @@ def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
         t.append(f"  ref {r:+.0f} {p:+.0f} {y:+.0f}\u00b0", "")
     if st.mode:
         t.append(f"  {st.mode}", "dim")
+    bad, nonfinite, others, link_text = link_figures(st)
+    if bad:
+        t.append(f"  bad {bad}", "bold yellow")
+    if nonfinite:
+        t.append(f"  nan {nonfinite}", "bold yellow")
+    if others:
+        t.append(f"  +{others} sys", "yellow")
+    if link_text and st.link in ("connecting", "lost", "no link"):
+        t.append(f"  {safe_text(link_text, max_chars=120)}", "yellow")
     if extra:
-        t.append(f"  {extra}", "dim")
+        t.append(f"  {safe_text(extra, max_chars=120)}", "dim")
     return t
 
 

@@ -1,0 +1,198 @@
+"""Flights: one per arming to disarming, from a GCS recording or an onboard log, and their results.
+
+    flights = flights_from_recording(Path("logs/gcs-....mcap"))      # list[Flight]
+    result = flight_result(flights[0])                                 # protocol.results.RunResult
+    print(results_document([result]))                                  # the --json document
+
+This is the one place that says which reference the vehicle flew and which samples a
+flight has; `gcs fly`, `gcs compare`, `gcs report` and the TUI call it, and every metric
+comes from `protocol.results.flight_metrics` on `Flight.series()` (docs/architecture.md,
+"Results and metrics"), so `gcs fly --json` and `gcs report --json` on the same recording
+print the same numbers.
+
+A `Flight` holds what the flight was (scenario, controller, preset, seed, arming and
+disarming on the vehicle clock, whether it ran to the scenario's end) and the samples of
+each source it has: "telemetry" (the 66 ms ATTITUDE of a GCS recording against the
+setpoints the GCS sent, held from their arrival on the vehicle clock) and "onboard" (the
+1 kHz `/fc/control` and `/fc/truth` of the SITL's onboard log). How each source is read:
+gcs.report.recording and gcs.report.onboard; how a recording's flight finds its onboard
+log: gcs.report.pairing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from protocol.results import FlightSeries, RunResult, flight_metrics, run_name
+from protocol.scenario import Scenario
+
+__all__ = ["Flight", "FlightSamples", "Trace", "flight_result", "flights_from_onboard", "flights_from_recording",
+           "is_step_scenario", "SOURCE_TELEMETRY", "SOURCE_ONBOARD"]
+
+SOURCE_TELEMETRY = "telemetry"
+SOURCE_ONBOARD = "onboard"
+#: the source a flight's headline figures come from when it has both, best first
+SOURCE_PREFERENCE = (SOURCE_ONBOARD, SOURCE_TELEMETRY)
+
+
+@dataclass(frozen=True, slots=True)
+class Trace:
+    """One signal for the figures: t_s seconds since arming (n), values (n, k)."""
+
+    t_s: np.ndarray
+    values: np.ndarray
+
+    def until(self, end_s: float) -> Trace:
+        keep = self.t_s < end_s - 1e-9
+        return Trace(self.t_s[keep], self.values[keep])
+
+
+@dataclass(frozen=True)
+class FlightSamples:
+    """What one source has of one flight, from arming (t_s = 0).
+
+    t_s (n), eta_rad (n, 3) the attitude the source has, eta_ref_rad (n, 3) the raw
+    setpoint the vehicle held at each sample, eta_true_rad (n, 3) the true attitude
+    (onboard only), u_D_rad_s2 (n, 3), saturated (n) a rotor at a limit (onboard only);
+    per_tick: the samples are the vehicle's 1 ms ticks. traces: every signal for the
+    figures by key ("eta", "ref", "eta_r1", "sigma", "sigma_r", "u_D", "f_c", "fv_hat",
+    "gain", "dist", "omega"); "ref" is the held setpoint as a step signal.
+    """
+
+    source: str
+    path: Path
+    t_s: np.ndarray
+    eta_rad: np.ndarray
+    eta_ref_rad: np.ndarray
+    eta_true_rad: np.ndarray | None = None
+    u_D_rad_s2: np.ndarray | None = None
+    saturated: np.ndarray | None = None
+    per_tick: bool = False
+    traces: Mapping[str, Trace] = field(default_factory=dict)
+
+    @property
+    def samples(self) -> int:
+        return int(len(self.t_s))
+
+    def until(self, end_s: float) -> FlightSamples:
+        """The samples before end_s (s since arming)."""
+        keep = self.t_s < end_s - 1e-9
+
+        def cut(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[keep]
+
+        return dataclasses.replace(
+            self, t_s=self.t_s[keep], eta_rad=self.eta_rad[keep], eta_ref_rad=self.eta_ref_rad[keep],
+            eta_true_rad=cut(self.eta_true_rad), u_D_rad_s2=cut(self.u_D_rad_s2), saturated=cut(self.saturated),
+            traces={k: tr.until(end_s) for k, tr in self.traces.items()})
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One flight: arming to disarming (see the module docstring).
+
+    path: the recording (or the onboard log of a flight known only from one); index: the
+    flight's number in that file (0 first). scenario: the name flown ("manual" without a
+    scenario); scenario_def: the Scenario when it could be rebuilt (its TOML as recorded,
+    or a shipped one). arm_ns / end_ns: vehicle time (ns since the vehicle's boot) of
+    arming and of the window's end (disarming, or the scenario's end when earlier).
+    complete: the scenario ran to its end (scenario_end ok and scenario_time_s reaching
+    its duration; a manual flight: a disarm was recorded). armed_from: how the arming was
+    found. lockstep: None when unknown. sysid/compid: the vehicle's identity when known.
+    """
+
+    path: Path
+    index: int
+    scenario: str
+    controller: str
+    preset: str
+    seed: int | None
+    arm_ns: int
+    end_ns: int
+    complete: bool
+    armed_from: str = ""
+    scenario_def: Scenario | None = None
+    lockstep: bool | None = None
+    sysid: int | None = None
+    compid: int | None = None
+    #: wall clock (ns since the Unix epoch) of arming where the recording tells it
+    arm_wall_ns: int | None = None
+    telemetry: FlightSamples | None = None
+    onboard: FlightSamples | None = None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def armed_s(self) -> float:
+        """Length of the flight's window (arming to the scenario's end or disarming), s."""
+        return max(0.0, (self.end_ns - self.arm_ns) / 1e9)
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        return tuple(s for s in SOURCE_PREFERENCE if self.samples(s) is not None)
+
+    @property
+    def best_source(self) -> str | None:
+        """The source the flight's headline figures come from (onboard, else telemetry)."""
+        return next(iter(self.sources), None)
+
+    def samples(self, source: str | None = None) -> FlightSamples | None:
+        """The samples of `source` ("telemetry" / "onboard"; None: the best there is)."""
+        if source is None:
+            source = self.best_source
+        if source == SOURCE_TELEMETRY:
+            return self.telemetry
+        if source == SOURCE_ONBOARD:
+            return self.onboard
+        return None
+
+    def series(self, source: str | None = None) -> FlightSeries:
+        """The samples of `source` as protocol.results.FlightSeries (empty when it has none)."""
+        s = self.samples(source)
+        step = is_step_scenario(self.scenario_def)
+        if s is None:
+            empty = np.zeros((0, 3))
+            return FlightSeries(np.zeros(0), empty, empty, step_reference=step)
+        return FlightSeries(s.t_s, s.eta_rad, s.eta_ref_rad, eta_true_rad=s.eta_true_rad, u_D_rad_s2=s.u_D_rad_s2,
+                            saturated=s.saturated, per_tick=s.per_tick, step_reference=step)
+
+    def with_notes(self, *notes: str) -> Flight:
+        return dataclasses.replace(self, notes=self.notes + tuple(notes))
+
+
+def is_step_scenario(scenario: Scenario | None) -> bool:
+    """The reference is made of steps only (settling time and overshoot apply): Scenario.step_reference."""
+    return scenario is not None and scenario.step_reference
+
+
+def flight_result(flight: Flight, source: str | None = None, name: str | None = None) -> RunResult:
+    """The flight's RunResult for `source` (None: the best it has), metrics by flight_metrics.
+
+    name: the run's name (default `<scenario>-<controller>`; the report adds -2, -3 to repeats).
+    """
+    src = source or flight.best_source or SOURCE_TELEMETRY
+    return RunResult(name=name or run_name(flight.scenario, flight.controller), scenario=flight.scenario,
+                     controller=flight.controller, preset=flight.preset, seed=flight.seed, source=src,
+                     armed_s=flight.armed_s, complete=flight.complete, metrics=flight_metrics(flight.series(src)),
+                     notes=flight.notes)
+
+
+def flights_from_recording(path: str | Path) -> list[Flight]:
+    """Every flight (arming to disarming) of a GCS recording, in order; [] when it never armed.
+
+    Raises logio.errors.LogError subclasses for a missing, non-MCAP or truncated file.
+    """
+    from gcs.report.recording import read_recording_flights  # the reader lives with the report's inputs
+
+    return read_recording_flights(Path(path))
+
+
+def flights_from_onboard(path: str | Path) -> list[Flight]:
+    """Every armed stretch of an onboard log (`sitl-*.mcap`) as a Flight of source "onboard"."""
+    from gcs.report.onboard import read_onboard_flights
+
+    return read_onboard_flights(Path(path))

@@ -1,0 +1,529 @@
+"""Flights from a GCS recording (`gcs-*.mcap`): one per arming to disarming.
+
+Arming and disarming, best first: the `/gcs/events` Armed / Disarmed events (the
+vehicle's time_boot_ms); else the COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM the GCS sent;
+else the edges of the HEARTBEAT armed flag (both placed on the vehicle clock through the
+wall-clock -> vehicle-clock map that ATTITUDE's log_time and time_boot_ms give). Each
+arming is paired with the first disarming after it and before the next arming.
+
+What the flight was comes from the ScenarioStarted event of that arming (scenario,
+controller, preset, seed, duration, the scenario's TOML), matched by its
+arm_time_boot_ms or else by log time; missing fields from the last PARAM_VALUE before
+arming (CTRL_TYPE, CTRL_PRESET, SIM_SEED), then the recording's metadata. A flight is
+complete when its ScenarioEnded says ok and its scenario_time_s reached the duration.
+
+The reference is the raw setpoint the vehicle held: every SET_ATTITUDE_TARGET the GCS
+sent, its quaternion turned into Euler angles by the vehicle's own function
+(protocol.mapping.checked_quat_to_euler; the ones it would refuse are left out), held
+from its arrival on the vehicle clock: in lockstep at its time_boot_ms (the vehicle
+advances to it first), in real time at its time_boot_ms plus the median offset between
+the GCS's clock and the vehicle's; level after FS_SP_TIMEOUT without one, as the
+vehicle's failsafe does. Each ATTITUDE sample (vehicle time) in the window is compared
+with the setpoint in force at that time; u_D is DEBUG_VECT "UD" held at the sample times.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gcs.events import Armed, Disarmed, GcsEventBase, ScenarioEnded, ScenarioStarted, VehicleFound
+from gcs.flights import SOURCE_TELEMETRY, Flight, FlightSamples, Trace
+from gcs.logread import channel_counts, open_log, read_columns, read_events_detailed
+from gcs.report.controllers import controller_name_of
+from protocol.link import DEBUG_VECT_NAMES
+from protocol.logschema import mavlink_topic
+from protocol.mapping import QuaternionError, checked_quat_to_euler
+from protocol.params import PRESET_NAMES
+from protocol.params import default as param_default
+from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+
+T_ATTITUDE = mavlink_topic("rx", "ATTITUDE")
+T_TARGET = mavlink_topic("rx", "ATTITUDE_TARGET")
+T_DEBUG = mavlink_topic("rx", "DEBUG_VECT")
+T_ACTUATORS = mavlink_topic("rx", "ACTUATOR_OUTPUT_STATUS")
+T_HEARTBEAT = mavlink_topic("rx", "HEARTBEAT")
+T_SYSTEM_TIME = mavlink_topic("rx", "SYSTEM_TIME")
+T_PARAM = mavlink_topic("rx", "PARAM_VALUE")
+T_SETPOINT = mavlink_topic("tx", "SET_ATTITUDE_TARGET")
+T_COMMAND = mavlink_topic("tx", "COMMAND_LONG")
+
+#: the topics (and fields) a recording's flights are read from
+RECORDING_TOPICS: dict[str, tuple[str, ...]] = {
+    T_ATTITUDE: ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    T_TARGET: ("q", "body_roll_rate", "body_pitch_rate", "body_yaw_rate"),
+    T_DEBUG: ("name", "x", "y", "z"),
+    T_ACTUATORS: ("actuator",),
+    T_SETPOINT: ("time_boot_ms", "q"),
+    T_COMMAND: ("command", "param1"),
+    T_HEARTBEAT: ("base_mode",),
+    T_SYSTEM_TIME: ("time_boot_ms",),
+    T_PARAM: ("param_id", "param_value"),
+}
+
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+_MS = 1_000_000
+_S = 1_000_000_000
+#: the figures' DEBUG_VECT keys
+DEBUG_KEYS = {"FC": "f_c", "FV": "fv_hat", "GAIN": "gain", "UD": "u_D", "DIST": "dist"}
+assert set(DEBUG_KEYS) == set(DEBUG_VECT_NAMES)
+#: a ScenarioStarted may be logged this long before the arming it belongs to
+_EVENT_SLACK_NS = 1_000_000_000
+MANUAL = "manual"
+
+
+class ClockMap:
+    """Wall clock (log_time) -> vehicle clock, interpolated from received telemetry; slope 1 outside."""
+
+    def __init__(self, wall_ns: np.ndarray, vehicle_ns: np.ndarray):
+        order = np.argsort(wall_ns, kind="stable")
+        self.base_w = int(wall_ns[order[0]]) if len(order) else 0
+        self.base_v = int(vehicle_ns[order[0]]) if len(order) else 0
+        self.w = (np.asarray(wall_ns)[order] - self.base_w).astype(float)
+        self.v = (np.asarray(vehicle_ns)[order] - self.base_v).astype(float)
+
+    def __bool__(self) -> bool:
+        return len(self.w) > 0
+
+    def __call__(self, wall_ns: np.ndarray | list[int]) -> np.ndarray:
+        w = (np.asarray(wall_ns, dtype=np.int64) - self.base_w).astype(float)
+        out = np.interp(w, self.w, self.v)
+        lo, hi = w < self.w[0], w > self.w[-1]
+        out[lo] = self.v[0] + (w[lo] - self.w[0])
+        out[hi] = self.v[-1] + (w[hi] - self.w[-1])
+        return np.rint(out).astype(np.int64) + self.base_v
+
+
+@dataclass(frozen=True, slots=True)
+class _Edge:
+    """An arming or a disarming: vehicle time, wall time (None: unknown), how it was found."""
+
+    vehicle_ns: int
+    wall_ns: int | None
+    how: str
+    lockstep: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedEvent:
+    """One typed /gcs/events record and its wall-clock log time (ns since the Unix epoch)."""
+
+    log_time_ns: int
+    event: GcsEventBase
+
+
+@dataclass
+class _Recording:
+    path: Path
+    metadata: dict[str, str]
+    counts: dict[str, int]
+    events: list[RecordedEvent]
+    bad_events: int
+    cols: dict[str, dict[str, np.ndarray]]
+
+
+def read_recording_flights(path: Path) -> list[Flight]:
+    """See gcs.flights.flights_from_recording."""
+    with open_log(path) as log:
+        counts = channel_counts(log)
+        got = read_events_detailed(log)
+        events = [RecordedEvent(int(lt), ev) for lt, ev in got.events]
+        wanted = {t: f for t, f in RECORDING_TOPICS.items() if counts.get(t)}
+        cols = read_columns(log, wanted)
+        rec = _Recording(path, log.metadata, counts, events, got.undecodable, cols)
+    return _flights(rec)
+
+
+# --- small readers ----------------------------------------------------------------------------
+
+def _vec3(cols: dict[str, np.ndarray], names: tuple[str, str, str]) -> np.ndarray:
+    return np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
+
+
+def quat_rows_to_euler(q: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (w, x, y, z) to (n, 3) ZYX Euler angles, row by row as the vehicle
+    does (protocol.mapping.checked_quat_to_euler); NaN rows where it would refuse one."""
+    out = np.full((len(q), 3), np.nan)
+    for i, row in enumerate(np.asarray(q, dtype=float).reshape(-1, 4)):
+        try:
+            out[i] = checked_quat_to_euler([float(c) for c in row])
+        except QuaternionError:
+            continue
+    return out
+
+
+def _json_params(md: dict[str, str]) -> dict[str, float]:
+    import json
+
+    text = md.get("params")
+    if not text:
+        return {}
+    try:
+        v = json.loads(text)
+    except ValueError:
+        return {}
+    if not isinstance(v, dict):
+        return {}
+    return {str(k): float(x) for k, x in v.items() if isinstance(x, (int, float)) and not isinstance(x, bool)}
+
+
+def _param_before(rec: _Recording, name: str, wall_ns: int | None) -> float | None:
+    """The vehicle's last PARAM_VALUE of `name` logged before wall_ns (any time if None)."""
+    p = rec.cols.get(T_PARAM)
+    if p is None or not len(p["log_time_ns"]):
+        return None
+    ids = np.array([str(x).rstrip("\0") for x in p["param_id"]], dtype=object)
+    sel = ids == name
+    if wall_ns is not None:
+        sel &= p["log_time_ns"] <= wall_ns
+    idx = np.nonzero(sel)[0]
+    if not len(idx):
+        return None
+    v = float(np.asarray(p["param_value"], dtype=float)[idx[-1]])
+    return v if math.isfinite(v) else None
+
+
+def _name_of(index: float | None, names: tuple[str, ...]) -> str | None:
+    if index is None or not float(index).is_integer():
+        return None
+    i = int(index)
+    return names[i] if 0 <= i < len(names) else None
+
+
+def _scenario_def(rec: _Recording, started: ScenarioStarted | None, notes: list[str]) -> Scenario | None:
+    """The scenario flown, rebuilt: its recorded TOML, else the metadata's, else a shipped one by name."""
+    md = rec.metadata
+    name = started.scenario if started is not None else (md.get("scenario") or "")
+    arg = md.get("scenario_arg") or ""
+    base = Path(arg).parent if arg.endswith(".toml") else None
+    texts = []
+    if started is not None and started.scenario_toml:
+        texts.append((started.scenario_toml, f"{rec.path.name}: scenario_start"))
+    if md.get("scenario_toml") and (not name or md.get("scenario") == name):
+        texts.append((md["scenario_toml"], f"{rec.path.name} metadata"))
+    for text, source in texts:
+        try:
+            return parse_scenario(text, source=source, base_dir=base)
+        except ScenarioError:
+            continue  # e.g. a csv segment naming a file beside the original
+    for cand in ([arg] if arg and (not name or md.get("scenario") == name) else []) + ([name] if name else []):
+        try:
+            return load_scenario(cand)
+        except (ScenarioError, OSError):
+            continue
+    if name:
+        notes.append(f"scenario {name!r} cannot be rebuilt here: no paper figures, no cut at its duration")
+    return None
+
+
+# --- arming and disarming ---------------------------------------------------------------------
+
+def _edges(rec: _Recording, clock: ClockMap) -> tuple[list[_Edge], list[list[_Edge]]]:
+    """(armings from the best source that has any, disarmings by source best first)."""
+    arm_sources: list[list[_Edge]] = []
+    disarm_sources: list[list[_Edge]] = []
+    arms, disarms = [], []
+    for re_ in rec.events:
+        ev = re_.event
+        if isinstance(ev, Armed):
+            arms.append(_Edge(ev.time_boot_ms * _MS, re_.log_time_ns, "arm event (vehicle time)", ev.lockstep))
+        elif isinstance(ev, Disarmed):
+            if ev.time_boot_ms is not None:
+                disarms.append(_Edge(ev.time_boot_ms * _MS, re_.log_time_ns, "disarm event"))
+            elif clock:
+                disarms.append(_Edge(int(clock([re_.log_time_ns])[0]), re_.log_time_ns,
+                                     "disarm event (log time mapped to the vehicle clock)"))
+    arm_sources.append(arms)
+    disarm_sources.append(disarms)
+    cmd = rec.cols.get(T_COMMAND)
+    if cmd is not None and clock and len(cmd["log_time_ns"]):
+        sel = np.asarray(cmd["command"]) == MAV_CMD_COMPONENT_ARM_DISARM
+        p1 = np.asarray(cmd["param1"], dtype=float)[sel]
+        lt = cmd["log_time_ns"][sel]
+        v = clock(lt)
+        how = "COMMAND_LONG arm (log time mapped to the vehicle clock)"
+        arm_sources.append([_Edge(int(x), int(w), how) for x, w in zip(v[p1 >= 0.5], lt[p1 >= 0.5])])
+        disarm_sources.append([_Edge(int(x), int(w), "COMMAND_LONG disarm") for x, w in zip(v[p1 < 0.5], lt[p1 < 0.5])])
+    hb = rec.cols.get(T_HEARTBEAT)
+    if hb is not None and clock and len(hb["log_time_ns"]):
+        armed = (np.asarray(hb["base_mode"], dtype=np.int64) & MAV_MODE_FLAG_SAFETY_ARMED) != 0
+        edges = np.nonzero(np.diff(armed.astype(int)))[0] + 1
+        lt = hb["log_time_ns"]
+        v = clock(lt[edges]) if len(edges) else np.zeros(0, np.int64)
+        how = "HEARTBEAT armed flag (+-1 s)"
+        hb_arms = [_Edge(int(x), int(lt[e]), how) for x, e in zip(v, edges) if armed[e]]
+        if armed[0]:
+            hb_arms.insert(0, _Edge(int(clock(lt[:1])[0]), int(lt[0]), "armed from the start of the recording"))
+        arm_sources.append(hb_arms)
+        disarm_sources.append([_Edge(int(x), int(lt[e]), "HEARTBEAT disarmed") for x, e in zip(v, edges)
+                               if not armed[e]])
+    found = next((sorted(a, key=lambda e: e.vehicle_ns) for a in arm_sources if a), [])
+    return found, disarm_sources
+
+
+def _lockstep_reason(rec: _Recording, arm: _Edge, stamps_ms: np.ndarray) -> str | None:
+    """Why the recording is a lockstep flight (None: it is flown in real time)."""
+    if arm.lockstep:
+        return "the arm event says so"
+    if str(rec.metadata.get("lockstep", "")).strip().lower() in ("1", "true", "yes"):
+        return "the metadata says so"
+    st = rec.cols.get(T_SYSTEM_TIME)
+    if st is None or not len(stamps_ms) or not len(st["log_time_ns"]):
+        return None
+    acked = np.isin(stamps_ms, np.asarray(st["time_boot_ms"], dtype=np.int64))
+    return "SYSTEM_TIME acknowledges the setpoints' times" if acked.mean() >= 0.5 else None
+
+
+# --- the reference ------------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class HeldSetpoints:
+    """The setpoints the vehicle accepted, sorted by the vehicle time they took effect (ns)."""
+
+    vehicle_ns: np.ndarray
+    euler_rad: np.ndarray
+    refused: int
+    lockstep_reason: str | None
+
+    def at(self, v_ns: np.ndarray, timeout_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The setpoint in force at each vehicle time: (n, 3) rad, has-setpoint mask, timed-out mask."""
+        idx = np.searchsorted(self.vehicle_ns, v_ns, side="right") - 1
+        has = idx >= 0
+        ref = np.zeros((len(v_ns), 3))
+        ref[has] = self.euler_rad[idx[has]]
+        stale = np.zeros(len(v_ns), dtype=bool)
+        stale[has] = (v_ns[has] - self.vehicle_ns[idx[has]]) > timeout_ns
+        ref[stale] = 0.0
+        return ref, has, stale
+
+
+def held_setpoints(rec: _Recording, clock: ClockMap, first_arm: _Edge | None) -> HeldSetpoints | None:
+    sp = rec.cols.get(T_SETPOINT)
+    if sp is None or not len(sp["log_time_ns"]):
+        return None
+    euler = quat_rows_to_euler(np.asarray(sp["q"], dtype=float).reshape(-1, 4))
+    ok = np.isfinite(euler).all(axis=1)
+    stamps = np.asarray(sp["time_boot_ms"], dtype=np.int64)
+    why = _lockstep_reason(rec, first_arm, stamps[ok]) if first_arm is not None else None
+    tbm = stamps[ok] * _MS
+    if why:
+        v = tbm
+    elif clock and len(tbm):
+        v = tbm + int(np.median(clock(sp["log_time_ns"][ok]) - tbm))
+    else:
+        v = tbm
+    order = np.argsort(v, kind="stable")
+    return HeldSetpoints(v[order], euler[ok][order], int((~ok).sum()), why)
+
+
+# --- the flights ----------------------------------------------------------------------------------
+
+def _window(v_ns: np.ndarray, values: np.ndarray, arm_ns: int, end_ns: int) -> Trace:
+    """The samples in [arm, end) of vehicle time, on seconds since arming, sorted, each time once."""
+    sel = (v_ns >= arm_ns) & (v_ns < end_ns)
+    v = v_ns[sel]
+    vals = np.asarray(values, dtype=float)[sel]
+    v, first = np.unique(v, return_index=True)  # a frame received twice (never on a healthy link) counts once
+    return Trace((v - arm_ns) / 1e9, vals[first])
+
+
+def _hold_at(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """values (sorted by t_src) held at times t: the last at or before, else the first."""
+    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
+    return values[idx]
+
+
+def _match_started(rec: _Recording, arm: _Edge, next_arm: _Edge | None) -> tuple[ScenarioStarted | None, int | None]:
+    starts = [(r.log_time_ns, r.event) for r in rec.events if isinstance(r.event, ScenarioStarted)]
+    for lt, ev in starts:
+        if ev.arm_time_boot_ms and ev.arm_time_boot_ms * _MS == arm.vehicle_ns:
+            return ev, lt
+    if arm.wall_ns is None:
+        return None, None
+    hi = next_arm.wall_ns if next_arm is not None and next_arm.wall_ns is not None else None
+    for lt, ev in starts:
+        if lt >= arm.wall_ns - _EVENT_SLACK_NS and (hi is None or lt < hi):
+            return ev, lt
+    return None, None
+
+
+def _match_ended(rec: _Recording, arm: _Edge, started_lt: int | None, next_arm: _Edge | None) -> ScenarioEnded | None:
+    ends = [(r.log_time_ns, r.event) for r in rec.events if isinstance(r.event, ScenarioEnded)]
+    for _, ev in ends:
+        if ev.arm_time_boot_ms and ev.arm_time_boot_ms * _MS == arm.vehicle_ns:
+            return ev
+    lo = started_lt if started_lt is not None else arm.wall_ns
+    if lo is None:
+        return None
+    hi = next_arm.wall_ns if next_arm is not None and next_arm.wall_ns is not None else None
+    return next((ev for lt, ev in ends if lt >= lo and (hi is None or lt < hi)), None)
+
+
+def _identity(rec: _Recording, arm: _Edge) -> tuple[int | None, int | None]:
+    found = [r for r in rec.events if isinstance(r.event, VehicleFound)
+             and (arm.wall_ns is None or r.log_time_ns <= arm.wall_ns)]
+    if not found:
+        found = [r for r in rec.events if isinstance(r.event, VehicleFound)]
+    if not found:
+        return None, None
+    ev = found[-1].event
+    assert isinstance(ev, VehicleFound)
+    return ev.sysid, ev.compid
+
+
+def _flights(rec: _Recording) -> list[Flight]:
+    md = rec.metadata
+    att = rec.cols.get(T_ATTITUDE)
+    if att is not None and len(att["log_time_ns"]):
+        att_v = att["publish_time_ns"]
+        clock = ClockMap(att["log_time_ns"], att_v)
+    else:
+        att = None
+        att_v = np.zeros(0, np.int64)
+        clock = ClockMap(np.zeros(0, np.int64), np.zeros(0, np.int64))
+    arms, disarm_sources = _edges(rec, clock)
+    if not arms:
+        return []
+    setpoints = held_setpoints(rec, clock, arms[0])
+    params_md = _json_params(md)
+    shared_notes: list[str] = []
+    if rec.bad_events:
+        shared_notes.append(f"{rec.bad_events} /gcs/events record(s) that are not a known event left out")
+    if att is None:
+        have = ", ".join(f"{t} ({n})" for t, n in sorted(rec.counts.items()) if n) or "no messages at all"
+        shared_notes.append(f"no telemetry: the recording has no {T_ATTITUDE} messages ({have})")
+    if setpoints is not None and setpoints.refused:
+        shared_notes.append(f"{setpoints.refused} setpoint(s) the vehicle refuses (not a unit quaternion) left out")
+    if setpoints is not None and setpoints.lockstep_reason:
+        shared_notes.append(f"lockstep ({setpoints.lockstep_reason}): setpoints placed at their time_boot_ms "
+                            "(the vehicle's clock)")
+    any_started = any(isinstance(r.event, ScenarioStarted) for r in rec.events)
+    flights = []
+    last_v = int(att_v.max()) + _MS if len(att_v) else None
+    for i, arm in enumerate(arms):
+        notes = list(shared_notes)
+        nxt = arms[i + 1] if i + 1 < len(arms) else None
+        limit = nxt.vehicle_ns if nxt is not None else None
+        disarm = None
+        for dis in disarm_sources:
+            later = [d for d in dis if d.vehicle_ns > arm.vehicle_ns and (limit is None or d.vehicle_ns <= limit)]
+            if later:
+                disarm = min(later, key=lambda d: d.vehicle_ns)
+                break
+        if disarm is not None:
+            end_ns = disarm.vehicle_ns
+        else:
+            end_ns = limit if limit is not None else max(last_v or arm.vehicle_ns, arm.vehicle_ns)
+            notes.append("no disarming recorded: the flight's window ends "
+                         + ("at the next arming" if limit is not None else "with the recording"))
+        started, started_lt = _match_started(rec, arm, nxt)
+        ended = _match_ended(rec, arm, started_lt, nxt)
+        if started is None and not any_started and len(arms) == 1 and md.get("scenario"):
+            notes.append("no scenario_start event: the scenario named in the recording's metadata")
+            scen = _scenario_def(rec, None, notes)
+            name = md["scenario"]
+        elif started is None:
+            scen, name = None, MANUAL
+        else:
+            scen = _scenario_def(rec, started, notes)
+            name = started.scenario or (scen.name if scen else MANUAL)
+        duration_s = (started.duration_s if started is not None and started.duration_s > 0 else
+                      (scen.duration_s if scen is not None else None))
+        if duration_s is not None:
+            end_ns = min(end_ns, arm.vehicle_ns + int(round(duration_s * _S)))
+        if started is not None:
+            complete = bool(ended is not None and ended.ok and duration_s is not None
+                            and ended.scenario_time_s >= duration_s - 1e-3)
+            if not complete:
+                why = ("no scenario_end recorded" if ended is None else
+                       f"stopped at {ended.scenario_time_s:g} s of {duration_s if duration_s is not None else '?'} s"
+                       + (f": {ended.error}" if ended.error else ""))
+                notes.append(f"cut short ({why})")
+        elif name != MANUAL and duration_s is not None:
+            complete = disarm is not None and (end_ns - arm.vehicle_ns) >= int(round(duration_s * _S)) - _MS
+        else:
+            complete = disarm is not None
+        controller = (started.controller if started is not None and started.controller else None) \
+            or controller_name_of(_param_before(rec, "CTRL_TYPE", arm.wall_ns)) \
+            or (md.get("controller") or "").strip().lower() or controller_name_of(params_md.get("CTRL_TYPE")) \
+            or "unknown"
+        preset = (started.preset if started is not None and started.preset else None) \
+            or _name_of(_param_before(rec, "CTRL_PRESET", arm.wall_ns), PRESET_NAMES) \
+            or md.get("preset") or md.get("baselines") or _name_of(params_md.get("CTRL_PRESET"), PRESET_NAMES) or ""
+        seed_v = (started.seed if started is not None and started.seed is not None else None)
+        if seed_v is None:
+            p = _param_before(rec, "SIM_SEED", arm.wall_ns)
+            p = p if p is not None else params_md.get("SIM_SEED")
+            seed_v = int(p) if p is not None else None
+        timeout_s = _param_before(rec, "FS_SP_TIMEOUT", arm.wall_ns) or params_md.get("FS_SP_TIMEOUT") \
+            or param_default("FS_SP_TIMEOUT")
+        sysid, compid = _identity(rec, arm)
+        telemetry = None
+        if att is not None:
+            telemetry = _telemetry(rec, att, setpoints, arm.vehicle_ns, end_ns, int(timeout_s * _S), notes)
+        flights.append(Flight(
+            path=rec.path, index=i, scenario=name, controller=controller, preset=preset, seed=seed_v,
+            arm_ns=arm.vehicle_ns, end_ns=end_ns, complete=complete, armed_from=arm.how, scenario_def=scen,
+            lockstep=(setpoints.lockstep_reason is not None) if setpoints is not None else arm.lockstep,
+            sysid=sysid, compid=compid, arm_wall_ns=arm.wall_ns, telemetry=telemetry, notes=tuple(notes)))
+    return flights
+
+
+def _telemetry(rec: _Recording, att: dict[str, np.ndarray], setpoints: HeldSetpoints | None, arm_ns: int,
+               end_ns: int, timeout_ns: int, notes: list[str]) -> FlightSamples:
+    v_att = att["publish_time_ns"]
+    eta_tr = _window(v_att, _vec3(att, ("roll", "pitch", "yaw")), arm_ns, end_ns)
+    traces: dict[str, Trace] = {
+        "eta": eta_tr, "sigma": _window(v_att, _vec3(att, ("rollspeed", "pitchspeed", "yawspeed")), arm_ns, end_ns)}
+    tg = rec.cols.get(T_TARGET)
+    if tg is not None and len(tg["log_time_ns"]):
+        traces["eta_r1"] = _window(tg["publish_time_ns"], quat_rows_to_euler(np.asarray(tg["q"], float)),
+                                   arm_ns, end_ns)
+        traces["sigma_r"] = _window(tg["publish_time_ns"], _vec3(tg, ("body_roll_rate", "body_pitch_rate",
+                                                                     "body_yaw_rate")), arm_ns, end_ns)
+    dv = rec.cols.get(T_DEBUG)
+    if dv is not None and len(dv["log_time_ns"]):
+        names = np.array([str(n).rstrip("\0") for n in dv["name"]], dtype=object)
+        xyz = _vec3(dv, ("x", "y", "z"))
+        for name, key in DEBUG_KEYS.items():
+            sel = names == name
+            if sel.any():
+                traces[key] = _window(dv["publish_time_ns"][sel], xyz[sel], arm_ns, end_ns)
+    act = rec.cols.get(T_ACTUATORS)
+    if act is not None and len(act["log_time_ns"]):
+        a = np.asarray(act["actuator"], dtype=float)
+        if a.ndim == 2 and a.shape[1] >= 4:
+            traces["omega"] = _window(act["publish_time_ns"], a[:, :4], arm_ns, end_ns)
+    t = eta_tr.t_s
+    v = arm_ns + np.rint(t * 1e9).astype(np.int64)
+    keep = np.ones(len(t), dtype=bool)
+    if setpoints is not None and len(setpoints.vehicle_ns):
+        ref, has, stale = setpoints.at(v, timeout_ns)
+        if (stale & has).any():
+            notes.append(f"{int((stale & has).sum())} telemetry sample(s) more than {timeout_ns / 1e9:g} s after "
+                         "the last setpoint: reference taken as level (the vehicle's setpoint failsafe)")
+        if (~has).any():
+            notes.append(f"{int((~has).sum())} telemetry sample(s) before the first setpoint left out")
+        keep = has
+        sp_sel = (setpoints.vehicle_ns >= arm_ns) & (setpoints.vehicle_ns < end_ns)
+        r0, _, _ = setpoints.at(np.array([arm_ns]), timeout_ns)
+        traces["ref"] = Trace(np.concatenate([[0.0], (setpoints.vehicle_ns[sp_sel] - arm_ns) / 1e9]),
+                              np.vstack([r0, setpoints.euler_rad[sp_sel]]))
+    else:
+        ref = np.zeros_like(eta_tr.values)
+        notes.append("no SET_ATTITUDE_TARGET sent: reference taken as level (zero)")
+    u_d = None
+    ud = traces.get("u_D")
+    if ud is not None and len(ud.t_s):
+        u_d = _hold_at(ud.t_s, ud.values, t[keep])
+    nonfinite = int((~np.isfinite(eta_tr.values[keep]).all(axis=1)).sum()) if keep.any() else 0
+    if nonfinite:
+        notes.append(f"66 ms telemetry: {nonfinite} sample(s) with non-finite angles left out of the metrics")
+    if not keep.any():
+        notes.append("66 ms telemetry: no samples in the armed window")
+    return FlightSamples(SOURCE_TELEMETRY, rec.path, t[keep], eta_tr.values[keep], ref[keep],
+                         u_D_rad_s2=u_d, per_tick=False, traces=traces)

@@ -1,0 +1,119 @@
+"""What the UI may ask of the ground station (docs/architecture.md, "Parts and imports").
+
+The UI calls the methods of a `UiEngine` (all non-blocking) and receives everything as
+Textual messages (gcs.tui.messages) through the `post` callable given to `bind`
+(Textual's post_message is thread-safe). `UiEngine` itself has no vehicle: replay only,
+tests, snapshots; `LocalEngine` and `ProcessEngine` are the live ones.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from textual.message import Message
+
+from gcs.tui.messages import LinkNotice, StatusSnapshot
+from protocol.scenario import ClearEvent, Event, GustEvent, LoadEvent
+
+log = logging.getLogger(__name__)
+
+Post = Callable[[Message], object]
+
+#: Disturbance buttons: the paper's scenario 2 weights and scenario 3 gust (docs/architecture.md, "The link").
+ROLL_WEIGHT = LoadEvent(0.0, mass_kg=0.1, x_m=0.0, y_m=0.1, duration_s=0.0)
+PITCH_WEIGHT = LoadEvent(0.0, mass_kg=0.2, x_m=0.1, y_m=0.0, duration_s=0.0)
+GUST = GustEvent(0.0, peak1_N=0.60, peak2_N=0.40, decay_s=2.0)
+CLEAR = ClearEvent(0.0)
+DISTURBANCES: dict[str, tuple[str, Event]] = {
+    "roll_weight": ("hang the roll weight (0.1 kg at y = 0.1 m)", ROLL_WEIGHT),
+    "pitch_weight": ("hang the pitch weight (0.2 kg at x = 0.1 m)", PITCH_WEIGHT),
+    "gust": ("fire the gust (0.60 N / 0.40 N, decay 2 s)", GUST),
+    "clear": ("clear the disturbances", CLEAR),
+}
+
+
+def _drop(msg: Message) -> object:
+    """The `post` of an engine not bound to an app yet."""
+
+
+class UiEngine:
+    """What the UI may ask of the ground station; every call returns at once.
+
+    This base does nothing (a UI with no vehicle); the answers come as messages
+    through `post`.
+    """
+
+    lockstep = False
+    connection = ""
+
+    def __init__(self) -> None:
+        self._post: Post = _drop
+
+    def bind(self, post: Post) -> None:
+        self._post = post
+
+    def post(self, msg: Message) -> None:
+        try:
+            self._post(msg)
+        except RuntimeError:  # the app's loop has closed
+            log.debug("post after the app closed", exc_info=True)
+
+    def start(self) -> None:
+        """Begin (connect, start a local SITL...): non-blocking."""
+
+    def close(self) -> None:
+        """End everything started; blocks until done."""
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Tests: block until the vehicle was found and its parameters fetched (or the start failed)."""
+        return True
+
+    def status(self) -> StatusSnapshot:
+        return StatusSnapshot()
+
+    def param_values(self) -> dict[str, float]:
+        return {}
+
+    def _none(self, what: str) -> None:
+        self.post(LinkNotice(f"{what}: no vehicle (replay only)", "warning"))
+
+    def arm(self, on: bool) -> None:
+        self._none("arm" if on else "disarm")
+
+    def run_scenario(self, name_or_path: str) -> None:
+        self._none("scenario")
+
+    def stop_scenario(self) -> None:
+        self._none("stop")
+
+    def set_reference_deg(self, roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
+        """The manual reference (deg); nothing without a vehicle."""
+
+    def disturbance(self, key: str) -> None:
+        self._none("disturbance")
+
+    def set_param(self, name: str, value: float) -> None:
+        self._none(f"set {name}")
+
+    def fetch_params(self) -> None:
+        """Read the parameter table again; nothing without a vehicle."""
+
+    def set_controller(self, name: str) -> None:
+        self._none("controller")
+
+    def set_preset(self, name: str) -> None:
+        self._none("preset")
+
+    def toggle_recording(self) -> None:
+        self._none("recording")
+
+    @property
+    def recording(self) -> str:
+        """The path being recorded to, "" when not recording."""
+        return ""
+
+    @property
+    def flying(self) -> bool:
+        """A scenario is in flight."""
+        return False

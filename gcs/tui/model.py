@@ -1,0 +1,44 @@
+"""The app's model as the screens see it: `GroundStation` (a Protocol of what they read of
+the app and ask of it) and `ParamRow` (what the UI knows of one parameter).
+
+The screens depend on this, not on gcs.tui.app (which imports the screens), so no import
+circle forms; GroundStationApp satisfies the Protocol.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from gcs.tui.engine.interface import UiEngine
+from gcs.tui.messages import ScenarioResult, StatusSnapshot
+from gcs.tui.telemetry import PlotStore
+
+
+@dataclass(slots=True)
+class ParamRow:
+    """What the UI knows of one parameter."""
+
+    value: float | None = None
+    state: str = ""  #: "", "sent", "accepted", "refused"
+    reason: str = ""
+    requested: float | None = None
+
+
+class GroundStation(Protocol):
+    """The model the screens draw from (see GroundStationApp)."""
+
+    engine: UiEngine
+    status: StatusSnapshot
+    live_store: PlotStore
+    param_rows: dict[str, ParamRow]
+    log_history: list[tuple[str, Any, str, int]]
+    results: list[ScenarioResult]
+    plot_fps: float
+    log_clock: bool
+    log_dir: Path
+
+    def switch_to(self, name: str) -> None: ...
+
+    def log_add(self, kind: str, sev_or_level: Any, text: str, wall_ns: int = 0) -> None: ...

@@ -1,0 +1,157 @@
+"""MAVLink frames found in bytes, one datagram at a time. Pure, no I/O.
+
+`parse_bytes(data, decoder)` finds every frame in `data` and decodes it with pymavlink's
+public `MAVLink.decode` (which checks the length, the CRC and the payload; it keeps no
+state between calls), so what one datagram holds never changes how the next is read:
+a datagram that ends inside a frame is counted as `truncated` and forgotten, and the
+frames of the next datagram are read from its own first byte (docs/architecture.md,
+"The link").
+
+The framing resynchronises inside a datagram too: a start byte whose frame does not
+decode (bad CRC, bad length, unknown incompatibility flags) or does not fit is counted as
+one bad piece and the search goes on from the byte after it, so a good frame behind a
+corrupt one in the same datagram is kept. Bytes before a start byte are one bad piece.
+
+For a byte stream (TCP, a serial port) `stream=True` keeps the start of a frame still
+arriving as `tail`, to be given back in front of the next read.
+
+Each frame comes with its header read from its own bytes (system, component, signed
+flag), also for a message id the dialect does not know (pymavlink's MAVLink_unknown has
+no header of its own).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mav
+
+__all__ = ["Frame", "ParsedBytes", "has_nonfinite", "parse_bytes", "MAX_FRAME_BYTES"]
+
+STX_V2 = 0xFD
+STX_V1 = 0xFE
+HEADER_V2 = 10
+HEADER_V1 = 6
+CRC_BYTES = 2
+SIGNATURE_BYTES = 13
+IFLAG_SIGNED = 0x01
+#: the longest MAVLink 2 frame: header, 255 payload bytes, CRC, signature
+MAX_FRAME_BYTES = HEADER_V2 + 255 + CRC_BYTES + SIGNATURE_BYTES
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One decoded frame: the message, its sender from the header, and whether it is signed
+    (MAVLink 2 incompatibility flag 0x01; the signature itself is checked by the caller)."""
+
+    msg: Any
+    sysid: int
+    compid: int
+    signed: bool
+    known: bool  #: the dialect knows its message id (else msg is a MAVLink_unknown)
+
+
+@dataclass(slots=True)
+class ParsedBytes:
+    """What one datagram (or one read of a stream) held."""
+
+    frames: list[Frame] = field(default_factory=list)
+    bad: int = 0  #: pieces that are not a frame: garbage, bad CRC, bad length, bad flags
+    truncated: int = 0  #: 1 when a datagram ends inside a frame
+    tail: bytes = b""  #: stream mode: the start of a frame still arriving
+
+    @property
+    def faulty(self) -> bool:
+        """The bytes held anything that is not a whole frame."""
+        return bool(self.bad or self.truncated)
+
+
+def _next_stx(data: bytes, start: int) -> int:
+    a = data.find(STX_V2, start)
+    b = data.find(STX_V1, start)
+    if a < 0:
+        return b
+    if b < 0:
+        return a
+    return min(a, b)
+
+
+def _frame_length(data: bytes, stx: int) -> int | None:
+    """Total bytes of the frame starting at stx, or None while its header is incomplete."""
+    if data[stx] == STX_V2:
+        if stx + 3 > len(data):
+            return None
+        signed = data[stx + 2] & IFLAG_SIGNED
+        return HEADER_V2 + data[stx + 1] + CRC_BYTES + (SIGNATURE_BYTES if signed else 0)
+    if stx + 2 > len(data):
+        return None
+    return HEADER_V1 + data[stx + 1] + CRC_BYTES
+
+
+def _decode(decoder: mav.MAVLink, frame: bytes) -> Frame | None:
+    v2 = frame[0] == STX_V2
+    if v2 and frame[2] & ~IFLAG_SIGNED & 0xFF:
+        return None  # an incompatibility flag this MAVLink does not know: the frame cannot be read
+    try:
+        msg = decoder.decode(bytearray(frame))
+    except mav.MAVError:
+        return None
+    if v2:
+        sysid, compid, signed = frame[5], frame[6], bool(frame[2] & IFLAG_SIGNED)
+    else:
+        sysid, compid, signed = frame[3], frame[4], False
+    return Frame(msg, sysid, compid, signed, not isinstance(msg, mav.MAVLink_unknown))
+
+
+def parse_bytes(data: bytes | bytearray, decoder: mav.MAVLink, *, stream: bool = False) -> ParsedBytes:
+    """Every frame in `data` (see the module docstring). decoder: a pymavlink MAVLink used
+    only for its stateless `decode` (give it no signing key: signatures are the caller's)."""
+    data = bytes(data)
+    out = ParsedBytes()
+    n = len(data)
+    pos = 0
+    while pos < n:
+        stx = _next_stx(data, pos)
+        if stx < 0:
+            out.bad += 1  # bytes with no start byte at all
+            break
+        if stx > pos:
+            out.bad += 1  # garbage before a start byte
+        total = _frame_length(data, stx)
+        if total is None or stx + total > n:
+            if stream:
+                out.tail = data[stx:]
+                return out
+            nxt = _next_stx(data, stx + 1)
+            if nxt < 0:
+                out.truncated += 1  # the datagram ends inside this frame
+                break
+            out.bad += 1  # a start byte whose frame does not fit: look further
+            pos = nxt
+            continue
+        frame = _decode(decoder, data[stx:stx + total])
+        if frame is None:
+            out.bad += 1
+            nxt = _next_stx(data, stx + 1)
+            if nxt < 0:
+                break
+            pos = nxt
+            continue
+        out.frames.append(frame)
+        pos = stx + total
+    return out
+
+
+def has_nonfinite(msg: Any) -> bool:
+    """Whether a decoded message has a NaN or infinite float field (scalar or in an array)."""
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name, None)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return True
+        elif isinstance(v, (list, tuple)):
+            if any(isinstance(x, float) and not math.isfinite(x) for x in v):
+                return True
+    return False

@@ -1,0 +1,106 @@
+"""Offline flights for the closed-loop and regression tests: the one adapter to the offline runner.
+
+It holds no tests. `fly_offline` flies a built-in scenario (optionally cut short) with
+one controller, baseline preset and seed, and returns what the vehicle recorded tick by
+tick. In-process it collects the vehicle's own tick records through `run_offline`'s
+`on_tick`, so it does not depend on the runner's result type; when the in-process runner
+is gone or takes no `on_tick`, it runs `sitl sim --json` as a subprocess instead (then
+only the metrics come back). The metrics come from `protocol.results.flight_metrics`, the
+one place they are computed.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import re
+import subprocess
+import sys
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+
+from protocol.params import ParamStore, preset_index
+from protocol.results import AXIS_NAMES, MAX_ABS_ERROR_DEG, FlightSeries, flight_metrics
+from protocol.scenario import parse_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+
+Vec3f = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class OfflineFlight:
+    """One offline flight. t_s: time since arming (s); eta_rad: the attitude estimate the
+    controller saw; eta_ref_rad: the raw setpoint held; eta_true_rad: the true attitude (all N x 3).
+    Arrays are empty when the flight came from the subprocess (metrics only)."""
+
+    scenario: str
+    duration_s: float
+    controller: str
+    preset: str
+    seed: int
+    t_s: np.ndarray
+    eta_rad: np.ndarray
+    eta_ref_rad: np.ndarray
+    eta_true_rad: np.ndarray
+    max_abs_error_deg: Vec3f
+
+
+def scenario_text(name: str, duration_s: float | None = None) -> str:
+    """The TOML text of a built-in scenario, its duration replaced when duration_s is given."""
+    text = (resources.files("protocol") / "scenarios" / f"{name}.toml").read_text()
+    if duration_s is None:
+        return text
+    out, n = re.subn(r"(?m)^duration_s\s*=.*$", f"duration_s = {float(duration_s)!r}", text, count=1)
+    if n != 1:
+        raise ValueError(f"scenario {name}: no top-level duration_s line to shorten")
+    return out
+
+
+def fly_offline(name: str, controller: str, preset: str = "paper", seed: int = 1,
+                duration_s: float | None = None) -> OfflineFlight:
+    """Fly built-in scenario `name` (cut to duration_s if given) offline; see the module doc."""
+    text = scenario_text(name, duration_s)
+    scenario = parse_scenario(text, source=f"{name}.toml")
+    try:
+        from sitl import offline
+    except ImportError:
+        return _fly_subprocess(text, name, scenario.duration_s, controller, preset, seed)
+    run_offline = getattr(offline, "run_offline", None)
+    if run_offline is None or "on_tick" not in inspect.signature(run_offline).parameters:
+        return _fly_subprocess(text, name, scenario.duration_s, controller, preset, seed)
+    params = ParamStore({"CTRL_PRESET": preset_index(preset), "SIM_SEED": seed})
+    recs: list = []
+    run_offline(scenario, controller, params, on_tick=recs.append)
+    t_ns = np.array([r.t_ns for r in recs], dtype=np.int64)
+    t_s = (t_ns - t_ns[0]) / 1e9
+    eta = np.array([r.eta for r in recs], dtype=float)
+    ref = np.array([r.eta_ref for r in recs], dtype=float)
+    true = np.array([r.truth_eta for r in recs], dtype=float)
+    m = flight_metrics(FlightSeries(t_s=t_s, eta_rad=eta, eta_ref_rad=ref, eta_true_rad=true))
+    mx = m.get(MAX_ABS_ERROR_DEG)
+    assert mx is not None
+    return OfflineFlight(name, scenario.duration_s, controller, preset, seed, t_s, eta, ref, true,
+                         tuple(float(v) for v in mx.as_tuple()))  # type: ignore[arg-type]
+
+
+def _fly_subprocess(text: str, name: str, duration_s: float, controller: str, preset: str,
+                    seed: int) -> OfflineFlight:
+    """`sitl sim --json` on the scenario text; only the metrics come back."""
+    with TemporaryDirectory() as d:
+        path = Path(d) / f"{name}.toml"
+        path.write_text(text)
+        out = subprocess.run([sys.executable, "-m", "sitl", "sim", "--json", "--no-log", "--scenario", str(path),
+                              "--controller", controller, "--baselines", preset, "--seed", str(seed)],
+                             cwd=REPO, capture_output=True, text=True, timeout=300)
+    if out.returncode != 0:
+        raise RuntimeError(f"sitl sim --json failed ({out.returncode}): {out.stderr.strip()[-500:]}")
+    run = json.loads(out.stdout)["runs"][0]
+    mx = run["metrics"][MAX_ABS_ERROR_DEG]
+    empty = np.zeros((0, 3))
+    return OfflineFlight(name, duration_s, controller, preset, seed, np.zeros(0), empty, empty, empty,
+                         tuple(float(mx[a]) for a in AXIS_NAMES))  # type: ignore[arg-type]
