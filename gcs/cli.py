@@ -7,7 +7,7 @@
     gcs recover LOG.mcap
     gcs export LOG.mcap --tlog OUT.tlog
     gcs import IN.tlog --mcap OUT.mcap
-    gcs report LOG.mcap... --out DIR [--onboard SITL.mcap] [--json]
+    gcs report LOG.mcap... --out DIR [--onboard SITL.mcap...] [--json]
     gcs replay LOG.mcap
 
 Options anywhere: every option means the same before or after the sub-command
@@ -137,7 +137,9 @@ OPTIONS: tuple[Option, ...] = (
     Option(("--out",), frozenset({"report"}), None,
            {"metavar": "DIR", "help": "folder of the report (required unless --json)"}),
     Option(("--onboard",), frozenset({"report"}), None,
-           {"action": "append", "metavar": "SITL.mcap", "help": "an onboard log of the SITL (repeatable)"}),
+           {"action": "extend", "nargs": "+", "metavar": "SITL.mcap",
+            "help": "onboard logs of the SITL (one or more files, repeatable); each flight is paired with "
+                    "its own by the vehicle's identity and clock"}),
 )
 
 #: options a sub-command cannot do without (checked after merging both places)
@@ -160,6 +162,13 @@ def _add_options(p: argparse.ArgumentParser, prefix: str, commands: str) -> None
         kw = dict(opt.kwargs)
         kw["dest"] = prefix + opt.dest
         kw["default"] = argparse.SUPPRESS
+        if prefix == _TOP and kw.get("nargs") == "+":
+            # before the sub-command a list option takes one value per flag, or it would
+            # swallow the sub-command's name; after it, one or more
+            kw.pop("nargs")
+            kw["action"] = "append"
+        if kw.get("action") not in ("store_true", "store_false", "count") and "metavar" not in kw:
+            kw["metavar"] = opt.dest.upper()
         where = ", ".join(sorted("gcs" if c == TUI else c for c in opt.commands))
         if commands == "*":
             kw["help"] = f"{kw.get('help', '')} [{where}]"
@@ -218,9 +227,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
             raise UsageError(f"{'/'.join(opt.flags)} does not apply to `{shown}` (it is an option of {where})")
         if not given:
             value = list(opt.default) if isinstance(opt.default, list) else opt.default
-            if opt.action == "append":
+            if opt.action in ("append", "extend"):
                 value = []
-        elif opt.action == "append":
+        elif opt.action in ("append", "extend"):
             value = (top if top is not missing else []) + (sub if sub is not missing else [])
         elif opt.action == "count":
             value = (top if top is not missing else 0) + (sub if sub is not missing else 0)

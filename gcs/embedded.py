@@ -62,7 +62,8 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name or "libc.so.6", use_errno=True)
-        return libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+        status: int = libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        return status == 0
     except (OSError, AttributeError):
         return False
 
@@ -95,7 +96,7 @@ class EmbeddedSitl:
         self.stop_timeout_s = stop_timeout_s
         self.cwd = cwd
         self.python = python
-        self.proc: subprocess.Popen | None = None
+        self.proc: subprocess.Popen[str] | None = None
         self.address: tuple[str, int] | None = None
         self._lines: deque[str] = deque(maxlen=40)
         self._listen = threading.Event()

@@ -29,10 +29,11 @@ from __future__ import annotations
 
 import functools
 import logging
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO, TypeAlias
 
 import orjson
 from pymavlink.dialects.v20 import common as mavlink
@@ -59,6 +60,12 @@ MAX_QUEUE = 100_000  #: queued items (minutes of traffic) before record() counts
 SLICE = 4  #: items the writer thread encodes per slice (~100 us holding the GIL), then it pauses
 _UINT64_MAX = 2**64 - 1
 
+Message: TypeAlias = mavlink.MAVLink_message  #: a pymavlink message, packed or parsed
+MessageClass: TypeAlias = type[mavlink.MAVLink_message]
+JsonObject: TypeAlias = dict[str, Any]
+#: A queued item: ("f", direction, message, log_time_ns), ("e", event, log_time_ns) or ("m", metadata).
+_Item: TypeAlias = tuple[Any, ...]
+
 _INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1),
     "int16_t": (-(2**15), 2**15 - 1), "uint16_t": (0, 2**16 - 1),
@@ -70,7 +77,7 @@ _INT_RANGES = {
 
 # --- decoded channels: schema and fields from pymavlink's definitions -------------
 
-def is_decodable(msg) -> bool:
+def is_decodable(msg: Message) -> bool:
     """True for a message of a known type (not BAD_DATA / UNKNOWN_<id>)."""
     cls = type(msg)
     # Generated message classes define their own field tables; BAD_DATA and UNKNOWN_<id>
@@ -78,20 +85,20 @@ def is_decodable(msg) -> bool:
     return "fieldtypes" in vars(cls) and "array_lengths" in vars(cls) and bool(cls.fieldnames)
 
 
-def _field_schema(ftype: str, length: int, unit: str, enum: str, display: str) -> dict:
-    notes = []
+def _field_schema(ftype: str, length: int, unit: str, enum: str, display: str) -> JsonObject:
+    notes: list[str] = []
     if unit:
         notes.append(f"unit {unit}")
     if enum:
         notes.append(f"{'bitmask' if display == 'bitmask' else 'enum'} {enum} (integer)")
     if ftype == "char":
-        schema: dict = {"type": "string"}
+        schema: JsonObject = {"type": "string"}
         if length:
             schema["maxLength"] = length
             notes.append(f"char[{length}]")
     else:
         if ftype in ("float", "double"):
-            item: dict = number_or_non_finite_schema()
+            item: JsonObject = number_or_non_finite_schema()
             notes.append('NaN/inf written as "NaN", "Infinity", "-Infinity"')
         else:
             lo, hi = _INT_RANGES.get(ftype, (None, None))
@@ -105,7 +112,7 @@ def _field_schema(ftype: str, length: int, unit: str, enum: str, display: str) -
 
 
 @functools.cache
-def _schema_for_class(cls) -> dict:
+def _schema_for_class(cls: MessageClass) -> JsonObject:
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
     types = dict(zip(cls.fieldnames, cls.fieldtypes))
     units = getattr(cls, "fieldunits_by_name", {}) or {}
@@ -125,7 +132,7 @@ def _schema_for_class(cls) -> dict:
     }
 
 
-def mavlink_json_schema(msg_or_class) -> dict:
+def mavlink_json_schema(msg_or_class: Message | MessageClass) -> JsonObject:
     """The jsonschema of a MAVLink message type's decoded fields (fieldnames order).
 
     Integers with their C range; float/double as number, marked as possibly one of the
@@ -138,13 +145,13 @@ def mavlink_json_schema(msg_or_class) -> dict:
 
 
 @functools.cache
-def _char_fields(cls) -> frozenset:
+def _char_fields(cls: MessageClass) -> frozenset[str]:
     return frozenset(n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char")
 
 
-def mavlink_fields(msg) -> dict:
+def mavlink_fields(msg: Message) -> JsonObject:
     """The decoded fields of a message as JSON-ready values (fieldnames order)."""
-    out = {}
+    out: JsonObject = {}
     for name in msg.fieldnames:
         value = getattr(msg, name)
         if isinstance(value, (bytes, bytearray)):  # an encoded, not decoded, message
@@ -156,7 +163,7 @@ def mavlink_fields(msg) -> dict:
     return out
 
 
-def vehicle_time_ns(msg, default_ns: int) -> int:
+def vehicle_time_ns(msg: Message, default_ns: int) -> int:
     """The time the message carries (time_boot_ms * 1e6 or time_usec * 1e3, ns), else default_ns."""
     t = getattr(msg, "time_boot_ms", None)
     if isinstance(t, int) and not isinstance(t, bool):
@@ -168,14 +175,14 @@ def vehicle_time_ns(msg, default_ns: int) -> int:
 
 
 @functools.cache
-def _float_fields(cls) -> tuple[str, ...]:
+def _float_fields(cls: MessageClass) -> tuple[str, ...]:
     return tuple(n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t in ("float", "double"))
 
 
-def _with_non_finite_strings(fields: dict, cls) -> dict:
-    """fields with every NaN/inf float (scalar or in an array) as its string."""
+def _with_non_finite_strings(fields: JsonObject, msg: Message) -> JsonObject:
+    """msg's fields with every NaN/inf float (scalar or in an array) as its string."""
     out = dict(fields)
-    for name in _float_fields(cls):
+    for name in _float_fields(msg.__class__):
         value = out.get(name)
         if isinstance(value, float):
             out[name] = encode_non_finite(value)
@@ -184,12 +191,12 @@ def _with_non_finite_strings(fields: dict, cls) -> dict:
     return out
 
 
-def mavlink_json_bytes(msg) -> bytes:
+def mavlink_json_bytes(msg: Message) -> bytes:
     """The JSON bytes of a decoded message's fields (non-finite floats as strings)."""
     fields = mavlink_fields(msg)
     data = orjson.dumps(fields, default=json_default, option=JSON_OPTIONS)
     if b"null" in data:  # orjson wrote a NaN/inf as null (or a text says "null"): write them as strings
-        data = orjson.dumps(_with_non_finite_strings(fields, type(msg)), default=json_default, option=JSON_OPTIONS)
+        data = orjson.dumps(_with_non_finite_strings(fields, msg), default=json_default, option=JSON_OPTIONS)
     return data
 
 
@@ -203,7 +210,7 @@ class MavlinkLogWriter:
     chunk whose second of log time has passed even when no new message arrives.
     """
 
-    def __init__(self, stream: BinaryIO, metadata: dict | None = None, compression: str = "zstd"):
+    def __init__(self, stream: BinaryIO, metadata: JsonObject | None = None, compression: str = "zstd") -> None:
         self._w = McapWriter(stream, library=LIBRARY, compression=compression, chunk_bytes=CHUNK_BYTES)
         w = self._w
         if metadata is not None:  # first: a file cut anywhere after its first kilobyte still names its flight
@@ -232,7 +239,7 @@ class MavlinkLogWriter:
             self.first_log_time_ns = log_time
         self.last_log_time_ns = log_time
 
-    def write_frame(self, direction: str, frame: bytes | None, msg, log_time_ns: int) -> None:
+    def write_frame(self, direction: str, frame: bytes | None, msg: Message | None, log_time_ns: int) -> None:
         """One MAVLink frame. frame: its wire bytes (None: no raw record); msg: the
         message decoded from those bytes (None or BAD_DATA/UNKNOWN: no decoded record)."""
         publish = vehicle_time_ns(msg, log_time_ns) if msg is not None else log_time_ns
@@ -252,7 +259,7 @@ class MavlinkLogWriter:
         self._add(self._events, log_time_ns, log_time_ns,
                   orjson.dumps(to_json(event), default=json_default, option=JSON_OPTIONS))
 
-    def write_metadata(self, metadata: dict) -> None:
+    def write_metadata(self, metadata: JsonObject) -> None:
         """A metadata record "rdcdrc" (values as strings; later records override earlier keys)."""
         self._w.add_metadata(METADATA_NAME, metadata_strings(metadata))
 
@@ -300,13 +307,13 @@ class Recorder:
     def __init__(
         self,
         path: str | Path,
-        metadata: dict,
+        metadata: JsonObject,
         clock: Callable[[], int] = time.time_ns,
         *,
         on_error: Callable[[str], None] | None = None,
         opener: Callable[[Path], BinaryIO] | None = None,
         max_queue: int = MAX_QUEUE,
-    ):
+    ) -> None:
         self.path = Path(path)
         self.error: str | None = None
         self.error_count = 0
@@ -317,7 +324,7 @@ class Recorder:
         self._closed = False
         self._core: MavlinkLogWriter | None = None
         self._stream: BinaryIO | None = None
-        self._bg: BackgroundWriter | None = None
+        self._bg: BackgroundWriter[_Item] | None = None
         self._decoder = mavlink.MAVLink(None)  # writer thread only: decodes frames from their bytes
         self._decoder.robust_parsing = True
         try:
@@ -330,7 +337,7 @@ class Recorder:
                                     on_idle=self._idle, max_queue=max_queue, slice_len=SLICE)
 
     # -- the callers' side ----------------------------------------------------------
-    def record(self, direction: str, msg, log_time_ns: int | None = None) -> None:
+    def record(self, direction: str, msg: Message, log_time_ns: int | None = None) -> None:
         """Record one sent ('tx') or received ('rx') pymavlink message, packed or parsed
         (its get_msgbuf() holds the frame). log_time_ns: wall clock ns, default clock()."""
         if direction != "rx" and direction != "tx":
@@ -344,11 +351,11 @@ class Recorder:
             raise TypeError(f"record_event takes a gcs.events event, got {type(event).__name__}")
         self._put(("e", event, self._clock() if log_time_ns is None else log_time_ns))
 
-    def update_metadata(self, metadata: dict) -> None:
+    def update_metadata(self, metadata: JsonObject) -> None:
         """Add another "rdcdrc" metadata record (e.g. results at the end); call before close()."""
         self._put(("m", dict(metadata)))
 
-    def _put(self, item: tuple) -> None:
+    def _put(self, item: _Item) -> None:
         bg = self._bg
         if bg is None:
             self._dropped_early += 1
@@ -360,7 +367,7 @@ class Recorder:
         """Items not recorded (queue full, recording stopped by an error, or closed)."""
         return self._dropped_early + (self._bg.dropped if self._bg is not None else 0)
 
-    def stats(self) -> dict:
+    def stats(self) -> JsonObject:
         """messages (MCAP messages written), frames, bytes (file size so far), duration_s
         (log time from first to last message), dropped, queued, error, error_count."""
         core = self._core
@@ -379,7 +386,7 @@ class Recorder:
         }
 
     @property
-    def writer_thread(self):
+    def writer_thread(self) -> threading.Thread | None:
         """The writer thread (benchmarks read its CPU time), or None."""
         return self._bg.thread if self._bg is not None else None
 
@@ -395,11 +402,11 @@ class Recorder:
     def __enter__(self) -> Recorder:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     # -- the writer thread -------------------------------------------------------------
-    def _handle(self, item: tuple) -> None:
+    def _handle(self, item: _Item) -> None:
         core = self._core
         if core is None:  # pragma: no cover - the thread runs only with a core
             return
@@ -419,7 +426,7 @@ class Recorder:
         if self._core is not None:
             self._core.end_chunk_if_stale(self._clock())
 
-    def _wire_decode(self, frame, msg):
+    def _wire_decode(self, frame: bytes, msg: Message) -> Message:
         """The message as its bytes say: a sent message's fields float32-rounded as the
         receiver sees them, and exactly what a tlog import decodes. msg itself if the bytes
         do not decode (then the raw frame is still kept)."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -66,7 +66,7 @@ class AxisValues:
         return {a: _json_float(v) for a, v in zip(AXIS_NAMES, self.as_tuple())}
 
     @classmethod
-    def of(cls, values) -> AxisValues:
+    def of(cls, values: Iterable[float | None]) -> AxisValues:
         v = [None if x is None else float(x) for x in values]
         return cls(v[0], v[1], v[2])
 
@@ -121,7 +121,7 @@ def _json_float(v: float | None) -> float | None:
 
 def tracking_errors_rad(eta_rad: np.ndarray, eta_ref_rad: np.ndarray) -> np.ndarray:
     """eta - eta_ref per sample (N x 3), the yaw column wrapped to (-pi, pi]."""
-    e = np.asarray(eta_rad, dtype=float) - np.asarray(eta_ref_rad, dtype=float)
+    e: np.ndarray = np.asarray(eta_rad, dtype=float) - np.asarray(eta_ref_rad, dtype=float)
     if e.ndim == 2 and e.shape[0]:
         e[:, 2] = wrap_pi_array(e[:, 2])
     return e

@@ -87,7 +87,8 @@ def _run_server(args: argparse.Namespace) -> int:
 
 
 def _run_sim(args: argparse.Namespace) -> int:
-    from protocol.results import results_document
+    from protocol.metrics import format_table
+    from protocol.results import AXIS_NAMES, results_document
     from sitl.offline import OfflineFlightError, run_offline
     from sitl.onboard_log import OnboardLog, default_log_path
 
@@ -130,9 +131,9 @@ def _run_sim(args: argparse.Namespace) -> int:
         runs[ctrl] = run
         human.write(f"{scenario.name} / {ctrl}: {run.duration_s:g} s simulated in {run.wall_s:.2f} s wall "
                     f"({run.duration_s / max(run.wall_s, 1e-9):.0f}x real time)\n")
+        max_deg, rms_deg = run.max_error_deg, run.rms_error_deg
         for ax, axis in enumerate(AXIS_NAMES):
-            human.write(f"  {axis:<5}  max |e| {run.stats.max_deg[ax]:7.3f} deg   "
-                        f"rms {run.stats.rms_deg[ax]:7.3f} deg\n")
+            human.write(f"  {axis:<5}  max |e| {max_deg[ax]:7.3f} deg   rms {rms_deg[ax]:7.3f} deg\n")
         for note in run.notes:
             human.write(f"  vehicle: {note}\n")
         if onboard is not None:
@@ -140,7 +141,7 @@ def _run_sim(args: argparse.Namespace) -> int:
     if args.compare:
         title = (f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, "
                  f"baselines {args.baselines})")
-        human.write("\n" + format_table({c: r.stats for c, r in runs.items()},
+        human.write("\n" + format_table({c: r.metrics for c, r in runs.items()},
                                         scenario.paper_max_error_deg or None, title) + "\n")
     if args.json:
         sys.stdout.write(results_document([r.run_result() for r in runs.values()]) + "\n")

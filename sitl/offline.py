@@ -15,9 +15,11 @@ The flight arms at vehicle time 0; tick k of the scenario is vehicle tick k.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -25,7 +27,6 @@ from pymavlink.dialects.v20 import common as mav
 from protocol import telemetry as tm
 from protocol.link import GCS_COMPID, GCS_SYSID, HEARTBEAT_PERIOD_NS, SETPOINT_PERIOD_NS
 from protocol.mapping import nominal_thrust_norm
-from protocol.metrics import ErrorStats, settling_times_s
 from protocol.params import PRESET_NAMES, ParamStore, controller_index
 from protocol.results import (
     MAX_ABS_ERROR_DEG,
@@ -35,6 +36,7 @@ from protocol.results import (
     RunResult,
     flight_metrics,
     run_name,
+    step_responses,
 )
 from protocol.scenario import Scenario, event_tick, tick_time_s
 from sitl.endpoint import MEMORY_PEER, MemoryEndpoint
@@ -42,6 +44,9 @@ from sitl.link_handler import LinkHandler
 from sitl.records import TickRecord
 from sitl.service import VehicleService
 from sitl.vehicle import TICK_NS, Vehicle
+
+if TYPE_CHECKING:
+    from protocol.metrics import ErrorStats
 
 SETPOINT_EVERY_TICKS = SETPOINT_PERIOD_NS // TICK_NS
 HEARTBEAT_EVERY_TICKS = HEARTBEAT_PERIOD_NS // TICK_NS
@@ -59,18 +64,19 @@ class OfflineRun:
 
     t_s: time since arming (s); eta_rad: the attitude estimate the controller saw;
     eta_ref_rad: the raw setpoint the vehicle held; eta_true_rad: the true attitude;
-    u_D_rad_s2: the control output; saturated: a rotor at a limit, per tick. stats:
-    max and RMS of the estimate's error (from `protocol.results.flight_metrics`).
-    notes: what the vehicle refused or reported on the way (STATUSTEXT of warnings).
+    u_D_rad_s2: the control output; saturated: a rotor at a limit, per tick.
+    metrics: `protocol.results.flight_metrics` over every tick; steps: every step of the
+    reference as `protocol.results.step_responses` gives it (axis, step time s, settling
+    time s, overshoot %). notes: what the vehicle refused or reported on the way
+    (STATUSTEXT of warnings).
     """
 
     scenario: str
     controller: str
     preset: str
     seed: int
-    stats: ErrorStats
     metrics: FlightMetrics
-    settling: list[tuple[int, float, float]]
+    steps: list[tuple[int, float, float, float]]
     wall_s: float
     duration_s: float
     t_s: np.ndarray
@@ -82,6 +88,24 @@ class OfflineRun:
     rejected_measurements: int
     complete: bool
     notes: tuple[str, ...] = ()
+
+    @property
+    def max_error_deg(self) -> tuple[float, float, float]:
+        """max |eta - eta_ref| per axis (roll, pitch, yaw), deg: the metric MAX_ABS_ERROR_DEG."""
+        return _axes(self.metrics, MAX_ABS_ERROR_DEG)
+
+    @property
+    def rms_error_deg(self) -> tuple[float, float, float]:
+        """RMS of eta - eta_ref per axis, deg: the metric RMS_ERROR_DEG."""
+        return _axes(self.metrics, RMS_ERROR_DEG)
+
+    @property
+    def stats(self) -> ErrorStats:
+        """Transitional, for callers not yet moved to `metrics` / `max_error_deg` (some tests):
+        the same figures as a protocol.metrics.ErrorStats."""
+        from protocol.metrics import ErrorStats
+
+        return ErrorStats(self.max_error_deg, self.rms_error_deg, self.metrics.samples)
 
     def run_result(self) -> RunResult:
         """This flight as a run of the `--json` document (source "offline")."""
@@ -95,36 +119,43 @@ class _GroundStation:
     """The in-process ground station of an offline flight: packs frames, delivers them, reads the answers."""
 
     def __init__(self, endpoint: MemoryEndpoint, service: VehicleService) -> None:
-        self._ep = endpoint
-        self._service = service
+        self._deliver = endpoint.deliver
+        self._sent = endpoint.sent
+        self._pass = service.lockstep_pass
         self._codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
         self.notes: list[str] = []
 
     def send(self, msg: mav.MAVLink_message) -> list[mav.MAVLink_message]:
         """Deliver one frame, let the vehicle act on it; the messages the vehicle sent back."""
         codec = self._codec
-        self._ep.deliver(msg.pack(codec), MEMORY_PEER)
+        self._deliver(msg.pack(codec), MEMORY_PEER)
         codec.seq = (codec.seq + 1) & 0xFF
-        self._service.lockstep_pass()
-        sent = self._ep.sent
+        self._pass()
+        sent = self._sent
         out = [m for m, _ in sent]  # type: ignore[misc]
         sent.clear()
         return out
 
     def _read(self, replies: list[mav.MAVLink_message]) -> None:
         for m in replies:
-            if m.get_msgId() == mav.MAVLINK_MSG_ID_STATUSTEXT and m.severity <= mav.MAV_SEVERITY_WARNING:
+            if m.get_msgId() == _STATUSTEXT and m.severity <= mav.MAV_SEVERITY_WARNING:
                 self.notes.append(tm.join_statustext([m]))
 
     def setpoint(self, stamp_ms: int, eta_ref_rad: tuple[float, float, float], thrust_norm: float) -> None:
-        replies = self.send(tm.setpoint_message(stamp_ms, eta_ref_rad, thrust_norm))
+        """Send the setpoint stamped stamp_ms; OfflineFlightError unless SYSTEM_TIME acknowledges that stamp."""
+        codec = self._codec
+        self._deliver(tm.setpoint_message(stamp_ms, eta_ref_rad, thrust_norm).pack(codec), MEMORY_PEER)
+        codec.seq = (codec.seq + 1) & 0xFF
+        self._pass()
+        sent = self._sent
         acked = None
-        for m in replies:
-            mid = m.get_msgId()
+        for m, _ in sent:
+            mid = m.get_msgId()  # type: ignore[union-attr]
             if mid == _SYSTEM_TIME:
-                acked = m.time_boot_ms
+                acked = m.time_boot_ms  # type: ignore[union-attr]
             elif mid == _STATUSTEXT:
-                self._read([m])
+                self._read([m])  # type: ignore[list-item]
+        sent.clear()
         if acked != stamp_ms:
             raise OfflineFlightError(f"the setpoint stamped {stamp_ms} ms was acknowledged at {acked} ms")
 
@@ -142,6 +173,12 @@ class _GroundStation:
                                                            mav.MAV_STATE_ACTIVE, 3)))
 
 
+def _send_ticks(n_ticks: int, event_ticks: list[int]) -> list[int]:
+    """The ticks after which the ground station sends: every setpoint period, and each event's tick."""
+    return sorted({*range(SETPOINT_EVERY_TICKS, n_ticks + 1, SETPOINT_EVERY_TICKS),
+                   *(k for k in event_ticks if 0 < k <= n_ticks)})
+
+
 def run_offline(scenario: Scenario, controller: str, params: ParamStore | None = None,
                 on_tick: Callable[[TickRecord], None] | None = None) -> OfflineRun:
     """Fly `scenario` with `controller` ('pid', 'cdrc', 'rdcdrc'); on_tick receives every tick's record.
@@ -155,16 +192,8 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     handler = LinkHandler(vehicle, lockstep=True, unix_us=lambda: 0, monotonic_s=lambda: vehicle.t_ns * 1e-9)
     endpoint = MemoryEndpoint(encode_outgoing=False)
     gcs = _GroundStation(endpoint, VehicleService(endpoint, handler))
-    rec_log = _TickLog()
-    keep = rec_log.append
-    if on_tick is None:
-        handler.on_record = keep
-    else:
-        def both(rec: TickRecord) -> None:
-            keep(rec)
-            on_tick(rec)
-
-        handler.on_record = both
+    samples = _TickLog()
+    handler.on_record = samples.sink(on_tick)
     thrust_norm = nominal_thrust_norm(params.as_dict())
     n_ticks = scenario.n_ticks
     events = sorted(scenario.events, key=event_tick)
@@ -187,13 +216,12 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     send_events(0)
     next_event = event_tick(events[ei]) if ei < len(events) else -1
     every = SETPOINT_EVERY_TICKS
-    for tick in range(1, n_ticks + 1):
-        on_grid = tick % every == 0
-        if not on_grid and tick != next_event:
-            continue
-        if on_grid:
-            held = scenario.reference_rad(tick_time_s(tick))
-        gcs.setpoint(tick, held, thrust_norm)
+    reference = scenario.reference_rad
+    setpoint = gcs.setpoint
+    for tick in _send_ticks(n_ticks, [event_tick(e) for e in events]):
+        if tick % every == 0:
+            held = reference(tick_time_s(tick))
+        setpoint(tick, held, thrust_norm)
         if tick % HEARTBEAT_EVERY_TICKS == 0:
             gcs.heartbeat()
         if tick >= next_event >= 0:
@@ -203,47 +231,57 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
     wall = time.perf_counter() - wall0
     preset = PRESET_NAMES[int(params["CTRL_PRESET"])]
-    return _result(scenario, controller, preset, int(params["SIM_SEED"]), rec_log, wall, complete,
+    return _result(scenario, controller, preset, int(params["SIM_SEED"]), samples, wall, complete,
                    vehicle.guard.rejected_count, tuple(gcs.notes))
 
 
 class _TickLog:
-    """What the metrics need of every tick, kept as flat float lists (floats are not tracked by
-    the garbage collector, so a long flight does not slow every later collection)."""
+    """What the metrics need of every tick, kept as one flat list of floats (floats are not
+    tracked by the garbage collector, so a long flight does not slow every later collection):
+    per tick eta (3), eta_ref (3), the true eta (3), u_D (3), saturated (1)."""
 
-    __slots__ = ("eta", "ref", "true", "u_d", "sat")
+    WIDTH = 13
+    __slots__ = ("values",)
 
     def __init__(self) -> None:
-        self.eta: list[float] = []
-        self.ref: list[float] = []
-        self.true: list[float] = []
-        self.u_d: list[float] = []
-        self.sat: list[bool] = []
+        self.values: list[float] = []
 
-    def append(self, rec: TickRecord) -> None:
-        self.eta.extend(rec.eta)
-        self.ref.extend(rec.eta_ref)
-        self.true.extend(rec.truth_eta)
-        self.u_d.extend(rec.control.u_D)
-        self.sat.append(rec.saturated)
+    def sink(self, on_tick: Callable[[TickRecord], None] | None) -> Callable[[TickRecord], None]:
+        """The link handler's on_record: keeps the tick's samples, then passes the record to on_tick."""
+        ext = self.values.extend
+        if on_tick is None:
+            def keep(rec: TickRecord) -> None:
+                ext([*rec.eta, *rec.eta_ref, *rec.truth_eta, *rec.control.u_D, rec.saturated])
+
+            return keep
+        then = on_tick
+
+        def keep_and_pass(rec: TickRecord) -> None:
+            ext([*rec.eta, *rec.eta_ref, *rec.truth_eta, *rec.control.u_D, rec.saturated])
+            then(rec)
+
+        return keep_and_pass
+
+
+def _axes(metrics: FlightMetrics, name: str) -> tuple[float, float, float]:
+    v = metrics.get(name)
+    if v is None:
+        return (math.nan, math.nan, math.nan)
+    a, b, c = (math.nan if x is None else float(x) for x in v.as_tuple())
+    return (a, b, c)
 
 
 def _result(scenario: Scenario, controller: str, preset: str, seed: int, log: _TickLog, wall_s: float,
             complete: bool, rejected: int, notes: tuple[str, ...]) -> OfflineRun:
-    n = len(log.sat)
+    flat = np.array(log.values, dtype=float).reshape(-1, _TickLog.WIDTH)
+    n = flat.shape[0]
     t = np.arange(n) * TICK_NS / 1e9
-    eta = np.array(log.eta, dtype=float).reshape(n, 3)
-    ref = np.array(log.ref, dtype=float).reshape(n, 3)
-    true = np.array(log.true, dtype=float).reshape(n, 3)
-    u_d = np.array(log.u_d, dtype=float).reshape(n, 3)
-    sat = np.array(log.sat, dtype=bool)
+    eta = np.ascontiguousarray(flat[:, 0:3])
+    ref = np.ascontiguousarray(flat[:, 3:6])
+    true = np.ascontiguousarray(flat[:, 6:9])
+    u_d = np.ascontiguousarray(flat[:, 9:12])
+    sat = flat[:, 12] != 0.0
     metrics = flight_metrics(FlightSeries(t, eta, ref, eta_true_rad=true, u_D_rad_s2=u_d, saturated=sat,
                                           per_tick=True, step_reference=scenario.step_reference))
-    mx, rms = metrics.get(MAX_ABS_ERROR_DEG), metrics.get(RMS_ERROR_DEG)
-    assert mx is not None and rms is not None
-    stats = ErrorStats(tuple(float(x) for x in mx.as_tuple()), tuple(float(x) for x in rms.as_tuple()),  # type: ignore[arg-type]
-                       metrics.samples)
-    return OfflineRun(scenario.name, controller, preset, seed, stats, metrics, settling_times_s(t, eta, ref),
-                      wall_s, scenario.duration_s, t, eta, ref, true, u_d, sat, rejected, complete, notes)
-
-
+    return OfflineRun(scenario.name, controller, preset, seed, metrics, step_responses(t, eta, ref), wall_s,
+                      scenario.duration_s, t, eta, ref, true, u_d, sat, rejected, complete, notes)

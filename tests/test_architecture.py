@@ -129,7 +129,7 @@ def test_no_import_circles_between_modules():
 
 def test_the_code_cites_the_projects_docs_not_an_outside_file():
     bad = []
-    for mod, path in MODULES.items():
+    for path in MODULES.values():
         text = path.read_text()
         for i, line in enumerate(text.splitlines(), 1):
             if "DESIGN" in line and ("section" in line or "DESIGN.md" in line or "DESIGN §" in line):

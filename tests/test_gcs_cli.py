@@ -157,3 +157,12 @@ def test_no_record_keeps_no_recording(tmp_path):
     assert json.loads(out.stdout)["runs"][0]["scenario"] == "one"
     assert "recording: none (--no-record)" in out.stderr
     assert not list(Path(tmp_path).rglob("*.mcap"))
+
+
+def test_onboard_takes_many_files_after_the_sub_command_and_one_per_flag_before():
+    from gcs.cli import parse_args
+
+    after = parse_args(["report", "a.mcap", "b.mcap", "--onboard", "x.mcap", "y.mcap", "--out", "r/"])
+    assert after.logs == ["a.mcap", "b.mcap"] and after.onboard == ["x.mcap", "y.mcap"]
+    both = parse_args(["--onboard", "z.mcap", "report", "a.mcap", "--onboard", "x.mcap", "y.mcap", "--out", "r/"])
+    assert both.logs == ["a.mcap"] and both.onboard == ["z.mcap", "x.mcap", "y.mcap"]

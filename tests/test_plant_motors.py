@@ -17,8 +17,9 @@ CFG = AirframeConfig()
 def forward(omega: tuple[float, float, float, float]) -> tuple[tuple[float, float, float], float]:
     """The rotor equations written out independently of the module."""
     t1, t2, t3, t4 = (CFG.k_f * w * w for w in omega)
-    l = CFG.arm_length_m
-    tau = (l * (t4 - t2), l * (t1 - t3), CFG.k_t * (omega[0] ** 2 + omega[2] ** 2 - omega[1] ** 2 - omega[3] ** 2))
+    arm_m = CFG.arm_length_m
+    tau = (arm_m * (t4 - t2), arm_m * (t1 - t3),
+           CFG.k_t * (omega[0] ** 2 + omega[2] ** 2 - omega[1] ** 2 - omega[3] ** 2))
     return tau, t1 + t2 + t3 + t4
 
 

@@ -54,7 +54,9 @@ DATED = "logs/gcs-20261214T120000Z.mcap"  # the README's example of a dated reco
 
 def _split_line(line: str) -> list[str]:
     """One shell line without its comment, split at `;` (outside quotes); `&&` chains stay whole."""
-    parts, cur, quote = [], [], ""
+    parts: list[str] = []
+    cur: list[str] = []
+    quote = ""
     for i, ch in enumerate(line):
         if quote:
             quote = "" if ch == quote else quote
@@ -115,7 +117,7 @@ KINDS: tuple[Kind, ...] = (
          "right after gcs-compare in the same folder (so the globs expand to 4 recordings and 2 onboard logs)",
          "exit 0; report/report.md names every flight, each paired with its 1 kHz onboard log; its PNGs exist"),
     Kind("gcs-report-json", r"\.venv/bin/gcs report logs/gcs-\*\.mcap --onboard logs/sitl-\*\.mcap --json > "
-         r"[\w.-]+\.json",
+         r"[\w./-]+\.json",
          "after gcs-report in the same folder",
          "exit 0; the file is one JSON document: every flight once from telemetry and once from its onboard log"),
     Kind("gcs-replay", r"\.venv/bin/gcs replay logs/gcs-20261214T120000Z\.mcap",
@@ -346,7 +348,7 @@ def test_gcs_compare_then_report(flown, tmp_path):
 
     for command in commands_of("gcs-report-json"):
         run(command, folder)
-        out = folder / re.search(r"> ([\w.-]+\.json)$", command).group(1)
+        out = folder / re.search(r"> ([\w./-]+\.json)$", command).group(1)
         runs = json.loads(out.read_text())["runs"]
         pairs = sorted((r["name"], r["source"]) for r in runs)
         assert pairs == sorted((n, s) for n in expected for s in ("onboard", "telemetry"))
@@ -454,14 +456,22 @@ class Server:
         self.err_path = folder / "sitl.err"
         self.proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stdout=subprocess.PIPE,
                                      stderr=self.err, text=True, stdin=subprocess.DEVNULL)
-        first: list[str] = []
-        reader = threading.Thread(target=lambda: first.append(self.proc.stdout.readline()), daemon=True)
-        reader.start()
-        reader.join(30.0)
-        line = first[0].strip() if first else ""
+        self.lines: list[str] = []
+        started = threading.Event()
+        threading.Thread(target=self._read, args=(started,), daemon=True).start()
+        started.wait(30.0)
+        line = self.lines[0].strip() if self.lines else ""
         if line != f"listening on {SITL_ADDR[0]}:{SITL_ADDR[1]}":
             self.stop()
             raise AssertionError(f"`{command}` did not start: {line!r}\n{self.err_path.read_text()}")
+
+    def _read(self, started: threading.Event) -> None:
+        """Every stdout line (so the pipe never fills); `started` once the first has come, or at EOF."""
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            started.set()
+        started.set()
 
     def stop(self) -> int:
         if self.proc.poll() is None:
@@ -537,6 +547,7 @@ def test_mavproxy(command, tmp_path, readme_port):
     out = Lines(proc.stdout)
     try:
         out.wait(r"Detected vehicle 1:1", 30.0)
+        out.wait(r"Received \d+ parameters", 30.0)
         proc.stdin.write("param show RD_*\n")
         proc.stdin.flush()
         out.wait(r"RD_K1\s+\d")

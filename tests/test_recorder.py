@@ -315,7 +315,6 @@ def test_record_is_thread_safe(tmp_path):
 _CHILD = r"""
 import sys, time
 from pymavlink.dialects.v20 import common
-from recorder_helpers import T0, FakeClock, links, packed, traffic
 from gcs.recorder import Recorder
 t = [int(sys.argv[2])]
 rec = Recorder(sys.argv[1], {"scenario": "kill"}, clock=lambda: t[0])

@@ -132,8 +132,8 @@ async def test_scenario_to_the_end_and_plots_match_the_recording(sitl, tmp_path)
         path = Path(eng.recording)
         await pilot.press("o")  # a scenario file
         await pilot.pause()
-        app.screen.query_one("#path").value = str(scen)
-        app.screen.query_one("#path").focus()
+        app.screen.query_one("#filter").value = str(scen)  # matches no listed scenario: the typed path
+        await pilot.pause()
         await pilot.press("enter")
         await wait_for(pilot, lambda: app.results, timeout_s=30.0, what="the scenario's end")
         r = app.results[-1]

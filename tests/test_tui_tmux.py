@@ -93,6 +93,10 @@ def test_tui_in_tmux(tmp_path):
         pane.keys("a")
         pane.wait("ARMED")
         pane.wait("arm: accepted")
+        pane.keys("q")  # armed: asks first
+        pane.wait("Quit while armed?")
+        pane.keys("n")
+        pane.wait_gone("Quit while armed?")
         pane.keys("Right", "Right")
         pane.wait("ref +10 +0 +0")
         pane.keys("r")
@@ -108,6 +112,7 @@ def test_tui_in_tmux(tmp_path):
         pane.wait_gone("What it does")
         pane.keys("a")
         pane.wait("disarmed")
+        pane.wait_gone(" ARMED ")  # the status bar too, not only the vehicle's message
         pane.keys("q")
         status = pane.exit_status()
         assert status == "0", f"exit status {status!r}:\n{pane.text()}"

@@ -87,7 +87,7 @@ def armed_stretches(v_ns: np.ndarray, active: np.ndarray, gap_ticks: int = DISAR
 
 def _at_ticks(values: np.ndarray, order: np.ndarray, k: np.ndarray, hit: np.ndarray) -> np.ndarray:
     """/fc/truth values (in `order`) at the control ticks: index k, NaN where no record matched."""
-    arr = np.asarray(values, dtype=float)[order][k]
+    arr: np.ndarray = np.asarray(values, dtype=float)[order][k]
     arr[~hit] = np.nan
     return arr
 

@@ -95,7 +95,8 @@ class ClockMap:
         lo, hi = w < self.w[0], w > self.w[-1]
         out[lo] = self.v[0] + (w[lo] - self.w[0])
         out[hi] = self.v[-1] + (w[hi] - self.w[-1])
-        return np.rint(out).astype(np.int64) + self.base_v
+        ticks: np.ndarray = np.rint(out).astype(np.int64) + self.base_v
+        return ticks
 
 
 @dataclass(frozen=True, slots=True)
@@ -327,7 +328,12 @@ def _window(v_ns: np.ndarray, values: np.ndarray, arm_ns: int, end_ns: int) -> T
     sel = (v_ns >= arm_ns) & (v_ns < end_ns)
     v = v_ns[sel]
     vals = np.asarray(values, dtype=float)[sel]
-    v, first = np.unique(v, return_index=True)  # a frame received twice (never on a healthy link) counts once
+    # a time seen twice (a frame received twice, or a forged one beside the real) counts
+    # once, the finite sample preferred: sort by time, finite rows first within a time
+    finite = np.isfinite(vals) if vals.ndim == 1 else np.all(np.isfinite(vals), axis=1)
+    order = np.lexsort((~finite, v))
+    v, vals = v[order], vals[order]
+    v, first = np.unique(v, return_index=True)
     return Trace((v - arm_ns) / 1e9, vals[first])
 
 

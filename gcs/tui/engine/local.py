@@ -156,6 +156,7 @@ class LocalEngine(UiEngine):
         self._flight = FlightSamples()
         self._started: ScenarioStarted | None = None
         self._by_hand: list[str] = []  # what was added by hand during the scenario in flight
+        self._by_hand_on = False  # from the scenario's start (run_scenario) to its end
 
     # --- life cycle ------------------------------------------------------------------------
 
@@ -342,11 +343,10 @@ class LocalEngine(UiEngine):
             return
         if isinstance(ev, ScenarioStarted):
             self._started = ev
-            self._by_hand = []
             self._flight.begin(FlightWindow(ev.arm_time_boot_ms, ev.n_ticks))
         elif isinstance(ev, Armed):
             self.post(PlotOrigin(ev.time_boot_ms / 1e3))
-        elif isinstance(ev, (ManualCommand, ParamChanged)) and self._started is not None:
+        elif isinstance(ev, (ManualCommand, ParamChanged)) and self._by_hand_on:
             self._by_hand.append(ev.text)
         level = SHOWN_EVENTS.get(type(ev))
         if level is not None:
@@ -360,7 +360,7 @@ class LocalEngine(UiEngine):
         self._drain()  # the flight's last ATTITUDE frames
         window, attitude, u_D = self._flight.take()
         started, self._started = self._started, None
-        by_hand, self._by_hand = tuple(self._by_hand), []
+        by_hand, self._by_hand, self._by_hand_on = tuple(self._by_hand), [], False
         scenario = self._scenario
         ctrl = (started.controller if started else "") or self._controller_name() or "?"
         preset = (started.preset if started else "") or self._preset_name() or "?"
@@ -483,9 +483,11 @@ class LocalEngine(UiEngine):
             text = ""
         s.update_metadata({"scenario": scenario.name, "scenario_arg": name_or_path, "controller": ctrl,
                            "baselines": preset, **({"scenario_toml": text} if text else {})})
+        self._by_hand, self._by_hand_on = [], True
         try:
             s.fly(scenario, info=FlightInfo(controller=ctrl, preset=preset, scenario_toml=text))
         except RuntimeError as exc:
+            self._by_hand_on = False
             self.post(LinkNotice(f"scenario: {exc}", "error"))
             return
         self.post(LinkNotice(f"scenario {scenario.name} ({scenario.duration_s:g} s) with {ctrl.upper()}/{preset}",

@@ -35,7 +35,7 @@ class FilterPicker(Dialog):
     the typed text as a path), Esc cancels. Entries come from `entries()` and, later, from
     `add_entries` (a scan in a worker)."""
 
-    TITLE = ""
+    HEADING = ""  #: the dialog's first line (markup)
     PLACEHOLDER = "type to filter, or a path"
     BINDINGS = [
         Binding("escape", "cancel", "Cancel"),
@@ -47,11 +47,12 @@ class FilterPicker(Dialog):
 
     def __init__(self) -> None:
         super().__init__()
+        self.heading = self.HEADING
         self._entries: list[tuple[str, str]] = []  # (label, value)
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
-            yield Label(self.TITLE)
+            yield Label(self.heading)
             yield Input(placeholder=self.PLACEHOLDER, id="filter")
             yield OptionList(id="choices")
             yield Static("", classes="hint", id="hint")
@@ -129,7 +130,7 @@ class FilterPicker(Dialog):
 class ScenarioPicker(FilterPicker):
     """Choose a scenario: the shipped ones, a .toml in ., ./scenarios or logs/, or a typed path."""
 
-    TITLE = "[b]Run a scenario[/b]  (type to filter, Enter runs the highlighted one, Esc cancels)"
+    HEADING = "[b]Run a scenario[/b]  (type to filter, Enter runs the highlighted one, Esc cancels)"
     PLACEHOLDER = "type to filter (e.g. 2), or the path of a scenario .toml file"
 
     def __init__(self, folders: tuple[str, ...] = (".", "scenarios", "logs")) -> None:
@@ -170,7 +171,7 @@ class LogPicker(FilterPicker):
         super().__init__()
         self.folder = Path(folder)
         self.live = live
-        self.TITLE = f"[b]Replay a recording[/b] from {self.folder}/  (type to filter, Enter opens, Esc cancels)"
+        self.heading = f"[b]Replay a recording[/b] from {self.folder}/  (type to filter, Enter opens, Esc cancels)"
 
     def on_mount(self) -> None:
         super().on_mount()
