@@ -107,40 +107,59 @@ def _decode(decoder: mav.MAVLink, frame: bytes) -> Frame | None:
 
 def parse_bytes(data: bytes | bytearray, decoder: mav.MAVLink, *, stream: bool = False) -> ParsedBytes:
     """Every frame in `data` (see the module docstring). decoder: a pymavlink MAVLink used
-    only for its stateless `decode` (give it no signing key: signatures are the caller's)."""
+    only for its stateless `decode` (give it no signing key: signatures are the caller's).
+
+    Counting: each fault region (the bytes between two good frames, or before the first or
+    after the last, that are not a frame) counts once, so one corrupted frame is one fault
+    however many start bytes its payload holds: as `truncated` when the datagram ends
+    inside what looks like a frame, else as `bad`."""
     data = bytes(data)
     out = ParsedBytes()
     n = len(data)
     pos = 0
+    in_fault = False  # inside a fault region not yet counted
+
+    def end_fault(truncated: bool) -> None:
+        nonlocal in_fault
+        if in_fault:
+            if truncated:
+                out.truncated += 1
+            else:
+                out.bad += 1
+            in_fault = False
+
     while pos < n:
         stx = _next_stx(data, pos)
         if stx < 0:
-            out.bad += 1  # bytes with no start byte at all
+            in_fault = True  # bytes with no start byte at all
             break
         if stx > pos:
-            out.bad += 1  # garbage before a start byte
+            in_fault = True  # garbage before a start byte
         total = _frame_length(data, stx)
         if total is None or stx + total > n:
             if stream:
+                end_fault(False)
                 out.tail = data[stx:]
                 return out
+            in_fault = True
             nxt = _next_stx(data, stx + 1)
             if nxt < 0:
-                out.truncated += 1  # the datagram ends inside this frame
+                end_fault(True)  # the datagram ends inside this frame
                 break
-            out.bad += 1  # a start byte whose frame does not fit: look further
-            pos = nxt
+            pos = nxt  # a start byte whose frame does not fit: look further
             continue
         frame = _decode(decoder, data[stx:stx + total])
         if frame is None:
-            out.bad += 1
+            in_fault = True
             nxt = _next_stx(data, stx + 1)
             if nxt < 0:
                 break
             pos = nxt
             continue
+        end_fault(False)
         out.frames.append(frame)
         pos = stx + total
+    end_fault(False)
     return out
 
 

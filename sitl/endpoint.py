@@ -36,6 +36,7 @@ from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mav
 
+from protocol.framing import parse_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.signing import SIGNING_KEY_BYTES
 
@@ -212,30 +213,20 @@ class MavEndpoint:
         return out
 
     def _parse_datagram(self, data: bytes, addr: Address, out: list[Received]) -> None:
-        p = self._rx
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = _HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            msgs = p.parse_buffer(data) or []
-        except mav.MAVError as exc:  # robust parsing turns most faults into bad_data; be safe
-            log.debug("parse error from %s: %s", addr, exc)
-            self.counters.bad_frames += 1
-            return
-        if p.buf_len() > 0:
-            self.counters.truncated += 1
+        # one datagram, one parse (protocol.framing): nothing of this datagram changes how
+        # the next is read, and a good frame behind a corrupt one is kept
+        parsed = parse_bytes(data, self._rx)
         c = self.counters
-        for m in msgs:
-            if isinstance(m, mav.MAVLink_bad_data):
-                c.bad_frames += 1
-                continue
+        c.bad_frames += parsed.bad
+        c.truncated += parsed.truncated
+        for frame in parsed.frames:
+            m = frame.msg
             c.frames += 1
-            if isinstance(m, mav.MAVLink_unknown):
+            if not frame.known:
                 c.ignored += 1
                 continue
             hdr = m.get_header()
-            if hdr.srcSystem == VEHICLE_SYSID and hdr.srcComponent == VEHICLE_COMPID:
+            if frame.sysid == VEHICLE_SYSID and frame.compid == VEHICLE_COMPID:
                 c.ignored += 1  # our own traffic looped back
                 continue
             authenticated = self._authenticate(m, hdr)

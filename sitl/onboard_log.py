@@ -2,8 +2,10 @@
 
 Channels: ``/fc/control`` and ``/fc/truth`` once per 1 ms tick, ``/fc/loop`` once a
 second, JSON messages with the jsonschema schemas of protocol/logschema.py; log_time =
-publish_time = vehicle time t_ns (ns since boot). A metadata record "rdcdrc" holds the
-caller's dict (values as strings).
+publish_time = vehicle time t_ns (ns since boot). ``/fc/truth`` carries ``saturated``
+(the mixer clipped a rotor command on that tick). A metadata record "rdcdrc" holds the
+vehicle's identity (``sysid``, ``compid``: the report pairs a recording's flight with its
+onboard log by them) and the caller's dict (values as strings).
 
 Written through logio.writer (the one MCAP writing path): chunks of one whole second of
 vehicle time ([k s, k+1 s)) or 8 MiB, so the same records give the same bytes whichever
@@ -43,6 +45,7 @@ from logio.writer import (
     json_default,
     message_index_bytes,
 )
+from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.logschema import (
     CONTROL_SCHEMA,
     LOOP_SCHEMA,
@@ -66,9 +69,24 @@ SLICE = 16  #: background writer: items encoded per slice (~70 us holding the GI
 MAX_QUEUE = 120_000  #: queued items (2 min of ticks) before append counts drops
 
 CH_CONTROL, CH_TRUTH, CH_LOOP = 1, 2, 3
+
+
+def truth_schema() -> dict:
+    """The /fc/truth schema: protocol.logschema.TRUTH_SCHEMA with the per-tick ``saturated`` flag
+    (added here while the shared schema does not declare it yet)."""
+    props = TRUTH_SCHEMA["properties"]
+    assert isinstance(props, dict)
+    if "saturated" in props:
+        return TRUTH_SCHEMA
+    required = TRUTH_SCHEMA["required"]
+    assert isinstance(required, list)
+    return {**TRUTH_SCHEMA, "properties": {**props, "saturated": {"type": "boolean"}},
+            "required": [*required, "saturated"]}
+
+
 _CHANNELS = (
     (CH_CONTROL, TOPIC_CONTROL, CONTROL_SCHEMA),
-    (CH_TRUTH, TOPIC_TRUTH, TRUTH_SCHEMA),
+    (CH_TRUTH, TOPIC_TRUTH, truth_schema()),
     (CH_LOOP, TOPIC_LOOP, LOOP_SCHEMA),
 )
 
@@ -81,7 +99,8 @@ class OnboardLog:
     """The 1 kHz onboard log (see the module docstring).
 
     path: the .mcap file to create (its folder must exist). metadata: written as the
-    "rdcdrc" metadata record, values converted to strings. background: True for the live
+    "rdcdrc" metadata record after the vehicle's sysid and compid (which it may override),
+    values converted to strings. background: True for the live
     loop (writer thread), False for the offline runner (synchronous). on_error: called
     with the error text on the first write failure (from the writer thread in background
     mode). opener: how the file is opened (tests); default ``open(path, "wb", buffering=0)``.
@@ -122,7 +141,8 @@ class OnboardLog:
             for (cid, topic, _), sid in zip(_CHANNELS, sids):
                 if w.register_channel(topic, MESSAGE_ENCODING, sid) != cid:
                     raise RuntimeError("onboard log: channel ids out of order")  # pragma: no cover - a bug
-            w.add_metadata(METADATA_NAME, metadata_strings(metadata))
+            w.add_metadata(METADATA_NAME, metadata_strings({"sysid": VEHICLE_SYSID, "compid": VEHICLE_COMPID,
+                                                            **metadata}))
             self._w = w
         except OSError as exc:
             self._fail(exc)

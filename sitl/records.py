@@ -54,11 +54,12 @@ class TickRecord:
         }
 
     def truth_fields(self) -> dict:
-        """The /fc/truth message."""
+        """The /fc/truth message (saturated: the mixer clipped a rotor command on this tick)."""
         return {
             "t_ns": self.t_ns,
             "eta": self.truth_eta,
             "sigma": self.truth_sigma,
             "omega_rad_s": self.omega_rad_s,
             "dist_torque_Nm": self.dist_torque_Nm,
+            "saturated": self.saturated,
         }

@@ -93,7 +93,8 @@ def test_a_datagram_cut_inside_a_frame_costs_no_frame_of_the_next(raw):
         assert wait_until(lambda: link.latest("ATTITUDE") is not None, 2.0)
         assert link.latest("ATTITUDE").roll == pytest.approx(0.1)
         c = link.counters()
-        assert c.truncated == 1 and c.bad_frames >= 2 and c.flagged_datagrams == 2 and c.datagrams == 3
+        # garbage and the corrupt frame form one fault region before the good frame: one bad piece
+        assert c.truncated == 1 and c.bad_frames == 1 and c.flagged_datagrams == 2 and c.datagrams == 3
         assert link.health().bad_frames == c.bad_frames + c.truncated
     finally:
         link.close()

@@ -1,7 +1,11 @@
 """The ground station's Textual app and its entry points.
 
     run_tui(args) -> int      `gcs` with no sub-command: fly screen on a live vehicle
-    run_replay(path) -> int   `gcs replay LOG.mcap`: the replay screen, no vehicle
+    run_replay(path) -> int   `gcs replay LOG.mcap`: the replay screen, no vehicle (a file
+                              that cannot be replayed: LogError before the screen opens)
+
+`q` quits at once when disarmed and asks first while armed. A finished scenario's table
+goes to the comparison screen (shown at once from the fly screen), one line to the log pane.
 
 The app is the hub of the messages (gcs.tui.messages): the engine (gcs.tui.engine) posts
 them from its threads, the app updates its model (live plot store, parameter rows,

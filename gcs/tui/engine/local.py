@@ -1,16 +1,21 @@
 """The live engine on threads of this process: gcs.session.GcsSession behind `UiEngine`.
 
 Threads:
-- its own "tui-engine" thread starts the embedded SITL (when no connection is given),
-  the session, waits for the vehicle, fetches the parameters, starts the level manual
-  stream, then serves the UI: every ~33 ms, in a slot after a setpoint went out
-  (engine.slots), it decodes the telemetry frames received since (gcs.tui.telemetry,
-  the same decoder replay uses) and posts them as one TelemetryBatch, at 5 Hz the status
-  (engine.stats). It lives as long as the engine: the embedded SITL's PR_SET_PDEATHSIG
-  fires when the thread that started the child exits.
+- its own "tui-engine" thread starts the embedded SITL (when no connection is given;
+  its onboard log goes to `sitl_log_dir`, the log folder as `gcs fly`'s does), the
+  session, waits for the vehicle (for ever: the link keeps trying, the status bar shows
+  the link's own words, and after `vehicle_timeout_s` the log pane says what is wrong),
+  fetches the parameters, starts the level manual stream, then serves the UI: every
+  ~33 ms, in a slot after a setpoint went out (engine.slots), it decodes the telemetry
+  frames received since (gcs.tui.telemetry, the same decoder replay uses) and posts
+  them as one TelemetryBatch, at 5 Hz the status (engine.stats). It lives as long as
+  the engine: the embedded SITL's PR_SET_PDEATHSIG fires when the thread that started
+  the child exits.
 - the link's receive thread only queues the frames the UI wants (no hand-over per frame
   to another thread, each a GIL switch in the streamer's way).
-- the session's dispatcher thread delivers the typed events of gcs.events.
+- the session's dispatcher thread delivers the typed events of gcs.events: `Armed` moves
+  the plots' x axis origin (PlotOrigin), a `ManualCommand` or `ParamChanged` between a
+  scenario's start and end marks its result as changed by hand (ScenarioResult.manual).
 - Future callbacks (commands, PARAM_SET) run where the future resolves.
 """
 
