@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from protocol.params import CONTROLLER_NAMES, ParamStore
+from protocol.controllers import controllers
+from protocol.params import ParamStore
 from sitl.vehicle import Vehicle
 
 
@@ -45,12 +46,14 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=20000)
     args = ap.parse_args()
     print(f"closed-loop tick (controller + observer + mixer + plant), {args.ticks} ticks, loads and gust on")
-    for i, name in enumerate(CONTROLLER_NAMES):
-        c = tick_costs_us(i, args.ticks)
+    specs = controllers()
+    for spec in specs:
+        name = spec.name
+        c = tick_costs_us(spec.ctrl_type, args.ticks)
         print(f"  {name:<7} median {np.median(c):6.1f} us   p99 {np.percentile(c, 99):6.1f} us")
     print("60 s sitl sim --scenario paper-2 (with onboard log), wall time of the whole command:")
     with tempfile.TemporaryDirectory() as d:
-        for name in CONTROLLER_NAMES:
+        for name in (spec.name for spec in specs):
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--controller", name,
                             "--log-dir", d], check=True, capture_output=True)

@@ -20,8 +20,9 @@ Times: time_boot_ms / time_usec are vehicle time (ns since boot in, truncated).
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -29,7 +30,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.link import DEBUG_VECT_NAMES, SETPOINT_TYPE_MASK, VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.mapping import euler_to_quat
-from protocol.params import PARAM_SPECS, ParamSpec
+from protocol.params import ParamSpec, param_specs
 from protocol.vehicle_state import heartbeat_state
 
 Vec3 = tuple[float, float, float]
@@ -199,16 +200,19 @@ def param_type(spec_: ParamSpec) -> int:
 def param_value(name: str, value: float) -> mav.MAVLink_param_value_message:
     """PARAM_VALUE of a table parameter (index = position in PARAM_SPECS; integers C-cast to float)."""
     index = param_index(name)
-    spec_ = PARAM_SPECS[index]
-    return mav.MAVLink_param_value_message(name.encode(), float(value), param_type(spec_), len(PARAM_SPECS), index)
+    specs = param_specs()
+    return mav.MAVLink_param_value_message(name.encode(), float(value), param_type(specs[index]), len(specs), index)
 
 
 def param_index(name: str) -> int:
     """Position of `name` in the parameter table; KeyError if unknown."""
-    return _INDEX[name]
+    return _param_indexes()[name]
 
 
-_INDEX: dict[str, int] = {s.name: i for i, s in enumerate(PARAM_SPECS)}
+@functools.cache
+def _param_indexes() -> Mapping[str, int]:
+    """Name -> PARAM_VALUE index, built from the table (and so the controller registry) on first use."""
+    return {s.name: i for i, s in enumerate(param_specs())}
 
 
 def param_id(field: str | bytes) -> str:

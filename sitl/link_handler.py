@@ -45,7 +45,7 @@ from protocol.link import (
     VEHICLE_SYSID,
 )
 from protocol.mapping import QuaternionError, checked_quat_to_euler
-from protocol.params import PARAM_SPECS, ParamError, spec
+from protocol.params import ParamError, param_specs, spec
 from protocol.scenario import DEFAULT_GUST_DECAY_S
 from protocol.vehicle_state import param_refusal_text
 from sitl.clock import lockstep_ticks
@@ -495,7 +495,7 @@ class LinkHandler:
             return
         self.counters.param_lists += 1
         values = self.vehicle.params.as_dict()
-        for s in PARAM_SPECS:
+        for s in param_specs():
             self.outbox.send_bulk(tm.param_value(s.name, values[s.name]), rx.addr)
 
     def _on_param_read(self, rx: Received) -> None:
@@ -505,11 +505,12 @@ class LinkHandler:
             return
         name = tm.param_id(m.param_id)
         if m.param_index >= 0:
-            if m.param_index >= len(PARAM_SPECS):
+            specs = param_specs()
+            if m.param_index >= len(specs):
                 self.counters.params_unknown += 1
                 self.notify("param:?", SEV_WARNING, f"no parameter with index {m.param_index}", rx.addr)
                 return
-            name = PARAM_SPECS[m.param_index].name
+            name = specs[m.param_index].name
         try:
             spec(name)
         except ParamError as exc:
@@ -545,7 +546,7 @@ class LinkHandler:
             return
         after = params.as_dict()
         self.outbox.send(tm.param_value(name, after[name]), rx.addr)
-        for s in PARAM_SPECS:
+        for s in param_specs():
             if s.name != name and after[s.name] != before[s.name]:
                 self.outbox.send(tm.param_value(s.name, after[s.name]), rx.addr)
         if name.startswith("SIM_") and self.vehicle.armed:

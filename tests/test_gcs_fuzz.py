@@ -15,7 +15,7 @@ import time
 
 import pytest
 from hostile_relay import HostileSource, Relay
-from test_gcs_procs import SHORT_PAPER_1, run_gcs, start_sitl
+from gcs_procs import SHORT_PAPER_1, run_gcs, start_sitl
 
 from gcs.logread import read_metadata
 

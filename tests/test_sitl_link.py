@@ -13,13 +13,13 @@ import time
 
 import orjson
 import pytest
+from mavclient import REPO, MavClient, SitlProcess
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mav
 
 from protocol.link import DEBUG_VECT_NAMES
 from protocol.mapping import quat_to_euler
 from protocol.params import PARAM_SPECS
-from test_sitl_mavclient import REPO, MavClient, SitlProcess
 
 N_PARAMS = len(PARAM_SPECS)
 
@@ -207,7 +207,8 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
                 c.wait_ack_ms(5 * (k - 10))
         c.wait_ack_ms(6600)
         msgs = c.collect(since)
-        count = lambda t: sum(1 for m in msgs if m.get_type() == t)
+        def count(t):
+            return sum(1 for m in msgs if m.get_type() == t)
         assert count("ATTITUDE") == 100 and count("ATTITUDE_TARGET") == 100
         assert count("ACTUATOR_OUTPUT_STATUS") == 100 and count("DEBUG_VECT") == 500
         assert count("SYSTEM_TIME") == 1320

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import orjson
 import pytest
+from mavclient import MavClient, SitlProcess, fly_lockstep
 from mcap.reader import make_reader
 
 from protocol.mapping import max_total_thrust_n, thrust_to_normalised
@@ -14,12 +15,12 @@ from protocol.metrics import error_stats
 from protocol.params import ParamStore
 from protocol.scenario import load_scenario, parse_scenario
 from sitl.offline import run_offline
-from test_sitl_mavclient import MavClient, SitlProcess, fly_lockstep
 
 
 def hover_thrust_norm() -> float:
     p = ParamStore()
-    return thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"], max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
+    return thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"],
+                                max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
 
 
 def read_control(path, t_from_ns: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 import pytest
+from mavclient import MavClient, SitlProcess
 
 from protocol.params import PARAM_SPECS
-from test_sitl_mavclient import MavClient, SitlProcess
 
 pytest.importorskip("MAVProxy")
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import hashlib
 
 import pytest
+from mavclient import MavClient, SitlProcess
 from pymavlink.dialects.v20 import common as mav
 
 from sitl.endpoint import SignatureChecker
-from test_sitl_mavclient import MavClient, SitlProcess
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()

@@ -303,7 +303,8 @@ def test_handler_param_set_echo_and_refusals():
 
 def test_handler_commands():
     h = LinkHandler(Vehicle())
-    cmd = lambda c, *p: _rx(mav.MAVLink_command_long_message(1, 1, c, 0, *(list(p) + [0.0] * (7 - len(p)))))
+    def cmd(c, *p):
+        return _rx(mav.MAVLink_command_long_message(1, 1, c, 0, *(list(p) + [0.0] * (7 - len(p)))))
     h.handle(cmd(400, 1))
     assert _sent(h, "COMMAND_ACK")[-1].result == mav.MAV_RESULT_DENIED and not h.vehicle.armed
     assert h.counters.rejected == 0  # a state refusal is not a bad frame

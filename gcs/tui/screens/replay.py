@@ -17,6 +17,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import cast
 
@@ -413,7 +414,9 @@ class ReplayScreen(Screen):
             if log_ns is not None and self.player:
                 self.player.seek(log_ns)
 
-        self.app.push_screen(EventPicker(self.events, self.player.source.start_ns), chosen)
+        src = self.player.source
+        self.app.push_screen(EventPicker(self.events, lambda log_ns: (src.clock.vehicle_at(log_ns)
+                                                                      - src.vehicle_start_ns) / 1e9), chosen)
 
     def action_open(self) -> None:
         from gcs.tui.screens.dialogs import LogPicker
@@ -440,15 +443,16 @@ class ReplayScreen(Screen):
 
 
 class EventPicker(Dialog):
-    """Jump to one of the recording's events."""
+    """Jump to one of the recording's events; at_s(log_ns) gives the time shown (the replay
+    bar's: seconds into the recording on the vehicle's clock)."""
 
-    def __init__(self, events: list[ReplayEvent], start_ns: int) -> None:
+    def __init__(self, events: list[ReplayEvent], at_s: Callable[[int], float]) -> None:
         super().__init__()
         self.events = events
-        self.start_ns = start_ns
+        self.at_s = at_s
 
     def compose(self) -> ComposeResult:
-        opts = [Option(f"{(e.log_ns - self.start_ns) / 1e9:8.2f} s  {e.kind:<15} {e.text}", id=str(e.log_ns))
+        opts = [Option(f"{self.at_s(e.log_ns):8.2f} s  {e.kind:<15} {e.text}", id=str(e.log_ns))
                 for e in self.events[:500]]
         with Vertical(classes="dialog"):
             yield Static("[b]Jump to an event[/b]  (Enter jumps, Esc cancels)")

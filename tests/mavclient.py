@@ -1,7 +1,7 @@
 """A small pymavlink test client and SITL process helpers for the sitl integration tests.
 
-It holds no tests; the other test_sitl_*.py files import it (`from test_sitl_mavclient import ...`). The client is a plain UDP
-socket with `pymavlink.dialects.v20.common.MAVLink` for packing and parsing; a
+It holds no tests; the test_sitl_*.py files import it (`from mavclient import ...`). The client
+is a plain UDP socket with `pymavlink.dialects.v20.common.MAVLink` for packing and parsing; a
 receiver thread files every decoded message so tests wait on messages with timeouts.
 """
 
