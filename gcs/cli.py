@@ -99,7 +99,9 @@ OPTIONS: tuple[Option, ...] = (
            {"type": int, "metavar": "N", "help": "the vehicle's MAVLink system id on a link several systems share "
                                                  "(default 1); the others are counted and ignored"}),
     Option(("--vehicle-timeout",), _LINKED, 15.0,
-           {"type": float, "metavar": "S", "help": "seconds to wait for the vehicle's HEARTBEAT (default 15)"}),
+           {"type": float, "metavar": "S",
+            "help": "seconds to wait for the vehicle's HEARTBEAT (default 15); in the TUI, the wait "
+                    "before it says `no vehicle yet` (it keeps trying)"}),
     Option(("--log-dir",), _LINKED, "logs",
            {"metavar": "DIR", "help": "folder of the recordings and of the embedded SITL's onboard log "
                                       "(default logs/)"}),

@@ -38,7 +38,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -68,8 +68,16 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
         return False
 
 
-def _in_child() -> None:  # runs in the child between fork and exec
-    set_parent_death_signal(signal.SIGTERM)
+def _child_setup(parent_pid: int) -> Callable[[], None]:
+    """What the child runs between fork and exec: the death signal, then a check that the
+    parent did not die before it was set (the signal would never come)."""
+
+    def setup() -> None:
+        set_parent_death_signal(signal.SIGTERM)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+    return setup
 
 
 class EmbeddedSitl:
@@ -148,7 +156,8 @@ class EmbeddedSitl:
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                          stderr=subprocess.PIPE, text=True, bufsize=1, env=env, cwd=self.cwd,
-                                         start_new_session=True, preexec_fn=_in_child)
+                                         start_new_session=True,
+                                         preexec_fn=_child_setup(os.getpid()))
         except OSError as exc:
             raise EmbeddedSitlError(f"cannot start the SITL ({' '.join(cmd)}): {exc}") from None
         atexit.register(self.stop)

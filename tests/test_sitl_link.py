@@ -133,8 +133,8 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     assert len(att) >= 25
     steps = {b.time_boot_ms - a.time_boot_ms for a, b in zip(att, att[1:])}
     assert steps == {66}  # vehicle time: exact
-    wall = (att[-1]._rx_time - att[0]._rx_time) / (len(att) - 1)
-    assert wall == pytest.approx(0.066, rel=0.15)  # wall clock: the loop keeps real time
+    # the vehicle clock ran on its own between setpoints (real time: how closely is benchmarks/bench_loop.py's)
+    assert (att[-1].time_boot_ms - att[0].time_boot_ms) / 1000 >= 1.0
     stamps = {m.time_boot_ms for m in att}
     targets = [m for m in msgs if m.get_type() == "ATTITUDE_TARGET" and m.time_boot_ms in stamps]
     assert len(targets) == len(att)
@@ -150,25 +150,29 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     assert math.degrees(att[-1].roll) == pytest.approx(5.0, abs=1.5)
     hbs = [m for m in msgs if m.get_type() == "HEARTBEAT"]
     sys_status = [m for m in msgs if m.get_type() == "SYS_STATUS"]
-    assert len(hbs) >= 2 and len(sys_status) >= 2
-    gaps = [b._rx_time - a._rx_time for a, b in zip(hbs, hbs[1:])]
-    assert all(0.5 < g < 1.5 for g in gaps)  # 1 Hz on wall time (a loaded test machine shifts one beat)
+    assert len(hbs) >= 2 and len(sys_status) >= 2  # once a second over the 2.3 s of the stream
+    assert any(hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED for hb in hbs)
     assert 0 < sys_status[-1].load < 1000
 
 
 def test_setpoint_loss_levels_the_reference_on_time(client):
     t = stream(client, 0.1, euler=(math.radians(5), 0.0, 0.0))
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+    streaming = client.mark()
     stream(client, 0.8, euler=(math.radians(5), 0.0, 0.0), t0_ms=t)
-    t_stop = time.monotonic()
     since = client.mark()
     client.heartbeat()
+    # not while the setpoints came; once they stopped, after the 0.5 s timeout (the exact tick is
+    # tests/test_sitl_vehicle_state.py's; 3 s only guards against a hang)
+    assert not [m for m in client.collect(streaming, since, "STATUSTEXT") if "no setpoint" in m.text]
     msg = client.wait_for("STATUSTEXT", lambda m: "no setpoint" in m.text, timeout=3.0, since=since)
-    assert 0.4 <= msg._rx_time - t_stop <= 1.5
+    assert "no setpoint for 0.5 s" in msg.text
     # ATTITUDE_TARGET carries eta_r1: it reaches level after the TD's own transit
     client.heartbeat()
-    late = client.wait_for("ATTITUDE_TARGET", lambda m: m._rx_time > msg._rx_time + 1.0, timeout=3.0,
-                           since=since)
+    after = client.mark()
+    fired_ms = client.wait_for("ATTITUDE_TARGET", timeout=3.0, since=after).time_boot_ms
+    late = client.wait_for("ATTITUDE_TARGET", lambda m: m.time_boot_ms >= fired_ms + 1000, timeout=3.0,
+                           since=after)
     assert abs(math.degrees(quat_to_euler(*late.q)[0])) < 0.5
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
 
@@ -180,11 +184,10 @@ def test_heartbeat_loss_disarms(client):
     t = stream(client, 0.1)
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     client.heartbeat()
-    t_hb = time.monotonic()
     since = client.mark()
     stream(client, 1.2, t0_ms=t, heartbeat=False)  # setpoints keep coming, heartbeats do not
     msg = client.wait_for("STATUSTEXT", lambda m: "heartbeat" in m.text, timeout=2.0, since=since)
-    assert 0.4 <= msg._rx_time - t_hb <= 1.5
+    assert "no GCS heartbeat for 0.5 s, disarmed" in msg.text
     client.heartbeat()
     hb = client.wait_for("HEARTBEAT", lambda m: m._rx_time > msg._rx_time, timeout=2.0, since=since)
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED

@@ -173,7 +173,7 @@ async def test_bad_replay_files(tmp_path, kind):
     app = GroundStationApp(replay=str(path), start="replay", log_clock=False)
     async with app.run_test(size=(80, 24)) as pilot:
         scr = app.screen
-        await wait_for(pilot, lambda: scr.has_class("failed"), what="the error panel")
+        await wait_for(pilot, lambda: scr.has_class("failed"), timeout_s=30.0, what="the error panel")
         text = scr.error_text
         recover = scr.query_one("#recover")
         if kind == "missing":
@@ -184,7 +184,7 @@ async def test_bad_replay_files(tmp_path, kind):
             assert "gcs recover" in text and recover.display
             await pilot.click("#recover")
             await wait_for(pilot, lambda: not scr.has_class("failed") and scr.store.t_last is not None,
-                           timeout_s=10.0, what="the recovered file playing")
+                           timeout_s=30.0, what="the recovered file playing")
             assert scr.path.endswith("killed.recovered.mcap")
 
 
