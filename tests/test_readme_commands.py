@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from test_sitl_mavclient import MavClient
+from mavclient import MavClient
 
 from logio.reader import channel_counts
 
