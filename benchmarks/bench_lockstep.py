@@ -57,7 +57,7 @@ class AckWatcher:
         while not self._stop:
             try:
                 data = self.sock.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -172,12 +172,13 @@ def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: flo
     return wall
 
 
-def read_errors(log: Path):
+def read_max_errors_deg(log: Path) -> tuple[float, ...]:
+    """max |eta - eta_ref| per axis (deg) over the log's /fc/control (protocol.results.flight_metrics)."""
     import numpy as np
     import orjson
     from mcap.reader import make_reader
 
-    from protocol.metrics import error_stats
+    from protocol.results import MAX_ABS_ERROR_DEG, FlightSeries, flight_metrics
 
     eta, ref = [], []
     with open(log, "rb") as f:
@@ -185,12 +186,16 @@ def read_errors(log: Path):
             r = orjson.loads(msg.data)
             eta.append(r["eta"])
             ref.append(r["eta_ref"])
-    return error_stats(np.array(eta), np.array(ref))
+    m = flight_metrics(FlightSeries(np.arange(len(eta), dtype=float), np.array(eta), np.array(ref)))
+    mx = m.get(MAX_ABS_ERROR_DEG)
+    assert mx is not None
+    return tuple(float(x) for x in mx.as_tuple())  # type: ignore[arg-type]
 
 
 def run_once(scenario: Scenario, window: int, log: bool, workdir: Path) -> dict:
     p = ParamStore()
-    thrust = thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"], max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
+    thrust = thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"],
+                                  max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
     stats = workdir / "stats.json"
     args = [sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep", "--stats-json", str(stats)]
     args += ["--log-dir", str(workdir / "logs")] if log else ["--no-log"]
@@ -239,9 +244,9 @@ def main(argv=None) -> int:
                 line = (f"  {name:<15} run {r + 1}: {res['wall_s']:.2f} s wall, "
                         f"{scenario.duration_s / res['wall_s']:.1f}x real time")
                 if log:
-                    st = read_errors(res["log"])
-                    same = st.max_deg == offline.stats.max_deg
-                    line += (f"; max |e| roll {st.max_deg[0]:.3f} pitch {st.max_deg[1]:.3f} yaw {st.max_deg[2]:.3f} deg "
+                    mx = read_max_errors_deg(res["log"])
+                    same = mx == offline.max_error_deg
+                    line += (f"; max |e| roll {mx[0]:.3f} pitch {mx[1]:.3f} yaw {mx[2]:.3f} deg "
                              f"({'bit-identical to' if same else 'DIFFERENT from'} offline)")
                 print(line, flush=True)
         print(f"  {name:<15} best {min(walls):.2f} s (target <= {2.5 * scenario.duration_s / 60:.2f} s)")

@@ -2,9 +2,8 @@
 
 Kept for the callers not yet moved to gcs.flights (`gcs fly`/`gcs compare` in gcs.cli,
 tests/test_gcs_e2e.py); new code calls gcs.flights.flights_from_recording and
-gcs.flights.flight_result, which this module uses, so both give the same numbers.
-`held_reference_rad` (the scenario's reference on the 5 ms grid, for the TUI's live
-table) is the only computation left here: it goes when the TUI reads its flight back.
+gcs.flights.flight_result, which this module uses, so both give the same numbers (the
+TUI's end-of-flight table too: gcs.tui.engine.flight_table, through gcs.flights).
 """
 
 from __future__ import annotations
@@ -16,11 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from gcs.flights import Flight, flights_from_recording
-from protocol.mapping import setpoint_roundtrip
 from protocol.metrics import AXIS_NAMES, ErrorStats, error_stats
-from protocol.scenario import Scenario, tick_time_s
-
-STEP_MS = 5
+from protocol.scenario import Scenario
 
 
 class RecordingError(ValueError):
@@ -46,20 +42,6 @@ class FlightErrors:
     @property
     def t_s(self) -> np.ndarray:
         return self.tick * 1e-3
-
-
-def held_reference_rad(scenario: Scenario, ticks: np.ndarray) -> np.ndarray:
-    """(N, 3) reference of `scenario` at each tick (ms since arming) on the 5 ms setpoint grid,
-    through the link's float32 quaternion (as sitl.offline feeds it)."""
-    cache: dict[int, np.ndarray] = {}
-    out = np.empty((len(ticks), 3))
-    for i, tick in enumerate(ticks):
-        held = (int(tick) // STEP_MS) * STEP_MS
-        ref = cache.get(held)
-        if ref is None:
-            ref = cache[held] = setpoint_roundtrip(np.array(scenario.reference_rad(tick_time_s(held))))
-        out[i] = ref
-    return out
 
 
 def _errors(fl: Flight) -> FlightErrors:

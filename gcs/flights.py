@@ -17,6 +17,13 @@ setpoints the GCS sent, held from their arrival on the vehicle clock) and "onboa
 1 kHz `/fc/control` and `/fc/truth` of the SITL's onboard log). How each source is read:
 gcs.report.recording and gcs.report.onboard; how a recording's flight finds its onboard
 log: gcs.report.pairing.
+
+The reference the vehicle flew, pure, for a recording and for the TUI's live table alike:
+`held_setpoints(stamps_ms, quaternions, offset_ns=...)` -> `HeldSetpoints` (each setpoint
+sent, turned to Euler angles by the vehicle's own function, in force from its arrival on
+the vehicle clock), `HeldSetpoints.at(vehicle_ns, timeout_ns)` (the one in force, level
+after the timeout), `hold_at` (a signal held at sample times) and `window_trace` (a
+flight's samples from arming, each vehicle time once).
 """
 
 from __future__ import annotations
@@ -28,11 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.mapping import QuaternionError, checked_quat_to_euler
 from protocol.results import FlightSeries, RunResult, flight_metrics, run_name
 from protocol.scenario import Scenario
 
-__all__ = ["Flight", "FlightSamples", "Trace", "flight_result", "flights_from_onboard", "flights_from_recording",
-           "is_step_scenario", "SOURCE_TELEMETRY", "SOURCE_ONBOARD"]
+__all__ = ["Flight", "FlightSamples", "HeldSetpoints", "Trace", "flight_result", "flights_from_onboard",
+           "flights_from_recording", "held_setpoints", "hold_at", "is_step_scenario", "setpoint_euler_rad",
+           "window_trace", "SOURCE_TELEMETRY", "SOURCE_ONBOARD"]
 
 SOURCE_TELEMETRY = "telemetry"
 SOURCE_ONBOARD = "onboard"
@@ -162,6 +171,90 @@ class Flight:
 
     def with_notes(self, *notes: str) -> Flight:
         return dataclasses.replace(self, notes=self.notes + tuple(notes))
+
+
+# --- the reference the vehicle flew: pure, from the setpoints sent ------------------------------
+
+@dataclass(frozen=True, slots=True)
+class HeldSetpoints:
+    """The setpoints the vehicle accepted, sorted by the vehicle time they took effect (ns):
+    vehicle_ns (n), euler_rad (n, 3); refused: how many it would refuse (not a unit
+    quaternion); lockstep_reason: why they were placed at their own time_boot_ms (None: real
+    time, placed at time_boot_ms plus the GCS -> vehicle clock offset)."""
+
+    vehicle_ns: np.ndarray
+    euler_rad: np.ndarray
+    refused: int = 0
+    lockstep_reason: str | None = None
+
+    def at(self, v_ns: np.ndarray, timeout_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The setpoint in force at each vehicle time (ns): (n, 3) rad, has-setpoint mask,
+        timed-out mask (more than timeout_ns after the last one: level, the vehicle's failsafe)."""
+        v_ns = np.asarray(v_ns, dtype=np.int64)
+        idx = np.searchsorted(self.vehicle_ns, v_ns, side="right") - 1
+        has = idx >= 0
+        ref = np.zeros((len(v_ns), 3))
+        ref[has] = self.euler_rad[idx[has]]
+        stale = np.zeros(len(v_ns), dtype=bool)
+        stale[has] = (v_ns[has] - self.vehicle_ns[idx[has]]) > timeout_ns
+        ref[stale] = 0.0
+        return ref, has, stale
+
+
+def setpoint_euler_rad(quaternions: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (w, x, y, z) to (n, 3) ZYX Euler angles, row by row as the vehicle
+    does (protocol.mapping.checked_quat_to_euler); NaN rows where it would refuse one."""
+    q = np.asarray(quaternions, dtype=float).reshape(-1, 4)
+    out = np.full((len(q), 3), np.nan)
+    for i, row in enumerate(q):
+        try:
+            out[i] = checked_quat_to_euler([float(c) for c in row])
+        except QuaternionError:
+            continue
+    return out
+
+
+def held_setpoints(stamps_ms: np.ndarray, quaternions: np.ndarray, *, offset_ns: int = 0,
+                   lockstep_reason: str | None = None) -> HeldSetpoints:
+    """The reference the vehicle flew from the SET_ATTITUDE_TARGET frames sent: their
+    time_boot_ms (n) and quaternion (n, 4, as on the wire: float32), each in force from its
+    arrival on the vehicle clock, time_boot_ms + offset_ns (0 in lockstep, where the vehicle
+    advances to a setpoint's time first and then takes it; in real time the median GCS ->
+    vehicle clock offset). Quaternions the vehicle would refuse are left out (`refused`)."""
+    return held_setpoints_euler(stamps_ms, setpoint_euler_rad(quaternions), offset_ns=offset_ns,
+                                lockstep_reason=lockstep_reason)
+
+
+def held_setpoints_euler(stamps_ms: np.ndarray, euler_rad: np.ndarray, *, offset_ns: int = 0,
+                         lockstep_reason: str | None = None) -> HeldSetpoints:
+    """`held_setpoints` from the setpoints already turned to Euler angles by
+    `setpoint_euler_rad` (NaN rows: refused by the vehicle, left out)."""
+    euler = np.asarray(euler_rad, dtype=float).reshape(-1, 3)
+    ok = np.isfinite(euler).all(axis=1)
+    v = np.asarray(stamps_ms, dtype=np.int64).reshape(-1)[ok] * 1_000_000 + int(offset_ns)
+    order = np.argsort(v, kind="stable")
+    return HeldSetpoints(v[order], euler[ok][order], int((~ok).sum()), lockstep_reason)
+
+
+def hold_at(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """values (sorted by t_src, not empty) held at times t: the last at or before, else the first."""
+    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
+    held: np.ndarray = np.asarray(values)[idx]
+    return held
+
+
+def window_trace(v_ns: np.ndarray, values: np.ndarray, arm_ns: int, end_ns: int) -> Trace:
+    """The samples in [arm, end) of vehicle time (ns), on seconds since arming, sorted, each
+    time once (a time seen twice, e.g. a frame received twice, keeps its finite sample)."""
+    v_ns = np.asarray(v_ns, dtype=np.int64)
+    sel = (v_ns >= arm_ns) & (v_ns < end_ns)
+    v = v_ns[sel]
+    vals = np.asarray(values, dtype=float)[sel]
+    finite = np.isfinite(vals) if vals.ndim == 1 else np.all(np.isfinite(vals), axis=1)
+    order = np.lexsort((~finite, v))
+    v, vals = v[order], vals[order]
+    v, first = np.unique(v, return_index=True)
+    return Trace((v - arm_ns) / 1e9, vals[first])
 
 
 def is_step_scenario(scenario: Scenario | None) -> bool:

@@ -375,6 +375,7 @@ class LinkClient:
         self._signing_key = signing_key
         self._checker = SignatureCheck(signing_key) if signing_key is not None else None
         self._recorder = recorder
+        self._send_listeners: list[Callable[[Any, int], None]] = []
         self._link_timeout_ns = int(link_timeout_s * 1e9)
         self._hb_period_ns = int(heartbeat_period_s * 1e9)
         self._ts_period_ns = int(timesync_period_s * 1e9)
@@ -489,6 +490,11 @@ class LinkClient:
         """callback(msg, rx_wall_ns) for every frame of the followed system (receive thread: keep it short)."""
         self._msg_listeners.append(callback)
 
+    def add_send_listener(self, callback: Callable[[Any, int], None]) -> None:
+        """callback(msg, tx_wall_ns) for every frame sent, after it went out (the sending
+        thread, e.g. the 200 Hz streamer: keep it short and never block)."""
+        self._send_listeners.append(callback)
+
     def target(self) -> tuple[int, int]:
         """(sysid, compid) that commands and parameter requests go to."""
         return self._vehicle or (self.target_system, VEHICLE_COMPID)
@@ -533,6 +539,8 @@ class LinkClient:
         rec = self._recorder
         if rec is not None:
             rec.record("tx", msg, log_time_ns=wall)
+        for listener in self._send_listeners:
+            listener(msg, wall)
         return wall
 
     def command(self, command: int, params=(), timeout_s: float = 0.5, retries: int = 3) -> Future:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
-from sitl.options import add_common_arguments, build_params
+from sitl.options import add_common_arguments, add_server_arguments, build_params
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -72,12 +72,6 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
         g.add_argument("--json", action="store_true",
                        help="print one JSON document of the runs' metrics on stdout (human text goes to stderr)"),
     ]
-
-
-def _add_server_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
-    from sitl.server import add_server_arguments
-
-    return add_server_arguments(p)
 
 
 def _run_server(args: argparse.Namespace) -> int:
@@ -148,7 +142,7 @@ def _run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", _add_server_arguments, _run_server)
+SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", add_server_arguments, _run_server)
 #: the sub-commands, by name
 COMMANDS: dict[str, Command] = {
     "sim": Command("sim", "fly a scenario offline, as fast as the CPU allows", _add_sim_arguments, _run_sim),

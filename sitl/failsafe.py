@@ -81,6 +81,13 @@ class Failsafe:
             return FailsafeEvent.SETPOINT_LOST
         return None
 
+    def heartbeat_reference_ns(self) -> int | None:
+        """What the heartbeat timeout counts from: the last heartbeat, else the arming; None while
+        the failsafe cannot fire (already lost, or neither happened)."""
+        if self.heartbeat_lost:
+            return None
+        return self.last_heartbeat_ns if self.last_heartbeat_ns is not None else self._armed_at_ns
+
     def check_heartbeat(self, hb_now_ns: int, timeout_s: float, armed: bool) -> FailsafeEvent | None:
         """HEARTBEAT_LOST once while armed when no heartbeat came for timeout_s (from arming if none ever came)."""
         ref = self.last_heartbeat_ns if self.last_heartbeat_ns is not None else self._armed_at_ns

@@ -209,6 +209,7 @@ class LinkHandler:
         self._max_thrust_N = vehicle.max_thrust_N
         #: no setpoint timeout can be shorter than this (the table's lower limit of FS_SP_TIMEOUT), ns
         self._sp_timeout_floor_ns = max(0, int(spec("FS_SP_TIMEOUT").minimum * 1e9))
+        self._hb_timeout_floor_ns = max(0, int(spec("FS_HB_TIMEOUT").minimum * 1e9))
         self._dispatch: dict[int, Callable[[Received], None]] = {
             mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_setpoint,
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
@@ -283,8 +284,16 @@ class LinkHandler:
         v = self.vehicle
         if not v.armed:
             return
+        fs = self.failsafe
+        ref = fs.heartbeat_reference_ns()
+        if ref is None:
+            return
+        now = self._hb_clock()
+        # cheap test first (every tick or pass): the timeout is read from the table only when it may have run out
+        if now - ref < self._hb_timeout_floor_ns:
+            return
         timeout_s = v.params["FS_HB_TIMEOUT"]
-        if self.failsafe.check_heartbeat(self._hb_clock(), timeout_s, True) is FailsafeEvent.HEARTBEAT_LOST:
+        if fs.check_heartbeat(now, timeout_s, True) is FailsafeEvent.HEARTBEAT_LOST:
             v.disarm()
             self.notify("failsafe", SEV_CRITICAL, f"failsafe: no GCS heartbeat for {timeout_s:g} s, disarmed",
                         limit=False)

@@ -52,6 +52,7 @@ SETPOINT_EVERY_TICKS = SETPOINT_PERIOD_NS // TICK_NS
 HEARTBEAT_EVERY_TICKS = HEARTBEAT_PERIOD_NS // TICK_NS
 _SYSTEM_TIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
 _STATUSTEXT = mav.MAVLINK_MSG_ID_STATUSTEXT
+_COMMAND_ACK = mav.MAVLINK_MSG_ID_COMMAND_ACK
 
 
 class OfflineFlightError(RuntimeError):
@@ -115,62 +116,107 @@ class OfflineRun:
                          notes=self.notes)
 
 
+#: Kinds of the frames of a flight plan.
+SETPOINT, COMMAND, HEARTBEAT = 0, 1, 2
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedFrame:
+    """One frame the offline ground station sends: its kind, its packed bytes, and what answers it
+    (a setpoint: the stamp SYSTEM_TIME must acknowledge, ms; a command: its id in COMMAND_ACK)."""
+
+    kind: int
+    data: bytes
+    answer: int
+
+
+def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFrame], PlannedFrame]:
+    """Every frame a lockstep ground station sends to fly `scenario`, packed in order (sequence
+    numbers included), and the DISARM that ends the flight. Pure: nothing here depends on the
+    vehicle's answers, so the frames are packed once, before the flight.
+
+    A GCS HEARTBEAT, the setpoint stamped 0, ARM, then after every tick k on the 5 ms grid the
+    setpoint stamped k ms (the reference sampled at k, held between), a HEARTBEAT each vehicle
+    second, and each event's command after the setpoint of its tick (an event off the grid gets a
+    setpoint of its own, the reference still held)."""
+    codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
+    out: list[PlannedFrame] = []
+
+    def add(kind: int, msg: mav.MAVLink_message, answer: int) -> None:
+        out.append(PlannedFrame(kind, msg.pack(codec), answer))
+        codec.seq = (codec.seq + 1) & 0xFF
+
+    def heartbeat() -> None:
+        add(HEARTBEAT, mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                     mav.MAV_STATE_ACTIVE, 3), 0)
+
+    def command(cmd: int, params: tuple[float, ...]) -> None:
+        add(COMMAND, tm.command_long(cmd, params), cmd)
+
+    events = sorted(scenario.events, key=event_tick)
+    ei = 0
+
+    def events_until(tick: int) -> None:
+        nonlocal ei
+        while ei < len(events) and event_tick(events[ei]) <= tick:
+            command(*events[ei].command())
+            ei += 1
+
+    heartbeat()
+    held = scenario.reference_rad(0.0)
+    add(SETPOINT, tm.setpoint_message(0, held, thrust_norm), 0)
+    command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+    events_until(0)
+    for tick in _send_ticks(scenario.n_ticks, [event_tick(e) for e in events]):
+        if tick % SETPOINT_EVERY_TICKS == 0:
+            held = scenario.reference_rad(tick_time_s(tick))
+        add(SETPOINT, tm.setpoint_message(tick, held, thrust_norm), tick)
+        if tick % HEARTBEAT_EVERY_TICKS == 0:
+            heartbeat()
+        events_until(tick)
+    command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+    return out[:-1], out[-1]
+
+
 class _GroundStation:
-    """The in-process ground station of an offline flight: packs frames, delivers them, reads the answers."""
+    """The in-process ground station of an offline flight: delivers planned frames, reads the answers."""
 
     def __init__(self, endpoint: MemoryEndpoint, service: VehicleService) -> None:
         self._deliver = endpoint.deliver
         self._sent = endpoint.sent
         self._pass = service.lockstep_pass
-        self._codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
         self.notes: list[str] = []
 
-    def send(self, msg: mav.MAVLink_message) -> list[mav.MAVLink_message]:
-        """Deliver one frame, let the vehicle act on it; the messages the vehicle sent back."""
-        codec = self._codec
-        self._deliver(msg.pack(codec), MEMORY_PEER)
-        codec.seq = (codec.seq + 1) & 0xFF
+    def _note(self, m: mav.MAVLink_message) -> None:
+        if m.severity <= mav.MAV_SEVERITY_WARNING:
+            self.notes.append(tm.join_statustext([m]))
+
+    def send(self, frame: PlannedFrame) -> int | None:
+        """Deliver one frame and let the vehicle act on it. A setpoint: OfflineFlightError unless
+        SYSTEM_TIME acknowledges its stamp; a command: its MAV_RESULT (OfflineFlightError if not
+        acknowledged). Warnings the vehicle sent go to `notes`."""
+        self._deliver(frame.data, MEMORY_PEER)
         self._pass()
         sent = self._sent
-        out = [m for m, _ in sent]  # type: ignore[misc]
-        sent.clear()
-        return out
-
-    def _read(self, replies: list[mav.MAVLink_message]) -> None:
-        for m in replies:
-            if m.get_msgId() == _STATUSTEXT and m.severity <= mav.MAV_SEVERITY_WARNING:
-                self.notes.append(tm.join_statustext([m]))
-
-    def setpoint(self, stamp_ms: int, eta_ref_rad: tuple[float, float, float], thrust_norm: float) -> None:
-        """Send the setpoint stamped stamp_ms; OfflineFlightError unless SYSTEM_TIME acknowledges that stamp."""
-        codec = self._codec
-        self._deliver(tm.setpoint_message(stamp_ms, eta_ref_rad, thrust_norm).pack(codec), MEMORY_PEER)
-        codec.seq = (codec.seq + 1) & 0xFF
-        self._pass()
-        sent = self._sent
-        acked = None
+        kind = frame.kind
+        answer = frame.answer
+        found = None
         for m, _ in sent:
             mid = m.get_msgId()  # type: ignore[union-attr]
             if mid == _SYSTEM_TIME:
-                acked = m.time_boot_ms  # type: ignore[union-attr]
+                if kind == SETPOINT:
+                    found = m.time_boot_ms  # type: ignore[union-attr]
             elif mid == _STATUSTEXT:
-                self._read([m])  # type: ignore[list-item]
+                self._note(m)  # type: ignore[arg-type]
+            elif mid == _COMMAND_ACK and kind == COMMAND and m.command == answer:  # type: ignore[union-attr]
+                found = int(m.result)  # type: ignore[union-attr]
         sent.clear()
-        if acked != stamp_ms:
-            raise OfflineFlightError(f"the setpoint stamped {stamp_ms} ms was acknowledged at {acked} ms")
-
-    def command(self, command: int, params: tuple[float, ...]) -> int:
-        """Send a COMMAND_LONG; its MAV_RESULT."""
-        replies = self.send(tm.command_long(command, params))
-        self._read(replies)
-        for m in replies:
-            if m.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_ACK and m.command == command:
-                return int(m.result)
-        raise OfflineFlightError(f"command {command} was not acknowledged")
-
-    def heartbeat(self) -> None:
-        self._read(self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                           mav.MAV_STATE_ACTIVE, 3)))
+        if kind == SETPOINT:
+            if found != answer:
+                raise OfflineFlightError(f"the setpoint stamped {answer} ms was acknowledged at {found} ms")
+        elif kind == COMMAND and found is None:
+            raise OfflineFlightError(f"command {answer} was not acknowledged")
+        return found
 
 
 def _send_ticks(n_ticks: int, event_ticks: list[int]) -> list[int]:
@@ -194,41 +240,18 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     gcs = _GroundStation(endpoint, VehicleService(endpoint, handler))
     samples = _TickLog()
     handler.on_record = samples.sink(on_tick)
-    thrust_norm = nominal_thrust_norm(params.as_dict())
-    n_ticks = scenario.n_ticks
-    events = sorted(scenario.events, key=event_tick)
-    ei = 0
     wall0 = time.perf_counter()
-
-    def send_events(tick: int) -> None:
-        nonlocal ei
-        while ei < len(events) and event_tick(events[ei]) <= tick:
-            command, p = events[ei].command()
-            ei += 1
-            gcs.command(command, p)
-
-    gcs.heartbeat()
-    held = scenario.reference_rad(0.0)
-    gcs.setpoint(0, held, thrust_norm)
-    result = gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-    if result != mav.MAV_RESULT_ACCEPTED:
-        raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or f"MAV_RESULT {result}"))
-    send_events(0)
-    next_event = event_tick(events[ei]) if ei < len(events) else -1
-    every = SETPOINT_EVERY_TICKS
-    reference = scenario.reference_rad
-    setpoint = gcs.setpoint
-    for tick in _send_ticks(n_ticks, [event_tick(e) for e in events]):
-        if tick % every == 0:
-            held = reference(tick_time_s(tick))
-        setpoint(tick, held, thrust_norm)
-        if tick % HEARTBEAT_EVERY_TICKS == 0:
-            gcs.heartbeat()
-        if tick >= next_event >= 0:
-            send_events(tick)
-            next_event = event_tick(events[ei]) if ei < len(events) else -1
+    frames, disarm = flight_plan(scenario, nominal_thrust_norm(params.as_dict()))
+    send = gcs.send
+    arming = True
+    for frame in frames:
+        result = send(frame)
+        if arming and frame.kind == COMMAND:  # the first command is ARM
+            arming = False
+            if result != mav.MAV_RESULT_ACCEPTED:
+                raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or f"MAV_RESULT {result}"))
     complete = vehicle.armed
-    gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+    send(disarm)
     wall = time.perf_counter() - wall0
     preset = PRESET_NAMES[int(params["CTRL_PRESET"])]
     return _result(scenario, controller, preset, int(params["SIM_SEED"]), samples, wall, complete,

@@ -160,7 +160,10 @@ class OnboardLog:
         elif self._failed or self._closed:
             self._dropped += 1
         else:
-            self._encode(record)
+            try:
+                self._encode_tick(record)
+            except OSError as exc:
+                self._fail(exc)
 
     def append_loop(self, stats: dict) -> None:
         """Log the loop's timing statistics (/fc/loop, LOOP_SCHEMA fields; t_ns = vehicle
@@ -233,9 +236,18 @@ class OnboardLog:
             item["t_ns"] = t
             add(CH_LOOP, t, t, dumps(item, default=json_default, option=JSON_OPTIONS))
             return
-        t = item.t_ns
-        add(CH_CONTROL, t, t, dumps(item.control_fields(), default=json_default, option=JSON_OPTIONS))
-        add(CH_TRUTH, t, t, dumps(item.truth_fields(), default=json_default, option=JSON_OPTIONS))
+        self._encode_tick(item)
+
+    def _encode_tick(self, rec: TickRecord) -> None:
+        """/fc/control and /fc/truth of one tick (the 1 kHz path: kept short)."""
+        w = self._w
+        if w is None:  # pragma: no cover - nothing is encoded without a file
+            return
+        add = w.add
+        dumps = self._dumps
+        t = rec.t_ns
+        add(CH_CONTROL, t, t, dumps(rec.control_fields(), default=json_default, option=JSON_OPTIONS))
+        add(CH_TRUTH, t, t, dumps(rec.truth_fields(), default=json_default, option=JSON_OPTIONS))
         self._last_t = t
         self.ticks += 1
 

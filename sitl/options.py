@@ -1,8 +1,10 @@
-"""Options that mean the same for every `sitl` command, and the parameter table they build. Pure.
+"""The `sitl` command line's options, and the parameter table they build. Pure.
 
 `--baselines`, `--param NAME=VALUE`, `--seed`, `--log-dir`, `--no-log` apply to the
 real-time SITL (`sitl`) and to the offline runner (`sitl sim`) alike, before or after
-the sub-command; `sitl.cli` refuses an option where it does not apply.
+the sub-command; `sitl.cli` refuses an option where it does not apply. The serving
+SITL's own options are here too (`add_server_arguments`), so that `sitl sim` can tell
+them apart without importing the server.
 """
 
 from __future__ import annotations
@@ -10,7 +12,11 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
+from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT
 from protocol.params import PRESET_NAMES, ParamError, ParamStore, preset_index
+from runtime.realtime import DEFAULT_SPIN_NS
+
+DEFAULT_SWITCH_INTERVAL_US = 100.0
 
 
 def parse_param_assignments(items: Sequence[str]) -> dict[str, float]:
@@ -48,4 +54,35 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
         g.add_argument("--seed", type=int, default=None, help="SIM_SEED: sensor noise and turbulence seed"),
         g.add_argument("--log-dir", default="logs", help="folder of the onboard log (default logs/)"),
         g.add_argument("--no-log", action="store_true", help="do not write the onboard log"),
+    ]
+
+
+def add_server_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The real-time SITL's own options (sitl.options adds those every command takes); their actions."""
+    g = parser.add_argument_group("flight controller (sitl with no sub-command)")
+    add = g.add_argument
+    return [
+        add("--listen", default=f"{DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}", metavar="HOST:PORT",
+            help=f"address to bind (default {DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}; port 0 = any free "
+                 "port, printed as 'listening on HOST:PORT')"),
+        add("--lockstep", action="store_true",
+            help="the vehicle clock advances only with setpoints, to their time_boot_ms (acknowledged "
+                 "with SYSTEM_TIME)"),
+        add("--signing-key", metavar="FILE", default=None,
+            help="MAVLink 2 signing: FILE holds 32 raw bytes or a passphrase (key = its SHA-256)"),
+        add("--duration", type=float, default=0.0, metavar="S",
+            help="stop after S seconds of wall time (default 0: run until SIGINT/SIGTERM)"),
+        add("--stats-json", metavar="FILE", default=None,
+            help="write the loop statistics and link counters to FILE as JSON at exit"),
+        add("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
+            help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})"),
+        add("--no-timer-slack", action="store_true",
+            help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns"),
+        add("--realtime", action=argparse.BooleanOptionalAction, default=True,
+            help="SCHED_FIFO and pinning to one CPU, falling back quietly where not permitted "
+                 "(default on: benchmarks/bench_loop.py measured it best; --no-realtime for plain scheduling)"),
+        add("--rt-priority", type=int, default=50, help="SCHED_FIFO priority with --realtime (default 50)"),
+        add("--cpu", type=int, default=None, help="CPU to pin to with --realtime (default: the last one)"),
+        add("--switch-interval-us", type=float, default=DEFAULT_SWITCH_INTERVAL_US, metavar="US",
+            help="the interpreter's thread switch interval (default 100 us; Python's own is 5000)"),
     ]

@@ -8,9 +8,10 @@ from sitl.control.base import ControlOutput
 from sitl.vectors import Vec3
 
 
-@dataclass(slots=True, frozen=True)
+@dataclass(slots=True)
 class TickRecord:
-    """One 1 ms tick.
+    """One 1 ms tick. Read-only by convention: not frozen, because a frozen dataclass costs
+    about 1 us more to build (one object.__setattr__ per field), once per tick.
 
     t_ns: vehicle time of the tick (ns since boot). ctrl: CTRL_TYPE (0 PID, 1 CDRC,
     2 RDCDRC). eta (rad), sigma (rad/s): the measurements the controller saw.

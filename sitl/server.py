@@ -49,7 +49,7 @@ from runtime.signing_key import load_signing_key
 from sitl.endpoint import EndpointError, UdpEndpoint, parse_host_port
 from sitl.link_handler import LinkHandler
 from sitl.loopstats import LoopStats
-from sitl.options import build_params
+from sitl.options import DEFAULT_SWITCH_INTERVAL_US, build_params
 from sitl.service import VehicleService
 from sitl.vehicle import TICK_NS, Vehicle
 
@@ -64,38 +64,6 @@ RECEIVE_BUDGET_NS = 300_000
 BULK_PER_TICK = 4
 #: Lockstep: longest idle wait before the loop looks at its timers and stop flag, s.
 LOCKSTEP_IDLE_S = 0.05
-DEFAULT_SWITCH_INTERVAL_US = 100.0
-
-
-def add_server_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
-    """The real-time SITL's own options (sitl.options adds those every command takes); their actions."""
-    g = parser.add_argument_group("flight controller (sitl with no sub-command)")
-    add = g.add_argument
-    return [
-        add("--listen", default=f"{DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}", metavar="HOST:PORT",
-            help=f"address to bind (default {DEFAULT_LISTEN_HOST}:{DEFAULT_LISTEN_PORT}; port 0 = any free "
-                 "port, printed as 'listening on HOST:PORT')"),
-        add("--lockstep", action="store_true",
-            help="the vehicle clock advances only with setpoints, to their time_boot_ms (acknowledged "
-                 "with SYSTEM_TIME)"),
-        add("--signing-key", metavar="FILE", default=None,
-            help="MAVLink 2 signing: FILE holds 32 raw bytes or a passphrase (key = its SHA-256)"),
-        add("--duration", type=float, default=0.0, metavar="S",
-            help="stop after S seconds of wall time (default 0: run until SIGINT/SIGTERM)"),
-        add("--stats-json", metavar="FILE", default=None,
-            help="write the loop statistics and link counters to FILE as JSON at exit"),
-        add("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
-            help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})"),
-        add("--no-timer-slack", action="store_true",
-            help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns"),
-        add("--realtime", action=argparse.BooleanOptionalAction, default=True,
-            help="SCHED_FIFO and pinning to one CPU, falling back quietly where not permitted "
-                 "(default on: benchmarks/bench_loop.py measured it best; --no-realtime for plain scheduling)"),
-        add("--rt-priority", type=int, default=50, help="SCHED_FIFO priority with --realtime (default 50)"),
-        add("--cpu", type=int, default=None, help="CPU to pin to with --realtime (default: the last one)"),
-        add("--switch-interval-us", type=float, default=DEFAULT_SWITCH_INTERVAL_US, metavar="US",
-            help="the interpreter's thread switch interval (default 100 us; Python's own is 5000)"),
-    ]
 
 
 @dataclass(slots=True)

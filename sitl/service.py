@@ -66,10 +66,9 @@ class VehicleService:
         return len(msgs)
 
     def lockstep_pass(self, batch: int = LOCKSTEP_BATCH, max_bulk: int = LOCKSTEP_BULK_PER_PASS) -> int:
-        """One lockstep pass: handle what is waiting, send the answers, check the heartbeat failsafe."""
+        """One lockstep pass: handle what is waiting, check the heartbeat failsafe, send the answers
+        (in that order), then up to max_bulk parameter-list messages."""
         n = self.receive_and_handle(batch)
-        if n:
-            self.flush(0)
         self.handler.check_heartbeat()
         self.flush(max_bulk)
         return n

@@ -133,7 +133,8 @@ class Vehicle:
     def set_reference(self, eta_ref: Vec3) -> None:
         """The latest received reference (rad), held until the next one. Must be finite."""
         r = (float(eta_ref[0]), float(eta_ref[1]), float(eta_ref[2]))
-        if not all(math.isfinite(x) for x in r):
+        isfinite = math.isfinite
+        if not (isfinite(r[0]) and isfinite(r[1]) and isfinite(r[2])):
             raise ValueError(f"reference must be finite, got {r}")
         self._eta_ref = r
 

@@ -23,6 +23,7 @@ from mcap.records import Chunk, MessageIndex
 from logio.reader import iter_messages, read_columns_detailed, read_series
 from logio.recover import recover
 from logio.schema import schema_errors
+from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP, TOPIC_TRUTH
 from sitl.control.base import ControlOutput
 from sitl.onboard_log import OnboardLog, chunk_header_bytes, default_log_path, message_index_bytes
@@ -30,7 +31,7 @@ from sitl.records import TickRecord
 
 DOCUMENTED_CONTROL_FIELDS = ("t_ns", "ctrl", "eta", "sigma", "eta_ref", "eta_r1", "eta_r2", "xi", "sigma_r",
                          "u_I", "u_D", "f_c", "fv_hat", "sigma_hat", "gain")
-DOCUMENTED_TRUTH_FIELDS = ("t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm")
+DOCUMENTED_TRUTH_FIELDS = ("t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm", "saturated")
 
 
 def _vec(k: int, i: int) -> tuple[float, float, float]:
@@ -43,7 +44,8 @@ def make_records(n: int, start_ns: int = 0) -> list[TickRecord]:
     for i in range(n):
         ctrl = ControlOutput(*[_vec(k, i) for k in range(10)])
         out.append(TickRecord(start_ns + i * 1_000_000, 2, _vec(11, i), _vec(12, i), _vec(13, i), ctrl,
-                              _vec(14, i), _vec(15, i), (1000.0 + i, 1001.0, 1002.0, 1003.5), _vec(16, i)))
+                              _vec(14, i), _vec(15, i), (1000.0 + i, 1001.0, 1002.0, 1003.5), _vec(16, i),
+                              saturated=i % 7 == 0))
     return out
 
 
@@ -105,12 +107,17 @@ def test_log_reads_back_with_schemas_fields_and_metadata(tmp_path):
         assert counts == {TOPIC_CONTROL: 2500, TOPIC_TRUTH: 2500, TOPIC_LOOP: 2}
         meta = list(reader.iter_metadata())
         assert [m.name for m in meta] == ["rdcdrc"]
-        assert meta[0].metadata == {"scenario": "step", "params": '{"K1":3.0}', "seed": "7"}
+        # the vehicle's identity first (the report pairs flights by it), then the caller's keys
+        assert meta[0].metadata == {"sysid": str(VEHICLE_SYSID), "compid": str(VEHICLE_COMPID),
+                                    "scenario": "step", "params": '{"K1":3.0}', "seed": "7"}
     # values survive exactly (floats round-trip through JSON)
     first = next(iter_messages(log.path, TOPIC_CONTROL))
     assert first[3]["u_D"] == list(records[0].control.u_D)
-    series = read_series(log.path, TOPIC_TRUTH, ["t_ns", "omega_rad_s"])
+    series = read_series(log.path, TOPIC_TRUTH, ["t_ns", "omega_rad_s", "saturated"])
     assert series["omega_rad_s"].shape == (2500, 4)
+    # the tick's mixer clipping, as the report reads it (gcs.report.onboard)
+    assert [bool(x) for x in series["saturated"]] == [r.saturated for r in records]
+    assert sum(r.saturated for r in records) == 358
     assert series["t_ns"][-1] == 2499 * 1_000_000
 
 

@@ -336,3 +336,22 @@ def test_handler_setpoint_failsafe_levels_the_reference_on_vehicle_time():
     assert recs[500].t_ns == 500_000_000  # the tick 0.5 s after the last setpoint flies level, yaw held
     assert recs[500].eta_ref == pytest.approx((0.0, 0.0, 0.2), abs=1e-6)
     assert any("failsafe" in m.text for m in _sent(h, "STATUSTEXT"))
+
+
+def test_a_live_gain_change_reaches_the_law_and_keeps_its_states():
+    """Vehicle.set_param of a gain row (protocol.params.is_gain_param) hands the law every value
+    through its set_params: new gains from the next tick, no reset of the law's states."""
+    v = Vehicle(ParamStore({"CTRL_TYPE": 2}))
+    v.set_reference((0.1, 0.0, 0.0))
+    v.arm()
+    for _ in range(50):
+        v.tick()
+    law = v.controller
+    states_before = (law.td.eta_r1, law.td.eta_r2, law.td.xi)
+    assert v.set_param("RD_K1", 7.5) == 7.5
+    assert v.controller is law and law.gains.k1 == 7.5  # the same law, new gains
+    assert (law.td.eta_r1, law.td.eta_r2, law.td.xi) == states_before  # its states kept
+    v.set_param("TD_H", 0.004)
+    assert law.gains.td.h == 0.004
+    v.set_param("SIM_MASS", v.params["SIM_MASS"] * 1.1)  # not a gain: the law is left alone
+    assert law.gains.k1 == 7.5 and v.ctrl_name == "rdcdrc"

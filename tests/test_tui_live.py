@@ -17,6 +17,7 @@ from gcs.tui.app import GroundStationApp
 from gcs.tui.engine.interface import UiEngine
 from gcs.tui.engine.local import LocalEngine
 from gcs.tui.engine.process import ProcessEngine
+from gcs.tui.model import ParamState
 from gcs.tui.testing import async_test, start_sitl, wait_for
 from protocol.params import PARAM_SPECS
 
@@ -74,8 +75,8 @@ async def _set_param_via_screen(pilot, app, name: str, value: str):
     inp = app.screen.query_one("#value")
     inp.value = ""
     await pilot.press(*value, "enter")
-    await wait_for(pilot, lambda: app.param_rows[name].state in ("accepted", "refused"), timeout_s=10.0,
-                   what=f"the answer to {name}")
+    await wait_for(pilot, lambda: app.param_rows[name].state in (ParamState.ACCEPTED, ParamState.REFUSED),
+                   timeout_s=10.0, what=f"the answer to {name}")
     return app.param_rows[name]
 
 
@@ -87,10 +88,10 @@ async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
         assert app.status.armed is False and app.status.controller == "rdcdrc"
         # a parameter edit accepted ...
         row = await _set_param_via_screen(pilot, app, "RD_K3", "2.5")
-        assert row.state == "accepted" and row.value == 2.5
+        assert row.state is ParamState.ACCEPTED and row.value == 2.5
         # ... and one refused, with the vehicle's reason
         row = await _set_param_via_screen(pilot, app, "RD_K3", "1e6")
-        assert row.state == "refused" and row.value == 2.5
+        assert row.state is ParamState.REFUSED and row.value == 2.5
         assert "out of range" in row.reason  # the vehicle's reason, from its fixed-form refusal
         assert any(str(e[2]).startswith("RD_K3 = 1000000 refused: ") and "out of range" in str(e[2])
                    for e in app.log_history)
@@ -103,7 +104,7 @@ async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
         await pilot.pause()
         assert "refuses" in str(app.screen.query_one(".warn").render())
         await pilot.press("enter")  # controller PID
-        await wait_for(pilot, lambda: app.param_rows["CTRL_TYPE"].state == "refused", timeout_s=5.0,
+        await wait_for(pilot, lambda: app.param_rows["CTRL_TYPE"].state is ParamState.REFUSED, timeout_s=5.0,
                        what="CTRL_TYPE refused")
         reason = app.param_rows["CTRL_TYPE"].reason
         assert "armed" in reason
@@ -120,6 +121,7 @@ async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
 
 @async_test
 async def test_scenario_to_the_end_and_plots_match_the_recording(sitl, tmp_path):
+    from gcs.flights import flight_result, flights_from_recording
     from gcs.logread import read_series
 
     scen = tmp_path / "tui-short.toml"
@@ -154,6 +156,13 @@ async def test_scenario_to_the_end_and_plots_match_the_recording(sitl, tmp_path)
         assert np.array_equal(v[i, 0], rec["roll"][j])
         assert np.array_equal(v[i, 1], rec["pitch"][j])
         assert np.array_equal(v[i, 3], rec["rollspeed"][j])
+        # the end-of-flight table is the recording's answer, exactly: the same reference the vehicle
+        # flew (the setpoints sent, held from their arrival), the same samples, the same metrics
+        flight = flights_from_recording(path)[-1]
+        want = flight_result(flight, "telemetry").metrics
+        assert flight.scenario == "tui-short" and flight.complete and want.samples > 25
+        assert (r.metrics.samples, r.metrics.skipped_nonfinite) == (want.samples, want.skipped_nonfinite)
+        assert r.metrics.to_json() == want.to_json()
 
 
 def _closed(path: Path) -> bool:

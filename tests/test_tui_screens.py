@@ -79,6 +79,86 @@ async def test_plot_window_and_views(samples):
         assert p.t_end == pytest.approx(app.live_store.t_last)
 
 
+@async_test
+async def test_plot_shows_nan_and_inf_samples_as_gaps():
+    """NaN frames (a stretch) and an inf roll and -inf pitch sample: the line breaks there, the y
+    axis keeps the finite samples' range, nothing raises."""
+    import math
+
+    from gcs.tui.telemetry import Sample
+
+    rows = []
+    for k in range(301):  # 20 s of ATTITUDE at 15 Hz, +-5 deg
+        t = k / 15.0
+        r, p, y = math.radians(5.0 * math.sin(t)), math.radians(-4.0), math.radians(3.0)
+        if 8.0 <= t < 10.0:
+            r = p = y = math.nan
+        if k == 210:
+            r = math.inf
+        if k == 225:
+            p = -math.inf
+        rows.append(Sample("ATTITUDE", t, (r, p, y, 0.0, 0.0, 0.0)))
+    app, _ = _app(rows)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_for(pilot, lambda: app.live_store.revision > 0, what="the samples")
+        plot = app.screen.plots.plots()[0]
+        assert plot.group == "attitude"
+        await wait_for(pilot, lambda: plot.t_end == app.live_store.t_last == 20.0, what="the samples in the plot")
+        await pilot.pause()
+        lines = [plot.render_line(i).text for i in range(plot.size.height)]
+        body = lines[:-2]  # the plot rows, without the x axis and its labels
+        edge = body[0].index("\u2524") if "\u2524" in body[0] else body[0].index("\u2502")
+        labels = [float(ln[:edge]) for ln in body if ln[:edge].strip()]
+        assert labels and max(abs(v) for v in labels) <= 6.0  # the inf samples did not stretch the axis
+        cols = len(body[0]) - edge - 1
+        t0, t1 = plot.t_end - plot.window_s, plot.t_end
+
+        def col(t: float) -> int:
+            return int(round((t - t0) / (t1 - t0) * (2 * cols - 1))) // 2
+
+        gap = [ln[edge + 1 + c] for ln in body for c in range(col(8.1) + 1, col(9.9))]
+        assert gap and all(ch == " " for ch in gap)  # nothing drawn across the NaN stretch
+        drawn = [ln[edge + 1 + c] for ln in body for c in range(col(2.0), col(7.0))]
+        assert any(ch != " " for ch in drawn)  # the finite samples are drawn
+
+
+@async_test
+async def test_param_rows_go_sent_then_refused_or_accepted(samples):
+    from textual.widgets import DataTable
+
+    from gcs.tui.messages import ParamOutcome, ParamSetDone
+    from gcs.tui.model import ParamState
+
+    app, eng = _app(samples)
+    async with app.run_test(size=(120, 34)) as pilot:
+        await wait_for(pilot, lambda: len(app.param_rows) > 50, what="the parameter table")
+        await pilot.press("f3")
+        await pilot.pause()
+        table = app.screen.query_one(DataTable)
+        assert app.param_rows["RD_K3"].state is ParamState.NONE
+
+        def answer(name: str) -> str:
+            return str(table.get_cell(name, "answer"))
+
+        for name, value, outcome in (("RD_K3", "1e6", ParamOutcome("RD_K3", 1e6, 2.0, False, "out of range")),
+                                     ("RD_K1", "3", ParamOutcome("RD_K1", 3.0, 3.0, True))):
+            table.move_cursor(row=table.get_row_index(name))
+            await pilot.press("enter")
+            await pilot.pause()
+            inp = app.screen.query_one("#value")
+            inp.value = ""
+            await pilot.press(*value, "enter")
+            asked = ("param", name, float(value))
+            await wait_for(pilot, lambda a=asked: bool(eng.calls) and eng.calls[-1] == a, what="PARAM_SET asked")
+            assert app.param_rows[name].state is ParamState.SENT and answer(name).startswith("sent ")
+            eng.post(ParamSetDone(outcome))
+            want = ParamState.ACCEPTED if outcome.accepted else ParamState.REFUSED
+            await wait_for(pilot, lambda n=name, w=want: app.param_rows[n].state is w, what=f"{name} {want.value}")
+        assert answer("RD_K3") == "REFUSED 1000000" and app.param_rows["RD_K3"].reason == "out of range"
+        assert table.get_cell("RD_K3", "value").style == "bold red" and str(table.get_cell("RD_K3", "value")) == "2"
+        assert answer("RD_K1") == "accepted" and app.param_rows["RD_K1"].value == 3.0
+
+
 @pytest.mark.parametrize("size,mode,count", [((80, 24), "single", 1), ((120, 34), "quad", 4), ((160, 48), "grid", 6)])
 @async_test
 async def test_responsive_layout(samples, size, mode, count):

@@ -126,8 +126,61 @@ def test_decimate_keeps_extremes_in_order():
     assert len(tt) <= 120 and np.all(np.diff(tt) >= 0)
     assert yy.max() == 7.0 and yy.min() == -9.0
     y[10] = math.nan
-    tt, yy = decimate(t[:50], y[:50], 60)
-    assert len(tt) == 49 and np.isfinite(yy).all()
+    tt, yy = decimate(t[:50], y[:50], 60)  # not decimated: the 49 finite points and one gap where the NaN was
+    assert len(tt) == 50 and np.isnan(yy[10]) and np.isnan(tt[10]) and np.isfinite(np.delete(yy, 10)).all()
+
+
+def _straddles_a_gap(t_in, ok, tt, yy):
+    """Whether two consecutive finite points of the output have a non-finite input sample between them."""
+    pts = [(a, b) for a, b in zip(tt, yy)]
+    for (t0, y0), (t1, y1) in zip(pts, pts[1:]):
+        if np.isfinite(y0) and np.isfinite(y1) and (~ok[(t_in > t0) & (t_in < t1)]).any():
+            return True
+    return False
+
+
+@pytest.mark.parametrize("n,buckets", [(200, 60), (5000, 60), (5000, 7)])
+def test_decimate_keeps_nonfinite_samples_as_gaps(n, buckets):
+    t = np.linspace(0.0, 10.0, n)
+    y = np.cos(t)
+    y[n // 5: n // 5 + n // 50] = math.nan  # a stretch of NaN frames
+    y[n // 2] = math.inf  # one infinite sample, alone
+    y[n // 2 + n // 10] = -math.inf
+    y[-3:] = math.nan  # a gap at the end: nothing to break
+    ok = np.isfinite(y)
+    tt, yy = decimate(t, y, buckets)
+    assert len(tt) == len(yy) and len(tt) <= 2 * -(-n // -(-n // buckets)) + 3
+    assert not np.isinf(yy).any() and not np.isinf(tt).any()  # never a point of an inf
+    assert np.isfinite(yy[0]) and np.isfinite(yy[-1])  # gaps only between points
+    assert np.array_equal(np.isnan(tt), np.isnan(yy))
+    assert 1 <= int(np.isnan(yy).sum()) <= 3  # the three gaps inside the series, each once at most
+    assert not _straddles_a_gap(t, ok, tt, yy)
+    fin = yy[np.isfinite(yy)]
+    assert fin.max() <= 1.0 and fin.min() >= -1.0  # the values are the finite samples'
+    assert np.all(np.diff(tt[np.isfinite(tt)]) >= 0)
+    all_bad = decimate(t[:10], np.full(10, math.nan), buckets)
+    assert len(all_bad[0]) == 0  # nothing to draw, no error
+
+
+def test_draw_lines_breaks_at_a_gap_and_keeps_the_range():
+    from gcs.tui.widgets.braille import BRAILLE_BASE, draw_lines, value_range
+
+    t = np.arange(11, dtype=float)
+    flat = np.zeros(11)
+    holed = flat.copy()
+    holed[5] = math.nan
+    spiky = flat.copy()
+    spiky[5] = math.inf
+    rng = value_range([holed, spiky])
+    assert rng == value_range([flat])  # NaN and inf never stretch the y range
+    whole = draw_lines(11, 1, [(t, flat)], (0.0, 10.0), [rng])
+    for y in (holed, spiky):
+        cells = draw_lines(11, 1, [decimate(t, y, 60)], (0.0, 10.0), [rng])
+        assert whole.codes[0, 5] != BRAILLE_BASE  # the line crosses cell 5 ...
+        assert cells.codes[0, 5] == BRAILLE_BASE and cells.colour[0, 5] == -1  # ... not across the gap
+        assert (cells.codes[0, :4] != BRAILLE_BASE).all() and (cells.codes[0, 7:] != BRAILLE_BASE).all()
+    # straight to draw_lines (not decimated first): the same break
+    assert draw_lines(11, 1, [(t, spiky)], (0.0, 10.0), [rng]).codes[0, 5] == BRAILLE_BASE
 
 
 def test_status_text_fits_80_columns_on_its_first_line():
@@ -142,6 +195,36 @@ def test_status_text_fits_80_columns_on_its_first_line():
     both = status_lines(demo_status(failsafe_causes=("setpoint_timeout", "gcs_heartbeat_timeout"))).plain
     assert "FAILSAFE setpoint lost, heartbeat lost" in both
     assert "fs ok" in status_lines(demo_status()).plain
+
+
+def test_status_bar_says_link_waiting_and_the_links_words_within_100_columns():
+    from rich.style import Style
+
+    from gcs.tui.messages import StatusSnapshot
+    from gcs.tui.widgets.status import LINK_STYLES
+
+    words = "waiting for a vehicle on udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"
+    text = status_lines(StatusSnapshot(link="connecting", link_text=words, mode="lockstep"), "win 20s")
+    line1, line2 = text.plain.split("\n")
+    assert line1.startswith(" LINK WAITING  " + words) and len(line1) <= 100, line1
+    spans = [sp for sp in text.spans if text.plain[sp.start:sp.end] == " LINK WAITING "]
+    assert spans and Style.parse(str(spans[0].style)) == Style.parse(LINK_STYLES["waiting"])
+    assert LINK_STYLES["waiting"] != LINK_STYLES["connecting"]  # a style of its own
+    assert words not in line2  # said once
+    # long words: cut to fit; a hostile vehicle's escape and markup: shown literally
+    longer = words + "; heard sysid 7 (PX4): --target-system N follows another; the vehicle signs its frames"
+    line1 = status_lines(StatusSnapshot(link="connecting", link_text=longer)).plain.split("\n")[0]
+    assert len(line1) <= 100 and line1.startswith(" LINK WAITING  " + words) and line1.endswith("...")
+    hostile = "waiting for [bold red]PX4[/] on udp\x1b]0;pwned\x07"
+    shown = status_lines(StatusSnapshot(link="connecting", link_text=hostile))
+    assert "waiting for [bold red]PX4[/] on udp\\x1b]0;pwned\\x07" in shown.plain and "\x1b" not in shown.plain
+    assert not any("red" in str(sp.style) for sp in shown.spans)  # never read as markup
+    # no words yet, or a link that is not waiting: the usual first line
+    assert status_lines(StatusSnapshot(link="connecting")).plain.startswith(" LINK CONNECTING  armed?")
+    ok = status_lines(StatusSnapshot(link="ok", link_text="connected to vehicle 1")).plain
+    assert "WAITING" not in ok and "connected to vehicle 1" not in ok
+    lost = status_lines(StatusSnapshot(link="lost", link_text="no frame for 3 s", nonfinite_frames=4)).plain
+    assert lost.startswith(" LINK LOST ") and "no frame for 3 s" in lost.split("\n")[1] and "nan 4" in lost
 
 
 @pytest.fixture(scope="module")
@@ -262,29 +345,86 @@ def test_process_requests_are_typed_and_reach_the_engine():
         p.dispatch(eng, ("call", "arm", (True,)))  # the old untyped form is refused
 
 
-def test_flight_metrics_against_the_held_reference():
-    from gcs.tui.engine.flight_table import FlightSamples, FlightWindow, flight_metrics_of
+def test_flight_metrics_against_the_setpoints_sent():
+    from gcs.streamer import Setpoint, setpoint_message
+    from gcs.tui.engine.flight_table import FlightCollector, FlightWindow, SentSetpoints, flight_metrics_of
     from protocol.scenario import parse_scenario
 
     scen = parse_scenario('name = "t"\ntitle = "t"\nduration_s = 2.0\n[[setpoint]]\naxis = "roll"\nkind = "step"\n'
                           'start_s = 0.5\nend_s = 1.5\nvalue_deg = 10.0\n')
     arm_ms = 5000
-    fs = FlightSamples()
-    fs.add_attitude(arm_ms, 0.0, 0.0, 0.0)  # before begin(): not kept
-    fs.begin(FlightWindow(arm_ms, 2000))
+    sent = SentSetpoints()
+
+    def send(ms: int, roll_deg: float) -> None:
+        sent.on_sent(setpoint_message(ms, Setpoint((math.radians(roll_deg), 0.0, 0.0), 0.5), (1, 1)), ms * 10**6)
+
+    send(arm_ms - 100, 30.0)  # before the flight's collection: only the last one is kept ...
+    send(arm_ms - 50, 0.0)  # ... this one, in force at arming
+    fs = FlightCollector()
+    fs.add_attitude(0, arm_ms, 0.0, 0.0, 0.0)  # before begin(): not kept
+    fs.begin()
+    sent.collect(True)
+    fs.set_window(FlightWindow(arm_ms, 2_000_000_000))
+    for ms in range(0, 2000, 5):  # the reference the vehicle was sent: 10 deg roll from 0.5 s to 1.5 s
+        send(arm_ms + ms, 10.0 if 500 <= ms < 1500 else 0.0)
     for ms in range(0, 2000, 66):  # the attitude 1 deg off the held reference on roll
-        ref = math.radians(10.0) if 500 < ms <= 1500 else 0.0
-        fs.add_attitude(arm_ms + ms, ref + math.radians(1.0), 0.0, 0.0)
-    fs.add_attitude(arm_ms + 2500, 1.0, 1.0, 1.0)  # after the scenario's end: left out
-    window, attitude, u_D = fs.take()
-    assert not fs.active and len(attitude) == 32
-    m = flight_metrics_of(scen, window, attitude, u_D)
+        ref = math.radians(10.0) if 500 <= ms < 1500 else 0.0
+        fs.add_attitude(ms * 10**6, arm_ms + ms, ref + math.radians(1.0), 0.0, 0.0)
+    fs.add_attitude(0, arm_ms + 2500, 1.0, 1.0, 1.0)  # after the scenario's end: left out
+    sent.on_sent(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), 0)  # not a setpoint: not kept
+    data = fs.take()
+    assert not fs.active and data is not None and len(data.attitude) == 32
+    assert len(sent.sent()) == 401
+    m = flight_metrics_of(scen, data, sent.sent(), lockstep=True, timeout_ns=500_000_000)
     mx = m.get("max_abs_error_deg")
     assert m.samples == 31
-    assert mx.roll == pytest.approx(1.0, abs=1e-3) and mx.pitch == pytest.approx(0.0, abs=1e-6)
+    assert mx.roll == pytest.approx(1.0, abs=1e-4) and mx.pitch == pytest.approx(0.0, abs=1e-6)
     assert m.get("settling_s") is not None  # a step scenario
     assert m.get("max_abs_error_true_deg") is None  # telemetry has no true attitude
-    assert flight_metrics_of(scen, FlightWindow(arm_ms, 2000), [(1, 0.0, 0.0, 0.0)]) is None
+    # a setpoint lost for longer than the timeout: the vehicle levels, and so does the reference
+    late = [s for s in sent.sent() if not (arm_ms + 600 <= s.time_boot_ms < arm_ms + 1500)]
+    m2 = flight_metrics_of(scen, data, late, lockstep=True, timeout_ns=200_000_000)
+    assert m2.get("max_abs_error_deg").roll == pytest.approx(11.0, abs=1e-3)
+    sent.collect(False)
+    assert len(sent.sent()) == 1  # only the last again
+    fs.begin()
+    fs.set_window(FlightWindow(arm_ms, 2_000_000_000))
+    fs.add_attitude(0, 1, 0.0, 0.0, 0.0)
+    assert flight_metrics_of(scen, fs.take(), sent.sent(), lockstep=True, timeout_ns=500_000_000) is None
+
+
+def test_real_time_setpoints_placed_by_the_clock_offset():
+    from gcs.streamer import Setpoint, setpoint_message
+    from gcs.tui.engine.flight_table import (
+        FlightCollector,
+        FlightWindow,
+        SentSetpoints,
+        clock_offset_ns,
+        reference_flown,
+    )
+
+    wall0, lag_ms = 10**12, 3200  # the vehicle's clock is 3.2 s ahead of the GCS's time_boot_ms
+    sent = SentSetpoints()
+    sent.collect(True)
+    for ms in range(0, 1000, 5):
+        roll = math.radians(4.0 if ms >= 500 else 0.0)
+        sent.on_sent(setpoint_message(ms, Setpoint((roll, 0.0, 0.0), 0.5), (1, 1)), wall0 + ms * 10**6)
+    fs = FlightCollector()
+    fs.begin()
+    fs.set_window(FlightWindow(lag_ms, 1_000_000_000))
+    for ms in range(0, 1000, 66):  # ATTITUDE arriving 1.5 ms after the vehicle's time
+        fs.add_attitude(wall0 + ms * 10**6 + 1_500_000, lag_ms + ms, 0.0, 0.0, 0.0)
+    data = fs.take()
+    att = data.attitude
+    sp = sent.sent()
+    off = clock_offset_ns(np.array([x.wall_ns for x in sp]), np.array([x.time_boot_ms for x in sp]),
+                          att[:, 0].astype(np.int64), att[:, 1].astype(np.int64))
+    assert off == (lag_ms * 10**6) - 1_500_000  # the vehicle time at sending, from the ATTITUDE arrivals
+    held = reference_flown(sp, data, lockstep=False)
+    assert held.lockstep_reason is None and held.vehicle_ns[0] == off
+    ref, has, _ = held.at(np.array([(lag_ms + 400) * 10**6, (lag_ms + 600) * 10**6]), 500_000_000)
+    assert has.all() and ref[0, 0] == 0.0 and ref[1, 0] == pytest.approx(math.radians(4.0), abs=1e-6)
+    assert reference_flown(sp, data, lockstep=True).vehicle_ns[0] == 0  # lockstep: at time_boot_ms
 
 
 def test_link_shown_lost_after_the_stale_silence():

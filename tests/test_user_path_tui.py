@@ -360,7 +360,7 @@ def _free_udp_port() -> int:
 async def test_no_vehicle_keeps_trying_and_says_so_in_words(tmp_path):
     from gcs.embedded import EmbeddedSitl
     from gcs.tui.engine.local import LocalEngine
-    from gcs.tui.widgets.status import status_lines
+    from gcs.tui.widgets.status import StatusBar, status_lines
 
     port = _free_udp_port()
     conn = f"udpout:127.0.0.1:{port}"
@@ -377,7 +377,12 @@ async def test_no_vehicle_keeps_trying_and_says_so_in_words(tmp_path):
             await wait_for(pilot, lambda: "waiting for a vehicle" in app.status.link_text, timeout_s=5.0,
                            what="the status bar's words")
             assert app.status.link == "connecting" and not eng.start_error  # not given up
-            assert "waiting for a vehicle on " + conn in status_lines(app.status).plain
+            first = status_lines(app.status).plain.split("\n")[0]
+            assert first.startswith(" LINK WAITING  waiting for a vehicle on " + conn) and len(first) <= 100
+            bar = app.screen.query_one(StatusBar)  # what the 100-column screen shows, the words whole
+            await wait_for(pilot, lambda: "LINK WAITING  waiting for a vehicle on " + conn + " (no HEARTBEAT"
+                           in bar.render().plain.split("\n")[0], timeout_s=5.0, what="the bar's words")
+            assert bar.size.width >= 100
             # the vehicle comes up later on that port: the link, still trying, finds it
             sitl = EmbeddedSitl(lockstep=True, log_dir=None, port=port).start()
             await wait_for(pilot, lambda: app.status.link == "ok", timeout_s=30.0, what="LINK OK")

@@ -31,12 +31,21 @@ from pathlib import Path
 import numpy as np
 
 from gcs.events import Armed, Disarmed, GcsEventBase, ScenarioEnded, ScenarioStarted, VehicleFound
-from gcs.flights import SOURCE_TELEMETRY, Flight, FlightSamples, Trace
+from gcs.flights import (
+    SOURCE_TELEMETRY,
+    Flight,
+    FlightSamples,
+    HeldSetpoints,
+    Trace,
+    held_setpoints_euler,
+    hold_at,
+    setpoint_euler_rad,
+    window_trace,
+)
 from gcs.logread import channel_counts, open_log, read_columns, read_events_detailed
 from gcs.report.controllers import controller_name_of
 from protocol.link import DEBUG_VECT_NAMES
 from protocol.logschema import mavlink_topic
-from protocol.mapping import QuaternionError, checked_quat_to_euler
 from protocol.params import PRESET_NAMES
 from protocol.params import default as param_default
 from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
@@ -143,18 +152,6 @@ def read_recording_flights(path: Path) -> list[Flight]:
 
 def _vec3(cols: dict[str, np.ndarray], names: tuple[str, str, str]) -> np.ndarray:
     return np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
-
-
-def quat_rows_to_euler(q: np.ndarray) -> np.ndarray:
-    """(n, 4) quaternions (w, x, y, z) to (n, 3) ZYX Euler angles, row by row as the vehicle
-    does (protocol.mapping.checked_quat_to_euler); NaN rows where it would refuse one."""
-    out = np.full((len(q), 3), np.nan)
-    for i, row in enumerate(np.asarray(q, dtype=float).reshape(-1, 4)):
-        try:
-            out[i] = checked_quat_to_euler([float(c) for c in row])
-        except QuaternionError:
-            continue
-    return out
 
 
 def _json_params(md: dict[str, str]) -> dict[str, float]:
@@ -281,67 +278,25 @@ def _lockstep_reason(rec: _Recording, arm: _Edge, stamps_ms: np.ndarray) -> str 
 
 # --- the reference ------------------------------------------------------------------------------
 
-@dataclass(frozen=True, slots=True)
-class HeldSetpoints:
-    """The setpoints the vehicle accepted, sorted by the vehicle time they took effect (ns)."""
-
-    vehicle_ns: np.ndarray
-    euler_rad: np.ndarray
-    refused: int
-    lockstep_reason: str | None
-
-    def at(self, v_ns: np.ndarray, timeout_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The setpoint in force at each vehicle time: (n, 3) rad, has-setpoint mask, timed-out mask."""
-        idx = np.searchsorted(self.vehicle_ns, v_ns, side="right") - 1
-        has = idx >= 0
-        ref = np.zeros((len(v_ns), 3))
-        ref[has] = self.euler_rad[idx[has]]
-        stale = np.zeros(len(v_ns), dtype=bool)
-        stale[has] = (v_ns[has] - self.vehicle_ns[idx[has]]) > timeout_ns
-        ref[stale] = 0.0
-        return ref, has, stale
-
-
 def held_setpoints(rec: _Recording, clock: ClockMap, first_arm: _Edge | None) -> HeldSetpoints | None:
+    """The recording's setpoints as the vehicle held them (gcs.flights.held_setpoints_euler):
+    in lockstep at their own time_boot_ms, in real time shifted by the median GCS -> vehicle
+    clock offset that the telemetry gives."""
     sp = rec.cols.get(T_SETPOINT)
     if sp is None or not len(sp["log_time_ns"]):
         return None
-    euler = quat_rows_to_euler(np.asarray(sp["q"], dtype=float).reshape(-1, 4))
+    euler = setpoint_euler_rad(np.asarray(sp["q"], dtype=float).reshape(-1, 4))
     ok = np.isfinite(euler).all(axis=1)
     stamps = np.asarray(sp["time_boot_ms"], dtype=np.int64)
     why = _lockstep_reason(rec, first_arm, stamps[ok]) if first_arm is not None else None
     tbm = stamps[ok] * _MS
-    if why:
-        v = tbm
-    elif clock and len(tbm):
-        v = tbm + int(np.median(clock(sp["log_time_ns"][ok]) - tbm))
-    else:
-        v = tbm
-    order = np.argsort(v, kind="stable")
-    return HeldSetpoints(v[order], euler[ok][order], int((~ok).sum()), why)
+    offset = 0
+    if not why and clock and len(tbm):
+        offset = int(np.median(clock(sp["log_time_ns"][ok]) - tbm))
+    return held_setpoints_euler(stamps, euler, offset_ns=offset, lockstep_reason=why)
 
 
 # --- the flights ----------------------------------------------------------------------------------
-
-def _window(v_ns: np.ndarray, values: np.ndarray, arm_ns: int, end_ns: int) -> Trace:
-    """The samples in [arm, end) of vehicle time, on seconds since arming, sorted, each time once."""
-    sel = (v_ns >= arm_ns) & (v_ns < end_ns)
-    v = v_ns[sel]
-    vals = np.asarray(values, dtype=float)[sel]
-    # a time seen twice (a frame received twice, or a forged one beside the real) counts
-    # once, the finite sample preferred: sort by time, finite rows first within a time
-    finite = np.isfinite(vals) if vals.ndim == 1 else np.all(np.isfinite(vals), axis=1)
-    order = np.lexsort((~finite, v))
-    v, vals = v[order], vals[order]
-    v, first = np.unique(v, return_index=True)
-    return Trace((v - arm_ns) / 1e9, vals[first])
-
-
-def _hold_at(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """values (sorted by t_src) held at times t: the last at or before, else the first."""
-    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
-    return values[idx]
-
 
 def _match_started(rec: _Recording, arm: _Edge, next_arm: _Edge | None) -> tuple[ScenarioStarted | None, int | None]:
     starts = [(r.log_time_ns, r.event) for r in rec.events if isinstance(r.event, ScenarioStarted)]
@@ -482,14 +437,15 @@ def _flights(rec: _Recording) -> list[Flight]:
 def _telemetry(rec: _Recording, att: dict[str, np.ndarray], setpoints: HeldSetpoints | None, arm_ns: int,
                end_ns: int, timeout_ns: int, notes: list[str]) -> FlightSamples:
     v_att = att["publish_time_ns"]
-    eta_tr = _window(v_att, _vec3(att, ("roll", "pitch", "yaw")), arm_ns, end_ns)
+    eta_tr = window_trace(v_att, _vec3(att, ("roll", "pitch", "yaw")), arm_ns, end_ns)
     traces: dict[str, Trace] = {
-        "eta": eta_tr, "sigma": _window(v_att, _vec3(att, ("rollspeed", "pitchspeed", "yawspeed")), arm_ns, end_ns)}
+        "eta": eta_tr,
+        "sigma": window_trace(v_att, _vec3(att, ("rollspeed", "pitchspeed", "yawspeed")), arm_ns, end_ns)}
     tg = rec.cols.get(T_TARGET)
     if tg is not None and len(tg["log_time_ns"]):
-        traces["eta_r1"] = _window(tg["publish_time_ns"], quat_rows_to_euler(np.asarray(tg["q"], float)),
+        traces["eta_r1"] = window_trace(tg["publish_time_ns"], setpoint_euler_rad(np.asarray(tg["q"], float)),
                                    arm_ns, end_ns)
-        traces["sigma_r"] = _window(tg["publish_time_ns"], _vec3(tg, ("body_roll_rate", "body_pitch_rate",
+        traces["sigma_r"] = window_trace(tg["publish_time_ns"], _vec3(tg, ("body_roll_rate", "body_pitch_rate",
                                                                      "body_yaw_rate")), arm_ns, end_ns)
     dv = rec.cols.get(T_DEBUG)
     if dv is not None and len(dv["log_time_ns"]):
@@ -498,12 +454,12 @@ def _telemetry(rec: _Recording, att: dict[str, np.ndarray], setpoints: HeldSetpo
         for name, key in DEBUG_KEYS.items():
             sel = names == name
             if sel.any():
-                traces[key] = _window(dv["publish_time_ns"][sel], xyz[sel], arm_ns, end_ns)
+                traces[key] = window_trace(dv["publish_time_ns"][sel], xyz[sel], arm_ns, end_ns)
     act = rec.cols.get(T_ACTUATORS)
     if act is not None and len(act["log_time_ns"]):
         a = np.asarray(act["actuator"], dtype=float)
         if a.ndim == 2 and a.shape[1] >= 4:
-            traces["omega"] = _window(act["publish_time_ns"], a[:, :4], arm_ns, end_ns)
+            traces["omega"] = window_trace(act["publish_time_ns"], a[:, :4], arm_ns, end_ns)
     t = eta_tr.t_s
     v = arm_ns + np.rint(t * 1e9).astype(np.int64)
     keep = np.ones(len(t), dtype=bool)
@@ -525,7 +481,7 @@ def _telemetry(rec: _Recording, att: dict[str, np.ndarray], setpoints: HeldSetpo
     u_d = None
     ud = traces.get("u_D")
     if ud is not None and len(ud.t_s):
-        u_d = _hold_at(ud.t_s, ud.values, t[keep])
+        u_d = hold_at(ud.t_s, ud.values, t[keep])
     nonfinite = int((~np.isfinite(eta_tr.values[keep]).all(axis=1)).sum()) if keep.any() else 0
     if nonfinite:
         notes.append(f"66 ms telemetry: {nonfinite} sample(s) with non-finite angles left out of the metrics")

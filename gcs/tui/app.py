@@ -41,7 +41,7 @@ from gcs.tui.messages import (
     TelemetryBatch,
     VehicleText,
 )
-from gcs.tui.model import ParamRow
+from gcs.tui.model import ParamRow, ParamState
 from gcs.tui.telemetry import PlotStore
 
 
@@ -225,10 +225,10 @@ class GroundStationApp(App):
             r.value = o.value
         r.requested = o.requested
         if o.accepted:
-            r.state, r.reason = "accepted", ""
+            r.state, r.reason = ParamState.ACCEPTED, ""
             self.log_add("gcs", "info", f"{o.name} = {o.value:.7g} accepted")
         else:
-            r.state, r.reason = "refused", o.reason
+            r.state, r.reason = ParamState.REFUSED, o.reason
             why = o.reason or "the vehicle kept its value"
             self.log_add("gcs", "error", f"{o.name} = {o.requested:.7g} refused: {why}")
             self.notify(f"{o.name} = {o.requested:.7g} refused: {why}", severity="error", timeout=6)

@@ -1,5 +1,6 @@
 """The app's model as the screens see it: `GroundStation` (a Protocol of what they read of
-the app and ask of it) and `ParamRow` (what the UI knows of one parameter).
+the app and ask of it), `ParamRow` (what the UI knows of one parameter) and `ParamState`
+(where its last PARAM_SET stands).
 
 The screens depend on this, not on gcs.tui.app (which imports the screens), so no import
 circle forms; GroundStationApp satisfies the Protocol.
@@ -7,6 +8,7 @@ circle forms; GroundStationApp satisfies the Protocol.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -16,12 +18,21 @@ from gcs.tui.messages import ScenarioResult, StatusSnapshot
 from gcs.tui.telemetry import PlotStore
 
 
+class ParamState(enum.Enum):
+    """Where a parameter's last PARAM_SET from this UI stands."""
+
+    NONE = "none"  #: none sent (the value is the vehicle's)
+    SENT = "sent"  #: PARAM_SET sent, no answer yet
+    ACCEPTED = "accepted"  #: the vehicle reports the value asked for
+    REFUSED = "refused"  #: the vehicle kept its value (`ParamRow.reason` says why)
+
+
 @dataclass(slots=True)
 class ParamRow:
     """What the UI knows of one parameter."""
 
     value: float | None = None
-    state: str = ""  #: "", "sent", "accepted", "refused"
+    state: ParamState = ParamState.NONE
     reason: str = ""
     requested: float | None = None
 

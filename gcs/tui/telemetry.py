@@ -213,26 +213,41 @@ class PlotStore:
 
 
 def decimate(t: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.ndarray]:
-    """At most 2*buckets points keeping each bucket's min and max in time order (the plot
-    keeps its peaks). NaNs are dropped first. Vectorised: no Python loop per bucket."""
+    """At most 2*buckets finite points keeping each bucket's min and max in time order (the plot
+    keeps its peaks), and a gap where the samples had one: a NaN or infinite sample (or time)
+    is never a point, and a NaN point stands between two kept points that one or more such
+    samples lay between, so the line breaks there (gcs.tui.widgets.braille.draw_lines).
+    Vectorised: no Python loop per bucket."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
     ok = np.isfinite(y) & np.isfinite(t)
-    if not ok.all():
-        t, y = t[ok], y[ok]
+    clean = bool(ok.all())
     n = len(t)
     if buckets <= 0 or n <= 2 * buckets:
-        return t, y
-    m = -(-n // buckets)  # rows per bucket
-    nb = -(-n // m)
-    pad = nb * m - n
-    idx = np.arange(nb * m).reshape(nb, m)
-    if pad:
-        idx = np.minimum(idx, n - 1)  # the last bucket repeats its last row
-    yy = y[idx]
-    i_min = idx[np.arange(nb), np.argmin(yy, axis=1)]
-    i_max = idx[np.arange(nb), np.argmax(yy, axis=1)]
-    first = np.minimum(i_min, i_max)
-    second = np.maximum(i_min, i_max)
-    order = np.empty(2 * nb, dtype=np.int64)
-    order[0::2] = first
-    order[1::2] = second
-    return t[order], y[order]
+        if clean:
+            return t, y
+        order = np.flatnonzero(ok)
+    else:
+        m = -(-n // buckets)  # rows per bucket
+        nb = -(-n // m)
+        idx = np.arange(nb * m).reshape(nb, m)
+        if nb * m > n:
+            idx = np.minimum(idx, n - 1)  # the last bucket repeats its last row
+        rows = np.arange(nb)
+        low = y if clean else np.where(ok, y, np.inf)
+        high = y if clean else np.where(ok, y, -np.inf)
+        i_min = idx[rows, np.argmin(low[idx], axis=1)]
+        i_max = idx[rows, np.argmax(high[idx], axis=1)]
+        order = np.empty(2 * nb, dtype=np.int64)
+        order[0::2] = np.minimum(i_min, i_max)
+        order[1::2] = np.maximum(i_min, i_max)
+        if clean:
+            return t[order], y[order]
+        order = order[ok[order]]  # a bucket of gaps only keeps none
+    if not len(order):
+        return t[:0], y[:0]
+    gaps_before = np.cumsum(~ok)[order]  # non-finite samples up to each kept one
+    cut = np.flatnonzero(np.diff(gaps_before) > 0) + 1  # kept points with a gap just before them
+    tt = np.insert(t[order], cut, np.nan)
+    yy = np.insert(y[order], cut, np.nan)
+    return tt, yy

@@ -8,7 +8,8 @@
 - `slots`: when the engine's own Python work runs (after a setpoint went out) and the
   garbage collector it runs there;
 - `stats`: the status bar's snapshot from the session's typed health;
-- `flight_table`: a finished flight's metrics (protocol.results.flight_metrics).
+- `flight_table`: a finished flight's metrics, against the setpoints sent (gcs.flights.held_setpoints),
+  by protocol.results.flight_metrics: the answer a recording of the flight gives.
 
 Nothing else under gcs.tui imports the session, so only this package changes when it does.
 """

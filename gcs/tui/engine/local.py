@@ -13,6 +13,9 @@ Threads:
   the child exits.
 - the link's receive thread only queues the frames the UI wants (no hand-over per frame
   to another thread, each a GIL switch in the streamer's way).
+- the link's send listener feeds flight_table.SentSetpoints: it keeps the
+  SET_ATTITUDE_TARGET frames sent, so a finished scenario is scored against the setpoints
+  the vehicle flew, as its recording would be (gcs.flights), recording or not.
 - the session's dispatcher thread delivers the typed events of gcs.events: `Armed` moves
   the plots' x axis origin (PlotOrigin), a `ManualCommand` or `ParamChanged` between a
   scenario's start and end marks its result as changed by hand (ScenarioResult.manual).
@@ -50,7 +53,7 @@ from gcs.events import (
     StatusText,
     VehicleFound,
 )
-from gcs.tui.engine.flight_table import FlightSamples, FlightWindow, flight_metrics_of
+from gcs.tui.engine.flight_table import FlightCollector, FlightWindow, SentSetpoints, flight_metrics_of
 from gcs.tui.engine.interface import DISTURBANCES, UiEngine
 from gcs.tui.engine.slots import MAX_SKIPPED, CollectorSlots, Grid, SlotClock
 from gcs.tui.engine.stats import STALE_S, EngineCounters, flight_active, recorder_figure, status_snapshot
@@ -71,6 +74,7 @@ from gcs.tui.messages import (
 from gcs.tui.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
 from protocol.controllers import ControllerError, controller
 from protocol.params import PRESET_NAMES, controller_index, preset_index
+from protocol.params import default as param_default
 from protocol.scenario import Scenario, ScenarioError, load_scenario
 
 log = logging.getLogger(__name__)
@@ -158,7 +162,9 @@ class LocalEngine(UiEngine):
         self._reference_deg = (0.0, 0.0, 0.0)
         self._unsubs: list[Callable[[], None]] = []
         self._scenario: Scenario | None = None
-        self._flight = FlightSamples()
+        self._flight = FlightCollector()
+        # every SET_ATTITUDE_TARGET sent (the reference the vehicle flew), from the link's send listener
+        self._sent = SentSetpoints()
         self._started: ScenarioStarted | None = None
         self._by_hand: list[str] = []  # what was added by hand during the scenario in flight
         self._by_hand_on = False  # from the scenario's start (run_scenario) to its end
@@ -260,6 +266,7 @@ class LocalEngine(UiEngine):
         self._frames_on = True
         session.link.add_message_listener(self._on_frame)
         self._unsubs.append(self._frames_off)
+        session.link.add_send_listener(self._sent.on_sent)
         session.start()
         self.post(LinkNotice(f"link {self.connection} open, waiting for the vehicle", "info", "start"))
         # no vehicle: keep listening (the link keeps sending its HEARTBEAT), say so in words once
@@ -308,7 +315,7 @@ class LocalEngine(UiEngine):
         if self._frames_on:
             mtype = msg.get_type()
             if mtype in UI_FRAMES:
-                self._frames.append((mtype, msg))
+                self._frames.append((mtype, msg, wall_ns))
 
     def _frames_off(self) -> None:
         self._frames_on = False
@@ -323,7 +330,7 @@ class LocalEngine(UiEngine):
             batch: list[Sample] = []
             flying = self._flight.active
             for _ in range(len(frames)):
-                mtype, msg = frames.popleft()
+                mtype, msg, wall_ns = frames.popleft()
                 if mtype == "PARAM_VALUE":
                     self.post(ParamValue(param_id_text(msg.param_id),
                                          decode_param_value(msg.param_value, msg.param_type)))
@@ -333,9 +340,9 @@ class LocalEngine(UiEngine):
                     continue
                 batch.append(s)
                 if flying and s.source == "ATTITUDE":
-                    self._flight.add_attitude(int(msg.time_boot_ms), *s.values[:3])
+                    self._flight.add_attitude(wall_ns, int(msg.time_boot_ms), *s.values[:3])
                 elif flying and s.source == "UD":
-                    self._flight.add_u_D(int(msg.time_usec) // 1000, (s.values[0], s.values[1], s.values[2]))
+                    self._flight.add_u_D(int(msg.time_usec), (s.values[0], s.values[1], s.values[2]))
             if batch:
                 self.counters.telemetry_posts += 1
                 self.counters.samples_posted += len(batch)
@@ -348,7 +355,9 @@ class LocalEngine(UiEngine):
             return
         if isinstance(ev, ScenarioStarted):
             self._started = ev
-            self._flight.begin(FlightWindow(ev.arm_time_boot_ms, ev.n_ticks))
+            self._flight.set_window(FlightWindow(ev.arm_time_boot_ms, int(round(ev.duration_s * 1e9))))
+        elif isinstance(ev, Disarmed):
+            self._flight.disarmed(ev.time_boot_ms)
         elif isinstance(ev, Armed):
             self.post(PlotOrigin(ev.time_boot_ms / 1e3))
         elif isinstance(ev, (ManualCommand, ParamChanged)) and self._by_hand_on:
@@ -363,15 +372,18 @@ class LocalEngine(UiEngine):
 
     def _scenario_ended(self, ev: ScenarioEnded) -> None:
         self._drain()  # the flight's last ATTITUDE frames
-        window, attitude, u_D = self._flight.take()
+        data = self._flight.take()
+        sent = self._sent.sent()
+        self._sent.collect(False)
         started, self._started = self._started, None
         by_hand, self._by_hand, self._by_hand_on = tuple(self._by_hand), [], False
         scenario = self._scenario
         ctrl = (started.controller if started else "") or self._controller_name() or "?"
         preset = (started.preset if started else "") or self._preset_name() or "?"
         metrics = None
-        if scenario is not None and window is not None:
-            metrics = flight_metrics_of(scenario, window, attitude, u_D)
+        if data is not None:
+            timeout_s = self._param("FS_SP_TIMEOUT") or param_default("FS_SP_TIMEOUT")
+            metrics = flight_metrics_of(scenario, data, sent, lockstep=self.lockstep, timeout_ns=int(timeout_s * 1e9))
         result = ScenarioResult(
             scenario=scenario.name if scenario else ev.scenario, title=scenario.title if scenario else "",
             controller=ctrl, preset=preset, ok=ev.ok, metrics=metrics,
@@ -489,10 +501,14 @@ class LocalEngine(UiEngine):
         s.update_metadata({"scenario": scenario.name, "scenario_arg": name_or_path, "controller": ctrl,
                            "baselines": preset, **({"scenario_toml": text} if text else {})})
         self._by_hand, self._by_hand_on = [], True
+        self._flight.begin()  # before arming: every frame of the flight, every setpoint sent for it
+        self._sent.collect(True)
         try:
             s.fly(scenario, info=FlightInfo(controller=ctrl, preset=preset, scenario_toml=text))
         except RuntimeError as exc:
             self._by_hand_on = False
+            self._flight.take()
+            self._sent.collect(False)
             self.post(LinkNotice(f"scenario: {exc}", "error"))
             return
         self.post(LinkNotice(f"scenario {scenario.name} ({scenario.duration_s:g} s) with {ctrl.upper()}/{preset}",

@@ -16,7 +16,7 @@ from textual.binding import Binding
 from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Input, Static
 
-from gcs.tui.model import GroundStation, ParamRow
+from gcs.tui.model import GroundStation, ParamRow, ParamState
 from protocol.params import PARAM_SPECS, PARAMS
 
 
@@ -92,15 +92,15 @@ class ParamsScreen(Screen):
 
     @staticmethod
     def _value_cell(r: ParamRow) -> Text:
-        return Text(_fmt(r.value), style="bold red" if r.state == "refused" else "", justify="right")
+        return Text(_fmt(r.value), style="bold red" if r.state is ParamState.REFUSED else "", justify="right")
 
     @staticmethod
     def _answer_cell(r: ParamRow) -> Text:
-        if r.state == "refused":
+        if r.state is ParamState.REFUSED:
             return Text(f"REFUSED {_fmt(r.requested)}", style="bold white on red")
-        if r.state == "accepted":
+        if r.state is ParamState.ACCEPTED:
             return Text("accepted", style="green")
-        if r.state == "sent":
+        if r.state is ParamState.SENT:
             return Text(f"sent {_fmt(r.requested)}", style="yellow")
         return Text("")
 
@@ -143,13 +143,13 @@ class ParamsScreen(Screen):
         line.append(f" = {_fmt(r.value)} {s.unit}".rstrip()
                     + f"   range {s.range_text()}   default {_fmt(s.default)}\n")
         line.append(s.description)
-        if r.state == "refused":
+        if r.state is ParamState.REFUSED:
             line.append("\n")
             line.append(f"refused {_fmt(r.requested)}: {r.reason or 'the vehicle kept its value'}", "bold red")
-        elif r.state == "accepted":
+        elif r.state is ParamState.ACCEPTED:
             line.append("\n")
             line.append(f"accepted: the vehicle reports {_fmt(r.value)}", "green")
-        elif r.state == "sent":
+        elif r.state is ParamState.SENT:
             line.append("\n")
             line.append(f"PARAM_SET {_fmt(r.requested)} sent, waiting for PARAM_VALUE", "yellow")
         detail.update(line)
@@ -167,7 +167,7 @@ class ParamsScreen(Screen):
         def chosen(value: float | None) -> None:
             if value is None:
                 return
-            r.state, r.requested, r.reason = "sent", value, ""
+            r.state, r.requested, r.reason = ParamState.SENT, value, ""
             self.update_param(name)
             self.station.engine.set_param(name, value)
 

@@ -47,7 +47,8 @@ def _line_dots(px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def draw_lines(cols: int, rows: int, series: list[tuple[np.ndarray, np.ndarray]],
                x_range: tuple[float, float], y_ranges: list[tuple[float, float]]) -> Cells:
     """Draw each (x, y) series as a line on a cols x rows cell grid; y_ranges[i] is series i's
-    (bottom, top). Points outside the ranges are clipped to the edge; NaNs break the line."""
+    (bottom, top). Points outside the ranges are clipped to the edge; a NaN or infinite point
+    breaks the line (no dot line to or from it: each run of finite points is its own line)."""
     codes = np.zeros((rows, cols), dtype=np.uint8)
     colour = np.full((rows, cols), -1, dtype=np.int64)
     if cols <= 0 or rows <= 0:

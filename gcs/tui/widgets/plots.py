@@ -4,8 +4,12 @@ A `SignalPlot` shows one group of signals (attitude, rates, control inputs, the
 disturbance panel of the paper's Figs. 9 and 12) for one or all three axes over a
 scrolling window of vehicle time, its x axis labelled in seconds since the arming
 (`PlotStore.origin_s`), drawn by gcs.tui.widgets.braille (numpy, through Textual's public
-line API: one Strip per row). `TelemetryPlots` lays the plots out for the terminal's
-size and redraws them at `fps` Hz when the data or the view changed, never per message.
+line API: one Strip per row). A sample with a NaN or infinite value (the vehicle's
+non-finite frames, counted in the status bar) is a gap: the line breaks there
+(gcs.tui.telemetry.decimate keeps the gap, braille.draw_lines draws nothing across it) and
+the y range holds only the finite samples. `TelemetryPlots` lays the plots out for the
+terminal's size and redraws them at `fps` Hz when the data or the view changed, never per
+message.
 """
 
 from __future__ import annotations

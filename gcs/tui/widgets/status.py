@@ -1,11 +1,12 @@
 """The status bar: link, armed, controller, failsafe, rates, round trip, loss, recording.
 
-Line 2 also shows what the link counted that was not the vehicle's good frames (gcs.link.
-LinkCounters: `bad` frames, frames with NaN/inf fields, other systems heard) and, while the
-link waits for a vehicle or has lost it, the link's own words for it (`LinkHealth.state_text`,
-e.g. "waiting for a vehicle on udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"). Every
-text shown is made safe (protocol.text_safety.safe_text) and appended as plain text, never
-as markup.
+While the link waits for a vehicle, line 1 says `LINK WAITING` and the link's own words
+(`StatusSnapshot.link_text` = `LinkHealth.state_text`, e.g. "waiting for a vehicle on
+udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"), which fit 100 columns: the rest of the line
+goes first. Line 2 shows what the link counted that was not the vehicle's good frames
+(gcs.link.LinkCounters: `bad` frames, frames with NaN/inf fields, other systems heard) and,
+when the link is lost, its words. Every text shown is made safe
+(protocol.text_safety.safe_text) and appended as plain text, never as markup.
 """
 
 from __future__ import annotations
@@ -45,30 +46,15 @@ def failsafe_label(causes: tuple[str, ...]) -> str:
     return ", ".join(FAILSAFE_LABELS.get(c, c.replace("_", " ")) for c in causes)
 
 
-def link_figures(st: StatusSnapshot) -> tuple[int, int, int, str]:
-    """(bad frames, frames with NaN/inf fields, other systems heard, the link's words) of a snapshot.
-
-    Read by name with defaults of "nothing counted" so the bar works with a snapshot built
-    before gcs.tui.messages.StatusSnapshot carried these figures (`bad_frames`,
-    `nonfinite_frames`, `other_systems`, `link_text`)."""
-    return (int(getattr(st, "bad_frames", 0) or 0), int(getattr(st, "nonfinite_frames", 0) or 0),
-            int(getattr(st, "other_systems", 0) or 0), str(getattr(st, "link_text", "") or ""))
-
-
 LINK_STYLES = {"ok": "bold black on green", "lost": "bold white on red", "connecting": "black on yellow",
-               "no link": "white on grey23", "replay": "bold black on cyan"}
+               "waiting": "bold black on dark_orange", "no link": "white on grey23", "replay": "bold black on cyan"}
+#: the width the bar's first line is made to fit while the link waits (the words first)
+WAITING_COLUMNS = 100
 
 
-def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
-    """The two lines of the bar as Rich text (also used by the tests and the tmux check).
-
-    Line 1 (fits 80 columns): link, armed, controller/preset, failsafe, setpoint and
-    telemetry rates, round trip, loss. Line 2: recording, scenario, reference, mode,
-    view (cropped on a narrow terminal).
-    """
-    t = Text()
-    t.append(f" LINK {st.link.upper()} ", LINK_STYLES.get(st.link, "reverse"))
-    t.append(" ")
+def _line1_rest(st: StatusSnapshot) -> Text:
+    """Line 1 after the link's badge: armed, controller/preset, failsafe, rates, round trip, loss."""
+    t = Text(" ")
     if st.armed is None:
         t.append("armed?", "dim")
     elif st.armed:
@@ -88,6 +74,32 @@ def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
     t.append(f" tm {_num(st.telemetry_rate_hz, '.1f')}/s", "")
     t.append(f" rtt {_num(st.rtt_ms, '.1f')}ms", "")
     t.append(f" loss {_num(st.loss_pct, '.1f')}%", "bold red" if (st.loss_pct or 0) >= 1.0 else "")
+    return t
+
+
+def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
+    """The two lines of the bar as Rich text (also used by the tests and the tmux check).
+
+    Line 1 (fits 80 columns): link, armed, controller/preset, failsafe, setpoint and
+    telemetry rates, round trip, loss. While the link waits for a vehicle and says so
+    (`link == "connecting"` with `link_text`): `LINK WAITING` and the link's words, cut to fit
+    WAITING_COLUMNS, then the rest of line 1 only as far as it fits there. Line 2: recording,
+    scenario, reference, mode, the link's counts, view (cropped on a narrow terminal).
+    """
+    t = Text()
+    waiting = st.link == "connecting" and bool(st.link_text)
+    if waiting:
+        badge = " LINK WAITING "
+        t.append(badge, LINK_STYLES["waiting"])
+        room = WAITING_COLUMNS - len(badge) - 1
+        t.append(" ")
+        t.append(safe_text(st.link_text, max_chars=max(8, room - 3)), "bold yellow")
+        rest = _line1_rest(st)
+        if len(t) + len(rest) <= WAITING_COLUMNS:
+            t.append_text(rest)
+    else:
+        t.append(f" LINK {st.link.upper()} ", LINK_STYLES.get(st.link, "reverse"))
+        t.append_text(_line1_rest(st))
     t.append("\n")
     if st.recording_error:
         t.append(f" REC ERROR {safe_text(st.recording_error, max_chars=120)} ", "bold white on red")
@@ -105,15 +117,14 @@ def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
         t.append(f"  ref {r:+.0f} {p:+.0f} {y:+.0f}\u00b0", "")
     if st.mode:
         t.append(f"  {st.mode}", "dim")
-    bad, nonfinite, others, link_text = link_figures(st)
-    if bad:
-        t.append(f"  bad {bad}", "bold yellow")
-    if nonfinite:
-        t.append(f"  nan {nonfinite}", "bold yellow")
-    if others:
-        t.append(f"  +{others} sys", "yellow")
-    if link_text and st.link in ("connecting", "lost", "no link"):
-        t.append(f"  {safe_text(link_text, max_chars=120)}", "yellow")
+    if st.bad_frames:
+        t.append(f"  bad {st.bad_frames}", "bold yellow")
+    if st.nonfinite_frames:
+        t.append(f"  nan {st.nonfinite_frames}", "bold yellow")
+    if st.other_systems:
+        t.append(f"  +{st.other_systems} sys", "yellow")
+    if st.link_text and not waiting and st.link in ("lost", "no link"):
+        t.append(f"  {safe_text(st.link_text, max_chars=120)}", "yellow")
     if extra:
         t.append(f"  {safe_text(extra, max_chars=120)}", "dim")
     return t
