@@ -14,8 +14,8 @@ import math
 import time
 
 import pytest
-from hostile_relay import HostileSource, Relay
 from gcs_procs import SHORT_PAPER_1, run_gcs, start_sitl
+from hostile_relay import HostileSource, Relay
 
 from gcs.logread import read_metadata
 

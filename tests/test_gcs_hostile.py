@@ -11,9 +11,9 @@ import time
 from dataclasses import dataclass
 
 import pytest
+from gcs_procs import SHORT_PAPER_1, free_udp_port, run_gcs, wait_until
 from hostile_relay import ESCAPES, ScriptedVehicle
 from pymavlink.dialects.v20 import common as mav
-from gcs_procs import SHORT_PAPER_1, free_udp_port, run_gcs, wait_until
 
 from gcs.events import StatusText
 from gcs.link import SIGNED_VEHICLE_HINT, LinkClient

@@ -272,8 +272,8 @@ def test_replay_events(recording):
 
 
 def test_bad_files_give_clear_errors(tmp_path):
-    from gcs.logerrors import LogNotFoundError, NotMcapError, TruncatedLogError
     from gcs.tui.replay import describe_open_error
+    from logio.errors import LogNotFoundError, NotMcapError, TruncatedLogError
 
     with pytest.raises(LogNotFoundError):
         ReplaySource(tmp_path / "nope.mcap")

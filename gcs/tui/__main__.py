@@ -28,8 +28,8 @@ def main(argv=None) -> int:
         app = GroundStationApp(StaticEngine(), log_dir=args.log_dir, auto_compare=False)
         app.run()
         return 0
-    from gcs.logerrors import LogError
     from gcs.tui.app import run_replay, run_tui
+    from logio.errors import LogError
 
     if args.replay:
         try:

@@ -347,7 +347,7 @@ def run_tui(args: Any) -> int:
 
 
 def check_replayable(path: str | Path) -> None:
-    """Raise gcs.logerrors.LogError (LogNotFoundError, NotMcapError, TruncatedLogError naming
+    """Raise logio.errors.LogError (LogNotFoundError, NotMcapError, TruncatedLogError naming
     `gcs recover`, or not a GCS recording) when `path` cannot be replayed; the message is one
     line for the user."""
     from gcs.tui.replay import ReplaySource

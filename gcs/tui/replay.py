@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from gcs.events import Armed, EventDecodeError, GcsEventBase, ScenarioStarted, from_json
-from gcs.logerrors import LogError, TruncatedLogError
 from gcs.logread import LogFile, check_mcap_file, iter_messages, open_log, read_columns
 from gcs.logread import read_events as logread_events
 from gcs.tui.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
+from logio.errors import LogError, TruncatedLogError
 from protocol.logschema import EVENTS_TOPIC, mavlink_topic
 from protocol.statustext import StatustextAssembler
 
