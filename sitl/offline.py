@@ -5,10 +5,12 @@ vehicle the frames a lockstep GCS sends (`protocol.telemetry`): a GCS HEARTBEAT 
 second of vehicle time, a SET_ATTITUDE_TARGET stamped every 5 ms carrying the scenario's
 reference and the nominal thrust, MAV_CMD_COMPONENT_ARM_DISARM, and each event's
 `Event.command()` as COMMAND_LONG after the setpoint of its tick. The frames are packed
-and go through a `MemoryEndpoint` into the same `VehicleService` and `LinkHandler` as
-the UDP server's, which parse them, advance the vehicle to each setpoint's stamp and
-acknowledge it with SYSTEM_TIME. So `sitl sim` and a lockstep flight over UDP agree by
-construction, failsafes and refusals included (docs/architecture.md, "The link").
+once before the flight (`flight_plan`: nothing a lockstep GCS sends depends on the
+vehicle's answers), then delivered one at a time through a `MemoryEndpoint` into the same
+`VehicleService` and `LinkHandler` as the UDP server's, which parse them, advance the
+vehicle to each setpoint's stamp and acknowledge it with SYSTEM_TIME. So `sitl sim` and a
+lockstep flight over UDP agree by construction, failsafes and refusals included
+(docs/architecture.md, "The link").
 
 The flight arms at vehicle time 0; tick k of the scenario is vehicle tick k.
 """

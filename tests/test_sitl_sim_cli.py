@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -163,3 +164,20 @@ def test_an_event_the_vehicle_refuses_is_reported_and_the_flight_completes(tmp_p
     assert run["complete"] is True
     assert any("load refused" in n for n in run["notes"])
     assert "vehicle: load refused" in proc.stderr
+
+
+def test_a_broken_plug_in_is_refused_in_one_line_not_a_traceback(tmp_path):
+    """An installed entry point in rdcdrc.controllers whose module does not import: the registry is
+    read inside the command's error handling (even for --help), so one line and exit 2."""
+    dist = tmp_path / "site" / "broken_law-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-law\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[rdcdrc.controllers]\nbroken = no_such_module_here:SPEC\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path / "site"), os.environ.get("PYTHONPATH", "")]))
+    for args in (["sim", "--scenario", "paper-2", "--no-log"], ["sim", "--help"]):
+        proc = subprocess.run([sys.executable, "-m", "sitl", *args], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=120, env=env)
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "broken" in lines[0] and "no_such_module_here" in lines[0], proc.stderr
