@@ -41,10 +41,13 @@ IFLAG_SIGNED = 0x01
 MAX_FRAME_BYTES = HEADER_V2 + 255 + CRC_BYTES + SIGNATURE_BYTES
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Frame:
     """One decoded frame: the message, its sender from the header, and whether it is signed
-    (MAVLink 2 incompatibility flag 0x01; the signature itself is checked by the caller)."""
+    (MAVLink 2 incompatibility flag 0x01; the signature itself is checked by the caller).
+
+    Not frozen (a frozen slots dataclass costs ~1 us more to build, one per frame): treat it
+    as read-only."""
 
     msg: Any
     sysid: int
@@ -68,7 +71,7 @@ class ParsedBytes:
         return bool(self.bad or self.truncated)
 
 
-def _next_stx(data: bytes, start: int) -> int:
+def _next_stx(data: bytes | bytearray, start: int) -> int:
     a = data.find(STX_V2, start)
     b = data.find(STX_V1, start)
     if a < 0:
@@ -90,19 +93,21 @@ def _frame_length(data: bytes, stx: int) -> int | None:
     return HEADER_V1 + data[stx + 1] + CRC_BYTES
 
 
-def _decode(decoder: mav.MAVLink, frame: bytes) -> Frame | None:
+_UNKNOWN = mav.MAVLink_unknown
+_MAV_ERROR = mav.MAVError
+
+
+def _decode(decoder: mav.MAVLink, frame: bytes | bytearray) -> Frame | None:
     v2 = frame[0] == STX_V2
     if v2 and frame[2] & ~IFLAG_SIGNED & 0xFF:
         return None  # an incompatibility flag this MAVLink does not know: the frame cannot be read
     try:
-        msg = decoder.decode(bytearray(frame))
-    except mav.MAVError:
+        msg = decoder.decode(bytearray(frame))  # a copy: a MAVLink_unknown keeps the buffer
+    except _MAV_ERROR:
         return None
     if v2:
-        sysid, compid, signed = frame[5], frame[6], bool(frame[2] & IFLAG_SIGNED)
-    else:
-        sysid, compid, signed = frame[3], frame[4], False
-    return Frame(msg, sysid, compid, signed, not isinstance(msg, mav.MAVLink_unknown))
+        return Frame(msg, frame[5], frame[6], bool(frame[2] & IFLAG_SIGNED), not isinstance(msg, _UNKNOWN))
+    return Frame(msg, frame[3], frame[4], False, not isinstance(msg, _UNKNOWN))
 
 
 def parse_bytes(data: bytes | bytearray, decoder: mav.MAVLink, *, stream: bool = False) -> ParsedBytes:
@@ -112,12 +117,33 @@ def parse_bytes(data: bytes | bytearray, decoder: mav.MAVLink, *, stream: bool =
     Counting: each fault region (the bytes between two good frames, or before the first or
     after the last, that are not a frame) counts once, so one corrupted frame is one fault
     however many start bytes its payload holds: as `truncated` when the datagram ends
-    inside what looks like a frame, else as `bad`."""
-    data = bytes(data)
-    out = ParsedBytes()
+    inside what looks like a frame, else as `bad`.
+
+    The usual datagram is exactly one well-formed frame: its start byte and length are
+    checked first and it is decoded once, with no search; any other datagram takes the
+    general path, with the same counts."""
     n = len(data)
     pos = 0
     in_fault = False  # inside a fault region not yet counted
+    if n > 2:
+        first = data[0]
+        if first == STX_V2:
+            whole = HEADER_V2 + data[1] + CRC_BYTES + (SIGNATURE_BYTES if data[2] & IFLAG_SIGNED else 0)
+        elif first == STX_V1:
+            whole = HEADER_V1 + data[1] + CRC_BYTES
+        else:
+            whole = -1
+        if whole == n:
+            one = _decode(decoder, data)
+            if one is not None:
+                return ParsedBytes([one])
+            # what the general path would find at byte 0: a frame that does not decode
+            in_fault = True
+            pos = _next_stx(data, 1)
+            if pos < 0:
+                return ParsedBytes(bad=1)
+    data = bytes(data)
+    out = ParsedBytes()
 
     def end_fault(truncated: bool) -> None:
         nonlocal in_fault

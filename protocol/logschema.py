@@ -35,8 +35,9 @@ TRUTH_SCHEMA = {
         "sigma": _VEC3,
         "omega_rad_s": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
         "dist_torque_Nm": _VEC3,
+        "saturated": {"type": "boolean"},  # the mixer clipped a rotor command on that tick
     },
-    "required": ["t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm"],
+    "required": ["t_ns", "eta", "sigma", "omega_rad_s", "dist_torque_Nm", "saturated"],
 }
 
 LOOP_SCHEMA = {

@@ -63,13 +63,15 @@ def checked_quat_to_euler(q: tuple[float, float, float, float] | list[float]) ->
     """Euler angles of a received quaternion; QuaternionError if it is not a unit quaternion."""
     if len(q) != 4:
         raise QuaternionError(f"quaternion needs 4 components, got {len(q)}")
-    if not all(math.isfinite(c) for c in q):
+    w, x, y, z = q
+    isfinite = math.isfinite
+    if not (isfinite(w) and isfinite(x) and isfinite(y) and isfinite(z)):
         raise QuaternionError(f"quaternion has a non-finite component: {tuple(q)}")
-    n = math.sqrt(sum(c * c for c in q))
+    # the order of sum(c * c for c in q), left to right (0 + w * w is w * w: a square is never -0.0)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
         raise QuaternionError(f"quaternion norm {n:.6g} is not 1 (tolerance {QUAT_NORM_TOLERANCE})")
-    w, x, y, z = (c / n for c in q)
-    return quat_to_euler(w, x, y, z)
+    return quat_to_euler(w / n, x / n, y / n, z / n)
 
 
 def setpoint_roundtrip(eta_ref_rad: np.ndarray) -> np.ndarray:

@@ -19,12 +19,14 @@ See docs/architecture.md, "Timing and threads".
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import ctypes
 
 __all__ = [
     "DEFAULT_MAX_CATCH_UP_NS", "DEFAULT_SPIN_NS", "FALLBACK_NICE", "DeadlineScheduler", "RealtimeResult",
@@ -44,6 +46,8 @@ FALLBACK_NICE = -10
 
 
 def _libc() -> ctypes.CDLL | None:
+    import ctypes.util  # lazily: only the prctl knobs need it, not every importer of this module
+
     name = ctypes.util.find_library("c")
     try:
         return ctypes.CDLL(name or "libc.so.6", use_errno=True)
@@ -53,6 +57,8 @@ def _libc() -> ctypes.CDLL | None:
 
 def set_timer_slack_ns(slack_ns: int) -> bool:
     """Set the calling thread's timer slack (Linux prctl); False where not permitted or not Linux."""
+    import ctypes
+
     libc = _libc()
     if libc is None or not hasattr(libc, "prctl"):
         return False
@@ -63,6 +69,8 @@ def set_timer_slack_ns(slack_ns: int) -> bool:
 
 def get_timer_slack_ns() -> int | None:
     """The calling thread's timer slack in ns, or None where it cannot be read."""
+    import ctypes
+
     libc = _libc()
     if libc is None or not hasattr(libc, "prctl"):
         return None

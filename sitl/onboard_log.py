@@ -71,22 +71,9 @@ MAX_QUEUE = 120_000  #: queued items (2 min of ticks) before append counts drops
 CH_CONTROL, CH_TRUTH, CH_LOOP = 1, 2, 3
 
 
-def truth_schema() -> dict:
-    """The /fc/truth schema: protocol.logschema.TRUTH_SCHEMA with the per-tick ``saturated`` flag
-    (added here while the shared schema does not declare it yet)."""
-    props = TRUTH_SCHEMA["properties"]
-    assert isinstance(props, dict)
-    if "saturated" in props:
-        return TRUTH_SCHEMA
-    required = TRUTH_SCHEMA["required"]
-    assert isinstance(required, list)
-    return {**TRUTH_SCHEMA, "properties": {**props, "saturated": {"type": "boolean"}},
-            "required": [*required, "saturated"]}
-
-
 _CHANNELS = (
     (CH_CONTROL, TOPIC_CONTROL, CONTROL_SCHEMA),
-    (CH_TRUTH, TOPIC_TRUTH, truth_schema()),
+    (CH_TRUTH, TOPIC_TRUTH, TRUTH_SCHEMA),
     (CH_LOOP, TOPIC_LOOP, LOOP_SCHEMA),
 )
 

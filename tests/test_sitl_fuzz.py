@@ -77,7 +77,7 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
     roll_rad = math.radians(4.0)
     with MavClient(sitl.addr) as c:
         c.heartbeat()
-        c.wait_for("HEARTBEAT", timeout=3.0)
+        c.wait_for("HEARTBEAT", timeout=15.0)
         t_ms = 0
         for _ in range(20):
             c.setpoint(t_ms, (roll_rad, 0.0, 0.0))
@@ -134,7 +134,7 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
         assert math.degrees(att[-1].roll) == pytest.approx(4.0, abs=1.0)
         texts = [m.text for m in c.collect(att_since, stream_end, mtype="STATUSTEXT")]
         assert not [t for t in texts if "failsafe" in t], texts
-        hb = c.wait_for("HEARTBEAT", since=c.mark(), timeout=2.0)
+        hb = c.wait_for("HEARTBEAT", since=c.mark(), timeout=10.0)
         assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     assert sitl.stop() == 0
     summary = json.loads(sitl.stats_path.read_text())

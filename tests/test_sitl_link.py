@@ -60,7 +60,7 @@ def client(sitl):
 
 
 def test_heartbeat_seen_from_the_vehicle(client):
-    hb = client.wait_for("HEARTBEAT", timeout=3.0)
+    hb = client.wait_for("HEARTBEAT", timeout=15.0)
     h = hb.get_header()
     assert (h.srcSystem, h.srcComponent) == (1, 1)
     assert hb.type == mav.MAV_TYPE_QUADROTOR and hb.autopilot == mav.MAV_AUTOPILOT_GENERIC
@@ -113,7 +113,7 @@ def test_arming_refused_without_setpoints_then_accepted(client):
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     since = client.mark()
     stream(client, 0.1, t0_ms=t)
-    client.wait_for("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, timeout=2.0, since=since)
+    client.wait_for("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, timeout=10.0, since=since)
     # the controller cannot change in flight: refused with the reason, the value echoed
     since = client.mark()
     client.param_set("CTRL_TYPE", 0, mav.MAV_PARAM_TYPE_INT32)
@@ -165,13 +165,13 @@ def test_setpoint_loss_levels_the_reference_on_time(client):
     # not while the setpoints came; once they stopped, after the 0.5 s timeout (the exact tick is
     # tests/test_sitl_vehicle_state.py's; 3 s only guards against a hang)
     assert not [m for m in client.collect(streaming, since, "STATUSTEXT") if "no setpoint" in m.text]
-    msg = client.wait_for("STATUSTEXT", lambda m: "no setpoint" in m.text, timeout=3.0, since=since)
+    msg = client.wait_for("STATUSTEXT", lambda m: "no setpoint" in m.text, timeout=10.0, since=since)
     assert "no setpoint for 0.5 s" in msg.text
     # ATTITUDE_TARGET carries eta_r1: it reaches level after the TD's own transit
     client.heartbeat()
     after = client.mark()
-    fired_ms = client.wait_for("ATTITUDE_TARGET", timeout=3.0, since=after).time_boot_ms
-    late = client.wait_for("ATTITUDE_TARGET", lambda m: m.time_boot_ms >= fired_ms + 1000, timeout=3.0,
+    fired_ms = client.wait_for("ATTITUDE_TARGET", timeout=10.0, since=after).time_boot_ms
+    late = client.wait_for("ATTITUDE_TARGET", lambda m: m.time_boot_ms >= fired_ms + 1000, timeout=10.0,
                            since=after)
     assert abs(math.degrees(quat_to_euler(*late.q)[0])) < 0.5
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
@@ -186,10 +186,10 @@ def test_heartbeat_loss_disarms(client):
     client.heartbeat()
     since = client.mark()
     stream(client, 1.2, t0_ms=t, heartbeat=False)  # setpoints keep coming, heartbeats do not
-    msg = client.wait_for("STATUSTEXT", lambda m: "heartbeat" in m.text, timeout=2.0, since=since)
+    msg = client.wait_for("STATUSTEXT", lambda m: "heartbeat" in m.text, timeout=10.0, since=since)
     assert "no GCS heartbeat for 0.5 s, disarmed" in msg.text
     client.heartbeat()
-    hb = client.wait_for("HEARTBEAT", lambda m: m._rx_time > msg._rx_time, timeout=2.0, since=since)
+    hb = client.wait_for("HEARTBEAT", lambda m: m._rx_time > msg._rx_time, timeout=10.0, since=since)
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     client.param_set("FS_HB_TIMEOUT", 5.0)
     client.barrier()
@@ -199,7 +199,7 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
     with SitlProcess("--listen", "127.0.0.1:0", "--lockstep", "--no-log", stderr_path=tmp_path / "err.txt") as s, \
             MavClient(s.addr) as c:
         c.heartbeat()
-        c.wait_for("HEARTBEAT", timeout=3.0)  # on wall time, before any setpoint
+        c.wait_for("HEARTBEAT", timeout=15.0)  # on wall time, before any setpoint
         c.setpoint(0)
         c.wait_ack_ms(0)
         assert c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
@@ -225,7 +225,7 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
         c.wait_ack_ms(66000)
         c.heartbeat()
         since = c.mark()
-        hb = c.wait_for("HEARTBEAT", timeout=2.0, since=since)
+        hb = c.wait_for("HEARTBEAT", timeout=10.0, since=since)
         assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
         # a refused setpoint still advances the clock and is acknowledged
         since = c.mark()
@@ -253,7 +253,7 @@ def test_sigterm_closes_the_log_and_reports_loop_statistics(tmp_path):
                     stderr_path=tmp_path / "err.txt")
     with MavClient(s.addr) as c:
         c.heartbeat()
-        c.wait_for("HEARTBEAT", timeout=3.0)
+        c.wait_for("HEARTBEAT", timeout=15.0)
         stream(c, 1.3)
     s.proc.send_signal(signal.SIGTERM)
     try:

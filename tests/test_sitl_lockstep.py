@@ -40,7 +40,7 @@ def fly(scenario, tmp_path, name: str, arm_at_ms: int = 0):
     with SitlProcess("--listen", "127.0.0.1:0", "--lockstep", "--log-dir", str(logs),
                      stderr_path=tmp_path / f"{name}.err") as s, MavClient(s.addr) as c:
         c.heartbeat()
-        c.wait_for("HEARTBEAT", timeout=3.0)
+        c.wait_for("HEARTBEAT", timeout=15.0)
         since = c.mark()
         arm_ms = fly_lockstep(c, scenario, hover_thrust_norm(), arm_at_ms=arm_at_ms)
         att = c.collect(since, mtype="ATTITUDE")

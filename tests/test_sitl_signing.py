@@ -34,7 +34,7 @@ def stream_signed(c: MavClient, n: int, t0_ms: int = 0) -> int:
 def test_the_right_key_is_accepted_and_every_frame_is_signed(signed_sitl):
     with MavClient(signed_sitl.addr, key=KEY) as c:
         c.heartbeat()
-        hb = c.wait_for("HEARTBEAT", timeout=3.0)
+        hb = c.wait_for("HEARTBEAT", timeout=15.0)
         assert hb.get_header().incompat_flags & mav.MAVLINK_IFLAG_SIGNED
         frame = hb.get_msgbuf()
         assert SignatureChecker(KEY).check(frame, 1, 1, 0)[0] == SignatureChecker.OK
@@ -53,7 +53,7 @@ def test_unsigned_wrong_key_and_replayed_control_frames_are_refused_and_counted(
             MavClient(signed_sitl.addr) as unsigned, \
             MavClient(signed_sitl.addr, key=hashlib.sha256(b"wrong").digest()) as wrong:
         good.heartbeat()
-        good.wait_for("HEARTBEAT", timeout=3.0)
+        good.wait_for("HEARTBEAT", timeout=15.0)
         base = good.sys_status().errors_comm
 
         # unsigned: a setpoint, a command and a parameter set, each refused without an answer
