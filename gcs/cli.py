@@ -33,8 +33,10 @@ import argparse
 import contextlib
 import datetime as dt
 import logging
+import signal
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -533,6 +535,11 @@ def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool)
         if _shown(ev):
             _say(err, f"[{ev.kind}] {ev.text}")
 
+    # Ctrl-C sets a flag that the loop below reads: KeyboardInterrupt is raised here, between
+    # two waits, never inside a lock of the link, the recorder or the progress bar (where the
+    # shutdown that follows could wait on it for ever)
+    interrupted = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda _sig, _frame: interrupted.set())
     unsubscribe = session.subscribe(on_event)
     try:
         total = player.scenario.duration_s
@@ -541,14 +548,19 @@ def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool)
                       console=err, disable=quiet, transient=False) as bar:
             task = bar.add_task(label, total=total, status="")
             while not player.wait(0.1):
+                if interrupted.is_set():
+                    raise KeyboardInterrupt
                 bar.update(task, completed=player.progress().scenario_time_s, status=status())
             bar.update(task, completed=player.progress().scenario_time_s, status=status())
+        if interrupted.is_set():
+            raise KeyboardInterrupt
     except KeyboardInterrupt:
         unsubscribe()  # stopping on purpose: nothing of the shutdown is news
         player.abort("interrupted")
         player.wait(5.0)
         raise
     finally:
+        signal.signal(signal.SIGINT, previous)
         unsubscribe()
 
 

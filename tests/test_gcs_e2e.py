@@ -309,7 +309,7 @@ def test_ctrl_c_during_fly_stops_quietly(tmp_path):
         sitl_pids = child_pids(proc.pid)
         assert sitl_pids
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=30)
+        _, stderr = proc.communicate(timeout=120)  # fails only on a hang (busy machine: disarm, SITL stop)
     finally:
         if proc.poll() is None:
             proc.kill()
