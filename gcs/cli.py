@@ -36,7 +36,6 @@ import logging
 import signal
 import sys
 import tempfile
-import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -525,6 +524,8 @@ def _shown(ev: Any) -> bool:
 def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool) -> None:
     from rich.progress import BarColumn, Progress, TextColumn
 
+    from runtime.stop_flag import StopFlag
+
     def status() -> str:
         h = session.health().link
         rtt = f"{h.rtt_p50_ms:.2f} ms" if h.rtt_p50_ms is not None else "-"
@@ -538,7 +539,7 @@ def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool)
     # Ctrl-C sets a flag that the loop below reads: KeyboardInterrupt is raised here, between
     # two waits, never inside a lock of the link, the recorder or the progress bar (where the
     # shutdown that follows could wait on it for ever)
-    interrupted = threading.Event()
+    interrupted = StopFlag()
     previous = signal.signal(signal.SIGINT, lambda _sig, _frame: interrupted.set())
     unsubscribe = session.subscribe(on_event)
     try:

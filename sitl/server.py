@@ -46,6 +46,7 @@ from runtime.realtime import (
     try_realtime_scheduling,
 )
 from runtime.signing_key import load_signing_key
+from runtime.stop_flag import StopFlag
 from sitl.endpoint import EndpointError, UdpEndpoint, parse_host_port
 from sitl.link_handler import LinkHandler
 from sitl.loopstats import LoopStats
@@ -101,7 +102,8 @@ class Server:
         self.cfg = cfg
         self.endpoint = UdpEndpoint(cfg.host, cfg.port, cfg.signing_key)
         self.address = self.endpoint.address
-        self._stop = threading.Event()
+        self._stop = StopFlag()  # set by SIGINT/SIGTERM: a lock-free flag (runtime.stop_flag)
+        self._signals_installed = False
         self.vehicle = Vehicle(cfg.params)
         self.onboard: Any = None  # sitl.onboard_log.OnboardLog once opened
         self.summary: dict = {}
@@ -154,7 +156,7 @@ class Server:
 
     def run(self) -> int:
         cfg = self.cfg
-        old_handlers = self._install_signals() if cfg.install_signals else {}
+        old_handlers = self.install_signals() if cfg.install_signals else {}
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(cfg.switch_interval_s)
         try:
@@ -173,14 +175,21 @@ class Server:
                 if self.onboard.error:
                     log.error("%s", self.onboard.error)
             self.endpoint.close()
+        try:
+            self._report()
+        finally:
+            # the handlers stay until the log is closed and the statistics are out, so a second
+            # SIGTERM during the shutdown cannot cut it short
             for sig, h in old_handlers.items():
                 signal.signal(sig, h)
-        self._report()
         return 0
 
-    def _install_signals(self) -> dict:
-        if threading.current_thread() is not threading.main_thread():
+    def install_signals(self) -> dict:
+        """SIGINT/SIGTERM set the stop flag from now on (main thread only; once: a second call
+        returns {}). The previous handlers, for `run` to put back when it ends."""
+        if threading.current_thread() is not threading.main_thread() or self._signals_installed:
             return {}
+        self._signals_installed = True
         old = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, lambda signum, frame: self._stop.set())
@@ -337,9 +346,16 @@ def run_server(args: argparse.Namespace) -> int:
     except EndpointError as exc:
         log.error("%s", exc)
         return EXIT_USAGE
+    # the handlers go in before the address is told, so a stop asked as soon as it is known is
+    # a clean stop; run() puts the previous ones back when it ends
+    previous = server.install_signals() if cfg.install_signals else {}
     host, port = server.address
     sys.stdout.write(f"listening on {host}:{port}\n")
     sys.stdout.flush()
     log.info("vehicle %s, %s, serving MAVLink on udp %s:%d%s", server.vehicle.ctrl_name.upper(),
              "lockstep" if cfg.lockstep else "real time", host, port, ", signed" if cfg.signing_key else "")
-    return server.run()
+    try:
+        return server.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
