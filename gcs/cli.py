@@ -326,19 +326,11 @@ def scenario_text(arg: str) -> str:
 
 
 def timestamped_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime | None = None) -> Path:
-    """`<folder>/<prefix>-<YYYYmmddTHHMMSSZ>.mcap`, with `-1`, `-2`... added if it exists
-    (the name the SITL's onboard logs have too)."""
-    now = now_utc or dt.datetime.now(dt.UTC)
-    if now.tzinfo is not None:
-        now = now.astimezone(dt.UTC)
-    stamp = now.strftime("%Y%m%dT%H%M%SZ")
-    base = Path(folder)
-    path = base / f"{prefix}-{stamp}.mcap"
-    n = 1
-    while path.exists():
-        path = base / f"{prefix}-{stamp}-{n}.mcap"
-        n += 1
-    return path
+    """`<folder>/<prefix>-<YYYYmmddTHHMMSSZ>.mcap` (logio.writer.default_log_path, the name the
+    SITL's onboard logs have too), now unless `now_utc` is given."""
+    from logio.writer import default_log_path
+
+    return default_log_path(folder, prefix, now_utc or dt.datetime.now(dt.UTC))
 
 
 # --- the vehicle -----------------------------------------------------------------------------

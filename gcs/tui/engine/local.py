@@ -72,6 +72,7 @@ from gcs.tui.messages import (
     VehicleText,
 )
 from gcs.tui.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
+from logio.writer import default_log_path
 from protocol.controllers import ControllerError, controller
 from protocol.params import PRESET_NAMES, controller_index, preset_index
 from protocol.params import default as param_default
@@ -88,17 +89,6 @@ SHOWN_EVENTS: dict[type[GcsEventBase], str] = {
     CommandFailed: "warning", RecorderError: "error", Armed: "info", Disarmed: "info",
     ScenarioStarted: "info", ScenarioEventSent: "info", ScenarioEnded: "info", FailsafeChanged: "warning",
 }
-
-
-def recording_path(folder: Path, now_utc: dt.datetime) -> Path:
-    """``<folder>/gcs-<YYYYmmddTHHMMSSZ>.mcap``, ``-1``, ``-2``... added if it exists."""
-    stamp = now_utc.astimezone(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    path = folder / f"gcs-{stamp}.mcap"
-    n = 1
-    while path.exists():
-        path = folder / f"gcs-{stamp}-{n}.mcap"
-        n += 1
-    return path
 
 
 def no_vehicle_text(link_words: str, connected_by_hand: bool) -> str:
@@ -616,7 +606,7 @@ class LocalEngine(UiEngine):
         except OSError as exc:
             self.post(LinkNotice(f"recording: cannot create {self.log_dir}: {exc.strerror}", "error", "recording"))
             return
-        path = recording_path(self.log_dir, dt.datetime.now(dt.UTC))
+        path = default_log_path(self.log_dir, "gcs", dt.datetime.now(dt.UTC))
         meta = {"params": s.params(), "controller": self._controller_name() or "",
                 "baselines": self._preset_name() or "", "command": "gcs (tui)"}
         rec = s.start_recording(path, meta)
