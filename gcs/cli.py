@@ -63,7 +63,7 @@ class FlightFailed(Exception):
 # --- the options -----------------------------------------------------------------------------
 
 TUI = "tui"  #: `gcs` with no sub-command
-COMMANDS = ("fly", "compare", "recover", "export", "import", "report", "replay")
+COMMANDS = ("fly", "compare", "recover", "export", "import", "report", "replay", "link-budget")
 _LINKED = frozenset({TUI, "fly", "compare"})
 _FLIGHTS = frozenset({"fly", "compare"})
 _ALL = frozenset({TUI, *COMMANDS})
@@ -116,6 +116,16 @@ OPTIONS: tuple[Option, ...] = (
                                                    "default paper)"}),
     Option(("--param",), _FLIGHTS, None,
            {"action": "append", "metavar": "NAME=VALUE", "help": "set a vehicle parameter before flying (repeatable)"}),
+    Option(("--preset-file",), _FLIGHTS, None,
+           {"metavar": "FILE.toml", "help": "load a preset file (NAME = value; `sitl tune` writes them) after "
+                                            "--baselines and before each --param"}),
+    Option(("--link",), _FLIGHTS, None,
+           {"metavar": "PROFILE", "help": "emulate a radio link in the vehicle's endpoint: perfect, wifi, sik-57k, "
+                                          "sik-115k, lossy-bursty (sets its LINK_* parameters before --param)"}),
+    Option(("--foxglove",), frozenset({TUI, "fly", "compare", "replay"}), None,
+           {"metavar": "[HOST:]PORT", "help": "serve the live channels, parameters and commands (replay: "
+                                              "playback) to Foxglove over its WebSocket protocol "
+                                              "(default host 127.0.0.1)"}),
     Option(("--sitl-log-dir",), _LINKED, None,
            {"metavar": "DIR", "help": "embedded SITL: write its onboard log into DIR (default: the --log-dir)"}),
     Option(("--no-sitl-log",), _LINKED, False,
@@ -131,6 +141,9 @@ OPTIONS: tuple[Option, ...] = (
             "help": "the recording's path (default <log-dir>/gcs-<UTC time>.mcap)"}),
     Option(("--controllers",), frozenset({"compare"}), "pid,cdrc,rdcdrc",
            {"help": "comma-separated (default pid,cdrc,rdcdrc)"}),
+    Option(("--profile",), frozenset({"link-budget"}), None,
+           {"metavar": "PROFILE", "help": "the link profile to budget: perfect, wifi, sik-57k, sik-115k, "
+                                          "lossy-bursty (required)"}),
     Option(("-o", "--output"), frozenset({"recover"}), None,
            {"metavar": "PATH", "help": "output path (default LOG.recovered.mcap)"}),
     Option(("--tlog",), frozenset({"export"}), None,
@@ -147,7 +160,8 @@ OPTIONS: tuple[Option, ...] = (
 
 #: options a sub-command cannot do without (checked after merging both places)
 REQUIRED: dict[str, tuple[str, ...]] = {"fly": ("scenario",), "compare": ("scenario",), "export": ("tlog_out",),
-                                        "import": ("mcap_out",)}
+                                        "import": ("mcap_out",),
+                                        "link-budget": ("profile",)}
 
 _TOP = "top__"  # the dest prefix of options given before the sub-command
 
@@ -193,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
              "export": "write a recording's frames as a MAVProxy tlog",
              "import": "write a recording from a MAVProxy tlog",
              "report": "tables (Markdown) and figures (PNG) from recordings",
-             "replay": "open a recording in the TUI's replay screen"}
+             "replay": "open a recording in the TUI's replay screen",
+             "link-budget": "what the 200 Hz setpoints and 66 ms telemetry need against what a link profile carries"}
     for name in COMMANDS:
         p = sub.add_parser(name, help=helps[name], description=helps[name])
         if name in ("recover", "export", "replay"):
@@ -285,8 +300,29 @@ def _load_inputs(args: argparse.Namespace) -> FlightInputs:
             raise UsageError(str(exc)) from None
     if not 1 <= args.target_system <= 255:
         raise UsageError(f"--target-system {args.target_system}: a MAVLink system id is 1-255")
-    overrides = _parse_params(args.param)
+    overrides = _preset_and_link(args)
+    overrides.update(_parse_params(args.param))
     return FlightInputs(scenario, scenario_text(args.scenario), key, overrides)
+
+
+def _preset_and_link(args: argparse.Namespace) -> dict[str, float]:
+    """The preset file's values, then the link profile's LINK_* values (UsageError if either is bad)."""
+    from protocol.link_profiles import link_profile
+    from protocol.params import ParamError
+    from protocol.presets import load_preset_file
+
+    out: dict[str, float] = {}
+    if args.preset_file:
+        try:
+            out.update(load_preset_file(args.preset_file).values)
+        except ParamError as exc:
+            raise UsageError(f"--preset-file: {exc}") from None
+    if args.link:
+        try:
+            out.update(link_profile(args.link))
+        except ParamError as exc:
+            raise UsageError(f"--link: {exc}") from None
+    return out
 
 
 def _parse_params(items: Sequence[str]) -> dict[str, float]:
@@ -745,7 +781,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return int(run_replay(Path(args.log), args) or 0)
 
 
-_COMMANDS = {"replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover,
+def cmd_link_budget(args: argparse.Namespace) -> int:
+    from gcs.link_budget import run
+
+    return run(args)
+
+
+_COMMANDS = {"link-budget": cmd_link_budget, "replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover,
              "export": cmd_export, "import": cmd_import, "report": cmd_report, None: cmd_tui}
 
 

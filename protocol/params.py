@@ -150,6 +150,38 @@ def _core_tail() -> tuple[ParamSpec, ...]:
         _p("SIM_ATT_NOISE", 0.0005, 0.0, 0.1, "rad", "Attitude estimate white noise (1 sigma)", "sim"),
         _p("SIM_GRAVITY", 9.81, 0.0, 20.0, "m/s^2", "Gravity acting on the rig's centre-of-mass offset", "sim"),
         _p("SIM_LOAD_G", 10.0, 0.0, 20.0, "m/s^2", "Gravity acting on hung loads (the paper approximates 10)", "sim"),
+        # The hard plant (docs/plant.md): defaults reproduce the easy plant exactly
+        _p("SIM_ATT_LAT", 0, 0, 200, "ticks", "Attitude estimate latency (whole 1 ms ticks)", "sim", is_int=True),
+        _p("SIM_GYRO_LAT", 0, 0, 200, "ticks", "Gyro latency (whole 1 ms ticks)", "sim", is_int=True),
+        _p("SIM_GYRO_BIAS_X", 0.0, -1.0, 1.0, "rad/s", "Constant gyro bias, roll axis", "sim"),
+        _p("SIM_GYRO_BIAS_Y", 0.0, -1.0, 1.0, "rad/s", "Constant gyro bias, pitch axis", "sim"),
+        _p("SIM_GYRO_BIAS_Z", 0.0, -1.0, 1.0, "rad/s", "Constant gyro bias, yaw axis", "sim"),
+        _p("SIM_PEND_LEN", 0.0, 0.0, 2.0, "m",
+           "Hung loads swing as pendulums of this length (0 = a rigid force along gravity)", "sim"),
+        _p("SIM_PEND_DAMP", 0.5, 0.0, 100.0, "1/s", "Pendulum swing damping (angular deceleration per rad/s)", "sim"),
+        _p("SIM_KF_M1", 1.0, 0.5, 1.5, "", "Motor 1 thrust coefficient / nominal k_F (the mixer assumes 1)", "sim"),
+        _p("SIM_KF_M2", 1.0, 0.5, 1.5, "", "Motor 2 thrust coefficient / nominal k_F (the mixer assumes 1)", "sim"),
+        _p("SIM_KF_M3", 1.0, 0.5, 1.5, "", "Motor 3 thrust coefficient / nominal k_F (the mixer assumes 1)", "sim"),
+        _p("SIM_KF_M4", 1.0, 0.5, 1.5, "", "Motor 4 thrust coefficient / nominal k_F (the mixer assumes 1)", "sim"),
+        _p("SIM_EFF_M1", 1.0, 0.0, 1.0, "", "Motor 1 efficiency: share of the commanded omega^2 delivered", "sim"),
+        _p("SIM_EFF_M2", 1.0, 0.0, 1.0, "", "Motor 2 efficiency: share of the commanded omega^2 delivered", "sim"),
+        _p("SIM_EFF_M3", 1.0, 0.0, 1.0, "", "Motor 3 efficiency: share of the commanded omega^2 delivered", "sim"),
+        _p("SIM_EFF_M4", 1.0, 0.0, 1.0, "", "Motor 4 efficiency: share of the commanded omega^2 delivered", "sim"),
+        # Failure injection (MAV_CMD_INJECT_FAILURE)
+        _p("SYS_FAILURE_EN", 0, 0, 1, "", "1 = accept MAV_CMD_INJECT_FAILURE (0 = denied)", "failure", is_int=True),
+        # Link emulation in the SITL's endpoint (docs/link.md)
+        _p("LINK_LAT_MS", 0.0, 0.0, 2000.0, "ms", "One-way latency added in each direction", "link"),
+        _p("LINK_JIT_MS", 0.0, 0.0, 1000.0, "ms", "Std deviation of a further random delay (never negative)", "link"),
+        _p("LINK_REORDER", 0, 0, 1, "", "1 = jitter may reorder frames (0 = order kept)", "link", is_int=True),
+        _p("LINK_LOSS_PCT", 0.0, 0.0, 100.0, "%", "Frame loss in each direction", "link"),
+        _p("LINK_BURST", 1.0, 1.0, 1000.0, "frames",
+           "Mean loss-burst length (1 = independent losses; Gilbert-Elliott otherwise)", "link"),
+        _p("LINK_BAUD", 0, 0, 100_000_000, "bit/s", "Byte budget at 10 bits a byte (0 = unlimited)", "link",
+           is_int=True),
+        _p("LINK_QUEUE", 16, 0, 100_000, "frames", "Frames that wait for the budget; beyond, dropped", "link",
+           is_int=True),
+        _p("LINK_HALF_DUPLEX", 0, 0, 1, "", "1 = both directions share one budget", "link", is_int=True),
+        _p("LINK_SEED", 1, 0, 2**24, "", "Seed of the link's loss and delay generator", "link", is_int=True),
     )
 
 

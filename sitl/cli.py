@@ -22,12 +22,13 @@ import datetime as dt
 import logging
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
-from sitl.options import add_common_arguments, add_server_arguments, build_params
+from sitl.options import add_common_arguments, add_server_arguments, params_from_args
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -101,7 +102,7 @@ def _run_sim(args: argparse.Namespace) -> int:
     logging.getLogger("sitl.link").setLevel(logging.WARNING)
     runs = {}
     for ctrl in controllers:
-        params = build_params(args.baselines, args.param, args.seed)
+        params = params_from_args(args)
         onboard = None
         if not args.no_log:
             folder = Path(args.log_dir)
@@ -142,10 +143,26 @@ def _run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign_cli() -> Any:
+    from sitl.campaign import cli
+
+    return cli
+
+
+def _tuning_cli() -> Any:
+    from sitl.tuning import cli
+
+    return cli
+
+
 SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", add_server_arguments, _run_server)
 #: the sub-commands, by name
 COMMANDS: dict[str, Command] = {
     "sim": Command("sim", "fly a scenario offline, as fast as the CPU allows", _add_sim_arguments, _run_sim),
+    "campaign": Command("campaign", "fly every combination of a campaign file offline, on all cores or a cluster",
+                        _campaign_cli().add_arguments, lambda args: _campaign_cli().run(args)),
+    "tune": Command("tune", "tune a controller's gains under a chatter budget and robustness constraints",
+                    _tuning_cli().add_arguments, lambda args: _tuning_cli().run(args)),
 }
 
 
@@ -155,7 +172,7 @@ def build_parser(command: str = "") -> tuple[argparse.ArgumentParser, list[argpa
     if command:
         parser = _Parser(prog=f"sitl {command}", description=cmd.help, allow_abbrev=False)
     else:
-        subs = "\n".join(f"  sitl {c.name:<6} {c.help} (sitl {c.name} --help)" for c in COMMANDS.values())
+        subs = "\n".join(f"  sitl {c.name:<8} {c.help} (sitl {c.name} --help)" for c in COMMANDS.values())
         parser = _Parser(prog="sitl", description="rdcdrc SITL flight controller. With no sub-command: "
                          f"{SERVE.help}.\n\nsub-commands:\n{subs}", allow_abbrev=False,
                          formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -13,7 +13,9 @@ import argparse
 from collections.abc import Sequence
 
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT
+from protocol.link_profiles import PROFILE_NAMES, link_profile
 from protocol.params import PRESET_NAMES, ParamError, ParamStore, preset_index
+from protocol.presets import load_preset_file
 from runtime.realtime import DEFAULT_SPIN_NS
 
 DEFAULT_SWITCH_INTERVAL_US = 100.0
@@ -33,14 +35,25 @@ def parse_param_assignments(items: Sequence[str]) -> dict[str, float]:
     return out
 
 
-def build_params(baselines: str, assignments: Sequence[str], seed: int | None) -> ParamStore:
-    """The parameter table: the baselines' preset, then SIM_SEED, then each --param in order."""
+def build_params(baselines: str, assignments: Sequence[str], seed: int | None,
+                 preset_file: str | None = None, link: str | None = None) -> ParamStore:
+    """The parameter table: the baselines' preset, then the preset file's values, then the
+    link profile's LINK_* values, then SIM_SEED, then each --param in order."""
     store = ParamStore()
     store.set("CTRL_PRESET", preset_index(baselines))
+    if preset_file:
+        store.update(load_preset_file(preset_file).values)
+    if link:
+        store.update(dict(link_profile(link)))
     if seed is not None:
         store.set("SIM_SEED", seed)
     store.update(parse_param_assignments(assignments))
     return store
+
+
+def params_from_args(args: argparse.Namespace) -> ParamStore:
+    """build_params from the common options of a parsed sitl command line."""
+    return build_params(args.baselines, args.param, args.seed, args.preset_file, args.link)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
@@ -52,6 +65,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
         g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                             help="set a parameter before starting (repeatable)"),
         g.add_argument("--seed", type=int, default=None, help="SIM_SEED: sensor noise and turbulence seed"),
+        g.add_argument("--preset-file", metavar="FILE.toml", default=None,
+                       help="load a preset file (NAME = value; `sitl tune` writes them) after --baselines"),
+        g.add_argument("--link", metavar="PROFILE", default=None, choices=PROFILE_NAMES,
+                       help=f"emulate a radio link: {', '.join(PROFILE_NAMES)} (sets the LINK_* parameters)"),
         g.add_argument("--log-dir", default="logs", help="folder of the onboard log (default logs/)"),
         g.add_argument("--no-log", action="store_true", help="do not write the onboard log"),
     ]

@@ -50,7 +50,7 @@ from runtime.stop_flag import StopFlag
 from sitl.endpoint import EndpointError, UdpEndpoint, parse_host_port
 from sitl.link_handler import LinkHandler
 from sitl.loopstats import LoopStats
-from sitl.options import DEFAULT_SWITCH_INTERVAL_US, build_params
+from sitl.options import DEFAULT_SWITCH_INTERVAL_US, params_from_args
 from sitl.service import VehicleService
 from sitl.vehicle import TICK_NS, Vehicle
 
@@ -322,7 +322,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
     """ServerConfig from the parsed command line; ValueError/ParamError with the reason."""
     host, port = parse_host_port(args.listen)
     key = load_signing_key(args.signing_key) if args.signing_key else None
-    params = build_params(args.baselines, args.param, args.seed)
+    params = params_from_args(args)
     return ServerConfig(
         host=host, port=port, lockstep=args.lockstep, signing_key=key,
         log_dir=None if args.no_log else Path(args.log_dir),

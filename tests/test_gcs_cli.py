@@ -78,7 +78,7 @@ def test_every_option_applies_somewhere_and_has_one_dest():
     dests = [o.dest for o in OPTIONS]
     assert len(dests) == len(set(dests)) and not set(dests) & set(POSITIONALS)
     assert all(o.commands and o.commands <= {TUI, "fly", "compare", "recover", "export", "import", "report",
-                                             "replay"} for o in OPTIONS)
+                                             "replay", "link-budget"} for o in OPTIONS)
 
 
 # --- the real command ------------------------------------------------------------------------------
