@@ -787,8 +787,9 @@ def cmd_link_budget(args: argparse.Namespace) -> int:
     return run(args)
 
 
-_COMMANDS = {"link-budget": cmd_link_budget, "replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover,
-             "export": cmd_export, "import": cmd_import, "report": cmd_report, None: cmd_tui}
+_COMMANDS = {"replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "recover": cmd_recover,
+             "export": cmd_export, "import": cmd_import, "report": cmd_report, "link-budget": cmd_link_budget,
+             None: cmd_tui}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

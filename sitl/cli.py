@@ -22,9 +22,9 @@ import datetime as dt
 import logging
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
