@@ -15,7 +15,8 @@ machine: p99 <= 100 us, late <= 0.2 %, mean period 1.0000 ms.
 Variants: default (onboard log on, timer slack 1 ns, 200 us spin, 100 us switch
 interval), log-off, slack-off (kernel timer slack 50 us), gil-5ms (Python's default
 5 ms switch interval, log on), spin-0 (sleep only), spin-500, realtime (SCHED_FIFO and
-one CPU, where permitted; nice -10 otherwise) and its rt-* variants.
+one CPU, where permitted; nice -10 otherwise) and its rt-* variants; link-wifi (log-off with
+the emulated link on, profile wifi: what the link costs when it works).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ sys.path.insert(0, str(REPO))
 VARIANTS: dict[str, list[str]] = {
     "plain": ["--no-realtime"],
     "log-off": ["--no-realtime", "--no-log"],
+    "link-wifi": ["--no-realtime", "--no-log", "--link", "wifi"],  # the emulated link on (docs/link.md)
     "slack-off": ["--no-realtime", "--no-timer-slack"],
     "gil-5ms": ["--no-realtime", "--switch-interval-us", "5000"],
     "spin-0": ["--no-realtime", "--spin-us", "0"],

@@ -276,6 +276,8 @@ class FlightInputs:
     scenario_toml: str
     signing_key: bytes | None
     overrides: dict[str, float]
+    #: --foxglove's address (gcs.foxglove.server.FoxgloveAddress), its port found free; None without it
+    foxglove: Any = None
 
 
 def _load_inputs(args: argparse.Namespace) -> FlightInputs:
@@ -302,7 +304,7 @@ def _load_inputs(args: argparse.Namespace) -> FlightInputs:
         raise UsageError(f"--target-system {args.target_system}: a MAVLink system id is 1-255")
     overrides = _preset_and_link(args)
     overrides.update(_parse_params(args.param))
-    return FlightInputs(scenario, scenario_text(args.scenario), key, overrides)
+    return FlightInputs(scenario, scenario_text(args.scenario), key, overrides, _foxglove_address(args))
 
 
 def _preset_and_link(args: argparse.Namespace) -> dict[str, float]:
@@ -403,6 +405,8 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
             stack.callback(_say_onboard_logs, sitl, err)
         session = GcsSession(SessionConfig(connection=connection, lockstep=args.lockstep,
                                            signing_key=inputs.signing_key, target_system=args.target_system))
+        if inputs.foxglove is not None:  # attached before the link starts: every frame is served
+            _serve_foxglove(stack, session, inputs.foxglove, args, err)
         try:
             session.start()
         except LinkConfigError as exc:
@@ -421,6 +425,37 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
         yield session
 
 
+def _foxglove_address(args: argparse.Namespace) -> Any:
+    """--foxglove [HOST:]PORT parsed, its port checked free now (UsageError: exit 2 before anything flies)."""
+    if args.foxglove is None:
+        return None
+    from gcs.foxglove.server import FoxgloveAddressError, check_port, parse_address
+
+    try:
+        address = parse_address(args.foxglove)
+        check_port(address)
+    except FoxgloveAddressError as exc:
+        raise UsageError(str(exc)) from None
+    return address
+
+
+def _serve_foxglove(stack: contextlib.ExitStack, session: Any, address: Any, args: argparse.Namespace,
+                    err: Any) -> None:
+    """The Foxglove bridge on the session (docs/foxglove.md), closed before the session."""
+    from gcs.foxglove.live import serve_session
+    from gcs.foxglove.server import FoxgloveAddressError
+    from gcs.foxglove.services import SessionCommands
+
+    own = (f"`gcs {args.command}` flies its own scenarios (scenario_start is for the TUI: "
+           "`gcs --foxglove PORT`)")
+    try:
+        bridge = serve_session(address, session, SessionCommands(session, own_flights=own))
+    except FoxgloveAddressError as exc:
+        raise UsageError(str(exc)) from None
+    stack.callback(bridge.close)
+    _say(err, f"foxglove: {bridge.url}")
+
+
 def _say_onboard_logs(sitl: Any, err: Any) -> None:
     for p in sitl.onboard_logs():
         _say(err, f"onboard log: {p}")
@@ -437,6 +472,9 @@ def _say(err: Any, text: str) -> None:
 def _say_link_counts(session: Any, err: Any) -> None:
     """After the flights: what the link carried that was not the vehicle's good frames, and who else was heard."""
     h = session.link.health()
+    seen = h.view.describe()  # the link as it is (docs/link-gcs.md); '' when nothing was measured
+    if seen:
+        _say(err, f"link: {seen}")
     counts = h.counters.describe()
     if counts:
         _say(err, f"gcs: warning: the link carried {counts} (counted and ignored; the vehicle's own frames were kept)")
@@ -770,15 +808,36 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_tui(args: argparse.Namespace) -> int:
     from gcs import tui
 
+    address = _foxglove_address(args)
+    if address is not None and address.port:  # port 0: the engine's log pane says which port it took
+        sys.stderr.write(f"foxglove: {address.url}\n")
     return int(tui.run(args) or 0)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """The replay screen; a file that cannot be replayed (missing, not MCAP, cut short, not a
-    GCS recording) is a LogError before the screen opens: one line, exit 1."""
+    GCS recording) is a LogError before the screen opens: one line, exit 1.
+
+    With --foxglove [HOST:]PORT: no screen; the recording is served to Foxglove with playback
+    control until Ctrl-C (exit 0); an address it cannot serve on (the port taken): one line,
+    exit 2 (docs/foxglove-replay.md)."""
+    if getattr(args, "foxglove", None):
+        from gcs.foxglove.replay import serve_replay
+        from gcs.foxglove.server import FoxgloveAddressError
+
+        try:
+            return serve_replay(Path(args.log), args.foxglove, _say_line)
+        except FoxgloveAddressError as exc:
+            sys.stderr.write(f"gcs: error: {exc}\n")
+            return EXIT_USAGE
     from gcs.tui import run_replay
 
     return int(run_replay(Path(args.log), args) or 0)
+
+
+def _say_line(text: str) -> None:
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
 
 
 def cmd_link_budget(args: argparse.Namespace) -> int:

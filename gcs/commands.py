@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mav
 
+from protocol.scenario import CommandAction, ParamAction
+
 log = logging.getLogger(__name__)
 
 MAV_RESULT_NAMES: dict[int, str] = {k: v.name for k, v in mav.enums["MAV_RESULT"].items()}
@@ -170,3 +172,41 @@ class CommandManager:
         msg = mav.MAVLink_command_long_message(item.target[0], item.target[1], item.command,
                                                min(confirmation, 255), *item.params)
         self._send(msg)
+
+
+def run_actions(actions: Sequence[object], command: Callable[[int, tuple[float, ...]], Future],
+                param_set: Callable[[str, float], Future]) -> Future:
+    """Send a scenario event's actions (protocol.scenario.CommandAction / ParamAction) one after
+    the other, each once the one before was answered and accepted: a failure event's PARAM_SET
+    SYS_FAILURE_EN = 1 reaches the vehicle before its MAV_CMD_INJECT_FAILURE, even over a lossy
+    link. The future resolves to the first refused answer (CommandResult or
+    gcs.params_cache.ParamSetResult: both have `accepted` and `describe()`), else the last one."""
+    out: Future = Future()
+    todo = list(actions)
+    if not todo:
+        raise ValueError("an event without actions")
+
+    def send(i: int) -> None:
+        a = todo[i]
+        if isinstance(a, CommandAction):
+            fut = command(int(a.command), tuple(float(x) for x in a.params))
+        elif isinstance(a, ParamAction):
+            fut = param_set(a.name, float(a.value))
+        else:
+            raise TypeError(f"not an event action: {a!r}")
+
+        def done(f: Future) -> None:
+            try:
+                res = f.result()
+            except Exception as exc:  # noqa: BLE001 - the chain's failure is its answer, never lost
+                out.set_exception(exc)
+                return
+            if not res.accepted or i + 1 == len(todo):
+                out.set_result(res)
+            else:
+                send(i + 1)
+
+        fut.add_done_callback(done)
+
+    send(0)
+    return out

@@ -83,6 +83,33 @@ class FailsafeChanged(GcsEventBase):
     causes: tuple[str, ...] = ()
 
 
+@dataclass(frozen=True, slots=True)
+class LinkStats(GcsEventBase):
+    """The link as it is, once a second while the vehicle is heard (gcs.link.LinkView; docs/link-gcs.md):
+    the setpoints as the vehicle received them (its DEBUG_VECT SPRX), the telemetry bundles received
+    and lost on the 66 ms cadence of the vehicle clock, the latency (TIMESYNC round trip / 2)."""
+
+    kind: ClassVar[str] = "link_stats"
+    #: setpoints the vehicle accepted in its last second (Hz, vehicle clock)
+    vehicle_sp_rate_hz: float | None = None
+    #: age of the vehicle's last accepted setpoint when it sent the bundle (ms, vehicle clock)
+    vehicle_sp_age_ms: float | None = None
+    #: setpoints the vehicle refused so far
+    vehicle_sp_refused: int | None = None
+    #: bundles received per second of vehicle time, over the last 2 s of it
+    telemetry_rate_hz: float | None = None
+    #: bundles missing from the 66 ms cadence over the last 2 s of vehicle time (%)
+    telemetry_loss_pct: float | None = None
+    telemetry_bundles: int = 0  #: bundles received since the link started
+    telemetry_lost: int = 0  #: bundles missing from the cadence since the link started
+    #: one-way latency, TIMESYNC round trip / 2 (median of the last 5, one a second), ms
+    latency_ms: float | None = None
+    #: the vehicle's frames missing from its sequence numbers since the link started (%)
+    frame_loss_pct: float = 0.0
+    #: the vehicle time of the latest SPRX (ms)
+    time_boot_ms: int | None = None
+
+
 # ---- parameters and commands --------------------------------------------------------------
 
 
@@ -199,7 +226,7 @@ class RecorderError(GcsEventBase):
 
 
 GcsEvent = (
-    VehicleFound | LinkLost | LinkRegained | LinkFault | StatusText | FailsafeChanged
+    VehicleFound | LinkLost | LinkRegained | LinkFault | StatusText | FailsafeChanged | LinkStats
     | ParamChanged | ParamRefused | ManualCommand | CommandFailed
     | Armed | Disarmed | ScenarioStarted | ScenarioEventSent | ScenarioEnded | RecorderError
 )

@@ -38,6 +38,11 @@ send or receive failure), `StatusText` (reassembled by protocol.statustext) and
 `FailsafeChanged`. Listeners run on the thread that raised the event and must be short
 (the session's dispatcher queues them for slower consumers).
 
+The link as it is (docs/link-gcs.md): `LinkHealth.view` (`LinkView`) holds the setpoints as the
+vehicle received them (its own counters, DEBUG_VECT SPRX in every bundle), the telemetry rate and
+the bundles missing from the vehicle's 66 ms cadence, and the latency (TIMESYNC round trip / 2);
+the housekeeping thread emits them as a `LinkStats` event once a second (`stats_period_s`).
+
 Vehicle state comes from MAVLink fields, never from STATUSTEXT words: armed from HEARTBEAT
 base_mode, the failsafe and its causes from HEARTBEAT system_status and custom_mode
 (protocol.vehicle_state.failsafe_causes), kept in `LinkHealth.failsafe_causes`; a change
@@ -64,11 +69,21 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandManager
-from gcs.events import FailsafeChanged, GcsEventBase, LinkFault, LinkLost, LinkRegained, StatusText, VehicleFound
+from gcs.events import (
+    FailsafeChanged,
+    GcsEventBase,
+    LinkFault,
+    LinkLost,
+    LinkRegained,
+    LinkStats,
+    StatusText,
+    VehicleFound,
+)
 from gcs.params_cache import ParamsCache
 from protocol.framing import CRC_BYTES, HEADER_V2, SIGNATURE_BYTES, Frame, has_nonfinite, parse_bytes
-from protocol.link import GCS_COMPID, GCS_SYSID, VEHICLE_COMPID, VEHICLE_SYSID
+from protocol.link import GCS_COMPID, GCS_SYSID, TELEMETRY_PERIOD_NS, VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.statustext import StatustextAssembler
+from protocol.telemetry import SETPOINT_RX_NAME
 from protocol.text_safety import is_safe, safe_text
 from protocol.vehicle_state import failsafe_causes
 from runtime.signing_key import SigningKeyFileError, load_signing_key
@@ -240,6 +255,177 @@ class LinkCounters:
         return ", ".join(f"{n} {what}" for n, what in parts if n)
 
 
+#: the telemetry bundle's period on the vehicle clock, ms (its ATTITUDE stamps are multiples of it)
+BUNDLE_PERIOD_MS = TELEMETRY_PERIOD_NS // 1_000_000
+#: bundles in the window of the recent telemetry rate and loss (30 x 66 ms: about 2 s of vehicle time)
+RECENT_BUNDLES = 30
+#: a SPRX whose setpoint is at most this old (ms) counts as "setpoints streaming"
+STREAMING_AGE_MS = 100.0
+#: the vehicle's SPRX window (1 s of vehicle time) must be full of a stream before its rate counts
+SPRX_WINDOW_US = 1_000_000
+#: a vehicle time this far behind the latest (ms) is a vehicle that restarted
+RESTART_BACK_MS = 1000
+#: TIMESYNC round trips (one a second) whose median makes the latency: few, so a link that
+#: changes (a LINK_* set) shows within seconds
+LATENCY_SAMPLES = 5
+
+
+@dataclass(frozen=True, slots=True)
+class LinkView:
+    """The link as it is (docs/link-gcs.md): the setpoints as the vehicle received them (its own
+    counters, DEBUG_VECT SPRX), the telemetry rate and loss on the vehicle's 66 ms cadence, the
+    latency. None: not measured yet. Rates Hz, ages and latency ms; rates per vehicle second."""
+
+    #: setpoints the vehicle accepted in its last second of vehicle time (latest SPRX)
+    vehicle_sp_rate_hz: float | None = None
+    #: age of its last accepted setpoint when the vehicle sent that SPRX
+    vehicle_sp_age_ms: float | None = None
+    #: setpoints the vehicle refused so far
+    vehicle_sp_refused: int | None = None
+    #: vehicle time of the latest SPRX
+    vehicle_sp_time_ms: int | None = None
+    #: bundles received per second of vehicle time over the last RECENT_BUNDLES periods
+    telemetry_rate_hz: float | None = None
+    #: bundles missing from the 66 ms cadence over the same window (%)
+    telemetry_loss_pct: float | None = None
+    telemetry_bundles: int = 0  #: bundles received since the link started
+    telemetry_lost: int = 0  #: bundles missing from the cadence since the link started
+    #: one-way latency: TIMESYNC round trip / 2, median of the last LATENCY_SAMPLES round trips
+    latency_ms: float | None = None
+    #: over the SPRX sent while setpoints streamed (age <= STREAMING_AGE_MS, the vehicle's 1 s
+    #: window full of the stream): the median and lowest rate, the largest age, how many
+    streaming_sp_rate_hz: float | None = None
+    streaming_sp_rate_min_hz: float | None = None
+    streaming_sp_age_max_ms: float | None = None
+    streaming_samples: int = 0
+
+    @property
+    def telemetry_total_loss_pct(self) -> float | None:
+        expected = self.telemetry_bundles + self.telemetry_lost
+        return 100.0 * self.telemetry_lost / expected if expected else None
+
+    def describe(self) -> str:
+        """One line for people ('' when nothing was measured): what `gcs fly` prints at the end."""
+        parts = []
+        if self.streaming_sp_rate_hz is not None:
+            lowest, oldest = self.streaming_sp_rate_min_hz or 0.0, self.streaming_sp_age_max_ms or 0.0
+            parts.append(f"the vehicle received setpoints at {self.streaming_sp_rate_hz:.0f}/s (median; lowest "
+                         f"{lowest:.0f}/s, oldest {oldest:.0f} ms when a bundle left, "
+                         f"{self.vehicle_sp_refused or 0} refused)")
+        elif self.vehicle_sp_rate_hz is not None:
+            parts.append(f"the vehicle received setpoints at {self.vehicle_sp_rate_hz:.0f}/s "
+                         f"({self.vehicle_sp_refused or 0} refused)")
+        total = self.telemetry_total_loss_pct
+        if total is not None:
+            parts.append(f"telemetry {self.telemetry_bundles} bundles, {self.telemetry_lost} lost "
+                         f"({total:.1f} %) on the 66 ms cadence")
+        if self.latency_ms is not None:
+            parts.append(f"latency {self.latency_ms:.1f} ms (TIMESYNC round trip / 2)")
+        return "; ".join(parts)
+
+
+class LinkViewTracker:
+    """Builds the LinkView from the vehicle's frames. Pure: no clock, no lock (the client locks)."""
+
+    def __init__(self, streaming_maxlen: int = 20_000) -> None:
+        self._recent: deque[int] = deque()
+        self._recent_set: set[int] = set()
+        self._first_k: int | None = None
+        self._last_k: int | None = None
+        self._epoch_received = 0
+        self._done_expected = 0
+        self._done_received = 0
+        self._cadence = True
+        self._sprx: tuple[float, float, float, int] | None = None
+        self._episode_start_us: int | None = None
+        self._last_sprx_us: int | None = None
+        self._rates: deque[float] = deque(maxlen=streaming_maxlen)
+        self._ages: deque[float] = deque(maxlen=streaming_maxlen)
+
+    def on_bundle(self, time_boot_ms: int) -> None:
+        """One ATTITUDE (the bundle's first frame) with its vehicle time."""
+        t = int(time_boot_ms)
+        if t % BUNDLE_PERIOD_MS:
+            self._cadence = False  # not this project's 66 ms cadence: no loss figure
+            return
+        k = t // BUNDLE_PERIOD_MS
+        last = self._last_k
+        if last is not None and (last - k) * BUNDLE_PERIOD_MS > RESTART_BACK_MS:
+            self._new_epoch()
+            last = None
+        if k in self._recent_set:
+            return  # the same bundle again
+        self._recent.append(k)
+        self._recent_set.add(k)
+        while len(self._recent) > 2 * RECENT_BUNDLES:
+            self._recent_set.discard(self._recent.popleft())
+        self._epoch_received += 1
+        self._first_k = k if self._first_k is None else min(self._first_k, k)
+        self._last_k = k if last is None else max(last, k)
+
+    def _new_epoch(self) -> None:
+        if self._first_k is not None and self._last_k is not None:
+            self._done_expected += self._last_k - self._first_k + 1
+            self._done_received += self._epoch_received
+        self._first_k = self._last_k = None
+        self._epoch_received = 0
+        self._recent.clear()
+        self._recent_set.clear()
+        self._episode_start_us = None
+
+    def on_setpoint_rx(self, time_usec: int, rate_hz: float, age_ms: float, refused: float) -> None:
+        """One DEBUG_VECT SPRX (protocol.telemetry.setpoint_rx_message)."""
+        t_us = int(time_usec)
+        if self._last_sprx_us is not None and t_us < self._last_sprx_us - RESTART_BACK_MS * 1000:
+            self._episode_start_us = None  # the vehicle restarted
+        self._last_sprx_us = t_us
+        self._sprx = (float(rate_hz), float(age_ms), float(refused), t_us)
+        streaming = 0.0 <= age_ms <= STREAMING_AGE_MS
+        if not streaming:
+            self._episode_start_us = None
+            return
+        if self._episode_start_us is None:
+            self._episode_start_us = t_us
+        if t_us - self._episode_start_us >= SPRX_WINDOW_US:
+            self._rates.append(float(rate_hz))
+            self._ages.append(float(age_ms))
+
+    def view(self, rtt_ms: list[float]) -> LinkView:
+        """The figures now; rtt_ms: the TIMESYNC round trips measured (oldest first)."""
+        sp_rate = sp_age = None
+        sp_refused = sp_t = None
+        if self._sprx is not None:
+            rate, age, refused, t_us = self._sprx
+            sp_rate, sp_age = rate, (age if age >= 0 else None)
+            sp_refused, sp_t = int(refused), t_us // 1000
+        tm_rate = tm_loss = None
+        bundles, lost = self._done_received, 0
+        if self._cadence and self._first_k is not None and self._last_k is not None:
+            first, last = self._first_k, self._last_k
+            lo = max(first, last - RECENT_BUNDLES + 1)
+            expected = last - lo + 1
+            got = sum(1 for k in self._recent if lo <= k <= last)
+            tm_rate = got / (expected * BUNDLE_PERIOD_MS / 1000.0)
+            tm_loss = 100.0 * (1.0 - got / expected)
+            bundles += self._epoch_received
+            lost = max(0, self._done_expected + (last - first + 1) - bundles)
+        elif self._cadence:
+            lost = max(0, self._done_expected - bundles)
+        else:
+            bundles = 0
+        recent_rtt = rtt_ms[-LATENCY_SAMPLES:]
+        latency = float(np.median(recent_rtt)) / 2.0 if recent_rtt else None
+        rates = np.fromiter(self._rates, dtype=float) if self._rates else None
+        return LinkView(
+            vehicle_sp_rate_hz=sp_rate, vehicle_sp_age_ms=sp_age, vehicle_sp_refused=sp_refused,
+            vehicle_sp_time_ms=sp_t, telemetry_rate_hz=tm_rate, telemetry_loss_pct=tm_loss,
+            telemetry_bundles=bundles, telemetry_lost=lost, latency_ms=latency,
+            streaming_sp_rate_hz=float(np.median(rates)) if rates is not None else None,
+            streaming_sp_rate_min_hz=float(rates.min()) if rates is not None else None,
+            streaming_sp_age_max_ms=max(self._ages) if self._ages else None,
+            streaming_samples=len(self._rates))
+
+
 @dataclass(frozen=True, slots=True)
 class LinkHealth:
     """A snapshot of the link (all figures over the last few seconds unless said).
@@ -286,6 +472,8 @@ class LinkHealth:
     identity: VehicleIdentity | None = None
     #: other systems that sent a HEARTBEAT on this link (sysid -> autopilot name), ignored
     other_systems: tuple[tuple[int, str], ...] = ()
+    #: the link as it is: the vehicle's own setpoint counters, telemetry rate and loss, latency
+    view: LinkView = LinkView()
 
     @property
     def failsafe(self) -> bool:
@@ -320,6 +508,20 @@ class _Window:
 
 def _text(value: str | bytes) -> str:
     return safe_text(value)
+
+
+def _stats_text(v: LinkView) -> str:
+    """The words of a LinkStats event: what the vehicle received, the telemetry, the latency."""
+    parts = []
+    if v.vehicle_sp_rate_hz is not None:
+        age = "--" if v.vehicle_sp_age_ms is None else f"{v.vehicle_sp_age_ms:.0f}"
+        parts.append(f"vehicle rx {v.vehicle_sp_rate_hz:.0f} setpoints/s, last {age} ms old, "
+                     f"{v.vehicle_sp_refused or 0} refused")
+    if v.telemetry_rate_hz is not None and v.telemetry_loss_pct is not None:
+        parts.append(f"telemetry {v.telemetry_rate_hz:.1f}/s, {v.telemetry_loss_pct:.1f} % lost")
+    if v.latency_ms is not None:
+        parts.append(f"latency {v.latency_ms:.1f} ms")
+    return "link: " + ("; ".join(parts) if parts else "nothing measured yet")
 
 
 class SignatureCheck:
@@ -358,13 +560,15 @@ class LinkClient:
     connection: any pymavlink connection string (default udpout:127.0.0.1:14560).
     signing_key: 32-byte key (see load_signing_key) or None. recorder: anything with
     record(direction, msg, log_time_ns). target_system: the system id followed (others are
-    counted and ignored). wall_clock_ns / mono_clock_ns: injected clocks.
+    counted and ignored). stats_period_s: how often a `LinkStats` event gives the LinkView
+    (0: never). wall_clock_ns / mono_clock_ns: injected clocks.
     """
 
     def __init__(self, connection: str = DEFAULT_CONNECTION, *, signing_key: bytes | None = None,
                  recorder: RecorderLike | None = None, link_timeout_s: float = 1.0,
                  heartbeat_period_s: float = 1.0, timesync_period_s: float = 1.0,
                  housekeeping_period_s: float = 0.02, target_system: int = VEHICLE_SYSID,
+                 stats_period_s: float = 1.0,
                  wall_clock_ns: Callable[[], int] = time.time_ns,
                  mono_clock_ns: Callable[[], int] = time.monotonic_ns,
                  opener: Callable[[str], Any] = open_connection) -> None:
@@ -380,6 +584,9 @@ class LinkClient:
         self._hb_period_ns = int(heartbeat_period_s * 1e9)
         self._ts_period_ns = int(timesync_period_s * 1e9)
         self._hk_period_s = housekeeping_period_s
+        self._stats_period_ns = int(stats_period_s * 1e9)
+        self._view = LinkViewTracker()
+        self._view_lock = threading.Lock()
         self._wall = wall_clock_ns
         self._mono = mono_clock_ns
         self._opener = opener
@@ -675,7 +882,26 @@ class LinkClient:
             target_system=self.target_system,
             identity=self._identity,
             other_systems=others,
+            view=self.link_view(rtts),
         )
+
+    def link_view(self, rtt_ms: list[float] | None = None) -> LinkView:
+        """The link as it is (LinkView): the vehicle's setpoint counters, telemetry rate and loss, latency."""
+        rtts = list(self._rtt_ms) if rtt_ms is None else rtt_ms
+        with self._view_lock:
+            return self._view.view(rtts)
+
+    def link_stats_event(self) -> LinkStats:
+        """The LinkStats event of the link now (what the housekeeping thread emits each stats period)."""
+        v = self.link_view()
+        expected = self._rx_vehicle_frames + self._rx_lost
+        return LinkStats(_stats_text(v), vehicle_sp_rate_hz=v.vehicle_sp_rate_hz,
+                         vehicle_sp_age_ms=v.vehicle_sp_age_ms, vehicle_sp_refused=v.vehicle_sp_refused,
+                         telemetry_rate_hz=v.telemetry_rate_hz, telemetry_loss_pct=v.telemetry_loss_pct,
+                         telemetry_bundles=v.telemetry_bundles, telemetry_lost=v.telemetry_lost,
+                         latency_ms=v.latency_ms,
+                         frame_loss_pct=100.0 * self._rx_lost / expected if expected else 0.0,
+                         time_boot_ms=v.vehicle_sp_time_ms)
 
     def rtt_samples_ms(self) -> list[float]:
         """TIMESYNC round trips measured so far (the last 300), ms."""
@@ -846,6 +1072,13 @@ class LinkClient:
                 self._clock_offset_ns = off
         if mtype == "ATTITUDE":
             self._telemetry.add(mono_ns)
+            if trusted:
+                with self._view_lock:
+                    self._view.on_bundle(int(msg.time_boot_ms))
+        elif mtype == "DEBUG_VECT":
+            if trusted and _text(msg.name) == SETPOINT_RX_NAME:
+                with self._view_lock:
+                    self._view.on_setpoint_rx(int(msg.time_usec), msg.x, msg.y, msg.z)
         elif mtype == "SYSTEM_TIME":
             with self._time_cond:
                 self._acked_time_ms = int(msg.time_boot_ms)
@@ -897,6 +1130,7 @@ class LinkClient:
 
     def _housekeeping_loop(self) -> None:
         next_hb = next_ts = self._mono()
+        next_stats = next_hb + self._stats_period_ns
         while not self._stop.is_set():
             now = self._mono()
             try:
@@ -907,6 +1141,10 @@ class LinkClient:
                 if now >= next_ts and self._vehicle is not None and not self._lost:
                     next_ts = now + self._ts_period_ns
                     self.send_timesync()
+                if self._stats_period_ns > 0 and now >= next_stats:
+                    next_stats = now + self._stats_period_ns
+                    if self._vehicle is not None and not self._lost and self._last_rx_ns is not None:
+                        self._emit(self.link_stats_event())
                 self._check_link(now)
                 self.commands.poll()
                 self.params.poll()

@@ -16,9 +16,12 @@ step of its own, carrying the held reference.
 Real time: the same sequence on the GCS's clock; commands are sent without blocking the
 streamer and their acknowledgements are checked at the following steps.
 
-Scenario events become their simulation commands through `event_command`, which is
-the event's own `command()` (protocol.scenario: load -> 31010, gust -> 31011, clear ->
-31010 with every param 0, reset -> 31012). What the player
+Scenario events become what the event's own `actions()` says (protocol.scenario): a
+disturbance is its simulation command (`event_command`: load -> 31010, gust -> 31011,
+clear -> 31010 with every param 0, reset -> 31012); a failure event is PARAM_SET
+SYS_FAILURE_EN = 1 then MAV_CMD_INJECT_FAILURE; a link event one PARAM_SET per LINK_*
+value. They go out one after the other, each once the one before is accepted
+(`gcs.commands.run_actions`); parameter sets through `param_set`. What the player
 reports goes to `report(event)` as the typed events of gcs.events: `Armed`,
 `ScenarioStarted` (with the flight's `FlightInfo`: controller, preset, seed, the scenario
 file's text), `ScenarioEventSent`, `CommandFailed`, `Disarmed`, `ScenarioEnded`.
@@ -32,14 +35,15 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.commands import CommandResult
+from gcs.commands import CommandResult, run_actions
 from gcs.events import Armed, CommandFailed, Disarmed, GcsEventBase, ScenarioEnded, ScenarioEventSent, ScenarioStarted
 from gcs.streamer import Setpoint
 from protocol.link import SETPOINT_PERIOD_NS
-from protocol.scenario import TICK_NS, Event, Scenario, event_tick
+from protocol.scenario import TICK_NS, CommandAction, Event, Scenario, event_tick
 from protocol.scenario import tick_time_s as scenario_time_s
 
 log = logging.getLogger(__name__)
@@ -81,13 +85,34 @@ class FlightProgress:
 
 
 def event_command(event: Event) -> tuple[int, tuple[float, ...]]:
-    """The simulation command (id, params 1-7) of a scenario event: what `event.command()`
-    says (protocol.scenario: the one place an event's meaning is coded)."""
-    cid, params = event.command()
-    return int(cid), tuple(float(x) for x in params)
+    """The command (id, params 1-7) of a scenario event: what `event.command()` says
+    (protocol.scenario: the one place an event's meaning is coded); (0, ()) for an event
+    that is parameter sets only (a link event)."""
+    cmds = [a for a in event.actions() if isinstance(a, CommandAction)]
+    if not cmds:
+        return 0, ()
+    return int(cmds[-1].command), tuple(float(x) for x in cmds[-1].params)
+
+
+def _no_param_set(name: str, value: float) -> Future[Any]:
+    fut: Future[Any] = Future()
+    fut.set_exception(RuntimeError(f"this player cannot set parameters ({name} = {value:g})"))
+    return fut
 
 
 Reporter = Callable[[GcsEventBase], None]
+
+
+@dataclass(frozen=True, slots=True)
+class _Refused:
+    """An event whose actions could not be sent (no way to set parameters)."""
+
+    why: str
+    accepted: bool = False
+    result: int | None = None
+
+    def describe(self) -> str:
+        return self.why
 
 
 class ScenarioPlayer:
@@ -97,6 +122,7 @@ class ScenarioPlayer:
     report(event): flight events (gcs.events) for /gcs/events; vehicle_time_now(): the
     vehicle clock's estimate in real time (unused in lockstep); info: the flight's
     controller, preset, seed and scenario text for the ScenarioStarted event.
+    param_set(name, value) -> Future[ParamSetResult]: the PARAM_SETs of failure and link events.
     """
 
     def __init__(self, scenario: Scenario, *, thrust_norm: float, lockstep: bool,
@@ -105,7 +131,8 @@ class ScenarioPlayer:
                  report: Reporter = lambda event: None,
                  vehicle_time_now: Callable[[], int | None] = lambda: None,
                  info: FlightInfo | None = None, prearm_ms: int = DEFAULT_PREARM_MS,
-                 command_wait_s: float = 3.0) -> None:
+                 command_wait_s: float = 3.0,
+                 param_set: Callable[[str, float], Future[Any]] = _no_param_set) -> None:
         if not 0 < prearm_ms <= MAX_PREARM_MS - 5 * STEP_MS:
             raise ValueError(f"prearm_ms must be in (0, {MAX_PREARM_MS - 5 * STEP_MS}], got {prearm_ms}")
         self.scenario = scenario
@@ -113,6 +140,7 @@ class ScenarioPlayer:
         self.lockstep = lockstep
         self._arm = arm
         self._command = command
+        self._param_set = param_set
         self._report = report
         self._vehicle_time_now = vehicle_time_now
         self._info = info if info is not None else FlightInfo()
@@ -128,7 +156,7 @@ class ScenarioPlayer:
         self._prearm_count = 0
         self._arm_future: Future[CommandResult] | None = None
         self._disarm_future: Future[CommandResult] | None = None
-        self._pending: list[tuple[Event, int, Future[CommandResult]]] = []
+        self._pending: list[tuple[Event, int, Future[Any]]] = []
         self._t_arm_ms: int | None = None  # stamp of the arming step (GCS clock = vehicle clock in lockstep)
         self._arm_vehicle_ms: int | None = None
         self._tick = 0
@@ -246,8 +274,7 @@ class ScenarioPlayer:
         while self._next_event < len(self._events) and event_tick(self._events[self._next_event]) <= tick:
             ev = self._events[self._next_event]
             self._next_event += 1
-            cmd, params = event_command(ev)
-            fut = self._command(cmd, params)
+            fut = run_actions(ev.actions(), self._command, self._param_set)
             self._pending.append((ev, t_ms, fut))
             if self.lockstep:
                 self._wait(fut)
@@ -261,15 +288,15 @@ class ScenarioPlayer:
             if not fut.done():
                 still.append((ev, t_ms, fut))
                 continue
-            res = self._result(fut)
+            res = self._event_result(fut)
             cmd, params = event_command(ev)
             if res.accepted:
                 self._report(ScenarioEventSent(f"{ev.kind} at {ev.at_s:g} s sent", event=ev.kind, at_s=ev.at_s,
-                                               time_boot_ms=t_ms, command=cmd, params=params, result=res.result,
-                                               accepted=True))
+                                               time_boot_ms=t_ms, command=cmd, params=params,
+                                               result=getattr(res, "result", None), accepted=True))
             else:
                 self._report(CommandFailed(f"{ev.kind} at {ev.at_s:g} s: {res.describe()}", command=cmd,
-                                           result=res.result, event=ev.kind, at_s=ev.at_s))
+                                           result=getattr(res, "result", None), event=ev.kind, at_s=ev.at_s))
         self._pending = still
 
     def _start_disarm(self, t_ms: int) -> None:
@@ -308,11 +335,21 @@ class ScenarioPlayer:
                                    error=error))
         self._done.set()
 
-    def _wait(self, fut: Future[CommandResult]) -> None:
+    def _wait(self, fut: Future[Any]) -> None:
         try:
             fut.result(self._command_wait_s)
         except TimeoutError:
             return
+
+    @staticmethod
+    def _event_result(fut: Future[Any]) -> Any:
+        """An event's answer: a CommandResult or a ParamSetResult (both have accepted, describe())."""
+        try:
+            return fut.result(0)
+        except TimeoutError:
+            return CommandResult(0, None, 0, timed_out=True)
+        except Exception as exc:  # noqa: BLE001 - a chain that could not be sent: reported as its failure
+            return _Refused(str(exc))
 
     @staticmethod
     def _result(fut: Future[CommandResult]) -> CommandResult:

@@ -32,6 +32,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, TypeAlias
 
@@ -200,6 +201,52 @@ def mavlink_json_bytes(msg: Message) -> bytes:
     return data
 
 
+def event_json_bytes(event: GcsEventBase) -> bytes:
+    """The JSON bytes of a typed event on /gcs/events (``gcs.events.to_json``)."""
+    return orjson.dumps(to_json(event), default=json_default, option=JSON_OPTIONS)
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedRecord:
+    """One decoded channel's message as the recording writes it (and Foxglove serves it live):
+    topic, its jsonschema (the schema's name is its "title"), publish time (ns) and JSON bytes."""
+
+    topic: str
+    schema: JsonObject
+    publish_time_ns: int
+    data: bytes
+
+
+def decoded_record(direction: str, msg: Message, log_time_ns: int) -> DecodedRecord | None:
+    """The decoded record of one frame's message (None for BAD_DATA / UNKNOWN_<id>): the one
+    "frame -> (topic, schema, JSON bytes)" path of the recording and of the Foxglove channels."""
+    if not is_decodable(msg):
+        return None
+    return DecodedRecord(mavlink_topic(direction, msg.msgname), mavlink_json_schema(msg),
+                         vehicle_time_ns(msg, log_time_ns), mavlink_json_bytes(msg))
+
+
+class WireDecoder:
+    """Decodes a message again from its own frame bytes; one per thread (pymavlink's decoder
+    keeps state). ``decode(msg)`` -> (frame bytes or None, the message as its bytes say)."""
+
+    def __init__(self) -> None:
+        self._decoder = mavlink.MAVLink(None)
+        self._decoder.robust_parsing = True
+
+    def decode(self, msg: Message) -> tuple[bytes | None, Message]:
+        """A sent message's fields float32-rounded as the receiver sees them, and exactly what a
+        tlog import decodes; msg itself if there are no bytes or they do not decode (the raw
+        frame is still returned)."""
+        frame = msg.get_msgbuf()
+        if not frame:
+            return None, msg
+        try:
+            return bytes(frame), self._decoder.decode(bytearray(frame))
+        except mavlink.MAVError:
+            return bytes(frame), msg
+
+
 # --- the synchronous core ------------------------------------------------------------
 
 class MavlinkLogWriter:
@@ -243,21 +290,20 @@ class MavlinkLogWriter:
         """One MAVLink frame. frame: its wire bytes (None: no raw record); msg: the
         message decoded from those bytes (None or BAD_DATA/UNKNOWN: no decoded record)."""
         publish = vehicle_time_ns(msg, log_time_ns) if msg is not None else log_time_ns
-        if msg is not None and is_decodable(msg):
+        rec = decoded_record(direction, msg, log_time_ns) if msg is not None else None
+        if rec is not None:
             key = (direction, type(msg))
             cid = self._decoded.get(key)
             if cid is None:
-                cid = self._decoded[key] = self._w.json_channel(mavlink_topic(direction, msg.msgname),
-                                                                mavlink_json_schema(msg))
-            self._add(cid, log_time_ns, publish, mavlink_json_bytes(msg))
+                cid = self._decoded[key] = self._w.json_channel(rec.topic, rec.schema)
+            self._add(cid, log_time_ns, rec.publish_time_ns, rec.data)
         if frame:
             self._add(self._raw[direction], log_time_ns, publish, bytes(frame))
             self.frames += 1
 
     def write_gcs_event(self, event: GcsEventBase, log_time_ns: int) -> None:
         """One typed /gcs/events message (gcs.events.to_json)."""
-        self._add(self._events, log_time_ns, log_time_ns,
-                  orjson.dumps(to_json(event), default=json_default, option=JSON_OPTIONS))
+        self._add(self._events, log_time_ns, log_time_ns, event_json_bytes(event))
 
     def write_metadata(self, metadata: JsonObject) -> None:
         """A metadata record "rdcdrc" (values as strings; later records override earlier keys)."""
@@ -325,8 +371,7 @@ class Recorder:
         self._core: MavlinkLogWriter | None = None
         self._stream: BinaryIO | None = None
         self._bg: BackgroundWriter[_Item] | None = None
-        self._decoder = mavlink.MAVLink(None)  # writer thread only: decodes frames from their bytes
-        self._decoder.robust_parsing = True
+        self._decoder = WireDecoder()  # writer thread only: decodes frames from their bytes
         try:
             self._stream = (opener or _open_unbuffered)(self.path)
             self._core = MavlinkLogWriter(self._stream, metadata)
@@ -413,9 +458,7 @@ class Recorder:
         kind = item[0]
         if kind == "f":
             _, direction, msg, t = item
-            frame = msg.get_msgbuf()
-            if frame:
-                msg = self._wire_decode(frame, msg)
+            frame, msg = self._decoder.decode(msg)
             core.write_frame(direction, frame, msg, t)
         elif kind == "e":
             core.write_gcs_event(item[1], item[2])
@@ -425,15 +468,6 @@ class Recorder:
     def _idle(self) -> None:
         if self._core is not None:
             self._core.end_chunk_if_stale(self._clock())
-
-    def _wire_decode(self, frame: bytes, msg: Message) -> Message:
-        """The message as its bytes say: a sent message's fields float32-rounded as the
-        receiver sees them, and exactly what a tlog import decodes. msg itself if the bytes
-        do not decode (then the raw frame is still kept)."""
-        try:
-            return self._decoder.decode(bytearray(frame))
-        except mavlink.MAVError:
-            return msg
 
     # -- failure ---------------------------------------------------------------------
     def _fail(self, exc: OSError) -> None:

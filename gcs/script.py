@@ -78,7 +78,9 @@ from protocol.scenario import (
     AXES,
     ClearEvent,
     CsvSegment,
+    FailureEvent,
     GustEvent,
+    LinkEvent,
     LoadEvent,
     RampSegment,
     ResetEvent,
@@ -258,6 +260,12 @@ def scenario_toml(scenario: Scenario) -> str:
         elif isinstance(ev, GustEvent):
             lines += [f"peak1_N = {_num(ev.peak1_N)}", f"peak2_N = {_num(ev.peak2_N)}",
                       f"decay_s = {_num(ev.decay_s)}"]
+        elif isinstance(ev, FailureEvent):
+            lines += [f"unit = {_toml_str(ev.unit)}", f"type = {_toml_str(ev.type)}", f"instance = {ev.instance}"]
+        elif isinstance(ev, LinkEvent):
+            if ev.profile:
+                lines.append(f"profile = {_toml_str(ev.profile)}")
+            lines += [f"{name} = {_num(value)}" for name, value in ev.values]
     if scenario.paper_max_error_deg:
         lines += ["", "[paper_max_error_deg]"]
         for ctrl, vals in scenario.paper_max_error_deg.items():

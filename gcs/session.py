@@ -33,11 +33,11 @@ from pathlib import Path
 from typing import Any
 
 from gcs import __version__
-from gcs.commands import CommandResult
+from gcs.commands import CommandResult, run_actions
 from gcs.events import GcsEventBase, LinkFault, ManualCommand, ParamChanged, ParamRefused, RecorderError
 from gcs.link import DEFAULT_CONNECTION, LinkClient, LinkHealth
 from gcs.params_cache import ParamSetResult
-from gcs.player import FlightInfo, FlightProgress, FlightState, ScenarioPlayer, event_command
+from gcs.player import FlightInfo, FlightProgress, FlightState, ScenarioPlayer
 from gcs.streamer import (
     LockstepFault,
     LockstepStreamer,
@@ -384,9 +384,12 @@ class GcsSession:
         return fut
 
     def send_event(self, event: Event) -> Future:
-        """A scenario disturbance event (load/gust/clear/reset) now, by hand, as its simulation command."""
-        cmd, params = event_command(event)
-        return self.command(cmd, params, text=f"{event.kind} (by hand)")
+        """A scenario event now, by hand: its actions (protocol.scenario), one after the other
+        (gcs.commands.run_actions): a disturbance's simulation command, a failure's PARAM_SET
+        SYS_FAILURE_EN = 1 then MAV_CMD_INJECT_FAILURE, a link event's PARAM_SETs."""
+        label = f"{event.kind} (by hand)"
+        return run_actions(event.actions(), lambda cmd, params: self.command(cmd, params, text=label),
+                           self.set_param)
 
     def _vehicle_ms_now(self) -> int | None:
         if self.config.lockstep:
@@ -452,6 +455,7 @@ class GcsSession:
             scenario, thrust_norm=self.thrust_norm(), lockstep=lockstep,
             arm=lambda on: self.link.arm(on, timeout, retries),
             command=lambda cmd, params: self.link.command(cmd, params, timeout, retries),
+            param_set=self.set_param,
             report=self.record_event,
             vehicle_time_now=self.link.estimate_vehicle_time_ms,
             info=info, command_wait_s=wait_s)

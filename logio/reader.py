@@ -10,6 +10,7 @@ wall clock since the Unix epoch, or vehicle time in an onboard log).
   for some topics and a time window. The window goes through the chunk index, so 10 s of
   a one-hour recording decompresses only the ~11 chunks that overlap it. payload: the
   decoded dict of a JSON channel, else the message bytes (raw MAVLink frames).
+- ``iter_records``: the same messages as mcap (channel, message) records, bytes untouched.
 - ``read_series``: one topic's fields as numpy columns.
 - ``read_columns``: several topics' fields as columns in one pass over the chunks (the
   fast column path: each chunk decompressed once, a chunk's messages of one topic decoded
@@ -245,8 +246,27 @@ def iter_messages(
             raise DamagedLogError(f"{log.path}: damaged data ({exc}); {recover_hint(log.path)}") from exc
 
 
+def iter_records(
+    source: str | Path | LogReader,
+    topics: Iterable[str] | str | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+) -> Iterator[tuple[Channel, Message]]:
+    """(channel, message) records as stored, the message bytes untouched (a replay that must
+    pass on a recording's bytes as they are), in the order and window of iter_messages."""
+    wanted = _topic_list(topics)
+    with _opened(source) as log:
+        try:
+            yield from _messages_in_time_order(log, wanted, start_ns, end_ns, _chunk_messages_fast)
+        except DAMAGE_ERRORS as exc:
+            raise DamagedLogError(f"{log.path}: damaged data ({exc}); {recover_hint(log.path)}") from exc
+
+
 def _messages_in_time_order(log: LogReader, topics: list[str] | None, start_ns: int | None,
-                            end_ns: int | None) -> Iterator[tuple[Channel, Message]]:
+                            end_ns: int | None,
+                            chunk_messages: Callable[[LogReader, ChunkIndex, set[int], int | None, int | None],
+                                                     list[Message]] | None = None,
+                            ) -> Iterator[tuple[Channel, Message]]:
     """(channel, message) in log-time order, ties in file order: (log_time, chunk offset,
     place in the chunk), the order mcap's reader gives.
 
@@ -256,6 +276,7 @@ def _messages_in_time_order(log: LogReader, topics: list[str] | None, start_ns: 
     late by a racing thread), chunks are taken by start time and a message is yielded once
     no chunk still to come can hold an earlier one. Without a chunk index, mcap's reader.
     """
+    read_chunk = chunk_messages or _chunk_messages
     summary = log.summary
     if summary is None or not summary.chunk_indexes:
         for _, channel, message in log.reader.iter_messages(topics=topics, log_time_order=True, starting_at=start_ns,
@@ -271,7 +292,7 @@ def _messages_in_time_order(log: LogReader, topics: list[str] | None, start_ns: 
     by_offset = sorted(chunks, key=attrgetter("chunk_start_offset"))
     if all(b.message_start_time >= a.message_end_time for a, b in zip(by_offset, by_offset[1:])):
         for ci in by_offset:
-            msgs = _chunk_messages(log, ci, wanted, start_ns, end_ns)
+            msgs = read_chunk(log, ci, wanted, start_ns, end_ns)
             msgs.sort(key=_LOG_TIME)  # stable: ties stay in file order
             for m in msgs:
                 yield channels[m.channel_id], m
@@ -285,7 +306,7 @@ def _messages_in_time_order(log: LogReader, topics: list[str] | None, start_ns: 
                 yield channels[m.channel_id], m
             del pending[:cut]
         at = ci.chunk_start_offset
-        pending += [(m.log_time, at, i, m) for i, m in enumerate(_chunk_messages(log, ci, wanted, start_ns, end_ns))]
+        pending += [(m.log_time, at, i, m) for i, m in enumerate(read_chunk(log, ci, wanted, start_ns, end_ns))]
     pending.sort()
     for _, _, _, m in pending:
         yield channels[m.channel_id], m
@@ -299,6 +320,31 @@ def _chunk_messages(log: LogReader, ci: ChunkIndex, wanted: set[int], start_ns: 
     log.chunks_read += 1
     return [r for r in breakup_chunk(chunk) if isinstance(r, Message) and r.channel_id in wanted
             and (start_ns is None or r.log_time >= start_ns) and (end_ns is None or r.log_time < end_ns)]
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log_time, publish_time
+
+
+def _chunk_messages_fast(log: LogReader, ci: ChunkIndex, wanted: set[int], start_ns: int | None,
+                         end_ns: int | None) -> list[Message]:
+    """_chunk_messages by a struct scan of the chunk's records (Message objects only for the
+    wanted ones inside the window; mcap's record parser for every record is ~10x slower)."""
+    buf = log.read_chunk(ci)
+    out: list[Message] = []
+    at, n, message_op = 0, len(buf), Opcode.MESSAGE
+    head, msg_head = _RECORD_HEAD, _MESSAGE_HEAD
+    while at < n:
+        op, length = head.unpack_from(buf, at)
+        body = at + 9
+        at = body + length
+        if at > n:
+            raise DamagedLogError(f"{log.path}: a record runs past the end of its chunk")
+        if op == message_op:
+            cid, seq, lt, pt = msg_head.unpack_from(buf, body)
+            if cid in wanted and (start_ns is None or lt >= start_ns) and (end_ns is None or lt < end_ns):
+                out.append(Message(channel_id=cid, sequence=seq, log_time=lt, publish_time=pt,
+                                   data=buf[body + 22:at]))
+    return out
 
 
 def channel_counts(source: str | Path | LogReader) -> dict[str, int]:

@@ -14,17 +14,20 @@ Scenario out); `load_scenario` only reads the file or the packaged resource.
                               # freq_hz, phase_deg; csv: file or data ("t_s,value_deg" rows)
     [[event]]
     at_s = 10.0
-    kind = "load"             # load | gust | clear | reset
+    kind = "load"             # load | gust | clear | reset | failure | link
     mass_kg = 0.1             # load: mass_kg, x_m, y_m, duration_s, torque_Nm = [x, y, z]
     x_m = 0.0                 # gust: peak1_N, peak2_N, decay_s
-    y_m = 0.1
-    duration_s = 10.0
+    y_m = 0.1                 # failure: unit (motor | gyro), type, instance (0 = all)
+    duration_s = 10.0         # link: profile and/or LINK_* = value
 
 Segments and events are tagged types, one dataclass per kind (`StepSegment`, ...,
 `LoadEvent`, ...), each with a class-level `kind`. What an event means is defined once,
-by `Event.command()`: the MAVLink simulation command (id, params 1-7) that the ground
-station sends and the SITL acts on; the offline runner sends the same command through
-the same link handler (docs/architecture.md, "The link").
+by `Event.actions()`: what the ground station sends and the SITL acts on, in order, each a
+`CommandAction` (COMMAND_LONG id, params 1-7) or a `ParamAction` (PARAM_SET); the offline
+runner sends the same frames through the same link handler (docs/architecture.md, "The
+link"). A disturbance event is one command (`Event.command()`: load -> 31010, ...); a
+failure event is PARAM_SET SYS_FAILURE_EN = 1 then MAV_CMD_INJECT_FAILURE (420); a link
+event is one PARAM_SET per LINK_* value (docs/scenarios.md, "Failures and the link").
 
 Every fault is refused with file, line and field: a missing or mistyped value, a kind
 that does not exist, and a key the kind does not have (a misspelt `duraton_s` would
@@ -44,11 +47,28 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
+from pymavlink.dialects.v20 import common as mav
+
 from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET
+from protocol.link_profiles import PROFILE_NAMES, link_profile
+from protocol.params import ParamError, param_specs, spec
 
 AXES = ("roll", "pitch", "yaw")
 SEGMENT_KINDS = ("step", "ramp", "sine", "csv")
-EVENT_KINDS = ("load", "gust", "clear", "reset")
+EVENT_KINDS = ("load", "gust", "clear", "reset", "failure", "link")
+
+#: A failure event's unit names -> MAVLink FAILURE_UNIT, and the FAILURE_TYPE names each unit takes.
+FAILURE_UNITS: dict[str, int] = {"motor": mav.FAILURE_UNIT_SYSTEM_MOTOR, "gyro": mav.FAILURE_UNIT_SENSOR_GYRO}
+FAILURE_TYPES: dict[str, int] = {
+    "ok": mav.FAILURE_TYPE_OK, "off": mav.FAILURE_TYPE_OFF, "wrong": mav.FAILURE_TYPE_WRONG,
+    "stuck": mav.FAILURE_TYPE_STUCK, "garbage": mav.FAILURE_TYPE_GARBAGE, "delayed": mav.FAILURE_TYPE_DELAYED,
+}
+FAILURE_UNIT_TYPES: dict[str, tuple[str, ...]] = {"motor": ("ok", "off", "wrong"),
+                                                  "gyro": ("ok", "stuck", "garbage", "delayed")}
+#: the highest instance of each unit (0 = all)
+FAILURE_INSTANCES: dict[str, int] = {"motor": 4, "gyro": 1}
+#: the parameter a failure event sets first (the vehicle denies injection while it is 0)
+FAILURE_ENABLE_PARAM = "SYS_FAILURE_EN"
 
 #: Default decay of a gust, s (also what the SITL uses for a 31011 whose param 3 is 0).
 DEFAULT_GUST_DECAY_S = 2.0
@@ -165,12 +185,32 @@ class _EventMeta(type):
         return super().__call__(*args, **kwargs)
 
 
-class Event(metaclass=_EventMeta):
-    """A disturbance event at scenario time at_s (s since arming); one subclass per kind.
+@dataclass(frozen=True, slots=True)
+class CommandAction:
+    """A COMMAND_LONG an event sends: command id and params 1-7."""
 
-    `command()` is what the event means: the MAVLink command (id, params 1-7) that makes
-    the vehicle do it. The ground station sends it at the event's tick, and so does the
-    offline runner, through the same link handler.
+    command: int
+    params: Params7
+
+
+@dataclass(frozen=True, slots=True)
+class ParamAction:
+    """A PARAM_SET an event sends: a parameter of the table and its value."""
+
+    name: str
+    value: float
+
+
+EventAction = CommandAction | ParamAction
+
+
+class Event(metaclass=_EventMeta):
+    """An event at scenario time at_s (s since arming); one subclass per kind.
+
+    `actions()` is what the event means: the frames (commands, parameter sets) that make the
+    vehicle do it, in order. The ground station sends them at the event's tick, and so does
+    the offline runner, through the same link handler. `command()` is the one command of a
+    disturbance or failure event.
     """
 
     __slots__ = ()
@@ -179,6 +219,10 @@ class Event(metaclass=_EventMeta):
 
     def command(self) -> tuple[int, Params7]:
         raise NotImplementedError
+
+    def actions(self) -> tuple[EventAction, ...]:
+        cid, params = self.command()
+        return (CommandAction(cid, params),)
 
 
 
@@ -236,8 +280,65 @@ class ResetEvent(Event):
         return CMD_SIM_RESET, _NO_PARAMS
 
 
+@dataclass(frozen=True, slots=True)
+class FailureEvent(Event):
+    """Inject (or clear, type "ok") a failure: unit "motor" (instances 1-4) with type ok, off
+    (no thrust) or wrong (half thrust), or unit "gyro" (instance 1) with ok, stuck, garbage (ten
+    times the noise) or delayed (20 ms late); instance 0 = all. Sent as PARAM_SET SYS_FAILURE_EN
+    = 1, then MAV_CMD_INJECT_FAILURE (docs/failures.md)."""
+
+    kind: ClassVar[str] = "failure"
+    at_s: float
+    unit: str = "motor"
+    type: str = "ok"
+    instance: int = 0
+
+    def __post_init__(self) -> None:
+        if self.unit not in FAILURE_UNITS:
+            raise ValueError(f"failure unit {self.unit!r} is not one of {', '.join(FAILURE_UNITS)}")
+        if self.type not in FAILURE_UNIT_TYPES[self.unit]:
+            raise ValueError(f"failure type {self.type!r} of a {self.unit} is not one of "
+                             f"{', '.join(FAILURE_UNIT_TYPES[self.unit])}")
+        top = FAILURE_INSTANCES[self.unit]
+        if isinstance(self.instance, bool) or not isinstance(self.instance, int) or not 0 <= self.instance <= top:
+            raise ValueError(f"failure instance {self.instance!r} of a {self.unit} must be 0 (all) to {top}")
+
+    def command(self) -> tuple[int, Params7]:
+        return mav.MAV_CMD_INJECT_FAILURE, (float(FAILURE_UNITS[self.unit]), float(FAILURE_TYPES[self.type]),
+                                            float(self.instance), 0.0, 0.0, 0.0, 0.0)
+
+    def actions(self) -> tuple[EventAction, ...]:
+        cid, params = self.command()
+        return (ParamAction(FAILURE_ENABLE_PARAM, 1.0), CommandAction(cid, params))
+
+
+@dataclass(frozen=True, slots=True)
+class LinkEvent(Event):
+    """Change the emulated radio link: LINK_* parameter values (a named profile's, then the ones
+    given), sent as one PARAM_SET each, in the parameter table's order."""
+
+    kind: ClassVar[str] = "link"
+    at_s: float
+    #: (name, value) of every LINK_* parameter set, in the table's order
+    values: tuple[tuple[str, float], ...] = ()
+    #: the profile the values started from ("" = none)
+    profile: str = ""
+
+    def command(self) -> tuple[int, Params7]:
+        raise TypeError("a link event is PARAM_SETs, not a command: use actions()")
+
+    def actions(self) -> tuple[EventAction, ...]:
+        return tuple(ParamAction(name, value) for name, value in self.values)
+
+
 #: kind -> event class
-EVENT_TYPES: dict[str, type[Event]] = {c.kind: c for c in (LoadEvent, GustEvent, ClearEvent, ResetEvent)}
+EVENT_TYPES: dict[str, type[Event]] = {c.kind: c for c in (LoadEvent, GustEvent, ClearEvent, ResetEvent,
+                                                             FailureEvent, LinkEvent)}
+
+
+def link_param_names() -> tuple[str, ...]:
+    """The LINK_* parameters of the table, in its order."""
+    return tuple(s.name for s in param_specs() if s.name.startswith("LINK_"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,6 +386,8 @@ _EVENT_KEYS: dict[str, tuple[str, ...]] = {
     "gust": ("peak1_N", "peak2_N", "decay_s"),
     "clear": (),
     "reset": (),
+    "failure": ("unit", "type", "instance"),
+    "link": ("profile",),  # and any LINK_* parameter (link_param_names())
 }
 _TOP_KEYS = ("name", "title", "duration_s", "paper_table", "paper_max_error_deg", "setpoint", "event")
 
@@ -420,10 +523,15 @@ def _csv_samples(tab: dict[str, Any], ctx: _Ctx, line: int,
 def _parse_event(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float) -> Event:
     line = ctx.line_of_table("event", i)
     kind = _kind(tab, EVENT_KINDS, ctx, line)
-    ctx.refuse_unknown(tab, _EVENT_COMMON + _EVENT_KEYS[kind], line, f"a {kind} event")
+    allowed = _EVENT_COMMON + _EVENT_KEYS[kind] + (link_param_names() if kind == "link" else ())
+    ctx.refuse_unknown(tab, allowed, line, f"a {kind} event")
     at = _num(tab, "at_s", ctx, line, nonneg=True)
     if at > duration_s:
         raise ctx.error(ctx.line_of_key("at_s", line), "at_s", f"{at} is after the end ({duration_s} s)")
+    if kind == "failure":
+        return _parse_failure(tab, at, ctx, line)
+    if kind == "link":
+        return _parse_link(tab, at, ctx, line)
     if kind == "load":
         torque = tab.get("torque_Nm", [0.0, 0.0, 0.0])
         if not (isinstance(torque, list) and len(torque) == 3
@@ -443,6 +551,49 @@ def _parse_event(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float) -> E
     if kind == "clear":
         return ClearEvent(at)
     return ResetEvent(at)
+
+
+def _parse_failure(tab: dict[str, Any], at: float, ctx: _Ctx, line: int) -> FailureEvent:
+    unit = tab.get("unit")
+    if unit not in FAILURE_UNITS:
+        raise ctx.error(ctx.line_of_key("unit", line), "unit", f"{unit!r} is not one of {', '.join(FAILURE_UNITS)}")
+    types = FAILURE_UNIT_TYPES[str(unit)]
+    ftype = tab.get("type")
+    if ftype not in types:
+        raise ctx.error(ctx.line_of_key("type", line), "type", f"{ftype!r} is not a failure of a {unit}; valid: "
+                                                               f"{', '.join(types)}")
+    top = FAILURE_INSTANCES[str(unit)]
+    instance = tab.get("instance", 0)
+    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= top:
+        raise ctx.error(ctx.line_of_key("instance", line), "instance",
+                        f"{instance!r} must be a whole number from 0 (all) to {top}")
+    return FailureEvent(at, unit=str(unit), type=str(ftype), instance=instance)
+
+
+def _parse_link(tab: dict[str, Any], at: float, ctx: _Ctx, line: int) -> LinkEvent:
+    values: dict[str, float] = {}
+    profile = tab.get("profile", "")
+    if profile != "":
+        if not isinstance(profile, str) or profile not in PROFILE_NAMES:
+            raise ctx.error(ctx.line_of_key("profile", line), "profile",
+                            f"{profile!r} is not one of {', '.join(PROFILE_NAMES)}")
+        values.update(link_profile(profile))
+    for name in link_param_names():
+        if name not in tab:
+            continue
+        v = tab[name]
+        kline = ctx.line_of_key(name, line)
+        if isinstance(v, bool) or not isinstance(v, _NUMBER):
+            raise ctx.error(kline, name, f"expected a number, got {v!r}")
+        try:
+            values[name] = spec(name).validate(float(v))
+        except ParamError as exc:
+            raise ctx.error(kline, name, str(exc).removeprefix(f"{name}: ")) from None
+    if not values:
+        raise ctx.error(line, "profile", f"a link event needs a profile or LINK_* values "
+                                         f"({', '.join(link_param_names())})")
+    order = link_param_names()
+    return LinkEvent(at, values=tuple((n, values[n]) for n in order if n in values), profile=str(profile))
 
 
 def _tables(doc: dict[str, Any], key: str, ctx: _Ctx) -> list[dict[str, Any]]:

@@ -7,7 +7,8 @@ station decodes the same messages, so the field mapping lives here once:
 - the 66 ms bundle (`telemetry_bundle`): ATTITUDE (measured eta, sigma),
   ATTITUDE_TARGET (eta_r1 as a quaternion, sigma_r as body rates, thrust normalised
   to [0, 1]), DEBUG_VECT FC / FV / GAIN / UD (rad/s^2) and DIST (N m),
-  ACTUATOR_OUTPUT_STATUS (rotor speeds, rad/s, in actuator[0..3]);
+  ACTUATOR_OUTPUT_STATUS (rotor speeds, rad/s, in actuator[0..3]), and from the link handler
+  DEBUG_VECT SPRX (the setpoints as the vehicle received them: `SetpointRxWindow`);
 - HEARTBEAT, SYS_STATUS, STATUSTEXT (chunked above 50 characters), PARAM_VALUE
   (integers as their value cast to float, the ArduPilot convention), COMMAND_ACK,
   SYSTEM_TIME (the lockstep acknowledgement), TIMESYNC, AUTOPILOT_VERSION;
@@ -22,7 +23,9 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -43,11 +46,18 @@ _ACTUATOR_SLOTS = 32
 _UINT32_MASK = 0xFFFF_FFFF
 _UINT16_MAX = 0xFFFF
 
-#: Message types of one telemetry bundle and how many of each.
+#: DEBUG_VECT name of the vehicle's own count of the setpoints it received, sent with every
+#: bundle by the link handler (x: accepted in the last second of vehicle time, Hz; y: age of the
+#: last accepted one, ms, -1 before the first; z: refused so far). docs/link-gcs.md.
+SETPOINT_RX_NAME = "SPRX"
+#: the window of the SPRX rate, ns of vehicle time
+SETPOINT_RX_WINDOW_NS = 1_000_000_000
+
+#: Message types of one telemetry bundle as the link handler sends it (with SPRX) and how many of each.
 BUNDLE_COUNTS: dict[str, int] = {
     "ATTITUDE": 1,
     "ATTITUDE_TARGET": 1,
-    "DEBUG_VECT": len(DEBUG_VECT_NAMES),
+    "DEBUG_VECT": len(DEBUG_VECT_NAMES) + 1,
     "ACTUATOR_OUTPUT_STATUS": 1,
 }
 
@@ -99,8 +109,70 @@ def time_boot_ms(t_ns: int) -> int:
     return (t_ns // 1_000_000) & _UINT32_MASK
 
 
-def telemetry_bundle(tick: TickSnapshot, thrust_norm: float) -> list[mav.MAVLink_message]:
-    """The 66 ms bundle for one tick; thrust_norm is total thrust / maximum total thrust in [0, 1]."""
+@dataclass(frozen=True, slots=True)
+class SetpointRx:
+    """The setpoints as the vehicle received them, at one instant of vehicle time.
+
+    rate_hz: setpoints accepted in the last second (SETPOINT_RX_WINDOW_NS) of vehicle time, per
+    second; age_ms: vehicle time since the last accepted one (None before the first);
+    refused: setpoints refused so far (bad quaternion or thrust).
+    """
+
+    rate_hz: float
+    age_ms: float | None
+    refused: int
+
+
+class SetpointRxWindow:
+    """The vehicle's own count of the setpoints it receives, on its own clock. Pure: the caller
+    gives the vehicle time of each arrival and of each snapshot, so lockstep repeats exactly."""
+
+    __slots__ = ("_arrivals", "_last_ns", "_window_ns", "refused")
+
+    def __init__(self, window_ns: int = SETPOINT_RX_WINDOW_NS) -> None:
+        self._window_ns = int(window_ns)
+        self._arrivals: deque[int] = deque()
+        self._last_ns: int | None = None
+        self.refused = 0
+
+    def on_setpoint(self, t_ns: int, accepted: bool) -> None:
+        """A setpoint reached the handler at vehicle time t_ns (accepted or refused)."""
+        if not accepted:
+            self.refused += 1
+            return
+        arrivals = self._arrivals
+        arrivals.append(t_ns)
+        self._last_ns = t_ns
+        floor = t_ns - self._window_ns
+        while arrivals[0] <= floor:
+            arrivals.popleft()
+
+    def snapshot(self, t_ns: int) -> SetpointRx:
+        """The figures at vehicle time t_ns (arrivals in (t_ns - window, t_ns])."""
+        arrivals = self._arrivals
+        floor = t_ns - self._window_ns
+        while arrivals and arrivals[0] <= floor:
+            arrivals.popleft()
+        last = self._last_ns
+        age = None if last is None else max(0, t_ns - last) / 1e6
+        return SetpointRx(len(arrivals) * 1e9 / self._window_ns, age, self.refused)
+
+
+def setpoint_rx_message(rx: SetpointRx, t_ns: int) -> mav.MAVLink_debug_vect_message:
+    """DEBUG_VECT `SPRX` (see SETPOINT_RX_NAME): x rate Hz, y age ms (-1: none yet), z refused count.
+
+    Never NaN: a ground station counts non-finite frames as a lying vehicle's."""
+    age = -1.0 if rx.age_ms is None else float(rx.age_ms)
+    return mav.MAVLink_debug_vect_message(SETPOINT_RX_NAME.encode(), t_ns // 1000, float(rx.rate_hz), age,
+                                          float(rx.refused))
+
+
+def telemetry_bundle(tick: TickSnapshot, thrust_norm: float,
+                     setpoint_rx: SetpointRx | None = None) -> list[mav.MAVLink_message]:
+    """The 66 ms bundle for one tick; thrust_norm is total thrust / maximum total thrust in [0, 1].
+
+    With setpoint_rx (the link handler always gives it) DEBUG_VECT SPRX follows ATTITUDE.
+    """
     t_ms = time_boot_ms(tick.t_ns)
     t_us = tick.t_ns // 1000
     c = tick.control
@@ -117,6 +189,9 @@ def telemetry_bundle(tick: TickSnapshot, thrust_norm: float) -> list[mav.MAVLink
     rotors = [float(w) for w in tick.omega_rad_s[:ROTOR_COUNT]]
     out.append(mav.MAVLink_actuator_output_status_message(t_us, len(rotors),
                                                           rotors + [0.0] * (_ACTUATOR_SLOTS - len(rotors))))
+    if setpoint_rx is not None:
+        # second, right behind ATTITUDE: a budget's queue drops the tail of a bundle first
+        out.insert(1, setpoint_rx_message(setpoint_rx, tick.t_ns))
     return out
 
 
@@ -149,14 +224,17 @@ SENSORS_HEALTHY = SENSORS_PRESENT | mav.MAV_SYS_STATUS_GEOFENCE
 
 
 def sys_status(load_permille: float, errors_comm: int,
-               rejected_measurements: int = 0) -> mav.MAVLink_sys_status_message:
+               rejected_measurements: int = 0, *, drop_rate_comm: int = 0) -> mav.MAVLink_sys_status_message:
     """SYS_STATUS: load = loop CPU use in per mille (d%), errors_comm = rejected frames.
 
-    errors_count1 carries the measurement guard's rejected samples. No battery.
+    errors_count1 carries the measurement guard's rejected samples. drop_rate_comm: frames the
+    emulated radio link dropped in the last second, both directions, in 0.01 % (docs/link.md).
+    No battery.
     """
     load = int(min(1000, max(0, round(load_permille))))
+    drop = int(min(10_000, max(0, drop_rate_comm)))
     return mav.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_HEALTHY, load,
-                                          _UINT16_MAX, -1, -1, 0,
+                                          _UINT16_MAX, -1, -1, drop,
                                           min(_UINT16_MAX, int(errors_comm)),
                                           min(_UINT16_MAX, int(rejected_measurements)), 0, 0, 0)
 

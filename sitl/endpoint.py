@@ -150,6 +150,16 @@ class EndpointCounters:
 
 
 @dataclass(slots=True)
+class OutFrame:
+    """One packed outgoing frame (the emulated link holds these): the message, its bytes, and an
+    extra address (a requester that is not a peer yet) or None."""
+
+    msg: mav.MAVLink_message
+    buf: bytes
+    also: Address | None
+
+
+@dataclass(slots=True)
 class Received:
     """One accepted message, who sent it, and whether it carried a valid signature."""
 
@@ -311,6 +321,31 @@ class MavEndpoint:
     def send_to(self, msg: mav.MAVLink_message, addr: Address) -> None:
         self._sendto(self.encode(msg), addr)
 
+    def pack(self, msg: mav.MAVLink_message, also: Address | None = None) -> OutFrame:
+        """Pack one frame now (its sequence number taken) to send later with send_frames."""
+        return OutFrame(msg, self.encode(msg), also)
+
+    def send_frames(self, frames: Iterable[OutFrame]) -> None:
+        """Send frames packed earlier (the emulated link's deliveries), in order, batched per
+        address as send_batch does."""
+        pending: dict[Address, list[bytes]] = {}
+        sizes: dict[Address, int] = {}
+        peers = list(self.peers)
+        for f in frames:
+            buf, also = f.buf, f.also
+            targets = peers if also is None or also in self.peers else peers + [also]
+            for addr in targets:
+                size = sizes.get(addr, 0)
+                if size + len(buf) > MAX_BATCH_BYTES and size:
+                    self._sendto(b"".join(pending[addr]), addr)
+                    pending[addr] = []
+                    size = 0
+                pending.setdefault(addr, []).append(buf)
+                sizes[addr] = size + len(buf)
+        for addr, bufs in pending.items():
+            if bufs:
+                self._sendto(b"".join(bufs), addr)
+
     def send_many(self, msgs: Iterable[mav.MAVLink_message], also: Address | None = None) -> None:
         for m in msgs:
             self.send(m, also)
@@ -459,6 +494,15 @@ class MemoryEndpoint(MavEndpoint):
     def send_batch(self, items: Iterable[tuple[mav.MAVLink_message, Address | None]]) -> None:
         for msg, also in items:
             self.send(msg, also)
+
+    def send_frames(self, frames: Iterable[OutFrame]) -> None:
+        if self.encode_outgoing:
+            super().send_frames(frames)
+            return
+        for f in frames:
+            for addr in self._targets(f.also):
+                self.sent.append((f.msg, addr))
+                self.counters.sent_frames += 1
 
     def send_to(self, msg: mav.MAVLink_message, addr: Address) -> None:
         if self.encode_outgoing:

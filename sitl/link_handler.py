@@ -51,6 +51,8 @@ from protocol.vehicle_state import param_refusal_text
 from sitl.clock import lockstep_ticks
 from sitl.endpoint import Address, Received
 from sitl.failsafe import Failsafe, FailsafeEvent
+from sitl.failures import INVALID as FAILURE_INVALID
+from sitl.failures import decide as decide_failure
 from sitl.records import TickRecord
 from sitl.vehicle import TICK_NS, ArmingError, Vehicle
 
@@ -205,6 +207,8 @@ class LinkHandler:
         self.counters = HandlerCounters()
         self.limiter = RateLimiter()
         self.last_setpoint_stamp_ms: int | None = None
+        #: the setpoints as the vehicle received them (DEBUG_VECT SPRX in every bundle; docs/link-gcs.md)
+        self.setpoint_rx = tm.SetpointRxWindow()
         self._chunk_id = 0
         self._max_thrust_N = vehicle.max_thrust_N
         #: no setpoint timeout can be shorter than this (the table's lower limit of FS_SP_TIMEOUT), ns
@@ -228,6 +232,18 @@ class LinkHandler:
             CMD_SIM_RESET: self._cmd_reset,
             mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            mav.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
+        }
+        #: how many leading params each command reads; NaN in the others is MAVLink's "unused" (MAVSDK
+        #: sends it) and reads as 0, while a non-finite param a command reads refuses the command
+        self._params_used: dict[int, int] = {
+            mav.MAV_CMD_COMPONENT_ARM_DISARM: 1,
+            CMD_SIM_LOAD: 7,
+            CMD_SIM_GUST: 3,
+            CMD_SIM_RESET: 0,
+            mav.MAV_CMD_REQUEST_MESSAGE: 1,
+            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: 1,
+            mav.MAV_CMD_INJECT_FAILURE: 3,
         }
         self._followup: mav.MAVLink_message | None = None
         #: extra message builders for MAV_CMD_REQUEST_MESSAGE (the runner adds SYS_STATUS)
@@ -266,7 +282,7 @@ class LinkHandler:
         rec = v.tick()
         if rec.t_ns % TELEMETRY_PERIOD_NS == 0:
             urgent = self.outbox.urgent
-            for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N):
+            for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N, self.setpoint_rx.snapshot(rec.t_ns)):
                 urgent.append((m, None))
         if self.on_record is not None:
             self.on_record(rec)
@@ -366,6 +382,7 @@ class LinkHandler:
             elif m.time_boot_ms * 1_000_000 < v.t_ns:
                 self.counters.setpoints_stale += 1
         self.last_setpoint_stamp_ms = m.time_boot_ms
+        self.setpoint_rx.on_setpoint(v.t_ns, reason is None)
         if reason is not None:
             self.counters.setpoints_refused += 1
             self.notify("setpoint", SEV_WARNING, reason, rx.addr)
@@ -388,16 +405,23 @@ class LinkHandler:
             self.counters.not_for_us += 1
             return
         self.counters.commands += 1
-        hdr = m.get_header()
         params = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
-        handler = self._commands.get(m.command)
+        self._run_command(m.command, params, m.get_header(), rx.addr)
+
+    def _run_command(self, command: int, params: list[float], hdr: mav.MAVLink_header, addr: Address) -> None:
+        """Act on a command (COMMAND_LONG, or COMMAND_INT 420) and answer COMMAND_ACK."""
+        handler = self._commands.get(command)
+        used = self._params_used.get(command, 7)
+        for i in range(used, 7):
+            if math.isnan(params[i]):
+                params[i] = 0.0
         reason: str | None
         if handler is None:
             self.counters.commands_unsupported += 1
             result, reason = mav.MAV_RESULT_UNSUPPORTED, None  # the ACK says it; tools probe often
         elif not _finite(params):
             self.counters.commands_bad_params += 1
-            result, reason = mav.MAV_RESULT_DENIED, f"command {m.command} refused: a parameter is not finite"
+            result, reason = mav.MAV_RESULT_DENIED, f"command {command} refused: a parameter is not finite"
         else:
             result, reason = handler(params)
             if result == RESULT_INVALID:
@@ -405,12 +429,12 @@ class LinkHandler:
                 result = mav.MAV_RESULT_DENIED
             elif result != mav.MAV_RESULT_ACCEPTED:
                 self.counters.commands_denied += 1
-        self.outbox.send(tm.command_ack(m.command, result, hdr.srcSystem, hdr.srcComponent), rx.addr)
+        self.outbox.send(tm.command_ack(command, result, hdr.srcSystem, hdr.srcComponent), addr)
         if reason is not None:
             sev = SEV_INFO if result == mav.MAV_RESULT_ACCEPTED else SEV_WARNING
-            self.notify(f"cmd:{m.command}", sev, reason, rx.addr)
+            self.notify(f"cmd:{command}", sev, reason, addr)
         if handler is not None and result == mav.MAV_RESULT_ACCEPTED and self._followup is not None:
-            self.outbox.send(self._followup, rx.addr)
+            self.outbox.send(self._followup, addr)
         self._followup = None
 
     def _on_command_int(self, rx: Received) -> None:
@@ -419,8 +443,12 @@ class LinkHandler:
             self.counters.not_for_us += 1
             return
         self.counters.commands += 1
-        self.counters.commands_unsupported += 1
         hdr = m.get_header()
+        if m.command == mav.MAV_CMD_INJECT_FAILURE:  # its params 1-3 are the same in COMMAND_INT
+            self._run_command(m.command, [m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z],
+                              hdr, rx.addr)
+            return
+        self.counters.commands_unsupported += 1
         self.outbox.send(tm.command_ack(m.command, mav.MAV_RESULT_UNSUPPORTED, hdr.srcSystem, hdr.srcComponent),
                          rx.addr)
 
@@ -481,6 +509,21 @@ class LinkHandler:
     def _cmd_reset(self, p: list[float]) -> tuple[int, str | None]:
         self.vehicle.reset()
         return mav.MAV_RESULT_ACCEPTED, "vehicle reset"
+
+    def _cmd_inject_failure(self, p: list[float]) -> tuple[int, str | None]:
+        """MAV_CMD_INJECT_FAILURE as PX4 handles it (sitl/failures.py, docs/failures.md)."""
+        v = self.vehicle
+        decision = decide_failure(p, enabled=int(v.params["SYS_FAILURE_EN"]) == 1)
+        req = decision.request
+        if req is not None:
+            v.inject_failure(req)
+            # every injection and clearing is said (never rate-limited); an injected failure is a warning
+            cleared = decision.text is not None and decision.text.startswith("failure cleared")
+            self.notify("failure", SEV_INFO if cleared else SEV_WARNING, decision.text or "", limit=False)
+            return decision.result, None
+        if decision.result == FAILURE_INVALID:
+            return RESULT_INVALID, decision.text
+        return decision.result, decision.text
 
     def _cmd_request_message(self, p: list[float]) -> tuple[int, str | None]:
         provider = self.message_providers.get(int(p[0]))

@@ -4,7 +4,7 @@ It is a lockstep flight without a socket. An in-process ground station sends the
 vehicle the frames a lockstep GCS sends (`protocol.telemetry`): a GCS HEARTBEAT every
 second of vehicle time, a SET_ATTITUDE_TARGET stamped every 5 ms carrying the scenario's
 reference and the nominal thrust, MAV_CMD_COMPONENT_ARM_DISARM, and each event's
-`Event.command()` as COMMAND_LONG after the setpoint of its tick. The frames are packed
+`Event.actions()` (COMMAND_LONG, PARAM_SET) after the setpoint of its tick. The frames are packed
 once before the flight (`flight_plan`: nothing a lockstep GCS sends depends on the
 vehicle's answers), then delivered one at a time through a `MemoryEndpoint` into the same
 `VehicleService` and `LinkHandler` as the UDP server's, which parse them, advance the
@@ -12,7 +12,10 @@ vehicle to each setpoint's stamp and acknowledge it with SYSTEM_TIME. So `sitl s
 lockstep flight over UDP agree by construction, failsafes and refusals included
 (docs/architecture.md, "The link").
 
-The flight arms at vehicle time 0; tick k of the scenario is vehicle tick k.
+The flight arms at vehicle time 0; tick k of the scenario is vehicle tick k. With the emulated
+radio link on (LINK_*, docs/link.md) the ground station asks again for what the link lost
+(commands, parameter sets), and arms as soon as the first setpoint has crossed the link (about
+LINK_LAT_MS later); the scenario's clock stays the vehicle clock.
 """
 
 from __future__ import annotations
@@ -27,9 +30,16 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from protocol import telemetry as tm
-from protocol.link import GCS_COMPID, GCS_SYSID, HEARTBEAT_PERIOD_NS, SETPOINT_PERIOD_NS
+from protocol.link import (
+    GCS_COMPID,
+    GCS_SYSID,
+    HEARTBEAT_PERIOD_NS,
+    SETPOINT_PERIOD_NS,
+    VEHICLE_COMPID,
+    VEHICLE_SYSID,
+)
 from protocol.mapping import nominal_thrust_norm
-from protocol.params import PRESET_NAMES, ParamStore, controller_index
+from protocol.params import PRESET_NAMES, ParamStore, controller_index, spec
 from protocol.results import (
     MAX_ABS_ERROR_DEG,
     RMS_ERROR_DEG,
@@ -40,7 +50,7 @@ from protocol.results import (
     run_name,
     step_responses,
 )
-from protocol.scenario import Scenario, event_tick, tick_time_s
+from protocol.scenario import CommandAction, ParamAction, Scenario, event_tick, tick_time_s
 from sitl.endpoint import MEMORY_PEER, MemoryEndpoint
 from sitl.link_handler import LinkHandler
 from sitl.records import TickRecord
@@ -55,6 +65,7 @@ HEARTBEAT_EVERY_TICKS = HEARTBEAT_PERIOD_NS // TICK_NS
 _SYSTEM_TIME = mav.MAVLINK_MSG_ID_SYSTEM_TIME
 _STATUSTEXT = mav.MAVLINK_MSG_ID_STATUSTEXT
 _COMMAND_ACK = mav.MAVLINK_MSG_ID_COMMAND_ACK
+_PARAM_VALUE = mav.MAVLINK_MSG_ID_PARAM_VALUE
 
 
 class OfflineFlightError(RuntimeError):
@@ -119,13 +130,14 @@ class OfflineRun:
 
 
 #: Kinds of the frames of a flight plan.
-SETPOINT, COMMAND, HEARTBEAT = 0, 1, 2
+SETPOINT, COMMAND, HEARTBEAT, PARAM = 0, 1, 2, 3
 
 
 @dataclass(frozen=True, slots=True)
 class PlannedFrame:
     """One frame the offline ground station sends: its kind, its packed bytes, and what answers it
-    (a setpoint: the stamp SYSTEM_TIME must acknowledge, ms; a command: its id in COMMAND_ACK)."""
+    (a setpoint: the stamp SYSTEM_TIME must acknowledge, ms; a command: its id in COMMAND_ACK;
+    a parameter set: the parameter's index in PARAM_VALUE)."""
 
     kind: int
     data: bytes
@@ -139,8 +151,8 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
 
     A GCS HEARTBEAT, the setpoint stamped 0, ARM, then after every tick k on the 5 ms grid the
     setpoint stamped k ms (the reference sampled at k, held between), a HEARTBEAT each vehicle
-    second, and each event's command after the setpoint of its tick (an event off the grid gets a
-    setpoint of its own, the reference still held)."""
+    second, and each event's actions (commands, parameter sets) after the setpoint of its tick (an
+    event off the grid gets a setpoint of its own, the reference still held)."""
     codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
     out: list[PlannedFrame] = []
 
@@ -155,13 +167,21 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
     def command(cmd: int, params: tuple[float, ...]) -> None:
         add(COMMAND, tm.command_long(cmd, params), cmd)
 
+    def param_set(name: str, value: float) -> None:
+        add(PARAM, mav.MAVLink_param_set_message(VEHICLE_SYSID, VEHICLE_COMPID, name.encode(), value,
+                                                 tm.param_type(spec(name))), tm.param_index(name))
+
     events = sorted(scenario.events, key=event_tick)
     ei = 0
 
     def events_until(tick: int) -> None:
         nonlocal ei
         while ei < len(events) and event_tick(events[ei]) <= tick:
-            command(*events[ei].command())
+            for action in events[ei].actions():
+                if isinstance(action, CommandAction):
+                    command(action.command, action.params)
+                elif isinstance(action, ParamAction):
+                    param_set(action.name, action.value)
             ei += 1
 
     heartbeat()
@@ -180,6 +200,12 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
     return out[:-1], out[-1]
 
 
+#: With the emulated link on: tries after the first for a command or parameter set without an
+#: answer, and how long (vehicle time) the ground station keeps asking to arm.
+OFFLINE_RETRIES = 20
+MAX_ARM_WAIT_NS = 500_000_000
+
+
 class _GroundStation:
     """The in-process ground station of an offline flight: delivers planned frames, reads the answers."""
 
@@ -187,7 +213,12 @@ class _GroundStation:
         self._deliver = endpoint.deliver
         self._sent = endpoint.sent
         self._pass = service.lockstep_pass
+        self._service = service
         self.notes: list[str] = []
+
+    @property
+    def link_on(self) -> bool:
+        return self._service.link_on
 
     def _note(self, m: mav.MAVLink_message) -> None:
         if m.severity <= mav.MAV_SEVERITY_WARNING:
@@ -197,6 +228,24 @@ class _GroundStation:
         """Deliver one frame and let the vehicle act on it. A setpoint: OfflineFlightError unless
         SYSTEM_TIME acknowledges its stamp; a command: its MAV_RESULT (OfflineFlightError if not
         acknowledged). Warnings the vehicle sent go to `notes`."""
+        kind = frame.kind
+        # with the emulated link on (docs/link.md) a command, a parameter set or its answer may be
+        # lost: asked again, as a ground station does (each try is decided from the link's seed)
+        tries = 1 + (OFFLINE_RETRIES if kind in (COMMAND, PARAM) and self._service.link_on else 0)
+        for _ in range(tries):
+            found = self._send_once(frame)
+            if found is not None:
+                break
+        if kind == SETPOINT:
+            if found != frame.answer:
+                raise OfflineFlightError(f"the setpoint stamped {frame.answer} ms was acknowledged at {found} ms")
+        elif kind == COMMAND and found is None:
+            raise OfflineFlightError(f"command {frame.answer} was not acknowledged")
+        elif kind == PARAM and found is None:
+            raise OfflineFlightError(f"the parameter set of index {frame.answer} was not answered")
+        return found
+
+    def _send_once(self, frame: PlannedFrame) -> int | None:
         self._deliver(frame.data, MEMORY_PEER)
         self._pass()
         sent = self._sent
@@ -212,12 +261,9 @@ class _GroundStation:
                 self._note(m)  # type: ignore[arg-type]
             elif mid == _COMMAND_ACK and kind == COMMAND and m.command == answer:  # type: ignore[union-attr]
                 found = int(m.result)  # type: ignore[union-attr]
+            elif mid == _PARAM_VALUE and kind == PARAM and m.param_index == answer:  # type: ignore[union-attr]
+                found = answer
         sent.clear()
-        if kind == SETPOINT:
-            if found != answer:
-                raise OfflineFlightError(f"the setpoint stamped {answer} ms was acknowledged at {found} ms")
-        elif kind == COMMAND and found is None:
-            raise OfflineFlightError(f"command {answer} was not acknowledged")
         return found
 
 
@@ -246,12 +292,25 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     frames, disarm = flight_plan(scenario, nominal_thrust_norm(params.as_dict()))
     send = gcs.send
     arming = True
+    arm: PlannedFrame | None = None  # an ARM sent again after each setpoint until accepted (link on)
+    notes_before_arm = 0
     for frame in frames:
+        n_notes = len(gcs.notes)
         result = send(frame)
+        if arm is not None and frame.kind == SETPOINT:
+            if send(arm) == mav.MAV_RESULT_ACCEPTED:
+                arm = None
+                del gcs.notes[notes_before_arm:]  # the refusals while the first setpoint was on its way
+            elif vehicle.t_ns >= MAX_ARM_WAIT_NS:
+                raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or "no answer"))
         if arming and frame.kind == COMMAND:  # the first command is ARM
             arming = False
             if result != mav.MAV_RESULT_ACCEPTED:
-                raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or f"MAV_RESULT {result}"))
+                if not gcs.link_on:
+                    raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or f"MAV_RESULT {result}"))
+                # the emulated link delays the first setpoint: arm once it has arrived (docs/link.md)
+                arm = frame
+                notes_before_arm = n_notes
     complete = vehicle.armed
     send(disarm)
     wall = time.perf_counter() - wall0

@@ -3,7 +3,11 @@
 Channels: ``/fc/control`` and ``/fc/truth`` once per 1 ms tick, ``/fc/loop`` once a
 second, JSON messages with the jsonschema schemas of protocol/logschema.py; log_time =
 publish_time = vehicle time t_ns (ns since boot). ``/fc/truth`` carries ``saturated``
-(the mixer clipped a rotor command on that tick). A metadata record "rdcdrc" holds the
+(the mixer clipped a rotor command on that tick). ``/fc/events`` (registered at its first
+message, so a flight without failures has only the three channels): one message per failure
+injected or cleared (sitl/failures.py), at the first tick it acts on, with ``t_ns``, ``text``
+(the STATUSTEXT's), ``motor_thrust_scale`` (4 floats, 1.0 = OK) and ``gyro`` (OK, STUCK,
+GARBAGE, DELAYED): the faults active after it (docs/failures.md). A metadata record "rdcdrc" holds the
 vehicle's identity (``sysid``, ``compid``: the report pairs a recording's flight with its
 onboard log by them) and the caller's dict (values as strings).
 
@@ -60,7 +64,8 @@ from protocol.logschema import (
 )
 from sitl.records import TickRecord
 
-__all__ = ["OnboardLog", "chunk_header_bytes", "default_log_path", "message_index_bytes"]
+__all__ = ["EVENTS_SCHEMA", "TOPIC_EVENTS", "OnboardLog", "chunk_header_bytes", "default_log_path",
+           "message_index_bytes"]
 
 logger = logging.getLogger(__name__)
 
@@ -69,6 +74,20 @@ SLICE = 16  #: background writer: items encoded per slice (~70 us holding the GI
 MAX_QUEUE = 120_000  #: queued items (2 min of ticks) before append counts drops
 
 CH_CONTROL, CH_TRUTH, CH_LOOP = 1, 2, 3
+
+#: failures injected or cleared (registered on first use)
+TOPIC_EVENTS = "/fc/events"
+EVENTS_SCHEMA = {
+    "title": "fc.FaultEvent",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "integer"},
+        "text": {"type": "string"},
+        "motor_thrust_scale": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+        "gyro": {"type": "string", "enum": ["OK", "STUCK", "GARBAGE", "DELAYED"]},
+    },
+    "required": ["t_ns", "text", "motor_thrust_scale", "gyro"],
+}
 
 
 _CHANNELS = (
@@ -235,6 +254,10 @@ class OnboardLog:
         t = rec.t_ns
         add(CH_CONTROL, t, t, dumps(rec.control_fields(), default=json_default, option=JSON_OPTIONS))
         add(CH_TRUTH, t, t, dumps(rec.truth_fields(), default=json_default, option=JSON_OPTIONS))
+        if rec.events:
+            cid = w.json_channel(TOPIC_EVENTS, EVENTS_SCHEMA)
+            for ev in rec.events:
+                add(cid, t, t, dumps(ev.fields(t), option=JSON_OPTIONS))
         self._last_t = t
         self.ticks += 1
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sitl.control.base import ControlOutput
+from sitl.failures import FaultEvent
 from sitl.vectors import Vec3
 
 
@@ -19,6 +20,7 @@ class TickRecord:
     truth_eta, truth_sigma: the true attitude and rates; omega_rad_s: rotor speeds;
     dist_torque_Nm: the true torque of the disturbance models (loads, gusts);
     saturated: the mixer clipped a rotor command on this tick.
+    events: the failures injected or cleared since the previous tick (the onboard log's /fc/events).
     """
 
     t_ns: int
@@ -32,6 +34,7 @@ class TickRecord:
     omega_rad_s: tuple[float, float, float, float]
     dist_torque_Nm: Vec3
     saturated: bool = False
+    events: tuple[FaultEvent, ...] = ()
 
     def control_fields(self) -> dict:
         """The /fc/control message (field names: docs/architecture.md, "The logs")."""

@@ -199,8 +199,7 @@ class Server:
 
     def _once_a_second(self) -> None:
         ep = self.endpoint
-        for msg in self.service.status_messages(self._load * 1000.0):
-            ep.send(msg)
+        self.service.send_now(self.service.status_messages(self._load * 1000.0, roll=True))
         gone = ep.prune_peers()
         for addr in gone:
             log.info("peer %s:%d silent, dropped", *addr)
@@ -295,7 +294,7 @@ class Server:
             "vehicle_time_s": self.vehicle.t_ns * 1e-9,
             "errors_comm": self.errors_comm,
             "endpoint": self.endpoint.counters.as_dict(),
-            "link": self.handler.counters.as_dict(),
+            "link": {**self.handler.counters.as_dict(), **self.service.link_summary()},
             "rejected_measurements": self.vehicle.guard.rejected_count,
         }
         stats = getattr(self, "loop_stats", None)
@@ -354,6 +353,8 @@ def run_server(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     log.info("vehicle %s, %s, serving MAVLink on udp %s:%d%s", server.vehicle.ctrl_name.upper(),
              "lockstep" if cfg.lockstep else "real time", host, port, ", signed" if cfg.signing_key else "")
+    if server.service.link_on and server.service.link is not None:
+        log.info("emulated radio link (docs/link.md): %s", server.service.link.cfg.describe())
     try:
         return server.run()
     finally:

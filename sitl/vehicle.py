@@ -17,10 +17,12 @@ from protocol.params import ParamError, ParamStore, controller_name, is_gain_par
 from sitl.control.base import ControlOutput
 from sitl.control.factory import make_controller
 from sitl.control.guard import MeasurementGuard
+from sitl.failures import NO_FAULTS, UNIT_MOTOR, FailureRequest, FaultEvent, FaultState
 from sitl.plant.airframe import Airframe
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import Gust, HangingLoad
 from sitl.plant.motors import Mixer
+from sitl.plant.sensors import GyroFault
 from sitl.records import TickRecord
 from sitl.vectors import NO_SATURATION, ZERO3, Vec3
 
@@ -58,6 +60,8 @@ class Vehicle:
         self._saturated = NO_SATURATION
         self._last_output = _ZERO_OUTPUT
         self._last_record: TickRecord | None = None
+        self._faults: FaultState = NO_FAULTS  # injected failures (sitl.failures): kept across arming
+        self._fault_events: list[FaultEvent] = []
         self._build_plant()
         self._ctrl_type = int(self.params["CTRL_TYPE"])
         self.controller = make_controller(self._ctrl_type, self.params.as_dict(), dt_s=TICK_S)
@@ -109,6 +113,8 @@ class Vehicle:
         if self.armed:
             return
         self._build_plant()
+        if self._faults.any:
+            self._apply_faults()  # the rebuilt airframe keeps the injected failures (as PX4: until OK)
         self.controller.reset()
         self._saturated = NO_SATURATION
         self._ticks_since_arm = 0
@@ -174,6 +180,32 @@ class Vehicle:
     def clear_disturbances(self) -> None:
         self.airframe.disturbances.clear()
 
+    # --- failure injection (sitl/failures.py, docs/failures.md) ---------------------------------
+
+    @property
+    def faults(self) -> FaultState:
+        """The active injected failures."""
+        return self._faults
+
+    def inject_failure(self, request: FailureRequest) -> FaultState:
+        """Apply an accepted MAV_CMD_INJECT_FAILURE from the next tick on; the faults persist until
+        OK is injected for them (arming, disarming and reset keep them). The next tick's record
+        carries the event (the onboard log's /fc/events)."""
+        self._faults = self._faults.apply(request)
+        motor = request.unit == UNIT_MOTOR
+        self._apply_faults(motors=motor, gyro=not motor)  # the other unit's fault (a gyro delay line) untouched
+        self._fault_events.append(FaultEvent(request.describe(), self._faults))
+        return self._faults
+
+    def _apply_faults(self, motors: bool = True, gyro: bool = True) -> None:
+        af = self.airframe
+        f = self._faults
+        if motors:
+            for i, scale in enumerate(f.motor_scale):
+                af.set_motor_fault(i, scale)
+        if gyro:
+            af.set_gyro_fault(GyroFault[f.gyro.value])
+
     def _sim_time_s(self) -> float:
         """The disturbance models' time: seconds since arming, exact on the 1 ms grid.
 
@@ -210,6 +242,9 @@ class Vehicle:
         self._last_output = out
         rec = TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, truth_eta, truth_sigma,
                          af.omega_rotor(), af.dist_torque_Nm(), self.armed and self._saturated[2])
+        if self._fault_events:
+            rec.events = tuple(self._fault_events)
+            self._fault_events.clear()
         self._last_record = rec
         self.t_ns += TICK_NS
         return rec

@@ -9,10 +9,14 @@ import pytest
 from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET
 from protocol.scenario import (
     ClearEvent,
+    CommandAction,
     CsvSegment,
     Event,
+    FailureEvent,
     GustEvent,
+    LinkEvent,
     LoadEvent,
+    ParamAction,
     RampSegment,
     ResetEvent,
     ScenarioError,
@@ -96,7 +100,7 @@ def test_an_event_says_what_it_means_as_one_mavlink_command():
 
 
 def test_shipped_scenarios_mean_what_the_paper_says():
-    assert builtin_scenario_names() == ["paper-1", "paper-2", "paper-3"]
+    assert builtin_scenario_names() == ["motor-failure", "paper-1", "paper-2", "paper-3"]
     w1, w2 = load_scenario("paper-2").events
     assert w1.command() == (CMD_SIM_LOAD, (0.1, 0.0, 0.1, 10.0, 0.0, 0.0, 0.0)) and w1.at_s == 10.0
     assert w2.command() == (CMD_SIM_LOAD, (0.2, 0.1, 0.0, 10.0, 0.0, 0.0, 0.0)) and w2.at_s == 15.0
@@ -129,6 +133,29 @@ BASE = 'name = "x"\nduration_s = 30.0\n'
     ('[[event]]\nat_s = 1.0\nkind = "wind"\n', 5, "kind", "'wind' is not one of load, gust, clear, reset"),
     ('[[event]]\nat_s = 1.0\nkind = "gust"\npeak1_N = "big"\npeak2_N = 0.4\n', 6, "peak1_N", "expected a number"),
     ('[[event]]\nat_s = 1.0\nkind = "load"\ntorque_Nm = [1, 2]\n', 6, "torque_Nm", "expected 3 finite numbers"),
+    # failure events: unit, type of that unit, instance in range
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "baro"\ntype = "off"\n', 6, "unit",
+     "'baro' is not one of motor, gyro"),
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "motor"\ntype = "stuck"\n', 7, "type",
+     "'stuck' is not a failure of a motor; valid: ok, off, wrong"),
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "gyro"\ntype = "wrong"\n', 7, "type",
+     "valid: ok, stuck, garbage, delayed"),
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "motor"\ntype = "off"\ninstance = 5\n', 8, "instance",
+     "5 must be a whole number from 0 (all) to 4"),
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "motor"\ntype = "off"\ninstance = 1.0\n', 8, "instance",
+     "must be a whole number"),
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "motor"\ntype = "off"\nmotor = 1\n', 8, "motor",
+     "unknown field of a failure event; valid: at_s, kind, unit, type, instance"),
+    # link events: LINK_* keys of the table only, each validated as a PARAM_SET would be
+    ('[[event]]\nat_s = 1.0\nkind = "link"\nLINK_LOSS = 30\n', 6, "LINK_LOSS",
+     "unknown field of a link event; valid: at_s, kind, profile, LINK_LAT_MS"),
+    ('[[event]]\nat_s = 1.0\nkind = "link"\nLINK_LOSS_PCT = 130\n', 6, "LINK_LOSS_PCT",
+     "130 is out of range; valid range [0, 100]"),
+    ('[[event]]\nat_s = 1.0\nkind = "link"\nLINK_BAUD = "fast"\n', 6, "LINK_BAUD", "expected a number"),
+    ('[[event]]\nat_s = 1.0\nkind = "link"\nprofile = "carrier-pigeon"\n', 6, "profile",
+     "'carrier-pigeon' is not one of perfect, wifi, sik-57k"),
+    ('[[event]]\nat_s = 1.0\nkind = "link"\n', 3, "profile", "a link event needs a profile or LINK_* values"),
+    ('[[event]]\nat_s = 1.0\nkind = "link"\nSIM_MASS = 1.0\n', 6, "SIM_MASS", "unknown field of a link event"),
 ])
 def test_faults_are_refused_with_file_line_and_field(body, where, fieldname, why):
     with pytest.raises(ScenarioError) as ei:
@@ -150,3 +177,44 @@ def test_a_scenario_file_fault_names_the_file(tmp_path):
     p.write_text(BASE + '[[event]]\nat_s = 1.0\nkind = "load"\nmass = 0.1\n')
     with pytest.raises(ScenarioError, match=rf"^{p}:6: field 'mass': unknown field"):
         load_scenario(str(p))
+
+
+def test_a_failure_event_is_the_enable_then_mav_cmd_inject_failure():
+    text = BASE + ('[[event]]\nat_s = 10.0\nkind = "failure"\nunit = "motor"\ntype = "wrong"\ninstance = 1\n'
+                   '[[event]]\nat_s = 12.0\nkind = "failure"\nunit = "gyro"\ntype = "delayed"\n')
+    motor, gyro = parse_scenario(text).events
+    assert motor == FailureEvent(10.0, unit="motor", type="wrong", instance=1)
+    # MAVLink's numbers (common.xml): INJECT_FAILURE 420, SYSTEM_MOTOR 101, WRONG 4; SENSOR_GYRO 0, DELAYED 6
+    assert motor.command() == (420, (101.0, 4.0, 1.0, 0.0, 0.0, 0.0, 0.0))
+    assert motor.actions() == (ParamAction("SYS_FAILURE_EN", 1.0),
+                               CommandAction(420, (101.0, 4.0, 1.0, 0.0, 0.0, 0.0, 0.0)))
+    assert gyro.command() == (420, (0.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0))  # instance defaults to 0 = all
+    assert event_tick(motor) == 10_000
+    with pytest.raises(ValueError, match="failure type 'garbage' of a motor"):
+        FailureEvent(1.0, unit="motor", type="garbage")
+
+
+def test_a_link_event_is_parameter_sets_a_profile_then_the_values_given():
+    text = BASE + '[[event]]\nat_s = 5.0\nkind = "link"\nprofile = "sik-57k"\nLINK_LOSS_PCT = 30\n'
+    (ev,) = parse_scenario(text).events
+    assert isinstance(ev, LinkEvent) and ev.profile == "sik-57k"
+    # the profile's values (protocol.link_profiles), LINK_LOSS_PCT overridden, in the table's order
+    assert ev.actions() == (ParamAction("LINK_LAT_MS", 10.0), ParamAction("LINK_JIT_MS", 2.0),
+                            ParamAction("LINK_REORDER", 0.0), ParamAction("LINK_LOSS_PCT", 30.0),
+                            ParamAction("LINK_BURST", 3.0), ParamAction("LINK_BAUD", 57600.0),
+                            ParamAction("LINK_QUEUE", 16.0), ParamAction("LINK_HALF_DUPLEX", 1.0))
+    (only,) = parse_scenario(BASE + '[[event]]\nat_s = 5.0\nkind = "link"\nLINK_SEED = 7\n').events
+    assert only.actions() == (ParamAction("LINK_SEED", 7.0),)
+    with pytest.raises(TypeError, match="use actions"):
+        only.command()
+    # a disturbance's actions are its one command
+    assert ClearEvent(1.0).actions() == (CommandAction(CMD_SIM_LOAD, (0.0,) * 7),)
+
+
+def test_the_shipped_motor_failure_scenario_is_paper_2_with_motor_1_at_half_thrust_from_10_s():
+    scen = load_scenario("motor-failure")
+    paper = load_scenario("paper-2")
+    loads = [e for e in scen.events if isinstance(e, LoadEvent)]
+    assert loads == list(paper.events) and scen.duration_s == paper.duration_s
+    (fail,) = [e for e in scen.events if isinstance(e, FailureEvent)]
+    assert (fail.at_s, fail.unit, fail.type, fail.instance) == (10.0, "motor", "wrong", 1)

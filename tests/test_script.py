@@ -242,4 +242,4 @@ def test_every_example_in_the_scenario_docs_parses():
         doc = block if block.lstrip().startswith("name") else 'name = "doc"\nduration_s = 60.0\n' + block
         scen = parse_scenario(doc, source="docs/scenarios.md")
         kinds |= {s.kind for s in scen.segments} | {e.kind for e in scen.events}
-    assert kinds == {"step", "ramp", "sine", "csv", "load", "gust", "clear", "reset"}
+    assert kinds == {"step", "ramp", "sine", "csv", "load", "gust", "clear", "reset", "failure", "link"}

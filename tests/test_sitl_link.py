@@ -139,8 +139,8 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     targets = [m for m in msgs if m.get_type() == "ATTITUDE_TARGET" and m.time_boot_ms in stamps]
     assert len(targets) == len(att)
     dv = [m for m in msgs if m.get_type() == "DEBUG_VECT"]
-    assert {m.name for m in dv} == set(DEBUG_VECT_NAMES)
-    assert len(dv) == pytest.approx(5 * len(att), abs=5)
+    assert {m.name for m in dv} == set(DEBUG_VECT_NAMES) | {"SPRX"}  # SPRX: the vehicle's setpoint counters
+    assert len(dv) == pytest.approx(6 * len(att), abs=6)
     aos = [m for m in msgs if m.get_type() == "ACTUATOR_OUTPUT_STATUS"]
     assert len(aos) == pytest.approx(len(att), abs=1)
     assert all(150.0 <= w <= 1900.0 for w in aos[-1].actuator[:4])
@@ -213,7 +213,7 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
         def count(t):
             return sum(1 for m in msgs if m.get_type() == t)
         assert count("ATTITUDE") == 100 and count("ATTITUDE_TARGET") == 100
-        assert count("ACTUATOR_OUTPUT_STATUS") == 100 and count("DEBUG_VECT") == 500
+        assert count("ACTUATOR_OUTPUT_STATUS") == 100 and count("DEBUG_VECT") == 600  # 5 + SPRX a bundle
         assert count("SYSTEM_TIME") == 1320
         att = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE"]
         assert att == [66 * i for i in range(100)]

@@ -313,14 +313,15 @@ def _choice_name(param: str, value: float) -> str | None:
 
 def engine_kwargs(args: Any) -> dict[str, Any]:
     """LocalEngine's keyword arguments from `gcs` command-line arguments (--connect, --lockstep,
-    --signing-key, --log-dir, --record, --vehicle-timeout, --sitl-log-dir, --no-sitl-log: the
+    --signing-key, --log-dir, --record, --vehicle-timeout, --sitl-log-dir, --no-sitl-log, --foxglove: the
     embedded SITL writes its onboard log into the log folder, as `gcs fly`'s does)."""
     log_dir = getattr(args, "log_dir", None) or "logs"
     sitl_log_dir = None if getattr(args, "no_sitl_log", False) else (getattr(args, "sitl_log_dir", None) or log_dir)
     return dict(connection=getattr(args, "connect", None), lockstep=bool(getattr(args, "lockstep", False)),
                 signing_key_path=getattr(args, "signing_key", None), log_dir=log_dir,
                 record=bool(getattr(args, "record", False)), sitl_log_dir=sitl_log_dir,
-                vehicle_timeout_s=float(getattr(args, "vehicle_timeout", 15.0) or 15.0))
+                vehicle_timeout_s=float(getattr(args, "vehicle_timeout", 15.0) or 15.0),
+                foxglove=getattr(args, "foxglove", None))
 
 
 def run_tui(args: Any) -> int:

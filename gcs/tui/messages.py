@@ -55,6 +55,16 @@ class StatusSnapshot:
     bad_frames: int = 0  #: pieces on the link that were not frames (gcs.link.LinkCounters)
     nonfinite_frames: int = 0  #: the vehicle's frames with NaN/inf fields
     other_systems: int = 0  #: other systems heard on the link (ignored)
+    #: the link as it is (gcs.link.LinkView; docs/link-gcs.md): setpoints the vehicle accepted in
+    #: its last second and the age of the last one when it sent its bundle (its own DEBUG_VECT SPRX)
+    vehicle_sp_rate_hz: float | None = None
+    vehicle_sp_age_ms: float | None = None
+    vehicle_sp_refused: int = 0
+    #: bundles received per second of vehicle time and missing from the 66 ms cadence (last ~2 s)
+    vehicle_tm_rate_hz: float | None = None
+    tm_loss_pct: float | None = None
+    #: one-way latency, TIMESYNC round trip / 2
+    latency_ms: float | None = None
 
 
 class TelemetryBatch(WireMessage):

@@ -13,6 +13,9 @@ from protocol.mapping import max_total_thrust_n as _max_total_thrust_n
 from protocol.params import ParamError, default, spec
 from sitl.vectors import Vec3
 
+#: Four per-rotor values (1 front, 2 right, 3 back, 4 left).
+Rotor4 = tuple[float, float, float, float]
+
 #: Speed at which the smoothed Coulomb friction c * tanh(omega / omega_s) reaches 76 %
 #: of c, rad/s. Not a parameter (the design leaves it open): 0.01 rad/s keeps the friction's
 #: slope c / omega_s (0.4 N m s on roll) far from RK4's stability limit at 1 ms.
@@ -23,6 +26,10 @@ def _d3(x: str, y: str, z: str) -> Vec3:
     return (default(x), default(y), default(z))
 
 
+def _d4(a: str, b: str, c: str, d: str) -> Rotor4:
+    return (default(a), default(b), default(c), default(d))
+
+
 @dataclass(frozen=True, slots=True)
 class AirframeConfig:
     """Every plant constant. Defaults are the parameter table's SIM_* defaults.
@@ -31,7 +38,10 @@ class AirframeConfig:
     mass kg, arm m, k_f N s^2/rad^2, k_t N m s^2/rad^2, thrust_acc m/s^2, rotor
     limits rad/s, motor_tau s, com_offset m (body FRD, from the pivot), viscous
     N m s, coulomb N m, coulomb_smoothing rad/s, gyro_noise rad/s, att_noise rad,
-    gravity and load_gravity m/s^2.
+    gravity and load_gravity m/s^2. The hard plant (docs/plant.md): att_lat_ticks and
+    gyro_lat_ticks whole 1 ms ticks, gyro_bias_rad_s rad/s, pend_len_m m (0: loads are
+    rigid forces along gravity), pend_damp_per_s 1/s, kf_scale and efficiency per motor
+    (unitless, the mixer assumes 1).
     """
 
     jxx: float = default("SIM_JXX")
@@ -54,12 +64,25 @@ class AirframeConfig:
     att_noise_rad: float = default("SIM_ATT_NOISE")
     gravity: float = default("SIM_GRAVITY")
     load_gravity: float = default("SIM_LOAD_G")
+    att_lat_ticks: int = int(default("SIM_ATT_LAT"))
+    gyro_lat_ticks: int = int(default("SIM_GYRO_LAT"))
+    gyro_bias_rad_s: Vec3 = _d3("SIM_GYRO_BIAS_X", "SIM_GYRO_BIAS_Y", "SIM_GYRO_BIAS_Z")
+    pend_len_m: float = default("SIM_PEND_LEN")
+    pend_damp_per_s: float = default("SIM_PEND_DAMP")
+    kf_scale: Rotor4 = _d4("SIM_KF_M1", "SIM_KF_M2", "SIM_KF_M3", "SIM_KF_M4")
+    efficiency: Rotor4 = _d4("SIM_EFF_M1", "SIM_EFF_M2", "SIM_EFF_M3", "SIM_EFF_M4")
 
     def __post_init__(self) -> None:
         if not self.omega_min_rad_s < self.omega_max_rad_s:
             raise ParamError("SIM_OMEGA_MIN must be below SIM_OMEGA_MAX")
         if self.coulomb_smoothing_rad_s <= 0.0:
             raise ParamError("the Coulomb smoothing speed must be positive")
+        if self.att_lat_ticks < 0 or self.gyro_lat_ticks < 0:
+            raise ParamError("SIM_ATT_LAT and SIM_GYRO_LAT must be whole ticks >= 0")
+        if self.pend_len_m < 0.0 or self.pend_damp_per_s < 0.0:
+            raise ParamError("SIM_PEND_LEN and SIM_PEND_DAMP must be >= 0")
+        if min(self.kf_scale) <= 0.0 or min(self.efficiency) < 0.0:
+            raise ParamError("SIM_KF_M* must be > 0 and SIM_EFF_M* >= 0")
 
     @classmethod
     def from_params(cls, values: Mapping[str, float]) -> AirframeConfig:
@@ -96,6 +119,13 @@ class AirframeConfig:
             att_noise_rad=get("SIM_ATT_NOISE"),
             gravity=get("SIM_GRAVITY"),
             load_gravity=get("SIM_LOAD_G"),
+            att_lat_ticks=int(get("SIM_ATT_LAT")),
+            gyro_lat_ticks=int(get("SIM_GYRO_LAT")),
+            gyro_bias_rad_s=(get("SIM_GYRO_BIAS_X"), get("SIM_GYRO_BIAS_Y"), get("SIM_GYRO_BIAS_Z")),
+            pend_len_m=get("SIM_PEND_LEN"),
+            pend_damp_per_s=get("SIM_PEND_DAMP"),
+            kf_scale=(get("SIM_KF_M1"), get("SIM_KF_M2"), get("SIM_KF_M3"), get("SIM_KF_M4")),
+            efficiency=(get("SIM_EFF_M1"), get("SIM_EFF_M2"), get("SIM_EFF_M3"), get("SIM_EFF_M4")),
         )
 
     @property

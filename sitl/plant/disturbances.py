@@ -11,6 +11,11 @@ step, so the integrator's four stages only redo one cross product.
 
 The interface (`Disturbance`): `active(t_s)`, `expired(t_s)`, `affine_Nm(t_s)` and
 `torque_Nm(t_s, q)`. Times in s, on the vehicle clock.
+
+With SIM_PEND_LEN > 0 (the hard plant, docs/plant.md) a set turns every hung mass into
+a `SwingingLoad`: a spherical pendulum on a string from the attachment point, whose
+string tension the airframe integrates together with the body (sitl/plant/airframe.py);
+its affine part is then only the load's body torque.
 """
 
 from __future__ import annotations
@@ -90,7 +95,7 @@ class HangingLoad:
     r x (R^T (0, 0, m g)): at level, 0.1 kg at y = +0.1 m gives +0.1 N m roll.
     """
 
-    __slots__ = ("mass_kg", "x_m", "y_m", "start_s", "duration_s", "torque_body_Nm", "end_s", "_aff")
+    __slots__ = ("mass_kg", "x_m", "y_m", "start_s", "duration_s", "torque_body_Nm", "end_s", "g_m_s2", "_aff")
 
     def __init__(
         self,
@@ -112,6 +117,7 @@ class HangingLoad:
         self.duration_s = float(duration_s)
         self.torque_body_Nm: Vec3 = (float(torque_body_Nm[0]), float(torque_body_Nm[1]), float(torque_body_Nm[2]))
         self.end_s = math.inf if duration_s == 0.0 else self.start_s + self.duration_s
+        self.g_m_s2 = float(g)
         mg = self.mass_kg * g
         self._aff: Affine = ((mg * self.x_m, mg * self.y_m, 0.0), self.torque_body_Nm)
 
@@ -269,21 +275,140 @@ class Gust:
         return _affine_torque(self.affine_Nm(t_s), q)
 
 
+def _cross(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def body_to_world(q: Quat, v: Vec3) -> Vec3:
+    """R(q) v: a body-frame vector in world NED coordinates (q unit, w x y z)."""
+    w, x, y, z = q
+    a, b, c = v
+    return (
+        (1.0 - 2.0 * (y * y + z * z)) * a + 2.0 * (x * y - w * z) * b + 2.0 * (x * z + w * y) * c,
+        2.0 * (x * y + w * z) * a + (1.0 - 2.0 * (x * x + z * z)) * b + 2.0 * (y * z - w * x) * c,
+        2.0 * (x * z - w * y) * a + 2.0 * (y * z + w * x) * b + (1.0 - 2.0 * (x * x + y * y)) * c,
+    )
+
+
+def world_to_body(q: Quat, v: Vec3) -> Vec3:
+    """R(q)^T v: a world NED vector in body coordinates (q unit, w x y z)."""
+    w, x, y, z = q
+    a, b, c = v
+    return (
+        (1.0 - 2.0 * (y * y + z * z)) * a + 2.0 * (x * y + w * z) * b + 2.0 * (x * z - w * y) * c,
+        2.0 * (x * y - w * z) * a + (1.0 - 2.0 * (x * x + z * z)) * b + 2.0 * (y * z + w * x) * c,
+        2.0 * (x * z + w * y) * a + 2.0 * (y * z - w * x) * b + (1.0 - 2.0 * (x * x + y * y)) * c,
+    )
+
+
+_DOWN: Vec3 = (0.0, 0.0, 1.0)
+
+
+class SwingingLoad:
+    """A HangingLoad's mass on a string of length_m (m) from its attachment point r = (x, y, 0) body.
+
+    A spherical pendulum in the world frame: the state is the string's unit direction
+    u (world NED, attachment to mass; (0, 0, 1) hanging straight down) and its rate
+    v = du/dt (1/s). The mass m at p = R r + L u obeys m p'' = m g e_down - T u with
+    the string tension T (N) keeping |u| = 1, plus a swing damping -damp v (1/s) on
+    u''. The string pulls the airframe at r with T u: torque r x (T R^T u). T depends on
+    the airframe's angular acceleration (the load adds inertia along the string), so the
+    airframe solves the coupled system in its RK4 step (sitl/plant/airframe.py).
+    The load's body-frame torque (command 31010 params 5-7) stays in the affine part.
+    g_m_s2 defaults to the load's own gravity (SIM_LOAD_G as the vehicle hangs it).
+    """
+
+    __slots__ = ("load", "mass_kg", "r_body_m", "length_m", "damp_per_s", "g_m_s2", "start_s", "end_s",
+                 "u", "v", "_aff")
+
+    def __init__(self, load: HangingLoad, length_m: float, damp_per_s: float, g_m_s2: float | None = None) -> None:
+        if not length_m > 0.0:
+            raise DisturbanceError(f"pendulum length {length_m} m must be positive")
+        if damp_per_s < 0.0:
+            raise DisturbanceError(f"pendulum damping {damp_per_s} 1/s is negative")
+        if not load.mass_kg > 0.0:
+            raise DisturbanceError(f"a swinging load needs a positive mass, got {load.mass_kg} kg")
+        self.load = load
+        self.mass_kg = load.mass_kg
+        self.r_body_m: Vec3 = (load.x_m, load.y_m, 0.0)
+        self.length_m = float(length_m)
+        self.damp_per_s = float(damp_per_s)
+        self.g_m_s2 = load.g_m_s2 if g_m_s2 is None else float(g_m_s2)
+        self.start_s = load.start_s
+        self.end_s = load.end_s
+        self._aff: Affine = (ZERO3, load.torque_body_Nm)
+        #: String direction, world NED (unit), attachment to mass.
+        self.u: Vec3 = _DOWN
+        #: du/dt, 1/s (perpendicular to u).
+        self.v: Vec3 = ZERO3
+
+    def reset(self) -> None:
+        """Hanging straight down, at rest."""
+        self.u = _DOWN
+        self.v = ZERO3
+
+    def set_swing(self, u: Vec3, v: Vec3 = ZERO3) -> None:
+        """Set the string direction u (world, normalised) and its rate v (the part along u removed)."""
+        n = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        if not n > 0.0:
+            raise DisturbanceError("the string direction must be non-zero")
+        u = (u[0] / n, u[1] / n, u[2] / n)
+        d = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+        self.u = u
+        self.v = (v[0] - d * u[0], v[1] - d * u[1], v[2] - d * u[2])
+
+    def swing_angle_rad(self) -> float:
+        """Angle of the string from the world's down axis, rad."""
+        return math.acos(max(-1.0, min(1.0, self.u[2])))
+
+    def active(self, t_s: float) -> bool:
+        return _window_active(t_s, self.start_s, self.end_s)
+
+    def expired(self, t_s: float) -> bool:
+        return t_s >= self.end_s
+
+    def affine_Nm(self, t_s: float) -> Affine:
+        return self._aff if self.start_s <= t_s < self.end_s else _ZERO_AFFINE
+
+    def quasi_static_tension_N(self) -> float:
+        """m (g u_down + L |v|^2): the tension with the attachment point at rest, N."""
+        u, v = self.u, self.v
+        return self.mass_kg * (self.g_m_s2 * u[2] + self.length_m * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+
+    def string_torque_Nm(self, q: Quat) -> Vec3:
+        """r x (T R^T u) with the quasi-static tension (attachment at rest), N m, body."""
+        t = self.quasi_static_tension_N()
+        ub = world_to_body(q, self.u)
+        return _cross(self.r_body_m, (t * ub[0], t * ub[1], t * ub[2]))
+
+    def torque_Nm(self, t_s: float, q: Quat) -> Vec3:
+        """Body torque at t_s and q with the quasi-static tension (the airframe solves the exact one)."""
+        if not self.active(t_s):
+            return ZERO3
+        s = self.string_torque_Nm(q)
+        b = self.load.torque_body_Nm
+        return (s[0] + b[0], s[1] + b[1], s[2] + b[2])
+
+
+
 class DisturbanceSet:
     """The disturbances acting on one airframe: add, clear, sum; expired ones are dropped.
 
-    config supplies the load gravity, arm length and k_T / k_F for add_load/add_gust;
-    rng (optional) is the parent generator a new gust's turbulence generator is
-    spawned from (spawning does not consume rng's own stream).
+    config supplies the load gravity, arm length and k_T / k_F for add_load/add_gust,
+    and the pendulum length and damping (SIM_PEND_LEN > 0: every HangingLoad with a mass
+    added becomes a SwingingLoad); rng (optional) is the parent generator a new gust's
+    turbulence generator is spawned from (spawning does not consume rng's own stream).
     """
 
-    __slots__ = ("_models", "_config", "_rng", "_next_expiry_s")
+    __slots__ = ("_models", "_config", "_rng", "_next_expiry_s", "swinging_loads")
 
     def __init__(self, config: AirframeConfig | None = None, rng: np.random.Generator | None = None) -> None:
         self._models: list[Disturbance] = []
         self._next_expiry_s = math.inf
         self._config = AirframeConfig() if config is None else config
         self._rng = rng
+        #: The SwingingLoads among the models (empty unless SIM_PEND_LEN > 0).
+        self.swinging_loads: list[SwingingLoad] = []
 
     def reseed(self, rng: np.random.Generator | None) -> None:
         """Use rng as the parent of later gusts' generators."""
@@ -297,12 +422,28 @@ class DisturbanceSet:
         return len(self._models)
 
     def add(self, model: Disturbance) -> None:
+        """Add a model; with SIM_PEND_LEN > 0 a HangingLoad with a mass is hung as a SwingingLoad."""
+        c = self._config
+        if c.pend_len_m > 0.0 and isinstance(model, HangingLoad) and model.mass_kg > 0.0:
+            swing = SwingingLoad(model, c.pend_len_m, c.pend_damp_per_s)
+            self.swinging_loads.append(swing)
+            model = swing
         self._models.append(model)
         self._next_expiry_s = min(self._next_expiry_s, model.end_s)
 
     def clear(self) -> None:
         self._models.clear()
+        self.swinging_loads.clear()
         self._next_expiry_s = math.inf
+
+    def reset_swing(self) -> None:
+        """Every swinging load back to hanging straight down, at rest."""
+        for s in self.swinging_loads:
+            s.reset()
+
+    def swinging(self, t_s: float) -> list[SwingingLoad]:
+        """The swinging loads active at t_s."""
+        return [s for s in self.swinging_loads if s.start_s <= t_s < s.end_s]
 
     def add_load(
         self,
@@ -344,6 +485,8 @@ class DisturbanceSet:
         if t_s >= self._next_expiry_s:
             models = self._models = [m for m in models if not m.expired(t_s)]
             self._next_expiry_s = self._earliest_end()
+            if self.swinging_loads:
+                self.swinging_loads = [m for m in self.swinging_loads if not m.expired(t_s)]
         mx = my = mz = cx = cy = cz = 0.0
         for m in models:
             (ax, ay, az), (tx, ty, tz) = m.affine_Nm(t_s)

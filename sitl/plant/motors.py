@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import math
 
-from sitl.plant.config import AirframeConfig
+from sitl.plant.config import AirframeConfig, Rotor4
 from sitl.vectors import Vec3
 
-Rotor4 = tuple[float, float, float, float]
+__all__ = ["Mixer", "Motors", "Rotor4", "rotor_torque_Nm"]
 
 
 def rotor_torque_Nm(omega_rad_s: Rotor4, arm_length_m: float, k_f: float, k_t: float) -> Vec3:
@@ -28,7 +28,10 @@ def rotor_torque_Nm(omega_rad_s: Rotor4, arm_length_m: float, k_f: float, k_t: f
 
 
 class Mixer:
-    """Torque and total thrust to rotor speed commands: the exact inverse of the rotor model."""
+    """Torque and total thrust to rotor speed commands: the inverse of the NOMINAL rotor model.
+
+    It assumes every SIM_KF_Mi and SIM_EFF_Mi is 1 (the hard plant's mismatch is not inverted).
+    """
 
     __slots__ = ("_inv_kf", "_inv_lkf", "_inv_kt", "_s_min", "_s_max")
 
@@ -79,9 +82,19 @@ class Mixer:
 
 
 class Motors:
-    """Four rotors with a first-order speed lag, speeds clipped to [w_min, w_max] (rad/s)."""
+    """Four rotors with a first-order speed lag, speeds clipped to [w_min, w_max] (rad/s).
 
-    __slots__ = ("_w", "_tau", "_lo", "_hi", "_k_f", "_k_t", "_lkf", "_dt", "_alpha")
+    The hard plant (docs/plant.md): rotor i follows sqrt(eff_i) x its clipped command
+    (so it delivers eff_i x the commanded w^2 at steady state), and pushes
+    T_i = s_i kf_i k_F w_i^2 with drag torque s_i k_T w_i^2, where kf_i is SIM_KF_Mi and
+    s_i the thrust scale of an injected motor fault (1 OK, 0 OFF, 0.5 WRONG). With every
+    factor 1 the arithmetic is the plain model's.
+    """
+
+    __slots__ = (
+        "_w", "_tau", "_lo", "_hi", "_k_f", "_k_t", "_lkf", "_dt", "_alpha",
+        "_plain", "_eff_root", "_kf_scale", "_fault", "_cf", "_ct",
+    )
 
     def __init__(self, config: AirframeConfig) -> None:
         self._tau = config.motor_tau_s
@@ -93,6 +106,40 @@ class Motors:
         self._dt = -1.0
         self._alpha = 1.0
         self._w: Rotor4 = (self._lo,) * 4
+        e = config.efficiency
+        self._eff_root: Rotor4 = (math.sqrt(e[0]), math.sqrt(e[1]), math.sqrt(e[2]), math.sqrt(e[3]))
+        self._kf_scale: Rotor4 = tuple(float(k) for k in config.kf_scale)  # type: ignore[assignment]
+        self._fault: Rotor4 = (1.0, 1.0, 1.0, 1.0)
+        self._cf: Rotor4 = self._fault
+        self._ct: Rotor4 = self._fault
+        self._plain = True
+        self._update()
+
+    def _update(self) -> None:
+        f = self._fault
+        k = self._kf_scale
+        #: thrust factor kf_i s_i and drag factor s_i per rotor
+        self._cf = (k[0] * f[0], k[1] * f[1], k[2] * f[2], k[3] * f[3])
+        self._ct = f
+        ones = (1.0, 1.0, 1.0, 1.0)
+        self._plain = self._eff_root == ones and self._cf == ones and self._ct == ones
+
+    def set_fault(self, index: int, thrust_scale: float) -> None:
+        """Scale rotor index's (0..3 = motors 1..4) real thrust and drag torque; 1.0 clears."""
+        if not (isinstance(index, int) and 0 <= index <= 3):
+            raise ValueError(f"motor index {index!r} is not 0..3 (motors 1..4)")
+        s = float(thrust_scale)
+        if not 0.0 <= s <= 1.0:
+            raise ValueError(f"motor thrust scale {thrust_scale!r} is not in [0, 1] (1 OK, 0 OFF, 0.5 WRONG)")
+        f = list(self._fault)
+        f[index] = s
+        self._fault = (f[0], f[1], f[2], f[3])
+        self._update()
+
+    @property
+    def fault_scales(self) -> Rotor4:
+        """The injected thrust scale per rotor (1.0 = no fault)."""
+        return self._fault
 
     def reset(self, omega_rad_s: float | None = None) -> None:
         """Set every rotor to omega_rad_s (default idle, w_min), clipped to the limits."""
@@ -113,13 +160,26 @@ class Motors:
         c2 = lo if c2 < lo else hi if c2 > hi else c2
         c3 = lo if c3 < lo else hi if c3 > hi else c3
         c4 = lo if c4 < lo else hi if c4 > hi else c4
+        if not self._plain:
+            e = self._eff_root
+            c1, c2, c3, c4 = c1 * e[0], c2 * e[1], c3 * e[2], c4 * e[3]
         w = (w1 + (c1 - w1) * a, w2 + (c2 - w2) * a, w3 + (c3 - w3) * a, w4 + (c4 - w4) * a)
         self._w = w
         return w
 
     @property
     def omega_rad_s(self) -> Rotor4:
-        """Current rotor speeds, rad/s."""
+        """Current rotor speeds, rad/s: with a motor fault, the effective sqrt(s_i) w_i."""
+        w = self._w
+        if self._plain:
+            return w
+        f = self._fault
+        sqrt = math.sqrt
+        return (sqrt(f[0]) * w[0], sqrt(f[1]) * w[1], sqrt(f[2]) * w[2], sqrt(f[3]) * w[3])
+
+    @property
+    def omega_true_rad_s(self) -> Rotor4:
+        """The rotors' mechanical speeds, rad/s (no fault scaling)."""
         return self._w
 
     def torque_Nm(self) -> Vec3:
@@ -130,9 +190,27 @@ class Motors:
         s3 = w3 * w3
         s4 = w4 * w4
         lk = self._lkf
-        return (lk * (s4 - s2), lk * (s1 - s3), self._k_t * (s1 + s3 - s2 - s4))
+        if self._plain:
+            return (lk * (s4 - s2), lk * (s1 - s3), self._k_t * (s1 + s3 - s2 - s4))
+        f = self._cf
+        d = self._ct
+        return (
+            lk * (f[3] * s4 - f[1] * s2),
+            lk * (f[0] * s1 - f[2] * s3),
+            self._k_t * (d[0] * s1 + d[2] * s3 - d[1] * s2 - d[3] * s4),
+        )
+
+    def thrusts_N(self) -> Rotor4:
+        """Each rotor's thrust, N (along -z body)."""
+        w1, w2, w3, w4 = self._w
+        k = self._k_f
+        f = self._cf
+        return (k * f[0] * w1 * w1, k * f[1] * w2 * w2, k * f[2] * w3 * w3, k * f[3] * w4 * w4)
 
     def thrust_N(self) -> float:
         """Total thrust of the rotors at their current speeds, N (along -z body)."""
         w1, w2, w3, w4 = self._w
-        return self._k_f * (w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4)
+        if self._plain:
+            return self._k_f * (w1 * w1 + w2 * w2 + w3 * w3 + w4 * w4)
+        f = self._cf
+        return self._k_f * (f[0] * w1 * w1 + f[1] * w2 * w2 + f[2] * w3 * w3 + f[3] * w4 * w4)

@@ -2,30 +2,86 @@
 
 Noise is drawn in blocks of BLOCK samples (six per tick: three attitude, three gyro),
 so one tick costs a list index, and the sequence depends only on the generator's seed.
+
+The hard plant (docs/plant.md) adds, per measurement, a latency in whole ticks (a
+delay line of the true values; the noise is the current tick's draw), a constant gyro
+bias, and the gyro faults of failure injection (`GyroFault`). With none of them the
+fast path is taken, the same arithmetic as without them.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from enum import Enum
 
 import numpy as np
 
 from sitl.plant.config import AirframeConfig
-from sitl.vectors import Vec3
+from sitl.vectors import ZERO3, Vec3
 
 #: Ticks of noise drawn per call to the generator.
 BLOCK = 1024
+#: Extra gyro delay of GyroFault.DELAYED, ticks (20 ms at 1 kHz).
+GYRO_DELAYED_TICKS = 20
+#: Gyro noise multiplier of GyroFault.GARBAGE.
+GYRO_GARBAGE_GAIN = 10.0
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+
+
+class GyroFault(Enum):
+    """An injected gyro failure (MAV_CMD_INJECT_FAILURE, SENSOR_GYRO)."""
+
+    #: No fault.
+    OK = "ok"
+    #: The gyro output holds its last value.
+    STUCK = "stuck"
+    #: Ten times the gyro noise (10 x SIM_GYRO_NOISE, from the same generator).
+    GARBAGE = "garbage"
+    #: GYRO_DELAYED_TICKS (20) ticks later than the SIM_GYRO_LAT latency.
+    DELAYED = "delayed"
+
+
+class DelayLine:
+    """A fixed delay of whole ticks: push one value per tick, get the one pushed `ticks` ago.
+
+    Until `ticks` values have been pushed the first value pushed is returned (the line
+    starts full of it), so a delay switched on mid-flight holds the current value.
+    """
+
+    __slots__ = ("ticks", "_buf")
+
+    def __init__(self, ticks: int) -> None:
+        if ticks < 0:
+            raise ValueError(f"a delay of {ticks} ticks is negative")
+        self.ticks = ticks
+        self._buf: deque[Vec3] = deque()
+
+    def clear(self) -> None:
+        self._buf.clear()
+
+    def push(self, value: Vec3) -> Vec3:
+        """Append this tick's value; return the value of `ticks` ticks ago."""
+        buf = self._buf
+        if not buf:
+            buf.extend([value] * self.ticks)
+        buf.append(value)
+        return buf.popleft()
 
 
 class Sensors:
     """eta (rad) + N(0, att_noise^2) and sigma (rad/s) + N(0, gyro_noise^2), per axis.
 
-    The measured yaw is wrapped back to (-pi, pi].
+    The measured yaw is wrapped back to (-pi, pi]. With the hard plant's settings:
+    eta_meas[k] = eta_true[k - SIM_ATT_LAT] + noise[k], sigma_meas[k] =
+    sigma_true[k - SIM_GYRO_LAT] + bias + noise[k] (docs/plant.md).
     """
 
-    __slots__ = ("_rng", "_scale", "_rows", "_i")
+    __slots__ = (
+        "_rng", "_scale", "_rows", "_i", "_plain", "_att_line", "_gyro_line", "_fault_line",
+        "_bias", "_gyro_fault", "_last_sigma", "_stuck", "_att_lat", "_gyro_lat",
+    )
 
     def __init__(self, config: AirframeConfig, rng: np.random.Generator) -> None:
         a = config.att_noise_rad
@@ -34,12 +90,49 @@ class Sensors:
         self._rng = rng
         self._rows: list[list[float]] = []
         self._i = 0
+        self._att_lat = int(config.att_lat_ticks)
+        self._gyro_lat = int(config.gyro_lat_ticks)
+        self._att_line = DelayLine(self._att_lat) if self._att_lat > 0 else None
+        self._gyro_line = DelayLine(self._gyro_lat) if self._gyro_lat > 0 else None
+        self._fault_line: DelayLine | None = None
+        self._bias: Vec3 = (
+            float(config.gyro_bias_rad_s[0]), float(config.gyro_bias_rad_s[1]), float(config.gyro_bias_rad_s[2]),
+        )
+        self._gyro_fault = GyroFault.OK
+        self._last_sigma: Vec3 = ZERO3
+        self._stuck: Vec3 = ZERO3
+        self._plain = True
+        self._update_plain()
+
+    def _update_plain(self) -> None:
+        self._plain = (
+            self._att_line is None and self._gyro_line is None and self._bias == ZERO3
+            and self._gyro_fault is GyroFault.OK
+        )
 
     def reseed(self, rng: np.random.Generator) -> None:
         """Draw from rng from now on (the current block is discarded)."""
         self._rng = rng
         self._rows = []
         self._i = 0
+
+    @property
+    def gyro_fault(self) -> GyroFault:
+        return self._gyro_fault
+
+    def set_gyro_fault(self, fault: GyroFault) -> None:
+        """Inject (or clear, GyroFault.OK) a gyro failure from the next measurement on.
+
+        STUCK holds the last gyro value measured; DELAYED adds GYRO_DELAYED_TICKS of
+        delay, holding the current value until the delayed stream catches up.
+        """
+        if not isinstance(fault, GyroFault):
+            raise TypeError(f"a gyro fault must be a GyroFault, got {fault!r}")
+        if fault is GyroFault.STUCK and self._gyro_fault is not GyroFault.STUCK:
+            self._stuck = self._last_sigma
+        self._fault_line = DelayLine(GYRO_DELAYED_TICKS) if fault is GyroFault.DELAYED else None
+        self._gyro_fault = fault
+        self._update_plain()
 
     def _refill(self) -> list[list[float]]:
         self._rows = (self._rng.standard_normal((BLOCK, 6)) * self._scale).tolist()
@@ -55,12 +148,36 @@ class Sensors:
             i = 0
         n = rows[i]
         self._i = i + 1
+        if not self._plain:
+            return self._measure_hard(eta_true, sigma_true, n)
         yaw = eta_true[2] + n[2]
         if yaw > _PI:
             yaw -= _TWO_PI
         elif yaw <= -_PI:
             yaw += _TWO_PI
-        return (
-            (eta_true[0] + n[0], eta_true[1] + n[1], yaw),
-            (sigma_true[0] + n[3], sigma_true[1] + n[4], sigma_true[2] + n[5]),
-        )
+        sigma = (sigma_true[0] + n[3], sigma_true[1] + n[4], sigma_true[2] + n[5])
+        self._last_sigma = sigma
+        return (eta_true[0] + n[0], eta_true[1] + n[1], yaw), sigma
+
+    def _measure_hard(self, eta_true: Vec3, sigma_true: Vec3, n: list[float]) -> tuple[Vec3, Vec3]:
+        """measure() with latency, bias or a gyro fault; n is this tick's six noise draws."""
+        if self._att_line is not None:
+            eta_true = self._att_line.push(eta_true)
+        if self._gyro_line is not None:
+            sigma_true = self._gyro_line.push(sigma_true)
+        if self._fault_line is not None:
+            sigma_true = self._fault_line.push(sigma_true)
+        yaw = eta_true[2] + n[2]
+        if yaw > _PI:
+            yaw -= _TWO_PI
+        elif yaw <= -_PI:
+            yaw += _TWO_PI
+        eta = (eta_true[0] + n[0], eta_true[1] + n[1], yaw)
+        fault = self._gyro_fault
+        if fault is GyroFault.STUCK:
+            return eta, self._stuck
+        k = GYRO_GARBAGE_GAIN if fault is GyroFault.GARBAGE else 1.0
+        b = self._bias
+        sigma = (sigma_true[0] + b[0] + k * n[3], sigma_true[1] + b[1] + k * n[4], sigma_true[2] + b[2] + k * n[5])
+        self._last_sigma = sigma
+        return eta, sigma

@@ -13,24 +13,15 @@ from collections.abc import Callable
 
 from textual.message import Message
 
+from gcs.tui.engine.rules import CLEAR, DISTURBANCES, GUST, PITCH_WEIGHT, ROLL_WEIGHT
 from gcs.tui.messages import LinkNotice, StatusSnapshot
-from protocol.scenario import ClearEvent, Event, GustEvent, LoadEvent
 
 log = logging.getLogger(__name__)
 
 Post = Callable[[Message], object]
 
-#: Disturbance buttons: the paper's scenario 2 weights and scenario 3 gust (docs/architecture.md, "The link").
-ROLL_WEIGHT = LoadEvent(0.0, mass_kg=0.1, x_m=0.0, y_m=0.1, duration_s=0.0)
-PITCH_WEIGHT = LoadEvent(0.0, mass_kg=0.2, x_m=0.1, y_m=0.0, duration_s=0.0)
-GUST = GustEvent(0.0, peak1_N=0.60, peak2_N=0.40, decay_s=2.0)
-CLEAR = ClearEvent(0.0)
-DISTURBANCES: dict[str, tuple[str, Event]] = {
-    "roll_weight": ("hang the roll weight (0.1 kg at y = 0.1 m)", ROLL_WEIGHT),
-    "pitch_weight": ("hang the pitch weight (0.2 kg at x = 0.1 m)", PITCH_WEIGHT),
-    "gust": ("fire the gust (0.60 N / 0.40 N, decay 2 s)", GUST),
-    "clear": ("clear the disturbances", CLEAR),
-}
+#: the disturbance buttons (engine.rules, where the Foxglove services read them too)
+__all__ = ["CLEAR", "DISTURBANCES", "GUST", "PITCH_WEIGHT", "ROLL_WEIGHT", "Post", "UiEngine"]
 
 
 def _drop(msg: Message) -> object:

@@ -55,6 +55,7 @@ from gcs.events import (
 )
 from gcs.tui.engine.flight_table import FlightCollector, FlightWindow, SentSetpoints, flight_metrics_of
 from gcs.tui.engine.interface import DISTURBANCES, UiEngine
+from gcs.tui.engine.rules import CommandAnswer, answered, command_answer, not_connected, scenario_refusal
 from gcs.tui.engine.slots import MAX_SKIPPED, CollectorSlots, Grid, SlotClock
 from gcs.tui.engine.stats import STALE_S, EngineCounters, flight_active, recorder_figure, status_snapshot
 from gcs.tui.messages import (
@@ -98,11 +99,6 @@ def no_vehicle_text(link_words: str, connected_by_hand: bool) -> str:
     return f"no vehicle yet: {link_words or 'no HEARTBEAT'}; {hint}; still trying"
 
 
-def _describe_command(res: Any) -> tuple[bool, str]:
-    """(accepted, text) of a gcs.link CommandResult."""
-    return bool(res.accepted), res.describe()
-
-
 class LocalEngine(UiEngine):
     """The live engine behind the TUI (see the module docstring).
 
@@ -120,7 +116,7 @@ class LocalEngine(UiEngine):
                  sitl_log_dir: str | Path | None = None, sitl_args: tuple[str, ...] = (),
                  session_config: dict | None = None,
                  stale_s: float = STALE_S, status_hz: float = 5.0, telemetry_hz: float = 30.0,
-                 manage_gc: bool = False) -> None:
+                 manage_gc: bool = False, foxglove: str | None = None) -> None:
         super().__init__()
         self.connection = connection or ""
         self.lockstep = lockstep
@@ -135,6 +131,8 @@ class LocalEngine(UiEngine):
         self.status_period_s = 1.0 / status_hz
         self.telemetry_period_s = 1.0 / telemetry_hz
         self.manage_gc = manage_gc
+        self.foxglove = foxglove  #: --foxglove [HOST:]PORT: serve this engine to Foxglove (gcs.foxglove)
+        self.bridge: Any = None
         self.collector = CollectorSlots()
         self.slots = SlotClock(self._realtime_grid)
         self.counters = EngineCounters()
@@ -257,6 +255,8 @@ class LocalEngine(UiEngine):
         session.link.add_message_listener(self._on_frame)
         self._unsubs.append(self._frames_off)
         session.link.add_send_listener(self._sent.on_sent)
+        if self.foxglove:
+            self._serve_foxglove(session)
         session.start()
         self.post(LinkNotice(f"link {self.connection} open, waiting for the vehicle", "info", "start"))
         # no vehicle: keep listening (the link keeps sending its HEARTBEAT), say so in words once
@@ -285,10 +285,20 @@ class LocalEngine(UiEngine):
         if self.record_at_start:
             self._start_recording()
 
+    def _serve_foxglove(self, session: Any) -> None:
+        """The Foxglove bridge beside the link, its services on this engine (the TUI's keys' rules)."""
+        from gcs.foxglove.live import serve_session
+        from gcs.foxglove.server import parse_address
+
+        self.bridge = serve_session(parse_address(str(self.foxglove)), session, self)
+        self.post(LinkNotice(f"foxglove: {self.bridge.url}", "info", "foxglove"))
+
     def _shutdown(self) -> None:
         self.collector.release()
         for unsubscribe in self._unsubs:
             unsubscribe()
+        if self.bridge is not None:
+            self.bridge.close()
         s = self.session
         if s is not None:
             try:
@@ -433,21 +443,25 @@ class LocalEngine(UiEngine):
     def _session(self, what: str) -> Any:
         s = self.session
         if s is None or not self._ready.is_set() or self.start_error:
-            self.post(LinkNotice(f"{what}: not connected to a vehicle yet", "warning"))
+            self.post(LinkNotice(not_connected(what), "warning"))
             return None
         return s
 
-    def _on_result(self, label: str, fut: Future) -> None:
-        def done(f: Future) -> None:
-            try:
-                res = f.result()
-            except Exception as exc:  # the command's failure, shown
-                self.post(CommandDone(label, False, f"{label}: {exc}"))
-                return
-            accepted, text = _describe_command(res)
-            self.post(CommandDone(label, accepted, f"{label}: {'accepted' if accepted else text}"))
+    def _on_result(self, label: str, fut: Future) -> Future[CommandAnswer]:
+        """The command's answer (engine.rules), posted as CommandDone when it comes."""
+        answer = command_answer(label, fut)
 
-        fut.add_done_callback(done)
+        def done(f: Future[CommandAnswer]) -> None:
+            a = f.result()
+            self.post(CommandDone(label, a.accepted, a.text))
+
+        answer.add_done_callback(done)
+        return answer
+
+    def _refused(self, text: str, level: str = "warning") -> Future[CommandAnswer]:
+        """A refusal: said in the log pane, and the answer of the call."""
+        self.post(LinkNotice(text, level))
+        return answered(False, text)
 
     @property
     def flying(self) -> bool:
@@ -456,31 +470,36 @@ class LocalEngine(UiEngine):
         return p is not None and flight_active(p.state)
 
     def arm(self, on: bool) -> None:
-        s = self._session("arm" if on else "disarm")
+        self.arm_command(on)
+
+    def arm_command(self, on: bool) -> Future[CommandAnswer]:
+        """Arm (streaming the manual reference first if nothing streams) or disarm; the answer."""
+        label = "arm" if on else "disarm"
+        s = self._session(label)
         if s is None:
-            return
+            return answered(False, not_connected(label))
         if on and not s.streaming:
             s.start_manual(*(math.radians(x) for x in self._reference_deg))
-        self._on_result("arm" if on else "disarm", s.arm(on))
+        return self._on_result(label, s.arm(on))
 
     def run_scenario(self, name_or_path: str) -> None:
+        self.scenario_command(name_or_path)
+
+    def scenario_command(self, name_or_path: str) -> Future[CommandAnswer]:
+        """Fly a scenario (a shipped name or a .toml file), refused while one flies or while armed
+        (engine.rules); the answer is known at once (the flight's end comes as ScenarioFinished)."""
         from gcs.player import FlightInfo
 
         s = self._session("scenario")
         if s is None:
-            return
-        if self.flying:
-            self.post(LinkNotice("a scenario is already in flight (s stops it)", "warning"))
-            return
-        if s.health().link.armed:
-            self.post(LinkNotice("disarm first: a scenario arms the vehicle itself (its clock starts at arming)",
-                                 "warning"))
-            return
+            return answered(False, not_connected("scenario"))
+        refusal = scenario_refusal(self.flying, s.health().link.armed)
+        if refusal is not None:
+            return self._refused(refusal)
         try:
             scenario = load_scenario(name_or_path)
         except ScenarioError as exc:
-            self.post(LinkNotice(f"scenario: {exc}", "error"))
-            return
+            return self._refused(f"scenario: {exc}", "error")
         self._scenario = scenario
         ctrl = self._controller_name() or "?"
         preset = self._preset_name() or "?"
@@ -499,21 +518,25 @@ class LocalEngine(UiEngine):
             self._by_hand_on = False
             self._flight.take()
             self._sent.collect(False)
-            self.post(LinkNotice(f"scenario: {exc}", "error"))
-            return
-        self.post(LinkNotice(f"scenario {scenario.name} ({scenario.duration_s:g} s) with {ctrl.upper()}/{preset}",
-                             "info"))
+            return self._refused(f"scenario: {exc}", "error")
+        text = f"scenario {scenario.name} ({scenario.duration_s:g} s) with {ctrl.upper()}/{preset}"
+        self.post(LinkNotice(text, "info"))
+        return answered(True, text)
 
     def stop_scenario(self) -> None:
+        self.stop_command()
+
+    def stop_command(self) -> Future[CommandAnswer]:
+        """Stop the scenario in flight (it disarms); refused when none flies."""
         s = self._session("stop")
         if s is None:
-            return
+            return answered(False, not_connected("stop"))
         p = s.player
         if p is None or not flight_active(p.state):
-            self.post(LinkNotice("no scenario in flight", "info"))
-            return
+            return self._refused("no scenario in flight", "info")
         p.abort("stopped by the user")
         self.post(LinkNotice("stopping the scenario (disarms)", "warning"))
+        return answered(True, "stopping the scenario (disarms)")
 
     def set_reference_deg(self, roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
         s = self._session("reference")
@@ -529,11 +552,15 @@ class LocalEngine(UiEngine):
             s.start_manual(*rad)
 
     def disturbance(self, key: str) -> None:
+        self.disturbance_command(key)
+
+    def disturbance_command(self, key: str) -> Future[CommandAnswer]:
+        """One of the disturbance buttons (interface.DISTURBANCES); the vehicle's answer."""
         label, event = DISTURBANCES[key]
         s = self._session(label)
         if s is None:
-            return
-        self._on_result(label, s.send_event(event))
+            return answered(False, not_connected(label))
+        return self._on_result(label, s.send_event(event))
 
     def set_param(self, name: str, value: float) -> None:
         s = self._session(f"set {name}")

@@ -80,4 +80,14 @@ def status_snapshot(health: Any, *, connection: str, controller: str | None, pre
         reference_deg=reference_deg,
         vehicle_time_s=lk.vehicle_time_ms / 1e3 if lk.vehicle_time_ms is not None else None,
         link_text=lk.state_text, bad_frames=lk.counters.bad_frames + lk.counters.truncated,
-        nonfinite_frames=lk.counters.nonfinite_frames, other_systems=len(lk.other_systems))
+        nonfinite_frames=lk.counters.nonfinite_frames, other_systems=len(lk.other_systems),
+        **_view_fields(getattr(lk, "view", None)))
+
+
+def _view_fields(view: Any) -> dict[str, Any]:
+    """The status bar's fields of a gcs.link.LinkView (none when the health has no view)."""
+    if view is None:
+        return {}
+    return {"vehicle_sp_rate_hz": view.vehicle_sp_rate_hz, "vehicle_sp_age_ms": view.vehicle_sp_age_ms,
+            "vehicle_sp_refused": int(view.vehicle_sp_refused or 0), "vehicle_tm_rate_hz": view.telemetry_rate_hz,
+            "tm_loss_pct": view.telemetry_loss_pct, "latency_ms": view.latency_ms}

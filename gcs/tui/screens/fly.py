@@ -10,6 +10,8 @@ from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widgets import Footer
 
+from gcs.tui.engine.rules import LINK_CYCLE
+from gcs.tui.keys import FAILURE_KEYS
 from gcs.tui.model import GroundStation
 from gcs.tui.widgets.logpane import LogPane
 from gcs.tui.widgets.plots import GROUPS, TelemetryPlots
@@ -43,6 +45,7 @@ FLY_KEYS: list[BindingType] = [
     Binding("p", "disturb('pitch_weight')", "Pitch wt", group=_dist),
     Binding("g", "disturb('gust')", "Gust", group=_dist),
     Binding("c", "disturb('clear')", "Clear", group=_dist),
+    *FAILURE_KEYS,
     Binding("t", "controller", "Ctrl"),
     Binding("R", "record", "Rec", key_display="R"),
     Binding("v", "view", "View", show=False),
@@ -65,6 +68,7 @@ class FlyScreen(Screen):
     def __init__(self) -> None:
         super().__init__(name="fly", id="fly")
         self.step_index = 2  # 5 deg
+        self.link_index = 0  # LINK_CYCLE[0] = "perfect": the next `k` sets LINK_CYCLE[1]
 
     def compose(self) -> ComposeResult:
         app = self.station
@@ -142,6 +146,12 @@ class FlyScreen(Screen):
 
     def action_disturb(self, key: str) -> None:
         self.station.engine.disturbance(key)
+
+    def action_link_cycle(self) -> None:
+        """The next named link profile (perfect, wifi, sik-57k, sik-115k, lossy-bursty, then perfect
+        again), set on the vehicle by PARAM_SET of its LINK_* values."""
+        self.link_index = (self.link_index + 1) % len(LINK_CYCLE)
+        self.station.engine.disturbance(f"link_{LINK_CYCLE[self.link_index]}")
 
     def action_controller(self) -> None:
         from gcs.tui.screens.dialogs import ControllerPicker

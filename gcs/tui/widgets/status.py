@@ -1,5 +1,12 @@
 """The status bar: link, armed, controller, failsafe, rates, round trip, loss, recording.
 
+With the vehicle's own setpoint counters (DEBUG_VECT SPRX, gcs.link.LinkView) line 1 shows the
+link as it is (docs/link-gcs.md): `sp` the setpoints sent per second, `rx` those the vehicle
+accepted in its last second and the age of its last one, `tm` the bundles received per second
+of vehicle time and `loss` those missing from the 66 ms cadence (last ~2 s); line 2 the latency
+(`lat`, TIMESYNC round trip / 2) and the setpoints refused. Without them (a replay, another
+autopilot) line 1 shows the round trip and the sequence-number loss as before.
+
 While the link waits for a vehicle, line 1 says `LINK WAITING` and the link's own words
 (`StatusSnapshot.link_text` = `LinkHealth.state_text`, e.g. "waiting for a vehicle on
 udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"), which fit 100 columns: the rest of the line
@@ -71,6 +78,16 @@ def _line1_rest(st: StatusSnapshot) -> Text:
     else:
         t.append("fs ok", "dim")
     t.append(f" sp {_num(st.setpoint_rate_hz, '.0f')}/s", "")
+    if st.vehicle_sp_rate_hz is not None:
+        # the link as it is (docs/link-gcs.md): what the vehicle received, telemetry on its clock
+        low = st.setpoint_rate_hz is not None and st.vehicle_sp_rate_hz < 0.95 * min(st.setpoint_rate_hz, 200.0)
+        t.append(f" rx {st.vehicle_sp_rate_hz:.0f}/s", "bold red" if low else "")
+        t.append(f" {_num(st.vehicle_sp_age_ms, '.0f')}ms", "")
+        tm_rate = st.vehicle_tm_rate_hz if st.vehicle_tm_rate_hz is not None else st.telemetry_rate_hz
+        loss = st.tm_loss_pct if st.tm_loss_pct is not None else st.loss_pct
+        t.append(f" tm {_num(tm_rate, '.1f')}/s", "")
+        t.append(f" loss {_num(loss, '.1f')}%", "bold red" if (loss or 0) >= 1.0 else "")
+        return t
     t.append(f" tm {_num(st.telemetry_rate_hz, '.1f')}/s", "")
     t.append(f" rtt {_num(st.rtt_ms, '.1f')}ms", "")
     t.append(f" loss {_num(st.loss_pct, '.1f')}%", "bold red" if (st.loss_pct or 0) >= 1.0 else "")
@@ -117,6 +134,10 @@ def status_lines(st: StatusSnapshot, extra: str = "") -> Text:
         t.append(f"  ref {r:+.0f} {p:+.0f} {y:+.0f}\u00b0", "")
     if st.mode:
         t.append(f"  {st.mode}", "dim")
+    if st.vehicle_sp_rate_hz is not None:  # line 1 shows the vehicle's figures instead of the round trip
+        t.append(f"  lat {_num(st.latency_ms, '.1f')}ms", "")
+        if st.vehicle_sp_refused:
+            t.append(f"  refused {st.vehicle_sp_refused}", "bold yellow")
     if st.bad_frames:
         t.append(f"  bad {st.bad_frames}", "bold yellow")
     if st.nonfinite_frames:

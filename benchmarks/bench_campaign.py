@@ -1,0 +1,70 @@
+"""Campaign throughput: runs per minute with 1 worker and with 2 workers, side by side.
+
+    python benchmarks/bench_campaign.py [--scenario paper-2] [--seeds 4] [--repeat 1] [--preset-file F]
+
+Flies the same campaign (pid, cdrc, rdcdrc x the seeds, paper preset, no varied values:
+3 x 4 = 12 runs of paper-2 by default) through the campaign's own executor
+(sitl.campaign.execute.run_local, as `sitl campaign` does) with 1 and then 2 processes,
+alternating when repeated, prints runs per minute, seconds per run and the speed-up, and
+checks that both gave the same runs.csv bytes. The machine's load decides the figures:
+say what else ran. --preset-file F puts F's values under every run (presets/hard-plant.toml:
+the hard plant's cost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import statistics
+import time
+
+from protocol.presets import load_preset_file
+from protocol.scenario import load_scenario
+from sitl.campaign.execute import RowSink, run_local
+from sitl.campaign.spec import expand_runs, parse_spec
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="paper-2")
+    ap.add_argument("--seeds", type=int, default=4, help="seeds per controller (default 4: 12 runs)")
+    ap.add_argument("--repeat", type=int, default=1, help="measure each worker count this many times")
+    ap.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
+    ap.add_argument("--preset-file", default=None, help="a preset file's values under every run")
+    args = ap.parse_args()
+    base = dict(load_preset_file(args.preset_file).values) if args.preset_file else {}
+    text = (f'scenario = "{args.scenario}"\ncontrollers = ["pid", "cdrc", "rdcdrc"]\n'
+            f"seeds = {{first = 1, count = {args.seeds}}}\n")
+    spec = parse_spec(text, "<bench>")
+    runs = expand_runs(spec)
+    scenario = load_scenario(args.scenario)
+    counts = [int(w) for w in args.workers.split(",")]
+    walls: dict[int, list[float]] = {w: [] for w in counts}
+    outputs: dict[int, str] = {}
+    under = f"under {args.preset_file}, " if args.preset_file else ""
+    print(f"campaign throughput: {len(runs)} runs of {scenario.name} ({scenario.duration_s:g} s each), {under}"
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
+    for _ in range(args.repeat):
+        for w in counts:
+            buf = io.StringIO()
+            sink = RowSink(buf, spec.varied_names, runs)
+            t0 = time.perf_counter()
+            run_local(runs, scenario, base, w, sink.add)
+            walls[w].append(time.perf_counter() - t0)
+            sink.close()
+            outputs[w] = buf.getvalue()
+    base = statistics.median(walls[counts[0]])
+    print(f"{'workers':>8} {'wall s':>14} {'runs/min':>10} {'s/run':>7} {'speed-up':>9}")
+    for w in counts:
+        med = statistics.median(walls[w])
+        spread = f"{min(walls[w]):.1f}-{max(walls[w]):.1f}" if len(walls[w]) > 1 else f"{med:.1f}"
+        print(f"{w:>8} {spread:>14} {len(runs) / med * 60:>10.1f} {med / len(runs):>7.2f} {base / med:>8.2f}x")
+    same = len(set(outputs.values())) == 1
+    print(f"runs.csv identical across worker counts: {'yes' if same else 'NO'}; "
+          f"load average {os.getloadavg()[0]:.2f} at end")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,26 @@
+"""The live front end composed: a session served to Foxglove (docs/foxglove.md).
+
+`serve_session(address, session, host)` starts a `FoxgloveBridge` with the parameters
+capability on the session (gcs.foxglove.params) and the services on `host`
+(gcs.foxglove.services), and attaches it to the session's link and events. Used by
+`gcs fly` / `gcs compare` (host: SessionCommands) and by the TUI's engine (host: the
+engine itself, in its own process beside the link).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from gcs.foxglove.params import ParamsListener
+from gcs.foxglove.server import FoxgloveAddress, FoxgloveBridge
+from gcs.foxglove.services import CommandHost, build_services
+
+
+def serve_session(address: FoxgloveAddress, session: Any, host: CommandHost, **bridge_kwargs: Any) -> FoxgloveBridge:
+    """A running bridge serving `session` (gcs.foxglove.server.FoxgloveAddressError if the port
+    cannot be served). Close it (bridge.close()) before the session."""
+    listener = ParamsListener(session)
+    bridge = FoxgloveBridge(address, listener=listener, services=build_services(host), **bridge_kwargs)
+    listener.bind(bridge)
+    bridge.attach_session(session)
+    return bridge

@@ -1,0 +1,131 @@
+"""One campaign run, flown offline: `run_one(run, scenario, base_params) -> RunRow`.
+
+A pure function of its inputs (no file, socket or clock it depends on): the parameter
+table is built in a fixed order, the scenario flown with `sitl.offline.run_offline`, the
+metrics taken from `protocol.results.flight_metrics` (through the run's result) and
+flattened in the column order of runs.csv. A run that diverges, or that the vehicle does
+not fly (OfflineFlightError), is a row with `diverged` = 1, never an exception
+(docs/campaigns.md, "Divergence").
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.params import PRESET_NAMES, ParamStore, preset_index
+from protocol.results import AXIS_NAMES, METRIC_NAMES, FlightMetrics
+from protocol.scenario import Scenario
+from sitl.campaign.spec import RunSpec
+
+#: |angle| of the true attitude beyond which a run has diverged, deg
+DIVERGED_ANGLE_DEG = 60.0
+#: the metric columns of runs.csv, in order: METRIC_AXIS
+METRIC_COLUMNS = tuple(f"{m}_{a}" for m in METRIC_NAMES for a in AXIS_NAMES)
+
+
+@dataclass(frozen=True, slots=True)
+class RunRow:
+    """One run's outcome: the run, its metrics (None when the vehicle did not fly it),
+    whether it diverged, whether the flight reached the scenario's end armed, and the
+    vehicle's notes (or why it did not fly)."""
+
+    run: RunSpec
+    metrics: FlightMetrics | None
+    diverged: bool
+    complete: bool = True
+    notes: tuple[str, ...] = ()
+
+    def value(self, metric: str, axis: str) -> float:
+        """One metric on one axis; NaN when absent."""
+        if self.metrics is None:
+            return math.nan
+        v = self.metrics.get(metric)
+        if v is None:
+            return math.nan
+        x = v.as_tuple()[AXIS_NAMES.index(axis)]
+        return math.nan if x is None else float(x)
+
+    def worst(self, metric: str) -> float:
+        """The largest of a metric's three axes; NaN when it has none."""
+        vals = [self.value(metric, a) for a in AXIS_NAMES]
+        finite = [v for v in vals if not math.isnan(v)]
+        return max(finite) if finite else math.nan
+
+    def cells(self) -> list[str]:
+        """The row of runs.csv: run, controller, preset, seed, the varied values, the metrics
+        (METRIC_AXIS; empty where absent), diverged. Floats as repr, so they read back exactly."""
+        r = self.run
+        out = [str(r.run), r.controller, r.preset, str(r.seed), *(_cell(v) for _, v in r.varied)]
+        for m in METRIC_NAMES:
+            av = self.metrics.get(m) if self.metrics is not None else None
+            out += [_cell(x) for x in (av.as_tuple() if av is not None else (None, None, None))]
+        out.append("1" if self.diverged else "0")
+        return out
+
+
+def _cell(v: float | None) -> str:
+    if v is None:
+        return ""
+    return repr(float(v))
+
+
+def csv_header(varied_names: Sequence[str]) -> list[str]:
+    """The columns of runs.csv."""
+    return ["run", "controller", "preset", "seed", *varied_names, *METRIC_COLUMNS, "diverged"]
+
+
+def run_params(run: RunSpec, base_params: Mapping[str, float]) -> ParamStore:
+    """The run's parameter table, in this order: CTRL_PRESET (the named preset; paper under
+    a preset file), the preset file's values, the base values (the campaign's fixed values and
+    --param), SIM_SEED, the varied values. ParamError if the table refuses a value."""
+    store = ParamStore()
+    store.set("CTRL_PRESET", preset_index(run.preset) if run.preset in PRESET_NAMES else 0)
+    if run.preset_values:
+        store.update(dict(run.preset_values))
+    if base_params:
+        store.update(dict(base_params))
+    store.set("SIM_SEED", run.seed)
+    if run.varied:
+        store.update(dict(run.varied))
+    return store
+
+
+def diverged(eta_true_rad: np.ndarray, *others: np.ndarray) -> bool:
+    """|a true angle| > 60 deg on any axis at any tick, or a non-finite value in any array."""
+    arrays = (eta_true_rad, *others)
+    if any(not bool(np.all(np.isfinite(a))) for a in arrays):
+        return True
+    if eta_true_rad.size == 0:
+        return False
+    return bool(np.max(np.abs(eta_true_rad)) > math.radians(DIVERGED_ANGLE_DEG))
+
+
+def run_one(run: RunSpec, scenario: Scenario, base_params: Mapping[str, float]) -> RunRow:
+    """Fly one run offline and return its row. ParamError if its parameters are refused
+    (the campaign checks every run's table before flying)."""
+    from sitl.offline import OfflineFlightError, run_offline
+
+    params = run_params(run, base_params)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # overflow in a diverging plant: the row says so
+        try:
+            flight = run_offline(scenario, run.controller, params)
+        except OfflineFlightError as exc:
+            return RunRow(run, None, True, False, (f"not flown: {exc}",))
+        except ArithmeticError as exc:  # OverflowError in a math call of a run gone to infinity
+            return RunRow(run, None, True, False, (f"stopped: {type(exc).__name__}: {exc}",))
+    div = diverged(flight.eta_true_rad, flight.eta_rad, flight.u_D_rad_s2)
+    return RunRow(run, flight.metrics, div, flight.complete, flight.notes)
+
+
+def run_chunk(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float]) -> list[RunRow]:
+    """run_one over several runs (a worker's share of work per task). The link handler's routine
+    notices (armed, disarmed) are silenced, as `sitl sim` does; refusals still reach the notes."""
+    logging.getLogger("sitl.link").setLevel(logging.WARNING)
+    return [run_one(r, scenario, base_params) for r in runs]
