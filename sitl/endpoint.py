@@ -20,7 +20,10 @@ runner), so both feed the link handler through the same parse path.
 
 The key file is read by `runtime.signing_key.load_signing_key` (shared with the GCS).
 
-Nothing here knows the vehicle; the link handler decides what a message means.
+Nothing here knows the vehicle; the link handler decides what a message means. The emulated
+radio link (docs/link.md) sits above this codec, in sitl.service: it takes the accepted
+`Received` messages, and frames packed early with `pack` (sequence numbers in the order they
+were queued), which it hands back to `send_frames` when they are due.
 """
 
 from __future__ import annotations

@@ -147,7 +147,7 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
     assert len(live) > 20_000
     missing = [m for m in live if m.topic != EVENTS_TOPIC and m.payload not in by_key.get((m.topic, m.log_time_ns), [])]
     assert missing == []
-    # every flight frame after A subscribed: the 909 ATTITUDE samples of 60 s at 66 ms, 12,000 setpoints
+    # every ATTITUDE frame after A subscribed (the flight's 909, 60 s at 66 ms)
     att = a.messages_on("/mavlink/rx/ATTITUDE")
     rec_att = [(lt, p) for _, lt, _, p in iter_messages(fly_run.rec, "/mavlink/rx/ATTITUDE")]
     first = att[0].log_time_ns
@@ -159,12 +159,19 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
         got, want = m.json(), rec_by_t[m.log_time_ns]
         assert got["time_boot_ms"] == want["time_boot_ms"]
         assert all(math.isclose(got[k], want[k], rel_tol=0, abs_tol=0) for k in ("roll", "pitch", "yaw"))
-    assert len(a.messages_on("/mavlink/tx/SET_ATTITUDE_TARGET")) >= 12_000
+    # and every frame of the busy channels from the first one A got on each
+    for topic in ("/mavlink/tx/SET_ATTITUDE_TARGET", "/mavlink/rx/DEBUG_VECT", "/mavlink/rx/ATTITUDE_TARGET"):
+        got = sorted(m.log_time_ns for m in a.messages_on(topic))
+        want = sorted(lt for _, lt, _, _ in iter_messages(fly_run.rec, topic) if lt >= got[0])
+        assert got == want, topic
+    assert len(a.messages_on("/mavlink/tx/SET_ATTITUDE_TARGET")) > 11_000  # of the flight's 12,000
     # events: the same typed events (by kind and text), in order
     rec_events = [(p["kind"], p["text"]) for _, _, _, p in iter_messages(fly_run.rec, EVENTS_TOPIC)]
     live_events = [(e["kind"], e["text"]) for e in (m.json() for m in a.messages_on(EVENTS_TOPIC))]
-    assert live_events and all(e in rec_events for e in live_events)
-    assert ("scenario_end" in {k for k, _ in live_events}) and ("arm" in {k for k, _ in live_events})
+    kinds = [k for k, _ in live_events]
+    assert "arm" in kinds and "scenario_end" in kinds
+    flight = live_events[:kinds.index("scenario_end") + 1]  # the recording stops after the flight's end
+    assert all(e in rec_events for e in flight), [e for e in flight if e not in rec_events]
 
 
 def test_fly_client_connecting_mid_flight_is_advertised_every_channel_at_once(fly_run):

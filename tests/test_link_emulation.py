@@ -224,33 +224,46 @@ duration_s = 1.0
 """
 
 
-def test_lockstep_flight_with_bursty_loss_completes_and_repeats_bit_for_bit(tmp_path):
+def _gcs_fly_lockstep(tmp_path, name: str, *args: str) -> tuple[list[bytes], dict[str, int]]:
+    """`gcs fly --lockstep` of the SINE scenario: the onboard log's /fc/control, the recording's counts."""
     scen = tmp_path / "sine.toml"
     scen.write_text(SINE)
+    out = tmp_path / name
+    proc = run_gcs("fly", "--lockstep", "--scenario", str(scen), "--log-dir", str(out), "--no-progress",
+                   *args, cwd=tmp_path, timeout_s=300)
+    assert proc.returncode == 0, proc.stderr
+    (onboard,) = out.glob("sitl-*.mcap")
+    (rec,) = out.glob("gcs-*.mcap")
+    with open(rec, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {ch.topic: summary.statistics.channel_message_counts.get(cid, 0)
+              for cid, ch in summary.channels.items()}
+    with open(rec, "rb") as f:
+        texts = [orjson.loads(m.data).get("text", "")
+                 for _, _, m in make_reader(f).iter_messages(topics=["/mavlink/rx/STATUSTEXT"])]
+    counts["budget texts"] = sum("byte budget exceeded" in str(t) for t in texts)
+    return read_control(onboard), counts
 
-    def fly(name: str, *params: str) -> tuple[list[bytes], dict[str, int]]:
-        out = tmp_path / name
-        args = [f"--param={p}" for p in params]
-        proc = run_gcs("fly", "--lockstep", "--scenario", str(scen), "--log-dir", str(out), "--no-progress",
-                       *args, cwd=tmp_path, timeout_s=300)
-        assert proc.returncode == 0, proc.stderr
-        (onboard,) = out.glob("sitl-*.mcap")
-        (rec,) = out.glob("gcs-*.mcap")
-        with open(rec, "rb") as f:
-            summary = make_reader(f).get_summary()
-        counts = {ch.topic: summary.statistics.channel_message_counts.get(cid, 0)
-                  for cid, ch in summary.channels.items()}
-        return read_control(onboard), counts
 
-    lossy = ("LINK_LOSS_PCT=20", "LINK_BURST=4")
-    a, rec_a = fly("a", *lossy)
-    b, _ = fly("b", *lossy)
-    clean, rec_clean = fly("clean")
+def test_lockstep_flight_with_bursty_loss_completes_and_repeats_bit_for_bit(tmp_path):
+    lossy = ("--param", "LINK_LOSS_PCT=20", "--param", "LINK_BURST=4")
+    a, rec_a = _gcs_fly_lockstep(tmp_path, "a", *lossy)
+    b, _ = _gcs_fly_lockstep(tmp_path, "b", *lossy)
+    clean, rec_clean = _gcs_fly_lockstep(tmp_path, "clean")
     assert len(a) >= 3000 and a == b  # the onboard logs, bit for bit
     assert a != clean  # setpoints were lost: the held reference differs
     # about a fifth of the telemetry did not reach the ground station
     ratio = rec_a["/mavlink/rx/ATTITUDE"] / rec_clean["/mavlink/rx/ATTITUDE"]
     assert 0.55 < ratio < 0.95
+
+
+def test_lockstep_flight_over_sik_57k_repeats_bit_for_bit(tmp_path):
+    # budget, half duplex, latency, jitter and bursts; the GCS's wall-clock HEARTBEAT and TIMESYNC
+    # get loss only (docs/link.md, "Time"), so they cannot move the setpoints' fate
+    a, rec = _gcs_fly_lockstep(tmp_path, "a", "--link", "sik-57k")
+    b, _ = _gcs_fly_lockstep(tmp_path, "b", "--link", "sik-57k")
+    assert len(a) >= 3000 and a == b
+    assert rec["budget texts"] == 1  # the budget overflowed, and the vehicle said so once
 
 
 def _sitl_lockstep(tmp_path, *args: str) -> SitlProcess:
@@ -410,3 +423,38 @@ def test_offline_flight_through_the_link_repeats_and_arms_after_the_first_setpoi
     # the first setpoint crossed the link 20 ms + jitter after it was sent; ARM went again after each setpoint
     assert 20 * MS <= arm_a <= 60 * MS
     assert not np.array_equal(a.eta_ref_rad, clean.eta_ref_rad)
+
+
+def test_lockstep_uplink_frame_is_handled_at_the_first_tick_boundary_after_its_due_time():
+    from sitl.endpoint import MemoryEndpoint
+    from sitl.link_handler import LinkHandler
+    from sitl.service import VehicleService
+    from sitl.vehicle import Vehicle
+
+    p = ParamStore()
+    p.update({"LINK_LAT_MS": 3.0})
+    v = Vehicle(p)
+    h = LinkHandler(v, lockstep=True, unix_us=lambda: 0, monotonic_s=lambda: v.t_ns * 1e-9)
+    ep = MemoryEndpoint(encode_outgoing=False)
+    svc = VehicleService(ep, h)
+    refs: dict[int, float] = {}
+    h.on_record = lambda rec: refs.__setitem__(rec.t_ns // MS, rec.eta_ref[0])
+    gcs = mav.MAVLink(None, 255, 190)
+
+    def setpoint(t_ms: int, roll: float) -> list[int]:
+        ep.deliver(mav.MAVLink_set_attitude_target_message(t_ms, 1, 1, 7, [math.cos(roll / 2), math.sin(roll / 2),
+                                                                             0, 0], 0, 0, 0, 0.29).pack(gcs))
+        svc.lockstep_pass()
+        acks = [m.time_boot_ms for m, _ in ep.sent if m.get_msgId() == mav.MAVLINK_MSG_ID_SYSTEM_TIME]
+        ep.sent.clear()
+        return acks
+
+    assert svc.link_on
+    assert setpoint(0, 0.01) == [0]  # acknowledged at once; its content is 3 ms away
+    assert setpoint(5, 0.02) == [5]
+    assert setpoint(10, 0.03) == [10]
+    # setpoint 0 due at 3 ms: handled after tick 2, before tick 3; setpoint 5 before tick 8
+    assert [round(refs[k], 6) for k in range(10)] == [0.0] * 3 + [0.01] * 5 + [0.02] * 2
+    assert h.counters.setpoints == 2  # the third is still on its way
+    up = svc.link.uplink.counters
+    assert (up.offered, up.delivered, up.in_flight) == (3, 2, 1)

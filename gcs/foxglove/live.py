@@ -18,7 +18,9 @@ from gcs.foxglove.services import CommandHost, build_services
 
 def serve_session(address: FoxgloveAddress, session: Any, host: CommandHost, **bridge_kwargs: Any) -> FoxgloveBridge:
     """A running bridge serving `session` (gcs.foxglove.server.FoxgloveAddressError if the port
-    cannot be served). Close it (bridge.close()) before the session."""
+    cannot be served); attach it before session.start() to serve every frame. Close it
+    (bridge.close()) after the session, so the session's last frames and events are served
+    too (before is safe as well: later frames are counted as dropped)."""
     listener = ParamsListener(session)
     bridge = FoxgloveBridge(address, listener=listener, services=build_services(host), **bridge_kwargs)
     listener.bind(bridge)

@@ -11,9 +11,9 @@
 - subscribe: every PARAM_VALUE the vehicle sends of a subscribed name is published
   (`publish_parameter_values`) from the bridge's thread.
 
-The SDK calls get and set on its own thread, one request at a time per client; a set
-waits for the vehicle's answer (at most `set_timeout_s`), which delays only that client's
-next request, never the channels or the streamer.
+The SDK calls get and set from the requesting client's connection, one request at a time;
+a set waits for the vehicle's answer (at most `set_timeout_s`), which holds that client's
+messages meanwhile, never the other clients', the bridge's thread or the streamer.
 """
 
 from __future__ import annotations

@@ -50,6 +50,9 @@ MAX_QUEUE = 100_000  #: frames waiting for the bridge's thread before put() coun
 WAKE_EVERY = 2  #: the bridge's thread works after every 2nd setpoint sent (10 ms at 200 Hz)
 SLOT_BUDGET_S = 0.002  #: at most this long per slot (a setpoint period is 5 ms); the rest waits for the next
 POLL_S = 0.1  #: no setpoint for this long: no stream to keep clear of, work anyway
+#: on close, with a client subscribed: time for the SDK to send the last messages (the flight's
+#: scenario_end event comes last) before the server stops; the SDK has no flush
+CLOSE_GRACE_S = 0.2
 
 _Item = tuple[Any, ...]
 
@@ -191,6 +194,8 @@ class FoxgloveBridge:
             return
         self._closed = True
         self._bg.close()
+        if any(self.channels.subscribed(t) for t in self.channels.topics()):
+            time.sleep(CLOSE_GRACE_S)  # the SDK's threads send what its client queues still hold
         self.server.stop()
         self.channels.close()
 
