@@ -5,9 +5,9 @@
 Flies the same campaign (pid, cdrc, rdcdrc x the seeds, paper preset, no varied values:
 3 x 4 = 12 runs of paper-2 by default) through the campaign's own executor
 (sitl.campaign.execute.run_local, as `sitl campaign` does) with 1 and then 2 processes,
-alternating when repeated, prints runs per minute, seconds per run and the speed-up, and
-checks that both gave the same runs.csv bytes. The machine's load decides the figures:
-say what else ran. --preset-file F puts F's values under every run (presets/hard-plant.toml:
+alternating when repeated, prints runs per minute, seconds per run, the speed-up and the
+workers' CPU seconds per run, and checks that both gave the same runs.csv bytes. The
+machine's load decides the wall figures: say what else ran. --preset-file F puts F's values under every run (presets/hard-plant.toml:
 the hard plant's cost).
 """
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import resource
 import statistics
 import time
 
@@ -41,6 +42,7 @@ def main() -> int:
     scenario = load_scenario(args.scenario)
     counts = [int(w) for w in args.workers.split(",")]
     walls: dict[int, list[float]] = {w: [] for w in counts}
+    cpus: dict[int, list[float]] = {w: [] for w in counts}
     outputs: dict[int, str] = {}
     under = f"under {args.preset_file}, " if args.preset_file else ""
     print(f"campaign throughput: {len(runs)} runs of {scenario.name} ({scenario.duration_s:g} s each), {under}"
@@ -50,16 +52,23 @@ def main() -> int:
             buf = io.StringIO()
             sink = RowSink(buf, spec.varied_names, runs)
             t0 = time.perf_counter()
-            run_local(runs, scenario, base, w, sink.add)
+            cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            run_local(runs, scenario, base, w, sink.add)  # its pool is shut down: the workers are reaped
             walls[w].append(time.perf_counter() - t0)
+            cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus[w].append((cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime))
             sink.close()
             outputs[w] = buf.getvalue()
-    base = statistics.median(walls[counts[0]])
-    print(f"{'workers':>8} {'wall s':>14} {'runs/min':>10} {'s/run':>7} {'speed-up':>9}")
+    first = statistics.median(walls[counts[0]])
+    print(f"{'workers':>8} {'wall s':>14} {'runs/min':>10} {'s/run':>7} {'speed-up':>9} {'CPU s/run':>10}")
     for w in counts:
         med = statistics.median(walls[w])
         spread = f"{min(walls[w]):.1f}-{max(walls[w]):.1f}" if len(walls[w]) > 1 else f"{med:.1f}"
-        print(f"{w:>8} {spread:>14} {len(runs) / med * 60:>10.1f} {med / len(runs):>7.2f} {base / med:>8.2f}x")
+        cpu = statistics.median(cpus[w]) / len(runs)
+        print(f"{w:>8} {spread:>14} {len(runs) / med * 60:>10.1f} {med / len(runs):>7.2f} {first / med:>8.2f}x "
+              f"{cpu:>10.2f}")
+    print("CPU s/run: the worker processes' user + system time per run (the load of other programs "
+          "does not count in it)")
     same = len(set(outputs.values())) == 1
     print(f"runs.csv identical across worker counts: {'yes' if same else 'NO'}; "
           f"load average {os.getloadavg()[0]:.2f} at end")

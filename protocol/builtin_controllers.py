@@ -15,9 +15,9 @@ def _pid_params() -> tuple[ParamSpec, ...]:
     """PX4 names and structure; the values of the paper and tuned presets (docs/controllers.md)."""
     rows: list[ParamSpec] = []
     for axis, ang_p, rate_p, rate_i, rate_d, t_ang_p, t_rate_p, t_rate_i, t_rate_d in (
-        ("ROLL", 6.5, 20.0, 40.0, 0.5, 12.0, 50.0, 100.0, 1.0),
-        ("PITCH", 6.5, 20.0, 40.0, 0.5, 12.0, 50.0, 100.0, 1.0),
-        ("YAW", 4.0, 12.0, 10.0, 0.0, 6.0, 25.0, 25.0, 0.0),
+        ("ROLL", 6.5, 20.0, 40.0, 0.5, 7.175, 100.5, 384.3, 0.07366),
+        ("PITCH", 6.5, 20.0, 40.0, 0.5, 7.175, 100.5, 384.3, 0.07366),
+        ("YAW", 4.0, 12.0, 10.0, 0.0, 14.23, 12.05, 103.1, 0.0),
     ):
         a = axis.lower()
         rows += [
@@ -51,11 +51,11 @@ CDRC = ControllerSpec(
     law="sitl.control.cdrc:CdrcController",
     params=(
         param("CDRC_K1", 3.0, 0.0, 100.0, "1/s", "CDRC outer-loop gain k1", "cdrc", min_exclusive=True,
-              paper=3.0, tuned=3.0),
+              paper=3.0, tuned=6.417),
         param("CDRC_K2", 2.5, 0.0, 500.0, "1/s", "CDRC linear inner-loop gain k2", "cdrc", min_exclusive=True,
-              paper=2.5, tuned=40.0),
+              paper=2.5, tuned=15.3),
         param("CDRC_ZETA", 50.0, 0.0, 1000.0, "rad/s", "CDRC observer bandwidth zeta", "cdrc", min_exclusive=True,
-              paper=50.0, tuned=12.0),
+              paper=50.0, tuned=221.0),
         param("CDRC_D", -0.1, -1.0, 0.0, "", "CDRC observer exponent parameter d", "cdrc",
               paper=-0.1, tuned=-0.1),
     ),

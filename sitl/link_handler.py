@@ -90,6 +90,7 @@ class HandlerCounters:
     commands_unsupported: int = 0
     commands_bad_params: int = 0  # non-finite or out-of-range parameters
     commands_denied: int = 0
+    commands_repeated: int = 0  # a retransmission of the last command, answered again, not run again
     handler_faults: int = 0
     param_sets: int = 0
     params_refused: int = 0
@@ -246,6 +247,9 @@ class LinkHandler:
             mav.MAV_CMD_INJECT_FAILURE: 3,
         }
         self._followup: mav.MAVLink_message | None = None
+        # the last command run: ((sender, command, params), its frame's seq, its MAV_RESULT)
+        self._last_command: tuple[tuple[int, int, int, tuple[float, ...]], int, int] | None = None
+        self._last_key_seq: tuple[tuple[int, int, int, tuple[float, ...]], int] | None = None
         #: extra message builders for MAV_CMD_REQUEST_MESSAGE (the runner adds SYS_STATUS)
         self.message_providers: dict[int, Callable[[], mav.MAVLink_message]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
@@ -406,7 +410,26 @@ class LinkHandler:
             return
         self.counters.commands += 1
         params = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
-        self._run_command(m.command, params, m.get_header(), rx.addr)
+        hdr = m.get_header()
+        if self._repeat_of_last(m.command, params, hdr, m.confirmation, rx.addr):
+            return
+        self._run_command(m.command, params, hdr, rx.addr)
+
+    def _repeat_of_last(self, command: int, params: list[float], hdr: mav.MAVLink_header, confirmation: int,
+                        addr: Address) -> bool:
+        """A retransmission of the last command accepted (the same sender, command and parameters,
+        sent again with `confirmation` > 0, or the very frame again: the same sequence number) is
+        answered ACCEPTED again and not run again: a lost COMMAND_ACK must not hang a load twice
+        (docs/link.md, "Commands over a lossy link")."""
+        key = (hdr.srcSystem, hdr.srcComponent, int(command), tuple(params))
+        last = self._last_command
+        if (last is not None and last[0] == key and last[2] == mav.MAV_RESULT_ACCEPTED
+                and (confirmation > 0 or last[1] == hdr.seq)):
+            self.counters.commands_repeated += 1
+            self.outbox.send(tm.command_ack(command, last[2], hdr.srcSystem, hdr.srcComponent), addr)
+            return True
+        self._last_key_seq = (key, hdr.seq)
+        return False
 
     def _run_command(self, command: int, params: list[float], hdr: mav.MAVLink_header, addr: Address) -> None:
         """Act on a command (COMMAND_LONG, or COMMAND_INT 420) and answer COMMAND_ACK."""
@@ -429,6 +452,9 @@ class LinkHandler:
                 result = mav.MAV_RESULT_DENIED
             elif result != mav.MAV_RESULT_ACCEPTED:
                 self.counters.commands_denied += 1
+        if self._last_key_seq is not None:
+            self._last_command = (*self._last_key_seq, result)
+            self._last_key_seq = None
         self.outbox.send(tm.command_ack(command, result, hdr.srcSystem, hdr.srcComponent), addr)
         if reason is not None:
             sev = SEV_INFO if result == mav.MAV_RESULT_ACCEPTED else SEV_WARNING

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -67,7 +68,7 @@ class VehicleService:
         self._params = handler.vehicle.params
         self._link_rev: int | None = None
         #: the emulated link once a LINK_* value turned it on (kept after, for its counters)
-        self.link: LinkEmulator[object] | None = None
+        self.link: LinkEmulator[Any] | None = None
         self._link_on = False
         self._drop_mark = (0, 0)  # (offered, dropped) at the last SYS_STATUS
         self.sync_link()
@@ -97,8 +98,8 @@ class VehicleService:
             return
         # switched off: what is in flight arrives now, then the link is off the path
         for rx in link.uplink.drain():
-            self._handle(rx)  # type: ignore[arg-type]
-        self.endpoint.send_frames(link.downlink.drain())  # type: ignore[arg-type]
+            self._handle(rx)
+        self.endpoint.send_frames(link.downlink.drain())
         link.reconfigure(cfg)
         self._link_on = False
 
@@ -106,19 +107,22 @@ class VehicleService:
         return self.handler.vehicle.t_ns if self._lockstep else self._clock()
 
     def _handle(self, rx: Received) -> None:
+        if not (self._lockstep and rx.msg.get_msgId() == _SETPOINT_ID):
+            self.handler.handle(rx)
+            return
+        # the service acknowledged the clock grant when the setpoint arrived; the handler's own
+        # SYSTEM_TIME for the delayed copy would be a second one
+        urgent = self.handler.outbox.urgent
+        n = len(urgent)
         self.handler.handle(rx)
-        if self._lockstep and rx.msg.get_msgId() == _SETPOINT_ID:
-            # the service acknowledged the clock grant when the setpoint arrived; the handler's
-            # own SYSTEM_TIME for the delayed copy would be a second one
-            urgent = self.handler.outbox.urgent
-            if urgent and urgent[-1][0].get_msgId() == _SYSTEM_TIME_ID:
-                urgent.pop()
+        if len(urgent) > n and urgent[-1][0].get_msgId() == _SYSTEM_TIME_ID:
+            urgent.pop()
 
     def _deliver_uplink(self, now_ns: int) -> None:
         link = self.link
         assert link is not None
         for rx in link.uplink.due(now_ns):
-            self._handle(rx)  # type: ignore[arg-type]
+            self._handle(rx)
 
     def _receive_linked(self, msgs: list[Received]) -> None:
         link = self.link
@@ -209,7 +213,7 @@ class VehicleService:
             self._offer_downlink(items, now)
         due = link.downlink.due(now)
         if due:
-            self.endpoint.send_frames(due)  # type: ignore[arg-type]
+            self.endpoint.send_frames(due)
 
     def link_counters(self) -> tuple[DirectionCounters, DirectionCounters]:
         """(uplink, downlink) counters; zeros while the link was never on."""

@@ -231,7 +231,8 @@ def test_pid_gains_from_param_table():
     assert g.rate_i == (40.0, 40.0, 10.0)
     assert g.rate_d == (0.5, 0.5, 0.0)
     assert (g.int_lim, g.dterm_cutoff_hz) == (100.0, 30.0)
-    assert PidGains.from_params(PRESETS["tuned"]).rate_p == (50.0, 50.0, 25.0)
+    assert PidGains.from_params(PRESETS["tuned"]).rate_p == tuple(  # the values: presets/tuned-pid.toml
+        PRESETS["tuned"][f"MC_{a}RATE_P"] for a in ("ROLL", "PITCH", "YAW"))
 
 
 def test_pid_hand_worked_two_ticks():

@@ -156,12 +156,15 @@ def test_table_is_core_plus_each_laws_params_and_plugins_never_move_builtin_indi
 
 def test_presets_are_read_from_the_laws_rows():
     presets = params.PRESETS
-    assert presets["tuned"]["MC_ROLL_P"] == 12.0 and presets["tuned"]["CDRC_K2"] == 40.0
+    tuned_rows = {r.name: r.preset("tuned") for r in (*PID.params, *CDRC.params)}  # presets/tuned-*.toml
+    assert presets["tuned"]["MC_ROLL_P"] == tuned_rows["MC_ROLL_P"]
+    assert presets["tuned"]["CDRC_K2"] == tuned_rows["CDRC_K2"]
     assert presets["paper"]["MC_YAWRATE_P"] == 12.0
     assert not any(name.startswith("RD_") for p in presets.values() for name in p)  # RDCDRC has no preset
     store = ParamStore()
     store.set("CTRL_PRESET", 1)
-    assert store["MC_PITCHRATE_I"] == 100.0 and store["CDRC_ZETA"] == 12.0 and store["RD_K2"] == 2.5
+    assert store["MC_PITCHRATE_I"] == tuned_rows["MC_PITCHRATE_I"] and store["CDRC_ZETA"] == tuned_rows["CDRC_ZETA"]
+    assert store["RD_K2"] == 2.5
     assert params.is_gain_param("CDRC_K2") and params.is_gain_param("TD_R0")
     assert not params.is_gain_param("SIM_MASS") and not params.is_gain_param("CTRL_TYPE")
 

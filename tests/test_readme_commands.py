@@ -104,9 +104,26 @@ KINDS: tuple[Kind, ...] = (
          "not re-run (it is this suite)", "the line is, character for character, a line of .ci/run"),
     Kind("pip-extra", r"\.venv/bin/pip install -e '\.\[(\w+)\]'",
          "not re-run", "pyproject.toml declares the extra and .ci/run installs it with the same pip"),
-    Kind("sitl-sim", r"\.venv/bin/sitl sim --scenario [\w.-]+(?: --controller \w+| --compare)(?: --baselines \w+)?",
+    Kind("sitl-sim", r"\.venv/bin/sitl sim --scenario [\w.-]+(?: --controller \w+| --compare)(?: --baselines \w+)?"
+         r"(?: --link [\w-]+)?",
          "run to its exit", "exit 0; per run three axis lines of finite max |e| and an onboard log that "
          "reads as MCAP with /fc/control; with --compare the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC"),
+    Kind("sitl-sim-plant", r"\.venv/bin/sitl sim --scenario [\w.-]+ --compare --no-log"
+         r"(?: --param [A-Z0-9_]+=[\d.]+| --preset-file presets/[\w.-]+\.toml)+",
+         "run to its exit", "exit 0; the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC; no onboard log",
+         made="presets/: a copy of the repo's presets/ folder"),
+    Kind("gcs-link-budget", r"\.venv/bin/gcs link-budget --profile [\w-]+",
+         "run to its exit", "exit 0; the SET_ATTITUDE_TARGET row reads 51 bytes, 200/s, 102,000 bit/s; a line says "
+         "how many setpoints of 200 per second get through"),
+    Kind("gcs-fly-link", r"\.venv/bin/gcs fly --scenario [\w.-]+ --link [\w-]+ --lockstep",
+         "run to its exit", "exit 0; the error table; the recording's parameters hold the profile's LINK_BAUD"),
+    Kind("gcs-fly-foxglove", r"\.venv/bin/gcs fly --scenario [\w.-]+ --lockstep --foxglove (\d+)",
+         "in the background; a foxglove.sdk.v1 client subscribes to /mavlink/rx/ATTITUDE",
+         "the `foxglove: ws://127.0.0.1:PORT` line on stderr; an ATTITUDE message received live; exit 0"),
+    Kind("gcs-replay-foxglove", r"\.venv/bin/gcs replay logs/gcs-20261214T120000Z\.mcap --foxglove 8765",
+         "in the background; a foxglove.sdk.v1 client (tests/foxglove_replay_client.py) plays it at 16x, "
+         "then SIGINT", "the `foxglove: ws://127.0.0.1:8765` line; an ATTITUDE frame received; exit 0",
+         made=f"{DATED}: a copy of the gcs-fly recording"),
     Kind("gcs-fly", r"\.venv/bin/gcs fly --scenario [\w.-]+ --controller \w+ --lockstep",
          "run to its exit (once per module, its files shared)",
          "exit 0; the error table; the recording it names, and one onboard log, both in logs/"),
@@ -135,6 +152,9 @@ KINDS: tuple[Kind, ...] = (
     Kind("sitl-serve", r"\.venv/bin/sitl",
          "started; probed over UDP; SIGINT", "'listening on 127.0.0.1:14560'; a HEARTBEAT is answered by the "
          "vehicle's HEARTBEAT; exit 0 on SIGINT; an onboard log logs/sitl-*.mcap"),
+    Kind("sitl-serve-link", r"\.venv/bin/sitl (?:--link [\w-]+|--lockstep(?: --param LINK_[A-Z_]+=[\d.]+)+)",
+         "started; probed over UDP; SIGINT", "as sitl-serve (lockstep: as sitl-serve-lockstep); --stats-json is "
+         "not asked: the LINK_* values are read back by PARAM_REQUEST_READ"),
     Kind("sitl-serve-lockstep", r"\.venv/bin/sitl --lockstep",
          "started; probed over UDP; SIGINT", "as sitl-serve, and a setpoint stamped 5 ms is acknowledged by "
          "SYSTEM_TIME 5 ms"),
@@ -288,6 +308,23 @@ def test_sitl_sim(command, tmp_path):
         assert_paper_table(out)
 
 
+@pytest.mark.parametrize("command", commands_of("sitl-sim-plant"))
+def test_sitl_sim_plant(command, tmp_path):
+    folder = fresh_folder(tmp_path)
+    shutil.copytree(REPO / "presets", folder / "presets")
+    done = run(command, folder)
+    assert_paper_table(done.stdout)
+    assert not logs(folder, "sitl-*.mcap") and "onboard log:" not in done.stdout
+
+
+@pytest.mark.parametrize("command", commands_of("gcs-link-budget"))
+def test_gcs_link_budget(command, tmp_path):
+    out = run(command, fresh_folder(tmp_path)).stdout
+    rows = [line.split() for line in out.splitlines() if line.strip().startswith("SET_ATTITUDE_TARGET")]
+    assert rows and rows[0][:4] == ["SET_ATTITUDE_TARGET", "51", "200", "102,000"], out
+    assert re.search(r"about \d+ of 200 per second get through", out), out
+
+
 # --- headless ground station -------------------------------------------------------------------
 
 
@@ -314,6 +351,42 @@ def test_gcs_fly(flown):
     assert channel_counts(recording_of(flown)).get("/mavlink/rx/ATTITUDE", 0) > 0
     onboard = logs(flown, "sitl-*.mcap")
     assert len(onboard) == 1 and channel_counts(onboard[0]).get("/fc/control", 0) > 0
+
+
+@pytest.mark.parametrize("command", commands_of("gcs-fly-link"))
+def test_gcs_fly_link(command, tmp_path):
+    folder = fresh_folder(tmp_path)
+    out = run(command, folder).stdout
+    assert re.search(r"^Axis\s+max \|e\| \(deg\)\s+RMS \(deg\)$", out, re.M), out
+    (recording,) = logs(folder, "gcs-*.mcap")
+    assert channel_counts(recording).get("/mavlink/tx/PARAM_SET", 0) >= 8  # the profile's LINK_* values
+
+
+@pytest.mark.parametrize("command", commands_of("gcs-fly-foxglove"))
+def test_gcs_fly_foxglove(command, tmp_path):
+    from foxglove_client import FoxgloveClient
+
+    port = int(re.fullmatch(KINDS_BY_NAME["gcs-fly-foxglove"].pattern, command).group(1))
+    folder = fresh_folder(tmp_path)
+    proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        lines: list[str] = []
+        for line in proc.stderr:
+            lines.append(line)
+            if line.startswith("foxglove: ws://"):
+                break
+        assert lines and lines[-1].strip() == f"foxglove: ws://127.0.0.1:{port}", lines
+        threading.Thread(target=proc.stderr.read, daemon=True).start()  # the pipe never fills
+        with FoxgloveClient(f"ws://127.0.0.1:{port}") as client:
+            topics = client.wait_topics(["/mavlink/rx/ATTITUDE"], 60.0)
+            client.subscribe([topics["/mavlink/rx/ATTITUDE"]["id"]])
+            client.wait_for(lambda: client.messages_on("/mavlink/rx/ATTITUDE"), 60.0, "a live ATTITUDE")
+        assert proc.wait(timeout=300) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_gcs_compare_then_report(flown, tmp_path):
@@ -423,6 +496,30 @@ def test_gcs_replay(command, flown, tmp_path):
         pane.close()
 
 
+@pytest.mark.parametrize("command", commands_of("gcs-replay-foxglove"))
+def test_gcs_replay_foxglove(command, flown, tmp_path):
+    from foxglove_replay_client import MessageData, ReplayClient
+
+    folder = fresh_folder(tmp_path)
+    (folder / "logs").mkdir()
+    shutil.copy2(recording_of(flown), folder / DATED)
+    proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stderr=subprocess.PIPE, text=True,
+                            stdin=subprocess.DEVNULL)
+    try:
+        line = proc.stderr.readline()
+        assert line.startswith("foxglove: ws://127.0.0.1:8765 "), line
+        with ReplayClient("ws://127.0.0.1:8765") as client:
+            client.subscribe("/mavlink/rx/ATTITUDE")
+            assert client.request("play", 16.0).status == "playing"
+            assert isinstance(client.wait_for(lambda m: isinstance(m, MessageData), 30.0), MessageData)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 @pytest.mark.parametrize("command", commands_of("tui"))
 def test_tui(command, tmp_path):
     folder = fresh_folder(tmp_path)
@@ -485,7 +582,7 @@ class Server:
         return rc
 
 
-@pytest.mark.parametrize("name", ["sitl-serve", "sitl-serve-lockstep", "sitl-serve-signing"])
+@pytest.mark.parametrize("name", ["sitl-serve", "sitl-serve-lockstep", "sitl-serve-signing", "sitl-serve-link"])
 def test_sitl_server(name, tmp_path, readme_port):
     from pymavlink.dialects.v20 import common as mav
 
@@ -499,10 +596,16 @@ def test_sitl_server(name, tmp_path, readme_port):
         server = Server(command, folder)
         try:
             with MavClient(SITL_ADDR, key=key if name == "sitl-serve-signing" else None) as c:
-                c.heartbeat()
-                hb = c.wait_for("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=10.0)
-                assert hb.type == mav.MAV_TYPE_QUADROTOR
-                if name == "sitl-serve-lockstep":
+                hb = None
+                for _ in range(10):  # an emulated radio may lose a heartbeat either way
+                    c.heartbeat()
+                    try:
+                        hb = c.wait_for("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=2.0)
+                        break
+                    except AssertionError:
+                        continue
+                assert hb is not None and hb.type == mav.MAV_TYPE_QUADROTOR
+                if name == "sitl-serve-lockstep" or (name == "sitl-serve-link" and "--lockstep" in command):
                     c.setpoint(5)
                     c.wait_ack_ms(5)
                 if name == "sitl-serve-signing":

@@ -29,7 +29,7 @@ def bad_content_frames(c: MavClient, rng: random.Random) -> list[bytes]:
         c.encode(mav.MAVLink_command_long_message(1, 1, 12345, 0, 0, 0, 0, 0, 0, 0, 0)),
         c.encode(mav.MAVLink_command_long_message(1, 1, 31010, 0, NAN, 0, 0, 0, 0, 0, 0)),
         c.encode(mav.MAVLink_command_long_message(1, 1, 31011, 0, INF, 0, 0, 0, 0, 0, 0)),
-        c.encode(mav.MAVLink_command_long_message(1, 1, 400, 0, 1, NAN, 0, 0, 0, 0, 0)),
+        c.encode(mav.MAVLink_command_long_message(1, 1, 400, 0, NAN, 0, 0, 0, 0, 0, 0)),
         c.encode(mav.MAVLink_command_long_message(1, 1, 400, 0, 7, 0, 0, 0, 0, 0, 0)),
         c.encode(mav.MAVLink_command_long_message(1, 1, 31010, 0, 1e30, 0, 0.1, 10, 0, 0, 0)),
         c.encode(mav.MAVLink_command_long_message(1, 1, 31010, 0, -1, 0, 0.1, 10, 0, 0, 0)),

@@ -167,7 +167,7 @@ def _refuse_common(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.campaign.execute import Progress, RowSink, run_dask, run_local
+    from sitl.campaign.execute import ClusterError, Progress, RowSink, run_dask, run_local
     from sitl.campaign.runner import RunRow
     from sitl.campaign.summary import box_plots, summary_markdown
 
@@ -199,12 +199,19 @@ def run(args: argparse.Namespace) -> int:
                 outcome = run_dask(runs, campaign.scenario, campaign.base_params, args.scheduler, on_rows)
             else:
                 outcome = run_local(runs, campaign.scenario, campaign.base_params, workers, on_rows)
-        except OSError as exc:
+        except ClusterError as exc:
             sink.close()
-            sys.stderr.write(f"sitl campaign: error: {exc}\n")
-            return EXIT_FAILED
-        sink.close()
+            failed = str(exc)
+        else:
+            failed = ""
+            sink.close()
         finished = sink.rows
+    if failed:
+        if not finished:
+            csv_path.unlink(missing_ok=True)  # a header alone would look like an empty campaign
+        sys.stderr.write(f"sitl campaign: error: {failed}"
+                         + (f" ({len(finished)} finished rows kept in {csv_path})" if finished else "") + "\n")
+        return EXIT_FAILED
     wall = time.monotonic() - t0
     rows = [finished[k] for k in sorted(finished)]
     figures = box_plots(rows, out)
