@@ -7,8 +7,8 @@ Flies the same campaign (pid, cdrc, rdcdrc x the seeds, paper preset, no varied 
 (sitl.campaign.execute.run_local, as `sitl campaign` does) with 1 and then 2 processes,
 alternating when repeated, prints runs per minute, seconds per run, the speed-up and the
 workers' CPU seconds per run, and checks that both gave the same runs.csv bytes. The
-machine's load decides the wall figures: say what else ran. --preset-file F puts F's values under every run (presets/hard-plant.toml:
-the hard plant's cost).
+machine's load decides the wall figures: say what else ran. --preset-file F puts F's
+values under every run (presets/hard-plant.toml: the hard plant's cost).
 """
 
 from __future__ import annotations

@@ -112,6 +112,9 @@ KINDS: tuple[Kind, ...] = (
          r"(?: --param [A-Z0-9_]+=[\d.]+| --preset-file presets/[\w.-]+\.toml)+",
          "run to its exit", "exit 0; the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC; no onboard log",
          made="presets/: a copy of the repo's presets/ folder"),
+    Kind("sitl-campaign", r"\.venv/bin/sitl campaign campaigns/[\w.-]+\.toml --out [\w-]+",
+         "run to its exit", "exit 0; OUT/runs.csv has one row per run with the contract's columns, OUT/summary.md "
+         "and the box plots exist", made="campaigns/ and presets/: copies of the repo's folders"),
     Kind("gcs-link-budget", r"\.venv/bin/gcs link-budget --profile [\w-]+",
          "run to its exit", "exit 0; the SET_ATTITUDE_TARGET row reads 51 bytes, 200/s, 102,000 bit/s; a line says "
          "how many setpoints of 200 per second get through"),
@@ -315,6 +318,26 @@ def test_sitl_sim_plant(command, tmp_path):
     done = run(command, folder)
     assert_paper_table(done.stdout)
     assert not logs(folder, "sitl-*.mcap") and "onboard log:" not in done.stdout
+
+
+@pytest.mark.parametrize("command", commands_of("sitl-campaign"))
+def test_sitl_campaign(command, tmp_path):
+    import csv
+
+    from sitl.campaign.spec import parse_spec
+
+    folder = fresh_folder(tmp_path)
+    shutil.copytree(REPO / "campaigns", folder / "campaigns")
+    shutil.copytree(REPO / "presets", folder / "presets")
+    spec_path, out = re.fullmatch(r"\S+ campaign (\S+) --out (\S+)", command).groups()
+    n_runs = parse_spec((folder / spec_path).read_text(), str(folder / spec_path)).n_runs
+    run(command, folder, timeout_s=600.0)
+    with open(folder / out / "runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == n_runs and [r["run"] for r in rows] == [str(i) for i in range(n_runs)]
+    assert {"controller", "preset", "seed", "max_abs_error_true_deg_pitch", "diverged"} <= set(rows[0])
+    assert (folder / out / "summary.md").read_text().strip()
+    assert list((folder / out).glob("*.png"))
 
 
 @pytest.mark.parametrize("command", commands_of("gcs-link-budget"))

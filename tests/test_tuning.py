@@ -238,6 +238,7 @@ def test_no_feasible_trial_exits_1_and_writes_nothing(capsys, short_scenario, tm
     (["--param", "CDRC_K2=5"], "CDRC_K2: set by the tuner"),
     (["--seeds", "1,x"], "--seeds '1,x'"),
     (["--trials", "0"], "--trials 0"),
+    (["--duration-s", "10"], "--duration-s 10: give a time in (0, 3] s"),
 ])
 def test_bad_input_is_one_line_and_exit_2(capsys, short_scenario, tmp_path, extra, message):
     out = tmp_path / "x.toml"

@@ -23,8 +23,13 @@ import shlex
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from protocol.params import ParamError
+
+if TYPE_CHECKING:
+    from sitl.tuning.optimise import Progress
+    from sitl.tuning.problem import TrialResult
 
 EXIT_INFEASIBLE = 1
 
@@ -95,14 +100,13 @@ def _base_overrides(args: argparse.Namespace) -> tuple[dict[str, float], set[str
     return base, explicit
 
 
-def _stderr_progress(write: Callable[[str], object]) -> Callable[..., None]:
-    def progress(i: int, n: int, trial: object, best: object, elapsed_s: float) -> None:
-        from sitl.tuning.problem import TrialResult
+def _stderr_progress(write: Callable[[str], object]) -> Progress:
+    """One line per trial: its figures, whether it is feasible, the best so far, the ETA."""
 
-        assert isinstance(trial, TrialResult)
+    def progress(i: int, n: int, trial: TrialResult, best: TrialResult | None, elapsed_s: float) -> None:
         eta_s = elapsed_s / i * (n - i)
         robust = ", ".join(f"{e:.1f}" for e in trial.robust_error_deg)
-        best_txt = f"{best.objective_deg:.3f} deg" if isinstance(best, TrialResult) else "none feasible yet"
+        best_txt = f"{best.objective_deg:.3f} deg" if best is not None else "none feasible yet"
         write(f"trial {i:>3}/{n}: objective {trial.objective_deg:7.3f} deg  chatter {trial.chatter_rad_s2:6.3f}"
               f"/{trial.chatter_budget_rad_s2:g}  robust [{robust}]/{trial.diverged_error_deg:g} deg  "
               f"{'feasible  ' if trial.feasible else 'infeasible'}  best {best_txt}  "
