@@ -303,23 +303,8 @@ class MavEndpoint:
         """Send several messages, in order, packing consecutive frames for one address into one
         datagram of at most MAX_BATCH_BYTES (MAVLink over UDP allows several frames per datagram;
         pymavlink, MAVProxy and QGroundControl parse them). Fewer syscalls per tick."""
-        pending: dict[Address, list[bytes]] = {}
-        sizes: dict[Address, int] = {}
-        peers = list(self.peers)
-        for msg, also in items:
-            buf = self.encode(msg)
-            targets = peers if also is None or also in self.peers else peers + [also]
-            for addr in targets:
-                size = sizes.get(addr, 0)
-                if size + len(buf) > MAX_BATCH_BYTES and size:
-                    self._sendto(b"".join(pending[addr]), addr)
-                    pending[addr] = []
-                    size = 0
-                pending.setdefault(addr, []).append(buf)
-                sizes[addr] = size + len(buf)
-        for addr, bufs in pending.items():
-            if bufs:
-                self._sendto(b"".join(bufs), addr)
+        encode = self.encode
+        self.send_frames(OutFrame(msg, encode(msg), also) for msg, also in items)
 
     def send_to(self, msg: mav.MAVLink_message, addr: Address) -> None:
         self._sendto(self.encode(msg), addr)

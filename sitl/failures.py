@@ -115,7 +115,7 @@ class FailureDecision:
 
     @property
     def accepted(self) -> bool:
-        return self.result == mav.MAV_RESULT_ACCEPTED
+        return bool(self.result == mav.MAV_RESULT_ACCEPTED)
 
 
 def _whole(x: float) -> int | None:

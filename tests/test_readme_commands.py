@@ -108,7 +108,7 @@ KINDS: tuple[Kind, ...] = (
          r"(?: --link [\w-]+)?",
          "run to its exit", "exit 0; per run three axis lines of finite max |e| and an onboard log that "
          "reads as MCAP with /fc/control; with --compare the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC"),
-    Kind("sitl-sim-plant", r"\.venv/bin/sitl sim --scenario [\w.-]+ --compare --no-log"
+    Kind("sitl-sim-plant", r"\.venv/bin/sitl sim --scenario [\w.-]+ --compare --no-log(?: --baselines \w+)?"
          r"(?: --param [A-Z0-9_]+=[\d.]+| --preset-file presets/[\w.-]+\.toml)+",
          "run to its exit", "exit 0; the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC; no onboard log",
          made="presets/: a copy of the repo's presets/ folder"),

@@ -276,3 +276,26 @@ def test_the_rdcdrc_file_sets_only_rdcdrc_rows():
     preset = load_preset_file(REPO / "presets" / "tuned-rdcdrc.toml")
     assert "made by: sitl tune --controller rdcdrc --scenario paper-2" in preset.header
     assert {spec(n).group for n in preset.values} == {"rdcdrc"}
+
+
+@pytest.mark.parametrize("controller", ["pid", "cdrc", "rdcdrc"])
+def test_the_hard_plant_files_were_tuned_on_the_hard_plant(controller):
+    preset = load_preset_file(REPO / "presets" / f"tuned-hard-{controller}.toml")
+    hard = load_preset_file(REPO / "presets" / "hard-plant.toml").values
+    assert f"--preset-file presets/hard-plant.toml --out presets/tuned-hard-{controller}.toml" in preset.header
+    base = next(line for line in preset.header.splitlines() if line.startswith("base overrides"))
+    for name, value in hard.items():
+        if value != spec(name).default:
+            assert f"{name}={value:g}" in base, name
+    assert {spec(n).group for n in preset.values} == {controller}
+
+
+def test_the_fair_tuned_preset_is_the_union_of_the_three_tuned_files():
+    """presets/tuned-fair.toml (the studies' second preset) cannot drift from `sitl tune`'s outputs."""
+    from protocol.presets import load_preset_file
+
+    repo = Path(__file__).resolve().parents[1] / "presets"
+    union: dict[str, float] = {}
+    for c in ("pid", "cdrc", "rdcdrc"):
+        union.update(load_preset_file(repo / f"tuned-{c}.toml").values)
+    assert load_preset_file(repo / "tuned-fair.toml").values == union

@@ -194,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
             sink.add(rows)
             progress.add(rows)
 
+        outcome = None
         try:
             if args.scheduler:
                 outcome = run_dask(runs, campaign.scenario, campaign.base_params, args.scheduler, on_rows)
@@ -212,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"sitl campaign: error: {failed}"
                          + (f" ({len(finished)} finished rows kept in {csv_path})" if finished else "") + "\n")
         return EXIT_FAILED
+    assert outcome is not None  # no ClusterError: a run_* returned
     wall = time.monotonic() - t0
     rows = [finished[k] for k in sorted(finished)]
     figures = box_plots(rows, out)
