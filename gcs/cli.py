@@ -705,6 +705,8 @@ def _err_console() -> Any:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
+    from protocol.metrics import format_metrics_table
+
     controller = _controller(args.controller)
     inputs = _load_inputs(args)
     err = _err_console()
@@ -722,13 +724,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
     mode = "lockstep" if args.lockstep else "real time"
     human = format_run_table(run, f"{inputs.scenario.name} / {controller.upper()} ({mode}, baselines "
                                   f"{args.baselines}): tracking error from the recording")
+    human += "\n\n" + format_metrics_table({controller: run.metrics}, "Every metric the telemetry gives:")
     human += "\nrecording: " + ("none (--no-record)" if args.no_record else str(path))
     _write_results(args, [run], human, err)
     return EXIT_OK
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from protocol.metrics import format_table
+    from protocol.metrics import format_metrics_table, format_table
 
     controllers = [_controller(c) for c in args.controllers.split(",") if c.strip()]
     if not controllers:
@@ -754,6 +757,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     title = (f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, baselines "
              f"{args.baselines}, {'lockstep' if args.lockstep else 'real time'}, from the recordings)")
     human = format_table({c: _error_stats(r) for c, r in runs.items()}, scenario.paper_max_error_deg or None, title)
+    human += "\n\n" + format_metrics_table({c: r.metrics for c, r in runs.items()},
+                                          "Every metric the telemetry gives:")
     for ctrl, path in paths.items():
         human += f"\nrecording {ctrl}: " + ("none (--no-record)" if args.no_record else str(path))
     _write_results(args, list(runs.values()), human, err)

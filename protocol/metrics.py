@@ -16,15 +16,24 @@ import numpy as np
 
 from protocol.results import (
     AXIS_NAMES,
+    CHATTER_RMS,
+    EFFORT_RMS,
     MAX_ABS_ERROR_DEG,
+    MAX_ABS_ERROR_TRUE_DEG,
+    METRIC_NAMES,
+    OVERSHOOT_PCT,
     RMS_ERROR_DEG,
+    RMS_ERROR_TRUE_DEG,
+    SATURATION_PCT,
+    SETTLING_S,
     FlightMetrics,
     FlightSeries,
     flight_metrics,
     tracking_errors_rad,
 )
 
-__all__ = ["AXIS_NAMES", "ErrorStats", "error_stats", "format_table", "settling_times_s", "tracking_errors_rad"]
+__all__ = ["AXIS_NAMES", "METRIC_LABELS", "ErrorStats", "error_stats", "format_metrics_table", "format_table",
+           "settling_times_s", "tracking_errors_rad"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,4 +122,38 @@ def format_table(columns: Mapping[str, Column], paper: Mapping[str, tuple[float,
         lines.append(f"{axis.capitalize():<14}" + "".join(f"{c:>18}" for c in cells))
     if paper:
         lines.append("(in parentheses: the paper's figure)")
+    return "\n".join(lines)
+
+
+#: how the console tables name each metric (its definition: protocol.results, docs/architecture.md)
+METRIC_LABELS: Mapping[str, str] = {
+    MAX_ABS_ERROR_DEG: "max |e| (deg)",
+    RMS_ERROR_DEG: "RMS e (deg)",
+    MAX_ABS_ERROR_TRUE_DEG: "max |e| true (deg)",
+    RMS_ERROR_TRUE_DEG: "RMS e true (deg)",
+    EFFORT_RMS: "effort RMS u_D (rad/s2)",
+    CHATTER_RMS: "chatter RMS du_D (rad/s2)",
+    SATURATION_PCT: "saturation (%)",
+    SETTLING_S: "settling 2 % (s)",
+    OVERSHOOT_PCT: "overshoot (%)",
+}
+
+
+def _triple(values: tuple[float | None, float | None, float | None]) -> str:
+    return " / ".join("n/a" if v is None or not math.isfinite(v) else f"{v:.2f}" for v in values)
+
+
+def format_metrics_table(columns: Mapping[str, FlightMetrics], title: str = "") -> str:
+    """Every metric the runs have (protocol.results.METRIC_NAMES order), one row each, one
+    column per run with its roll / pitch / yaw values; a metric no run has is left out (a
+    source that cannot give it), one that some runs lack reads n/a there."""
+    names = list(columns)
+    cells = {n: {m: _triple(v.as_tuple()) for m in METRIC_NAMES if (v := columns[n].get(m)) is not None}
+             for n in names}
+    rows = [m for m in METRIC_NAMES if any(m in cells[n] for n in names)]
+    width = max([len(c) for n in names for c in cells[n].values()] + [len(n) for n in names] + [8]) + 2
+    lines = [title] if title else []
+    lines.append(f"{'Metric (roll / pitch / yaw)':<28}" + "".join(f"{n.upper():>{width}}" for n in names))
+    for m in rows:
+        lines.append(f"{METRIC_LABELS[m]:<28}" + "".join(f"{cells[n].get(m, 'n/a'):>{width}}" for n in names))
     return "\n".join(lines)

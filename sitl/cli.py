@@ -82,7 +82,7 @@ def _run_server(args: argparse.Namespace) -> int:
 
 
 def _run_sim(args: argparse.Namespace) -> int:
-    from protocol.metrics import format_table
+    from protocol.metrics import format_metrics_table, format_table
     from protocol.results import AXIS_NAMES, results_document
     from sitl.offline import OfflineFlightError, run_offline
     from sitl.onboard_log import OnboardLog, default_log_path
@@ -138,6 +138,8 @@ def _run_sim(args: argparse.Namespace) -> int:
                  f"baselines {args.baselines})")
         human.write("\n" + format_table({c: r.metrics for c, r in runs.items()},
                                         scenario.paper_max_error_deg or None, title) + "\n")
+    human.write("\n" + format_metrics_table({c: r.metrics for c, r in runs.items()},
+                                            "Every metric (true = the true attitude, not the estimate):") + "\n")
     if args.json:
         sys.stdout.write(results_document([r.run_result() for r in runs.values()]) + "\n")
     return 0

@@ -21,7 +21,20 @@ from textual.widgets import Footer, Static
 from gcs.tui.messages import ScenarioResult
 from gcs.tui.model import GroundStation
 from protocol.controllers import controllers
-from protocol.results import AXIS_NAMES, EFFORT_RMS, MAX_ABS_ERROR_DEG, RMS_ERROR_DEG, FlightMetrics
+from protocol.results import (
+    AXIS_NAMES,
+    CHATTER_RMS,
+    EFFORT_RMS,
+    MAX_ABS_ERROR_DEG,
+    MAX_ABS_ERROR_TRUE_DEG,
+    METRIC_NAMES,
+    OVERSHOOT_PCT,
+    RMS_ERROR_DEG,
+    RMS_ERROR_TRUE_DEG,
+    SATURATION_PCT,
+    SETTLING_S,
+    FlightMetrics,
+)
 
 #: the flights shown side by side (the newest)
 SIDE_BY_SIDE_MAX = 6
@@ -104,10 +117,20 @@ def comparison_tables(results: list[ScenarioResult]) -> list[str]:
     return out
 
 
+#: each metric's row label (at most 10 characters, the axis follows) and format in the side-by-side view
+_SHORT: dict[str, tuple[str, str]] = {
+    MAX_ABS_ERROR_DEG: ("max |e| deg", ".3f"), RMS_ERROR_DEG: ("RMS e deg", ".3f"),
+    MAX_ABS_ERROR_TRUE_DEG: ("max|e|true", ".3f"), RMS_ERROR_TRUE_DEG: ("RMS true", ".3f"),
+    EFFORT_RMS: ("RMS u_D", ".2f"), CHATTER_RMS: ("chatter", ".2f"), SATURATION_PCT: ("satur. %", ".2f"),
+    SETTLING_S: ("settle s", ".2f"), OVERSHOOT_PCT: ("oversh. %", ".1f"),
+}
+
+
 def flights_side_by_side(results: list[ScenarioResult], limit: int = SIDE_BY_SIDE_MAX) -> str:
     """The newest `limit` flights as columns (oldest on the left): what flew, whether it
-    completed, whether something was added by hand, then per axis max |error| and RMS error
-    (deg) and RMS u_D (rad/s^2)."""
+    completed, whether something was added by hand, then per axis every metric the flights
+    have (protocol.results.METRIC_NAMES order: telemetry gives the errors, effort, saturation,
+    and for steps settling and overshoot)."""
     shown = results[-limit:]
     first = len(results) - len(shown) + 1
     width = 16
@@ -118,8 +141,9 @@ def flights_side_by_side(results: list[ScenarioResult], limit: int = SIDE_BY_SID
             f"{'complete':<16}" + "".join(f"{'yes' if r.ok else 'NO':>{width}}" for r in shown),
             f"{'by hand':<16}" + "".join(f"{(str(len(r.manual)) + ' change(s)') if r.manual else '-':>{width}}"
                                          for r in shown)]
-    for label, name, fmt in (("max |e| deg", MAX_ABS_ERROR_DEG, ".3f"), ("RMS e deg", RMS_ERROR_DEG, ".3f"),
-                             ("RMS u_D", EFFORT_RMS, ".2f")):
+    present = [n for n in METRIC_NAMES if any(r.metrics is not None and r.metrics.get(n) is not None for r in shown)]
+    for name in present:
+        label, fmt = _SHORT[name]
         for ax, axis in enumerate(AXIS_NAMES):
             cells = [_cell(_axis(r.metrics, name, ax), fmt) if r.metrics is not None else "n/a" for r in shown]
             rows.append(f"{label + ' ' + axis:<16}" + "".join(f"{c:>{width}}" for c in cells))
