@@ -370,17 +370,19 @@ def test_ctrl_c_keeps_the_finished_rows_and_says_partial(tmp_path):
     assert "INTERRUPTED" in err and "Traceback" not in err
 
 
-def test_the_shipped_studies_have_200_runs_per_controller_and_preset():
+def test_the_shipped_studies_have_256_runs_per_controller():
     from sitl.campaign.cli import load_campaign
 
     root = Path(__file__).resolve().parent.parent
     default = load_campaign(str(root / "campaigns" / "study-default.toml"))
     hard = load_campaign(str(root / "campaigns" / "study-hard.toml"))
+    fair = "../presets/tuned-fair.toml"
     for c in (default, hard):
-        assert len(c.runs) == 1200
+        assert len(c.runs) == 768
         per = {(r.controller, r.preset) for r in c.runs}
-        assert per == {(k, p) for k in ("pid", "cdrc", "rdcdrc") for p in ("paper", "tuned")}
-        assert sum(1 for r in c.runs if (r.controller, r.preset) == ("cdrc", "tuned")) == 200
+        assert per == {(k, p) for k in ("pid", "cdrc", "rdcdrc") for p in ("paper", fair)}
+        assert sum(1 for r in c.runs if (r.controller, r.preset) == ("cdrc", fair)) == 128
+        assert sum(1 for r in c.runs if r.controller == "rdcdrc") == 256
     assert [r.varied for r in default.runs] == [r.varied for r in hard.runs]
     assert dict(default.base_params) == {}
     # the hard study = the default one with the hard-plant preset file under every run
