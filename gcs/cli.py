@@ -309,22 +309,13 @@ def _load_inputs(args: argparse.Namespace) -> FlightInputs:
 
 def _preset_and_link(args: argparse.Namespace) -> dict[str, float]:
     """The preset file's values, then the link profile's LINK_* values (UsageError if either is bad)."""
-    from protocol.link_profiles import link_profile
     from protocol.params import ParamError
-    from protocol.presets import load_preset_file
+    from protocol.presets import PresetFileError, option_values
 
-    out: dict[str, float] = {}
-    if args.preset_file:
-        try:
-            out.update(load_preset_file(args.preset_file).values)
-        except ParamError as exc:
-            raise UsageError(f"--preset-file: {exc}") from None
-    if args.link:
-        try:
-            out.update(link_profile(args.link))
-        except ParamError as exc:
-            raise UsageError(f"--link: {exc}") from None
-    return out
+    try:
+        return option_values(args.preset_file, args.link)
+    except ParamError as exc:
+        raise UsageError(f"{'--preset-file' if isinstance(exc, PresetFileError) else '--link'}: {exc}") from None
 
 
 def _parse_params(items: Sequence[str]) -> dict[str, float]:

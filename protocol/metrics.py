@@ -32,8 +32,8 @@ from protocol.results import (
     tracking_errors_rad,
 )
 
-__all__ = ["AXIS_NAMES", "METRIC_LABELS", "ErrorStats", "error_stats", "format_metrics_table", "format_table",
-           "settling_times_s", "tracking_errors_rad"]
+__all__ = ["AXIS_NAMES", "METRIC_LABELS", "ErrorStats", "MetricLabel", "error_stats", "format_metrics_table",
+           "format_table", "settling_times_s", "tracking_errors_rad"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,17 +125,27 @@ def format_table(columns: Mapping[str, Column], paper: Mapping[str, tuple[float,
     return "\n".join(lines)
 
 
-#: how the console tables name each metric (its definition: protocol.results, docs/architecture.md)
-METRIC_LABELS: Mapping[str, str] = {
-    MAX_ABS_ERROR_DEG: "max |e| (deg)",
-    RMS_ERROR_DEG: "RMS e (deg)",
-    MAX_ABS_ERROR_TRUE_DEG: "max |e| true (deg)",
-    RMS_ERROR_TRUE_DEG: "RMS e true (deg)",
-    EFFORT_RMS: "effort RMS u_D (rad/s2)",
-    CHATTER_RMS: "chatter RMS du_D (rad/s2)",
-    SATURATION_PCT: "saturation (%)",
-    SETTLING_S: "settling 2 % (s)",
-    OVERSHOOT_PCT: "overshoot (%)",
+@dataclass(frozen=True, slots=True)
+class MetricLabel:
+    """How tables name a metric: in full, in at most 10 characters (the TUI's side-by-side
+    view, where the axis follows), and the format of its value there."""
+
+    long: str
+    short: str
+    fmt: str
+
+
+#: how the tables name each metric (its definition: protocol.results, docs/architecture.md)
+METRIC_LABELS: Mapping[str, MetricLabel] = {
+    MAX_ABS_ERROR_DEG: MetricLabel("max |e| (deg)", "max |e| deg", ".3f"),
+    RMS_ERROR_DEG: MetricLabel("RMS e (deg)", "RMS e deg", ".3f"),
+    MAX_ABS_ERROR_TRUE_DEG: MetricLabel("max |e| true (deg)", "max|e|true", ".3f"),
+    RMS_ERROR_TRUE_DEG: MetricLabel("RMS e true (deg)", "RMS true", ".3f"),
+    EFFORT_RMS: MetricLabel("effort RMS u_D (rad/s2)", "RMS u_D", ".2f"),
+    CHATTER_RMS: MetricLabel("chatter RMS du_D (rad/s2)", "chatter", ".2f"),
+    SATURATION_PCT: MetricLabel("saturation (%)", "satur. %", ".2f"),
+    SETTLING_S: MetricLabel("settling 2 % (s)", "settle s", ".2f"),
+    OVERSHOOT_PCT: MetricLabel("overshoot (%)", "oversh. %", ".1f"),
 }
 
 
@@ -155,5 +165,5 @@ def format_metrics_table(columns: Mapping[str, FlightMetrics], title: str = "") 
     lines = [title] if title else []
     lines.append(f"{'Metric (roll / pitch / yaw)':<28}" + "".join(f"{n.upper():>{width}}" for n in names))
     for m in rows:
-        lines.append(f"{METRIC_LABELS[m]:<28}" + "".join(f"{cells[n].get(m, 'n/a'):>{width}}" for n in names))
+        lines.append(f"{METRIC_LABELS[m].long:<28}" + "".join(f"{cells[n].get(m, 'n/a'):>{width}}" for n in names))
     return "\n".join(lines)

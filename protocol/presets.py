@@ -14,6 +14,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol.link_profiles import link_profile
 from protocol.params import ParamError, spec
 
 
@@ -74,6 +75,18 @@ def load_preset_file(path: str | Path) -> PresetFile:
     except (OSError, UnicodeDecodeError) as exc:
         raise PresetFileError(f"{p}: cannot read the preset file: {exc}") from None
     return parse_preset_text(text, p)
+
+
+def option_values(preset_file: str | Path | None, link: str | None) -> dict[str, float]:
+    """What `--preset-file FILE` and `--link PROFILE` set, in that order (the file's values, then
+    the profile's LINK_* values): the one composition `sitl`, `sitl sim`, campaigns and `gcs
+    fly`/`compare` share. PresetFileError for a bad file, ParamError for an unknown profile."""
+    out: dict[str, float] = {}
+    if preset_file:
+        out.update(load_preset_file(preset_file).values)
+    if link:
+        out.update(link_profile(link))
+    return out
 
 
 def format_preset_file(values: dict[str, float], header_lines: list[str]) -> str:

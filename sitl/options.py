@@ -13,9 +13,9 @@ import argparse
 from collections.abc import Sequence
 
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT
-from protocol.link_profiles import PROFILE_NAMES, link_profile
+from protocol.link_profiles import PROFILE_NAMES
 from protocol.params import PRESET_NAMES, ParamError, ParamStore, preset_index
-from protocol.presets import load_preset_file
+from protocol.presets import option_values
 from runtime.realtime import DEFAULT_SPIN_NS
 
 DEFAULT_SWITCH_INTERVAL_US = 100.0
@@ -41,10 +41,7 @@ def build_params(baselines: str, assignments: Sequence[str], seed: int | None,
     link profile's LINK_* values, then SIM_SEED, then each --param in order."""
     store = ParamStore()
     store.set("CTRL_PRESET", preset_index(baselines))
-    if preset_file:
-        store.update(load_preset_file(preset_file).values)
-    if link:
-        store.update(dict(link_profile(link)))
+    store.update(option_values(preset_file, link))
     if seed is not None:
         store.set("SIM_SEED", seed)
     store.update(parse_param_assignments(assignments))

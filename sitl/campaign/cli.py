@@ -25,9 +25,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol.link_profiles import link_profile
 from protocol.params import ParamError
-from protocol.presets import load_preset_file
+from protocol.presets import load_preset_file, option_values
 from protocol.scenario import Scenario, ScenarioError, load_scenario
 from sitl.campaign.spec import (
     RESERVED_PARAMS,
@@ -100,10 +99,7 @@ def load_campaign(path: str, *, param: Sequence[str] = (), preset_file: str | No
         except ParamError as exc:
             raise CampaignSpecError(
                 f"{_where(text, spec.source, 'base_preset_file')}: base_preset_file: {exc}") from None
-    if preset_file:
-        base.update(load_preset_file(preset_file).values)
-    if link:
-        base.update(dict(link_profile(link)))
+    base.update(option_values(preset_file, link))
     base.update(dict(spec.params))
     for name, value in parse_param_assignments(param).items():
         if name in RESERVED_PARAMS:

@@ -21,20 +21,8 @@ from textual.widgets import Footer, Static
 from gcs.tui.messages import ScenarioResult
 from gcs.tui.model import GroundStation
 from protocol.controllers import controllers
-from protocol.results import (
-    AXIS_NAMES,
-    CHATTER_RMS,
-    EFFORT_RMS,
-    MAX_ABS_ERROR_DEG,
-    MAX_ABS_ERROR_TRUE_DEG,
-    METRIC_NAMES,
-    OVERSHOOT_PCT,
-    RMS_ERROR_DEG,
-    RMS_ERROR_TRUE_DEG,
-    SATURATION_PCT,
-    SETTLING_S,
-    FlightMetrics,
-)
+from protocol.metrics import METRIC_LABELS
+from protocol.results import AXIS_NAMES, EFFORT_RMS, MAX_ABS_ERROR_DEG, METRIC_NAMES, RMS_ERROR_DEG, FlightMetrics
 
 #: the flights shown side by side (the newest)
 SIDE_BY_SIDE_MAX = 6
@@ -117,15 +105,6 @@ def comparison_tables(results: list[ScenarioResult]) -> list[str]:
     return out
 
 
-#: each metric's row label (at most 10 characters, the axis follows) and format in the side-by-side view
-_SHORT: dict[str, tuple[str, str]] = {
-    MAX_ABS_ERROR_DEG: ("max |e| deg", ".3f"), RMS_ERROR_DEG: ("RMS e deg", ".3f"),
-    MAX_ABS_ERROR_TRUE_DEG: ("max|e|true", ".3f"), RMS_ERROR_TRUE_DEG: ("RMS true", ".3f"),
-    EFFORT_RMS: ("RMS u_D", ".2f"), CHATTER_RMS: ("chatter", ".2f"), SATURATION_PCT: ("satur. %", ".2f"),
-    SETTLING_S: ("settle s", ".2f"), OVERSHOOT_PCT: ("oversh. %", ".1f"),
-}
-
-
 def flights_side_by_side(results: list[ScenarioResult], limit: int = SIDE_BY_SIDE_MAX) -> str:
     """The newest `limit` flights as columns (oldest on the left): what flew, whether it
     completed, whether something was added by hand, then per axis every metric the flights
@@ -143,7 +122,7 @@ def flights_side_by_side(results: list[ScenarioResult], limit: int = SIDE_BY_SID
                                          for r in shown)]
     present = [n for n in METRIC_NAMES if any(r.metrics is not None and r.metrics.get(n) is not None for r in shown)]
     for name in present:
-        label, fmt = _SHORT[name]
+        label, fmt = METRIC_LABELS[name].short, METRIC_LABELS[name].fmt
         for ax, axis in enumerate(AXIS_NAMES):
             cells = [_cell(_axis(r.metrics, name, ax), fmt) if r.metrics is not None else "n/a" for r in shown]
             rows.append(f"{label + ' ' + axis:<16}" + "".join(f"{c:>{width}}" for c in cells))
