@@ -190,8 +190,11 @@ def test_realtime_flight_records_link_stats_events(tmp_path):
     assert streaming and all(150.0 <= (ev.vehicle_sp_rate_hz or 0.0) <= 210.0 for ev in streaming[1:])
     # the same figures as the recorded SPRX frame they came from
     sprx = {p["time_usec"] // 1000: p for _lt, p in _recorded(rec, "/mavlink/rx/DEBUG_VECT") if p["name"] == "SPRX"}
-    for ev in stats:
-        assert ev.time_boot_ms is not None
+    # an event before the first SPRX frame arrived says so (nothing measured yet); every later one
+    # carries the vehicle time of the SPRX it came from
+    measured = [ev for ev in stats if ev.time_boot_ms is not None]
+    assert measured and measured[-1] is last
+    for ev in measured:
         p = sprx[ev.time_boot_ms]
         assert (ev.vehicle_sp_rate_hz, ev.vehicle_sp_refused) == (p["x"], int(p["z"]))
     assert "the vehicle received setpoints at" in out.stderr
