@@ -203,6 +203,11 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
         c.setpoint(0)
         c.wait_ack_ms(0)
         assert c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        # a heartbeat timeout of 30 s: on vehicle time it would fire in the 66 s flown below; on wall
+        # time it does not, even on a busy machine (the flight takes a few seconds of wall time)
+        since = c.mark()
+        c.param_set("FS_HB_TIMEOUT", 30.0)
+        assert c.wait_for("PARAM_VALUE", lambda m: m.param_id == "FS_HB_TIMEOUT", since=since).param_value == 30.0
         since = c.mark()
         for k in range(1, 1321):  # vehicle time 0 .. 6.6 s
             c.setpoint(5 * k)
@@ -217,7 +222,7 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
         assert count("SYSTEM_TIME") == 1320
         att = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE"]
         assert att == [66 * i for i in range(100)]
-        # 60 s of vehicle time in well under the 5 s heartbeat timeout: still armed
+        # 60 s more of vehicle time, well within the 30 s wall-time heartbeat timeout: still armed
         for k in range(1321, 13201):
             c.setpoint(5 * k)
             if k % 20 == 0:
