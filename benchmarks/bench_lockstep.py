@@ -1,12 +1,24 @@
-"""Benchmark: a scenario flown over UDP against `sitl --lockstep`, wall time (target <= 2.5 s for 60 s).
+"""Benchmark: lockstep through the GCS against the offline runner, side by side.
 
-    python benchmarks/bench_lockstep.py [--scenario paper-2] [--seconds 60] [--window 50] [--no-log]
+    python benchmarks/bench_lockstep.py [--rounds 3] [--parts fly,compare,stopwait] [--scenario paper-2]
 
-Starts the SITL as a child process, flies the scenario as the ground station does
-(setpoints every 5 ms of vehicle time, stamped with vehicle time; the scenario's load
-commands right after the setpoint of their tick; at most --window setpoints
-unacknowledged), and prints the wall time of the flight, the real-time factor, and
-the max errors from the onboard log next to the offline runner's (they must match).
+Three ratios, each measured in one run, the two sides alternating within a round (a, b;
+then b, a in the next round), repeated `--rounds` times; each line ends with the load
+average after it, and the summary gives the median ratio and its spread:
+
+- fly: `gcs fly --scenario S --lockstep` (recording on, the embedded SITL's onboard log
+  on, the progress bar drawn to a pipe, as the README runs it) against
+  `sitl sim --scenario S` (onboard log on), process start to exit. The onboard log of
+  the GCS's flight gives the same max errors as `sitl sim --json`, bit for bit, or the
+  line says DIFFERENT.
+- compare: `gcs compare --scenario S --lockstep` (three controllers) against
+  `sitl sim --scenario S --compare`, process start to exit.
+- stopwait: a stop-and-wait client (one SET_ATTITUDE_TARGET, then block until its
+  SYSTEM_TIME, then the next; one thread, headers parsed only) flying S against
+  `python -m sitl --lockstep`, from the first setpoint to the last acknowledgement,
+  against the offline runner's own wall time of the flight (`sitl sim`'s "simulated
+  in X s wall"); both with `--no-log`, then both with the onboard log on. The
+  stop-and-wait flight's onboard log gives the offline max errors bit for bit.
 """
 
 from __future__ import annotations
@@ -14,136 +26,146 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
+import statistics
 import struct
 import subprocess
 import sys
 import tempfile
-import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
-
-from protocol import telemetry as tm  # noqa: E402
-from protocol.mapping import max_total_thrust_n, thrust_to_normalised  # noqa: E402
-from protocol.params import ParamStore  # noqa: E402
-from protocol.scenario import Scenario, load_scenario  # noqa: E402
-
-SYSTEM_TIME_ID = mav.MAVLINK_MSG_ID_SYSTEM_TIME
-COMMAND_ACK_ID = mav.MAVLINK_MSG_ID_COMMAND_ACK
+BIN = Path(sys.executable).parent
+ENV = dict(os.environ, PYTHONPATH=str(REPO))
+_WALL_RE = re.compile(r"simulated in ([0-9.]+) s wall")
 
 
-class AckWatcher:
-    """Reads the SITL's datagrams on a thread; tracks the latest SYSTEM_TIME and COMMAND_ACKs.
+def loadavg() -> str:
+    try:
+        return Path("/proc/loadavg").read_text().split(" ", 3)[:3].__str__().replace("'", "")
+    except OSError:
+        return "?"
 
-    Only the MAVLink 2 header is decoded for other messages, so the client stays cheap.
-    """
 
-    def __init__(self, sock: socket.socket) -> None:
-        self.sock = sock
-        self.last_ms = -1
-        self.acks: list[tuple[int, int]] = []
-        self.frames = 0
-        self._cond = threading.Condition()
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+def timed(cmd: list[str], cwd: Path) -> tuple[float, subprocess.CompletedProcess[str]]:
+    """Run a command to its end; (wall s from start to exit, the finished process)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-800:]}")
+    return wall, proc
 
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data = self.sock.recv(65535)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
+
+def max_errors_from_json(text: str) -> dict[str, tuple[float, ...]]:
+    doc = json.loads(text)
+    return {r["controller"]: tuple(r["metrics"]["max_abs_error_deg"][a] for a in ("roll", "pitch", "yaw"))
+            for r in doc["runs"]}
+
+
+def onboard_max_errors(folder: Path) -> dict[str, tuple[float, ...]]:
+    """controller -> max |e| (deg) of each flight in the onboard logs in folder (gcs.flights)."""
+    from gcs.flights import SOURCE_ONBOARD, flight_result, flights_from_onboard
+
+    out: dict[str, tuple[float, ...]] = {}
+    for log in sorted(folder.glob("sitl-*.mcap")):
+        for fl in flights_from_onboard(log):
+            res = flight_result(fl, SOURCE_ONBOARD)
+            mx = res.metrics.get("max_abs_error_deg")
+            if mx is not None:
+                out[fl.controller or "?"] = tuple(float(x) for x in mx.as_tuple())  # type: ignore[arg-type]
+    return out
+
+
+def _same(a: dict[str, tuple[float, ...]], b: dict[str, tuple[float, ...]]) -> str:
+    return "bit-identical to offline" if a == b else f"DIFFERENT from offline: {a} vs {b}"
+
+
+# --- the parts -----------------------------------------------------------------------------------
+
+
+def run_offline_cmd(scenario: str, work: Path, compare: bool, log: bool = True) -> tuple[float, str, float]:
+    """(process wall s, --json text, the runner's own flight wall s of the last run)."""
+    d = work / ("sim-logs" if log else "sim-nolog")
+    d.mkdir(exist_ok=True)
+    cmd = [str(BIN / "sitl"), "sim", "--scenario", scenario, "--json"]
+    cmd += ["--compare"] if compare else []
+    cmd += ["--log-dir", str(d)] if log else ["--no-log"]
+    wall, proc = timed(cmd, work)
+    walls = [float(x) for x in _WALL_RE.findall(proc.stderr)]
+    return wall, proc.stdout, (walls[-1] if walls else float("nan"))
+
+
+def run_gcs_cmd(scenario: str, work: Path, compare: bool) -> tuple[float, Path]:
+    """(process wall s, the folder of its recordings and onboard logs)."""
+    d = Path(tempfile.mkdtemp(prefix="gcs-", dir=work))
+    cmd = [str(BIN / "gcs"), "compare" if compare else "fly", "--scenario", scenario, "--lockstep",
+           "--log-dir", str(d)]
+    wall, _ = timed(cmd, work)
+    return wall, d
+
+
+# --- the stop-and-wait client ----------------------------------------------------------------------
+
+
+def stop_and_wait(addr: tuple[str, int], scenario_name: str) -> float:
+    """Fly the scenario one setpoint at a time; the flight's wall s (first setpoint to the last ack)."""
+    from pymavlink.dialects.v20 import common as mav
+
+    from protocol import telemetry as tm
+    from protocol.mapping import max_total_thrust_n, thrust_to_normalised
+    from protocol.mavfast import pack_into
+    from protocol.params import ParamStore
+    from protocol.scenario import event_tick, load_scenario, tick_time_s
+
+    scenario = load_scenario(scenario_name)
+    p = ParamStore()
+    thrust = thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"],
+                                  max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.connect(addr)
+    sock.settimeout(5.0)
+    tx = mav.MAVLink(None, 255, 190)
+    system_time_id = mav.MAVLINK_MSG_ID_SYSTEM_TIME
+    ack_id = mav.MAVLINK_MSG_ID_COMMAND_ACK
+
+    def send(msg: mav.MAVLink_message) -> None:
+        sock.send(pack_into(msg, tx))  # pymavlink's bytes, less Python (the client should cost little)
+        tx.seq = (tx.seq + 1) % 256
+
+    def wait(pred: Callable[[int, bytes], bool]) -> None:
+        while True:
+            data = sock.recv(65535)
             i = 0
             while i + 12 <= len(data) and data[i] == 0xFD:
                 plen = data[i + 1]
-                signed = data[i + 2] & 1
                 msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-                payload = data[i + 10:i + 10 + plen]
-                self.frames += 1
-                if msgid == SYSTEM_TIME_ID:
-                    p = payload.ljust(12, b"\0")
-                    t_ms = struct.unpack_from("<I", p, 8)[0]
-                    with self._cond:
-                        self.last_ms = t_ms
-                        self._cond.notify_all()
-                elif msgid == COMMAND_ACK_ID:
-                    p = payload.ljust(3, b"\0")
-                    cmd, result = struct.unpack_from("<HB", p, 0)
-                    with self._cond:
-                        self.acks.append((cmd, result))
-                        self._cond.notify_all()
-                i += 10 + plen + 2 + (13 if signed else 0)
+                if pred(msgid, data[i + 10:i + 10 + plen]):
+                    return
+                i += 12 + plen + (13 if data[i + 2] & 1 else 0)
 
-    def wait_ms(self, t_ms: int, timeout: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while self.last_ms < t_ms:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f"no SYSTEM_TIME >= {t_ms} ms")
-                self._cond.wait(left)
+    def acked(t_ms: int) -> Callable[[int, bytes], bool]:
+        return lambda mid, pl: mid == system_time_id and struct.unpack_from("<I", pl.ljust(12, b"\0"), 8)[0] >= t_ms
 
-    def wait_ack(self, cmd: int, timeout: float = 5.0) -> int:
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                for c, r in self.acks:
-                    if c == cmd:
-                        self.acks.remove((c, r))
-                        return r
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f"no COMMAND_ACK for {cmd}")
-                self._cond.wait(left)
-
-    def stop(self) -> None:
-        self._stop = True
-
-
-def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: float) -> float:
-    """Fly the scenario in lockstep; returns the flight's wall time in s (arming to the last ack)."""
-    from protocol.scenario import event_tick, tick_time_s
-
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
-    sock.settimeout(0.2)
-    tx = mav.MAVLink(None, 255, 190)
-    watcher = AckWatcher(sock)
-
-    def send(msg) -> None:
-        sock.sendto(msg.pack(tx), addr)
-        tx.seq = (tx.seq + 1) % 256
-
-    def setpoint(t_ms: int, ref) -> None:
-        send(tm.setpoint_message(t_ms, ref, thrust_norm))
-
-    def command(cmd: int, *p: float) -> None:
-        q = list(p) + [0.0] * (7 - len(p))
+    def command(cmd: int, *params: float) -> None:
+        q = list(params) + [0.0] * (7 - len(params))
         send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *q))
+        wait(lambda mid, pl: mid == ack_id and struct.unpack_from("<H", pl.ljust(3, b"\0"))[0] == cmd)
 
-    def heartbeat() -> None:
-        send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-    heartbeat()
-    setpoint(0, scenario.reference_rad(0.0))
-    watcher.wait_ms(0)
+    send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    send(tm.setpoint_message(0, scenario.reference_rad(0.0), thrust))
+    wait(acked(0))
     command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    if watcher.wait_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM) != mav.MAV_RESULT_ACCEPTED:
-        raise RuntimeError("arming refused")
     n_ticks = int(round(scenario.duration_s * 1000))
     events = sorted(scenario.events, key=event_tick)
     ei = 0
     held = scenario.reference_rad(0.0)
-    k = 0
     t0 = time.perf_counter()
     last_hb = t0
     for tick in range(1, n_ticks + 1):
@@ -153,103 +175,106 @@ def fly(addr: tuple[str, int], scenario: Scenario, window: int, thrust_norm: flo
             continue
         if on_grid:
             held = scenario.reference_rad(tick_time_s(tick))  # the offline runner's time grid
-        setpoint(tick, held)
-        k += 1
+        send(tm.setpoint_message(tick, held, thrust))
+        wait(acked(tick))
         while ei < len(events) and event_tick(events[ei]) <= tick < n_ticks:
-            cmd, params = events[ei].command()  # what the event means, defined once (protocol.scenario)
+            cmd, params = events[ei].command()
             ei += 1
             command(cmd, *params)
-        if k >= window:
-            watcher.wait_ms(tick - 5 * window)
         now = time.perf_counter()
         if now - last_hb > 0.5:
-            heartbeat()
+            send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
             last_hb = now
-    watcher.wait_ms(n_ticks)
     wall = time.perf_counter() - t0
-    watcher.stop()
+    command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0)
     sock.close()
     return wall
 
 
-def read_max_errors_deg(log: Path) -> tuple[float, ...]:
-    """max |eta - eta_ref| per axis (deg) over the log's /fc/control (protocol.results.flight_metrics)."""
-    import numpy as np
-    import orjson
-    from mcap.reader import make_reader
-
-    from protocol.results import MAX_ABS_ERROR_DEG, FlightSeries, flight_metrics
-
-    eta, ref = [], []
-    with open(log, "rb") as f:
-        for _, _, msg in make_reader(f).iter_messages(topics=["/fc/control"]):
-            r = orjson.loads(msg.data)
-            eta.append(r["eta"])
-            ref.append(r["eta_ref"])
-    m = flight_metrics(FlightSeries(np.arange(len(eta), dtype=float), np.array(eta), np.array(ref)))
-    mx = m.get(MAX_ABS_ERROR_DEG)
-    assert mx is not None
-    return tuple(float(x) for x in mx.as_tuple())  # type: ignore[arg-type]
-
-
-def run_once(scenario: Scenario, window: int, log: bool, workdir: Path) -> dict:
-    p = ParamStore()
-    thrust = thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"],
-                                  max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
-    stats = workdir / "stats.json"
-    args = [sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep", "--stats-json", str(stats)]
-    args += ["--log-dir", str(workdir / "logs")] if log else ["--no-log"]
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+def run_stopwait(scenario: str, work: Path, log: bool) -> tuple[float, Path | None]:
+    d = Path(tempfile.mkdtemp(prefix="sw-", dir=work))
+    cmd = [sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep"]
+    cmd += ["--log-dir", str(d)] if log else ["--no-log"]
+    proc = subprocess.Popen(cmd, cwd=work, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
-        line = proc.stdout.readline().split()
-        host, _, port = line[-1].rpartition(":")
-        wall = fly((host, int(port)), scenario, window, thrust)
+        assert proc.stdout is not None
+        host, _, port = proc.stdout.readline().split()[-1].rpartition(":")
+        wall = stop_and_wait((host, int(port)), scenario)
     finally:
         proc.send_signal(2)
-        proc.wait(30)
-    out = {"wall_s": wall, "summary": json.loads(stats.read_text())}
-    if log:
-        (path,) = (workdir / "logs").glob("sitl-*.mcap")
-        out["log"] = path
-    return out
+        proc.wait(60)
+    return wall, d if log else None
 
 
-def main(argv=None) -> int:
+# --- main ----------------------------------------------------------------------------------------
+
+
+def _summary(name: str, ratios: list[float], target: float) -> str:
+    med = statistics.median(ratios)
+    return (f"  {name}: ratio median {med:.2f}x, spread {min(ratios):.2f}-{max(ratios):.2f}x over {len(ratios)} "
+            f"round(s) (target <= {target:g}x: {'met' if med <= target else 'missed'}); load {loadavg()}")
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="paper-2")
-    ap.add_argument("--seconds", type=float, default=None, help="fly only the first SECONDS of the scenario")
-    ap.add_argument("--window", type=int, default=50, help="setpoints in flight before waiting for an ack")
-    ap.add_argument("--no-log", action="store_true", help="run the SITL with --no-log only")
-    ap.add_argument("--repeat", type=int, default=2, help="runs per variant (the best is reported too)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds per part (the sides alternate)")
+    ap.add_argument("--parts", default="fly,compare,stopwait", help="comma-separated: fly, compare, stopwait")
     args = ap.parse_args(argv)
-    scenario = load_scenario(args.scenario)
-    if args.seconds is not None:
-        from dataclasses import replace
-
-        scenario = replace(scenario, duration_s=min(args.seconds, scenario.duration_s),
-                           events=tuple(e for e in scenario.events if e.at_s < args.seconds))
-    from sitl.offline import run_offline
-
-    offline = run_offline(scenario, "rdcdrc")
-    print(f"{scenario.name}, {scenario.duration_s:.0f} s of vehicle time over UDP in lockstep "
-          f"(window {args.window}); offline runner: {offline.wall_s:.2f} s")
-    variants = [("log off", False)] if args.no_log else [("onboard log on", True), ("log off", False)]
-    for name, log in variants:
-        walls = []
-        for r in range(args.repeat):
-            with tempfile.TemporaryDirectory() as d:
-                res = run_once(scenario, args.window, log, Path(d))
-                walls.append(res["wall_s"])
-                line = (f"  {name:<15} run {r + 1}: {res['wall_s']:.2f} s wall, "
-                        f"{scenario.duration_s / res['wall_s']:.1f}x real time")
-                if log:
-                    mx = read_max_errors_deg(res["log"])
-                    same = mx == offline.max_error_deg
-                    line += (f"; max |e| roll {mx[0]:.3f} pitch {mx[1]:.3f} yaw {mx[2]:.3f} deg "
-                             f"({'bit-identical to' if same else 'DIFFERENT from'} offline)")
-                print(line, flush=True)
-        print(f"  {name:<15} best {min(walls):.2f} s (target <= {2.5 * scenario.duration_s / 60:.2f} s)")
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    print(f"bench_lockstep: {args.scenario}, {args.rounds} round(s), load at start {loadavg()}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:
+        work = Path(tmp)
+        for part in parts:
+            if part in ("fly", "compare"):
+                compare = part == "compare"
+                ratios = []
+                label = "gcs compare --lockstep vs sitl sim --compare" if compare else \
+                    "gcs fly --lockstep vs sitl sim"
+                print(f"{part}: {label} (process start to exit, recording and onboard logs on)", flush=True)
+                for r in range(args.rounds):
+                    order = ("offline", "gcs") if r % 2 == 0 else ("gcs", "offline")
+                    res: dict[str, tuple[float, object]] = {}
+                    for side in order:
+                        if side == "offline":
+                            wall, text, _ = run_offline_cmd(args.scenario, work, compare)
+                            res[side] = (wall, text)
+                        else:
+                            wall, folder = run_gcs_cmd(args.scenario, work, compare)
+                            res[side] = (wall, folder)
+                    (w_off, text), (w_gcs, folder) = res["offline"], res["gcs"]
+                    same = _same(onboard_max_errors(folder), max_errors_from_json(str(text)))  # type: ignore[arg-type]
+                    ratios.append(w_gcs / w_off)
+                    print(f"  round {r + 1}: gcs {w_gcs:.2f} s, offline {w_off:.2f} s, ratio {w_gcs / w_off:.2f}x; "
+                          f"onboard log {same}; load {loadavg()}", flush=True)
+                print(_summary(part, ratios, 1.5), flush=True)
+            elif part == "stopwait":
+                print("stopwait: one setpoint, then its SYSTEM_TIME (flight wall) vs the offline runner's "
+                      "flight wall", flush=True)
+                for log in (False, True):
+                    ratios = []
+                    name = "logs on" if log else "--no-log"
+                    for r in range(args.rounds):
+                        order = ("offline", "sw") if r % 2 == 0 else ("sw", "offline")
+                        got: dict[str, tuple[float, object]] = {}
+                        for side in order:
+                            if side == "offline":
+                                _, text, run_wall = run_offline_cmd(args.scenario, work, False, log)
+                                got[side] = (run_wall, text)
+                            else:
+                                got[side] = run_stopwait(args.scenario, work, log)
+                        (w_off, text), (w_sw, folder) = got["offline"], got["sw"]
+                        note = ""
+                        if folder is not None:
+                            note = "; onboard log " + _same(onboard_max_errors(folder),  # type: ignore[arg-type]
+                                                            max_errors_from_json(str(text)))
+                        ratios.append(w_sw / w_off)
+                        print(f"  {name} round {r + 1}: stop-and-wait {w_sw:.2f} s, offline {w_off:.2f} s, ratio "
+                              f"{w_sw / w_off:.2f}x{note}; load {loadavg()}", flush=True)
+                    print(_summary(f"stopwait {name}", ratios, 2.0), flush=True)
+            else:
+                print(f"unknown part {part!r}", file=sys.stderr)
+                return 2
     return 0
 
 

@@ -13,7 +13,11 @@ mode's append() cost, and the lateness of a 1 kHz timing thread with and without
 background writer running. --sim: wall time of ``sitl sim --scenario paper-2
 --controller rdcdrc`` with and without its onboard log (budget: <= 1.9 s with it).
 
+--onboard-hours 1: a 1-hour onboard log (60 offline paper-2 flights back to back, one seed
+each), its size per hour and the 10 s window read (target <= 0.5 s).
+
     .venv/bin/python benchmarks/bench_log.py [--hours 1] [--keep DIR] [--no-onboard] [--read MCAP] [--sim]
+                                             [--onboard-hours 1]
 """
 
 from __future__ import annotations
@@ -233,22 +237,94 @@ def bench_onboard(folder: Path) -> None:
 
     log = OnboardLog(folder / "sitl-bench-bg.mcap", {}, background=True)
     t0 = time.perf_counter()
-    for rec in ticks[:20_000]:
+    for rec in ticks[:10_000]:  # within the ring: append never waits
         log.append(rec)
-    per = (time.perf_counter() - t0) / 20_000
+    per = (time.perf_counter() - t0) / 10_000
     log.close()
-    print(f"  background append(): {per * 1e6:.2f} us per call")
+    print(f"  background append() (into the writer process's ring): {per * 1e6:.2f} us per call; "
+          f"the writer process started in {log.start_s:.2f} s")
 
     seconds = 5.0
-    print(f"  1 kHz loop lateness (us), {seconds:g} s per run, alternating (this VM's own pauses set p99.9):")
+    print(f"  1 kHz loop lateness (us), {seconds:g} s per run, alternating (this VM's own pauses set p99.9); "
+          "the log in its writer process (now) and in a writer thread of the loop's process (before):")
+
+    def thread_opener(p: Path):
+        return open(p, "wb", buffering=0)  # an opener: the writer thread in this process
+
     for _ in range(3):
-        base = _timing_loop(seconds, lambda i: None)
-        log = OnboardLog(folder / "sitl-bench-jitter.mcap", {}, background=True)
-        with_log = _timing_loop(seconds, lambda i, log=log: log.append(ticks[i % len(ticks)]))
-        log.close()
-        for name, xs in (("loop alone       ", base), ("with log writer  ", with_log)):
+        rows = [("loop alone          ", _timing_loop(seconds, lambda i: None))]
+        for name, kw in (("with writer process ", {}), ("with writer thread  ", {"opener": thread_opener})):
+            log = OnboardLog(folder / "sitl-bench-jitter.mcap", {}, background=True, **kw)
+            rows.append((name, _timing_loop(seconds, lambda i, log=log: log.append(ticks[i % len(ticks)]))))
+            log.close()
+        for name, xs in rows:
             print(f"    {name} p50 {_pct(xs, 0.5):4.0f}  p99 {_pct(xs, 0.99):5.0f}  p99.9 {_pct(xs, 0.999):5.0f}  "
-                  f"max {max(xs):5.0f}")
+                  f"max {max(xs):5.0f}  late > 500 us {100 * sum(x > 500 for x in xs) / len(xs):.2f} %")
+        print(f"    (load average {os.getloadavg()[0]:.2f})")
+
+
+def _hour_of_flights(minutes: int):
+    """`minutes` paper-2 flights of rdcdrc offline, SIM_SEED 1, 2, ... (other sensor noise and
+    turbulence each minute), their ticks shifted to follow each other: one long onboard log."""
+    import dataclasses
+
+    from protocol.params import ParamStore
+    from protocol.scenario import load_scenario
+    from sitl.offline import run_offline
+
+    scenario = load_scenario("paper-2")
+    span_ns = int(scenario.duration_s * 1e9) + 1_000_000_000  # the flight and a second of margin
+    for k in range(minutes):
+        ticks = []
+        params = ParamStore()
+        params.set("SIM_SEED", k + 1)
+        run_offline(scenario, "rdcdrc", params, on_tick=ticks.append)
+        shift = k * span_ns
+        yield [dataclasses.replace(r, t_ns=r.t_ns + shift) for r in ticks], span_ns
+
+
+def bench_onboard_hour(folder: Path, hours: float, instants: int, keep: bool) -> None:
+    """A 1-hour onboard log (offline flights back to back, written as the SITL writes it):
+    its size per hour and the 10-s window read at random instants."""
+    from sitl.onboard_log import OnboardLog
+
+    minutes = max(1, round(hours * 60))
+    path = folder / "sitl-hour.mcap"
+    print(f"Onboard log: {minutes} paper-2 flights of 61 s back to back (rdcdrc, a seed each) -> {path}")
+    t0 = time.perf_counter()
+    log = OnboardLog(path, {"scenario": "paper-2", "mode": "bench"}, background=False)
+    span_total = 0
+    for ticks, span_ns in _hour_of_flights(minutes):
+        for i, rec in enumerate(ticks):
+            log.append(rec)
+            if i % 1000 == 999:
+                log.append_loop({"t_ns": rec.t_ns, "ticks": 1000})
+        span_total += span_ns
+    log.close()
+    wall = time.perf_counter() - t0
+    st = log.stats()
+    size = path.stat().st_size
+    hours_logged = st["ticks"] / 3.6e6
+    print(f"  {st['ticks']} ticks ({hours_logged:.3f} h of ticks), {st['chunks']} chunks, written in {wall:.0f} s "
+          f"(flights and encoding); error {st['error']}")
+    print(f"  file {size / 1e6:.1f} MB = {size / 1e6 / hours_logged:.0f} MB per hour of flight "
+          f"({size / st['ticks']:.0f} B per tick, 2 messages)")
+    rng = random.Random(3)
+    worst = 0.0
+    print("  10 s window around an instant (open + read, all topics decoded):")
+    for _ in range(instants):
+        at = rng.randrange(5_000_000_000, span_total - 5_000_000_000)
+        t_a = time.perf_counter()
+        with open_log(path) as rd:
+            t_b = time.perf_counter()
+            n = sum(1 for _ in iter_messages(rd, None, at - 5_000_000_000, at + 5_000_000_000))
+        t_c = time.perf_counter()
+        worst = max(worst, t_c - t_a)
+        print(f"    t = {at / 1e9:7.1f} s: open {(t_b - t_a) * 1e3:5.0f} ms + read {n} msgs {(t_c - t_b) * 1e3:5.0f} ms"
+              f" = {(t_c - t_a) * 1e3:5.0f} ms")
+    print(f"  worst open+seek+read: {worst:.3f} s (target <= 0.5 s)")
+    if not keep:
+        path.unlink()
 
 
 def bench_sim(folder: Path, repeats: int = 2) -> None:
@@ -282,12 +358,18 @@ def main(argv=None) -> int:
     parser.add_argument("--no-gcs", action="store_true", help="skip the GCS recording figures")
     parser.add_argument("--read", metavar="MCAP", type=Path, help="only time reading this (kept) recording")
     parser.add_argument("--sim", action="store_true", help="only time `sitl sim` with and without its log")
+    parser.add_argument("--onboard-hours", type=float, default=0.0, metavar="H",
+                        help="only write an H-hour onboard log (offline flights back to back), print its size "
+                             "and time the 10 s window read (deleted afterwards unless --keep)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.keep) if args.keep else Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         if args.sim:
             bench_sim(folder)
+            return 0
+        if args.onboard_hours > 0:
+            bench_onboard_hour(folder, args.onboard_hours, args.instants, keep=bool(args.keep))
             return 0
         if not args.no_onboard and args.read is None:
             bench_onboard(folder)

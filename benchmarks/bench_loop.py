@@ -5,16 +5,21 @@
 For each variant the SITL runs as a child process (`python -m sitl --listen 127.0.0.1:0
 --stats-json F ...`) and a client runs as another process on its own absolute-deadline
 loop (runtime.realtime.DeadlineScheduler): HEARTBEAT at 1 Hz, SET_ATTITUDE_TARGET at 200 Hz
-(a 0.5 Hz, 5 degree roll sine), arming after 0.25 s. When the client ends the SITL gets
+(a 0.5 Hz, 5 degree roll sine), arming after 0.25 s. With --repeat the variants alternate
+(a, b, a, b), each row ending with the load average after it. When the client ends the SITL gets
 SIGINT and writes its loop statistics; the table gives the period error (|start - previous
 start - 1 ms|) percentiles, ticks that started more than 0.5 ms after their deadline
 ("late", i.e. more than 1.5 ms after the previous deadline), periods longer than 1.5 ms,
 the mean period, and the SITL process's CPU use (spin included). Targets on this 2-core
 machine: p99 <= 100 us, late <= 0.2 %, mean period 1.0000 ms.
 
-Variants: default (onboard log on, timer slack 1 ns, 200 us spin, 100 us switch
-interval), log-off, slack-off (kernel timer slack 50 us), gil-5ms (Python's default
-5 ms switch interval, log on), spin-0 (sleep only), spin-500, realtime (SCHED_FIFO and
+Variants: default (the SITL's defaults: SCHED_FIFO and one CPU where permitted, onboard log
+on in its writer process, timer slack 1 ns, 200 us spin, 100 us switch interval; = realtime)
+and rt-log-off (the same, log off); default-cpu0 and rt-log-off-cpu0 (the same two pinned
+to CPU 0, for a machine where other SCHED_FIFO SITLs already hold the last CPU); plain
+(--no-realtime, log on), log-off (plain, log off),
+slack-off (kernel timer slack 50 us), gil-5ms (Python's default 5 ms switch interval, log
+on), spin-0 (sleep only), spin-500, realtime (SCHED_FIFO and
 one CPU, where permitted; nice -10 otherwise) and its rt-* variants; link-wifi (log-off with
 the emulated link on, profile wifi: what the link costs when it works).
 """
@@ -37,6 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 VARIANTS: dict[str, list[str]] = {
+    "default": [],  # the SITL as it starts by default: SCHED_FIFO + one CPU where permitted, onboard log on
     "plain": ["--no-realtime"],
     "log-off": ["--no-realtime", "--no-log"],
     "link-wifi": ["--no-realtime", "--no-log", "--link", "wifi"],  # the emulated link on (docs/link.md)
@@ -46,6 +52,9 @@ VARIANTS: dict[str, list[str]] = {
     "spin-500": ["--no-realtime", "--spin-us", "500"],
     "realtime": [],  # the SITL's default
     "rt-log-off": ["--realtime", "--no-log"],
+    # the same two pinned to CPU 0: when other real-time SITLs already hold the last CPU (the default pin)
+    "default-cpu0": ["--cpu", "0"],
+    "rt-log-off-cpu0": ["--realtime", "--no-log", "--cpu", "0"],
     "rt-gil-5ms": ["--realtime", "--switch-interval-us", "5000"],
     "rt-gil-20us": ["--realtime", "--switch-interval-us", "20"],
     "rt-slack-off": ["--realtime", "--no-timer-slack"],
@@ -120,7 +129,8 @@ def run_variant(name: str, extra: list[str], seconds: float, workdir: Path) -> d
 def format_row(name: str, s: dict) -> str:
     lp = s["loop"]
     log = s.get("onboard_log")
-    log_text = f"{log['ticks']} ticks logged, {log['dropped']} dropped" if log else "no log"
+    log_text = (f"{log['ticks']} ticks logged, {log['dropped']} dropped, writer start "
+                f"{log.get('writer_start_s', 0):.2f} s" if log else "no log")
     return (f"{name:<10} {lp['ticks']:>6} {lp['period_err_p50_us']:>6.1f} {lp['period_err_p99_us']:>7.1f} "
             f"{lp['period_err_p999_us']:>8.1f} {lp['period_err_max_us']:>8.0f} "
             f"{lp['late_ticks']:>5} {100 * lp['late_fraction']:>6.3f} {lp['long_periods']:>5} "
@@ -152,11 +162,12 @@ def main(argv=None) -> int:
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
     print(HEADER, flush=True)
     with tempfile.TemporaryDirectory() as d:
-        for name in names:
-            for _ in range(args.repeat):
+        for _ in range(args.repeat):  # alternating: the machine's load drifts between runs
+            for name in names:
                 s = run_variant(name, VARIANTS[name], args.seconds, Path(d))
-                print(format_row(name, s), flush=True)
-    print(f"load average {os.getloadavg()[0]:.2f} at the end; targets: p99 <= 100 us, late <= 0.2 %, "
+                print(format_row(name, s), f"(load {os.getloadavg()[0]:.2f})", flush=True)
+    print(f"load average {os.getloadavg()[0]:.2f} at the end; targets: p99 <= 100 us, late <= 0.2 % (issue 13, "
+          "default with the log on over 60 s: p99 <= 25 us, late <= 0.05 %), "
           "mean period 1.0000 ms")
     return 0
 

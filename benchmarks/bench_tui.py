@@ -1,7 +1,8 @@
 """Benchmark of the TUI: does rendering the plots delay the 200 Hz setpoint stream?
 
     .venv/bin/python benchmarks/bench_tui.py [--seconds 30] [--size 160x48] [--json OUT]
-        [--child-only] [--repeat N] [--child-switch-ms MS|session] [--plot-fps HZ]
+        [--repeat N] [--variants child,child-nonice,headless-busy,...] [--child-only]
+        [--child-switch-ms MS|session] [--plot-fps HZ]
 
 One real-time SITL (`python -m sitl`, its own process) and, between it and the GCS, a
 relay process that takes the kernel's receive timestamp (SO_TIMESTAMPNS) of every
@@ -9,25 +10,38 @@ SET_ATTITUDE_TARGET: the setpoint inter-arrival times are measured at the SITL's
 of the link, unaffected by the GCS's own scheduling. Each phase flies the same scenario
 (roll steps of +-5 deg every 2 s, `--seconds` long) in real time:
 
-1. headless: `python -m gcs --connect ... fly --scenario F` (the headless command);
-2. tui, engine child process: the TUI (App.run_test, headless Textual, `--size`, plots at
-   12 Hz) in this process, the engine (gcs.session: link, streamer, recorder) in a child
-   process (gcs.tui.engine.process.ProcessEngine, what `gcs` runs), the scenario started
-   from the TUI, the engine's GIL switch interval 0.5 ms (`--child-switch-ms session`: the
-   session's own 0.1 ms, what `gcs` and the headless phase run with);
-3. tui, engine in-proc 0.5ms: the engine on threads of the TUI's process
-   (gcs.tui.engine.local.LocalEngine), with the engine's GIL switch interval (0.5 ms);
-4. tui, engine in-proc 5ms: the same with Python's default 5 ms switch interval.
+- headless: `python -m gcs --connect ... fly --scenario F` (the headless command, recording on);
+- a TUI variant (`--variants`, comma-separated): the TUI (App.run_test, headless Textual,
+  `--size`, plots at `--plot-fps`) in this process, the scenario started from the TUI:
+  - `child`: what `gcs` runs: the engine (gcs.session: link, streamer, recorder) in a child
+    process (gcs.tui.engine.process.ProcessEngine) at nice -10 and, once it streams, every
+    thread of it SCHED_FIFO 5 (runtime.priority; where refused, this process's threads
+    go +10 nicer instead), the session's GIL switch interval (0.1 ms) unless
+    `--child-switch-ms`;
+  - `child-nofifo`: the same at nice -10 only (ProcessEngine(engine_fifo=None));
+    `child-nonice`: the priorities left alone (engine_nice=None, ui_nice=0, engine_fifo=None:
+    before issue 13); `child-uinice`: the engine's left alone, the UI's niced +10 (what `gcs`
+    does where the engine's may not be raised, without the FIFO);
+  - `headless-busy`: a diagnosis: `gcs fly` beside a plain CPU load like the TUI's own
+    (`--burn-duty` of a core, nice 0, in its own process: no GIL, no messages);
+  - `inproc`: the engine on threads of the TUI's process (gcs.tui.engine.local.LocalEngine),
+    GIL switch interval 0.5 ms; `inproc5`: the same with Python's default 5 ms.
 
 Figures: setpoint rate, inter-arrival p50/p99/p99.9/max and p99 of |gap - 5 ms| (the
-jitter), the TUI's plot frames per second (each plot's renders per second, the slowest
-plot's) and build cost per frame, and the GCS process's CPU share. Targets: the TUI's
+jitter), the TUI's plot frames per second (the slowest plot's renders per second) and
+build cost per frame, the CPU share of the GCS process (the TUI's, or `gcs fly`) and of the
+engine child (`eng`), the 1-minute load average at the phase's start. Targets: the TUI's
 jitter p99 no worse than 1.2x the headless figure; plots >= 10 frames per second.
 
 The jitter p99 of one 15-30 s run varies 2-3x from run to run on the 2-core VM (the
-headless figure alone from ~0.1 to ~0.5 ms): `--repeat N` runs the phases N times, in
-turn, and reports the medians; `--child-only` skips the in-process phases. The TUI phases
-end at the flight's last setpoint (`flight_end_ns`), not at the manual stream's restart.
+headless figure alone from ~0.2 to ~2.6 ms, other work on the machine decides):
+`--repeat N` runs N rounds, each round every phase once, in turn, the order reversed
+every other round (headless, A, B | B, A, headless | ...), so a drift in the machine's
+load falls on both sides. Each TUI phase's ratio is taken against the headless run of its
+own round; the summary gives, per variant, the median of those ratios and their spread
+(min-max), and the ratio of the medians. `--child-only` = `--variants child`. The TUI
+phases end at the flight's last setpoint (`flight_end_ns`), not at the manual stream's
+restart.
 """
 
 from __future__ import annotations
@@ -183,12 +197,48 @@ def phase_headless(sitl_port: int, scenario: Path, seconds: float, log_dir: Path
     return out
 
 
+def _proc_cpu_s(pid: int | None) -> float | None:
+    """User + system CPU seconds of process `pid` (Linux /proc), None if unknown."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_burner(duty: float, period_s: float = 1 / 12) -> int:
+    """A CPU load like the UI's: busy `duty` of every `period_s` (pure Python), until SIGTERM."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    x = 0
+    while not stop.is_set():
+        t_end = time.perf_counter() + duty * period_s
+        while time.perf_counter() < t_end:
+            x = (x * 31 + 7) % 1_000_003
+        stop.wait(max(0.0, (1 - duty) * period_s))
+    return 0
+
+
+def phase_headless_busy(sitl_port: int, scenario: Path, seconds: float, log_dir: Path, duty: float) -> dict:
+    """The headless phase with a CPU load like the TUI's (`duty` of a core, nice 0) beside it."""
+    burner = subprocess.Popen([sys.executable, __file__, "--burn", str(duty)])
+    try:
+        row = phase_headless(sitl_port, scenario, seconds, log_dir)
+    finally:
+        burner.send_signal(signal.SIGTERM)
+        burner.wait(10)
+    row["label"] = f"headless + {duty:.0%} CPU load"
+    return row
+
+
 #: phase_tui's switch_s for the session's default switch interval
 SESSION_DEFAULT = object()
 
 
 def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s,
-              label: str, child: bool = False, plot_fps: float = 12.0) -> dict:
+              label: str, child: bool = False, plot_fps: float = 12.0, priority: dict | None = None) -> dict:
     from gcs.tui.app import GroundStationApp
     from gcs.tui.engine.local import LocalEngine
     from gcs.tui.engine.process import ProcessEngine
@@ -198,7 +248,10 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
     # session's own (SessionConfig, 0.1 ms), what `gcs` and `gcs fly` run with
     kw = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
               session_config={} if switch_s is SESSION_DEFAULT else {"gil_switch_interval_s": switch_s})
-    eng = ProcessEngine(**kw) if child else LocalEngine(**kw)
+    if child:
+        eng = ProcessEngine(**(priority or {}), **kw)
+    else:
+        eng = LocalEngine(**kw)
     app = GroundStationApp(eng, auto_compare=False, log_clock=True, plot_fps=plot_fps)
     result: dict = {"label": label}
 
@@ -215,6 +268,7 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
             plots = app.screen.plots
             n_before = len(app.results)
             cpu0 = time.process_time()
+            eng_cpu0 = _proc_cpu_s(getattr(eng, "pid", None))
             t0 = time.time_ns()
             eng.run_scenario(str(scenario))
             fps_samples: list[float] = []
@@ -236,13 +290,19 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
             # restarts: stop the window 30 ms before the result so that restart is not counted
             t1 = time.time_ns() - 30_000_000
             cpu1 = time.process_time()
+            eng_cpu1 = _proc_cpu_s(getattr(eng, "pid", None))
             wall = (t1 - t0) / 1e9
             renders = [p.renders - r for p, r in zip(plots.plots(), r0)]
             result.update(t0=t0, t1=t1, cpu_share=(cpu1 - cpu0) / wall, plots=len(renders),
+                          engine_cpu_share=(eng_cpu1 - eng_cpu0) / wall if eng_cpu0 is not None
+                          and eng_cpu1 is not None else None,
                           fps_mean=min(renders) / (time.monotonic() - m0),
                           fps_p10=float(np.percentile(fps_samples, 10)) if fps_samples else None,
                           frame_build_ms=float(np.mean(cost_samples)) if cost_samples else None,
-                          layout=plots.layout_mode, ok=app.results[-1].ok)
+                          layout=plots.layout_mode, ok=app.results[-1].ok,
+                          engine_nice=(eng.priority.nice if isinstance(eng, ProcessEngine) and eng.priority
+                                       and eng.priority.applied else None),
+                          ui_nice=eng.renice.asked if isinstance(eng, ProcessEngine) and eng.renice.applied else 0)
 
     try:
         asyncio.run(run())
@@ -277,113 +337,162 @@ def _fmt(v, f=".3f") -> str:
 
 def report(rows: list[dict]) -> str:
     lines = [f"{'phase':<30}{'rate Hz':>9}{'gap p50':>9}{'p99':>8}{'p99.9':>8}{'max':>8}{'jit p99':>9}"
-             f"{'jit rms':>9}{'>6ms':>6}{'fps':>7}{'build ms':>10}{'cpu':>6}"]
+             f"{'jit rms':>9}{'>6ms':>6}{'fps':>7}{'build ms':>10}{'cpu':>6}{'eng':>6}{'load':>6}"]
     for r in rows:
         lines.append(f"{r['label']:<30}{_fmt(r.get('rate_hz'), '.1f'):>9}{_fmt(r.get('gap_p50_ms')):>9}"
                      f"{_fmt(r.get('gap_p99_ms')):>8}{_fmt(r.get('gap_p999_ms')):>8}"
                      f"{_fmt(r.get('gap_max_ms'), '.2f'):>8}"
                      f"{_fmt(r.get('jitter_p99_ms')):>9}{_fmt(r.get('jitter_rms_ms')):>9}{r.get('late_1ms', 0):>6}"
                      f"{_fmt(r.get('fps_mean'), '.1f'):>7}{_fmt(r.get('frame_build_ms'), '.1f'):>10}"
-                     f"{_fmt(r.get('cpu_share'), '.0%'):>6}")
-    base = None
-    for r in rows:
-        if r["label"].startswith("headless"):
-            base = r.get("jitter_p99_ms")  # each TUI phase against the headless run before it
-            continue
-        j = r.get("jitter_p99_ms")
-        if base and j is not None:
-            ratio = j / base
-            lines.append(f"{r['label']}: jitter p99 {ratio:.2f}x the headless figure "
-                         f"({'OK' if ratio <= 1.2 else 'ABOVE'} the 1.2x target); plots "
-                         f"{_fmt(r.get('fps_mean'), '.1f')} frames/s "
-                         f"({'OK' if (r.get('fps_mean') or 0) >= 10 else 'BELOW'}"
-                         f" the 10/s target), {r.get('plots')} plots in the {r.get('layout')} layout")
+                     f"{_fmt(r.get('cpu_share'), '.0%'):>6}{_fmt(r.get('engine_cpu_share'), '.0%'):>6}"
+                     f"{_fmt(r.get('load_1min'), '.2f'):>6}")
     return "\n".join(lines)
 
 
+def _variant(label: str) -> str:
+    return label.rsplit(" #", 1)[0]
+
+
+def pair_ratios(rows: list[dict]) -> dict[str, list[float]]:
+    """Each TUI phase's jitter p99 over the headless figure of its own round (rows carry `round`)."""
+    base = {r["round"]: r.get("jitter_p99_ms") for r in rows if r.get("variant") == "headless"}
+    out: dict[str, list[float]] = {}
+    for r in rows:
+        if r.get("variant") == "headless":
+            continue
+        b, j = base.get(r["round"]), r.get("jitter_p99_ms")
+        if b and j is not None:
+            out.setdefault(_variant(r["label"]), []).append(j / b)
+    return out
+
+
 def median_report(rows: list[dict]) -> str:
-    """Medians per phase over the repeated runs (labels without their ' #i')."""
+    """Per phase over the rounds: medians and spread, and per TUI variant the median of its ratios
+    to the headless run of the same round, their spread, and the ratio of the medians."""
     phases: dict[str, list[dict]] = {}
     for r in rows:
-        phases.setdefault(r["label"].rsplit(" #", 1)[0], []).append(r)
+        phases.setdefault(_variant(r["label"]), []).append(r)
 
     def med(rs, key):
         v = [r[key] for r in rs if r.get(key) is not None]
         return float(np.median(v)) if v else None
 
-    lines = [f"{'median over runs':<30}{'runs':>5}{'jit p99':>9}{'(min-max)':>16}{'gap p99':>9}{'fps':>7}"
-             f"{'build ms':>10}{'cpu':>6}"]
-    base = None
+    lines = [f"{'median over rounds':<30}{'runs':>5}{'jit p99':>9}{'(min-max)':>16}{'gap p99':>9}{'fps':>7}"
+             f"{'(min)':>7}{'build ms':>10}{'cpu':>6}{'load':>6}"]
     for label, rs in phases.items():
         j = [r.get("jitter_p99_ms") for r in rs if r.get("jitter_p99_ms") is not None]
+        fps = [r["fps_mean"] for r in rs if r.get("fps_mean") is not None]
         lines.append(f"{label:<30}{len(rs):>5}{_fmt(med(rs, 'jitter_p99_ms')):>9}"
                      f"{(f'({min(j):.3f}-{max(j):.3f})' if j else ''):>16}{_fmt(med(rs, 'gap_p99_ms')):>9}"
-                     f"{_fmt(med(rs, 'fps_mean'), '.1f'):>7}{_fmt(med(rs, 'frame_build_ms'), '.1f'):>10}"
-                     f"{_fmt(med(rs, 'cpu_share'), '.0%'):>6}")
-        if base is None:
-            base = med(rs, "jitter_p99_ms")
-        elif base:
-            lines.append(f"  {label}: median jitter p99 {med(rs, 'jitter_p99_ms') / base:.2f}x the headless median")
+                     f"{_fmt(med(rs, 'fps_mean'), '.1f'):>7}{(f'({min(fps):.1f})' if fps else ''):>7}"
+                     f"{_fmt(med(rs, 'frame_build_ms'), '.1f'):>10}"
+                     f"{_fmt(med(rs, 'cpu_share'), '.0%'):>6}{_fmt(med(rs, 'load_1min'), '.2f'):>6}")
+    base = med(phases.get("headless gcs fly", []), "jitter_p99_ms")
+    for label, ratios in pair_ratios(rows).items():
+        rs = phases[label]
+        fps_ok = all((r.get("fps_mean") or 0) >= 10 for r in rs)
+        m = float(np.median(ratios))
+        of_medians = med(rs, "jitter_p99_ms") / base if base else None
+        fps_text = ("" if label.startswith("headless") else
+                    f"; frames/s {'>= 10 in every round' if fps_ok else 'BELOW 10 in a round'}")
+        lines.append(f"  {label}: jitter p99 / headless of its round: median {m:.2f}x "
+                     f"(rounds {min(ratios):.2f}-{max(ratios):.2f}x, n={len(ratios)}; ratio of the medians "
+                     f"{_fmt(of_medians, '.2f')}x): {'OK' if m <= 1.2 else 'ABOVE'} the 1.2x target{fps_text}")
     return "\n".join(lines)
+
+
+#: --variants: label, engine in a child process, GIL switch interval (None: 5 ms; "child": --child-switch-ms),
+#: ProcessEngine's priority arguments (runtime.priority; None: its defaults, what `gcs` runs)
+VARIANTS: dict[str, tuple[str, bool, object, dict | None]] = {
+    "child": ("tui, engine child process", True, "child", None),
+    "child-nofifo": ("tui, child, nice -10 only", True, "child", {"engine_fifo": None}),
+    "child-nonice": ("tui, child, no priorities", True, "child", {"engine_nice": None, "ui_nice": 0,
+                                                                 "engine_fifo": None}),
+    "child-uinice": ("tui, child, UI niced +10", True, "child", {"engine_nice": None, "engine_fifo": None}),
+    "inproc": ("tui, engine in-proc 0.5ms", False, 0.0005, None),
+    "inproc5": ("tui, engine in-proc 5ms", False, None, None),
+}
+
+
+def _load_1min() -> float | None:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=30.0, help="length of each phase's flight (default 30)")
     p.add_argument("--size", default="160x48", help="the TUI's terminal size (default 160x48: six plots)")
-    p.add_argument("--skip-gil5ms", action="store_true", help="skip the phase with the 5 ms switch interval")
-    p.add_argument("--child-only", action="store_true",
-                   help="only the headless and the engine-child phases (what `gcs` runs); skip the in-proc ones")
+    p.add_argument("--variants", default="child,inproc,inproc5",
+                   help=f"TUI phases of each round, comma-separated, of {', '.join(VARIANTS)}, or headless-busy "
+                        "(`gcs fly` beside a CPU load like the TUI's, --burn-duty; a diagnosis) (default "
+                        "child,inproc,inproc5)")
+    p.add_argument("--child-only", action="store_true", help="the headless and the `child` phases only")
     p.add_argument("--repeat", type=int, default=1,
-                   help="run the phases this many times (alternating) and report the medians too (the jitter of one "
-                        "run varies by 2-3x from run to run on this VM)")
-    p.add_argument("--child-switch-ms", default="0.5",
+                   help="rounds (each phase once per round, the order reversed every other round); the summary "
+                        "gives the median ratio and its spread (one run's jitter varies 2-3x on this VM)")
+    p.add_argument("--child-switch-ms", default="session",
                    help="the engine child's GIL switch interval, ms, or 'session' for the session's own (0.1 ms: "
-                        "what `gcs` and the headless phase run with); default 0.5")
+                        "what `gcs` and the headless phase run with; the default)")
     p.add_argument("--plot-fps", type=float, default=12.0, help="the TUI's plot redraw rate (default 12)")
     p.add_argument("--json", default=None, help="write the figures to this file")
+    p.add_argument("--burn-duty", type=float, default=0.3,
+                   help="the `headless-busy` phase's CPU load beside `gcs fly`, a share of one core (default 0.3, "
+                        "about the TUI's own)")
+    p.add_argument("--burn", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--relay-to", default=None, help=argparse.SUPPRESS)
     p.add_argument("--relay-out", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.relay_to:
         return run_relay(args.relay_to, args.relay_out)
+    if args.burn is not None:
+        return run_burner(args.burn)
     w, h = (int(x) for x in args.size.lower().split("x"))
+    variants = ["child"] if args.child_only else [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in variants if v not in VARIANTS and v != "headless-busy"]
+    if unknown:
+        p.error(f"unknown variant(s) {', '.join(unknown)}; known: {', '.join(VARIANTS)}")
+    child_switch = SESSION_DEFAULT if args.child_switch_ms == "session" else float(args.child_switch_ms) / 1e3
     from gcs.tui.testing import start_sitl
 
     work = Path(tempfile.mkdtemp(prefix="bench-tui-"))
     scenario = work / "bench-tui.toml"
     scenario.write_text(bench_scenario(args.seconds))
     sitl = start_sitl(lockstep=False)
-    rows = []
+    rows: list[dict] = []
     try:
-        print(f"SITL real time on port {sitl.address[1]}; {args.seconds:g} s per phase; TUI {w}x{h}", flush=True)
-        for rep in range(args.repeat):
-            tag = f" #{rep + 1}" if args.repeat > 1 else ""
-            if rep:
-                time.sleep(6.0)
-            base = phase_headless(sitl.address[1], scenario, args.seconds, work)
-            base["label"] += tag
-            rows.append(base)
-            print(report(rows), flush=True)
-            time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
-            child_switch = (SESSION_DEFAULT if args.child_switch_ms == "session"
-                            else float(args.child_switch_ms) / 1e3)
-            rows.append(phase_tui(sitl.address[1], scenario, args.seconds, (w, h), child_switch,
-                                  "tui, engine child process" + tag, child=True, plot_fps=args.plot_fps))
-            print(report(rows), flush=True)
-            if not args.child_only:
-                time.sleep(6.0)
-                rows.append(phase_tui(sitl.address[1], scenario, args.seconds, (w, h), 0.0005,
-                                      "tui, engine in-proc 0.5ms" + tag, plot_fps=args.plot_fps))
-                print(report(rows), flush=True)
-            if not args.skip_gil5ms and not args.child_only:
-                time.sleep(6.0)
-                rows.append(phase_tui(sitl.address[1], scenario, args.seconds, (w, h), None,
-                                      "tui, engine in-proc 5ms" + tag, plot_fps=args.plot_fps))
+        print(f"SITL real time on port {sitl.address[1]}; {args.seconds:g} s per phase; TUI {w}x{h}; "
+              f"{args.repeat} round(s) of headless + {', '.join(variants)}", flush=True)
+        first = True
+        for rnd in range(args.repeat):
+            tag = f" #{rnd + 1}" if args.repeat > 1 else ""
+            order = ["headless", *variants]
+            if rnd % 2:
+                order.reverse()
+            for name in order:
+                if not first:
+                    time.sleep(6.0)  # the previous GCS peer's heartbeat failsafe and peer timeout
+                first = False
+                load = _load_1min()
+                if name == "headless":
+                    row = phase_headless(sitl.address[1], scenario, args.seconds, work)
+                    row["label"] += tag
+                elif name == "headless-busy":
+                    row = phase_headless_busy(sitl.address[1], scenario, args.seconds, work, args.burn_duty)
+                    row["label"] += tag
+                else:
+                    label, child, switch, priority = VARIANTS[name]
+                    switch_s = child_switch if switch == "child" else switch
+                    row = phase_tui(sitl.address[1], scenario, args.seconds, (w, h), switch_s, label + tag,
+                                    child=child, plot_fps=args.plot_fps, priority=priority)
+                row.update(round=rnd, variant=name, load_1min=load)
+                rows.append(row)
+                print(report(rows[-1:]).splitlines()[-1], flush=True)
     finally:
         sitl.stop()
-    text = report(rows) if args.repeat == 1 else report(rows) + "\n\n" + median_report(rows)
-    print("\n" + text)
+    print("\n" + report(rows) + "\n\n" + median_report(rows))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2, default=str))
     return 0

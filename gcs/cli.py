@@ -36,6 +36,7 @@ import logging
 import signal
 import sys
 import tempfile
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -48,6 +49,8 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+#: how often the progress bar's link figures are computed, s
+STATUS_PERIOD_S = 0.5
 
 log = logging.getLogger("gcs")
 
@@ -281,9 +284,10 @@ class FlightInputs:
 
 
 def _load_inputs(args: argparse.Namespace) -> FlightInputs:
-    """Scenario, signing key, connection and parameters checked before anything starts (UsageError)."""
-    from gcs.link import LinkConfigError, SigningKeyFileError, load_signing_key, validate_connection_string
+    """Scenario, signing key, connection and parameters checked before anything starts (UsageError).
+    Light on imports: the embedded SITL is spawned right after, while the GCS loads its engine."""
     from protocol.scenario import ScenarioError, load_scenario
+    from runtime.signing_key import SigningKeyFileError, load_signing_key
 
     try:
         scenario = load_scenario(args.scenario)
@@ -296,6 +300,8 @@ def _load_inputs(args: argparse.Namespace) -> FlightInputs:
         except SigningKeyFileError as exc:
             raise UsageError(f"--signing-key: {exc}") from None
     if args.connect is not None:
+        from gcs.link import LinkConfigError, validate_connection_string
+
         try:
             validate_connection_string(args.connect)
         except LinkConfigError as exc:
@@ -372,30 +378,53 @@ def _sitl_log_dir(args: argparse.Namespace) -> Path | None:
 
 
 @contextlib.contextmanager
-def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recording: tuple[Path, dict] | None,
-                     err: Any) -> Iterator[Any]:
-    """An embedded SITL (unless --connect) and a started session with a vehicle found.
-    first_recording (path, metadata): recorded from the link's first frame on."""
+def _embedded_sitl(args: argparse.Namespace) -> Iterator[Any]:
+    """The local SITL child (None with --connect), spawned at once (once the inputs are
+    checked), so that its Python starts up while the GCS loads its engine; stopped at the end."""
+    if args.connect is not None:
+        yield None
+        return
     from gcs.embedded import EmbeddedSitl, EmbeddedSitlError
+
+    sitl_logs = _sitl_log_dir(args)
+    if sitl_logs is not None:
+        sitl_logs.mkdir(parents=True, exist_ok=True)
+    sitl = EmbeddedSitl(lockstep=args.lockstep, signing_key_path=args.signing_key, log_dir=sitl_logs)
+    try:
+        sitl.spawn()
+    except EmbeddedSitlError as exc:
+        raise FlightFailed(str(exc)) from None
+    try:
+        yield sitl
+    finally:
+        sitl.stop()
+
+
+@contextlib.contextmanager
+def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recording: tuple[Path, dict] | None,
+                     err: Any, sitl: Any = None) -> Iterator[Any]:
+    """A started session with a vehicle found, on `sitl` (an `_embedded_sitl` child; None: --connect).
+    first_recording (path, metadata): recorded from the link's first frame on."""
+    from gcs.embedded import EmbeddedSitlError
     from gcs.link import LinkConfigError
     from gcs.session import GcsSession, SessionConfig
+    from runtime.priority import ENGINE_THREAD_FIFO
 
     with contextlib.ExitStack() as stack:
         connection = args.connect
-        sitl = None
-        if connection is None:
-            sitl_logs = _sitl_log_dir(args)
-            if sitl_logs is not None:
-                sitl_logs.mkdir(parents=True, exist_ok=True)
-            sitl = EmbeddedSitl(lockstep=args.lockstep, signing_key_path=args.signing_key, log_dir=sitl_logs)
+        if sitl is not None:
+            # after the session closed, the child is told to stop and closes its onboard log while the
+            # recording is read back; `_embedded_sitl` waits for it at the very end
+            stack.callback(sitl.terminate)
             try:
-                stack.enter_context(sitl)
+                sitl.wait_ready()
             except EmbeddedSitlError as exc:
                 raise FlightFailed(str(exc)) from None
             connection = sitl.connection_string
             stack.callback(_say_onboard_logs, sitl, err)
         session = GcsSession(SessionConfig(connection=connection, lockstep=args.lockstep,
-                                           signing_key=inputs.signing_key, target_system=args.target_system))
+                                           signing_key=inputs.signing_key, target_system=args.target_system,
+                                           thread_fifo_priority=ENGINE_THREAD_FIFO))
         if inputs.foxglove is not None:  # attached before the link starts: every frame is served
             _serve_foxglove(stack, session, inputs.foxglove, args, err)
         try:
@@ -605,11 +634,22 @@ def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool)
                       TextColumn("{task.completed:6.1f}/{task.total:g} s"), TextColumn("{task.fields[status]}"),
                       console=err, disable=quiet, transient=False) as bar:
             task = bar.add_task(label, total=total, status="")
+            # the link's figures take a few ms of the GIL the streamer and the link share: twice a
+            # second is enough for people, and none without a bar
+            next_status = 0.0
             while not player.wait(0.1):
                 if interrupted.is_set():
                     raise KeyboardInterrupt
+                if quiet:
+                    continue
+                now = time.monotonic()
+                if now >= next_status:
+                    next_status = now + STATUS_PERIOD_S
+                    bar.update(task, completed=player.progress().scenario_time_s, status=status())
+                else:
+                    bar.update(task, completed=player.progress().scenario_time_s)
+            if not quiet:
                 bar.update(task, completed=player.progress().scenario_time_s, status=status())
-            bar.update(task, completed=player.progress().scenario_time_s, status=status())
         if interrupted.is_set():
             raise KeyboardInterrupt
     except KeyboardInterrupt:
@@ -696,15 +736,21 @@ def _err_console() -> Any:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
+    controller = _controller(args.controller)
+    inputs = _load_inputs(args)  # nothing starts (no SITL, no file) before the inputs are checked
+    with _embedded_sitl(args) as sitl:
+        return _fly(args, sitl, controller, inputs)
+
+
+def _fly(args: argparse.Namespace, sitl: Any, controller: str, inputs: FlightInputs) -> int:
     from protocol.metrics import format_metrics_table
 
-    controller = _controller(args.controller)
-    inputs = _load_inputs(args)
     err = _err_console()
     with _recording_folder(args) as folder:
         path = Path(args.record_path) if args.record_path and not args.no_record else timestamped_log_path(folder,
                                                                                                              "gcs")
-        with _vehicle_session(args, inputs, (path, _flight_metadata(args, inputs, controller)), err) as session:
+        with _vehicle_session(args, inputs, (path, _flight_metadata(args, inputs, controller)), err,
+                              sitl) as session:
             recorded = _fly_one(session, args, inputs, controller, path, err)
         if not recorded:
             raise FlightFailed(f"the flight completed but its recording {path} failed: no error table")
@@ -722,18 +768,24 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from protocol.metrics import format_metrics_table, format_table
-
     controllers = [_controller(c) for c in args.controllers.split(",") if c.strip()]
     if not controllers:
         raise UsageError("--controllers: none given")
-    inputs = _load_inputs(args)
+    inputs = _load_inputs(args)  # nothing starts (no SITL, no file) before the inputs are checked
+    with _embedded_sitl(args) as sitl:
+        return _compare(args, sitl, controllers, inputs)
+
+
+def _compare(args: argparse.Namespace, sitl: Any, controllers: list[str], inputs: FlightInputs) -> int:
+    from protocol.metrics import format_metrics_table, format_table
+
     err = _err_console()
     runs: dict[str, Any] = {}
     paths: dict[str, Path] = {}
     with _recording_folder(args) as folder:
         first = timestamped_log_path(folder, "gcs")
-        with _vehicle_session(args, inputs, (first, _flight_metadata(args, inputs, controllers[0])), err) as session:
+        with _vehicle_session(args, inputs, (first, _flight_metadata(args, inputs, controllers[0])), err,
+                              sitl) as session:
             for i, ctrl in enumerate(controllers):
                 path = first if i == 0 else timestamped_log_path(folder, "gcs")
                 if not _fly_one(session, args, inputs, ctrl, path, err):

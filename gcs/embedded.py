@@ -110,6 +110,7 @@ class EmbeddedSitl:
         self._listen = threading.Event()
         self._threads: list[threading.Thread] = []
         self._logs_before: set[Path] = set()
+        self._spawned_at = 0.0
 
     def command_line(self) -> list[str]:
         cmd = [self.python, "-m", "sitl", "--listen", f"{self.host}:{self.port}"]
@@ -149,9 +150,18 @@ class EmbeddedSitl:
 
     def start(self) -> EmbeddedSitl:
         """Start the child and wait for its address; EmbeddedSitlError if it does not come up."""
+        return self.spawn().wait_ready()
+
+    def spawn(self) -> EmbeddedSitl:
+        """Start the child without waiting for it (its Python starts up while the caller does
+        other work); `wait_ready()` then waits for its address. EmbeddedSitlError if it cannot
+        be started at all. Idempotent."""
+        if self.proc is not None:
+            return self
         cmd = self.command_line()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self._logs_before = self._onboard_files()
+        self._spawned_at = time.monotonic()
         log.info("starting the embedded SITL: %s", " ".join(cmd))
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
@@ -165,12 +175,19 @@ class EmbeddedSitl:
             t = threading.Thread(target=self._drain, args=(stream, name), name=f"sitl-{name}", daemon=True)
             t.start()
             self._threads.append(t)
-        deadline = time.monotonic() + self.start_timeout_s
+        return self
+
+    def wait_ready(self) -> EmbeddedSitl:
+        """Wait (start_timeout_s from the spawn) for the child's `listening on` line; EmbeddedSitlError
+        (the child stopped) if it exits or does not say it in time."""
+        proc = self.spawn().proc
+        assert proc is not None
+        deadline = self._spawned_at + self.start_timeout_s
         while not self._listen.wait(0.05):
-            if self.proc.poll() is not None or time.monotonic() > deadline:
+            if proc.poll() is not None or time.monotonic() > deadline:
                 for t in self._threads:
                     t.join(0.5)
-                why = (f"exited with code {self.proc.returncode}" if self.proc.poll() is not None
+                why = (f"exited with code {proc.returncode}" if proc.poll() is not None
                        else f"did not say 'listening on' within {self.start_timeout_s:g} s")
                 self.stop()
                 tail = "\n".join(self._lines)
@@ -195,6 +212,13 @@ class EmbeddedSitl:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    def terminate(self) -> None:
+        """Ask the child to stop (SIGTERM) without waiting: several children close their onboard
+        logs at once; `stop()` then waits."""
+        proc = self.proc
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+
     def stop(self, timeout_s: float | None = None) -> int | None:
         """Terminate the child (SIGTERM, then SIGKILL after timeout_s, default stop_timeout_s);
         returns its exit code (None if it never started). Idempotent."""
@@ -204,7 +228,7 @@ class EmbeddedSitl:
         atexit.unregister(self.stop)
         wait_s = self.stop_timeout_s if timeout_s is None else timeout_s
         if proc.poll() is None:
-            proc.terminate()
+            proc.terminate()  # again after terminate(): the SITL's handler only sets its stop flag
             try:
                 proc.wait(wait_s)
             except subprocess.TimeoutExpired:

@@ -41,7 +41,7 @@ class FlightErrors:
 
     @property
     def t_s(self) -> np.ndarray:
-        return self.tick * 1e-3
+        return np.asarray(self.tick * 1e-3, dtype=float)
 
 
 def _errors(fl: Flight) -> FlightErrors:

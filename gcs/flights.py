@@ -206,11 +206,19 @@ def setpoint_euler_rad(quaternions: np.ndarray) -> np.ndarray:
     does (protocol.mapping.checked_quat_to_euler); NaN rows where it would refuse one."""
     q = np.asarray(quaternions, dtype=float).reshape(-1, 4)
     out = np.full((len(q), 3), np.nan)
-    for i, row in enumerate(q):
+    if not len(q):
+        return out
+    # a flight streams few distinct setpoints (held references): each distinct row is turned once
+    # (rows compared by their bits, so a NaN row is one row and -0.0 is not 0.0)
+    bits = np.ascontiguousarray(q).view(np.uint64)
+    distinct, first, inverse = np.unique(bits, axis=0, return_index=True, return_inverse=True)
+    turned = np.full((len(distinct), 3), np.nan)
+    for k, i in enumerate(first):
         try:
-            out[i] = checked_quat_to_euler([float(c) for c in row])
+            turned[k] = checked_quat_to_euler([float(c) for c in q[i]])
         except QuaternionError:
             continue
+    out[:] = turned[np.asarray(inverse).reshape(-1)]
     return out
 
 

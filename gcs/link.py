@@ -32,10 +32,11 @@ vehicle's good frames is counted in `LinkCounters` and never stops the receive t
   autopilot is named as such (`identity.refusal()` says why a scenario cannot be flown).
 
 Every frame sent, and every frame received from the followed system, goes to the
-recorder (`set_recorder`), whose `record` never blocks. Events go to the listeners as the
-typed events of gcs.events: `VehicleFound`, `LinkLost`, `LinkRegained`, `LinkFault` (a
-send or receive failure), `StatusText` (reassembled by protocol.statustext) and
-`FailsafeChanged`. Listeners run on the thread that raised the event and must be short
+recorder (`set_recorder`), whose `record` never blocks. A received frame's log time is its
+datagram's receive time (wall clock) plus its place in the datagram in ns (0, 1, 2...).
+Events go to the listeners as the typed events of gcs.events: `VehicleFound`, `LinkLost`,
+`LinkRegained`, `LinkFault` (a send or receive failure), `StatusText` (reassembled by
+protocol.statustext) and `FailsafeChanged`. Listeners run on the thread that raised the event and must be short
 (the session's dispatcher queues them for slower consumers).
 
 The link as it is (docs/link-gcs.md): `LinkHealth.view` (`LinkView`) holds the setpoints as the
@@ -82,6 +83,7 @@ from gcs.events import (
 from gcs.params_cache import ParamsCache
 from protocol.framing import CRC_BYTES, HEADER_V2, SIGNATURE_BYTES, Frame, has_nonfinite, parse_bytes
 from protocol.link import GCS_COMPID, GCS_SYSID, TELEMETRY_PERIOD_NS, VEHICLE_COMPID, VEHICLE_SYSID
+from protocol.mavfast import FastMAVLink, pack_into
 from protocol.statustext import StatustextAssembler
 from protocol.telemetry import SETPOINT_RX_NAME
 from protocol.text_safety import is_safe, safe_text
@@ -339,8 +341,11 @@ class LinkViewTracker:
         self._sprx: tuple[float, float, float, int] | None = None
         self._episode_start_us: int | None = None
         self._last_sprx_us: int | None = None
-        self._rates: deque[float] = deque(maxlen=streaming_maxlen)
-        self._ages: deque[float] = deque(maxlen=streaming_maxlen)
+        # rings of the last streaming_maxlen SPRX while streaming, written whole now so a long
+        # flight's memory does not grow (docs/architecture.md, "Endurance")
+        self._rates = np.full(streaming_maxlen, 0.0)
+        self._ages = np.full(streaming_maxlen, 0.0)
+        self._streaming_n = 0
 
     def on_bundle(self, time_boot_ms: int) -> None:
         """One ATTITUDE (the bundle's first frame) with its vehicle time."""
@@ -387,8 +392,10 @@ class LinkViewTracker:
         if self._episode_start_us is None:
             self._episode_start_us = t_us
         if t_us - self._episode_start_us >= SPRX_WINDOW_US:
-            self._rates.append(float(rate_hz))
-            self._ages.append(float(age_ms))
+            i = self._streaming_n % self._rates.size
+            self._rates[i] = rate_hz
+            self._ages[i] = age_ms
+            self._streaming_n += 1
 
     def view(self, rtt_ms: list[float]) -> LinkView:
         """The figures now; rtt_ms: the TIMESYNC round trips measured (oldest first)."""
@@ -415,15 +422,16 @@ class LinkViewTracker:
             bundles = 0
         recent_rtt = rtt_ms[-LATENCY_SAMPLES:]
         latency = float(np.median(recent_rtt)) / 2.0 if recent_rtt else None
-        rates = np.fromiter(self._rates, dtype=float) if self._rates else None
+        n = min(self._streaming_n, self._rates.size)
+        rates = self._rates[:n] if n else None
         return LinkView(
             vehicle_sp_rate_hz=sp_rate, vehicle_sp_age_ms=sp_age, vehicle_sp_refused=sp_refused,
             vehicle_sp_time_ms=sp_t, telemetry_rate_hz=tm_rate, telemetry_loss_pct=tm_loss,
             telemetry_bundles=bundles, telemetry_lost=lost, latency_ms=latency,
             streaming_sp_rate_hz=float(np.median(rates)) if rates is not None else None,
             streaming_sp_rate_min_hz=float(rates.min()) if rates is not None else None,
-            streaming_sp_age_max_ms=max(self._ages) if self._ages else None,
-            streaming_samples=len(self._rates))
+            streaming_sp_age_max_ms=float(self._ages[:n].max()) if n else None,
+            streaming_samples=n)
 
 
 @dataclass(frozen=True, slots=True)
@@ -494,8 +502,8 @@ class _Window:
         return list(self._t)
 
     def rate_hz(self, now_ns: int, window_ns: int) -> float:
-        ts = list(self._t)
-        n = sum(1 for t in ts if now_ns - t <= window_ns)
+        ts = np.fromiter(list(self._t), dtype=np.int64)
+        n = int(np.count_nonzero(now_ns - ts <= window_ns))
         return n / (window_ns / 1e9)
 
     def period_percentiles_ms(self, q: tuple[float, ...], recent: int) -> tuple[float | None, ...]:
@@ -554,6 +562,21 @@ class SignatureCheck:
 # --- the client ----------------------------------------------------------------------------
 
 
+def _send(sender: Any, msg: mav.MAVLink_message) -> None:
+    """pymavlink's `MAVLink.send(msg)`, packing with protocol.mavfast.pack_into (the same bytes)."""
+    if not isinstance(sender, mav.MAVLink):
+        sender.send(msg)  # a test's stand-in
+        return
+    buf = pack_into(msg, sender)
+    sender.file.write(buf)
+    sender.seq = (sender.seq + 1) % 256
+    sender.total_packets_sent += 1
+    sender.total_bytes_sent += len(buf)
+    if (sender.send_callback is not None and sender.send_callback_args is not None
+            and sender.send_callback_kwargs is not None):
+        sender.send_callback(msg, *sender.send_callback_args, **sender.send_callback_kwargs)
+
+
 class LinkClient:
     """One MAVLink link to a vehicle; see the module docstring.
 
@@ -591,7 +614,8 @@ class LinkClient:
         self._mono = mono_clock_ns
         self._opener = opener
         self._conn: Any = None
-        self._decoder = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)  # only its stateless decode() is used
+        # only its stateless decode() is used: pymavlink's, with less Python per frame (protocol.mavfast)
+        self._decoder = FastMAVLink(None, GCS_SYSID, GCS_COMPID)
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._stop = threading.Event()
@@ -602,6 +626,7 @@ class LinkClient:
         self._vehicle_event = threading.Event()
         self._time_cond = threading.Condition()
         self._acked_time_ms: int | None = None  # last SYSTEM_TIME time_boot_ms (lockstep ack)
+        self._ack_waiters: list[int] = []  # the stamps wait_vehicle_time callers wait for
         self._reset_vehicle_state()
         self._vehicle: tuple[int, int] | None = None
         self._identity: VehicleIdentity | None = None
@@ -738,7 +763,7 @@ class LinkClient:
         if conn is None:
             raise RuntimeError("link not started")
         with self._send_lock:
-            conn.mav.send(msg)
+            _send(conn.mav, msg)
             wall = self._wall()
             self._tx_frames += 1
         if msg.get_msgId() == mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
@@ -776,12 +801,18 @@ class LinkClient:
         acknowledgement); returns that time, or None on timeout."""
         deadline = time.monotonic() + timeout_s
         with self._time_cond:
-            while self._acked_time_ms is None or self._acked_time_ms < time_boot_ms:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or self._stop.is_set():
-                    return None
-                self._time_cond.wait(remaining)
-            return self._acked_time_ms
+            if self._acked_time_ms is not None and self._acked_time_ms >= time_boot_ms:
+                return self._acked_time_ms
+            self._ack_waiters.append(time_boot_ms)
+            try:
+                while self._acked_time_ms is None or self._acked_time_ms < time_boot_ms:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0 or self._stop.is_set():
+                        return None
+                    self._time_cond.wait(remaining)
+                return self._acked_time_ms
+            finally:
+                self._ack_waiters.remove(time_boot_ms)
 
     # --- state -----------------------------------------------------------------------------
 
@@ -955,9 +986,11 @@ class LinkClient:
         flagged = parsed.faulty or (not stream and not data)
         c["bad_frames"] += parsed.bad + (1 if not stream and not data else 0)
         c["truncated"] += parsed.truncated
-        for frame in parsed.frames:
+        # the frames of one datagram arrived together; each gets its own log time, 1 ns apart, so
+        # a lockstep datagram holding several bundles still has one vehicle time per log time
+        for i, frame in enumerate(parsed.frames):
             try:
-                if not self._frame(frame, wall_ns, mono_ns):
+                if not self._frame(frame, wall_ns + i, mono_ns):
                     flagged = True
             except Exception:  # a frame's odd content must never stop the receive thread
                 log.warning("a %s frame from %d/%d could not be handled", frame.msg.get_type(), frame.sysid,
@@ -1080,9 +1113,13 @@ class LinkClient:
                 with self._view_lock:
                     self._view.on_setpoint_rx(int(msg.time_usec), msg.x, msg.y, msg.z)
         elif mtype == "SYSTEM_TIME":
+            t_ack = int(msg.time_boot_ms)
             with self._time_cond:
-                self._acked_time_ms = int(msg.time_boot_ms)
-                self._time_cond.notify_all()
+                self._acked_time_ms = t_ack
+                # wake a waiter only when its stamp is reached: a lockstep window acknowledges 32
+                # setpoints for each one the streamer waits for
+                if self._ack_waiters and t_ack >= min(self._ack_waiters):
+                    self._time_cond.notify_all()
         elif mtype == "HEARTBEAT":
             self._heartbeat(msg)
         elif mtype == "COMMAND_ACK":

@@ -52,6 +52,7 @@ from protocol.logschema import (
     mavlink_topic,
     metadata_strings,
 )
+from protocol.mavfast import FastMAVLink, frame_fields
 
 logger = logging.getLogger(__name__)
 
@@ -59,12 +60,16 @@ LIBRARY = "rdcdrc-gcs-recorder/2 (logio)"
 CHUNK_BYTES = 4 * 1024 * 1024  #: uncompressed bytes before a chunk is sealed regardless of time
 MAX_QUEUE = 100_000  #: queued items (minutes of traffic) before record() counts drops
 SLICE = 4  #: items the writer thread encodes per slice (~100 us holding the GIL), then it pauses
+#: lockstep has no deadline in the GCS to keep: the pauses would only let the queue grow (on a loaded
+#: machine each 100 us sleep lasts a scheduling delay), so a lockstep session's recorder pauses rarely
+LOCKSTEP_SLICE = 1024
 _UINT64_MAX = 2**64 - 1
 
 Message: TypeAlias = mavlink.MAVLink_message  #: a pymavlink message, packed or parsed
 MessageClass: TypeAlias = type[mavlink.MAVLink_message]
 JsonObject: TypeAlias = dict[str, Any]
-#: A queued item: ("f", direction, message, log_time_ns), ("e", event, log_time_ns) or ("m", metadata).
+#: A queued item: ("f", direction, message, its frame bytes, log_time_ns), ("e", event, log_time_ns) or
+#: ("m", metadata).
 _Item: TypeAlias = tuple[Any, ...]
 
 _INT_RANGES = {
@@ -180,10 +185,10 @@ def _float_fields(cls: MessageClass) -> tuple[str, ...]:
     return tuple(n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t in ("float", "double"))
 
 
-def _with_non_finite_strings(fields: JsonObject, msg: Message) -> JsonObject:
-    """msg's fields with every NaN/inf float (scalar or in an array) as its string."""
+def _with_non_finite_strings(fields: JsonObject, cls: Any) -> JsonObject:
+    """A message's fields with every NaN/inf float (scalar or in an array) as its string."""
     out = dict(fields)
-    for name in _float_fields(msg.__class__):
+    for name in _float_fields(cls):
         value = out.get(name)
         if isinstance(value, float):
             out[name] = encode_non_finite(value)
@@ -192,13 +197,28 @@ def _with_non_finite_strings(fields: JsonObject, msg: Message) -> JsonObject:
     return out
 
 
-def mavlink_json_bytes(msg: Message) -> bytes:
-    """The JSON bytes of a decoded message's fields (non-finite floats as strings)."""
-    fields = mavlink_fields(msg)
+def fields_json_bytes(cls: MessageClass, fields: JsonObject) -> bytes:
+    """The JSON bytes of a message's decoded fields (`mavlink_fields`; non-finite floats as strings)."""
     data = orjson.dumps(fields, default=json_default, option=JSON_OPTIONS)
     if b"null" in data:  # orjson wrote a NaN/inf as null (or a text says "null"): write them as strings
-        data = orjson.dumps(_with_non_finite_strings(fields, msg), default=json_default, option=JSON_OPTIONS)
+        data = orjson.dumps(_with_non_finite_strings(fields, cls), default=json_default, option=JSON_OPTIONS)
     return data
+
+
+def mavlink_json_bytes(msg: Message) -> bytes:
+    """The JSON bytes of a decoded message's fields (non-finite floats as strings)."""
+    return fields_json_bytes(type(msg), mavlink_fields(msg))
+
+
+def _fields_time_ns(fields: JsonObject, default_ns: int) -> int:
+    """vehicle_time_ns of a message from its decoded fields."""
+    t = fields.get("time_boot_ms")
+    if isinstance(t, int) and not isinstance(t, bool):
+        return t * 1_000_000
+    t = fields.get("time_usec")
+    if isinstance(t, int) and not isinstance(t, bool) and 0 <= t * 1000 <= _UINT64_MAX:
+        return t * 1000
+    return default_ns
 
 
 def event_json_bytes(event: GcsEventBase) -> bytes:
@@ -231,14 +251,17 @@ class WireDecoder:
     keeps state). ``decode(msg)`` -> (frame bytes or None, the message as its bytes say)."""
 
     def __init__(self) -> None:
-        self._decoder = mavlink.MAVLink(None)
+        self._decoder = FastMAVLink(None)
         self._decoder.robust_parsing = True
 
     def decode(self, msg: Message) -> tuple[bytes | None, Message]:
         """A sent message's fields float32-rounded as the receiver sees them, and exactly what a
         tlog import decodes; msg itself if there are no bytes or they do not decode (the raw
         frame is still returned)."""
-        frame = msg.get_msgbuf()
+        return self.decode_frame(msg.get_msgbuf(), msg)
+
+    def decode_frame(self, frame: bytes | bytearray | None, msg: Message) -> tuple[bytes | None, Message]:
+        """`decode` of the frame bytes `frame`, which `msg` packed or was decoded from."""
         if not frame:
             return None, msg
         try:
@@ -301,6 +324,26 @@ class MavlinkLogWriter:
             self._add(self._raw[direction], log_time_ns, publish, bytes(frame))
             self.frames += 1
 
+    def write_wire(self, direction: str, frame: bytes | bytearray, log_time_ns: int) -> bool:
+        """One MAVLink 2 frame from its bytes alone: the records `write_frame` writes for it
+        with the message decoded from them, without a message object (protocol.mavfast).
+        False, with nothing written, for a frame that path does not take (MAVLink 1, an
+        unknown message, a length or CRC that does not check): give it to write_frame."""
+        found = frame_fields(frame, check_crc=True)
+        if found is None:
+            return False
+        cls, fields = found
+        publish = _fields_time_ns(fields, log_time_ns)
+        key = (direction, cls)
+        cid = self._decoded.get(key)
+        if cid is None:
+            cid = self._decoded[key] = self._w.json_channel(mavlink_topic(direction, cls.msgname),
+                                                          mavlink_json_schema(cls))
+        self._add(cid, log_time_ns, publish, fields_json_bytes(cls, fields))
+        self._add(self._raw[direction], log_time_ns, publish, bytes(frame))
+        self.frames += 1
+        return True
+
     def write_gcs_event(self, event: GcsEventBase, log_time_ns: int) -> None:
         """One typed /gcs/events message (gcs.events.to_json)."""
         self._add(self._events, log_time_ns, log_time_ns, event_json_bytes(event))
@@ -348,6 +391,8 @@ class Recorder:
     they count a drop instead. On a write error (full disk, unwritable folder) recording
     stops, ``error`` holds the text, the file keeps its whole chunks (closed with a summary
     when the disk allows, else recoverable with gcs recover), and the caller goes on.
+    slice_len: items encoded between two pauses of the writer thread (SLICE; a lockstep
+    session, with no deadline to keep, LOCKSTEP_SLICE).
     """
 
     def __init__(
@@ -359,6 +404,7 @@ class Recorder:
         on_error: Callable[[str], None] | None = None,
         opener: Callable[[Path], BinaryIO] | None = None,
         max_queue: int = MAX_QUEUE,
+        slice_len: int = SLICE,
     ) -> None:
         self.path = Path(path)
         self.error: str | None = None
@@ -379,7 +425,7 @@ class Recorder:
             self._fail(exc)
             return
         self._bg = BackgroundWriter("gcs-recorder", self._handle, on_finish=self._core.finish, on_error=self._fail,
-                                    on_idle=self._idle, max_queue=max_queue, slice_len=SLICE)
+                                    on_idle=self._idle, max_queue=max_queue, slice_len=slice_len)
 
     # -- the callers' side ----------------------------------------------------------
     def record(self, direction: str, msg: Message, log_time_ns: int | None = None) -> None:
@@ -387,7 +433,8 @@ class Recorder:
         (its get_msgbuf() holds the frame). log_time_ns: wall clock ns, default clock()."""
         if direction != "rx" and direction != "tx":
             raise ValueError(f"direction must be 'rx' or 'tx', got {direction!r}")
-        self._put(("f", direction, msg, self._clock() if log_time_ns is None else log_time_ns))
+        # the frame's buffer as it is now (pymavlink packs a message again into a new one)
+        self._put(("f", direction, msg, msg.get_msgbuf(), self._clock() if log_time_ns is None else log_time_ns))
 
     def record_event(self, event: GcsEventBase, log_time_ns: int | None = None) -> None:
         """Record a typed event (gcs.events) on /gcs/events as ``gcs.events.to_json(event)``.
@@ -457,8 +504,10 @@ class Recorder:
             return
         kind = item[0]
         if kind == "f":
-            _, direction, msg, t = item
-            frame, msg = self._decoder.decode(msg)
+            _, direction, msg, buf, t = item
+            if buf and core.write_wire(direction, buf, t):
+                return
+            frame, msg = self._decoder.decode_frame(buf, msg)
             core.write_frame(direction, frame, msg, t)
         elif kind == "e":
             core.write_gcs_event(item[1], item[2])

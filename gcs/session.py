@@ -39,6 +39,7 @@ from gcs.link import DEFAULT_CONNECTION, LinkClient, LinkHealth
 from gcs.params_cache import ParamSetResult
 from gcs.player import FlightInfo, FlightProgress, FlightState, ScenarioPlayer
 from gcs.streamer import (
+    DEFAULT_LOCKSTEP_WINDOW,
     LockstepFault,
     LockstepStreamer,
     ManualSource,
@@ -69,6 +70,10 @@ class SessionConfig:
     load it took the setpoint inter-arrival p99 from 5.6-6.3 ms to 5.1 ms
     (benchmarks/bench_link.py); it sleeps 4.8 ms of every 5, so it cannot starve anything.
     target_system: the system id followed on a link that several vehicles share.
+    lockstep_window: lockstep setpoints sent before their acknowledgement (gcs.streamer; 1 is
+    stop-and-wait). lockstep_gil_switch_interval_s: what gil_switch_interval_s is in lockstep,
+    where no deadline is kept (None: Python's 5 ms; measured on paper-2, window 256: GCS CPU
+    1.1-1.3 s instead of 1.3-1.7 s at 100 us, docs/architecture.md "Lockstep through the GCS").
     """
 
     connection: str = DEFAULT_CONNECTION
@@ -86,6 +91,13 @@ class SessionConfig:
     streamer_fifo_priority: int | None = 10
     #: the vehicle's system id (--target-system): frames of other systems are counted and ignored
     target_system: int = 1
+    lockstep_window: int = DEFAULT_LOCKSTEP_WINDOW
+    lockstep_gil_switch_interval_s: float | None = None
+    #: SCHED_FIFO for every other thread of this process once it streams in real time
+    #: (runtime.priority.fifo_threads; None: leave them): the thread holding the streamer's GIL
+    #: is then not preempted by ordinary processes. For a process of its own (headless `gcs fly`,
+    #: the TUI's engine child), after any SITL child started; never in lockstep.
+    thread_fifo_priority: int | None = None
 
 
 _DONE_STATES = (FlightState.DONE, FlightState.FAILED)
@@ -135,11 +147,14 @@ class GcsSession:
         self._player: ScenarioPlayer | None = None
         self._old_switch: float | None = None
         self._started = False
+        self._threads_raised = False
+        self.fifo_threads: list[int] = []  #: thread ids put under SCHED_FIFO (thread_fifo_priority)
         self.streamer: LockstepStreamer | RealtimeStreamer
         if config.lockstep:
             self.streamer = LockstepStreamer(self.link.send, self.link.wait_vehicle_time, start_ms=self._vehicle_ms,
                                              ack_timeout_s=config.lockstep_ack_timeout_s, on_fault=self._on_fault,
-                                             target=self.link.target, clock_ns=mono_clock_ns)
+                                             window=config.lockstep_window, target=self.link.target,
+                                             clock_ns=mono_clock_ns)
         else:
             self.streamer = RealtimeStreamer(self.link.send, boot_ns=self.boot_ns, target=self.link.target,
                                              clock_ns=mono_clock_ns)
@@ -152,9 +167,11 @@ class GcsSession:
 
     def start(self) -> GcsSession:
         """Open the link (gcs.link.LinkConfigError if the connection cannot be opened)."""
-        if self.config.gil_switch_interval_s is not None:
+        cfg = self.config
+        interval = cfg.lockstep_gil_switch_interval_s if cfg.lockstep else cfg.gil_switch_interval_s
+        if interval is not None:
             self._old_switch = sys.getswitchinterval()
-            sys.setswitchinterval(self.config.gil_switch_interval_s)
+            sys.setswitchinterval(interval)
         self._dispatcher = threading.Thread(target=self._dispatch_loop, name="gcs-events", daemon=True)
         self._dispatcher.start()
         try:
@@ -274,10 +291,12 @@ class GcsSession:
             self.record_event(RecorderError(f"recording {p}: cannot create the folder: {exc.strerror}", path=str(p)))
         factory = self._recorder_factory
         if factory is None:
-            from gcs.recorder import Recorder
+            from gcs.recorder import LOCKSTEP_SLICE, SLICE, Recorder
+
+            slice_len = LOCKSTEP_SLICE if self.config.lockstep else SLICE
 
             def factory(path_, metadata_, on_error):
-                return Recorder(path_, metadata_, clock=self._wall, on_error=on_error)
+                return Recorder(path_, metadata_, clock=self._wall, on_error=on_error, slice_len=slice_len)
 
         rec = factory(p, meta, lambda text: self.record_event(RecorderError(text, path=str(p))))
         self._recorder = rec
@@ -419,6 +438,7 @@ class GcsSession:
             self.streamer.real_time_factor = self.config.manual_real_time_factor
         self.streamer.set_source(self._manual)
         self.streamer.start()
+        self._raise_threads()
 
     def start_stream(self, source, real_time_factor: float | None = None) -> None:
         """Stream from any gcs.streamer.SetpointSource (a script: gcs.streamer.FunctionSource) from
@@ -427,6 +447,7 @@ class GcsSession:
             self.streamer.real_time_factor = real_time_factor
         self.streamer.set_source(source)
         self.streamer.start()
+        self._raise_threads()
 
     def set_manual_reference(self, roll_rad: float, pitch_rad: float, yaw_rad: float) -> None:
         """The user's reference (rad); thread-safe, takes effect at the next setpoint."""
@@ -467,7 +488,18 @@ class GcsSession:
         else:
             self.streamer.set_source(player)
             self.streamer.start()
+            self._raise_threads()
         return player
+
+    def _raise_threads(self) -> None:
+        """SessionConfig.thread_fifo_priority: once, at the first real-time stream."""
+        prio = self.config.thread_fifo_priority
+        if prio is None or self.config.lockstep or self._threads_raised:
+            return
+        from runtime.priority import fifo_threads
+
+        self._threads_raised = True
+        self.fifo_threads = fifo_threads(prio)
 
     def wait_flight(self, timeout_s: float | None = None) -> FlightProgress | None:
         """Blocking: until the current flight is over and the stream has stopped."""

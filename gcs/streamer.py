@@ -10,12 +10,19 @@ A deadline missed by a whole period or more is skipped (a burst of stale setpoin
 would help nobody) and counted. time_boot_ms is the deadline on the GCS's own clock (ms
 since the session's start), so setpoints are stamped on an exact 5 ms grid.
 
-Lockstep (`LockstepStreamer`): a virtual clock. It sends the setpoint stamped T, waits
-for the vehicle's SYSTEM_TIME with time_boot_ms >= T, then calls the source's
-`after_step` (where scenario events go out, so they apply exactly at their tick), then
-sends the next, as fast as the link allows (or paced to a real-time factor). A missing
-acknowledgement is a link fault: reported through `on_fault` as a `LockstepFault`, and
-the setpoint is sent again.
+Lockstep (`LockstepStreamer`): a virtual clock. It sends the setpoint stamped T, calls the
+source's `after_step` (where scenario events go out: the vehicle handles its frames in the
+order sent, so a command sent after the setpoint stamped T and before the next one applies
+exactly at T; the player waits for the command's answer before the next setpoint), then
+sends the next, as fast as the link allows (or paced to a real-time factor). Up to `window`
+setpoints may wait for the vehicle's SYSTEM_TIME acknowledgement (time_boot_ms >= T) at
+once; when that many are out, it waits until half of them are acknowledged. The first step
+of a stream waits for its own acknowledgement (the vehicle's clock may be ahead: a GCS
+joining a running lockstep SITL), and a stream that ends waits for all of them, so the
+vehicle stands at the last stamp when `wait_done` returns. window=1 is stop-and-wait. A
+missing acknowledgement is a link fault: reported through `on_fault` as a `LockstepFault`,
+and the newest setpoint is sent again (it moves the vehicle's clock to the newest stamp,
+so it acknowledges every one before it).
 
 The reference comes from a `SetpointSource`: a scenario player, a script
 (`FunctionSource`) or the user (`ManualSource.set_reference`, thread-safe). A source
@@ -45,6 +52,8 @@ from runtime.realtime import DEFAULT_SPIN_NS, set_timer_slack_ns, try_fifo_prior
 log = logging.getLogger(__name__)
 
 SETPOINT_PERIOD_MS = SETPOINT_PERIOD_NS // 1_000_000
+#: lockstep setpoints sent before their acknowledgement (docs/architecture.md, "Lockstep through the GCS")
+DEFAULT_LOCKSTEP_WINDOW = 256
 _UINT32 = 0xFFFF_FFFF
 
 Vec3 = tuple[float, float, float]
@@ -184,7 +193,7 @@ class StreamerStats:
     fifo: bool = False
 
 
-def _percentiles(values: list[float]) -> tuple[float | None, float | None, float | None]:
+def _percentiles(values: list[float] | np.ndarray) -> tuple[float | None, float | None, float | None]:
     if len(values) < 2:
         return None, None, None
     a = np.asarray(values)
@@ -277,9 +286,9 @@ class _StreamerBase:
         self._sent += 1
         self._last_ms = t_ms
 
-    def _periods_ms(self) -> list[float]:
-        ts = list(self._send_times)
-        return [(b - a) / 1e6 for a, b in zip(ts, ts[1:])]
+    def _periods_ms(self) -> np.ndarray:
+        ts = np.array(list(self._send_times), dtype=np.int64)
+        return np.diff(ts) / 1e6
 
     @property
     def last_time_boot_ms(self) -> int | None:
@@ -350,7 +359,8 @@ class LockstepStreamer(_StreamerBase):
     passes what it knows of the vehicle clock). on_fault(LockstepFault): a link fault.
     real_time_factor: None = as fast as the link allows; 1.0 = vehicle time paced to the
     wall clock, etc. The source may define next_step_ms(t_ms) to choose the next stamp
-    (default: the next multiple of step_ms).
+    (default: the next multiple of step_ms). window: setpoints sent before their
+    acknowledgement (1: stop-and-wait).
     """
 
     mode = "lockstep"
@@ -359,19 +369,25 @@ class LockstepStreamer(_StreamerBase):
                  source: SetpointSource | None = None, *, start_ms: Callable[[], int] = lambda: 0,
                  step_ms: int = SETPOINT_PERIOD_MS, ack_timeout_s: float = 1.0,
                  on_fault: Callable[[LockstepFault], None] | None = None, real_time_factor: float | None = None,
+                 window: int = DEFAULT_LOCKSTEP_WINDOW,
                  target: Callable[[], tuple[int, int]] = lambda: (1, 1),
                  clock_ns: Callable[[], int] = time.monotonic_ns,
                  sleep_s: Callable[[float], None] = time.sleep) -> None:
         super().__init__(send, source, target, clock_ns, sleep_s)
+        if int(window) < 1:
+            raise ValueError(f"window must be at least 1, got {window}")
         self._wait_ack = wait_ack
         self._start_ms = start_ms
         self.step_ms = int(step_ms)
         self.ack_timeout_s = float(ack_timeout_s)
         self._on_fault = on_fault
         self.real_time_factor = real_time_factor
+        self.window = int(window)
         self.vclock_ms: int | None = None
         self._ack_waits: deque[int] = deque(maxlen=2000)
         self._ack_timeouts = 0
+        #: (stamp, setpoint) sent and not acknowledged yet, oldest first
+        self._unacked: deque[tuple[int, Setpoint]] = deque()
 
     def _next_ms(self, source: SetpointSource, t_ms: int) -> int:
         nxt = getattr(source, "next_step_ms", None)
@@ -385,28 +401,70 @@ class LockstepStreamer(_StreamerBase):
             self.vclock_ms = start
         wall0 = self._clock()
         v0 = self.vclock_ms
+        self._unacked.clear()
+        synced = False  # the stream's first step waits for its acknowledgement: the vehicle may be ahead
         while not self._stop.is_set():
             source = self._source
             if source is None:
+                if not self._settle(0):
+                    return
                 self._sleep(0.005)
                 continue
             t_ms = self._next_ms(source, self.vclock_ms)
             sp = source.setpoint_at(t_ms)
             if sp is None:
+                self._settle(0)  # the stream ends with the vehicle at its last stamp
                 return
             if self.real_time_factor:
                 due = wall0 + int((t_ms - v0) * 1e6 / self.real_time_factor)
                 rem = due - self._clock()
                 if rem > 0:
                     self._sleep(rem / 1e9)
-            acked = self._step(t_ms, sp)
-            if acked is None:
-                return  # stopped while waiting
-            if acked > t_ms:
-                # the vehicle's clock was ahead (a GCS joining a running lockstep SITL): pace from here
-                v0, wall0 = acked, self._clock()
-            self.vclock_ms = max(t_ms, acked)
+            if not synced or self.window == 1:
+                if not self._settle(0):
+                    return
+                acked = self._step(t_ms, sp)
+                if acked is None:
+                    return  # stopped while waiting
+                if acked > t_ms:
+                    # the vehicle's clock was ahead (a GCS joining a running lockstep SITL): pace from here
+                    v0, wall0 = acked, self._clock()
+                self.vclock_ms = max(t_ms, acked)
+                synced = True
+            else:
+                self._emit(t_ms, sp)
+                self._unacked.append((t_ms, sp))
+                self.vclock_ms = t_ms
+                if len(self._unacked) >= self.window and not self._settle(self.window // 2):
+                    return
             source.after_step(self.vclock_ms)
+
+    def _settle(self, at_most: int) -> bool:
+        """Wait until at most `at_most` setpoints are unacknowledged (resending the newest when an
+        acknowledgement is late); False when stopped first."""
+        unacked = self._unacked
+        faults = 0
+        while len(unacked) > at_most:
+            need = unacked[len(unacked) - at_most - 1][0]
+            t0 = self._clock()
+            acked = self._wait_ack(need, self.ack_timeout_s)
+            if acked is not None:
+                self._ack_waits.append(self._clock() - t0)
+                while unacked and unacked[0][0] <= acked:
+                    unacked.popleft()
+                if faults and self._on_fault is not None:
+                    self._on_fault(LockstepFault(need, self.ack_timeout_s, faults, recovered=True))
+                faults = 0
+                continue
+            if self._stop.is_set():
+                return False
+            faults += 1
+            self._ack_timeouts += 1
+            if self._on_fault is not None and faults == 1:
+                self._on_fault(LockstepFault(need, self.ack_timeout_s))
+            t_last, sp_last = unacked[-1]
+            self._emit(t_last, sp_last)
+        return True
 
     def _step(self, t_ms: int, sp: Setpoint) -> int | None:
         faults = 0
@@ -427,6 +485,6 @@ class LockstepStreamer(_StreamerBase):
 
     def stats(self) -> StreamerStats:
         p50, p99, pmax = _percentiles(self._periods_ms())
-        w50, w99, _ = _percentiles([w / 1e6 for w in list(self._ack_waits)])
+        w50, w99, _ = _percentiles(np.array(list(self._ack_waits), dtype=np.int64) / 1e6)
         return StreamerStats(self.mode, self.running, self._sent, self._skipped, self._last_ms, self._slack_set,
                              p50, p99, pmax, w50, w99, self._ack_timeouts, self._fifo_set)

@@ -8,8 +8,10 @@ wall clock since the Unix epoch, or vehicle time in an onboard log).
   topic, start/end log time, from the summary (mcap's SeekingReader reads it).
 - ``iter_messages``: (topic, log_time_ns, publish_time_ns, payload) in log-time order
   for some topics and a time window. The window goes through the chunk index, so 10 s of
-  a one-hour recording decompresses only the ~11 chunks that overlap it. payload: the
-  decoded dict of a JSON channel, else the message bytes (raw MAVLink frames).
+  a one-hour recording decompresses only the ~11 chunks that overlap it, and inside a
+  chunk the topics through its message indexes (a recording's 32 events among 65,000
+  frames: 32 messages, not a parse of every record). payload: the decoded dict of a JSON
+  channel, else the message bytes (raw MAVLink frames).
 - ``iter_records``: the same messages as mcap (channel, message) records, bytes untouched.
 - ``read_series``: one topic's fields as numpy columns.
 - ``read_columns``: several topics' fields as columns in one pass over the chunks (the
@@ -232,7 +234,7 @@ def iter_messages(
     with _opened(source) as log:
         loads = orjson.loads
         try:
-            for channel, message in _messages_in_time_order(log, wanted, start_ns, end_ns):
+            for channel, message in _messages_in_time_order(log, wanted, start_ns, end_ns, _chunk_messages_indexed):
                 data = message.data
                 if channel.message_encoding == MESSAGE_ENCODING:
                     payload = loads(data)
@@ -344,6 +346,49 @@ def _chunk_messages_fast(log: LogReader, ci: ChunkIndex, wanted: set[int], start
             if cid in wanted and (start_ns is None or lt >= start_ns) and (end_ns is None or lt < end_ns):
                 out.append(Message(channel_id=cid, sequence=seq, log_time=lt, publish_time=pt,
                                    data=buf[body + 22:at]))
+    return out
+
+
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, entries' byte length
+
+
+def _chunk_messages_indexed(log: LogReader, ci: ChunkIndex, wanted: set[int], start_ns: int | None,
+                            end_ns: int | None) -> list[Message]:
+    """_chunk_messages through the chunk's message indexes: Message objects for the wanted
+    channels' entries only (a recording's 32 events among 60,000 frames cost 32, not a scan
+    of every record); the struct scan when an index is missing or does not point at messages."""
+    offsets = ci.message_index_offsets
+    cids = [cid for cid in wanted if cid in offsets] if offsets else []
+    if not offsets or not cids:
+        return _chunk_messages_fast(log, ci, wanted, start_ns, end_ns)
+    buf = log.read_chunk(ci)
+    f = log.stream
+    places: list[int] = []
+    for cid in cids:
+        f.seek(offsets[cid])
+        head = f.read(_INDEX_HEAD.size)
+        if len(head) != _INDEX_HEAD.size:
+            return _chunk_messages_fast(log, ci, wanted, start_ns, end_ns)
+        op, _, index_cid, nbytes = _INDEX_HEAD.unpack(head)
+        entries = f.read(nbytes)
+        if op != Opcode.MESSAGE_INDEX or index_cid != cid or len(entries) != nbytes or nbytes % 16:
+            return _chunk_messages_fast(log, ci, wanted, start_ns, end_ns)
+        places.extend(struct.unpack_from(f"<{nbytes // 8}Q", entries)[1::2])
+    places.sort()  # file order
+    out: list[Message] = []
+    n, message_op = len(buf), Opcode.MESSAGE
+    head_s, msg_head = _RECORD_HEAD, _MESSAGE_HEAD
+    for at in places:
+        if at + 31 > n:
+            return _chunk_messages_fast(log, ci, wanted, start_ns, end_ns)
+        op, length = head_s.unpack_from(buf, at)
+        body = at + 9
+        end = body + length
+        if op != message_op or end > n or length < 22:
+            return _chunk_messages_fast(log, ci, wanted, start_ns, end_ns)
+        cid, seq, lt, pt = msg_head.unpack_from(buf, body)
+        if cid in wanted and (start_ns is None or lt >= start_ns) and (end_ns is None or lt < end_ns):
+            out.append(Message(channel_id=cid, sequence=seq, log_time=lt, publish_time=pt, data=buf[body + 22:end]))
     return out
 
 
@@ -467,7 +512,8 @@ def _gc_paused() -> Iterator[None]:
 
 def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Little-endian uint64 values at arbitrary (unaligned) byte offsets of a uint8 array."""
-    return buf[offsets[:, None] + np.arange(8)].copy().view("<u8").ravel().astype(np.int64)
+    values: np.ndarray = buf[offsets[:, None] + np.arange(8)].copy().view("<u8").ravel().astype(np.int64)
+    return values
 
 
 def _columns(msgs: list[dict[str, Any]], fields: tuple[str, ...]) -> dict[str, np.ndarray] | None:

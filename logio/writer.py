@@ -130,6 +130,27 @@ def record_bytes(*records: Any) -> bytes:
     return builder.end()
 
 
+class SerialisedRecords:
+    """Summary records kept as their bytes, serialised when appended: a long log keeps one
+    ChunkIndex per chunk (about 1 kB as objects with ~30 channels, ~0.4 kB as bytes), so its
+    writer's memory grows that much less (docs/architecture.md, "Endurance")."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._n = 0
+
+    def append(self, record: Any) -> None:
+        self._buf += record_bytes(record)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def write(self, builder: RecordBuilder) -> None:
+        """All of them into a summary being built (the same bytes as each record's write())."""
+        builder.write(self._buf)
+
+
 class McapWriter:
     """A chunked, indexed MCAP file on an open binary stream (see the module docstring).
 
@@ -160,7 +181,7 @@ class McapWriter:
         self._channels: list[Channel] = []
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
         self._topic_ids: dict[str, int] = {}
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes = SerialisedRecords()
         self._metadata_indexes: list[MetadataIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
         self._counts: dict[int, int] = {}  #: channel id -> messages in sealed chunks
@@ -380,7 +401,7 @@ class McapWriter:
             (Opcode.SCHEMA, self._schemas),
             (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [stats]),
-            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.CHUNK_INDEX, [self._chunk_indexes] if self._chunk_indexes else []),
             (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
             (Opcode.METADATA_INDEX, self._metadata_indexes),
         ]

@@ -26,7 +26,7 @@ def wrap_pi_array(angle_rad: np.ndarray) -> np.ndarray:
     """Elementwise wrap to (-pi, pi]."""
     a = np.mod(angle_rad + np.pi, 2.0 * np.pi)
     a = np.where(a <= 0.0, a + 2.0 * np.pi, a)
-    return a - np.pi
+    return np.asarray(a - np.pi, dtype=float)
 
 
 def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:

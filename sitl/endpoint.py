@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.framing import parse_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
+from protocol.mavfast import FastMAVLink, pack_into
 from protocol.signing import SIGNING_KEY_BYTES
 
 log = logging.getLogger("sitl.endpoint")
@@ -186,7 +187,7 @@ class MavEndpoint:
         self._unix = unix_s
         self.peer_timeout_ns = int(peer_timeout_s * 1e9)
         self._tx = mav.MAVLink(None, VEHICLE_SYSID, VEHICLE_COMPID)
-        self._rx = mav.MAVLink(None, 0, 0)
+        self._rx = FastMAVLink(None, 0, 0)  # pymavlink's decode with less Python per frame
         self._rx.robust_parsing = True
         self.signing_key = signing_key
         self._checker = SignatureChecker(signing_key) if signing_key is not None else None
@@ -287,7 +288,7 @@ class MavEndpoint:
         tx = self._tx
         if tx.signing.sign_outgoing:
             tx.signing.timestamp = max(tx.signing.timestamp, signing_timestamp_now(self._unix()))
-        buf = msg.pack(tx)
+        buf = pack_into(msg, tx)  # msg.pack(tx), with less Python per frame (protocol.mavfast)
         tx.seq = (tx.seq + 1) % 256
         return buf
 
@@ -316,9 +317,15 @@ class MavEndpoint:
     def send_frames(self, frames: Iterable[OutFrame]) -> None:
         """Send frames packed earlier (the emulated link's deliveries), in order, batched per
         address as send_batch does."""
+        peers = list(self.peers)
+        if len(peers) == 1:
+            frames = frames if isinstance(frames, list) else list(frames)
+            peer = peers[0]
+            if all(f.also is None or f.also == peer for f in frames):
+                self._send_frames_to_one(frames, peer)
+                return
         pending: dict[Address, list[bytes]] = {}
         sizes: dict[Address, int] = {}
-        peers = list(self.peers)
         for f in frames:
             buf, also = f.buf, f.also
             targets = peers if also is None or also in self.peers else peers + [also]
@@ -333,6 +340,21 @@ class MavEndpoint:
         for addr, bufs in pending.items():
             if bufs:
                 self._sendto(b"".join(bufs), addr)
+
+    def _send_frames_to_one(self, frames: list[OutFrame], peer: Address) -> None:
+        """send_frames when every frame goes to the one peer (a GCS: the usual case, and every
+        lockstep pass): the same datagrams, without the per-address bookkeeping."""
+        bufs: list[bytes] = []
+        size = 0
+        for f in frames:
+            buf = f.buf
+            if size + len(buf) > MAX_BATCH_BYTES and size:
+                self._sendto(b"".join(bufs), peer)
+                bufs, size = [], 0
+            bufs.append(buf)
+            size += len(buf)
+        if bufs:
+            self._sendto(bufs[0] if len(bufs) == 1 else b"".join(bufs), peer)
 
     def send_many(self, msgs: Iterable[mav.MAVLink_message], also: Address | None = None) -> None:
         for m in msgs:
@@ -371,6 +393,8 @@ class UdpEndpoint(MavEndpoint):
             log.debug("SO_RCVBUF %d refused: %s", rcvbuf_bytes, exc)
         sock.setblocking(False)
         self._sock = sock
+        self._poller = select.poll()  # registered once: lockstep waits on it at every pass
+        self._poller.register(sock, select.POLLIN)
         self.address: Address = sock.getsockname()[:2]
 
     # --- life cycle -------------------------------------------------------------------------
@@ -389,8 +413,7 @@ class UdpEndpoint(MavEndpoint):
 
     def wait_readable(self, timeout_s: float) -> bool:
         """Block until a datagram is waiting or timeout_s passes (lockstep's idle wait)."""
-        r, _, _ = select.select([self._sock], [], [], max(0.0, timeout_s))
-        return bool(r)
+        return bool(self._poller.poll(max(0.0, timeout_s) * 1000.0))  # ms, rounded up
 
     # --- transport -------------------------------------------------------------------------
 

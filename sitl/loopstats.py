@@ -11,8 +11,12 @@ Per tick the runner calls `record(deadline_ns, start_ns, end_ns)`:
 - mean period = least-squares slope of the start times against the tick index.
 
 Every `window_ticks` ticks (1 s) `window_ready` turns True and `take_window()` returns
-the /fc/loop record and folds the window into whole-run histograms (100 ns buckets up
-to 100 ms; the maxima are exact), from which `summary()` gives run-long percentiles.
+the /fc/loop record and folds the window into whole-run histograms, from which `summary()`
+gives run-long percentiles: 100 ns buckets up to 2 ms, 10 us buckets from 2 ms to 100 ms,
+one overflow bucket; the maxima are exact. The histograms are small (30 thousand buckets,
+240 kB each) and written whole when made, so the process's memory does not grow as the
+run's rare long periods reach new buckets (dense 100 ns buckets to 100 ms were 8 MB each,
+their pages committed one by one over a long flight: docs/architecture.md, "Endurance").
 """
 
 from __future__ import annotations
@@ -24,9 +28,33 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-BUCKET_NS = 100
-HIST_BUCKETS = 1_000_001  # 0 .. 100 ms in 100 ns steps, last bucket = overflow
+BUCKET_NS = 100  #: fine buckets, 0 .. FINE_LIMIT_NS
+FINE_LIMIT_NS = 2_000_000
+COARSE_BUCKET_NS = 10_000  #: coarse buckets, FINE_LIMIT_NS .. HIST_LIMIT_NS
+HIST_LIMIT_NS = 100_000_000
+FINE_BUCKETS = FINE_LIMIT_NS // BUCKET_NS
+HIST_BUCKETS = FINE_BUCKETS + (HIST_LIMIT_NS - FINE_LIMIT_NS) // COARSE_BUCKET_NS + 1  # last bucket = overflow
 LATE_THRESHOLD_NS = 500_000
+
+
+def bucket_index(values_ns: np.ndarray) -> np.ndarray:
+    """The histogram bucket of each value (ns, >= 0)."""
+    coarse = FINE_BUCKETS + (values_ns - FINE_LIMIT_NS) // COARSE_BUCKET_NS
+    idx = np.where(values_ns < FINE_LIMIT_NS, values_ns // BUCKET_NS, coarse)
+    return np.minimum(idx, HIST_BUCKETS - 1)
+
+
+def bucket_floor_ns(idx: int) -> int:
+    """The lowest value (ns) of bucket idx."""
+    if idx < FINE_BUCKETS:
+        return idx * BUCKET_NS
+    return FINE_LIMIT_NS + (idx - FINE_BUCKETS) * COARSE_BUCKET_NS
+
+
+def _new_histogram() -> np.ndarray:
+    hist = np.empty(HIST_BUCKETS, dtype=np.int64)
+    hist.fill(0)  # written now: every page committed at start, none later
+    return hist
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,7 +108,7 @@ def _hist_percentile_us(hist: np.ndarray, q: float, max_ns: int) -> float:
     idx = int(np.searchsorted(np.cumsum(hist), rank))
     if idx >= HIST_BUCKETS - 1:
         return max_ns / 1000.0
-    return min(idx * BUCKET_NS, max_ns) / 1000.0
+    return min(bucket_floor_ns(idx), max_ns) / 1000.0
 
 
 def _window_percentiles_us(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
@@ -105,9 +133,9 @@ class LoopStats:
         self._w_err = array("q")
         self._w_late = array("q")
         self._w_cost = array("q")
-        self._h_err = np.zeros(HIST_BUCKETS, dtype=np.int64)
-        self._h_late = np.zeros(HIST_BUCKETS, dtype=np.int64)
-        self._h_cost = np.zeros(HIST_BUCKETS, dtype=np.int64)
+        self._h_err = _new_histogram()
+        self._h_late = _new_histogram()
+        self._h_cost = _new_histogram()
         self._max = {"err": 0, "late": 0, "cost": 0}
         self._prev_start: int | None = None
         self._first_start: int | None = None
@@ -187,7 +215,7 @@ class LoopStats:
         for key, values, hist in (("err", err, self._h_err), ("late", late, self._h_late),
                                   ("cost", cost, self._h_cost)):
             if values.size:
-                np.add.at(hist, np.minimum(values // BUCKET_NS, HIST_BUCKETS - 1), 1)
+                hist += np.bincount(bucket_index(values), minlength=HIST_BUCKETS)
                 self._max[key] = max(self._max[key], int(values.max()))
         self.late_ticks += self._w_late_ticks
         self._cost_sum_ns += self._w_cost_sum_ns

@@ -10,7 +10,8 @@ the messages, one vehicle tick, telemetry when due, the onboard log (queued; a w
 thread encodes), HEARTBEAT and SYS_STATUS once a second, /fc/loop once a second.
 
 In lockstep (`--lockstep`) the vehicle clock moves only with setpoints
-(sitl.link_handler); the process waits on the socket, HEARTBEAT goes out on wall time.
+(sitl.link_handler); the process waits on the socket (after a pass that received frames it
+polls without sleeping for LOCKSTEP_SPIN_NS first), HEARTBEAT goes out on wall time.
 
 The bound address is printed on stdout as `listening on HOST:PORT` (port 0 picks a free
 one). A port in use exits with status 2 and a clear message. SIGINT/SIGTERM stop the
@@ -65,6 +66,11 @@ RECEIVE_BUDGET_NS = 300_000
 BULK_PER_TICK = 4
 #: Lockstep: longest idle wait before the loop looks at its timers and stop flag, s.
 LOCKSTEP_IDLE_S = 0.05
+#: Lockstep: after a pass that received frames, how long the loop polls the socket without
+#: sleeping, ns: a stop-and-wait GCS answers within ~50 us, and a sleep and wake-up of the
+#: SITL's process costs about as much again on this machine (docs/architecture.md,
+#: "Lockstep through the GCS")
+LOCKSTEP_SPIN_NS = 200_000
 
 
 @dataclass(slots=True)
@@ -88,6 +94,8 @@ class ServerConfig:
     metadata: dict = field(default_factory=dict)
     install_signals: bool = True
     gc_freeze: bool = True
+    #: lockstep: polling without sleeping after a pass that received frames, ns (0: never)
+    lockstep_spin_ns: int = LOCKSTEP_SPIN_NS
 
 
 class Server:
@@ -147,7 +155,7 @@ class Server:
                      "controller": self.vehicle.ctrl_name, "params": self.vehicle.params.as_dict()})
         if not self.cfg.lockstep:
             meta["started_utc"] = now.isoformat()  # lockstep logs hold vehicle time only (bit-identical runs)
-        # Real time: a writer thread encodes and compresses, so no tick waits for it. Lockstep has no
+        # Real time: a writer process encodes and compresses, so no tick waits for it. Lockstep has no
         # deadline: encoding in the loop's own thread is cheaper than sharing the GIL with a writer
         # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread); the bytes are the same.
         self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep)
@@ -261,22 +269,29 @@ class Server:
 
     def _run_lockstep(self) -> None:
         ep = self.endpoint
-        handler = self.handler
         stop = self._stop
-        timer = WallTimer(HEARTBEAT_PERIOD_NS, time.monotonic_ns())
+        mono = time.monotonic_ns
+        timer = WallTimer(HEARTBEAT_PERIOD_NS, mono())
+        wait = ep.wait_readable
+        lockstep_pass = self.service.lockstep_pass
+        bulk = self.handler.outbox.bulk  # the parameter list still to send: no idle wait
+        d = self.cfg.duration_s
+        end_ns = self._wall0_ns + int(d * 1e9) if d > 0 else None
         wall0 = time.perf_counter_ns()
+        # one pass per wake-up: a stop-and-wait GCS makes one per setpoint, so the loop holds little
+        # besides the pass (docs/architecture.md, "Lockstep through the GCS")
+        spin_ns = self.cfg.lockstep_spin_ns
         while not stop.is_set():
-            if handler.outbox.bulk:
-                wait_s = 0.0
-            else:
-                wait_s = min(LOCKSTEP_IDLE_S, max(0.0, (timer.next_ns - time.monotonic_ns()) * 1e-9))
-            ep.wait_readable(wait_s)
-            self.service.lockstep_pass()
-            now = time.monotonic_ns()
+            wait(0.0 if bulk else min(LOCKSTEP_IDLE_S, max(0.0, (timer.next_ns - mono()) * 1e-9)))
+            if lockstep_pass() and spin_ns:
+                until = mono() + spin_ns
+                while not wait(0.0) and mono() < until:
+                    pass
+            now = mono()
             if timer.due(now):
                 self._update_lockstep_load(now)
                 self._once_a_second()
-            if self._deadline_reached():
+            if end_ns is not None and now >= end_ns:
                 break
         self.lockstep_wall_s = (time.perf_counter_ns() - wall0) * 1e-9
 

@@ -343,7 +343,9 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
     from protocol.scenario import load_scenario
 
     sitl = start_sitl(lockstep=True, cwd=tmp_path)
-    session = GcsSession(SessionConfig(connection=sitl.connection_string, lockstep=True))
+    # stop-and-wait (window 1): the pace this test was made for; with the window the flight's ~20,000
+    # messages a second outrun even the reading client's 64-message queue in the SDK
+    session = GcsSession(SessionConfig(connection=sitl.connection_string, lockstep=True, lockstep_window=1))
     bridge = serve_session(ANY_PORT, session, SessionCommands(session), backlog=64)
     rec = tmp_path / "stall.mcap"
     peak_queue = [0]

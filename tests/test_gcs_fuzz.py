@@ -58,7 +58,9 @@ def _finite(doc) -> bool:
 def flights(tmp_path_factory):
     clean = _fly(tmp_path_factory.mktemp("clean"), "clean", None)
     source = HostileSource(SEED)
-    hostile = _fly(tmp_path_factory.mktemp("hostile"), "hostile", source, budget=HOSTILE_DATAGRAMS, per_forward=13)
+    # the lockstep GCS keeps a window of setpoints in flight, so the vehicle batches its answers into
+    # about 500 datagrams for this flight: 60 hostile ones before each (the budget is spent by the end)
+    hostile = _fly(tmp_path_factory.mktemp("hostile"), "hostile", source, budget=HOSTILE_DATAGRAMS, per_forward=60)
     return clean, hostile
 
 

@@ -486,8 +486,8 @@ def test_session_events_are_typed_and_recorded(vehicle, tmp_path):
     got = []
     session.subscribe(got.append)
     path = tmp_path / "session.mcap"
+    session.start_recording(path)  # before the link opens, so the vehicle's first frames are recorded too
     with session:
-        session.start_recording(path)
         assert session.wait_vehicle(3.0)
         session.fetch_params(10.0)
         assert session.set_param("A_GAIN", 3.5).result(5.0).accepted

@@ -253,38 +253,70 @@ sys.path.insert(0, sys.argv[2])
 from test_onboard_log import make_records
 from sitl.onboard_log import OnboardLog
 log = OnboardLog(sys.argv[1], {"scenario": "kill"}, background=True)
+print(log.writer_pid, flush=True)
 records = make_records(60_000)
 for i, rec in enumerate(records):
     log.append(rec)
     if i and i % 1000 == 0:  # the first tick of a new second: it seals the previous second's chunk
-        while log.stats()["chunks"] < i // 1000:  # the writer thread has sealed and written it
+        while log.stats()["chunks"] < i // 1000:  # the writer process has sealed and written it
             time.sleep(0.002)
         print(rec.t_ns, log.stats()["chunks"], flush=True)
 time.sleep(60)
 """
 
 
-def test_sigkilled_background_log_loses_at_most_a_second(tmp_path):
+def _pid_gone(pid: int, timeout_s: float = 30.0) -> bool:
+    """Wait for a process that is not our child (an orphan) to end."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.mark.parametrize("kill_writer_too", [False, True])
+def test_sigkilled_background_log_loses_at_most_a_second(tmp_path, kill_writer_too):
+    """A SIGKILLed SITL: its writer process writes every tick it was given and finishes the
+    file; both killed: the whole chunks stay, recoverable (at most about 1 s lost)."""
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(REPO / "tests")], stdout=subprocess.PIPE,
                              env=env, cwd=REPO, text=True)
     sealed_before = None
+    writer_pid = None
     try:
+        writer_pid = int(child.stdout.readline())
         for line in child.stdout:  # the child's own report, not a timer
             t_ns, chunks = map(int, line.split())
             if chunks >= 3:
                 sealed_before = t_ns
                 break
     finally:
+        if kill_writer_too and writer_pid:
+            os.kill(writer_pid, signal.SIGKILL)
         child.send_signal(signal.SIGKILL)
         child.wait(timeout=10)
+        assert writer_pid is not None and _pid_gone(writer_pid)
     assert sealed_before is not None
-    result = recover(path)
-    assert result.truncated and result.metadata == 1
-    ticks = [t for _, t, _, _ in iter_messages(result.output, TOPIC_CONTROL)]
+    if kill_writer_too:
+        result = recover(path)
+        assert result.truncated and result.metadata == 1
+        kept = result.output
+    else:
+        with open(path, "rb") as f:  # finished by the writer process: summary, footer, every tick it had
+            summary = make_reader(f).get_summary()
+        assert summary is not None and summary.statistics.message_count >= 2 * sealed_before // 1_000_000
+        kept = path
+    ticks = [t for _, t, _, _ in iter_messages(kept, TOPIC_CONTROL)]
     # every tick before the last sealed second is there, in order, none missing
     assert ticks == [i * 1_000_000 for i in range(len(ticks))] and ticks[-1] >= sealed_before - 1_000_000
+    if not kill_writer_too:
+        assert ticks[-1] >= sealed_before
 
 
 def _can_mount_tmpfs() -> bool:

@@ -63,6 +63,33 @@ async def _connected(pilot, app, eng):
                    timeout_s=20.0, what="the parameter table")
 
 
+def _nice_values(pid: int) -> set[int]:
+    import os
+
+    out = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out.add(os.getpriority(os.PRIO_PROCESS, int(tid)))
+        except ProcessLookupError:  # a thread that just ended
+            continue
+    return out
+
+
+def _assert_engine_above_the_ui(eng: ProcessEngine) -> None:
+    """runtime.priority: every thread of the engine child at ENGINE_NICE where permitted
+    (the UI's left alone), else the UI's threads niced below the engine's."""
+    import os
+
+    from runtime.priority import ENGINE_NICE
+
+    assert eng.priority is not None and eng.pid is not None
+    engine, ui = _nice_values(eng.pid), _nice_values(os.getpid())
+    if eng.priority.applied:
+        assert engine == {ENGINE_NICE} and not eng.renice.applied
+    else:
+        assert eng.renice.applied and min(ui) > max(engine)
+
+
 async def _set_param_via_screen(pilot, app, name: str, value: str):
     from textual.widgets import DataTable
 
@@ -85,6 +112,8 @@ async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
     app, eng = _app(sitl.connection_string, tmp_path, child=True)
     async with app.run_test(size=(100, 30)) as pilot:
         await _connected(pilot, app, eng)
+        assert isinstance(eng, ProcessEngine)
+        _assert_engine_above_the_ui(eng)
         assert app.status.armed is False and app.status.controller == "rdcdrc"
         # a parameter edit accepted ...
         row = await _set_param_via_screen(pilot, app, "RD_K3", "2.5")

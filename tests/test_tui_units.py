@@ -327,6 +327,93 @@ def test_collector_slots_run_only_what_is_due():
     assert gc.isenabled() == was
 
 
+_PRIORITY_PROBE = """
+import json, os, sys, threading
+from runtime import priority as pr
+ev = threading.Event()
+early = threading.Thread(target=ev.wait)
+early.start()
+base = os.getpriority(os.PRIO_PROCESS, 0)
+def nice_of_all():
+    return [os.getpriority(os.PRIO_PROCESS, t) - base for t in pr.thread_ids()]
+out = {"threads_before": len(pr.thread_ids())}
+done = pr.shift_priority(3)
+late = threading.Thread(target=ev.wait)  # started by a shifted thread: inherits the shift
+late.start()
+out.update(shifted=nice_of_all(), applied=done.applied, restored_ok=pr.restore(done), restored=nice_of_all())
+up = pr.set_priority(base - 2)
+out.update(raised_applied=up.applied, raised_error=up.error, raised=nice_of_all())
+pr.restore(up)
+ev.set()
+print(json.dumps(out))
+"""
+
+
+def test_priority_shift_and_restore_every_thread():
+    """runtime.priority in a fresh process (this one is never reniced): shift_priority makes every
+    thread nicer, those started before and after; restore gives the old values back; set_priority
+    below the current value is applied to every thread where permitted, else changes nothing."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if not os.path.isdir("/proc/self/task") or not hasattr(os, "setpriority"):
+        pytest.skip("per-thread nice values are Linux only")
+    repo = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run([sys.executable, "-c", _PRIORITY_PROBE], capture_output=True, text=True, timeout=30,
+                          cwd=repo, env={**os.environ, "PYTHONPATH": repo})
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["threads_before"] == 2 and out["applied"]
+    assert out["shifted"] == [3, 3, 3]  # main, the early thread, the late one
+    if out["restored_ok"]:  # lowering back needs CAP_SYS_NICE (root here)
+        assert out["restored"] == [0, 0, 0]
+    if out["raised_applied"]:
+        assert out["raised"] == [-2, -2, -2]
+    else:  # refused: nothing changed, and the error says why
+        assert "refused" in out["raised_error"] and out["raised"] == out["restored"]
+
+
+_FIFO_PROBE = """
+import json, os, threading
+from runtime import priority as pr
+ev = threading.Event()
+other = threading.Thread(target=ev.wait)
+other.start()
+done = pr.fifo_threads(3)
+late = threading.Thread(target=ev.wait)  # started by a FIFO thread: inherits it
+late.start()
+policies = [os.sched_getscheduler(t) == os.SCHED_FIFO for t in pr.thread_ids()]
+prios = [os.sched_getparam(t).sched_priority for t in pr.thread_ids()]
+ev.set()
+print(json.dumps({"done": len(done), "fifo": policies, "prios": prios}))
+"""
+
+
+def test_fifo_threads_for_every_thread_or_none():
+    """runtime.priority.fifo_threads in a fresh process: every thread, those before and after, SCHED_FIFO
+    at the priority asked for where permitted; refused, none changed."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if not os.path.isdir("/proc/self/task") or not hasattr(os, "SCHED_FIFO"):
+        pytest.skip("per-thread scheduling policies are Linux only")
+    repo = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run([sys.executable, "-c", _FIFO_PROBE], capture_output=True, text=True, timeout=30,
+                          cwd=repo, env={**os.environ, "PYTHONPATH": repo})
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    if out["done"]:
+        assert out["done"] == 2 and out["fifo"] == [True, True, True] and out["prios"] == [3, 3, 3]
+    else:
+        assert out["fifo"] == [False, False, False]
+
+
 def test_process_requests_are_typed_and_reach_the_engine():
     import pickle
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 from protocol.scenario import Scenario
-from sitl.campaign.runner import RunRow, csv_header, run_chunk
+from sitl.campaign.runner import RunRow, csv_header, prime_batch, run_chunk
 from sitl.campaign.spec import RunSpec
 
 #: at most this many runs in one task (a worker's share between two reports)
@@ -86,15 +86,18 @@ def _ignore_sigint() -> None:
 
 
 def run_local(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float], workers: int,
-              on_rows: Callable[[list[RunRow]], None]) -> Outcome:
-    """Fly the runs in `workers` processes (ProcessPoolExecutor, chunked)."""
+              on_rows: Callable[[list[RunRow]], None], batch: bool = True) -> Outcome:
+    """Fly the runs in `workers` processes (ProcessPoolExecutor, chunked); batch: the runs the
+    batch stepper models are flown by it (docs/batch.md), else every run on the scalar path."""
     import multiprocessing as mp
 
     chunks = chunked(runs, workers)
     base = dict(base_params)
+    if batch:
+        prime_batch(runs, scenario, base)  # the forked workers inherit the compiled tick and the tapes
     ctx = mp.get_context("fork") if sys.platform.startswith("linux") else None
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
-    futures = [pool.submit(run_chunk, c, scenario, base) for c in chunks]
+    futures = [pool.submit(run_chunk, c, scenario, base, batch) for c in chunks]
     seen: set[int] = set()
     done = 0
     try:
@@ -116,7 +119,8 @@ def run_local(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[
 
 
 def run_dask(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float], address: str,
-             on_rows: Callable[[list[RunRow]], None], connect_timeout_s: float = 20.0) -> Outcome:
+             on_rows: Callable[[list[RunRow]], None], connect_timeout_s: float = 20.0,
+             batch: bool = True) -> Outcome:
     """Fly the runs on the Dask distributed cluster at `address` (tcp://HOST:PORT). Its workers
     must import this project (installed in their Python environment). ClusterError if the
     scheduler is unreachable or a worker fails a task."""
@@ -132,7 +136,8 @@ def run_dask(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[s
         base = dict(base_params)
         scen = client.scatter(scenario, broadcast=True)
         token = uuid.uuid4().hex[:12]  # task names only; the rows do not depend on it
-        futures = [client.submit(run_chunk, c, scen, base, key=f"campaign-{token}-{c[0].run}") for c in chunks]
+        futures = [client.submit(run_chunk, c, scen, base, batch, key=f"campaign-{token}-{c[0].run}")
+                   for c in chunks]
         seen: set[str] = set()
         done = 0
         try:

@@ -124,8 +124,68 @@ def run_one(run: RunSpec, scenario: Scenario, base_params: Mapping[str, float]) 
     return RunRow(run, flight.metrics, div, flight.complete, flight.notes)
 
 
-def run_chunk(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float]) -> list[RunRow]:
-    """run_one over several runs (a worker's share of work per task). The link handler's routine
-    notices (armed, disarmed) are silenced, as `sitl sim` does; refusals still reach the notes."""
+def run_chunk(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float],
+              batch: bool = True) -> list[RunRow]:
+    """The rows of several runs (a worker's share of work per task), in their order. With batch,
+    the runs the batch stepper can fly are flown together by it (`batch_rows`), the others by
+    run_one. The link handler's routine notices (armed, disarmed) are silenced, as `sitl sim`
+    does; refusals still reach the notes."""
     logging.getLogger("sitl.link").setLevel(logging.WARNING)
-    return [run_one(r, scenario, base_params) for r in runs]
+    done = batch_rows(runs, scenario, base_params) if batch else {}
+    return [done[r.run] if r.run in done else run_one(r, scenario, base_params) for r in runs]
+
+
+def _batch_values(runs: Sequence[RunSpec], base_params: Mapping[str, float]) -> list[tuple[RunSpec, dict[str, float]]]:
+    """The runs the batch stepper models, each with its parameter values (CTRL_TYPE set as
+    run_offline sets it); a run whose table is refused is left to run_one, which raises."""
+    from protocol.params import ParamError, controller_index
+    from sitl.batch.params import unsupported
+
+    chosen: list[tuple[RunSpec, dict[str, float]]] = []
+    for r in runs:
+        try:
+            store = run_params(r, base_params)
+            store.set("CTRL_TYPE", controller_index(r.controller))
+        except ParamError:
+            continue
+        values = store.as_dict()
+        if unsupported(values) is None:
+            chosen.append((r, values))
+    return chosen
+
+
+def prime_batch(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float]) -> None:
+    """Compile the batch tick and decode the scenario's tapes now (a process about to fork its
+    workers calls this, so that they inherit both)."""
+    from sitl.batch.flight import tape_for, tape_thrust_norm
+    from sitl.batch.stepper import warm_up
+
+    tapes = [tape_for(scenario, t) for t in {tape_thrust_norm(v) for _, v in _batch_values(runs, base_params)}]
+    if any(not isinstance(t, str) for t in tapes):
+        warm_up()  # only when the batch will fly something: the numba import and cache load cost seconds
+
+
+def batch_rows(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float]) -> dict[int, RunRow]:
+    """The rows of the runs the batch stepper flies (docs/batch.md), by run index: every run whose
+    parameters and scenario it models, flown together; the others are left out (run_one flies
+    them), and so is a run whose values the batch saw go non-finite, so that its row is the
+    scalar path's (where Python raises on an overflow, the compiled tick carries infinities on).
+    A run that diverges with finite values is the scalar path's float for float."""
+    from sitl.batch.flight import fly_tape, tape_for, tape_thrust_norm
+
+    chosen = _batch_values(runs, base_params)
+    out: dict[int, RunRow] = {}
+    by_thrust: dict[float, list[tuple[RunSpec, dict[str, float]]]] = {}
+    for r, values in chosen:
+        by_thrust.setdefault(tape_thrust_norm(values), []).append((r, values))
+    for thrust_norm, group in by_thrust.items():
+        tape = tape_for(scenario, thrust_norm)
+        if isinstance(tape, str):
+            return out
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            flights = fly_tape(tape, scenario, [v for _, v in group])
+        for (r, _), f in zip(group, flights, strict=True):
+            if f.finite:
+                out[r.run] = RunRow(r, f.metrics, diverged(f.eta_true_rad, f.eta_rad, f.u_D_rad_s2), True, ())
+    return out

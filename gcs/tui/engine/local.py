@@ -108,7 +108,9 @@ class LocalEngine(UiEngine):
     start recording at once. vehicle_timeout_s: the wait after which "no vehicle yet" is
     said in the log pane (the link keeps waiting). session_config: extra SessionConfig
     fields (tests). stale_s: silence after which the link is shown lost. manage_gc: run
-    the garbage collector from the slots (the engine's own process only).
+    the garbage collector from the slots (the engine's own process only). thread_fifo_priority:
+    SCHED_FIFO for every thread of the process once it streams in real time (runtime.priority; the
+    engine's own process only).
     """
 
     def __init__(self, *, connection: str | None = None, lockstep: bool = False, signing_key_path: str | None = None,
@@ -116,7 +118,8 @@ class LocalEngine(UiEngine):
                  sitl_log_dir: str | Path | None = None, sitl_args: tuple[str, ...] = (),
                  session_config: dict | None = None,
                  stale_s: float = STALE_S, status_hz: float = 5.0, telemetry_hz: float = 30.0,
-                 manage_gc: bool = False, foxglove: str | None = None) -> None:
+                 manage_gc: bool = False, foxglove: str | None = None,
+                 thread_fifo_priority: int | None = None) -> None:
         super().__init__()
         self.connection = connection or ""
         self.lockstep = lockstep
@@ -131,6 +134,10 @@ class LocalEngine(UiEngine):
         self.status_period_s = 1.0 / status_hz
         self.telemetry_period_s = 1.0 / telemetry_hz
         self.manage_gc = manage_gc
+        #: SCHED_FIFO for every thread of this process once it streams in real time (runtime.priority:
+        #: the engine's own process only, never the UI's; None: no)
+        self.thread_fifo_priority = thread_fifo_priority
+        self.fifo_threads: list[int] = []  #: the thread ids that got it
         self.foxglove = foxglove  #: --foxglove [HOST:]PORT: serve this engine to Foxglove (gcs.foxglove)
         self.bridge: Any = None
         self.collector = CollectorSlots()
@@ -282,6 +289,11 @@ class LocalEngine(UiEngine):
         if self.manage_gc:
             self.collector.take()  # before streaming: its first full collection takes ~15 ms
         session.start_manual(0.0, 0.0, 0.0)
+        if self.thread_fifo_priority is not None and not self.lockstep:
+            from runtime.priority import fifo_threads
+
+            # after the SITL child started (it keeps ordinary scheduling) and the stream runs
+            self.fifo_threads = fifo_threads(self.thread_fifo_priority)
         if self.record_at_start:
             self._start_recording()
 

@@ -20,6 +20,15 @@ from typing import Any
 from gcs.tui.engine.interface import UiEngine
 from gcs.tui.engine.local import LocalEngine
 from gcs.tui.messages import LinkNotice, ParamValue, StatusSnapshot, StatusUpdate, from_wire, to_wire
+from runtime.priority import (
+    ENGINE_NICE,
+    ENGINE_THREAD_FIFO,
+    UI_NICE,
+    Renice,
+    restore,
+    set_priority,
+    shift_priority,
+)
 
 log = logging.getLogger(__name__)
 
@@ -146,7 +155,17 @@ class Closed:
     pass
 
 
-Reply = EngineState | Posted | Closed
+@dataclass(frozen=True, slots=True)
+class Priority:
+    """The child's first reply: whether its threads run at nice `nice` (runtime.priority); if not
+    (`error` says why), the parent's threads give way instead."""
+
+    nice: int
+    applied: bool
+    error: str = ""
+
+
+Reply = EngineState | Posted | Closed | Priority
 
 
 class _LogToParent(logging.Handler):
@@ -164,7 +183,8 @@ class _LogToParent(logging.Handler):
             self.handleError(record)
 
 
-def child_main(conn: Any, kwargs: dict, parent_pid: int | None = None) -> None:
+def child_main(conn: Any, kwargs: dict, parent_pid: int | None = None, engine_nice: int | None = ENGINE_NICE,
+               engine_fifo: int | None = ENGINE_THREAD_FIFO) -> None:
     """The engine's process: a LocalEngine whose messages go back through `conn`.
 
     It dies with the TUI however the TUI dies: PR_SET_PDEATHSIG (SIGTERM) from its first
@@ -172,14 +192,21 @@ def child_main(conn: Any, kwargs: dict, parent_pid: int | None = None) -> None:
     parent it was started by is no longer its parent: it leaves at once. Its embedded SITL is
     started by its "tui-engine" thread, which lives as long as this process, with a death
     signal of its own (gcs.embedded), so it goes too.
+
+    Before any thread starts, its priority goes to `engine_nice` (runtime.priority; None: left
+    as it is) and the first reply says whether that was permitted; once it streams in real time
+    its threads go SCHED_FIFO at `engine_fifo` (None: never).
     """
     from gcs.embedded import set_parent_death_signal
 
     set_parent_death_signal()
     if parent_pid is not None and os.getppid() != parent_pid:
         return  # the TUI died before the death signal was armed
+    if engine_nice is not None:
+        done = set_priority(engine_nice)
+        conn.send(Priority(engine_nice, done.applied, done.error))
     send_lock = threading.Lock()
-    eng = LocalEngine(**{"manage_gc": True, **kwargs})
+    eng = LocalEngine(**{"manage_gc": True, "thread_fifo_priority": engine_fifo, **kwargs})
 
     def send(item: Reply) -> None:
         with send_lock:
@@ -219,11 +246,21 @@ def child_main(conn: Any, kwargs: dict, parent_pid: int | None = None) -> None:
 
 
 class ProcessEngine(UiEngine):
-    """LocalEngine in a child process (see the module doc). Takes LocalEngine's keyword arguments."""
+    """LocalEngine in a child process (see the module doc). Takes LocalEngine's keyword arguments,
+    and (runtime.priority) engine_nice: the child's nice value (None: as it is); ui_nice: should
+    the child's not be permitted, this process's threads run that much nicer (0: never) until
+    close(); engine_fifo: the child's threads' SCHED_FIFO priority while it streams in real time
+    (None: never)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, *, engine_nice: int | None = ENGINE_NICE, ui_nice: int = UI_NICE,
+                 engine_fifo: int | None = ENGINE_THREAD_FIFO, **kwargs: Any) -> None:
         super().__init__()
         self.kwargs = kwargs
+        self.engine_nice = engine_nice
+        self.engine_fifo = engine_fifo
+        self.ui_nice = int(ui_nice)
+        self.priority: Priority | None = None  #: the child's answer
+        self.renice = Renice()  #: what was done to this process's priority
         self.lockstep = bool(kwargs.get("lockstep", False))
         self.connection = kwargs.get("connection") or ""
         self._proc: Any = None
@@ -245,8 +282,8 @@ class ProcessEngine(UiEngine):
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe(duplex=True)
         self._conn = parent
-        self._proc = ctx.Process(target=child_main, args=(child, self.kwargs, os.getpid()), name="gcs-engine",
-                                 daemon=True)
+        args = (child, self.kwargs, os.getpid(), self.engine_nice, self.engine_fifo)
+        self._proc = ctx.Process(target=child_main, args=args, name="gcs-engine", daemon=True)
         self._proc.start()
         child.close()
         self._reader = threading.Thread(target=self._read, name="tui-engine-reader", daemon=True)
@@ -271,6 +308,10 @@ class ProcessEngine(UiEngine):
                 self.connection = reply.connection or self.connection
                 if reply.ready:
                     self._ready.set()
+            elif isinstance(reply, Priority):
+                self.priority = reply
+                if not reply.applied and self.ui_nice > 0:
+                    self.renice = shift_priority(self.ui_nice)
             elif isinstance(reply, Closed):
                 break
         self._ready.set()
@@ -307,6 +348,9 @@ class ProcessEngine(UiEngine):
         if conn is not None:
             conn.close()
         self._conn = None
+        if self.renice.before:
+            restore(self.renice)
+            self.renice = Renice()
 
     @property
     def pid(self) -> int | None:

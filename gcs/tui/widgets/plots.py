@@ -133,7 +133,8 @@ class SignalPlot(Widget):
         self.render_cost_s: deque[float] = deque(maxlen=200)  # seconds spent building each frame
         self.border_title = self._title()
         self._strips: list[Strip] | None = None
-        self._strips_key: tuple | None = None
+        self._strips_key: object = None  # the size the strips were built for
+        self._base_style = RichStyle()  # the widget's rich_style when the strips were built
 
     def _title(self) -> str:
         head = GROUP_TITLES[self.group]
@@ -146,14 +147,20 @@ class SignalPlot(Widget):
         self._strips = None
         self.refresh()
 
+    def notify_style_update(self) -> None:
+        """The CSS changed (a theme, a class): draw again with the new style."""
+        super().notify_style_update()
+        self._strips = None
+
     def render_line(self, y: int) -> Strip:
-        key = (self.size, self.rich_style)
-        if self._strips is None or self._strips_key != key:
+        # the strips are built once per frame (redraw) or size; the style with them: `rich_style`
+        # walks every ancestor's styles (~0.4 ms), once per line it cost more than the drawing
+        if self._strips is None or self._strips_key != self.size:
             self._strips = self._build()
-            self._strips_key = key
+            self._strips_key = self.size
         if 0 <= y < len(self._strips):
             return self._strips[y]
-        return Strip.blank(self.size.width, self.rich_style)
+        return Strip.blank(self.size.width, self._base_style)
 
     def _data(self) -> tuple[float, float, list[tuple[Series, np.ndarray, np.ndarray]]]:
         """(t0, t_end, [(series, t, values)]) of the window, decimated to about one point per dot column."""
@@ -179,7 +186,7 @@ class SignalPlot(Widget):
     def _build(self) -> list[Strip]:
         c0 = time.perf_counter()
         width, height = self.size
-        base = self.rich_style
+        base = self._base_style = self.rich_style
         axis_style = base + RichStyle(dim=True)
         t0, t_end, data = self._data()
         left = [(s, t, y) for s, t, y in data if not s.right]
@@ -205,15 +212,22 @@ class SignalPlot(Widget):
         rrow = _ticks_at(rticks, rlo, rhi, rows, True)
         rlab = dict(zip(rticks, rlabels))
         strips: list[Strip] = []
+        # the whole grid at once (a few numpy calls a plot, not a few a row): the text of every
+        # row, and where the colour changes along each row
+        text_all = row_text(codes)
+        colour = cells.colour.tolist()
+        run_r, run_c = np.nonzero(np.diff(cells.colour, axis=1))
+        cuts_of: list[list[int]] = [[] for _ in range(rows)]
+        for r, c in zip(run_r.tolist(), run_c.tolist()):
+            cuts_of[r].append(c + 1)
         for r in range(rows):
             segs = [Segment(f"{ylab[yrow[r]]:>{lw}}" if r in yrow else " " * lw, axis_style),
                     Segment("\u2524" if r in yrow else "\u2502", axis_style)]
-            col = cells.colour[r]
-            text = row_text(codes[r])
-            cuts = np.flatnonzero(np.diff(col)) + 1
+            col = colour[r]
+            text = text_all[r * cols:(r + 1) * cols]
             start = 0
-            for end in [*cuts.tolist(), cols]:
-                ci = int(col[start])
+            for end in [*cuts_of[r], cols]:
+                ci = col[start]
                 segs.append(Segment(text[start:end], styles[ci] if ci >= 0 else base))
                 start = end
             if has_right:

@@ -1,0 +1,286 @@
+"""pymavlink's generated MAVLink 2 codec, with less Python per frame. Pure, no I/O.
+
+The hot paths of a lockstep flight handle about 30,000 frames a minute on each side
+(docs/architecture.md, "Lockstep through the GCS"); pymavlink's `MAVLink.decode` spends
+most of its ~24 us per frame in general Python around two C calls (the header and
+payload `struct` unpacks, the CRC). This module does the same work from a plan made once
+per message type from the generated class's own tables:
+
+- `FastMAVLink`: a `MAVLink` whose `decode` gives the very message pymavlink's gives
+  (same class, fields, header, buffers, CRC) for an unsigned-decoder MAVLink 2 frame of a
+  known message, in about a third of the time; everything else (MAVLink 1, a frame that
+  does not check, an unknown id, a decoder with a signing key) goes to pymavlink's own
+  `decode`, errors included.
+- `frame_fields(frame)`: (message class, decoded fields as `mavlink_fields` of the
+  decoded message would give them: char arrays as text, other arrays as lists) straight
+  from a frame's bytes, with no message object: the GCS recorder's JSON path.
+- `pack_into(msg, mav)`: what `msg.pack(mav)` does for an unsigned MAVLink 2 sender (the
+  same bytes, sequence number and message state), with the payload from the class's
+  tables instead of its generated `pack`.
+
+tests/test_mavfast.py checks all three against pymavlink for every message of the dialect.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mav
+
+__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "message_plan", "pack_into"]
+
+_STX_V2 = 0xFD
+_HEADER = 10
+_SIG = 13
+_IFLAG_SIGNED = 0x01
+_CRC = struct.Struct("<H")
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+
+try:  # the CRC pymavlink itself uses when fastcrc is installed (it is a pymavlink dependency here)
+    from fastcrc import crc16 as _fastcrc16
+
+    _mcrf4xx: Callable[[bytes, int], int] | None = _fastcrc16.mcrf4xx
+except ImportError:  # pragma: no cover - without fastcrc every frame takes pymavlink's path
+    _mcrf4xx = None
+
+#: field kinds of a plan: one item of the unpacked tuple (a number, or a bytes run 'Ns'), a list
+_SCALAR, _LIST = 0, 1
+
+
+@dataclass(frozen=True, slots=True)
+class MessagePlan:
+    """How one message type's payload is laid out (from the generated class's tables).
+
+    fields: per field in `fieldnames` order, (kind, index in the unpacked tuple, length);
+    chars: which of them are char arrays (text once decoded); pack_fields: per unpacked
+    position in wire order, (field name, element index or -1, raw attribute name or '').
+    """
+
+    cls: type[mav.MAVLink_message]
+    msgid: int
+    crc_extra: bytes
+    unpacker: struct.Struct
+    size: int
+    fieldnames: tuple[str, ...]
+    fields: tuple[tuple[int, int, int], ...]
+    chars: tuple[bool, ...]
+    simple: bool
+    order: tuple[int, ...]
+    pack_fields: tuple[tuple[str, int, str], ...]
+
+    def values(self, payload: bytes) -> list[Any]:
+        """The constructor arguments pymavlink's decode passes for this payload (already
+        padded to `size`): fields in `fieldnames` order, bytes runs with trailing NULs cut."""
+        t = self.unpacker.unpack(payload)
+        if self.simple:
+            out: list[Any] = [t[i] for i in self.order]
+        else:
+            out = []
+            for kind, tip, n in self.fields:
+                if kind == _SCALAR:
+                    out.append(t[tip])
+                else:
+                    out.append(list(t[tip:tip + n]))
+        for i, v in enumerate(out):
+            if isinstance(v, bytes):
+                out[i] = v.rstrip(b"\x00")
+        return out
+
+
+def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan:
+    fmt = cls.unpacker.format
+    fmt_s = fmt if isinstance(fmt, str) else fmt.decode()
+    # the unpacked tuple's items per wire-order field: a count-prefixed 's' is one item
+    lengths = list(cls.lengths)
+    orders = list(cls.orders)
+    ordered = list(cls.ordered_fieldnames)
+    # where each wire-order field starts in the unpacked tuple (pymavlink: tip = sum(lengths[:order]))
+    tips = [sum(lengths[:k]) for k in range(len(lengths))]
+    # which wire-order fields unpack as one bytes item ('s')
+    codes = _format_codes(fmt_s)
+    is_bytes_at: dict[int, bool] = {}
+    pos = 0
+    for count, code in codes:
+        if code == "s":
+            is_bytes_at[pos] = True
+            pos += 1
+        else:
+            for _ in range(count):
+                is_bytes_at[pos] = False
+                pos += 1
+    simple = sum(lengths) == len(lengths)
+    fields: list[tuple[int, int, int]] = []
+    for order in orders:
+        n = lengths[order]
+        tip = tips[order]
+        if n == 1 or is_bytes_at.get(tip, False):
+            fields.append((_SCALAR, tip, 1))
+        else:
+            fields.append((_LIST, tip, n))
+    chars = tuple(t == "char" for t in cls.fieldtypes)
+    # packing: the generated pack() passes, in wire order, each scalar, each array element
+    # (arrays that are not bytes), or the raw bytes of a char array (_<name>_raw)
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    pack_fields: list[tuple[str, int, str]] = []
+    for k, name in enumerate(ordered):
+        n = cls.array_lengths[k]
+        tip = tips[k]
+        if n == 0 or is_bytes_at.get(tip, False):
+            pack_fields.append((name, -1, f"_{name}_raw" if types.get(name) == "char" else ""))
+        else:
+            pack_fields.extend((name, j, "") for j in range(n))
+    return MessagePlan(cls=cls, msgid=int(cls.id), crc_extra=bytes([cls.crc_extra]), unpacker=cls.unpacker,
+                       size=cls.unpacker.size, fieldnames=tuple(cls.fieldnames), fields=tuple(fields), chars=chars,
+                       simple=simple, order=tuple(orders), pack_fields=tuple(pack_fields))
+
+
+def _format_codes(fmt: str) -> list[tuple[int, str]]:
+    """A struct format as (count, code) pairs ('<Qfff10s' -> [(1,'Q'), (1,'f'), ..., (10,'s')])."""
+    out: list[tuple[int, str]] = []
+    num = ""
+    for ch in fmt:
+        if ch in "<>=!@":
+            continue
+        if ch.isdigit():
+            num += ch
+            continue
+        out.append((int(num) if num else 1, ch))
+        num = ""
+    return out
+
+
+_PLANS: dict[int, MessagePlan | None] = {}
+
+
+def message_plan(msgid: int) -> MessagePlan | None:
+    """The plan of a message id of the common dialect (None: not in the dialect)."""
+    try:
+        return _PLANS[msgid]
+    except KeyError:
+        cls = mav.mavlink_map.get(msgid)
+        plan = _make_plan(cls) if cls is not None else None
+        _PLANS[msgid] = plan
+        return plan
+
+
+def _plan_of_frame(frame: bytes | bytearray) -> tuple[MessagePlan, int, int] | None:
+    """(plan, payload length, signature length) of a well-formed MAVLink 2 frame of a known
+    message (its length as the header says; the CRC is not checked), else None."""
+    n = len(frame)
+    if n < _HEADER + 2 or frame[0] != _STX_V2:
+        return None
+    flags = frame[2]
+    if flags & ~_IFLAG_SIGNED & 0xFF:
+        return None
+    mlen = frame[1]
+    sig = _SIG if flags & _IFLAG_SIGNED else 0
+    if mlen != n - (_HEADER + 2 + sig):
+        return None
+    plan = message_plan(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+    if plan is None:
+        return None
+    return plan, mlen, sig
+
+
+def _crc_ok(frame: bytes | bytearray, mlen: int, plan: MessagePlan) -> bool:
+    end = _HEADER + mlen
+    if _mcrf4xx is None or mav.MAVLINK_IGNORE_CRC:
+        return _mcrf4xx is not None
+    return _mcrf4xx(bytes(frame[1:end]) + plan.crc_extra, 0xFFFF) == (frame[end] | (frame[end + 1] << 8))
+
+
+def _padded(frame: bytes | bytearray, mlen: int, size: int) -> bytes:
+    payload = bytes(frame[_HEADER:_HEADER + mlen])
+    if mlen < size:
+        return payload + bytes(size - mlen)
+    return payload[:size]
+
+
+def frame_fields(frame: bytes | bytearray, *, check_crc: bool = False
+                 ) -> tuple[type[mav.MAVLink_message], dict[str, Any]] | None:
+    """(class, fields) of a MAVLink 2 frame of a known message, as `mavlink_fields` gives them
+    for the message pymavlink decodes from it: fields in `fieldnames` order, char arrays as
+    text up to the first NUL (ASCII, undecodable bytes replaced), other arrays as lists.
+    None for anything else (MAVLink 1, unknown id, a length that does not match, and with
+    check_crc a CRC that does not check: what pymavlink's decode refuses)."""
+    found = _plan_of_frame(frame)
+    if found is None:
+        return None
+    plan, mlen, _ = found
+    if check_crc and not _crc_ok(frame, mlen, plan):
+        return None
+    values = plan.values(_padded(frame, mlen, plan.size))
+    out: dict[str, Any] = {}
+    chars = plan.chars
+    for i, name in enumerate(plan.fieldnames):
+        v = values[i]
+        if isinstance(v, bytes):
+            v = v.split(b"\x00", 1)[0].decode("ascii", errors="replace") if chars[i] else list(v)
+        out[name] = v
+    return plan.cls, out
+
+
+class FastMAVLink(mav.MAVLink):  # type: ignore[misc]  # pymavlink has no type information
+    """pymavlink's MAVLink with a faster `decode` (see the module docstring); everything else,
+    sending included, is pymavlink's."""
+
+    def decode(self, msgbuf: bytearray) -> mav.MAVLink_message:
+        if self.signing.secret_key is not None or mav.MAVLINK_IGNORE_CRC or _mcrf4xx is None:
+            return super().decode(msgbuf)
+        found = _plan_of_frame(msgbuf)
+        if found is None:
+            return super().decode(msgbuf)
+        plan, mlen, sig = found
+        if not _crc_ok(msgbuf, mlen, plan):
+            return super().decode(msgbuf)  # raises pymavlink's own "invalid MAVLink CRC"
+        end = _HEADER + mlen
+        crc = msgbuf[end] | (msgbuf[end + 1] << 8)
+        try:
+            m = plan.cls(*plan.values(_padded(msgbuf, mlen, plan.size)))
+        except Exception:  # noqa: BLE001 - pymavlink's path says what it is, with its own MAVError
+            return super().decode(msgbuf)
+        if sig:
+            self.signing.sig_count += 1
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:end]
+        m._crc = crc
+        m._header = mav.MAVLink_header(plan.msgid, msgbuf[2], msgbuf[3], mlen, msgbuf[4], msgbuf[5], msgbuf[6])
+        return m
+
+
+def pack_into(msg: mav.MAVLink_message, sender: mav.MAVLink) -> bytes:
+    """`msg.pack(sender)` for an unsigned MAVLink 2 sender: the same frame bytes, and the same
+    `_header`, `_payload`, `_msgbuf`, `_crc` on the message (the sequence number is the
+    sender's; as with pymavlink the caller moves it on). A signing sender, or a message of
+    a type outside the dialect, takes pymavlink's own pack."""
+    plan = message_plan(msg.get_msgId())
+    if sender.signing.sign_outgoing or plan is None or plan.cls is not type(msg) or _mcrf4xx is None:
+        return bytes(msg.pack(sender))
+    args: list[Any] = []
+    for name, j, raw in plan.pack_fields:
+        if raw:
+            args.append(getattr(msg, raw))
+        elif j < 0:
+            args.append(getattr(msg, name))
+        else:
+            args.append(getattr(msg, name)[j])
+    payload = plan.unpacker.pack(*args)
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    payload = payload[:plen]
+    mid = plan.msgid
+    head = _HEADER_V2.pack(_STX_V2, plen, 0, 0, sender.seq, sender.srcSystem, sender.srcComponent, mid & 0xFFFF,
+                           mid >> 16)
+    body = head + payload
+    crc = _mcrf4xx(body[1:] + plan.crc_extra, 0xFFFF)
+    frame = body + _CRC.pack(crc)
+    msg._payload = payload
+    msg._header = mav.MAVLink_header(mid, 0, 0, plen, sender.seq, sender.srcSystem, sender.srcComponent)
+    msg._msgbuf = bytearray(frame)
+    msg._crc = crc
+    return frame

@@ -1,0 +1,126 @@
+"""protocol.mavfast against pymavlink's own codec, for every message of the common dialect.
+
+Random field values (NaN and infinities included, char arrays with bytes beyond ASCII,
+trailing zeros that MAVLink 2 cuts off): the fast decode must give the very message
+pymavlink's decode gives, `frame_fields` what the recorder's `mavlink_fields` gives for
+it, and `pack_into` the bytes and message state of pymavlink's pack.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from gcs.recorder import mavlink_fields
+from protocol.mavfast import FastMAVLink, frame_fields, pack_into
+
+CLASSES = sorted(mav.mavlink_map.values(), key=lambda c: c.id)
+_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1), "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255),
+}
+
+
+def _value(rng: random.Random, ftype: str, zero: bool):
+    if ftype in ("float", "double"):
+        if zero:
+            return 0.0
+        r = rng.random()
+        if r < 0.05:
+            return math.nan
+        if r < 0.1:
+            return rng.choice((math.inf, -math.inf))
+        v = rng.uniform(-1e3, 1e3)
+        return struct.unpack("<f", struct.pack("<f", v))[0] if ftype == "float" else v
+    lo, hi = _RANGES[ftype]
+    return 0 if zero else rng.randint(lo, hi)
+
+
+def _args(cls, rng: random.Random) -> list:
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    out = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        n = lengths.get(name, 0)
+        zero = rng.random() < 0.3  # trailing zeros: MAVLink 2 cuts them off the payload
+        if ftype == "char":
+            k = 0 if zero else rng.randint(0, max(1, n))
+            out.append(bytes(rng.choice(b"abcXYZ_09 \xe9\xff") for _ in range(min(k, max(1, n)))))
+        elif n:
+            out.append([_value(rng, ftype, zero) for _ in range(n)])
+        else:
+            out.append(_value(rng, ftype, zero))
+    return out
+
+
+def _same(a, b) -> bool:
+    """Equal, NaN equal to NaN (element-wise in lists)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return (math.isnan(a) and math.isnan(b)) or a == b
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return type(a) is type(b) and a == b
+
+
+def _same_dict(a: dict, b: dict) -> bool:
+    if list(a) != list(b):
+        return False
+    for k in a:
+        x, y = a[k], b[k]
+        if isinstance(x, mav.MAVLink_header):
+            if vars(x) != vars(y):
+                return False
+        elif not _same(x, y):
+            return False
+    return True
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_pack_and_decode_match_pymavlink(cls):
+    rng = random.Random(cls.id)
+    fast = FastMAVLink(None, 0, 0)
+    ref = mav.MAVLink(None, 0, 0)
+    for i in range(6):
+        args = _args(cls, rng)
+        sender_a = mav.MAVLink(None, rng.randint(1, 255), rng.randint(0, 255))
+        sender_b = mav.MAVLink(None, sender_a.srcSystem, sender_a.srcComponent)
+        sender_a.seq = sender_b.seq = rng.randint(0, 255)
+        m_ref, m_fast = cls(*args), cls(*args)
+        frame = bytes(m_ref.pack(sender_a))
+        assert pack_into(m_fast, sender_b) == frame
+        assert _same_dict(vars(m_fast), vars(m_ref))
+        got, want = fast.decode(bytearray(frame)), ref.decode(bytearray(frame))
+        assert type(got) is type(want)
+        assert _same_dict(vars(got), vars(want))
+        found = frame_fields(frame)
+        assert found is not None and found[0] is cls
+        assert _same_dict(found[1], mavlink_fields(want))
+        if i == 0:  # a signed frame (as a vehicle with a key sends it): its signature is not ours to check
+            signer = mav.MAVLink(None, 1, 1)
+            signer.signing.secret_key = bytes(32)
+            signer.signing.sign_outgoing = True
+            signed = bytes(cls(*args).pack(signer))
+            got, want = fast.decode(bytearray(signed)), ref.decode(bytearray(signed))
+            assert _same_dict(vars(got), vars(want))
+            assert _same_dict(frame_fields(signed)[1], mavlink_fields(want))
+
+
+def test_bad_frames_fail_as_in_pymavlink():
+    sender = mav.MAVLink(None, 1, 1)
+    frame = bytearray(mav.MAVLink_system_time_message(123, 456).pack(sender))
+    fast = FastMAVLink(None, 0, 0)
+    bad_crc = bytearray(frame)
+    bad_crc[-1] ^= 0xFF
+    with pytest.raises(mav.MAVError, match="CRC"):
+        fast.decode(bad_crc)
+    with pytest.raises(mav.MAVError, match="length"):
+        fast.decode(bytearray(frame[:-1]))
+    unknown = bytearray(frame)
+    unknown[7:10] = b"\xff\xff\x00"
+    assert isinstance(fast.decode(unknown), mav.MAVLink_unknown)
+    assert frame_fields(bytes(unknown)) is None
+    assert frame_fields(bytes(frame[:-1])) is None

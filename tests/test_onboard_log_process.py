@@ -1,0 +1,154 @@
+"""The onboard log's writer process (sitl/log_process.py, started by sitl/onboard_log.py):
+the same bytes as the in-process writer, a disk that fills up, a writer process killed
+under a flying SITL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import orjson
+from mcap.reader import make_reader
+from test_onboard_log import make_records, write_log
+
+from logio.reader import iter_messages
+from logio.recover import recover
+from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP
+from sitl.failures import FaultEvent, FaultState, GyroMode
+from sitl.onboard_log import CHECK_EVERY, TOPIC_EVENTS, OnboardLog
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _with_events(n: int):
+    records = make_records(n)
+    hit = FaultEvent("motor 2 off", FaultState((1.0, 0.0, 1.0, 1.0), GyroMode.OK))
+    clear = FaultEvent("gyro stuck", FaultState((1.0, 1.0, 1.0, 1.0), GyroMode.STUCK))
+    records[1234].events = (hit,)
+    records[1999].events = (hit, clear)  # on the tick a /fc/loop message follows
+    return records
+
+
+def test_process_writes_the_same_bytes_as_the_in_process_writer(tmp_path):
+    records = _with_events(3100)
+    inline = write_log(tmp_path / "inline.mcap", records, background=False, loop_every=500)
+    proc = write_log(tmp_path / "proc.mcap", records, background=True, loop_every=500)
+    assert proc.writer_pid is not None and proc.error is None and proc.dropped == 0
+    assert inline.path.read_bytes() == proc.path.read_bytes()
+    st = proc.stats()
+    assert st["ticks"] == 3100 and st["messages"] == 2 * 3100 + 6 + 3 and st["bytes"] == proc.path.stat().st_size
+    # the events and loop messages sit where they were given: after their tick
+    order = [(topic, t) for topic, t, _, _ in iter_messages(proc.path, None) if topic != "/fc/truth"]
+    at = order.index((TOPIC_EVENTS, 1999 * 1_000_000))
+    assert order[at - 1] == (TOPIC_CONTROL, 1999 * 1_000_000)
+    assert order[at + 1] == (TOPIC_EVENTS, 1999 * 1_000_000) and order[at + 2] == (TOPIC_LOOP, 1999 * 1_000_000)
+
+
+def test_a_disk_that_fills_up_is_reported_and_the_file_stays_readable(tmp_path):
+    path = tmp_path / "full.mcap"
+    seen: list[str] = []
+    log = OnboardLog(path, {}, background=True, on_error=seen.append, fsize_limit_bytes=1_500_000)
+    records = make_records(6000)
+    for i, rec in enumerate(records):
+        log.append(rec)  # never raises
+        if i % 1000 == 999:
+            log.append_loop({"t_ns": rec.t_ns, "ticks": 1000})
+    log.close()
+    assert log.error is not None and "File too large" in log.error and seen == [log.error]
+    assert log.error.startswith(f"onboard log {path}: ")
+    with open(path, "rb") as f:  # cut back to the last whole chunk and closed with a summary
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == sum(1 for _ in reader.iter_messages())
+    times = [t for _, t, _, _ in iter_messages(path, TOPIC_CONTROL)]
+    assert times == [r.t_ns for r in records[: len(times)]] and 0 < len(times) < 6000 and len(times) % 1000 == 0
+    assert path.stat().st_size <= 1_500_000
+
+
+def test_a_killed_writer_process_is_reported_and_appends_go_on(tmp_path):
+    seen: list[str] = []
+    log = OnboardLog(tmp_path / "k.mcap", {}, background=True, on_error=seen.append)
+    records = make_records(5000)
+    for rec in records[:1500]:
+        log.append(rec)
+    assert log.writer_pid is not None
+    os.kill(log.writer_pid, signal.SIGKILL)
+    log._proc.wait(10)  # the test's own wait for the kill to land, so the next check sees it
+    for rec in records[1500:]:
+        log.append(rec)  # never raises, never blocks
+    log.append_loop({"ticks": 1000})
+    log.close()
+    assert log.error is not None and "writer process ended (exit code -9)" in log.error and seen == [log.error]
+    assert log.dropped >= 5000 - 1500 - CHECK_EVERY  # checked every CHECK_EVERY ticks: later ones are counted
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out += [int(x) for x in text]
+    return out
+
+
+def test_sitl_keeps_flying_when_its_writer_process_is_killed(tmp_path):
+    stats = tmp_path / "stats.json"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--duration", "4",
+                             "--no-realtime", "--log-dir", str(tmp_path / "logs"), "--stats-json", str(stats)],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        sitl.stdout.readline()  # listening
+        writers: list[int] = []
+        deadline = time.monotonic() + 30
+        while not writers and time.monotonic() < deadline:
+            writers = [p for p in _children(sitl.pid)
+                       if b"sitl.log_process" in Path(f"/proc/{p}/cmdline").read_bytes()]
+            time.sleep(0.05)
+        assert len(writers) == 1
+        (log_file,) = (tmp_path / "logs").glob("*.mcap")
+        while not log_file.stat().st_size > 100_000 and sitl.poll() is None:  # a chunk is out: the loop runs
+            time.sleep(0.05)
+        os.kill(writers[0], signal.SIGKILL)
+        _, err = sitl.communicate(timeout=60)
+    finally:
+        if sitl.poll() is None:
+            sitl.kill()
+            sitl.wait()
+    assert sitl.returncode == 0, err
+    lines = [ln for ln in err.splitlines() if "writer process ended" in ln]
+    assert lines and "exit code -9); logging stopped" in lines[0], err  # said when it happened (and at exit)
+    out = json.loads(stats.read_text())
+    assert out["loop"]["ticks"] >= 3500  # the 4 s flight went on
+    assert out["onboard_log"]["error"] is not None and out["onboard_log"]["dropped"] > 0
+    # what the writer process wrote before it died stays: whole chunks, recoverable
+    result = recover(log_file)
+    ticks = [t for _, t, _, _ in iter_messages(result.output, TOPIC_CONTROL)]
+    assert len(ticks) >= 1000 and ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
+
+
+def test_metadata_longer_than_a_pipe_write_reaches_the_process(tmp_path):
+    meta = {"scenario": "long", "params": {f"PARAM_{i:04d}": i * 0.5 for i in range(600)}}  # ~10 kB as text
+    logs = []
+    for name, background in (("inline", False), ("proc", True)):
+        log = OnboardLog(tmp_path / f"{name}.mcap", meta, background=background)
+        for rec in make_records(20):
+            log.append(rec)
+        log.close()
+        assert log.error is None
+        logs.append(log.path.read_bytes())
+    assert logs[0] == logs[1] and len(orjson.dumps(meta)) > 8192
+
+
+def test_without_shared_memory_the_live_log_falls_back_to_the_writer_thread(tmp_path, monkeypatch):
+    import sitl.onboard_log as onboard_log
+
+    monkeypatch.setattr(onboard_log, "SHM_FOLDER", str(tmp_path / "no-shm-here"))
+    records = make_records(1500)
+    a = write_log(tmp_path / "thread.mcap", records, background=True)
+    b = write_log(tmp_path / "inline.mcap", records, background=False)
+    assert a.writer_pid is None and a.error is None and a.path.read_bytes() == b.path.read_bytes()
