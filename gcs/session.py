@@ -197,6 +197,12 @@ class GcsSession:
         if self._old_switch is not None:
             sys.setswitchinterval(self._old_switch)
             self._old_switch = None
+        if self.fifo_threads and self.config.thread_fifo_priority is not None:
+            from runtime.priority import unfifo_threads
+
+            unfifo_threads(self.config.thread_fifo_priority)
+            self.fifo_threads = []
+        self._threads_raised = False
         self._started = False
 
     def __enter__(self) -> GcsSession:

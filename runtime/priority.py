@@ -141,3 +141,22 @@ def fifo_threads(priority: int) -> list[int]:
             return []
         done.append(tid)
     return done
+
+
+def unfifo_threads(priority: int) -> list[int]:
+    """Undo `fifo_threads(priority)`: every thread of this process under SCHED_FIFO at exactly
+    `priority` (those it set and those they started since) back to ordinary scheduling, so a
+    process that goes on after its stream (a test calling the command line in-process, say) and
+    the processes it starts later are not left real-time. The thread ids changed."""
+    if not (hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO")) or not _supported():
+        return []
+    done: list[int] = []
+    for tid in thread_ids():
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_FIFO or os.sched_getparam(tid).sched_priority != priority:
+                continue
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:  # the thread ended meanwhile (ProcessLookupError) or it is not ours to change
+            continue
+        done.append(tid)
+    return done

@@ -56,10 +56,21 @@ def test_scheduler_below_one_period_skips_instead_of_catching_up():
 
 
 def test_realtime_scheduling_falls_back_quietly():
-    r = try_realtime_scheduling(1, pin=False)
-    assert r.cpus == ()
-    assert r.fifo_priority in (0, 1)
-    assert (r.fifo_priority == 1) or r.message != "ok" or r.nice is not None
+    import os
+
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    nice = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        r = try_realtime_scheduling(1, pin=False)
+        assert r.cpus == ()
+        assert r.fifo_priority in (0, 1)
+        assert (r.fifo_priority == 1) or r.message != "ok" or r.nice is not None
+    finally:  # this thread is pytest's: the processes every later test starts would inherit SCHED_FIFO
+        os.sched_setscheduler(0, policy, param)
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        except OSError:
+            pass  # a lowered nice value cannot be raised back without the privilege
 
 
 def test_key_file_of_32_raw_bytes_is_the_key(tmp_path):

@@ -387,14 +387,16 @@ late = threading.Thread(target=ev.wait)  # started by a FIFO thread: inherits it
 late.start()
 policies = [os.sched_getscheduler(t) == os.SCHED_FIFO for t in pr.thread_ids()]
 prios = [os.sched_getparam(t).sched_priority for t in pr.thread_ids()]
+undone = pr.unfifo_threads(3)  # what a session does when it closes
+after = [os.sched_getscheduler(t) == os.SCHED_FIFO for t in pr.thread_ids()]
 ev.set()
-print(json.dumps({"done": len(done), "fifo": policies, "prios": prios}))
+print(json.dumps({"done": len(done), "fifo": policies, "prios": prios, "undone": len(undone), "after": after}))
 """
 
 
 def test_fifo_threads_for_every_thread_or_none():
     """runtime.priority.fifo_threads in a fresh process: every thread, those before and after, SCHED_FIFO
-    at the priority asked for where permitted; refused, none changed."""
+    at the priority asked for where permitted; refused, none changed; unfifo_threads undoes it all."""
     import json
     import os
     import subprocess
@@ -410,8 +412,10 @@ def test_fifo_threads_for_every_thread_or_none():
     out = json.loads(proc.stdout)
     if out["done"]:
         assert out["done"] == 2 and out["fifo"] == [True, True, True] and out["prios"] == [3, 3, 3]
+        assert out["undone"] == 3  # the late thread too
     else:
-        assert out["fifo"] == [False, False, False]
+        assert out["fifo"] == [False, False, False] and out["undone"] == 0
+    assert out["after"] == [False, False, False]
 
 
 def test_process_requests_are_typed_and_reach_the_engine():
