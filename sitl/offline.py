@@ -355,11 +355,11 @@ def _axes(metrics: FlightMetrics, name: str) -> tuple[float, float, float]:
     return (a, b, c)
 
 
-def _result(scenario: Scenario, controller: str, preset: str, seed: int, log: _TickLog, wall_s: float,
-            complete: bool, rejected: int, notes: tuple[str, ...]) -> OfflineRun:
-    flat = np.array(log.values, dtype=float).reshape(-1, _TickLog.WIDTH)
-    n = flat.shape[0]
-    t = np.arange(n) * TICK_NS / 1e9
+def tick_table_metrics(flat: np.ndarray, scenario: Scenario) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, FlightMetrics]:
+    """A per-tick table (_TickLog's columns: eta, the held setpoint, true eta, u_D, saturated; the
+    batch stepper's records have the same) as (t_s, eta, ref, true, u_D, saturated, its metrics)."""
+    t = np.arange(flat.shape[0]) * TICK_NS / 1e9
     eta = np.ascontiguousarray(flat[:, 0:3])
     ref = np.ascontiguousarray(flat[:, 3:6])
     true = np.ascontiguousarray(flat[:, 6:9])
@@ -367,5 +367,12 @@ def _result(scenario: Scenario, controller: str, preset: str, seed: int, log: _T
     sat = flat[:, 12] != 0.0
     metrics = flight_metrics(FlightSeries(t, eta, ref, eta_true_rad=true, u_D_rad_s2=u_d, saturated=sat,
                                           per_tick=True, step_reference=scenario.step_reference))
+    return t, eta, ref, true, u_d, sat, metrics
+
+
+def _result(scenario: Scenario, controller: str, preset: str, seed: int, log: _TickLog, wall_s: float,
+            complete: bool, rejected: int, notes: tuple[str, ...]) -> OfflineRun:
+    flat = np.array(log.values, dtype=float).reshape(-1, _TickLog.WIDTH)
+    t, eta, ref, true, u_d, sat, metrics = tick_table_metrics(flat, scenario)
     return OfflineRun(scenario.name, controller, preset, seed, metrics, step_responses(t, eta, ref), wall_s,
                       scenario.duration_s, t, eta, ref, true, u_d, sat, rejected, complete, notes)

@@ -22,14 +22,14 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.link import GCS_COMPID, GCS_SYSID
 from protocol.mapping import QuaternionError, checked_quat_to_euler, max_total_thrust_n, nominal_thrust_norm
-from protocol.results import FlightMetrics, FlightSeries, flight_metrics
+from protocol.results import FlightMetrics
 from protocol.scenario import Scenario
 from sitl.batch.kernel import REC_WIDTH
 from sitl.batch.params import vehicle_constants
 from sitl.batch.stepper import BatchStepper, LoadSpec
 from sitl.clock import lockstep_ticks
 from sitl.link_handler import MAX_DURATION_S, MAX_LOAD_ARM_M, MAX_LOAD_KG, MAX_LOAD_TORQUE_NM
-from sitl.offline import COMMAND, HEARTBEAT, SETPOINT, flight_plan
+from sitl.offline import COMMAND, HEARTBEAT, SETPOINT, flight_plan, tick_table_metrics
 from sitl.plant.config import AirframeConfig
 from sitl.vehicle import TICK_NS
 
@@ -176,17 +176,10 @@ def fly_tape(tape: Tape, scenario: Scenario, values: Sequence[Mapping[str, float
     stepper = BatchStepper(constants, [list(tape.loads)] * len(constants), record=range(len(constants)),
                            record_ticks=n, threads=threads)
     stepper.run(tape.ref_rad)
-    t = np.arange(n) * TICK_NS / 1e9
     out = []
     for i in range(len(constants)):
         flat = stepper.records[i]
-        eta = np.ascontiguousarray(flat[:, 0:3])
-        ref = np.ascontiguousarray(flat[:, 3:6])
-        true = np.ascontiguousarray(flat[:, 6:9])
-        u_d = np.ascontiguousarray(flat[:, 9:12])
-        sat = flat[:, 12] != 0.0
-        metrics = flight_metrics(FlightSeries(t, eta, ref, eta_true_rad=true, u_D_rad_s2=u_d, saturated=sat,
-                                              per_tick=True, step_reference=scenario.step_reference))
+        _t, eta, _ref, true, u_d, _sat, metrics = tick_table_metrics(flat, scenario)
         finite = bool(np.all(np.isfinite(flat)) and np.all(np.isfinite(stepper.S[i])))
         out.append(BatchFlight(metrics, eta, true, u_d, finite))
     assert stepper.records.shape[2] == REC_WIDTH
