@@ -427,16 +427,13 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
                                            thread_fifo_priority=ENGINE_THREAD_FIFO))
         if inputs.foxglove is not None:  # attached before the link starts: every frame is served
             _serve_foxglove(stack, session, inputs.foxglove, args, err)
-        if first_recording is not None:  # before the link starts: its first frame is recorded too
-            session.start_recording(*first_recording)
         try:
             session.start()
         except LinkConfigError as exc:
-            session.close()
-            if first_recording is not None:  # nothing was flown: no empty recording is left behind
-                Path(first_recording[0]).unlink(missing_ok=True)
             raise UsageError(str(exc)) from None
         stack.callback(session.close)
+        if first_recording is not None:
+            session.start_recording(*first_recording)
         if not session.wait_vehicle(args.vehicle_timeout):
             raise FlightFailed(f"{session.link.state_text()[1]}: giving up after {args.vehicle_timeout:g} s "
                                f"(--vehicle-timeout S waits longer)")

@@ -145,7 +145,11 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
         by_key.setdefault((ch.topic, msg.log_time), []).append(bytes(msg.data))
     live = list(a.messages)
     assert len(live) > 20_000
-    missing = [m for m in live if m.topic != EVENTS_TOPIC and m.payload not in by_key.get((m.topic, m.log_time_ns), [])]
+    # the bridge serves from the link's first frame; the recording starts just after the link (a GCS
+    # HEARTBEAT may go out between the two): what was served from the recording's first record on
+    first_ns = min(log_time for _topic, log_time in by_key)
+    missing = [m for m in live if m.topic != EVENTS_TOPIC and m.log_time_ns >= first_ns
+               and m.payload not in by_key.get((m.topic, m.log_time_ns), [])]
     assert missing == []
     # every ATTITUDE frame after A subscribed (the flight's 909, 60 s at 66 ms)
     att = a.messages_on("/mavlink/rx/ATTITUDE")
