@@ -196,6 +196,18 @@ def rss_at(samples: list[tuple[float, dict[str, float]]], label: str, t_s: float
     return best
 
 
+def _interrupt(proc: subprocess.Popen, timeout_s: float) -> None:
+    """SIGINT (each program closes its logs on it), then SIGKILL after timeout_s."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def run(args: argparse.Namespace, workdir: Path) -> int:
     minutes = float(args.minutes)
     duration_s = minutes * 60.0
@@ -240,20 +252,9 @@ def run(args: argparse.Namespace, workdir: Path) -> int:
     finally:
         if sampler is not None:
             sampler.stop()
-        if gcs is not None and gcs.poll() is None:
-            gcs.send_signal(signal.SIGINT)
-            try:
-                gcs.wait(30)
-            except subprocess.TimeoutExpired:
-                gcs.kill()
-                gcs.wait()
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGINT)
-            try:
-                sitl.wait(60)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
-                sitl.wait()
+        if gcs is not None:
+            _interrupt(gcs, 30.0)
+        _interrupt(sitl, 60.0)
         sitl_err.close()
     stats = json.loads(stats_path.read_text())
     onboard = Path(stats["onboard_log"]["path"])

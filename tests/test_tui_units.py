@@ -327,6 +327,22 @@ def test_collector_slots_run_only_what_is_due():
     assert gc.isenabled() == was
 
 
+def _run_probe(source: str) -> dict:
+    """Run `source` in a fresh Python (this process's priorities are never touched) and return the
+    JSON it prints."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run([sys.executable, "-c", source], capture_output=True, text=True, timeout=30,
+                          cwd=repo, env={**os.environ, "PYTHONPATH": repo})
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
 _PRIORITY_PROBE = """
 import json, os, sys, threading
 from runtime import priority as pr
@@ -353,19 +369,11 @@ def test_priority_shift_and_restore_every_thread():
     """runtime.priority in a fresh process (this one is never reniced): shift_priority makes every
     thread nicer, those started before and after; restore gives the old values back; set_priority
     below the current value is applied to every thread where permitted, else changes nothing."""
-    import json
     import os
-    import subprocess
-    import sys
-    from pathlib import Path
 
     if not os.path.isdir("/proc/self/task") or not hasattr(os, "setpriority"):
         pytest.skip("per-thread nice values are Linux only")
-    repo = str(Path(__file__).resolve().parents[1])
-    proc = subprocess.run([sys.executable, "-c", _PRIORITY_PROBE], capture_output=True, text=True, timeout=30,
-                          cwd=repo, env={**os.environ, "PYTHONPATH": repo})
-    assert proc.returncode == 0, proc.stderr
-    out = json.loads(proc.stdout)
+    out = _run_probe(_PRIORITY_PROBE)
     assert out["threads_before"] == 2 and out["applied"]
     assert out["shifted"] == [3, 3, 3]  # main, the early thread, the late one
     if out["restored_ok"]:  # lowering back needs CAP_SYS_NICE (root here)
@@ -397,19 +405,11 @@ print(json.dumps({"done": len(done), "fifo": policies, "prios": prios, "undone":
 def test_fifo_threads_for_every_thread_or_none():
     """runtime.priority.fifo_threads in a fresh process: every thread, those before and after, SCHED_FIFO
     at the priority asked for where permitted; refused, none changed; unfifo_threads undoes it all."""
-    import json
     import os
-    import subprocess
-    import sys
-    from pathlib import Path
 
     if not os.path.isdir("/proc/self/task") or not hasattr(os, "SCHED_FIFO"):
         pytest.skip("per-thread scheduling policies are Linux only")
-    repo = str(Path(__file__).resolve().parents[1])
-    proc = subprocess.run([sys.executable, "-c", _FIFO_PROBE], capture_output=True, text=True, timeout=30,
-                          cwd=repo, env={**os.environ, "PYTHONPATH": repo})
-    assert proc.returncode == 0, proc.stderr
-    out = json.loads(proc.stdout)
+    out = _run_probe(_FIFO_PROBE)
     if out["done"]:
         assert out["done"] == 2 and out["fifo"] == [True, True, True] and out["prios"] == [3, 3, 3]
         assert out["undone"] == 3  # the late thread too

@@ -109,8 +109,8 @@ class LocalEngine(UiEngine):
     said in the log pane (the link keeps waiting). session_config: extra SessionConfig
     fields (tests). stale_s: silence after which the link is shown lost. manage_gc: run
     the garbage collector from the slots (the engine's own process only). thread_fifo_priority:
-    SCHED_FIFO for every thread of the process once it streams in real time (runtime.priority; the
-    engine's own process only).
+    SCHED_FIFO for every thread of the process once it streams in real time (SessionConfig's, which
+    applies it; the engine's own process only).
     """
 
     def __init__(self, *, connection: str | None = None, lockstep: bool = False, signing_key_path: str | None = None,
@@ -137,7 +137,6 @@ class LocalEngine(UiEngine):
         #: SCHED_FIFO for every thread of this process once it streams in real time (runtime.priority:
         #: the engine's own process only, never the UI's; None: no)
         self.thread_fifo_priority = thread_fifo_priority
-        self.fifo_threads: list[int] = []  #: the thread ids that got it
         self.foxglove = foxglove  #: --foxglove [HOST:]PORT: serve this engine to Foxglove (gcs.foxglove)
         self.bridge: Any = None
         self.collector = CollectorSlots()
@@ -253,7 +252,8 @@ class LocalEngine(UiEngine):
                                      log_dir=self.sitl_log_dir, extra_args=self.sitl_args)
             self.sitl.start()
             self.connection = self.sitl.connection_string
-        cfg = SessionConfig(connection=self.connection, lockstep=self.lockstep, signing_key=key, **self.session_config)
+        cfg = SessionConfig(connection=self.connection, lockstep=self.lockstep, signing_key=key,
+                            **{"thread_fifo_priority": self.thread_fifo_priority, **self.session_config})
         self.session = session = GcsSession(cfg)
         self._unsubs.append(session.subscribe(self._on_event))
         # frames straight from the link's receive thread, queued as they are; "tui-engine" decodes
@@ -288,12 +288,9 @@ class LocalEngine(UiEngine):
             self.post(ParamValue(name, value))
         if self.manage_gc:
             self.collector.take()  # before streaming: its first full collection takes ~15 ms
+        # the session puts this process's threads under SCHED_FIFO here (thread_fifo_priority), after
+        # the SITL child started (it keeps ordinary scheduling), and back when it closes
         session.start_manual(0.0, 0.0, 0.0)
-        if self.thread_fifo_priority is not None and not self.lockstep:
-            from runtime.priority import fifo_threads
-
-            # after the SITL child started (it keeps ordinary scheduling) and the stream runs
-            self.fifo_threads = fifo_threads(self.thread_fifo_priority)
         if self.record_at_start:
             self._start_recording()
 
