@@ -212,10 +212,6 @@ class Server:
         for addr in gone:
             log.info("peer %s:%d silent, dropped", *addr)
 
-    def _deadline_reached(self) -> bool:
-        d = self.cfg.duration_s
-        return d > 0 and time.monotonic_ns() - self._wall0_ns >= d * 1e9
-
     # --- real time --------------------------------------------------------------------------
 
     def _run_realtime(self) -> None:
