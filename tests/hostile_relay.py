@@ -3,9 +3,13 @@ ground station that adds hostile datagrams toward the ground station, the hostil
 themselves (seeded), and a scripted vehicle that misbehaves on purpose.
 
 The relay forwards every datagram both ways untouched. Hostile datagrams go toward the
-GCS only, before a forwarded vehicle datagram (`per_forward` of them) and when the link is
-idle (one every `idle_period_s`), until `budget` have gone. Every hostile datagram sent is
-counted by kind in `sent`, with what the GCS must count for it in `expected`.
+GCS only, before a forwarded vehicle datagram and when the link is idle (one every
+`idle_period_s`), until `budget` have gone. The budget is spread over the vehicle's time,
+not over the count of its datagrams (which depends on how the vehicle batches its frames,
+and so on the machine's load): by `spread_ms` of vehicle time after its first datagram the
+whole budget has gone, and before each forwarded datagram the share due by the vehicle time
+it carries is sent. Every hostile datagram sent is counted by kind in `sent`, with what the
+GCS must count for it in `expected`.
 """
 
 from __future__ import annotations
@@ -153,7 +157,7 @@ class Relay:
     """GCS <-> SITL on 127.0.0.1 with hostile datagrams toward the GCS (see the module docstring)."""
 
     def __init__(self, sitl_port: int, source: HostileSource | None = None, *, budget: int = 0,
-                 per_forward: int = 0, idle_period_s: float = 0.005,
+                 spread_ms: int = 6000, idle_period_s: float = 0.005,
                  extra: Callable[[Relay], None] | None = None) -> None:
         self.sitl_addr = ("127.0.0.1", sitl_port)
         self.gcs_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -165,7 +169,8 @@ class Relay:
         self.port = self.gcs_side.getsockname()[1]
         self.source = source
         self.budget = budget
-        self.per_forward = per_forward
+        self.spread_ms = spread_ms
+        self._first_vehicle_ms: int | None = None
         self.idle_period_s = idle_period_s
         self.gcs_addr: tuple[str, int] | None = None
         self.sent: Counter[str] = Counter()
@@ -205,6 +210,16 @@ class Relay:
             for c in h.counts:
                 self.expected[c] += 1
 
+    def _due_before_forward(self) -> int:
+        """How many hostile datagrams are due by the vehicle's latest time, less those sent."""
+        if self.source is None:
+            return 0
+        now_ms = self.source.vehicle_time_ms
+        if self._first_vehicle_ms is None:
+            self._first_vehicle_ms = now_ms
+        share = min(1.0, (now_ms - self._first_vehicle_ms) / max(1, self.spread_ms))
+        return max(0, round(self.budget * share) - self.hostile_sent)
+
     def _learn(self, data: bytes) -> None:
         """Keep real frames to corrupt, and the vehicle's time for forged telemetry."""
         src = self.source
@@ -234,7 +249,7 @@ class Relay:
                 data, _ = self.sitl_side.recvfrom(65535)
                 if self.gcs_addr is not None:
                     self._learn(data)
-                    self._hostile(self.per_forward)  # before the real one: a cut frame must not swallow it
+                    self._hostile(self._due_before_forward())  # before the real one: a cut frame must not swallow it
                     self.gcs_side.sendto(data, self.gcs_addr)
                     self.forwarded["to_gcs"] += 1
             if time.monotonic() >= next_idle:

@@ -23,13 +23,13 @@ HOSTILE_DATAGRAMS = 20_000
 SEED = 20261215
 
 
-def _fly(tmp_path, name: str, source: HostileSource | None, *, budget: int = 0, per_forward: int = 0):
+def _fly(tmp_path, name: str, source: HostileSource | None, *, budget: int = 0):
     scenario = tmp_path / "short-1.toml"
     scenario.write_text(SHORT_PAPER_1)
     rec = tmp_path / f"{name}.mcap"
     with start_sitl(0, "--no-log", lockstep=True, cwd=tmp_path) as sitl:
         sitl_port = int(sitl.connection_string.rsplit(":", 1)[1])
-        with Relay(sitl_port, source, budget=budget, per_forward=per_forward) as relay:
+        with Relay(sitl_port, source, budget=budget) as relay:
             t0 = time.monotonic()
             out = run_gcs("fly", "--scenario", str(scenario), "--controller", "rdcdrc", "--lockstep", "--connect",
                           relay.connection, "--record", str(rec), "--no-progress", "--json", cwd=tmp_path,
@@ -58,9 +58,9 @@ def _finite(doc) -> bool:
 def flights(tmp_path_factory):
     clean = _fly(tmp_path_factory.mktemp("clean"), "clean", None)
     source = HostileSource(SEED)
-    # the lockstep GCS keeps a window of setpoints in flight, so the vehicle batches its answers into
-    # about 500 datagrams for this flight: 60 hostile ones before each (the budget is spent by the end)
-    hostile = _fly(tmp_path_factory.mktemp("hostile"), "hostile", source, budget=HOSTILE_DATAGRAMS, per_forward=60)
+    # the budget is spread over the first 6 s of the vehicle's 8-s flight, whatever the number of
+    # datagrams the vehicle batches its answers into (150 to 500, by the machine's load)
+    hostile = _fly(tmp_path_factory.mktemp("hostile"), "hostile", source, budget=HOSTILE_DATAGRAMS)
     return clean, hostile
 
 
