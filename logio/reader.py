@@ -525,6 +525,8 @@ def _columns(msgs: list[dict[str, Any]], fields: tuple[str, ...]) -> dict[str, n
             a = np.array([m[f] for m in msgs])
             if a.dtype.kind == "U":
                 a = a.astype(object)
+            elif a.dtype.kind == "b":  # read_series gives flags (the onboard log's `saturated`) as 0.0/1.0
+                a = a.astype(np.float64)
             elif a.dtype.kind not in "iuf":
                 return None
             out[f] = a

@@ -127,6 +127,9 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     t = stream(client, 0.1)
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     stream(client, 2.2, euler=(math.radians(5), 0.0, 0.0), t0_ms=t)
+    # what came while the setpoints streamed: after it a busy machine can let the setpoint timeout's
+    # level failsafe, or the disarm, set the target back to level before the last frame
+    streaming = client.collect(since)
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
     msgs = client.collect(since)
     att = [m for m in msgs if m.get_type() == "ATTITUDE"]
@@ -145,9 +148,10 @@ def test_realtime_telemetry_bundle_at_its_period(client):
     assert len(aos) == pytest.approx(len(att), abs=1)
     assert all(150.0 <= w <= 1900.0 for w in aos[-1].actuator[:4])
     # the vehicle followed the 5 degree roll reference
-    roll_target = quat_to_euler(*targets[-1].q)[0]
-    assert math.degrees(roll_target) == pytest.approx(5.0, abs=0.3)
-    assert math.degrees(att[-1].roll) == pytest.approx(5.0, abs=1.5)
+    last_target = [m for m in streaming if m.get_type() == "ATTITUDE_TARGET"][-1]
+    last_att = [m for m in streaming if m.get_type() == "ATTITUDE"][-1]
+    assert math.degrees(quat_to_euler(*last_target.q)[0]) == pytest.approx(5.0, abs=0.3)
+    assert math.degrees(last_att.roll) == pytest.approx(5.0, abs=1.5)
     hbs = [m for m in msgs if m.get_type() == "HEARTBEAT"]
     sys_status = [m for m in msgs if m.get_type() == "SYS_STATUS"]
     assert len(hbs) >= 2 and len(sys_status) >= 2  # once a second over the 2.3 s of the stream
