@@ -12,7 +12,8 @@ average after it, and the summary gives the median ratio and its spread:
   the GCS's flight gives the same max errors as `sitl sim --json`, bit for bit, or the
   line says DIFFERENT.
 - compare: `gcs compare --scenario S --lockstep` (three controllers) against
-  `sitl sim --scenario S --compare`, process start to exit.
+  `sitl sim --scenario S --compare --workers 1` (one flight after another, as `gcs compare`
+  flies them), process start to exit.
 - stopwait: a stop-and-wait client (one SET_ATTITUDE_TARGET, then block until its
   SYSTEM_TIME, then the next; one thread, headers parsed only) flying S against
   `python -m sitl --lockstep`, from the first setpoint to the last acknowledgement,
@@ -94,7 +95,8 @@ def run_offline_cmd(scenario: str, work: Path, compare: bool, log: bool = True) 
     d = work / ("sim-logs" if log else "sim-nolog")
     d.mkdir(exist_ok=True)
     cmd = [str(BIN / "sitl"), "sim", "--scenario", scenario, "--json"]
-    cmd += ["--compare"] if compare else []
+    # one flight after another, as `gcs compare` flies them (sitl sim's default flies them side by side)
+    cmd += ["--compare", "--workers", "1"] if compare else []
     cmd += ["--log-dir", str(d)] if log else ["--no-log"]
     wall, proc = timed(cmd, work)
     walls = [float(x) for x in _WALL_RE.findall(proc.stderr)]

@@ -35,7 +35,7 @@ import threading
 import time
 import zlib
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any, BinaryIO, Generic, TypeVar
 
@@ -74,8 +74,11 @@ _FOOTER_PREFIX = struct.Struct("<BQQQ")
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start, end, uncompressed size, crc, len(compression)
 
 
-def default_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime) -> Path:
-    """``<folder>/<prefix>-<YYYYmmddTHHMMSSZ>.mcap``; ``-1``, ``-2``... added if it exists.
+def default_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime,
+                     taken: Collection[Path] = ()) -> Path:
+    """``<folder>/<prefix>-<YYYYmmddTHHMMSSZ>.mcap``; ``-1``, ``-2``... added if it exists or
+    is in `taken` (paths already given to logs not yet opened, such as flights about to fly
+    side by side).
 
     now_utc: an aware datetime (converted to UTC) or a naive one taken as UTC.
     """
@@ -85,7 +88,7 @@ def default_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime) -> P
     folder = Path(folder)
     path = folder / f"{prefix}-{stamp}.mcap"
     n = 1
-    while path.exists():
+    while path.exists() or path in taken:
         path = folder / f"{prefix}-{stamp}-{n}.mcap"
         n += 1
     return path

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from sitl.options import add_common_arguments, add_server_arguments, params_from
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
 
 log = logging.getLogger("sitl")
 
@@ -72,6 +74,9 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
         g.add_argument("--compare", action="store_true", help="run all three controllers and print the paper's table"),
         g.add_argument("--json", action="store_true",
                        help="print one JSON document of the runs' metrics on stdout (human text goes to stderr)"),
+        g.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="with --compare, fly up to N flights side by side in processes (default: one per "
+                            "core; the figures and logs do not depend on it)"),
     ]
 
 
@@ -84,8 +89,9 @@ def _run_server(args: argparse.Namespace) -> int:
 def _run_sim(args: argparse.Namespace) -> int:
     from protocol.metrics import format_metrics_table, format_table
     from protocol.results import AXIS_NAMES, results_document
-    from sitl.offline import OfflineFlightError, run_offline
-    from sitl.onboard_log import OnboardLog, default_log_path
+    from sitl.offline import OfflineFlightError
+    from sitl.onboard_log import default_log_path
+    from sitl.sim_jobs import SimJob, fly_jobs
 
     scenario = load_scenario(args.scenario)
     names = _controller_names()
@@ -100,10 +106,13 @@ def _run_sim(args: argparse.Namespace) -> int:
     # the link handler's routine notices (armed, disarmed) are the offline ground station's business;
     # what the vehicle refuses still reaches the user as the run's notes
     logging.getLogger("sitl.link").setLevel(logging.WARNING)
-    runs = {}
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"sitl sim: error: --workers {args.workers}: give at least 1")
+    jobs = []
+    taken: list[Path] = []
     for ctrl in controllers:
         params = params_from_args(args)
-        onboard = None
+        log_path = None
         if not args.no_log:
             folder = Path(args.log_dir)
             try:
@@ -111,18 +120,25 @@ def _run_sim(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise UsageError(f"sitl sim: error: cannot create the log folder {folder}: "
                                  f"{exc.strerror or exc} (use --log-dir DIR or --no-log)") from None
-            path = default_log_path(folder, "sitl", dt.datetime.now(dt.UTC))
-            onboard = OnboardLog(path, {"scenario": scenario.name, "controller": ctrl, "mode": "offline",
-                                        "baselines": args.baselines, "params": params.as_dict()},
-                                 background=False)
+            log_path = default_log_path(folder, "sitl", dt.datetime.now(dt.UTC), taken=taken)
+            taken.append(log_path)
+        jobs.append(SimJob(scenario, ctrl, params, log_path,
+                           {"scenario": scenario.name, "controller": ctrl, "mode": "offline",
+                            "baselines": args.baselines, "params": params.as_dict()}))
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    runs = {}
+    flown = fly_jobs(jobs, workers)
+    for job in jobs:
         try:
-            run = run_offline(scenario, ctrl, params, on_tick=onboard.append if onboard else None)
+            run = next(flown)
         except OfflineFlightError as exc:
-            sys.stderr.write(f"sitl sim: {scenario.name} / {ctrl} failed: {exc}\n")
+            flown.close()
+            sys.stderr.write(f"sitl sim: {scenario.name} / {job.controller} failed: {exc}\n")
             return EXIT_FAILED
-        finally:
-            if onboard is not None:
-                onboard.close()
+        except KeyboardInterrupt:
+            sys.stderr.write("sitl sim: interrupted; the onboard logs written so far are closed and readable\n")
+            return EXIT_INTERRUPTED
+        ctrl = job.controller
         runs[ctrl] = run
         human.write(f"{scenario.name} / {ctrl}: {run.duration_s:g} s simulated in {run.wall_s:.2f} s wall "
                     f"({run.duration_s / max(run.wall_s, 1e-9):.0f}x real time)\n")
@@ -131,8 +147,9 @@ def _run_sim(args: argparse.Namespace) -> int:
             human.write(f"  {axis:<5}  max |e| {max_deg[ax]:7.3f} deg   rms {rms_deg[ax]:7.3f} deg\n")
         for note in run.notes:
             human.write(f"  vehicle: {note}\n")
-        if onboard is not None:
-            human.write(f"  onboard log: {onboard.path}\n")
+        if job.log_path is not None:
+            human.write(f"  onboard log: {job.log_path}\n")
+        human.flush()
     if args.compare:
         title = (f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, "
                  f"baselines {args.baselines})")

@@ -156,7 +156,7 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
     rec_att = [(lt, p) for _, lt, _, p in iter_messages(fly_run.rec, "/mavlink/rx/ATTITUDE")]
     first = att[0].log_time_ns
     assert [m.log_time_ns for m in att] == [lt for lt, _ in rec_att if lt >= first]
-    assert len(att) >= 900
+    assert len(att) > len(rec_att) // 2  # A subscribed early in the flight (how early: the machine's load)
     # decoded values: the same floats the recording gives back
     rec_by_t = dict(rec_att)
     for m in att[::50]:

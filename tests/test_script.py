@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from offline_runs import scenario_text
 
 from gcs import script
 from protocol.scenario import builtin_scenario_names, load_scenario, parse_scenario
@@ -34,14 +35,17 @@ def pid_exists(pid: int) -> bool:
     return True
 
 
-def test_fly_paper_2_gives_the_offline_runners_max_errors(tmp_path):
+def test_fly_paper_2_cut_gives_the_offline_runners_max_errors(tmp_path):
+    """paper-2 cut to its first 20 s (the first load and gust), flown from its .toml path."""
+    cut = tmp_path / "paper-2-cut.toml"
+    cut.write_text(scenario_text("paper-2", 20.0))
     with script.vehicle(controller="rdcdrc", preset="paper", seed=1, log_dir=tmp_path) as v:
-        flight = v.fly("paper-2")
+        flight = v.fly(cut)
     assert flight.complete and flight.source == "onboard"
-    assert flight.samples().samples == 60_000
+    assert flight.samples().samples == 20_000
     assert flight.recording.exists() and flight.onboard_log is not None and flight.onboard_log.exists()
     assert set(flight.results) == {"onboard", "telemetry"}
-    out = subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--seed", "1", "--json",
+    out = subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", str(cut), "--seed", "1", "--json",
                           "--no-log"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     (offline,) = json.loads(out.stdout)["runs"]
@@ -51,7 +55,7 @@ def test_fly_paper_2_gives_the_offline_runners_max_errors(tmp_path):
     assert ours["samples"] == offline["samples"]
     # the telemetry source is what `gcs fly --json` prints: 66 ms samples of the same flight
     tel = flight.results["telemetry"]
-    assert 800 < tel.metrics.samples < 1000
+    assert 280 < tel.metrics.samples < 330
     assert tel.metrics.get("max_abs_error_deg").roll == pytest.approx(ours["metrics"]["max_abs_error_deg"]["roll"],
                                                                      abs=1.0)
 

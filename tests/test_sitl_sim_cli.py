@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from offline_runs import scenario_text
 
 from protocol.logschema import CONTROL_SCHEMA, TRUTH_SCHEMA
 
@@ -49,16 +51,55 @@ def test_sim_prints_errors_and_writes_a_readable_onboard_log(sim_run):
     assert counts == {"/fc/control": 3000, "/fc/truth": 3000}
 
 
-def test_same_seed_gives_identical_onboard_logs(tmp_path):
-    outs = []
-    for k in range(2):
-        proc = run_sitl("sim", "--scenario", "paper-3", "--controller", "pid", "--seed", "5",
+def test_same_seed_gives_identical_onboard_logs_one_at_a_time_or_side_by_side(tmp_path):
+    """paper-3 cut to 20 s, the three controllers flown one after another (--workers 1) and side
+    by side (--workers 3): the same JSON document and each controller's onboard log the same bytes
+    (the metadata holds no wall-clock time), each log under its own name."""
+    scen = tmp_path / "paper-3-cut.toml"
+    scen.write_text(scenario_text("paper-3", 20.0))
+    docs, logs = [], []
+    for k, workers in enumerate(("1", "3")):
+        proc = run_sitl("sim", "--scenario", str(scen), "--compare", "--workers", workers, "--seed", "5", "--json",
                         "--param", "SIM_GYRO_NOISE=0.01", "--log-dir", str(tmp_path / f"l{k}"), cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr
-        (log,) = (tmp_path / f"l{k}").glob("*.mcap")
-        outs.append(log.read_bytes())
-    # the metadata holds no wall-clock time, so the files are equal byte for byte
-    assert outs[0] == outs[1]
+        docs.append(proc.stdout)
+        named = re.findall(r"^paper-3 / (\w+): .*\n(?:  .*\n)*?  onboard log: (\S+)$", proc.stderr, re.M)
+        assert [c for c, _ in named] == ["pid", "cdrc", "rdcdrc"], proc.stderr
+        assert len({p for _, p in named}) == 3 and set(Path(p).name for _, p in named) == \
+            {p.name for p in (tmp_path / f"l{k}").glob("*.mcap")}
+        logs.append([Path(p).read_bytes() for _, p in named])
+    assert docs[0] == docs[1]
+    assert logs[0] == logs[1]
+    assert len(set(logs[0])) == 3  # three different flights
+
+
+def test_workers_below_one_is_refused_in_one_line(tmp_path):
+    proc = run_sitl("sim", "--scenario", "paper-2", "--compare", "--workers", "0", "--no-log", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.strip() == "sitl sim: error: --workers 0: give at least 1"
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_ctrl_c_ends_a_compare_in_one_line_with_the_logs_closed(tmp_path, workers):
+    import signal
+    import time
+
+    from logio.reader import read_metadata
+
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--compare", "--workers",
+                             workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not list((tmp_path / "logs").glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # in the air
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    last = err.strip().splitlines()[-1]
+    assert last == "sitl sim: interrupted; the onboard logs written so far are closed and readable"
+    assert "Traceback" not in err
+    for log in (tmp_path / "logs").glob("*.mcap"):
+        assert read_metadata(log)["controller"] in ("pid", "cdrc", "rdcdrc")  # closed: summary and footer written
 
 
 @pytest.mark.parametrize(
