@@ -232,12 +232,11 @@ def _refuse_foreign(command: str, leftovers: list[str]) -> None:
     mine = "sitl " + command if command else "sitl"
     for word in leftovers:
         opt = word.split("=", 1)[0]
-        for other in ("", *COMMANDS):
-            if other == command:
-                continue
-            if opt in _option_strings(build_parser(other)[1]):
-                where = f"sitl {other}" if other else "sitl (serving MAVLink, no sub-command)"
-                raise UsageError(f"{mine}: error: {opt} does not apply to '{mine}'; it is an option of {where}")
+        owners = [f"sitl {other}" if other else "sitl (serving MAVLink, no sub-command)"
+                  for other in ("", *COMMANDS) if other != command and opt in _option_strings(build_parser(other)[1])]
+        if owners:
+            raise UsageError(f"{mine}: error: {opt} does not apply to '{mine}'; it is an option of "
+                             f"{' and '.join(owners)}")
     raise UsageError(f"{mine}: error: unrecognized arguments: {' '.join(leftovers)} (see {mine} --help)")
 
 

@@ -178,6 +178,8 @@ def test_options_mean_the_same_before_and_after_the_sub_command(tmp_path):
     (["--listen", "127.0.0.1:0", "sim", "--scenario", "paper-2"], "--listen does not apply to 'sitl sim'"),
     (["--scenario", "paper-2"], "--scenario does not apply to 'sitl'"),
     (["--json"], "--json does not apply to 'sitl'"),
+    (["--workers", "2", "--lockstep"],
+     "--workers does not apply to 'sitl'; it is an option of sitl sim and sitl campaign"),
 ])
 def test_an_option_that_does_not_apply_is_refused_in_one_line(tmp_path, args, needle):
     proc = run_sitl(*args, cwd=tmp_path)
