@@ -34,6 +34,7 @@ import bisect
 import contextlib
 import gc
 import io
+import itertools
 import os
 import struct
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -522,7 +523,16 @@ def _columns(msgs: list[dict[str, Any]], fields: tuple[str, ...]) -> dict[str, n
     out = {}
     try:
         for f in fields:
-            a = np.array([m[f] for m in msgs])
+            vals = [m[f] for m in msgs]
+            first = vals[0] if vals else None
+            if isinstance(first, list):  # a k-vector: float64 (n, k) as read_series gives it, flattened in one pass
+                width = len(first)
+                if any(type(v) is not list or len(v) != width for v in vals):
+                    return None
+                flat = np.fromiter(itertools.chain.from_iterable(vals), dtype=np.float64, count=len(vals) * width)
+                out[f] = flat.reshape(len(vals), width)
+                continue
+            a = np.array(vals)
             if a.dtype.kind == "U":
                 a = a.astype(object)
             elif a.dtype.kind == "b":  # read_series gives flags (the onboard log's `saturated`) as 0.0/1.0
