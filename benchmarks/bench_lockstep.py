@@ -13,7 +13,8 @@ average after it, and the summary gives the median ratio and its spread:
   line says DIFFERENT.
 - compare: `gcs compare --scenario S --lockstep` (three controllers) against
   `sitl sim --scenario S --compare --workers 1` (one flight after another, as `gcs compare`
-  flies them), process start to exit.
+  flies them), process start to exit; and against `sitl sim --compare` as it runs by
+  default (the three flights side by side, one process per core).
 - stopwait: a stop-and-wait client (one SET_ATTITUDE_TARGET, then block until its
   SYSTEM_TIME, then the next; one thread, headers parsed only) flying S against
   `python -m sitl --lockstep`, from the first setpoint to the last acknowledgement,
@@ -90,13 +91,15 @@ def _same(a: dict[str, tuple[float, ...]], b: dict[str, tuple[float, ...]]) -> s
 # --- the parts -----------------------------------------------------------------------------------
 
 
-def run_offline_cmd(scenario: str, work: Path, compare: bool, log: bool = True) -> tuple[float, str, float]:
-    """(process wall s, --json text, the runner's own flight wall s of the last run)."""
+def run_offline_cmd(scenario: str, work: Path, compare: bool, log: bool = True,
+                    side_by_side: bool = False) -> tuple[float, str, float]:
+    """(process wall s, --json text, the runner's own flight wall s of the last run). With
+    compare: one flight after another (`--workers 1`, as `gcs compare` flies them) or, with
+    side_by_side, sitl sim's default (one process per core)."""
     d = work / ("sim-logs" if log else "sim-nolog")
     d.mkdir(exist_ok=True)
     cmd = [str(BIN / "sitl"), "sim", "--scenario", scenario, "--json"]
-    # one flight after another, as `gcs compare` flies them (sitl sim's default flies them side by side)
-    cmd += ["--compare", "--workers", "1"] if compare else []
+    cmd += (["--compare"] if side_by_side else ["--compare", "--workers", "1"]) if compare else []
     cmd += ["--log-dir", str(d)] if log else ["--no-log"]
     wall, proc = timed(cmd, work)
     walls = [float(x) for x in _WALL_RE.findall(proc.stderr)]
@@ -234,12 +237,15 @@ def main(argv: list[str] | None = None) -> int:
                 label = "gcs compare --lockstep vs sitl sim --compare" if compare else \
                     "gcs fly --lockstep vs sitl sim"
                 print(f"{part}: {label} (process start to exit, recording and onboard logs on)", flush=True)
+                par_ratios = []
                 for r in range(args.rounds):
                     order = ("offline", "gcs") if r % 2 == 0 else ("gcs", "offline")
+                    if compare:  # also sitl sim's default: the three flights side by side
+                        order = ("par", *order) if r % 2 == 0 else (*order, "par")
                     res: dict[str, tuple[float, object]] = {}
                     for side in order:
-                        if side == "offline":
-                            wall, text, _ = run_offline_cmd(args.scenario, work, compare)
+                        if side in ("offline", "par"):
+                            wall, text, _ = run_offline_cmd(args.scenario, work, compare, side_by_side=side == "par")
                             res[side] = (wall, text)
                         else:
                             wall, folder = run_gcs_cmd(args.scenario, work, compare)
@@ -247,9 +253,16 @@ def main(argv: list[str] | None = None) -> int:
                     (w_off, text), (w_gcs, folder) = res["offline"], res["gcs"]
                     same = _same(onboard_max_errors(folder), max_errors_from_json(str(text)))  # type: ignore[arg-type]
                     ratios.append(w_gcs / w_off)
-                    print(f"  round {r + 1}: gcs {w_gcs:.2f} s, offline {w_off:.2f} s, ratio {w_gcs / w_off:.2f}x; "
-                          f"onboard log {same}; load {loadavg()}", flush=True)
+                    par = ""
+                    if "par" in res:
+                        w_par = res["par"][0]
+                        par_ratios.append(w_gcs / w_par)
+                        par = f"; side by side {w_par:.2f} s, ratio {w_gcs / w_par:.2f}x"
+                    print(f"  round {r + 1}: gcs {w_gcs:.2f} s, offline {w_off:.2f} s, ratio {w_gcs / w_off:.2f}x"
+                          f"{par}; onboard log {same}; load {loadavg()}", flush=True)
                 print(_summary(part, ratios, 1.5), flush=True)
+                if par_ratios:
+                    print(_summary(f"{part} vs sitl sim --compare side by side", par_ratios, 1.5), flush=True)
             elif part == "stopwait":
                 print("stopwait: one setpoint, then its SYSTEM_TIME (flight wall) vs the offline runner's "
                       "flight wall", flush=True)
