@@ -369,6 +369,8 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         stalled = FoxgloveClient(bridge.url, read=False, rcvbuf_bytes=4096)
         stalled.subscribe_all()
         healthy = FoxgloveClient(bridge.url)
+        # its reader thread takes the advertise ops after the constructor returns: wait for them
+        healthy.wait_topics({"/mavlink/rx/ATTITUDE", "/mavlink/rx/DEBUG_VECT"})
         healthy.subscribe_all()
         assert wait_until(lambda: len(healthy.messages_on("/mavlink/rx/ATTITUDE")) > 3, 10.0)
         subscribed_ns = healthy.messages_on("/mavlink/rx/ATTITUDE")[0].log_time_ns

@@ -141,7 +141,8 @@ def test_same_records_same_bytes_in_both_modes(tmp_path):
 
 def test_fast_column_path_gives_what_the_slow_decode_gives(tmp_path):
     log = write_log(tmp_path / "sitl.mcap", make_records(2500))
-    wanted = {TOPIC_CONTROL: ("ctrl", "eta", "u_D", "gain"), TOPIC_TRUTH: ("omega_rad_s", "dist_torque_Nm", "saturated"),
+    wanted = {TOPIC_CONTROL: ("ctrl", "eta", "u_D", "gain"),
+              TOPIC_TRUTH: ("omega_rad_s", "dist_torque_Nm", "saturated"),
               TOPIC_LOOP: ("ticks", "late_ticks"), "/fc/absent": ("x",)}
     got = read_columns_detailed(log.path, wanted)
     assert got.fast_topics == {TOPIC_CONTROL, TOPIC_TRUTH, TOPIC_LOOP}  # the fast path ran for these
