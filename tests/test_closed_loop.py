@@ -12,10 +12,21 @@ import math
 
 import numpy as np
 import pytest
+from conftest import selected_params
 
 from protocol.mapping import wrap_pi_array
 from protocol.params import ParamStore
 from sitl.vehicle import Vehicle
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _flights_ahead(request, offline_flight):
+    """The selected cases' flights, flown side by side before the first case asks."""
+    offline_flight.prefetch(
+        [("paper-2", p["controller"], "paper", 1, None)
+         for p in selected_params(request, "test_scenario2_loads_move_the_attitude_when_applied")]
+        + [("paper-1", p["controller"], "paper", 1, None)
+           for p in selected_params(request, "test_scenario1_every_step_tracked_within_1deg_in_under_2s")])
 
 
 def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarray,

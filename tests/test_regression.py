@@ -26,6 +26,7 @@ import os
 from pathlib import Path
 
 import pytest
+from conftest import selected_params
 
 from protocol.results import AXIS_NAMES
 
@@ -42,6 +43,16 @@ REL_TOL = 0.02
 ABS_TOL_DEG = 0.05
 
 CASES = [(c, p, s) for c in CONTROLLERS for p in PRESETS for s in SEEDS]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _flights_ahead(request, offline_flight):
+    """The selected cases' flights, flown side by side before the first case asks."""
+    keys = [(SCENARIO, p["controller"], p["preset"], p["seed"], DURATION_S[p["seed"]])
+            for p in selected_params(request, "test_max_abs_error_matches_the_stored_figure")]
+    for p in selected_params(request, "test_cutting_paper2_at_30s_keeps_its_peaks"):
+        keys += [(SCENARIO, p["controller"], "paper", 1, None), (SCENARIO, p["controller"], "paper", 1, 30.0)]
+    offline_flight.prefetch(keys)
 
 
 def case_key(controller: str, preset: str, seed: int) -> str:
