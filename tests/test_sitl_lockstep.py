@@ -49,17 +49,17 @@ def fly(scenario, tmp_path, name: str, arm_at_ms: int = 0):
     return log, arm_ms, att
 
 
-def test_scenario_2_over_udp_in_lockstep_gives_the_offline_numbers(tmp_path):
+def test_scenario_2_over_udp_in_lockstep_gives_the_offline_numbers(tmp_path, offline_flight):
     scenario = load_scenario("paper-2")
     log, arm_ms, att = fly(scenario, tmp_path, "paper2", arm_at_ms=100)
     t, eta, ref = read_control(log, arm_ms * 1_000_000)
     t, eta, ref = t[:60000], eta[:60000], ref[:60000]
     assert len(t) == 60000 and t[0] == arm_ms * 1_000_000
-    offline = run_offline(scenario, "rdcdrc")
-    lock = error_stats(eta, ref)
-    assert lock.max_deg == offline.stats.max_deg  # bit-identical
-    assert lock.rms_deg == offline.stats.rms_deg
-    assert np.array_equal(eta, offline.eta_rad)
+    offline = offline_flight("paper-2", "rdcdrc")  # the offline runner's ticks (shared with the closed-loop tests)
+    lock, off = error_stats(eta, ref), error_stats(offline.eta_rad, offline.eta_ref_rad)
+    assert lock.max_deg == off.max_deg  # bit-identical
+    assert lock.rms_deg == off.rms_deg
+    assert np.array_equal(eta, offline.eta_rad) and np.array_equal(ref, offline.eta_ref_rad)
     # the load commands moved the attitude as offline: telemetry (float32) along the offline run
     tel = {(m.time_boot_ms - arm_ms): (m.roll, m.pitch) for m in att if m.time_boot_ms >= arm_ms}
     ticks = [k for k in tel if k < 60000]
