@@ -16,10 +16,12 @@ import json
 import re
 import subprocess
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from tempfile import TemporaryDirectory
+from typing import Any
 
 import numpy as np
 
@@ -104,3 +106,51 @@ def _fly_subprocess(text: str, name: str, duration_s: float, controller: str, pr
     empty = np.zeros((0, 3))
     return OfflineFlight(name, duration_s, controller, preset, seed, np.zeros(0), empty, empty, empty,
                          tuple(float(mx[a]) for a in AXIS_NAMES))  # type: ignore[arg-type]
+
+
+def selected_params(request: Any, test_name: str) -> list[dict[str, Any]]:
+    """The parameters of the selected (collected, not deselected) cases of `test_name` in the
+    requesting module (request: a pytest FixtureRequest): what a module's fixture asks
+    `offline_flight.prefetch` to fly ahead."""
+    return [item.callspec.params for item in request.session.items
+            if getattr(item, "module", None) is request.module and getattr(item, "originalname", None) == test_name
+            and hasattr(item, "callspec")]
+
+
+#: (scenario, controller, preset, seed, duration_s or None)
+FlightKey = tuple[str, str, str, int, float | None]
+
+
+def fly_key(key: FlightKey) -> OfflineFlight:
+    return fly_offline(*key)
+
+
+class OfflineFlights:
+    """fly(name, controller, preset="paper", seed=1, duration_s=None) -> OfflineFlight, cached;
+    `prefetch` flies the flights a module is about to ask for side by side, one process per
+    core (each flight is a pure function of its inputs, so where it flew does not change it)."""
+
+    def __init__(self) -> None:
+        self._cache: dict[FlightKey, OfflineFlight] = {}
+
+    def __call__(self, name: str, controller: str, preset: str = "paper", seed: int = 1,
+                 duration_s: float | None = None) -> OfflineFlight:
+        key = (name, controller, preset, seed, duration_s)
+        if key not in self._cache:
+            self._cache[key] = fly_key(key)
+        return self._cache[key]
+
+    def prefetch(self, keys: Iterable[FlightKey]) -> None:
+        """Fly the keys not cached yet, in spawned worker processes (spawn: the test process has
+        threads of earlier tests, which a fork would copy mid-state)."""
+        import concurrent.futures as cf
+        import multiprocessing as mp
+        import os
+
+        todo = list(dict.fromkeys(k for k in keys if k not in self._cache))
+        workers = min(len(todo), os.cpu_count() or 1)
+        if workers < 2:
+            return  # one flight (or one core): flown when asked for
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for key, flight in zip(todo, pool.map(fly_key, todo)):
+                self._cache[key] = flight

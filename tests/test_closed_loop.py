@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import selected_params
+from offline_runs import selected_params
 
 from protocol.mapping import wrap_pi_array
 from protocol.params import ParamStore

@@ -26,7 +26,7 @@ import os
 from pathlib import Path
 
 import pytest
-from conftest import selected_params
+from offline_runs import selected_params
 
 from protocol.results import AXIS_NAMES
 
