@@ -262,6 +262,7 @@ async def test_bad_replay_files(tmp_path, kind):
             assert "not an MCAP file" in text and not recover.display
         else:
             assert "gcs recover" in text and recover.display
+            await pilot.pause()  # the panel laid out: a click before lands where the button is not yet
             await pilot.click("#recover")
             await wait_for(pilot, lambda: not scr.has_class("failed") and scr.store.t_last is not None,
                            timeout_s=30.0, what="the recovered file playing")
