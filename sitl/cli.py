@@ -21,15 +21,20 @@ import argparse
 import datetime as dt
 import logging
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
 from sitl.options import add_common_arguments, add_server_arguments, params_from_args
+
+if TYPE_CHECKING:
+    from sitl.offline import OfflineRun
+    from sitl.sim_jobs import SimJob
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -88,7 +93,7 @@ def _run_server(args: argparse.Namespace) -> int:
 
 def _run_sim(args: argparse.Namespace) -> int:
     from protocol.metrics import format_metrics_table, format_table
-    from protocol.results import AXIS_NAMES, results_document
+    from protocol.results import results_document
     from sitl.offline import OfflineFlightError
     from sitl.onboard_log import default_log_path
     from sitl.sim_jobs import SimJob, fly_jobs
@@ -128,28 +133,22 @@ def _run_sim(args: argparse.Namespace) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     runs = {}
     flown = fly_jobs(jobs, workers)
-    for job in jobs:
-        try:
-            run = next(flown)
-        except OfflineFlightError as exc:
-            flown.close()
-            sys.stderr.write(f"sitl sim: {scenario.name} / {job.controller} failed: {exc}\n")
-            return EXIT_FAILED
-        except KeyboardInterrupt:
-            sys.stderr.write("sitl sim: interrupted; the onboard logs written so far are closed and readable\n")
-            return EXIT_INTERRUPTED
-        ctrl = job.controller
-        runs[ctrl] = run
-        human.write(f"{scenario.name} / {ctrl}: {run.duration_s:g} s simulated in {run.wall_s:.2f} s wall "
-                    f"({run.duration_s / max(run.wall_s, 1e-9):.0f}x real time)\n")
-        max_deg, rms_deg = run.max_error_deg, run.rms_error_deg
-        for ax, axis in enumerate(AXIS_NAMES):
-            human.write(f"  {axis:<5}  max |e| {max_deg[ax]:7.3f} deg   rms {rms_deg[ax]:7.3f} deg\n")
-        for note in run.notes:
-            human.write(f"  vehicle: {note}\n")
-        if job.log_path is not None:
-            human.write(f"  onboard log: {job.log_path}\n")
-        human.flush()
+    try:
+        for job in jobs:
+            try:
+                run = next(flown)
+            except OfflineFlightError as exc:
+                sys.stderr.write(f"sitl sim: {scenario.name} / {job.controller} failed: {exc}\n")
+                return EXIT_FAILED
+            runs[job.controller] = run
+            _print_run(human, scenario.name, job, run)
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the logs being closed
+        flown.close()
+        sys.stderr.write("sitl sim: interrupted; the onboard logs written so far are closed and readable\n")
+        return EXIT_INTERRUPTED
+    finally:
+        flown.close()  # the flights not started are cancelled, those in the air land first
     if args.compare:
         title = (f"{scenario.paper_table or scenario.name}: max |tracking error| ({scenario.title}, "
                  f"baselines {args.baselines})")
@@ -160,6 +159,22 @@ def _run_sim(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(results_document([r.run_result() for r in runs.values()]) + "\n")
     return 0
+
+
+def _print_run(human: TextIO, scenario_name: str, job: SimJob, run: OfflineRun) -> None:
+    """One flight's lines of `sitl sim`: its speed, max and RMS error per axis, notes, log."""
+    from protocol.results import AXIS_NAMES
+
+    human.write(f"{scenario_name} / {job.controller}: {run.duration_s:g} s simulated in {run.wall_s:.2f} s wall "
+                f"({run.duration_s / max(run.wall_s, 1e-9):.0f}x real time)\n")
+    max_deg, rms_deg = run.max_error_deg, run.rms_error_deg
+    for ax, axis in enumerate(AXIS_NAMES):
+        human.write(f"  {axis:<5}  max |e| {max_deg[ax]:7.3f} deg   rms {rms_deg[ax]:7.3f} deg\n")
+    for note in run.notes:
+        human.write(f"  vehicle: {note}\n")
+    if job.log_path is not None:
+        human.write(f"  onboard log: {job.log_path}\n")
+    human.flush()
 
 
 def _campaign_cli() -> Any:
