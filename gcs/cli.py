@@ -838,6 +838,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     onboard = [Path(p) for p in args.onboard] if args.onboard else None
     err = _err_console()
     human = ""
+    res = None
     if args.out is not None:
         from gcs.report import build_report
 
@@ -845,9 +846,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         text = getattr(res, "text", None)
         human = (text if text else str(res)).rstrip("\n")
     if args.json:
-        from gcs.report import report_runs
+        from gcs.report.runs import report_runs, run_results
 
-        _write_results(args, report_runs(paths, onboard or ()), human, err)
+        # with --out the report has read every file already: its runs, not a second reading
+        results = run_results(res.runs) if res is not None else report_runs(paths, onboard or ())
+        _write_results(args, results, human, err)
     else:
         sys.stdout.write(human + "\n")
     return EXIT_OK

@@ -120,3 +120,7 @@ def test_report_pairs_each_flight_with_its_onboard_stretch(two_flights, tmp_path
     assert tel == json.loads(results_document([flight_result(f) for f in flights_from_recording(rec)]))["runs"]
     assert [r["complete"] for r in tel] == [True, False]
     assert {r["source"] for r in doc["runs"]} == {"telemetry", "onboard"}
+    # `gcs report --out --json` prints the report's own runs (the files read once): the same document
+    from gcs.report.runs import run_results
+
+    assert json.loads(results_document(run_results(result.runs))) == doc

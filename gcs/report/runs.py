@@ -12,9 +12,10 @@ goes into the `--json` document, the Markdown and the figures' file names.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -115,9 +116,16 @@ def collect_runs(paths: Iterable[Path], onboard: Iterable[Path] = ()) -> Collect
 def report_runs(paths: Iterable[Path], onboard: Iterable[Path] = ()) -> list[RunResult]:
     """Every run's RunResult, one per flight and source (telemetry first, then onboard), for
     `gcs report --json`: print protocol.results.results_document(report_runs(...))."""
-    out = []
-    for run in collect_runs(paths, onboard).runs:
-        for source in ("telemetry", "onboard"):
-            if source in run.results:
-                out.append(run.results[source])
-    return out
+    return run_results(collect_runs(paths, onboard).runs)
+
+
+class HasResults(Protocol):
+    """What run_results reads of a run: its RunResult per source (ReportRun, gcs.report.RunSummary)."""
+
+    @property
+    def results(self) -> Mapping[str, RunResult]: ...
+
+
+def run_results(runs: Iterable[HasResults]) -> list[RunResult]:
+    """The runs' RunResults in the `--json` order: per run, telemetry first, then onboard."""
+    return [run.results[source] for run in runs for source in ("telemetry", "onboard") if source in run.results]
