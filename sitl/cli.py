@@ -144,7 +144,6 @@ def _run_sim(args: argparse.Namespace) -> int:
             _print_run(human, scenario.name, job, run)
     except KeyboardInterrupt:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the logs being closed
-        flown.close()
         sys.stderr.write("sitl sim: interrupted; the onboard logs written so far are closed and readable\n")
         return EXIT_INTERRUPTED
     finally:

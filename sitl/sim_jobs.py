@@ -12,16 +12,13 @@ flight before it have landed.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
-import signal
-import sys
 from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol.params import ParamStore
 from protocol.scenario import Scenario
+from runtime.workers import flight_pool
 from sitl.offline import OfflineRun, run_offline
 
 
@@ -52,12 +49,6 @@ def fly_job(job: SimJob) -> OfflineRun:
             onboard.close()
 
 
-def _worker_init() -> None:
-    """A worker leaves Ctrl-C to the parent, which waits for the running flights (their logs
-    close whole) and cancels the others."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def fly_jobs(jobs: Sequence[SimJob], workers: int) -> Generator[OfflineRun, None, None]:
     """The jobs' runs in the jobs' order, flown in up to `workers` processes (1: in this
     process, one after another). An OfflineFlightError of a job is raised when its turn comes;
@@ -67,8 +58,7 @@ def fly_jobs(jobs: Sequence[SimJob], workers: int) -> Generator[OfflineRun, None
         for job in jobs:
             yield fly_job(job)
         return
-    ctx = mp.get_context("fork") if sys.platform.startswith("linux") else None
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    pool = flight_pool(workers)  # Ctrl-C: the parent waits for the flights in the air, cancels the rest
     try:
         futures = [pool.submit(fly_job, job) for job in jobs]
         for fut in futures:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import math
-import signal
 import sys
 import time
 import uuid
@@ -21,6 +20,7 @@ from dataclasses import dataclass
 from typing import IO, Any
 
 from protocol.scenario import Scenario
+from runtime.workers import flight_pool
 from sitl.campaign.runner import RunRow, csv_header, prime_batch, run_chunk
 from sitl.campaign.spec import RunSpec
 
@@ -80,23 +80,15 @@ class Outcome:
     interrupted: bool
 
 
-def _ignore_sigint() -> None:
-    """Worker initializer: Ctrl-C reaches the whole process group; only the parent acts on it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def run_local(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float], workers: int,
               on_rows: Callable[[list[RunRow]], None], batch: bool = True) -> Outcome:
     """Fly the runs in `workers` processes (ProcessPoolExecutor, chunked); batch: the runs the
     batch stepper models are flown by it (docs/batch.md), else every run on the scalar path."""
-    import multiprocessing as mp
-
     chunks = chunked(runs, workers)
     base = dict(base_params)
     if batch:
         prime_batch(runs, scenario, base)  # the forked workers inherit the compiled tick and the tapes
-    ctx = mp.get_context("fork") if sys.platform.startswith("linux") else None
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+    pool = flight_pool(workers)
     futures = [pool.submit(run_chunk, c, scenario, base, batch) for c in chunks]
     seen: set[int] = set()
     done = 0
