@@ -3,9 +3,9 @@
     python benchmarks/bench_batch.py [--sizes 1,100,1000,10000] [--ticks 2000] [--threads 2] [--sample 3]
 
 For each N: N vehicles with random parameter draws (controller, gains, inertia scale, rotor
-lag, noise, seeds, a load each), flown together by sitl.batch.BatchStepper for --ticks ticks
+lag, noise, seeds, a load each), flown together by sitl.studies.batch.BatchStepper for --ticks ticks
 of a step reference, timed (noise drawing included, the first, compiling call excluded); then
---sample of them flown again by the scalar sitl.vehicle.Vehicle over the same ticks, and the
+--sample of them flown again by the scalar sitl.vehicle.tick.Vehicle over the same ticks, and the
 largest difference of the true attitude at any tick reported. Prints one line per N:
 
     N vehicles, X vehicle-steps/s, max deviation from the scalar tick Y rad
@@ -26,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl.batch.draws import random_fleet, scalar_truth, step_reference  # noqa: E402
-from sitl.batch.stepper import BatchStepper  # noqa: E402
+from sitl.studies.batch.draws import random_fleet, scalar_truth, step_reference  # noqa: E402
+from sitl.studies.batch.stepper import BatchStepper  # noqa: E402
 
 
 def main() -> int:

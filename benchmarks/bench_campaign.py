@@ -4,7 +4,7 @@
 
 Flies the same campaign (pid, cdrc, rdcdrc x the seeds, paper preset, no varied values:
 3 x 4 = 12 runs of paper-2 by default) through the campaign's own executor
-(sitl.campaign.execute.run_local, as `sitl campaign` does) with 1 and then 2 processes,
+(sitl.studies.campaign.execute.run_local, as `sitl campaign` does) with 1 and then 2 processes,
 alternating when repeated, prints runs per minute, seconds per run, the speed-up and the
 workers' CPU seconds per run, and checks that both gave the same runs.csv bytes. The
 machine's load decides the wall figures: say what else ran. --preset-file F puts F's
@@ -22,8 +22,8 @@ import time
 
 from protocol.presets import load_preset_file
 from protocol.scenario import load_scenario
-from sitl.campaign.execute import RowSink, run_local
-from sitl.campaign.spec import expand_runs, parse_spec
+from sitl.studies.campaign.execute import RowSink, run_local
+from sitl.studies.campaign.spec import expand_runs, parse_spec
 
 
 def main() -> int:

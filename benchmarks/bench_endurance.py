@@ -356,7 +356,7 @@ def report(args: argparse.Namespace, sampler: RssSampler, loops: list[dict], sta
 def jets_cost(repeat: int, ticks: int) -> int:
     """The vehicle tick's cost with 0, 15, 30 and 60 gusts blowing (what --pile-up accumulates
     over 5, 10 and 20 minutes), in one process, the variants alternating, `repeat` rounds."""
-    from sitl.vehicle import Vehicle
+    from sitl.vehicle.tick import Vehicle
 
     counts = (0, 15, 30, 60)
     vehicles = {}

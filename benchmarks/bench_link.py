@@ -153,7 +153,7 @@ def _thread_cpu_s(thread: threading.Thread | None) -> float | None:
 
 def _phase(sitl_addr: tuple[str, int], seconds: float, record_dir: Path | None, label: str,
            switch_interval_s: float | None, fifo: int | None) -> dict:
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.session import GcsSession, SessionConfig
 
     relay_out = Path(tempfile.mkstemp(prefix="relay-", suffix=".json")[1])
     relay = subprocess.Popen([sys.executable, __file__, "--relay-to", f"{sitl_addr[0]}:{sitl_addr[1]}",
@@ -328,7 +328,7 @@ def main(argv=None) -> int:
         extra = ["--stats-json", str(stats_json)] + (["--realtime"] if args.sitl_realtime else [])
         sitl = EmbeddedSitl(log_dir=tmpd, extra_args=extra)
         with sitl:
-            from gcs.session import SessionConfig
+            from gcs.engine.session import SessionConfig
 
             sw = SessionConfig().gil_switch_interval_s if args.switch_interval_us is None \
                 else args.switch_interval_us * 1e-6

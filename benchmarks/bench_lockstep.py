@@ -72,7 +72,8 @@ def max_errors_from_json(text: str) -> dict[str, tuple[float, ...]]:
 
 def onboard_max_errors(folder: Path) -> dict[str, tuple[float, ...]]:
     """controller -> max |e| (deg) of each flight in the onboard logs in folder (gcs.flights)."""
-    from gcs.flights import SOURCE_ONBOARD, flight_result, flights_from_onboard
+    from gcs.flights import SOURCE_ONBOARD, flight_result
+    from gcs.report.onboard import flights_from_onboard
 
     out: dict[str, tuple[float, ...]] = {}
     for log in sorted(folder.glob("sitl-*.mcap")):

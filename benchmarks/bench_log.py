@@ -167,7 +167,7 @@ def bench_gcs(hours: float, folder: Path, instants: int, existing: Path | None =
 
 def _make_ticks(n: int):
     from sitl.control.base import ControlOutput
-    from sitl.records import TickRecord
+    from sitl.vehicle.records import TickRecord
 
     rng = random.Random(1)
 
@@ -204,7 +204,7 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def bench_onboard(folder: Path) -> None:
-    from sitl.onboard_log import OnboardLog
+    from sitl.onboard.log import OnboardLog
 
     ticks = _make_ticks(60_000)
     print("Onboard log: 60 s offline run (60 000 ticks x /fc/control + /fc/truth, synchronous)")
@@ -270,7 +270,7 @@ def _hour_of_flights(minutes: int):
 
     from protocol.params import ParamStore
     from protocol.scenario import load_scenario
-    from sitl.offline import run_offline
+    from sitl.runners.offline import run_offline
 
     scenario = load_scenario("paper-2")
     span_ns = int(scenario.duration_s * 1e9) + 1_000_000_000  # the flight and a second of margin
@@ -286,7 +286,7 @@ def _hour_of_flights(minutes: int):
 def bench_onboard_hour(folder: Path, hours: float, instants: int, keep: bool) -> None:
     """A 1-hour onboard log (offline flights back to back, written as the SITL writes it):
     its size per hour and the 10-s window read at random instants."""
-    from sitl.onboard_log import OnboardLog
+    from sitl.onboard.log import OnboardLog
 
     minutes = max(1, round(hours * 60))
     path = folder / "sitl-hour.mcap"

@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol.controllers import controllers
 from protocol.params import ParamStore
-from sitl.vehicle import Vehicle
+from sitl.vehicle.tick import Vehicle
 
 
 def tick_costs_us(ctrl_type: int, ticks: int) -> np.ndarray:

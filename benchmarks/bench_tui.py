@@ -13,8 +13,8 @@ of the link, unaffected by the GCS's own scheduling. Each phase flies the same s
 - headless: `python -m gcs --connect ... fly --scenario F` (the headless command, recording on);
 - a TUI variant (`--variants`, comma-separated): the TUI (App.run_test, headless Textual,
   `--size`, plots at `--plot-fps`) in this process, the scenario started from the TUI:
-  - `child`: what `gcs` runs: the engine (gcs.session: link, streamer, recorder) in a child
-    process (gcs.tui.engine.process.ProcessEngine) at nice -10 and, once it streams, every
+  - `child`: what `gcs` runs: the engine (gcs.engine.session: link, streamer, recorder) in a child
+    process (gcs.engine.process.ProcessEngine) at nice -10 and, once it streams, every
     thread of it SCHED_FIFO 5 (runtime.priority; where refused, this process's threads
     go +10 nicer instead), the session's GIL switch interval (0.1 ms) unless
     `--child-switch-ms`;
@@ -24,7 +24,7 @@ of the link, unaffected by the GCS's own scheduling. Each phase flies the same s
     does where the engine's may not be raised, without the FIFO);
   - `headless-busy`: a diagnosis: `gcs fly` beside a plain CPU load like the TUI's own
     (`--burn-duty` of a core, nice 0, in its own process: no GIL, no messages);
-  - `inproc`: the engine on threads of the TUI's process (gcs.tui.engine.local.LocalEngine),
+  - `inproc`: the engine on threads of the TUI's process (gcs.engine.local.LocalEngine),
     GIL switch interval 0.5 ms; `inproc5`: the same with Python's default 5 ms.
 
 Figures: setpoint rate, inter-arrival p50/p99/p99.9/max and p99 of |gap - 5 ms| (the
@@ -239,9 +239,9 @@ SESSION_DEFAULT = object()
 
 def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, int], switch_s,
               label: str, child: bool = False, plot_fps: float = 12.0, priority: dict | None = None) -> dict:
+    from gcs.engine.local import LocalEngine
+    from gcs.engine.process import ProcessEngine
     from gcs.tui.app import GroundStationApp
-    from gcs.tui.engine.local import LocalEngine
-    from gcs.tui.engine.process import ProcessEngine
 
     relay = Relay(sitl_port)
     # switch_s: the engine's GIL switch interval (None: Python's 5 ms); SESSION_DEFAULT: the

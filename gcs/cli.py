@@ -1,4 +1,4 @@
-"""`gcs`: the ground station's command line (thin: the engine is gcs.session).
+"""`gcs`: the ground station's command line (thin: the engine is gcs.engine.session).
 
     gcs [--connect S] [--lockstep] [--signing-key F] [--no-record]   the TUI (gcs.tui.run(args))
     gcs fly --scenario paper-2 --controller rdcdrc [--baselines paper|tuned] [--lockstep]
@@ -406,8 +406,8 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
     """A started session with a vehicle found, on `sitl` (an `_embedded_sitl` child; None: --connect).
     first_recording (path, metadata): recorded from the link's first frame on."""
     from gcs.embedded import EmbeddedSitlError
+    from gcs.engine.session import GcsSession, SessionConfig
     from gcs.link import LinkConfigError
-    from gcs.session import GcsSession, SessionConfig
     from runtime.priority import ENGINE_THREAD_FIFO
 
     with contextlib.ExitStack() as stack:
@@ -560,7 +560,7 @@ def _fly_one(session: Any, args: argparse.Namespace, inputs: FlightInputs, contr
     """One flight into one recording (closed at the end; started here unless it already runs at
     `path`); returns whether the recording is whole. A failing recording is reported and the
     flight goes on."""
-    from gcs.player import FlightInfo, FlightState
+    from gcs.engine.player import FlightInfo, FlightState
 
     rec = session.recorder
     if rec is None or session.recording_path != path:
@@ -668,7 +668,8 @@ def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool)
 def runs_from_recording(path: Path) -> list:
     """The runs (protocol.results.RunResult, source "telemetry") of every flight in a recording,
     computed by gcs.flights, as `gcs report` computes them."""
-    from gcs.flights import SOURCE_TELEMETRY, flight_result, flights_from_recording
+    from gcs.flights import SOURCE_TELEMETRY, flight_result
+    from gcs.report.recording import flights_from_recording
 
     return [flight_result(f, SOURCE_TELEMETRY) for f in flights_from_recording(path)]
 
@@ -862,7 +863,12 @@ def cmd_tui(args: argparse.Namespace) -> int:
     address = _foxglove_address(args)
     if address is not None and address.port:  # port 0: the engine's log pane says which port it took
         sys.stderr.write(f"foxglove: {address.url}\n")
-    return int(tui.run(args) or 0)
+    front_ends: tuple[tuple[str, Any], ...] = ()
+    if address is not None:
+        from gcs.foxglove.live import EngineFrontEnd
+
+        front_ends = (("foxglove", EngineFrontEnd(args.foxglove)),)
+    return int(tui.run(args, front_ends) or 0)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:

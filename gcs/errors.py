@@ -1,9 +1,9 @@
 """The tracking-error table of a recording's flights: a thin layer over gcs.flights.
 
 Kept for the callers not yet moved to gcs.flights (`gcs fly`/`gcs compare` in gcs.cli,
-tests/test_gcs_e2e.py); new code calls gcs.flights.flights_from_recording and
+tests/test_gcs_e2e.py); new code calls gcs.report.recording.flights_from_recording and
 gcs.flights.flight_result, which this module uses, so both give the same numbers (the
-TUI's end-of-flight table too: gcs.tui.engine.flight_table, through gcs.flights).
+TUI's end-of-flight table too: gcs.engine.flight_table, through gcs.flights).
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.flights import Flight, flights_from_recording
+from gcs.flights import Flight
+from gcs.report.recording import flights_from_recording
 from protocol.metrics import AXIS_NAMES, ErrorStats, error_stats
 from protocol.scenario import Scenario
 

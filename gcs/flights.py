@@ -39,8 +39,8 @@ from protocol.mapping import QuaternionError, checked_quat_to_euler
 from protocol.results import FlightSeries, RunResult, flight_metrics, run_name
 from protocol.scenario import Scenario
 
-__all__ = ["Flight", "FlightSamples", "HeldSetpoints", "Trace", "flight_result", "flights_from_onboard",
-           "flights_from_recording", "held_setpoints", "hold_at", "is_step_scenario", "setpoint_euler_rad",
+__all__ = ["Flight", "FlightSamples", "HeldSetpoints", "Trace", "flight_result",
+           "held_setpoints", "hold_at", "is_step_scenario", "setpoint_euler_rad",
            "window_trace", "SOURCE_TELEMETRY", "SOURCE_ONBOARD"]
 
 SOURCE_TELEMETRY = "telemetry"
@@ -281,19 +281,3 @@ def flight_result(flight: Flight, source: str | None = None, name: str | None = 
                      armed_s=flight.armed_s, complete=flight.complete, metrics=flight_metrics(flight.series(src)),
                      notes=flight.notes)
 
-
-def flights_from_recording(path: str | Path) -> list[Flight]:
-    """Every flight (arming to disarming) of a GCS recording, in order; [] when it never armed.
-
-    Raises logio.errors.LogError subclasses for a missing, non-MCAP or truncated file.
-    """
-    from gcs.report.recording import read_recording_flights  # the reader lives with the report's inputs
-
-    return read_recording_flights(Path(path))
-
-
-def flights_from_onboard(path: str | Path) -> list[Flight]:
-    """Every armed stretch of an onboard log (`sitl-*.mcap`) as a Flight of source "onboard"."""
-    from gcs.report.onboard import read_onboard_flights
-
-    return read_onboard_flights(Path(path))

@@ -13,7 +13,7 @@
         tel = v.telemetry()                        # gcs.flights.FlightSamples, t_s since arming
         manual = v.disarm()                        # ScriptedFlight of the manual flight
 
-Everything goes through the ground station's own engine (gcs.session.GcsSession: the link,
+Everything goes through the ground station's own engine (gcs.engine.session.GcsSession: the link,
 the setpoint streamer, the recorder, the scenario player) and the one SITL launcher
 (gcs.embedded.EmbeddedSitl); nothing of `sitl` is imported. Leaving the block disarms,
 stops the stream, closes the link and stops the SITL child, also on an exception.
@@ -58,6 +58,9 @@ from typing import Any
 import numpy as np
 
 from gcs.embedded import EmbeddedSitl, EmbeddedSitlError
+from gcs.engine.player import FlightInfo, FlightState
+from gcs.engine.session import GcsSession, SessionConfig
+from gcs.engine.streamer import Setpoint
 from gcs.events import Armed, Disarmed
 from gcs.flights import (
     SOURCE_ONBOARD,
@@ -65,12 +68,9 @@ from gcs.flights import (
     Flight,
     FlightSamples,
     flight_result,
-    flights_from_onboard,
-    flights_from_recording,
 )
-from gcs.player import FlightInfo, FlightState
-from gcs.session import GcsSession, SessionConfig
-from gcs.streamer import Setpoint
+from gcs.report.onboard import flights_from_onboard
+from gcs.report.recording import flights_from_recording
 from protocol.link import SETPOINT_PERIOD_NS
 from protocol.params import PRESET_NAMES, controller_index, preset_index
 from protocol.results import FlightMetrics, FlightSeries, RunResult, flight_metrics
@@ -320,7 +320,7 @@ def _as_reference(setpoints: ReferenceFn | Iterable[Sequence[float]]) -> Callabl
 
 
 class _ScriptSource:
-    """The streamer's source while the script streams (gcs.streamer.SetpointSource).
+    """The streamer's source while the script streams (gcs.engine.streamer.SetpointSource).
 
     reference(t_s) with t_s = (stamp - start_ms) / 1000. Lockstep: the stamps are the 5 ms grid
     and start_ms + duration_ms exactly; the stream ends after that one (the clock then stands).

@@ -14,12 +14,12 @@ Streams (real time; lockstep's SYSTEM_TIME acknowledgements are for the loopback
   DEBUG_VECT FC/FV/GAIN/UD/DIST, ACTUATOR_OUTPUT_STATUS), HEARTBEAT 1 Hz, SYS_STATUS 1 Hz,
   TIMESYNC 1 Hz (the answer).
 
-Half duplex the figure is a steady-state average: the emulator's one FIFO line (sitl/link_emulator.py)
+Half duplex the figure is a steady-state average: the emulator's one FIFO line (sitl/link/emulator.py)
 drops the frames that find its queue full, and a bundle arrives as a burst of 9 frames, so its
 tail is dropped more often than its head (which is why SPRX rides second, behind ATTITUDE).
 
 Against the budget, `link_budget` runs the offered schedule through the byte budget as the
-SITL's link emulator models it (docs/link.md, sitl/link_emulator.py): a line that a frame of n
+SITL's link emulator models it (docs/link.md, sitl/link/emulator.py): a line that a frame of n
 bytes holds for n * 10 / LINK_BAUD s, each direction its own (`LINK_HALF_DUPLEX` 0) or one
 shared by both (1); a frame that would wait joins a FIFO of `LINK_QUEUE` frames and is dropped
 when that queue is full. The schedule is the real one: a setpoint every 5 ms, the bundle's

@@ -2,7 +2,7 @@
 
 Every metric is computed by protocol.results.flight_metrics (docs/architecture.md,
 "Results and metrics"). `error_stats` and `ErrorStats` remain, computed through it, for
-callers not yet moved to protocol.results (sitl.offline, the TUI, some tests and
+callers not yet moved to protocol.results (sitl.runners.offline, the TUI, some tests and
 benchmarks); new code uses protocol.results.
 """
 
@@ -65,7 +65,7 @@ def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarr
                      min_step_deg: float = 1.0) -> list[tuple[int, float, float]]:
     """For every step of the reference: (axis, step time s, settling time s) into an absolute band.
 
-    Kept for sitl.offline until it moves to protocol.results (whose `settling_s` uses a
+    Kept for sitl.runners.offline until it moves to protocol.results (whose `settling_s` uses a
     2 % band of the step's size: docs/architecture.md, "Results and metrics").
     """
     t = np.asarray(t_s, dtype=float)

@@ -88,7 +88,7 @@ class ControlSnapshot(Protocol):
 
 
 class TickSnapshot(Protocol):
-    """What the bundle needs from one tick (sitl.records.TickRecord fits)."""
+    """What the bundle needs from one tick (sitl.vehicle.records.TickRecord fits)."""
 
     @property
     def t_ns(self) -> int: ...

@@ -37,7 +37,7 @@ ENGINE_NICE = -10
 #: the UI's nice increment where the engine's could not be lowered (CFS weight 110 against 1024)
 UI_NICE = 10
 #: SCHED_FIFO priority of the engine child's other threads while it streams in real time, below
-#: the streamer's own (gcs.session's streamer_fifo_priority, 10) and the SITL loop's (50)
+#: the streamer's own (gcs.engine.session's streamer_fifo_priority, 10) and the SITL loop's (50)
 ENGINE_THREAD_FIFO = 5
 
 _TASKS = "/proc/self/task"

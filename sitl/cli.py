@@ -1,6 +1,6 @@
 """`sitl`: the flight controller's command line.
 
-    sitl [--listen HOST:PORT] [--lockstep] ...        the real-time SITL behind MAVLink (see sitl.server)
+    sitl [--listen HOST:PORT] [--lockstep] ...        the real-time SITL behind MAVLink (see sitl.runners.server)
     sitl sim --scenario paper-2 --controller rdcdrc   the offline runner
     sitl sim --scenario paper-2 --compare             PID, CDRC and RDCDRC side by side (Table 1 layout)
     sitl sim --scenario paper-2 --json                one JSON document on stdout (protocol.results)
@@ -33,8 +33,8 @@ from protocol.scenario import ScenarioError, load_scenario
 from sitl.options import add_common_arguments, add_server_arguments, params_from_args
 
 if TYPE_CHECKING:
-    from sitl.offline import OfflineRun
-    from sitl.sim_jobs import SimJob
+    from sitl.runners.offline import OfflineRun
+    from sitl.runners.sim_jobs import SimJob
 
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -86,7 +86,7 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
 
 
 def _run_server(args: argparse.Namespace) -> int:
-    from sitl.server import run_server
+    from sitl.runners.server import run_server
 
     return run_server(args)
 
@@ -94,9 +94,9 @@ def _run_server(args: argparse.Namespace) -> int:
 def _run_sim(args: argparse.Namespace) -> int:
     from protocol.metrics import format_metrics_table, format_table
     from protocol.results import results_document
-    from sitl.offline import OfflineFlightError
-    from sitl.onboard_log import default_log_path
-    from sitl.sim_jobs import SimJob, fly_jobs
+    from sitl.onboard.log import default_log_path
+    from sitl.runners.offline import OfflineFlightError
+    from sitl.runners.sim_jobs import SimJob, fly_jobs
 
     scenario = load_scenario(args.scenario)
     names = _controller_names()
@@ -177,13 +177,13 @@ def _print_run(human: TextIO, scenario_name: str, job: SimJob, run: OfflineRun) 
 
 
 def _campaign_cli() -> Any:
-    from sitl.campaign import cli
+    from sitl.studies.campaign import cli
 
     return cli
 
 
 def _tuning_cli() -> Any:
-    from sitl.tuning import cli
+    from sitl.studies.tuning import cli
 
     return cli
 

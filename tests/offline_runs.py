@@ -69,7 +69,7 @@ def fly_offline(name: str, controller: str, preset: str = "paper", seed: int = 1
     text = scenario_text(name, duration_s)
     scenario = parse_scenario(text, source=f"{name}.toml")
     try:
-        from sitl import offline
+        from sitl.runners import offline
     except ImportError:
         return _fly_subprocess(text, name, scenario.duration_s, controller, preset, seed)
     run_offline = getattr(offline, "run_offline", None)

@@ -65,7 +65,7 @@ def _violations(prefix: str, forbidden: tuple[str, ...]) -> list[str]:
 
 def test_the_modules_are_found():
     # the scan must see the packages, or every rule below passes vacuously
-    assert {"gcs.cli", "sitl.vehicle", "protocol.params", "logio.writer", "runtime.realtime"} <= set(MODULES)
+    assert {"gcs.cli", "sitl.vehicle.tick", "protocol.params", "logio.writer", "runtime.realtime"} <= set(MODULES)
 
 
 def test_nothing_under_gcs_imports_sitl():
@@ -86,11 +86,90 @@ def test_the_plant_does_not_import_the_laws():
     assert _violations("sitl.plant", ("sitl.control",)) == []
 
 
+RUNNERS = ("sitl.runners", "sitl.link", "sitl.onboard", "sitl.studies", "sitl.cli", "socket", "threading", "logging",
+           "time")
+
+
 def test_the_laws_do_not_import_the_runners():
-    runners = ("sitl.server", "sitl.link_handler", "sitl.endpoint", "sitl.offline", "sitl.onboard_log",
-               "sitl.clock", "sitl.service", "sitl.cli", "socket", "threading", "logging", "time")
-    assert _violations("sitl.control", runners) == []
-    assert _violations("sitl.plant", runners) == []
+    assert _violations("sitl.control", RUNNERS) == []
+    assert _violations("sitl.plant", RUNNERS) == []
+
+
+def test_sitl_is_in_sub_packages_by_job():
+    # docs/architecture.md, "Parts and imports": the vehicle and its tick, the link, the runners, the
+    # onboard log, the studies, the laws and the plant; only the entry points at the root
+    root = sorted(p.name for p in (ROOT / "sitl").glob("*.py"))
+    assert root == ["__init__.py", "__main__.py", "cli.py", "options.py"]
+    assert {p.name for p in (ROOT / "sitl").iterdir() if p.is_dir() and (p / "__init__.py").exists()} == {
+        "vehicle", "link", "runners", "onboard", "studies", "control", "plant", "numerics"}
+
+
+def test_the_vehicle_does_not_import_its_runners():
+    assert _violations("sitl.vehicle", ("sitl.runners", "sitl.link", "sitl.onboard", "sitl.studies", "sitl.cli",
+                                        "socket", "threading")) == []
+
+
+def test_the_engine_is_headless():
+    # every import, lazy ones too: the engine knows no UI toolkit and no front end
+    assert _violations("gcs.engine", ("textual", "rich", "gcs.tui", "gcs.foxglove", "gcs.cli", "gcs.script",
+                                      "foxglove")) == []
+
+
+@pytest.mark.parametrize(("front", "others"), [
+    ("gcs.tui", ("gcs.foxglove", "gcs.cli", "gcs.script", "foxglove")),
+    ("gcs.foxglove", ("gcs.tui", "gcs.cli", "gcs.script", "textual")),
+    ("gcs.script", ("gcs.tui", "gcs.foxglove", "gcs.cli", "textual")),
+    ("gcs.pytest_plugin", ("gcs.tui", "gcs.foxglove", "gcs.cli", "textual")),
+])
+def test_front_ends_do_not_import_each_other(front, others):
+    # gcs.cli is the composition root: it may import every front end, and no module imports it
+    assert _violations(front, others) == []
+
+
+def test_only_the_entry_point_imports_the_cli():
+    bad = [v for v in _violations("gcs", ("gcs.cli",)) if not v.startswith(("gcs/cli.py", "gcs/__main__.py"))]
+    assert bad == []
+
+
+def test_no_circles_between_packages_counting_lazy_imports():
+    # sub-packages as nodes (gcs.engine, gcs.tui, gcs.foxglove, sitl.link...), every import an edge:
+    # a lazy import inside a function is a dependency all the same
+    def node(mod: str) -> str:
+        parts = mod.split(".")
+        return ".".join(parts[:2]) if len(parts) > 1 and (ROOT / parts[0] / parts[1]).is_dir() else parts[0] + \
+            (("." + parts[1]) if len(parts) > 1 else "")
+
+    graph: dict[str, set[str]] = {}
+    for mod, path in MODULES.items():
+        src = node(mod)
+        for name, _, _ in _imports(mod, path):
+            if name in MODULES:
+                dst = node(name)
+                if dst != src:
+                    graph.setdefault(src, set()).add(dst)
+    cycles: list[list[str]] = []
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(n: str) -> None:
+        state[n] = 1
+        stack.append(n)
+        for d in sorted(graph.get(n, ())):
+            if state.get(d) == 1:
+                cycles.append(stack[stack.index(d):] + [d])
+            elif d not in state:
+                visit(d)
+        stack.pop()
+        state[n] = 2
+
+    for n in sorted(graph):
+        if n not in state:
+            visit(n)
+    # the cycles through a sub-package (root modules of one package, e.g. protocol's registry and its
+    # table, may name each other inside functions: test_no_import_circles_between_modules holds them)
+    subpackages = {n for n in graph if (ROOT / n.replace(".", "/")).is_dir()}
+    cycles = [c for c in cycles if subpackages & set(c)]
+    assert cycles == [], '\n'.join(' -> '.join(c) for c in cycles)
 
 
 def test_no_import_circles_between_modules():

@@ -11,13 +11,13 @@ import pytest
 
 from protocol.params import ParamStore, controller_index
 from protocol.scenario import LoadEvent, Scenario, load_scenario
-from sitl.batch.draws import random_fleet, scalar_truth, step_reference
-from sitl.batch.flight import scenario_tape
-from sitl.batch.params import unsupported, vehicle_constants
-from sitl.batch.stepper import CHUNK_TICKS, BatchStepper, LoadSpec
-from sitl.campaign.execute import RowSink, run_local
-from sitl.campaign.runner import batch_rows, run_chunk, run_one
-from sitl.campaign.spec import RunSpec, expand_runs, parse_spec
+from sitl.studies.batch.draws import random_fleet, scalar_truth, step_reference
+from sitl.studies.batch.flight import scenario_tape
+from sitl.studies.batch.params import unsupported, vehicle_constants
+from sitl.studies.batch.stepper import CHUNK_TICKS, BatchStepper, LoadSpec
+from sitl.studies.campaign.execute import RowSink, run_local
+from sitl.studies.campaign.runner import batch_rows, run_chunk, run_one
+from sitl.studies.campaign.spec import RunSpec, expand_runs, parse_spec
 
 TICKS = 2500  # 2.5 s: every step of the reference, the loads on and off, yaw through +-180 deg
 

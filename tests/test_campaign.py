@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from protocol.results import AxisValues, FlightMetrics
-from sitl.campaign.spec import CampaignSpecError, RunSpec, expand_runs, parse_spec, sampled_points
+from sitl.studies.campaign.spec import CampaignSpecError, RunSpec, expand_runs, parse_spec, sampled_points
 
 SHORT = ('name = "short"\nduration_s = 2.0\n[[setpoint]]\naxis = "roll"\nkind = "step"\nstart_s = 0.5\n'
          'value_deg = 10.0\n')
@@ -201,7 +201,7 @@ def test_campaign_writes_rows_in_run_order_with_the_contract_columns(flown):
 
 def test_rows_equal_single_sitl_sim_runs(flown):
     """Any row re-run alone with `sitl sim --json` and its parameters gives the same metrics (1e-9)."""
-    from sitl.campaign.cli import load_campaign, sim_command
+    from sitl.studies.campaign.cli import load_campaign, sim_command
 
     d, _ = flown
     rows = read_csv(d / "out" / "runs.csv")
@@ -247,7 +247,7 @@ def test_a_diverging_configuration_is_a_row_with_diverged_1(tmp_path):
 
 
 def test_diverged_by_hand():
-    from sitl.campaign.runner import diverged
+    from sitl.studies.campaign.runner import diverged
 
     level = np.zeros((5, 3))
     assert not diverged(level, level)
@@ -262,7 +262,7 @@ def test_diverged_by_hand():
 
 def test_one_and_two_workers_give_the_same_bytes():
     from protocol.scenario import parse_scenario
-    from sitl.campaign.execute import RowSink, run_local
+    from sitl.studies.campaign.execute import RowSink, run_local
 
     scenario = parse_scenario(SHORT, source="short.toml")
     spec = parse('scenario = "x"\ncontrollers = ["pid", "cdrc"]\nseeds = [4, 5]\n[vary]\n'
@@ -281,7 +281,7 @@ def test_one_and_two_workers_give_the_same_bytes():
 
 
 def _row(run: int, ctrl: str, err: float | None, seed: int = 1, div: bool = False):
-    from sitl.campaign.runner import RunRow
+    from sitl.studies.campaign.runner import RunRow
 
     spec = RunSpec(run, ctrl, "paper", seed, (("SIM_J_SCALE", 1.0),))
     if err is None:
@@ -292,7 +292,7 @@ def _row(run: int, ctrl: str, err: float | None, seed: int = 1, div: bool = Fals
 
 
 def test_row_sink_writes_in_run_order_whatever_order_rows_come():
-    from sitl.campaign.execute import RowSink
+    from sitl.studies.campaign.execute import RowSink
 
     rows = [_row(i, "pid", float(i), seed=i) for i in range(4)]
     buf = io.StringIO()
@@ -307,7 +307,7 @@ def test_row_sink_writes_in_run_order_whatever_order_rows_come():
 
 
 def test_summary_figures_by_hand():
-    from sitl.campaign.summary import ordering_share, pair_shares, stats, summary_markdown
+    from sitl.studies.campaign.summary import ordering_share, pair_shares, stats, summary_markdown
 
     # three cases (seeds 1-3): errors (pid, cdrc, rdcdrc)
     errs = {1: (5.0, 3.0, 1.0), 2: (2.0, 3.0, 4.0), 3: (6.0, None, 1.0)}
@@ -333,7 +333,7 @@ def test_summary_figures_by_hand():
 
 
 def test_progress_says_a_line_every_10_percent_off_a_terminal():
-    from sitl.campaign.execute import Progress
+    from sitl.studies.campaign.execute import Progress
 
     t = [100.0]
     buf = io.StringIO()
@@ -371,7 +371,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_says_partial(tmp_path):
 
 
 def test_the_shipped_studies_have_256_runs_per_controller():
-    from sitl.campaign.cli import load_campaign
+    from sitl.studies.campaign.cli import load_campaign
 
     root = Path(__file__).resolve().parent.parent
     default = load_campaign(str(root / "campaigns" / "study-default.toml"))
@@ -396,7 +396,7 @@ def test_the_shipped_studies_have_256_runs_per_controller():
 
 
 def test_progress_bar_on_a_terminal_runs_to_the_end():
-    from sitl.campaign.execute import Progress
+    from sitl.studies.campaign.execute import Progress
 
     buf = io.StringIO()
     with Progress(3, stream=buf, tty=True) as p:

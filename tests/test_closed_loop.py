@@ -16,7 +16,7 @@ from offline_runs import selected_params
 
 from protocol.mapping import wrap_pi_array
 from protocol.params import ParamStore
-from sitl.vehicle import Vehicle
+from sitl.vehicle.tick import Vehicle
 
 
 @pytest.fixture(scope="module", autouse=True)

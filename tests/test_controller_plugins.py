@@ -246,7 +246,7 @@ from dataclasses import dataclass
 from protocol.mapping import wrap_pi
 from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.td import TdGains, read_param
-from sitl.vectors import NO_SATURATION, ZERO3
+from sitl.numerics.vectors import NO_SATURATION, ZERO3
 
 
 @dataclass(frozen=True, slots=True)

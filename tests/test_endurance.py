@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl.loopstats import HIST_BUCKETS, LoopStats, bucket_floor_ns, bucket_index
-from sitl.vehicle import Vehicle
+from sitl.runners.loopstats import HIST_BUCKETS, LoopStats, bucket_floor_ns, bucket_index
+from sitl.vehicle.tick import Vehicle
 
 
 def _feed(st: LoopStats, rng: np.random.Generator, windows: int, per_window: int) -> list[int]:

@@ -19,9 +19,9 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.mapping import nominal_thrust_norm
 from protocol.params import ParamStore
 from protocol.scenario import CommandAction, ParamAction, event_tick, load_scenario, parse_scenario, tick_time_s
-from sitl.failures import FaultState, GyroMode, decide
-from sitl.offline import run_offline
-from sitl.onboard_log import TOPIC_EVENTS
+from sitl.onboard.log import TOPIC_EVENTS
+from sitl.runners.offline import run_offline
+from sitl.vehicle.failures import FaultState, GyroMode, decide
 
 INJECT = mav.MAV_CMD_INJECT_FAILURE
 MOTOR = mav.FAILURE_UNIT_SYSTEM_MOTOR

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from gcs.embedded import EmbeddedSitl
-from gcs.flights import flight_result, flights_from_onboard, flights_from_recording
-from gcs.player import FlightInfo, FlightState
-from gcs.session import GcsSession, SessionConfig
+from gcs.engine.player import FlightInfo, FlightState
+from gcs.engine.session import GcsSession, SessionConfig
+from gcs.flights import flight_result
+from gcs.report.onboard import flights_from_onboard
+from gcs.report.recording import flights_from_recording
 from protocol.results import FlightSeries, flight_metrics, results_document
 from protocol.scenario import load_scenario
 

@@ -17,7 +17,7 @@ import pytest
 from foxglove_client import FoxgloveClient
 from gcs_procs import env, run_gcs, start_sitl, wait_until
 
-from gcs.foxglove.live import serve_session
+from gcs.foxglove.live import EngineFrontEnd, serve_session
 from gcs.foxglove.server import FoxgloveAddress, FoxgloveAddressError, check_port, parse_address
 from gcs.foxglove.services import SERVICE_NAMES, SessionCommands
 from gcs.logread import iter_messages, open_log
@@ -194,7 +194,7 @@ def test_fly_client_connecting_mid_flight_is_advertised_every_channel_at_once(fl
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """A lockstep SITL, a session and its bridge (gcs fly's wiring: SessionCommands)."""
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.session import GcsSession, SessionConfig
 
     tmp = tmp_path_factory.mktemp("foxglove-session")
     sitl = start_sitl(lockstep=True, cwd=tmp)
@@ -259,13 +259,13 @@ def test_session_services_arm_refused_without_a_setpoint_stream(served):
 
 @pytest.fixture(scope="module")
 def tui_engine(tmp_path_factory):
-    from gcs.tui.engine.local import LocalEngine
+    from gcs.engine.local import LocalEngine
 
     tmp = tmp_path_factory.mktemp("foxglove-tui")
     sitl = start_sitl(lockstep=True, cwd=tmp)
     posted: list = []
     eng = LocalEngine(connection=sitl.connection_string, lockstep=True, log_dir=tmp, vehicle_timeout_s=10.0,
-                      foxglove="127.0.0.1:0")
+                      front_ends=(("foxglove", EngineFrontEnd("127.0.0.1:0")),))
     eng.bind(posted.append)
     eng.start()
     try:
@@ -277,7 +277,7 @@ def tui_engine(tmp_path_factory):
 
 
 def test_tui_engine_services_arm_and_refuse_a_scenario_while_armed(tui_engine):
-    from gcs.tui.messages import CommandDone, LinkNotice
+    from gcs.engine.messages import CommandDone, LinkNotice
 
     eng, posted = tui_engine
     assert eng.bridge is not None
@@ -312,14 +312,14 @@ def test_tui_engine_services_arm_and_refuse_a_scenario_while_armed(tui_engine):
 
 def test_tui_process_engine_serves_foxglove(tmp_path):
     """`gcs --foxglove PORT`: the bridge in the engine's own process, beside the link."""
-    from gcs.tui.engine.process import ProcessEngine
+    from gcs.engine.process import ProcessEngine
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sitl = start_sitl(lockstep=True, cwd=tmp_path)
     eng = ProcessEngine(connection=sitl.connection_string, lockstep=True, log_dir=str(tmp_path),
-                        vehicle_timeout_s=10.0, foxglove=f"127.0.0.1:{port}")
+                        vehicle_timeout_s=10.0, front_ends=(("foxglove", EngineFrontEnd(f"127.0.0.1:{port}")),))
     eng.start()
     try:
         assert eng.wait_ready(60.0)
@@ -342,8 +342,8 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
     backs up, the reading client gets every ATTITUDE frame recorded after it subscribed, and the
     stalled one, reading at last, finds the SDK dropped what it could not take (the loopback's
     send buffer still holds megabytes of it)."""
-    from gcs.player import FlightState
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.player import FlightState
+    from gcs.engine.session import GcsSession, SessionConfig
     from protocol.scenario import load_scenario
 
     sitl = start_sitl(lockstep=True, cwd=tmp_path)

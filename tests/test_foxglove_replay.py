@@ -18,6 +18,7 @@ from foxglove_replay_client import JsonOp, MessageData, PlaybackStateMsg, Replay
 from gcs_procs import REPO, env, run_gcs
 from mcap.reader import make_reader
 
+from gcs.engine.replay import VehicleClock
 from gcs.foxglove.replay import (
     Command,
     MessageCursor,
@@ -32,7 +33,6 @@ from gcs.foxglove.replay import (
     metadata_params,
 )
 from gcs.foxglove.server import parse_address
-from gcs.tui.replay import VehicleClock
 from logio.reader import open_log
 
 SCENARIO = """

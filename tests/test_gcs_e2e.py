@@ -30,14 +30,15 @@ from gcs.events import (
     ParamRefused,
     ScenarioStarted,
 )
-from gcs.flights import SOURCE_TELEMETRY, flight_result, flights_from_recording
+from gcs.flights import SOURCE_TELEMETRY, flight_result
 from gcs.logread import channel_counts, iter_messages, open_log, read_events, schema_errors
+from gcs.report.recording import flights_from_recording
 from gcs.tlog import export_tlog
 from protocol.logschema import EVENTS_TOPIC, RAW_RX_TOPIC, RAW_TX_TOPIC
 from protocol.metrics import error_stats
 from protocol.params import ParamStore
 from protocol.scenario import load_scenario
-from sitl.offline import run_offline
+from sitl.runners.offline import run_offline
 
 ATTITUDE_PERIOD_MS = 66
 
@@ -323,7 +324,7 @@ def test_ctrl_c_during_fly_stops_quietly(tmp_path):
 
 
 def test_link_lost_reported_and_vehicle_picked_up_again(tmp_path):
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.session import GcsSession, SessionConfig
 
     port = free_udp_port()
     sitl = start_sitl(port, cwd=tmp_path)
@@ -365,7 +366,7 @@ def test_link_lost_reported_and_vehicle_picked_up_again(tmp_path):
 def test_real_sitl_refusals_match_the_exact_name(tmp_path):
     """Against the SITL's own fixed-form refusals: TD_H0 and RD_DELTA refused while TD_H and RD_D,
     set at the same moment, are accepted; each event names its own parameter."""
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.session import GcsSession, SessionConfig
 
     with start_sitl(cwd=tmp_path) as sitl:
         session = GcsSession(SessionConfig(connection=sitl.connection_string))
@@ -388,7 +389,7 @@ def test_real_sitl_refusals_match_the_exact_name(tmp_path):
 def test_real_sitl_failsafe_state_from_heartbeat(tmp_path):
     """Stop streaming setpoints: the SITL's HEARTBEAT reports the setpoint failsafe (system_status
     CRITICAL, custom_mode bit), and the session raises FailsafeChanged; streaming again clears it."""
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.session import GcsSession, SessionConfig
 
     with start_sitl(cwd=tmp_path) as sitl:
         session = GcsSession(SessionConfig(connection=sitl.connection_string))

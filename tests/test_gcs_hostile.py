@@ -134,7 +134,7 @@ def test_status_bar_shows_the_counts():
 
 
 def test_nonfinite_fields_are_recorded_without_loss_and_counted(raw, tmp_path):
-    from gcs.session import GcsSession, SessionConfig
+    from gcs.engine.session import GcsSession, SessionConfig
 
     path = tmp_path / "nan.mcap"
     session = GcsSession(SessionConfig(connection=raw.connection, gil_switch_interval_s=None))

@@ -477,9 +477,9 @@ def test_assembler_drops_texts_whose_last_chunk_never_comes():
 def test_session_events_are_typed_and_recorded(vehicle, tmp_path):
     """The session against the scripted vehicle, recording into a real MCAP file: what subscribers get
     are gcs.events dataclasses, and the recording reads back as the same typed events."""
+    from gcs.engine.session import GcsSession, SessionConfig
     from gcs.events import ManualCommand, ParamChanged, ParamRefused
     from gcs.logread import read_events
-    from gcs.session import GcsSession, SessionConfig
     from protocol.scenario import GustEvent
 
     session = GcsSession(SessionConfig(connection=vehicle.connection, gil_switch_interval_s=None))

@@ -10,9 +10,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandResult
-from gcs.events import Armed, Disarmed, ScenarioEnded, ScenarioEventSent, ScenarioStarted
-from gcs.player import FlightInfo, FlightState, ScenarioPlayer, event_command, scenario_time_s
-from gcs.streamer import (
+from gcs.engine.player import FlightInfo, FlightState, ScenarioPlayer, event_command, scenario_time_s
+from gcs.engine.streamer import (
     FunctionSource,
     LockstepFault,
     LockstepStreamer,
@@ -22,6 +21,7 @@ from gcs.streamer import (
     nominal_thrust_norm,
     setpoint_message,
 )
+from gcs.events import Armed, Disarmed, ScenarioEnded, ScenarioEventSent, ScenarioStarted
 from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET, SETPOINT_TYPE_MASK
 from protocol.mapping import quat_to_euler
 from protocol.scenario import ClearEvent, GustEvent, LoadEvent, ResetEvent, load_scenario, parse_scenario
@@ -324,7 +324,7 @@ def test_event_commands():
 
 
 def test_scenario_time_matches_the_offline_runner():
-    from sitl.vehicle import TICK_NS
+    from sitl.vehicle.tick import TICK_NS
 
     for i in (0, 1, 9999, 10000, 10005, 59995):
         assert scenario_time_s(i) == i * TICK_NS / 1e9

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.link_profiles import PROFILES
 from protocol.params import ParamStore
-from sitl.link_emulator import HALF_NORMAL_STD, LinkConfig, LinkEmulator
+from sitl.link.emulator import HALF_NORMAL_STD, LinkConfig, LinkEmulator
 
 MS = 1_000_000
 FRAME = 51  # bytes of a SET_ATTITUDE_TARGET once its trailing zeros are truncated
@@ -399,7 +399,7 @@ def test_sys_status_drop_rate_comm_counts_both_directions(tmp_path):
 
 def test_offline_flight_through_the_link_repeats_and_arms_after_the_first_setpoint():
     from protocol.scenario import parse_scenario
-    from sitl.offline import run_offline
+    from sitl.runners.offline import run_offline
 
     scenario = parse_scenario(SINE.replace("duration_s = 3.0", "duration_s = 1.5"), "sine.toml")
 
@@ -426,10 +426,10 @@ def test_offline_flight_through_the_link_repeats_and_arms_after_the_first_setpoi
 
 
 def test_lockstep_uplink_frame_is_handled_at_the_first_tick_boundary_after_its_due_time():
-    from sitl.endpoint import MemoryEndpoint
-    from sitl.link_handler import LinkHandler
-    from sitl.service import VehicleService
-    from sitl.vehicle import Vehicle
+    from sitl.link.endpoint import MemoryEndpoint
+    from sitl.link.handler import LinkHandler
+    from sitl.link.service import VehicleService
+    from sitl.vehicle.tick import Vehicle
 
     p = ParamStore()
     p.update({"LINK_LAT_MS": 3.0})

@@ -210,8 +210,8 @@ def sitl():
 
 
 def test_status_bar_shows_what_the_vehicle_received(sitl, tmp_path):
+    from gcs.engine.local import LocalEngine
     from gcs.tui.app import GroundStationApp
-    from gcs.tui.engine.local import LocalEngine
     from gcs.tui.testing import async_test, wait_for
     from gcs.tui.widgets.status import StatusBar
 

@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.player import FlightState, ScenarioPlayer
-from gcs.streamer import FunctionSource, LockstepStreamer
+from gcs.engine.player import FlightState, ScenarioPlayer
+from gcs.engine.streamer import FunctionSource, LockstepStreamer
 from protocol.scenario import parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -190,7 +190,8 @@ peak2_N = 0.5
     sim = subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", str(scen), "--json", "--no-log"],
                          capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert sim.returncode == 0, sim.stderr
-    from gcs.flights import SOURCE_ONBOARD, flight_result, flights_from_onboard
+    from gcs.flights import SOURCE_ONBOARD, flight_result
+    from gcs.report.onboard import flights_from_onboard
 
     (onboard,) = sorted(logs.glob("sitl-*.mcap"))
     (fl,) = flights_from_onboard(onboard)

@@ -30,7 +30,7 @@ from protocol.params import ParamStore
 from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
 from sitl.control.rdcdrc import RdcdrcController, RdcdrcGains
-from sitl.vehicle import Vehicle
+from sitl.vehicle.tick import Vehicle
 
 DT_S = 0.001
 TD_EVERY = 5  # TD_H / DT_S

@@ -1,4 +1,4 @@
-"""The onboard log (sitl/onboard_log.py, on logio.writer) read back with mcap's own reader
+"""The onboard log (sitl/onboard/log.py, on logio.writer) read back with mcap's own reader
 and with logio's; killed and full-disk writers."""
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from logio.schema import schema_errors
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP, TOPIC_TRUTH
 from sitl.control.base import ControlOutput
-from sitl.onboard_log import OnboardLog, chunk_header_bytes, default_log_path, message_index_bytes
-from sitl.records import TickRecord
+from sitl.onboard.log import OnboardLog, chunk_header_bytes, default_log_path, message_index_bytes
+from sitl.vehicle.records import TickRecord
 
 DOCUMENTED_CONTROL_FIELDS = ("t_ns", "ctrl", "eta", "sigma", "eta_ref", "eta_r1", "eta_r2", "xi", "sigma_r",
                          "u_I", "u_D", "f_c", "fv_hat", "sigma_hat", "gain")
@@ -252,7 +252,7 @@ _CHILD = r"""
 import sys, time
 sys.path.insert(0, sys.argv[2])
 from test_onboard_log import make_records
-from sitl.onboard_log import OnboardLog
+from sitl.onboard.log import OnboardLog
 log = OnboardLog(sys.argv[1], {"scenario": "kill"}, background=True)
 print(log.writer_pid, flush=True)
 records = make_records(60_000)

@@ -1,4 +1,4 @@
-"""The onboard log's writer process (sitl/log_process.py, started by sitl/onboard_log.py):
+"""The onboard log's writer process (sitl/onboard/log_process.py, started by sitl/onboard/log.py):
 the same bytes as the in-process writer, a disk that fills up, a writer process killed
 under a flying SITL."""
 
@@ -19,8 +19,8 @@ from test_onboard_log import make_records, write_log
 from logio.reader import iter_messages
 from logio.recover import recover
 from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP
-from sitl.failures import FaultEvent, FaultState, GyroMode
-from sitl.onboard_log import CHECK_EVERY, TOPIC_EVENTS, OnboardLog
+from sitl.onboard.log import CHECK_EVERY, TOPIC_EVENTS, OnboardLog
+from sitl.vehicle.failures import FaultEvent, FaultState, GyroMode
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -107,7 +107,7 @@ def test_sitl_keeps_flying_when_its_writer_process_is_killed(tmp_path):
         deadline = time.monotonic() + 30
         while not writers and time.monotonic() < deadline:
             writers = [p for p in _children(sitl.pid)
-                       if b"sitl.log_process" in Path(f"/proc/{p}/cmdline").read_bytes()]
+                       if b"sitl.onboard.log_process" in Path(f"/proc/{p}/cmdline").read_bytes()]
             time.sleep(0.05)
         assert len(writers) == 1
         (log_file,) = (tmp_path / "logs").glob("*.mcap")
@@ -145,7 +145,7 @@ def test_metadata_longer_than_a_pipe_write_reaches_the_process(tmp_path):
 
 
 def test_without_shared_memory_the_live_log_falls_back_to_the_writer_thread(tmp_path, monkeypatch):
-    import sitl.onboard_log as onboard_log
+    import sitl.onboard.log as onboard_log
 
     monkeypatch.setattr(onboard_log, "SHM_FOLDER", str(tmp_path / "no-shm-here"))
     records = make_records(1500)

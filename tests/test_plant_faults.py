@@ -12,7 +12,7 @@ from protocol.params import ParamStore
 from sitl.plant.airframe import Airframe, PlantFaults
 from sitl.plant.config import AirframeConfig
 from sitl.plant.sensors import GYRO_DELAYED_TICKS, GyroFault, Sensors
-from sitl.vehicle import Vehicle
+from sitl.vehicle.tick import Vehicle
 
 CFG = AirframeConfig()
 QUIET = dataclasses.replace(CFG, att_noise_rad=0.0, gyro_noise_rad_s=0.0)

@@ -17,7 +17,7 @@ from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import HangingLoad, SwingingLoad, body_to_world
 from sitl.plant.motors import Mixer, Motors
 from sitl.plant.sensors import Sensors
-from sitl.vehicle import Vehicle
+from sitl.vehicle.tick import Vehicle
 
 ROOT = Path(__file__).resolve().parent.parent
 CFG = AirframeConfig()

@@ -324,7 +324,7 @@ def test_sitl_sim_plant(command, tmp_path):
 def test_sitl_campaign(command, tmp_path):
     import csv
 
-    from sitl.campaign.spec import parse_spec
+    from sitl.studies.campaign.spec import parse_spec
 
     folder = fresh_folder(tmp_path)
     shutil.copytree(REPO / "campaigns", folder / "campaigns")

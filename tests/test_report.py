@@ -1,7 +1,7 @@
 """`gcs report`: tables and figures from real GCS recordings and onboard logs.
 
 The inputs are built the way the system builds them: the offline runner flies a short
-scenario, its ticks go into a real onboard log (sitl.onboard_log.OnboardLog) and, as
+scenario, its ticks go into a real onboard log (sitl.onboard.log.OnboardLog) and, as
 pymavlink messages encoded at the link's periods (the 66 ms bundle of
 protocol.telemetry, SET_ATTITUDE_TARGET every 5 ms, HEARTBEAT 1 Hz, an arm event),
 into a real GCS recording written by gcs.recorder.Recorder.
@@ -29,9 +29,9 @@ from protocol.results import MAX_ABS_ERROR_DEG, RMS_ERROR_DEG, step_responses
 from protocol.scenario import Scenario, parse_scenario
 from protocol.telemetry import heartbeat, telemetry_bundle
 from sitl.control.base import ControlOutput
-from sitl.offline import run_offline
-from sitl.onboard_log import OnboardLog
-from sitl.records import TickRecord
+from sitl.onboard.log import OnboardLog
+from sitl.runners.offline import run_offline
+from sitl.vehicle.records import TickRecord
 
 V_ARM_MS = 12_345  #: vehicle time (ms since the SITL's boot) at arming
 G_ARM_MS = 4_321  #: the GCS's own time_boot_ms at arming
@@ -118,7 +118,7 @@ def write_gcs_recording(path: Path, ticks: list[TickRecord], scenario: Scenario 
     """A GCS recording as the ground station makes it (see the module docstring).
 
     scenario: the Scenario flown, or the path of its file. The metadata and the events are
-    those of gcs.cli / gcs.player: scenario name, argument and TOML text, controller, then
+    those of gcs.cli / gcs.engine.player: scenario name, argument and TOML text, controller, then
     a second record with the parameters; the typed events Armed (the vehicle's
     time_boot_ms, the GCS's own, the lockstep flag: False with lockstep_in_event=False, as
     a GCS that does not say it), ScenarioStarted, ScenarioEnded, Disarmed. Without
@@ -500,8 +500,9 @@ def test_the_readers_columns_are_what_read_series_gives(logs):
 def test_recording_metrics_are_flight_metrics_on_its_samples(logs):
     """flight_result's metrics are flight_metrics on exactly the samples the flight holds,
     and the --json of the report equals the one gcs fly prints from the same recording."""
-    from gcs.flights import flight_result, flights_from_recording
+    from gcs.flights import flight_result
     from gcs.report import report_runs
+    from gcs.report.recording import flights_from_recording
     from protocol.results import FlightSeries, flight_metrics, results_document
 
     (fl,) = flights_from_recording(logs["steps_gcs"])

@@ -14,7 +14,7 @@ from protocol.mapping import max_total_thrust_n, thrust_to_normalised
 from protocol.metrics import error_stats
 from protocol.params import ParamStore
 from protocol.scenario import load_scenario, parse_scenario
-from sitl.offline import run_offline
+from sitl.runners.offline import run_offline
 
 
 def hover_thrust_norm() -> float:

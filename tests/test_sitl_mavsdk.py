@@ -13,7 +13,7 @@ import pytest
 from mavclient import MavClient, SitlProcess
 from mcap.reader import make_reader
 
-from sitl.onboard_log import TOPIC_EVENTS
+from sitl.onboard.log import TOPIC_EVENTS
 
 mavsdk = pytest.importorskip("mavsdk", reason="the mavsdk package is not installed")
 try:

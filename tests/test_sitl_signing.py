@@ -9,7 +9,7 @@ import pytest
 from mavclient import MavClient, SitlProcess
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.endpoint import SignatureChecker
+from sitl.link.endpoint import SignatureChecker
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()

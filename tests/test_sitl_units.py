@@ -16,12 +16,12 @@ from protocol.mapping import euler_to_quat, quat_to_euler
 from protocol.params import PARAM_SPECS, ParamStore
 from protocol.signing import signing_key_from_bytes
 from runtime.realtime import DeadlineScheduler, WallTimer
-from sitl.clock import lockstep_ticks
-from sitl.endpoint import Received, SignatureChecker, UdpEndpoint, parse_host_port
-from sitl.failsafe import Failsafe, FailsafeEvent
-from sitl.link_handler import LinkHandler
-from sitl.loopstats import LoopStats
-from sitl.vehicle import Vehicle
+from sitl.link.endpoint import Received, SignatureChecker, UdpEndpoint, parse_host_port
+from sitl.link.handler import LinkHandler
+from sitl.runners.loopstats import LoopStats
+from sitl.vehicle.clock import lockstep_ticks
+from sitl.vehicle.failsafe import Failsafe, FailsafeEvent
+from sitl.vehicle.tick import Vehicle
 
 GCS = ("127.0.0.1", 40000)
 

@@ -14,10 +14,10 @@ from protocol import telemetry as tm
 from protocol.link import GCS_COMPID, GCS_SYSID
 from protocol.mapping import nominal_thrust_norm
 from protocol.vehicle_state import FAILSAFE_HEARTBEAT_LOST, FAILSAFE_SETPOINT_LOST, failsafe_causes, parse_param_refusal
-from sitl.endpoint import MEMORY_PEER, MemoryEndpoint
-from sitl.link_handler import LinkHandler
-from sitl.service import VehicleService
-from sitl.vehicle import Vehicle
+from sitl.link.endpoint import MEMORY_PEER, MemoryEndpoint
+from sitl.link.handler import LinkHandler
+from sitl.link.service import VehicleService
+from sitl.vehicle.tick import Vehicle
 
 
 class Bench:

@@ -1,5 +1,5 @@
 """The fly screen's failure and link keys against a real SITL child (lockstep), through the real
-engine (gcs.session): `f` injects motor 1 WRONG (PARAM_SET SYS_FAILURE_EN = 1, then
+engine (gcs.engine.session): `f` injects motor 1 WRONG (PARAM_SET SYS_FAILURE_EN = 1, then
 MAV_CMD_INJECT_FAILURE), `F` clears the motor failures, `k` sets the next link profile's LINK_*
 values; the vehicle's answers and STATUSTEXTs reach the log pane. The help screen lists the keys."""
 
@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gcs.engine.local import LocalEngine
 from gcs.tui.app import GroundStationApp
-from gcs.tui.engine.local import LocalEngine
 from gcs.tui.screens.help import keymap_text
 from gcs.tui.testing import async_test, start_sitl, wait_for
 from protocol.link_profiles import link_profile

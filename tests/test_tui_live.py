@@ -1,4 +1,4 @@
-"""The TUI against a real SITL child process (lockstep), through the real engine (gcs.session).
+"""The TUI against a real SITL child process (lockstep), through the real engine (gcs.engine.session).
 
 Arming, a parameter edit accepted and one refused, the controller change refused while
 armed, a short scenario flown to the end while recording (its plot data checked against
@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.engine.interface import UiEngine
+from gcs.engine.local import LocalEngine
+from gcs.engine.process import ProcessEngine
 from gcs.tui.app import GroundStationApp
-from gcs.tui.engine.interface import UiEngine
-from gcs.tui.engine.local import LocalEngine
-from gcs.tui.engine.process import ProcessEngine
 from gcs.tui.model import ParamState
 from gcs.tui.testing import async_test, start_sitl, wait_for
 from protocol.params import PARAM_SPECS
@@ -150,8 +150,9 @@ async def test_arm_params_and_controller_refused_while_armed(sitl, tmp_path):
 
 @async_test
 async def test_scenario_to_the_end_and_plots_match_the_recording(sitl, tmp_path):
-    from gcs.flights import flight_result, flights_from_recording
+    from gcs.flights import flight_result
     from gcs.logread import read_series
+    from gcs.report.recording import flights_from_recording
 
     scen = tmp_path / "tui-short.toml"
     scen.write_text(SHORT_SCENARIO)

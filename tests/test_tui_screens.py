@@ -85,7 +85,7 @@ async def test_plot_shows_nan_and_inf_samples_as_gaps():
     axis keeps the finite samples' range, nothing raises."""
     import math
 
-    from gcs.tui.telemetry import Sample
+    from gcs.engine.telemetry import Sample
 
     rows = []
     for k in range(301):  # 20 s of ATTITUDE at 15 Hz, +-5 deg

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from gcs.engine.replay import ReplayPlayer, ReplaySource, read_events
+from gcs.engine.telemetry import PlotStore, Ring, Sample, decimate, decode_message
 from gcs.tui.demo import demo_bundles, demo_samples, demo_status, write_demo_recording
-from gcs.tui.replay import ReplayPlayer, ReplaySource, read_events
-from gcs.tui.telemetry import PlotStore, Ring, Sample, decimate, decode_message
 from gcs.tui.widgets.status import status_lines
 
 
@@ -33,7 +33,7 @@ def _write_demo_flight() -> None:
     from protocol.params import ParamStore
     from protocol.scenario import load_scenario
     from protocol.telemetry import telemetry_bundle
-    from sitl.offline import run_offline
+    from sitl.runners.offline import run_offline
 
     scen = load_scenario(DEMO_SCENARIO)
     scen = replace(scen, duration_s=DEMO_SECONDS, events=tuple(e for e in scen.events if e.at_s <= DEMO_SECONDS))
@@ -272,7 +272,7 @@ def test_replay_events(recording):
 
 
 def test_bad_files_give_clear_errors(tmp_path):
-    from gcs.tui.replay import describe_open_error
+    from gcs.engine.replay import describe_open_error
     from logio.errors import LogNotFoundError, NotMcapError, TruncatedLogError
 
     with pytest.raises(LogNotFoundError):
@@ -293,7 +293,7 @@ def test_bad_files_give_clear_errors(tmp_path):
 
 
 def test_slot_clock_places_work_just_after_a_setpoint():
-    from gcs.tui.engine.slots import Grid, SlotClock
+    from gcs.engine.slots import Grid, SlotClock
 
     grid: list[Grid | None] = [Grid(boot_ns=1_000, period_ns=5_000_000)]
     clock = SlotClock(lambda: grid[0], after_ns=400_000, latest_ns=2_500_000)
@@ -308,7 +308,7 @@ def test_slot_clock_places_work_just_after_a_setpoint():
 def test_collector_slots_run_only_what_is_due():
     import gc
 
-    from gcs.tui.engine.slots import CollectorSlots
+    from gcs.engine.slots import CollectorSlots
 
     c = CollectorSlots()
     assert c.step() is None  # not taken: nothing to do
@@ -421,8 +421,8 @@ def test_fifo_threads_for_every_thread_or_none():
 def test_process_requests_are_typed_and_reach_the_engine():
     import pickle
 
+    from gcs.engine import process as p
     from gcs.tui.demo import StaticEngine
-    from gcs.tui.engine import process as p
 
     eng = StaticEngine(samples=[])
     for req in (p.Arm(True), p.RunScenario("paper-2"), p.StopScenario(), p.SetReference(5.0, -2.0, 0.0),
@@ -437,8 +437,8 @@ def test_process_requests_are_typed_and_reach_the_engine():
 
 
 def test_flight_metrics_against_the_setpoints_sent():
-    from gcs.streamer import Setpoint, setpoint_message
-    from gcs.tui.engine.flight_table import FlightCollector, FlightWindow, SentSetpoints, flight_metrics_of
+    from gcs.engine.flight_table import FlightCollector, FlightWindow, SentSetpoints, flight_metrics_of
+    from gcs.engine.streamer import Setpoint, setpoint_message
     from protocol.scenario import parse_scenario
 
     scen = parse_scenario('name = "t"\ntitle = "t"\nduration_s = 2.0\n[[setpoint]]\naxis = "roll"\nkind = "step"\n'
@@ -485,14 +485,14 @@ def test_flight_metrics_against_the_setpoints_sent():
 
 
 def test_real_time_setpoints_placed_by_the_clock_offset():
-    from gcs.streamer import Setpoint, setpoint_message
-    from gcs.tui.engine.flight_table import (
+    from gcs.engine.flight_table import (
         FlightCollector,
         FlightWindow,
         SentSetpoints,
         clock_offset_ns,
         reference_flown,
     )
+    from gcs.engine.streamer import Setpoint, setpoint_message
 
     wall0, lag_ms = 10**12, 3200  # the vehicle's clock is 3.2 s ahead of the GCS's time_boot_ms
     sent = SentSetpoints()
@@ -519,7 +519,7 @@ def test_real_time_setpoints_placed_by_the_clock_offset():
 
 
 def test_link_shown_lost_after_the_stale_silence():
-    from gcs.tui.engine.stats import STALE_S, link_state
+    from gcs.engine.stats import STALE_S, link_state
 
     assert link_state(False, False, None) == "connecting"
     assert link_state(True, False, STALE_S - 0.1) == "ok"

@@ -15,8 +15,8 @@ import pytest
 from protocol.params import ParamError, param_specs, spec
 from protocol.presets import load_preset_file
 from sitl.cli import main
-from sitl.tuning.optimise import best_trial, known_points, round_gain
-from sitl.tuning.problem import (
+from sitl.studies.tuning.optimise import best_trial, known_points, round_gain
+from sitl.studies.tuning.problem import (
     CHATTER_BUDGET_RAD_S2,
     DIVERGED_ERROR_DEG,
     DIVERGED_RUN_ERROR_DEG,

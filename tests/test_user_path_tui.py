@@ -147,7 +147,7 @@ async def test_cut_recording_not_live_still_offers_recovery(tmp_path):
 
 
 def test_vehicle_clock_maps_a_faster_vehicle():
-    from gcs.tui.replay import VehicleClock
+    from gcs.engine.replay import VehicleClock
 
     log = np.arange(0, 1_000_000_001, 100_000_000, dtype=np.int64) + 5_000_000_000
     veh = (log - 5_000_000_000) * 5  # the vehicle runs five times the wall's rate
@@ -158,8 +158,8 @@ def test_vehicle_clock_maps_a_faster_vehicle():
 
 
 def test_lockstep_replay_runs_on_the_vehicle_clock(lockstep_recording):
+    from gcs.engine.replay import ReplayPlayer, ReplaySource
     from gcs.logread import read_columns
-    from gcs.tui.replay import ReplayPlayer, ReplaySource
 
     att = read_columns(lockstep_recording, {"/mavlink/rx/ATTITUDE": ["time_boot_ms"]})["/mavlink/rx/ATTITUDE"]
     vehicle_span_s = (att["time_boot_ms"][-1] - att["time_boot_ms"][0]) / 1e3
@@ -359,7 +359,7 @@ def _free_udp_port() -> int:
 @async_test
 async def test_no_vehicle_keeps_trying_and_says_so_in_words(tmp_path):
     from gcs.embedded import EmbeddedSitl
-    from gcs.tui.engine.local import LocalEngine
+    from gcs.engine.local import LocalEngine
     from gcs.tui.widgets.status import StatusBar, status_lines
 
     port = _free_udp_port()
@@ -463,7 +463,7 @@ def test_flights_side_by_side_marks_flights_changed_by_hand():
 @async_test
 async def test_flight_with_a_gust_by_hand_is_marked(tmp_path):
     """A real flight (SITL, lockstep): a gust fired by hand during the scenario marks its result."""
-    from gcs.tui.engine.local import LocalEngine
+    from gcs.engine.local import LocalEngine
     from gcs.tui.screens.compare import BY_HAND_MARK
 
     scen = tmp_path / "short.toml"

@@ -19,7 +19,7 @@ import pytest
 
 from protocol.params import ParamStore
 from sitl.control.observer import DisturbanceRejectionCompensator, SlidingModeObserver
-from sitl.vehicle import Vehicle
+from sitl.vehicle.tick import Vehicle
 
 NO_SATURATION = (False, False, False)
 NOISE_FREE = {"SIM_GYRO_NOISE": 0.0, "SIM_ATT_NOISE": 0.0}

@@ -9,10 +9,11 @@ engine itself, in its own process beside the link).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 from gcs.foxglove.params import ParamsListener
-from gcs.foxglove.server import FoxgloveAddress, FoxgloveBridge
+from gcs.foxglove.server import FoxgloveAddress, FoxgloveBridge, parse_address
 from gcs.foxglove.services import CommandHost, build_services
 
 
@@ -26,3 +27,15 @@ def serve_session(address: FoxgloveAddress, session: Any, host: CommandHost, **b
     listener.bind(bridge)
     bridge.attach_session(session)
     return bridge
+
+
+@dataclass(frozen=True, slots=True)
+class EngineFrontEnd:
+    """Foxglove as a front end of the TUI's engine (gcs.engine.local.LocalEngine's `front_ends`):
+    picklable, so it crosses to the engine's child process; called there with the session and the
+    engine, whose services are the TUI keys' rules."""
+
+    address: str  #: --foxglove [HOST:]PORT
+
+    def __call__(self, session: Any, engine: CommandHost) -> FoxgloveBridge:
+        return serve_session(parse_address(self.address), session, engine)

@@ -3,7 +3,7 @@
 `ParamsListener` is the server's listener (foxglove.websocket.ServerListener):
 - get: the names asked for (all when none), from the session's parameter cache (the
   values the vehicle last reported, float64);
-- set: each parameter becomes a PARAM_SET (gcs.session.GcsSession.set_param, so the
+- set: each parameter becomes a PARAM_SET (gcs.engine.session.GcsSession.set_param, so the
   recording holds its `param_set` or `param_refused` event); the reply carries the value
   the vehicle reports after its answer. A refusal (its STATUSTEXT reason, e.g. out of
   range), a value that is not a number, or no answer is a status message (level warning)
@@ -45,7 +45,7 @@ class ParamsListener(ServerListener):
     """Get, set and subscribe on the session's parameters (see the module docstring).
 
     session: anything with params() -> dict[str, float] and set_param(name, value) ->
-    Future[ParamSetResult] (gcs.session.GcsSession). Call `bind(bridge)` once the bridge runs.
+    Future[ParamSetResult] (gcs.engine.session.GcsSession). Call `bind(bridge)` once the bridge runs.
     """
 
     def __init__(self, session: Any, *, set_timeout_s: float = 5.0) -> None:

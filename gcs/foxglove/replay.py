@@ -11,7 +11,7 @@ Parts, pure first:
 - `RecordingSource`: the recording through logio's reader (the one the TUI's replay uses):
   its JSON channels with their schema records as they are, messages with their bytes as
   they are (`logio.reader.iter_records`), and the vehicle clock of the TUI's replay
-  (`gcs.tui.replay.VehicleClock`, from the recorded ATTITUDE frames).
+  (`gcs.engine.replay.VehicleClock`, from the recorded ATTITUDE frames).
 - `ParameterTimeline`: the vehicle's parameters at a vehicle time (the recording's
   PARAM_VALUE frames over its "params" metadata), served read-only through the parameters
   capability so the layout's Parameters panel shows the values at the playback cursor.
@@ -61,7 +61,7 @@ from logio.reader import LogReader, iter_messages, iter_records, open_log
 from protocol.logschema import MESSAGE_ENCODING
 
 if TYPE_CHECKING:
-    from gcs.tui.replay import VehicleClock
+    from gcs.engine.replay import VehicleClock
 
 
 TOLERANCE_NS = 1_000_000_000  #: a carried vehicle time further than this from the mapped one is not trusted
@@ -364,7 +364,7 @@ class RecordingSource:
     cut short)."""
 
     def __init__(self, path: str | Path, tolerance_ns: int = TOLERANCE_NS) -> None:
-        from gcs.tui.replay import VehicleClock
+        from gcs.engine.replay import VehicleClock
 
         self.path = Path(path)
         self.log: LogReader = open_log(self.path)

@@ -14,7 +14,7 @@ JSON and logs it on its channel, a C call that copies the bytes into each subscr
 client's queue. That thread works in the slot right after a setpoint went out (woken by
 every `WAKE_EVERY`-th SET_ATTITUDE_TARGET sent, for at most `SLOT_BUDGET_S`), so it never
 holds the GIL when the streamer's next deadline comes (the TUI's engine does the same:
-gcs.tui.engine.slots); with no stream it works every `POLL_S`. A frame whose channel no
+gcs.engine.slots); with no stream it works every `POLL_S`. A frame whose channel no
 client subscribes to is not encoded at all (the channel is still created, so a client
 connecting mid-flight is advertised it at once).
 Each client has its own queue of `backlog` messages in the SDK; a client that stops
@@ -165,7 +165,7 @@ class FoxgloveBridge:
         link.add_send_listener(lambda msg, wall_ns: self.frame("tx", msg, wall_ns))
 
     def attach_session(self, session: Any) -> Callable[[], None]:
-        """The session's link and its typed events (gcs.session.GcsSession); returns the events'
+        """The session's link and its typed events (gcs.engine.session.GcsSession); returns the events'
         unsubscribe function."""
         self.attach_link(session.link)
         unsubscribe: Callable[[], None] = session.subscribe(self.event)

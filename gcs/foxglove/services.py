@@ -3,9 +3,9 @@
 `arm`, `disarm`, `scenario_start` (request ``{"name": "paper-2"}``, a shipped name or a
 .toml path), `scenario_stop`, `load` (request ``{"weight": "roll"}`` or ``"pitch"``, the
 TUI's two weights; default roll), `gust`, `clear`. Each asks a `CommandHost`:
-the TUI's engine (gcs.tui.engine.local.LocalEngine, whose keys do the same) or, in
+the TUI's engine (gcs.engine.local.LocalEngine, whose keys do the same) or, in
 `gcs fly` / `gcs compare`, `SessionCommands` over the session. The refusals are the
-engine's (gcs.tui.engine.rules): a scenario while one flies or while armed; arming is
+engine's (gcs.engine.rules): a scenario while one flies or while armed; arming is
 refused by the vehicle without a fresh setpoint stream (COMMAND_ACK DENIED; the TUI's
 engine starts its manual stream first, as its key does).
 
@@ -25,7 +25,7 @@ import foxglove
 import orjson
 from foxglove import MessageSchema, Schema, Service, ServiceRequest, ServiceSchema
 
-from gcs.tui.engine.rules import (
+from gcs.engine.rules import (
     DISTURBANCES,
     CommandAnswer,
     answered,
@@ -36,7 +36,7 @@ from gcs.tui.engine.rules import (
 log = logging.getLogger(__name__)
 
 SERVICE_NAMES = ("arm", "disarm", "scenario_start", "scenario_stop", "load", "gust", "clear")
-#: load's request values -> the disturbance buttons (gcs.tui.engine.rules.DISTURBANCES)
+#: load's request values -> the disturbance buttons (gcs.engine.rules.DISTURBANCES)
 WEIGHTS = {"roll": "roll_weight", "pitch": "pitch_weight"}
 ANSWER_TIMEOUT_S = 10.0  #: the longest a service waits for the vehicle (a lockstep command's retries fit)
 
@@ -58,7 +58,7 @@ class CommandHost(Protocol):
 
 
 class SessionCommands:
-    """A CommandHost over a gcs.session.GcsSession (gcs fly, gcs compare, scripts, tests).
+    """A CommandHost over a gcs.engine.session.GcsSession (gcs fly, gcs compare, scripts, tests).
 
     own_flights: the text of the refusal of scenario_start when the caller flies its own
     scenarios (gcs fly, compare); None: scenarios are flown here (the same rules as the TUI's).
@@ -69,7 +69,7 @@ class SessionCommands:
         self.own_flights = own_flights
 
     def _flying(self) -> bool:
-        from gcs.player import FlightState
+        from gcs.engine.player import FlightState
 
         p = self._session.player
         return p is not None and p.state not in (FlightState.DONE, FlightState.FAILED)
@@ -78,7 +78,7 @@ class SessionCommands:
         return command_answer("arm" if on else "disarm", self._session.arm(on))
 
     def scenario_command(self, name_or_path: str) -> Future[CommandAnswer]:
-        from gcs.player import FlightInfo
+        from gcs.engine.player import FlightInfo
         from protocol.scenario import ScenarioError, load_scenario
 
         refusal = scenario_refusal(self._flying(), self._session.health().link.armed)

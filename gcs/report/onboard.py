@@ -93,7 +93,7 @@ def _at_ticks(values: np.ndarray, order: np.ndarray, k: np.ndarray, hit: np.ndar
 
 
 def read_onboard_flights(path: Path) -> list[Flight]:
-    """See gcs.flights.flights_from_onboard."""
+    """See gcs.report.onboard.flights_from_onboard."""
     md, cols = read_onboard_data(path)
     c = cols[TOPIC_CONTROL]
     v = np.asarray(c["log_time_ns"], dtype=np.int64)
@@ -176,3 +176,8 @@ def read_onboard_flights(path: Path) -> list[Flight]:
             sysid=_int_md(md, "sysid") or VEHICLE_SYSID, compid=_int_md(md, "compid") or VEHICLE_COMPID,
             onboard=samples, notes=tuple(notes)))
     return flights
+
+
+def flights_from_onboard(path: str | Path) -> list[Flight]:
+    """Every armed stretch of an onboard log (`sitl-*.mcap`) as a Flight of source "onboard"."""
+    return read_onboard_flights(Path(path))

@@ -137,7 +137,7 @@ class _Recording:
 
 
 def read_recording_flights(path: Path) -> list[Flight]:
-    """See gcs.flights.flights_from_recording."""
+    """See gcs.report.recording.flights_from_recording."""
     with open_log(path) as log:
         counts = channel_counts(log)
         got = read_events_detailed(log)
@@ -489,3 +489,11 @@ def _telemetry(rec: _Recording, att: dict[str, np.ndarray], setpoints: HeldSetpo
         notes.append("66 ms telemetry: no samples in the armed window")
     return FlightSamples(SOURCE_TELEMETRY, rec.path, t[keep], eta_tr.values[keep], ref[keep],
                          u_D_rad_s2=u_d, per_tick=False, traces=traces)
+
+
+def flights_from_recording(path: str | Path) -> list[Flight]:
+    """Every flight (arming to disarming) of a GCS recording, in order; [] when it never armed.
+
+    Raises logio.errors.LogError subclasses for a missing, non-MCAP or truncated file.
+    """
+    return read_recording_flights(Path(path))

@@ -2,8 +2,8 @@
 
     runs, notes = collect_runs([Path("logs/gcs-a.mcap")], onboard=[Path("logs/sitl-a.mcap")])
 
-Each GCS recording gives its flights (gcs.flights.flights_from_recording), each onboard
-log its armed stretches (gcs.flights.flights_from_onboard); a recording's flight takes
+Each GCS recording gives its flights (gcs.report.recording.flights_from_recording), each onboard
+log its armed stretches (gcs.report.onboard.flights_from_onboard); a recording's flight takes
 the onboard flight that is the same flight (gcs.report.pairing), and an onboard flight
 no recording claims is a run of its own. A file with no flight is left out, and said so.
 Runs are named `<scenario>-<controller>`, a repeated name getting `-2`, `-3`; the name
@@ -19,10 +19,12 @@ from typing import Protocol
 
 import numpy as np
 
-from gcs.flights import Flight, flight_result, flights_from_onboard, flights_from_recording
+from gcs.flights import Flight, flight_result
 from gcs.report.figures import slug
 from gcs.report.inputs import KIND_ONBOARD, KIND_RECORDING, LogInput, ReportError, select_inputs
+from gcs.report.onboard import flights_from_onboard
 from gcs.report.pairing import pair_flights
+from gcs.report.recording import flights_from_recording
 from protocol.results import FlightSeries, RunResult, run_name, step_responses
 
 #: (axis, step time s, settling time s, overshoot %), as protocol.results.step_responses gives them

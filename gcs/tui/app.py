@@ -7,7 +7,7 @@
 `q` quits at once when disarmed and asks first while armed. A finished scenario's table
 goes to the comparison screen (shown at once from the fly screen), one line to the log pane.
 
-The app is the hub of the messages (gcs.tui.messages): the engine (gcs.tui.engine) posts
+The app is the hub of the messages (gcs.tui.messages): the engine (gcs.engine) posts
 them from its threads, the app updates its model (live plot store, parameter rows,
 log history, status, flight results) and the screens draw from it. Plots redraw on
 their own timer (TelemetryPlots), never per message.
@@ -26,7 +26,8 @@ from typing import Any
 
 from textual.app import App
 
-from gcs.tui.engine.interface import UiEngine
+from gcs.engine.interface import UiEngine
+from gcs.engine.telemetry import PlotStore
 from gcs.tui.keys import APP_KEYS
 from gcs.tui.messages import (
     CommandDone,
@@ -40,9 +41,9 @@ from gcs.tui.messages import (
     StatusUpdate,
     TelemetryBatch,
     VehicleText,
+    as_ui_message,
 )
 from gcs.tui.model import ParamRow, ParamState
-from gcs.tui.telemetry import PlotStore
 
 
 class GroundStationApp(App):
@@ -94,7 +95,7 @@ class GroundStationApp(App):
             self.open_replay(self.replay_path)
         elif self.start_screen != "fly":
             self.switch_to(self.start_screen)
-        self.engine.bind(self.post_message)
+        self.engine.bind(self._post_engine_message)
         self.engine.start()
         self.set_timer(1.0, self._freeze_gc)
 
@@ -105,6 +106,10 @@ class GroundStationApp(App):
         if not self._gc_frozen:
             gc.freeze()
             self._gc_frozen = True
+
+    def _post_engine_message(self, msg: object) -> object:
+        """The engine's `post`: its dataclass as the Textual message of the same name (any thread)."""
+        return self.post_message(as_ui_message(msg))
 
     def on_unmount(self) -> None:
         if self._gc_frozen:
@@ -311,9 +316,9 @@ def _choice_name(param: str, value: float) -> str | None:
     return PRESET_NAMES[int(value)] if 0 <= int(value) < len(PRESET_NAMES) else None
 
 
-def engine_kwargs(args: Any) -> dict[str, Any]:
+def engine_kwargs(args: Any, front_ends: tuple[tuple[str, Any], ...] = ()) -> dict[str, Any]:
     """LocalEngine's keyword arguments from `gcs` command-line arguments (--connect, --lockstep,
-    --signing-key, --log-dir, --record, --vehicle-timeout, --sitl-log-dir, --no-sitl-log, --foxglove: the
+    --signing-key, --log-dir, --record, --vehicle-timeout, --sitl-log-dir, --no-sitl-log; `front_ends` from the CLI: the
     embedded SITL writes its onboard log into the log folder, as `gcs fly`'s does)."""
     log_dir = getattr(args, "log_dir", None) or "logs"
     sitl_log_dir = None if getattr(args, "no_sitl_log", False) else (getattr(args, "sitl_log_dir", None) or log_dir)
@@ -321,10 +326,10 @@ def engine_kwargs(args: Any) -> dict[str, Any]:
                 signing_key_path=getattr(args, "signing_key", None), log_dir=log_dir,
                 record=bool(getattr(args, "record", False)), sitl_log_dir=sitl_log_dir,
                 vehicle_timeout_s=float(getattr(args, "vehicle_timeout", 15.0) or 15.0),
-                foxglove=getattr(args, "foxglove", None))
+                front_ends=tuple(front_ends))
 
 
-def run_tui(args: Any) -> int:
+def run_tui(args: Any, front_ends: tuple[tuple[str, Any], ...] = ()) -> int:
     """`gcs` with no sub-command. args: --connect, --lockstep, --signing-key, --vehicle-timeout
     (and, if present, --log-dir, --record, --replay). Blocks until the user quits; returns 0."""
     replay = getattr(args, "replay", None) or getattr(args, "log", None)
@@ -334,13 +339,13 @@ def run_tui(args: Any) -> int:
     # cannot hold its GIL (benchmarks/bench_tui.py). RDCDRC_TUI_ENGINE=thread keeps it in-process.
     engine: UiEngine
     if os.environ.get("RDCDRC_TUI_ENGINE", "process") == "thread":
-        from gcs.tui.engine.local import LocalEngine
+        from gcs.engine.local import LocalEngine
 
-        engine = LocalEngine(**engine_kwargs(args))
+        engine = LocalEngine(**engine_kwargs(args, front_ends))
     else:
-        from gcs.tui.engine.process import ProcessEngine
+        from gcs.engine.process import ProcessEngine
 
-        engine = ProcessEngine(**engine_kwargs(args))
+        engine = ProcessEngine(**engine_kwargs(args, front_ends))
     app = GroundStationApp(engine, log_dir=getattr(args, "log_dir", None) or "logs")
     with logs_into(app):
         app.run()
@@ -351,7 +356,7 @@ def check_replayable(path: str | Path) -> None:
     """Raise logio.errors.LogError (LogNotFoundError, NotMcapError, TruncatedLogError naming
     `gcs recover`, or not a GCS recording) when `path` cannot be replayed; the message is one
     line for the user."""
-    from gcs.tui.replay import ReplaySource
+    from gcs.engine.replay import ReplaySource
 
     ReplaySource(path).close()
 

@@ -20,11 +20,11 @@ from typing import Any, BinaryIO, cast
 
 from pymavlink.dialects.v20 import common as mav
 
+from gcs.engine.interface import UiEngine
+from gcs.engine.messages import LinkNotice, ParamValue, StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText
+from gcs.engine.telemetry import Sample, decode_message
 from gcs.events import ScenarioEnded, ScenarioEventSent, ScenarioStarted
 from gcs.tlog import iter_tlog
-from gcs.tui.engine.interface import UiEngine
-from gcs.tui.messages import LinkNotice, ParamValue, StatusSnapshot, StatusUpdate, TelemetryBatch, VehicleText
-from gcs.tui.telemetry import Sample, decode_message
 
 TELEMETRY_EVERY_TICKS = 66
 DEMO_WALL0_NS = 1_780_000_000_000_000_000  # a fixed wall clock for demo recordings

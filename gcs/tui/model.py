@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from gcs.tui.engine.interface import UiEngine
+from gcs.engine.interface import UiEngine
+from gcs.engine.telemetry import PlotStore
 from gcs.tui.messages import ScenarioResult, StatusSnapshot
-from gcs.tui.telemetry import PlotStore
 
 
 class ParamState(enum.Enum):

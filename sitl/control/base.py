@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from sitl.control.td import TdGains, TrackingDifferentiator
-from sitl.vectors import NO_SATURATION, ZERO3, Vec3
+from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
 
 __all__ = ["NO_SATURATION", "ZERO3", "AttitudeController", "ControlOutput", "TdLaw", "TdLawGains", "Vec3"]
 

@@ -15,7 +15,7 @@ from protocol.mapping import wrap_pi
 from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.observer import SlidingModeObserver, check_observer_exponent
 from sitl.control.td import TdGains, check_gains, read_param
-from sitl.vectors import NO_SATURATION, ZERO3, Vec3
+from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
 
 _PI = math.pi
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from sitl.vectors import Vec3
+from sitl.numerics.vectors import Vec3
 
 _isfinite = math.isfinite
 

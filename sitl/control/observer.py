@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from sitl.vectors import Vec3
+from sitl.numerics.vectors import Vec3
 
 _copysign = math.copysign
 

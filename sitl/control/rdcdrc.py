@@ -16,7 +16,7 @@ from protocol.mapping import wrap_pi
 from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.observer import DisturbanceRejectionCompensator, SlidingModeObserver, check_observer_exponent
 from sitl.control.td import TdGains, check_gains, read_param, sign
-from sitl.vectors import NO_SATURATION, Vec3
+from sitl.numerics.vectors import NO_SATURATION, Vec3
 
 _PI = math.pi
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from protocol import params
 from protocol.mapping import wrap_pi
-from sitl.vectors import Vec3
+from sitl.numerics.vectors import Vec3
 
 _PI = math.pi
 _sqrt = math.sqrt

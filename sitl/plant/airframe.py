@@ -18,13 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.mapping import quat_to_euler
+from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import DisturbanceSet, SwingingLoad, body_to_world, world_to_body
 from sitl.plant.motors import Motors, Rotor4
 from sitl.plant.rig import Quat, Rig, lever_torque_Nm
 from sitl.plant.rigid_body import LEVEL, RigidBody, TorqueFn
 from sitl.plant.sensors import GyroFault, Sensors
-from sitl.vectors import ZERO3, Vec3
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from protocol.mapping import max_total_thrust_n as _max_total_thrust_n
 from protocol.params import ParamError, default, spec
-from sitl.vectors import Vec3
+from sitl.numerics.vectors import Vec3
 
 #: Four per-rotor values (1 front, 2 right, 3 back, 4 left).
 Rotor4 = tuple[float, float, float, float]

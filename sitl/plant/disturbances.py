@@ -26,9 +26,9 @@ from typing import Protocol
 import numpy as np
 
 from protocol.params import default
+from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.config import AirframeConfig
 from sitl.plant.rig import Quat, lever_torque_Nm
-from sitl.vectors import ZERO3, Vec3
 
 Affine = tuple[Vec3, Vec3]
 _ZERO_AFFINE: Affine = (ZERO3, ZERO3)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import math
 
+from sitl.numerics.vectors import Vec3
 from sitl.plant.config import AirframeConfig, Rotor4
-from sitl.vectors import Vec3
 
 __all__ = ["Mixer", "Motors", "Rotor4", "rotor_torque_Nm"]
 

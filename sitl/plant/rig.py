@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 
+from sitl.numerics.vectors import Vec3
 from sitl.plant.config import AirframeConfig
-from sitl.vectors import Vec3
 
 Quat = tuple[float, float, float, float]
 

@@ -16,7 +16,7 @@ import math
 from collections.abc import Callable
 
 from protocol.mapping import quat_to_euler
-from sitl.vectors import Vec3
+from sitl.numerics.vectors import Vec3
 
 Quat = tuple[float, float, float, float]
 TorqueFn = Callable[[Quat, Vec3], Vec3]

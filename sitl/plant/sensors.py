@@ -17,8 +17,8 @@ from enum import Enum
 
 import numpy as np
 
+from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.config import AirframeConfig
-from sitl.vectors import ZERO3, Vec3
 
 #: Ticks of noise drawn per call to the generator.
 BLOCK = 1024

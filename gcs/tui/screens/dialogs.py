@@ -180,7 +180,7 @@ class LogPicker(FilterPicker):
 
     @work(thread=True, exclusive=True)
     def _scan(self) -> None:
-        from gcs.tui.replay import recording_state
+        from gcs.engine.replay import recording_state
 
         rows = []
         try:

@@ -10,7 +10,7 @@ from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widgets import Footer
 
-from gcs.tui.engine.rules import LINK_CYCLE
+from gcs.engine.rules import LINK_CYCLE
 from gcs.tui.keys import FAILURE_KEYS
 from gcs.tui.model import GroundStation
 from gcs.tui.widgets.logpane import LogPane

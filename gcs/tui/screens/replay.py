@@ -1,10 +1,10 @@
 """The replay screen: a recording's telemetry through the same messages and plots as live flight.
 
-Playback runs on the vehicle's clock (gcs.tui.replay.VehicleClock: a lockstep recording
+Playback runs on the vehicle's clock (gcs.engine.replay.VehicleClock: a lockstep recording
 plays its 60 s in 60 s at x1, not in the ~11 s of wall time it took), the plots' x axis
 in seconds since the arming, as on the live screen.
 
-A thread worker owns the file (gcs.tui.replay.ReplayPlayer) and posts TelemetryBatch /
+A thread worker owns the file (gcs.engine.replay.ReplayPlayer) and posts TelemetryBatch /
 VehicleText messages to this screen, exactly the messages the live link produces; the
 plots and the log pane are the fly screen's widgets. A missing, non-MCAP or truncated
 file gives a message (no traceback); a truncated one offers `gcs recover`. The recording
@@ -33,9 +33,7 @@ from textual.widgets import Button, Footer, OptionList, Static
 from textual.widgets.option_list import Option
 from textual.worker import get_current_worker
 
-from gcs.tui.messages import LinkNotice, TelemetryBatch, VehicleText
-from gcs.tui.model import GroundStation
-from gcs.tui.replay import (
+from gcs.engine.replay import (
     ReplayEvent,
     ReplayPlayer,
     ReplayPosition,
@@ -45,8 +43,10 @@ from gcs.tui.replay import (
     read_events,
     recording_state,
 )
+from gcs.engine.telemetry import PlotStore
+from gcs.tui.messages import LinkNotice, TelemetryBatch, VehicleText
+from gcs.tui.model import GroundStation
 from gcs.tui.screens.dialogs import Dialog
-from gcs.tui.telemetry import PlotStore
 from gcs.tui.widgets.logpane import LogPane
 from gcs.tui.widgets.plots import TelemetryPlots
 

@@ -6,7 +6,7 @@ scrolling window of vehicle time, its x axis labelled in seconds since the armin
 (`PlotStore.origin_s`), drawn by gcs.tui.widgets.braille (numpy, through Textual's public
 line API: one Strip per row). A sample with a NaN or infinite value (the vehicle's
 non-finite frames, counted in the status bar) is a gap: the line breaks there
-(gcs.tui.telemetry.decimate keeps the gap, braille.draw_lines draws nothing across it) and
+(gcs.engine.telemetry.decimate keeps the gap, braille.draw_lines draws nothing across it) and
 the y range holds only the finite samples. `TelemetryPlots` lays the plots out for the
 terminal's size and redraws them at `fps` Hz when the data or the view changed, never per
 message.
@@ -28,7 +28,7 @@ from textual.strip import Strip
 from textual.timer import Timer
 from textual.widget import Widget
 
-from gcs.tui.telemetry import PlotStore, decimate
+from gcs.engine.telemetry import PlotStore, decimate
 from gcs.tui.widgets.braille import draw_lines, nice_ticks, row_text, tick_labels, value_range
 
 AXES = ("roll", "pitch", "yaw")

@@ -1,0 +1,69 @@
+"""What one control tick produces: the data of the onboard log's /fc/control and /fc/truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sitl.control.base import ControlOutput
+from sitl.numerics.vectors import Vec3
+from sitl.vehicle.failures import FaultEvent
+
+
+@dataclass(slots=True)
+class TickRecord:
+    """One 1 ms tick. Read-only by convention: not frozen, because a frozen dataclass costs
+    about 1 us more to build (one object.__setattr__ per field), once per tick.
+
+    t_ns: vehicle time of the tick (ns since boot). ctrl: CTRL_TYPE (0 PID, 1 CDRC,
+    2 RDCDRC). eta (rad), sigma (rad/s): the measurements the controller saw.
+    eta_ref: the reference it was given (rad). control: the law's output.
+    truth_eta, truth_sigma: the true attitude and rates; omega_rad_s: rotor speeds;
+    dist_torque_Nm: the true torque of the disturbance models (loads, gusts);
+    saturated: the mixer clipped a rotor command on this tick.
+    events: the failures injected or cleared since the previous tick (the onboard log's /fc/events).
+    """
+
+    t_ns: int
+    ctrl: int
+    eta: Vec3
+    sigma: Vec3
+    eta_ref: Vec3
+    control: ControlOutput
+    truth_eta: Vec3
+    truth_sigma: Vec3
+    omega_rad_s: tuple[float, float, float, float]
+    dist_torque_Nm: Vec3
+    saturated: bool = False
+    events: tuple[FaultEvent, ...] = ()
+
+    def control_fields(self) -> dict:
+        """The /fc/control message (field names: docs/architecture.md, "The logs")."""
+        c = self.control
+        return {
+            "t_ns": self.t_ns,
+            "ctrl": self.ctrl,
+            "eta": self.eta,
+            "sigma": self.sigma,
+            "eta_ref": self.eta_ref,
+            "eta_r1": c.eta_r1,
+            "eta_r2": c.eta_r2,
+            "xi": c.xi,
+            "sigma_r": c.sigma_r,
+            "u_I": c.u_I,
+            "u_D": c.u_D,
+            "f_c": c.f_c,
+            "fv_hat": c.fv_hat,
+            "sigma_hat": c.sigma_hat,
+            "gain": c.gain,
+        }
+
+    def truth_fields(self) -> dict:
+        """The /fc/truth message (saturated: the mixer clipped a rotor command on this tick)."""
+        return {
+            "t_ns": self.t_ns,
+            "eta": self.truth_eta,
+            "sigma": self.truth_sigma,
+            "omega_rad_s": self.omega_rad_s,
+            "dist_torque_Nm": self.dist_torque_Nm,
+            "saturated": self.saturated,
+        }

@@ -1,0 +1,250 @@
+"""One control tick, composed in one place: sensors -> guard -> controller -> mixer -> plant.
+
+Both the offline runner and the real-time SITL loop step a `Vehicle`; neither the
+vehicle nor anything it holds has a clock, a socket or a logger. Vehicle time is a
+tick counter (1 ms per tick), so a run is a pure function of its inputs and seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.mapping import max_total_thrust_n
+from protocol.params import ParamError, ParamStore, controller_name, is_gain_param, spec
+from sitl.control.base import ControlOutput
+from sitl.control.factory import make_controller
+from sitl.control.guard import MeasurementGuard
+from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
+from sitl.plant.airframe import Airframe
+from sitl.plant.config import AirframeConfig
+from sitl.plant.disturbances import Gust, HangingLoad
+from sitl.plant.motors import Mixer
+from sitl.plant.sensors import GyroFault
+from sitl.vehicle.failures import NO_FAULTS, UNIT_MOTOR, FailureRequest, FaultEvent, FaultState
+from sitl.vehicle.records import TickRecord
+
+TICK_NS = 1_000_000
+TICK_S = TICK_NS * 1e-9
+
+_ZERO_OUTPUT = ControlOutput(ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3)
+
+
+class ArmingError(RuntimeError):
+    """Arming or a controller change refused; the message says why."""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """A small snapshot for telemetry and the ground station."""
+
+    t_ns: int
+    armed: bool
+    ctrl: int
+    thrust_N: float
+    rejected_measurements: int
+
+
+class Vehicle:
+    """The simulated quadrotor and its flight controller, stepped one 1 ms tick at a time."""
+
+    def __init__(self, params: ParamStore | None = None) -> None:
+        self.params = params if params is not None else ParamStore()
+        self.t_ns = 0
+        self._t_arm_ns = 0
+        self.armed = False
+        self._ticks_since_arm = 0
+        self._eta_ref: Vec3 = ZERO3
+        self._saturated = NO_SATURATION
+        self._last_output = _ZERO_OUTPUT
+        self._last_record: TickRecord | None = None
+        self._faults: FaultState = NO_FAULTS  # injected failures (sitl.vehicle.failures): kept across arming
+        self._fault_events: list[FaultEvent] = []
+        self._build_plant()
+        self._ctrl_type = int(self.params["CTRL_TYPE"])
+        self.controller = make_controller(self._ctrl_type, self.params.as_dict(), dt_s=TICK_S)
+        self.guard = MeasurementGuard()
+        self.thrust_N = self.config.hover_thrust_n(self.params["SIM_THRUST_ACC"])
+
+    # --- set-up -------------------------------------------------------------------------------
+
+    def _build_plant(self) -> None:
+        values = self.params.as_dict()
+        self.config = AirframeConfig.from_params(values)
+        seed = int(values["SIM_SEED"])
+        self._sensor_rng = np.random.default_rng([seed, 0])
+        self._dist_rng = np.random.default_rng([seed, 1])
+        self.airframe = Airframe(self.config, self._sensor_rng)
+        self.sensors = self.airframe.sensors
+        self.mixer = Mixer(self.config)
+        self._j_nominal = self.config.nominal_inertia
+        self._td_every = max(1, round(values["TD_H"] / TICK_S))
+        self.airframe.reset_level()
+
+    @property
+    def max_thrust_N(self) -> float:
+        return max_total_thrust_n(self.config.k_f, self.config.omega_max_rad_s)
+
+    @property
+    def ctrl_type(self) -> int:
+        return self._ctrl_type
+
+    @property
+    def ctrl_name(self) -> str:
+        return controller_name(self._ctrl_type)
+
+    @property
+    def eta_ref(self) -> Vec3:
+        return self._eta_ref
+
+    @property
+    def last_record(self) -> TickRecord | None:
+        return self._last_record
+
+    def status(self) -> VehicleStatus:
+        return VehicleStatus(self.t_ns, self.armed, self._ctrl_type, self.thrust_N, self.guard.rejected_count)
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def arm(self) -> None:
+        """Start flying from zeroed controller states, level, with the generators reseeded."""
+        if self.armed:
+            return
+        self._build_plant()
+        if self._faults.any:
+            self._apply_faults()  # the rebuilt airframe keeps the injected failures (as PX4: until OK)
+        self.controller.reset()
+        self._saturated = NO_SATURATION
+        self._ticks_since_arm = 0
+        self._t_arm_ns = self.t_ns
+        self.armed = True
+
+    def disarm(self) -> None:
+        """Rotors to idle, airframe back at rest on the bracket's stop, level."""
+        self.armed = False
+        self.airframe.reset_level()
+        self.controller.reset()
+        self._last_output = _ZERO_OUTPUT
+
+    def reset(self) -> None:
+        """Simulation reset (31012): level, at rest, controller states zeroed, loads cleared. Keeps armed."""
+        self.airframe.reset_level()
+        self.airframe.disturbances.clear()
+        self.controller.reset()
+        self._saturated = NO_SATURATION
+        self._ticks_since_arm = 0
+
+    def set_reference(self, eta_ref: Vec3) -> None:
+        """The latest received reference (rad), held until the next one. Must be finite."""
+        r = (float(eta_ref[0]), float(eta_ref[1]), float(eta_ref[2]))
+        isfinite = math.isfinite
+        if not (isfinite(r[0]) and isfinite(r[1]) and isfinite(r[2])):
+            raise ValueError(f"reference must be finite, got {r}")
+        self._eta_ref = r
+
+    def set_thrust(self, total_thrust_N: float) -> None:
+        if not math.isfinite(total_thrust_N) or total_thrust_N < 0:
+            raise ValueError(f"thrust must be finite and >= 0, got {total_thrust_N}")
+        self.thrust_N = float(total_thrust_N)
+
+    def set_param(self, name: str, value: float) -> float:
+        """Validate and apply a parameter; ParamError (unchanged) when refused."""
+        if name in ("CTRL_TYPE", "CTRL_PRESET") and self.armed:
+            if spec(name).validate(value) != self.params[name]:
+                raise ParamError(f"{name}: cannot change the controller or its preset while armed (disarm first)")
+        stored = self.params.set(name, value)
+        if name == "CTRL_TYPE":
+            self._ctrl_type = int(stored)
+            self.controller = make_controller(self._ctrl_type, self.params.as_dict(), dt_s=TICK_S)
+        elif is_gain_param(name):
+            # the TD, the preset and every registered law's own rows (plug-ins' included) reach the law live
+            self.controller.set_params(self.params.as_dict())
+            self._td_every = max(1, round(self.params["TD_H"] / TICK_S))
+        # SIM_* parameters take effect at the next arm (the airframe is rebuilt there).
+        return stored
+
+    def add_load(self, mass_kg: float, x_m: float, y_m: float, duration_s: float,
+                 torque_body_Nm: Vec3 = ZERO3) -> None:
+        """Hang a mass at body (x, y) and/or apply a body torque, from now, for duration_s (0 = until cleared)."""
+        self.airframe.disturbances.add(HangingLoad(mass_kg, x_m, y_m, self._sim_time_s(), duration_s,
+                                                   torque_body_Nm, self.config.load_gravity))
+
+    def add_gust(self, peak1_N: float, peak2_N: float, decay_s: float) -> None:
+        """Fire the air jets under rotors 1 and 2 now."""
+        self.airframe.disturbances.add(Gust(peak1_N, peak2_N, decay_s, self._sim_time_s(), self._dist_rng,
+                                            arm_m=self.config.arm_length_m, k_f=self.config.k_f,
+                                            k_t=self.config.k_t))
+
+    def clear_disturbances(self) -> None:
+        self.airframe.disturbances.clear()
+
+    # --- failure injection (sitl/vehicle/failures.py, docs/failures.md) ---------------------------------
+
+    @property
+    def faults(self) -> FaultState:
+        """The active injected failures."""
+        return self._faults
+
+    def inject_failure(self, request: FailureRequest) -> FaultState:
+        """Apply an accepted MAV_CMD_INJECT_FAILURE from the next tick on; the faults persist until
+        OK is injected for them (arming, disarming and reset keep them). The next tick's record
+        carries the event (the onboard log's /fc/events)."""
+        self._faults = self._faults.apply(request)
+        motor = request.unit == UNIT_MOTOR
+        self._apply_faults(motors=motor, gyro=not motor)  # the other unit's fault (a gyro delay line) untouched
+        self._fault_events.append(FaultEvent(request.describe(), self._faults))
+        return self._faults
+
+    def _apply_faults(self, motors: bool = True, gyro: bool = True) -> None:
+        af = self.airframe
+        f = self._faults
+        if motors:
+            for i, scale in enumerate(f.motor_scale):
+                af.set_motor_fault(i, scale)
+        if gyro:
+            af.set_gyro_fault(GyroFault[f.gyro.value])
+
+    def _sim_time_s(self) -> float:
+        """The disturbance models' time: seconds since arming, exact on the 1 ms grid.
+
+        Counting from arming (not from boot) makes a flight armed at any vehicle time
+        give the same floats as the offline runner, which arms at 0.
+        """
+        return (self.t_ns - self._t_arm_ns) / 1e9
+
+    # --- the tick -----------------------------------------------------------------------------
+
+    def tick(self) -> TickRecord:
+        """Advance the vehicle by one 1 ms tick.
+
+        The order inside is a contract (docs/architecture.md, "The one tick").
+        """
+        t_s = self._sim_time_s()
+        af = self.airframe
+        truth_eta = af.euler()
+        truth_sigma = af.omega_body()
+        if self.armed:
+            eta, sigma = self.sensors.measure(truth_eta, truth_sigma)
+            eta, sigma = self.guard.filter(eta, sigma)
+            td_due = self._ticks_since_arm % self._td_every == 0
+            out = self.controller.update(self._eta_ref, eta, sigma, td_due, self._saturated)
+            u = out.u_D
+            j = self._j_nominal
+            torque = (j[0] * u[0], j[1] * u[1], j[2] * u[2])
+            omega_cmd, self._saturated = self.mixer.mix(torque, self.thrust_N)
+            af.step(omega_cmd, t_s, TICK_S)
+            self._ticks_since_arm += 1
+        else:
+            eta, sigma = truth_eta, truth_sigma
+            out = _ZERO_OUTPUT
+        self._last_output = out
+        rec = TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, truth_eta, truth_sigma,
+                         af.omega_rotor(), af.dist_torque_Nm(), self.armed and self._saturated[2])
+        if self._fault_events:
+            rec.events = tuple(self._fault_events)
+            self._fault_events.clear()
+        self._last_record = rec
+        self.t_ns += TICK_NS
+        return rec
