@@ -160,8 +160,10 @@ def _phase(sitl_addr: tuple[str, int], seconds: float, record_dir: Path | None, 
                               "--relay-out", str(relay_out)], stdout=subprocess.PIPE, text=True)
     line = relay.stdout.readline()
     port = int(line.split()[-1])
+    from runtime.realtime_policy import RealtimePolicy
+
     cfg = SessionConfig(connection=f"udpout:127.0.0.1:{port}", timesync_period_s=0.1,
-                        gil_switch_interval_s=switch_interval_s, streamer_fifo_priority=fifo)
+                        realtime=RealtimePolicy(switch_interval_s=switch_interval_s, streamer_fifo_priority=fifo))
     session = GcsSession(cfg)
     att_ns: list[int] = []
     session.link.add_message_listener(
@@ -328,11 +330,12 @@ def main(argv=None) -> int:
         extra = ["--stats-json", str(stats_json)] + (["--realtime"] if args.sitl_realtime else [])
         sitl = EmbeddedSitl(log_dir=tmpd, extra_args=extra)
         with sitl:
-            from gcs.engine.session import SessionConfig
+            from runtime.realtime_policy import RealtimePolicy
 
-            sw = SessionConfig().gil_switch_interval_s if args.switch_interval_us is None \
+            gcs_policy = RealtimePolicy.ground_station()  # what `gcs fly` runs with
+            sw = gcs_policy.switch_interval_s if args.switch_interval_us is None \
                 else args.switch_interval_us * 1e-6
-            fifo = SessionConfig().streamer_fifo_priority if args.fifo is None else (args.fifo or None)
+            fifo = gcs_policy.streamer_fifo_priority if args.fifo is None else (args.fifo or None)
             main_fig = _phase(sitl.address, args.seconds, tmpd, "recorder", sw, fifo)
             base_fig = _phase(sitl.address, base_s, None, "no-recorder", sw, fifo) if base_s > 0 else None
             main_fig["switch_interval_us"] = round(sw * 1e6, 3) if sw else None

@@ -244,10 +244,18 @@ def phase_tui(sitl_port: int, scenario: Path, seconds: float, size: tuple[int, i
     from gcs.tui.app import GroundStationApp
 
     relay = Relay(sitl_port)
+    from runtime.priority import ENGINE_THREAD_FIFO
+    from runtime.realtime_policy import ENGINE_STREAMER_FIFO, RealtimePolicy
+
     # switch_s: the engine's GIL switch interval (None: Python's 5 ms); SESSION_DEFAULT: the
-    # session's own (SessionConfig, 0.1 ms), what `gcs` and `gcs fly` run with
-    kw = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False,
-              session_config={} if switch_s is SESSION_DEFAULT else {"gil_switch_interval_s": switch_s})
+    # ground station's policy (RealtimePolicy.ground_station, 0.1 ms), what `gcs` and `gcs fly` run with
+    kw: dict = dict(connection=f"udpout:127.0.0.1:{relay.port}", lockstep=False)
+    if switch_s is not SESSION_DEFAULT:  # the child's threads as ProcessEngine's engine_fifo says, never the UI's
+        fifo = (priority or {}).get("engine_fifo", ENGINE_THREAD_FIFO) if child else None
+        kw["session_config"] = {"realtime": RealtimePolicy(switch_interval_s=switch_s, thread_fifo_priority=fifo,
+                                                           streamer_fifo_priority=ENGINE_STREAMER_FIFO)}
+    elif not child:  # what `gcs` runs with its engine in-process (the child has its own)
+        kw["realtime"] = RealtimePolicy.ground_station(None)
     if child:
         eng = ProcessEngine(**(priority or {}), **kw)
     else:

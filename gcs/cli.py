@@ -63,6 +63,11 @@ class FlightFailed(Exception):
     """The vehicle or the flight failed: reported on stderr with exit code 1."""
 
 
+class FlightCutShort(FlightFailed):
+    """A flight that armed and then failed (the vehicle stopped answering, ...): its table from
+    the recording is still shown, marked not complete, and then the one line, exit code 1."""
+
+
 # --- the options -----------------------------------------------------------------------------
 
 TUI = "tui"  #: `gcs` with no sub-command
@@ -112,6 +117,10 @@ OPTIONS: tuple[Option, ...] = (
     Option(("--no-record",), _LINKED, False,
            {"action": "store_true", "help": "keep no recording (TUI: R starts one; fly/compare: the table is "
                                             "computed from a temporary one, deleted afterwards)"}),
+    Option(("--scenario-dir",), frozenset({TUI}), None,
+           {"action": "append", "metavar": "DIR", "dest": "scenario_dir",
+            "help": "a folder whose .toml scenarios the TUI and its Foxglove clients may start (repeatable; "
+                    "default scenarios/ of the current directory); other paths are refused unread"}),
     Option(("--scenario",), _FLIGHTS, None,
            {"metavar": "NAME|FILE", "help": "paper-1, paper-2, paper-3 or a scenario .toml file (required)"}),
     Option(("--baselines",), _FLIGHTS, "paper",
@@ -227,10 +236,36 @@ def build_parser() -> argparse.ArgumentParser:
 POSITIONALS = ("log", "tlog", "logs")
 
 
+def _refuse_unknown_option(argv: Sequence[str]) -> None:
+    """UsageError for a `--word` that is no option of gcs, with the closest one (`--scenaro`: did you
+    mean --scenario?), before argparse would say something else (a required option missing)."""
+    from protocol.suggest import did_you_mean
+
+    takes_value = {f: o.action not in ("store_true", "store_false", "count") for o in OPTIONS for f in o.flags}
+    known = {*takes_value, "--help", "--version"}
+    words = list(argv)
+    i = 0
+    while i < len(words):
+        word = words[i]
+        i += 1
+        if word == "--":
+            return
+        if not word.startswith("--"):
+            continue
+        flag, eq, _ = word.partition("=")
+        if flag not in known:
+            hint = did_you_mean(flag, known, n=1)
+            raise UsageError(f"unknown option {flag}" + (f": {hint}" if hint else " (see `gcs --help`)"))
+        if takes_value.get(flag) and not eq:
+            i += 1  # its value, whatever it looks like
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """Parse and merge: each option's value whether given before or after the sub-command
     (repeatable ones from both places, in order), its default when absent. UsageError for an
-    option that does not apply to the sub-command or a required one missing."""
+    option that does not apply to the sub-command or a required one missing, or an unknown one
+    (with the closest option's name)."""
+    _refuse_unknown_option(sys.argv[1:] if argv is None else argv)
     ns = build_parser().parse_args(argv)
     command = ns.command or TUI
     shown = "gcs" if command == TUI else f"gcs {command}"
@@ -337,7 +372,11 @@ def _parse_params(items: Sequence[str]) -> dict[str, float]:
             spec(name)
             out[name] = float(value)
         except ParamError as exc:
-            raise UsageError(f"--param {item!r}: {exc}") from None
+            from protocol.params import param_specs
+            from protocol.suggest import did_you_mean
+
+            hint = did_you_mean(name, (p.name for p in param_specs())) if f"parameter {name!r}" in str(exc) else ""
+            raise UsageError(f"--param {item!r}: {exc}" + (f"; {hint}" if hint else "")) from None
         except ValueError:
             raise UsageError(f"--param {item!r}: {value!r} is not a number") from None
     return out
@@ -408,7 +447,7 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
     from gcs.embedded import EmbeddedSitlError
     from gcs.engine.session import GcsSession, SessionConfig
     from gcs.link import LinkConfigError
-    from runtime.priority import ENGINE_THREAD_FIFO
+    from runtime.realtime_policy import RealtimePolicy
 
     with contextlib.ExitStack() as stack:
         connection = args.connect
@@ -424,7 +463,7 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
             stack.callback(_say_onboard_logs, sitl, err)
         session = GcsSession(SessionConfig(connection=connection, lockstep=args.lockstep,
                                            signing_key=inputs.signing_key, target_system=args.target_system,
-                                           thread_fifo_priority=ENGINE_THREAD_FIFO))
+                                           realtime=RealtimePolicy.ground_station()))
         if inputs.foxglove is not None:  # attached before the link starts: every frame is served
             _serve_foxglove(stack, session, inputs.foxglove, args, err)
         try:
@@ -434,6 +473,9 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
         stack.callback(session.close)
         if first_recording is not None:
             session.start_recording(*first_recording)
+        if sitl is None:  # --connect: say at once what it waits for (a port with nothing there is silent)
+            _say(err, f"waiting for a vehicle on {connection} (up to {args.vehicle_timeout:g} s; "
+                      "--vehicle-timeout S) ...")
         if not session.wait_vehicle(args.vehicle_timeout):
             raise FlightFailed(f"{session.link.state_text()[1]}: giving up after {args.vehicle_timeout:g} s "
                                f"(--vehicle-timeout S waits longer)")
@@ -441,7 +483,7 @@ def _vehicle_session(args: argparse.Namespace, inputs: FlightInputs, first_recor
         refusal = identity.refusal() if identity is not None else None
         if refusal is not None:
             raise FlightFailed(f"{refusal}; `gcs {args.command}` flies only the rdcdrc SITL")
-        stack.callback(_say_link_counts, session, err)
+        stack.callback(_say_link_counts, session, err, getattr(args, "link", None) or "")
         yield session
 
 
@@ -477,8 +519,13 @@ def _serve_foxglove(stack: contextlib.ExitStack, session: Any, address: Any, arg
 
 
 def _say_onboard_logs(sitl: Any, err: Any) -> None:
+    stopped = sitl.onboard_log_errors()
     for p in sitl.onboard_logs():
-        _say(err, f"onboard log: {p}")
+        if stopped:  # not whole: the SITL said so (its STATUSTEXT is in the recording too)
+            _say(err, f"onboard log: {p} (incomplete: {stopped[0]}; logging stopped there, the file may end "
+                      f"without a footer: `gcs recover {p}`)")
+        else:
+            _say(err, f"onboard log: {p}")
 
 
 def _say(err: Any, text: str) -> None:
@@ -489,12 +536,31 @@ def _say(err: Any, text: str) -> None:
               highlight=False)
 
 
-def _say_link_counts(session: Any, err: Any) -> None:
-    """After the flights: what the link carried that was not the vehicle's good frames, and who else was heard."""
+def _make_sure_disarmed(session: Any) -> str:
+    """A flight given up: the disarm sent with retries until a HEARTBEAT says so (gcs.commands.ensure_disarmed),
+    in words: that the vehicle is disarmed, or plainly that it may still be armed."""
+    from gcs.commands import ensure_disarmed
+
+    session.stop_streaming()
+    return ensure_disarmed(session.link).text
+
+
+def _say_link_counts(session: Any, err: Any, profile: str = "") -> None:
+    """After the flights: the link as it was (what the GCS sent and yielded, what the vehicle accepted,
+    the control plane's retries; docs/link-gcs.md), what it carried that was not the vehicle's good
+    frames, and who else was heard."""
+    from gcs.engine.stats import ControlPlaneFigures, flight_link_lines
+
     h = session.link.health()
-    seen = h.view.describe()  # the link as it is (docs/link-gcs.md); '' when nothing was measured
-    if seen:
-        _say(err, f"link: {seen}")
+    link = session.link
+    n_cmd, att_cmd, lost_cmd = link.commands.exchanges()
+    sets = list(link.params.set_history)
+    srtt = link.rtt.srtt_s
+    control = ControlPlaneFigures(n_cmd + len(sets), att_cmd + sum(a for a, _ in sets),
+                                  lost_cmd + sum(1 for _, ok in sets if not ok),
+                                  None if srtt is None else srtt * 1e3)
+    for line in flight_link_lines(h.view, session.streamer.stats(), control, profile=profile):
+        _say(err, line)
     counts = h.counters.describe()
     if counts:
         _say(err, f"gcs: warning: the link carried {counts} (counted and ignored; the vehicle's own frames were kept)")
@@ -556,10 +622,12 @@ def _seed(params: dict[str, float]) -> int | None:
 
 
 def _fly_one(session: Any, args: argparse.Namespace, inputs: FlightInputs, controller: str, path: Path,
-             err: Any) -> bool:
+             err: Any, sitl: Any = None) -> bool:
     """One flight into one recording (closed at the end; started here unless it already runs at
     `path`); returns whether the recording is whole. A failing recording is reported and the
-    flight goes on."""
+    flight goes on. A flight that armed and failed raises FlightCutShort once its recording is
+    closed; the vehicle is watched while it flies (`session.check_vehicle`: its process `sitl`
+    gone, or no frame for --vehicle-timeout, ends the flight there)."""
     from gcs.engine.player import FlightInfo, FlightState
 
     rec = session.recorder
@@ -573,12 +641,17 @@ def _fly_one(session: Any, args: argparse.Namespace, inputs: FlightInputs, contr
         info = FlightInfo(controller=controller, preset=args.baselines, seed=_seed(params),
                           scenario_toml=inputs.scenario_toml)
         player = session.fly(inputs.scenario, info)
-        _show_progress(session, player, f"{inputs.scenario.name} {controller.upper()}", err, args.no_progress)
+        _show_progress(session, player, f"{inputs.scenario.name} {controller.upper()}", err, args.no_progress,
+                       watch=lambda: session.check_vehicle(args.vehicle_timeout,
+                                                           sitl.exit_reason() if sitl is not None else None))
         progress = session.wait_flight(10.0)
         if progress is None or progress.state is not FlightState.DONE:
-            hint = session.link.no_answer_hint()
-            raise FlightFailed(f"flight {inputs.scenario.name}/{controller} failed: "
-                               f"{progress.error if progress else 'no flight'}" + (f"; {hint}" if hint else ""))
+            gone = sitl.exit_reason() if sitl is not None else None
+            hint = None if gone is not None else session.link.no_answer_hint()  # no process: nothing armed
+            failed = FlightCutShort if player.arm_time_boot_ms is not None else FlightFailed
+            raise failed(f"flight {inputs.scenario.name}/{controller} failed: "
+                         f"{progress.error if progress else 'no flight'}" + (f"; {hint}" if hint else "")
+                         + (f"; {_make_sure_disarmed(session)}" if gone is None else ""))
     finally:
         stats = session.stop_recording()
     error = (stats or {}).get("error")
@@ -599,15 +672,18 @@ def _shown(ev: Any) -> bool:
         RecorderError,
         StatusText,
         VehicleFound,
+        VehicleLost,
     )
 
     if isinstance(ev, StatusText):
         return ev.severity <= 4
     return isinstance(ev, (LinkLost, LinkRegained, LinkFault, CommandFailed, ParamRefused, RecorderError,
-                           VehicleFound, FailsafeChanged))
+                           VehicleFound, FailsafeChanged, VehicleLost))
 
 
-def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool) -> None:
+def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool,
+                   watch: Any = None) -> None:
+    """The flight's progress bar until it ends; `watch()` is called every 0.1 s (the vehicle's watchdog)."""
     from rich.progress import BarColumn, Progress, TextColumn
 
     from runtime.stop_flag import StopFlag
@@ -640,6 +716,8 @@ def _show_progress(session: Any, player: Any, label: str, err: Any, quiet: bool)
             while not player.wait(0.1):
                 if interrupted.is_set():
                     raise KeyboardInterrupt
+                if watch is not None:
+                    watch()
                 if quiet:
                     continue
                 now = time.monotonic()
@@ -686,8 +764,43 @@ def _error_stats(run: Any) -> Any:
     return ErrorStats(axes(MAX_ABS_ERROR_DEG), axes(RMS_ERROR_DEG), run.metrics.samples)
 
 
-def format_run_table(run: Any, title: str = "") -> str:
-    """Max |error| and RMS per axis of one run, degrees."""
+def _onboard_max_deg(sitl: Any, run: Any) -> tuple[float, float, float] | None:
+    """The onboard log's max |error| per axis of the last flight, when the run's table rests on sparse
+    telemetry and the embedded SITL's log is at hand (the child is stopped first: its log is closed)."""
+    from protocol.metrics import sparse_telemetry_note
+
+    if sitl is None or not sparse_telemetry_note(run.metrics.samples, run.armed_s):
+        return None
+    from gcs.flights import SOURCE_ONBOARD, flight_result
+    from gcs.report.onboard import flights_from_onboard
+    from protocol.results import MAX_ABS_ERROR_DEG
+
+    sitl.stop()
+    logs = sitl.onboard_logs()
+    try:
+        flights = flights_from_onboard(logs[-1]) if logs else []
+    except Exception:  # noqa: BLE001 - an onboard log that cannot be read: the note goes without its figure
+        return None
+    if not flights:
+        return None
+    v = flight_result(flights[-1], SOURCE_ONBOARD).metrics.get(MAX_ABS_ERROR_DEG)
+    vals = [x for x in (v.as_tuple() if v is not None else ()) if x is not None]
+    if len(vals) != 3:
+        return None
+    return (float(vals[0]), float(vals[1]), float(vals[2]))
+
+
+def _sparse_note(run: Any) -> str:
+    """The sparse-telemetry note of a run (protocol.metrics.sparse_telemetry_note; '' when dense)."""
+    from protocol.metrics import sparse_telemetry_note
+
+    return sparse_telemetry_note(run.metrics.samples, run.armed_s)
+
+
+def format_run_table(run: Any, title: str = "", onboard_max_deg: tuple[float, float, float] | None = None) -> str:
+    """Max |error| and RMS per axis of one run, degrees; a note beside it when it rests on sparse
+    telemetry (protocol.metrics.sparse_telemetry_note), with the onboard log's figure when given."""
+    from protocol.metrics import sparse_telemetry_note
     from protocol.results import AXIS_NAMES
 
     st = _error_stats(run)
@@ -697,6 +810,19 @@ def format_run_table(run: Any, title: str = "") -> str:
         lines.append(f"{name:<8}{_f(st.max_deg[ax]):>15}{_f(st.rms_deg[ax]):>12}")
     lines.append(f"({st.samples} ATTITUDE samples over {run.armed_s:g} s since arming"
                  f"{'' if run.complete else '; the flight did not complete'})")
+    note = sparse_telemetry_note(st.samples, run.armed_s, onboard_max_deg=onboard_max_deg)
+    if note:
+        lines.append(f"note: {note}")
+    if run.faults:
+        lines.append(_faults_text(run))
+    return "\n".join(lines)
+
+
+def _faults_text(run: Any) -> str:
+    """A run's faults (protocol.results.Fault), one a line, and the notes its telemetry gaps put beside the figures."""
+    lines = ["faults (the figures above do not show them):"]
+    lines += [f"  {f.describe()}" for f in run.faults]
+    lines += [f"  note: {n}" for n in run.notes if n.startswith("telemetry gap")]
     return "\n".join(lines)
 
 
@@ -750,9 +876,13 @@ def _fly(args: argparse.Namespace, sitl: Any, controller: str, inputs: FlightInp
     with _recording_folder(args) as folder:
         path = Path(args.record_path) if args.record_path and not args.no_record else timestamped_log_path(folder,
                                                                                                              "gcs")
+        cut: FlightCutShort | None = None
         with _vehicle_session(args, inputs, (path, _flight_metadata(args, inputs, controller)), err,
                               sitl) as session:
-            recorded = _fly_one(session, args, inputs, controller, path, err)
+            try:
+                recorded = _fly_one(session, args, inputs, controller, path, err, sitl)
+            except FlightCutShort as exc:  # the table of what was flown, then the one line
+                cut, recorded = exc, True
         if not recorded:
             raise FlightFailed(f"the flight completed but its recording {path} failed: no error table")
         runs = runs_from_recording(path)
@@ -761,10 +891,13 @@ def _fly(args: argparse.Namespace, sitl: Any, controller: str, inputs: FlightInp
     run = runs[-1]
     mode = "lockstep" if args.lockstep else "real time"
     human = format_run_table(run, f"{inputs.scenario.name} / {controller.upper()} ({mode}, baselines "
-                                  f"{args.baselines}): tracking error from the recording")
+                                  f"{args.baselines}): tracking error from the recording",
+                             onboard_max_deg=_onboard_max_deg(sitl, run))
     human += "\n\n" + format_metrics_table({controller: run.metrics}, "Every metric the telemetry gives:")
     human += "\nrecording: " + ("none (--no-record)" if args.no_record else str(path))
     _write_results(args, [run], human, err)
+    if cut is not None:
+        raise FlightFailed(str(cut))
     return EXIT_OK
 
 
@@ -787,11 +920,18 @@ def _compare(args: argparse.Namespace, sitl: Any, controllers: list[str], inputs
         first = timestamped_log_path(folder, "gcs")
         with _vehicle_session(args, inputs, (first, _flight_metadata(args, inputs, controllers[0])), err,
                               sitl) as session:
+            cut: FlightCutShort | None = None
             for i, ctrl in enumerate(controllers):
                 path = first if i == 0 else timestamped_log_path(folder, "gcs")
-                if not _fly_one(session, args, inputs, ctrl, path, err):
+                try:
+                    recorded = _fly_one(session, args, inputs, ctrl, path, err, sitl)
+                except FlightCutShort as exc:  # the tables of what was flown, then the one line
+                    cut, recorded = exc, True
+                if not recorded:
                     raise FlightFailed(f"the {ctrl} flight's recording {path} failed: no table")
                 paths[ctrl] = path
+                if cut is not None:
+                    break
         for ctrl, path in paths.items():
             found = runs_from_recording(path)
             if not found:
@@ -803,9 +943,14 @@ def _compare(args: argparse.Namespace, sitl: Any, controllers: list[str], inputs
     human = format_table({c: _error_stats(r) for c, r in runs.items()}, scenario.paper_max_error_deg or None, title)
     human += "\n\n" + format_metrics_table({c: r.metrics for c, r in runs.items()},
                                           "Every metric the telemetry gives:")
+    human += "".join(f"\n{ctrl.upper()}: " + _faults_text(r) for ctrl, r in runs.items() if r.faults)
+    human += "".join(f"\n{ctrl.upper()}: note: {note}" for ctrl, r in runs.items()
+                     if (note := _sparse_note(r)))
     for ctrl, path in paths.items():
         human += f"\nrecording {ctrl}: " + ("none (--no-record)" if args.no_record else str(path))
     _write_results(args, list(runs.values()), human, err)
+    if cut is not None:
+        raise FlightFailed(str(cut))
     return EXIT_OK
 
 
@@ -922,6 +1067,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return _COMMANDS[args.command](args)
+    except ModuleNotFoundError as exc:  # an optional part of the install (runtime.extras) missing: one line
+        from runtime.extras import missing_extra_line
+
+        line = missing_extra_line(f"gcs {args.command or ''}".rstrip(), exc)
+        if line is None:
+            raise
+        sys.stderr.write(f"{line}\n")
+        return EXIT_USAGE
     except UsageError as exc:
         sys.stderr.write(f"gcs: error: {exc}\n")
         return EXIT_USAGE

@@ -20,8 +20,11 @@ The child never outlives its parent:
   SIGTERM, on which the SITL closes its onboard log, then SIGKILL after `stop_timeout_s`.
 
 The child's stdout and stderr are drained on threads into the log (the last lines are
-kept for error messages). `set_parent_death_signal()` is the same PR_SET_PDEATHSIG for a
-process that starts itself some other way (the TUI's engine child).
+kept for error messages; a stderr line saying its onboard log stopped is kept in
+`onboard_log_errors()`). `exit_reason()` says why a child that is gone went (a signal, an
+exit code): the ground station ends a flight whose vehicle process exited.
+`set_parent_death_signal()` is the same PR_SET_PDEATHSIG for a process that starts itself
+some other way (the TUI's engine child).
 """
 
 from __future__ import annotations
@@ -46,8 +49,12 @@ log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1
 _LISTEN_RE = re.compile(r"listening on\s+(\S+):(\d+)")
+#: the reason in the SITL's "onboard log PATH: REASON; logging stopped"
+_LOG_STOPPED_RE = re.compile(r"onboard log \S+\.mcap: (.*)$")
 #: the onboard log's file names (sitl-<UTC time>.mcap)
 ONBOARD_LOG_GLOB = "sitl-*.mcap"
+#: how the SITL's stderr line ends when its onboard log stops (sitl/onboard/log.py)
+ONBOARD_LOG_STOPPED_MARK = "; logging stopped"
 
 
 class EmbeddedSitlError(RuntimeError):
@@ -111,6 +118,7 @@ class EmbeddedSitl:
         self._threads: list[threading.Thread] = []
         self._logs_before: set[Path] = set()
         self._spawned_at = 0.0
+        self._log_stopped: list[str] = []
 
     def command_line(self) -> list[str]:
         cmd = [self.python, "-m", "sitl", "--listen", f"{self.host}:{self.port}"]
@@ -198,6 +206,10 @@ class EmbeddedSitl:
         for line in stream:
             line = line.rstrip("\n")
             self._lines.append(line)
+            if name == "stderr" and ONBOARD_LOG_STOPPED_MARK in line:
+                said = line.split(ONBOARD_LOG_STOPPED_MARK)[0]
+                m = _LOG_STOPPED_RE.search(said)
+                self._log_stopped.append(m.group(1) if m else said)
             if not self._listen.is_set() and name == "stdout":
                 m = _LISTEN_RE.search(line)
                 if m:
@@ -211,6 +223,25 @@ class EmbeddedSitl:
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def exit_reason(self) -> str | None:
+        """Why the child is gone, in words ("was killed by signal 9 (SIGKILL)", "exited with code 1");
+        None while it runs (or before it started)."""
+        proc = self.proc
+        code = proc.poll() if proc is not None else None
+        if code is None:
+            return None
+        if code < 0:
+            try:
+                name = signal.Signals(-code).name
+            except ValueError:
+                name = "an unknown signal"
+            return f"was killed by signal {-code} ({name})"
+        return f"exited with code {code}"
+
+    def onboard_log_errors(self) -> list[str]:
+        """What the child said on stderr when its onboard log stopped (empty: it did not)."""
+        return list(self._log_stopped)
 
     def terminate(self) -> None:
         """Ask the child to stop (SIGTERM) without waiting: several children close their onboard

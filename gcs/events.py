@@ -59,6 +59,17 @@ class LinkRegained(GcsEventBase):
 
 
 @dataclass(frozen=True, slots=True)
+class VehicleLost(GcsEventBase):
+    """The vehicle stopped answering during a flight: no frame from it for the vehicle timeout, or
+    its process (the embedded SITL) exited. The flight is ended there, not complete."""
+
+    kind: ClassVar[str] = "vehicle_lost"
+    silence_s: float = 0.0
+    #: why: "no frame for 15 s", "the SITL process was killed by signal 9 (SIGKILL)", ...
+    reason: str = ""
+
+
+@dataclass(frozen=True, slots=True)
 class LinkFault(GcsEventBase):
     """A send or receive failure of the ground station's own socket, or a lockstep resend."""
 
@@ -75,7 +86,7 @@ class StatusText(GcsEventBase):
 
 @dataclass(frozen=True, slots=True)
 class FailsafeChanged(GcsEventBase):
-    """The vehicle's failsafe state, from HEARTBEAT system_status and custom_mode bits."""
+    """The vehicle's failsafe state, from HEARTBEAT system_status and SYS_STATUS health bits."""
 
     kind: ClassVar[str] = "failsafe"
     active: bool = False
@@ -226,7 +237,7 @@ class RecorderError(GcsEventBase):
 
 
 GcsEvent = (
-    VehicleFound | LinkLost | LinkRegained | LinkFault | StatusText | FailsafeChanged | LinkStats
+    VehicleFound | LinkLost | LinkRegained | VehicleLost | LinkFault | StatusText | FailsafeChanged | LinkStats
     | ParamChanged | ParamRefused | ManualCommand | CommandFailed
     | Armed | Disarmed | ScenarioStarted | ScenarioEventSent | ScenarioEnded | RecorderError
 )

@@ -29,19 +29,34 @@ flight's samples from arming, each vehicle time once).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from gcs.events import CommandFailed, GcsEventBase, LinkLost, LinkRegained, StatusText, VehicleLost
+from protocol.link import TELEMETRY_PERIOD_NS
 from protocol.mapping import QuaternionError, checked_quat_to_euler
-from protocol.results import FlightSeries, RunResult, flight_metrics, run_name
+from protocol.results import (
+    FAULT_EVENT_REFUSED,
+    FAULT_LINK_LOST,
+    FAULT_ONBOARD_LOG_STOPPED,
+    FAULT_STALL,
+    FAULT_TELEMETRY_GAP,
+    FAULT_VEHICLE_LOST,
+    Fault,
+    FlightSeries,
+    RunResult,
+    flight_metrics,
+    run_name,
+)
 from protocol.scenario import Scenario
 
-__all__ = ["Flight", "FlightSamples", "HeldSetpoints", "Trace", "flight_result",
-           "held_setpoints", "hold_at", "is_step_scenario", "setpoint_euler_rad",
-           "window_trace", "SOURCE_TELEMETRY", "SOURCE_ONBOARD"]
+__all__ = ["Flight", "FlightSamples", "HeldSetpoints", "TelemetryGap", "Trace", "flight_result",
+           "held_setpoints", "hold_at", "is_step_scenario", "setpoint_euler_rad", "telemetry_gaps",
+           "gap_faults", "event_faults", "flight_faults", "ONBOARD_LOG_STOPPED_TEXT", "window_trace",
+           "SOURCE_TELEMETRY", "SOURCE_ONBOARD"]
 
 SOURCE_TELEMETRY = "telemetry"
 SOURCE_ONBOARD = "onboard"
@@ -134,6 +149,8 @@ class Flight:
     telemetry: FlightSamples | None = None
     onboard: FlightSamples | None = None
     notes: tuple[str, ...] = ()
+    #: what happened to the flight (protocol.results.Fault), in time order
+    faults: tuple[Fault, ...] = ()
 
     @property
     def armed_s(self) -> float:
@@ -279,5 +296,168 @@ def flight_result(flight: Flight, source: str | None = None, name: str | None = 
     return RunResult(name=name or run_name(flight.scenario, flight.controller), scenario=flight.scenario,
                      controller=flight.controller, preset=flight.preset, seed=flight.seed, source=src,
                      armed_s=flight.armed_s, complete=flight.complete, metrics=flight_metrics(flight.series(src)),
-                     notes=flight.notes)
+                     notes=flight.notes, faults=flight.faults)
 
+
+# --- gaps in a flight's telemetry: a stalled vehicle, a silent link ----------------------------
+
+#: a gap is more than this many telemetry bundle periods without an ATTITUDE sample
+GAP_PERIODS = 3
+BUNDLE_PERIOD_NS = TELEMETRY_PERIOD_NS
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryGap:
+    """A gap in a flight's telemetry: the vehicle time (ns since boot) and wall time (ns since the
+    epoch) of the sample before it and of the one after; clock_shift_ns how much further behind
+    the wall clock the vehicle's clock is after it than before (the least delayed sample of
+    the stretch on each side: 0 for frames lost or a ground station that paused, the
+    stall's length for a vehicle whose clock stopped, negative for one that jumped ahead)."""
+
+    vehicle_before_ns: int
+    vehicle_after_ns: int
+    wall_before_ns: int
+    wall_after_ns: int
+    clock_shift_ns: int = 0
+
+    @property
+    def wall_s(self) -> float:
+        return (self.wall_after_ns - self.wall_before_ns) / 1e9
+
+    @property
+    def vehicle_s(self) -> float:
+        return (self.vehicle_after_ns - self.vehicle_before_ns) / 1e9
+
+    @property
+    def stalled(self) -> bool:
+        """The vehicle's clock did not move with the wall clock (stopped, or jumped ahead)."""
+        return abs(self.clock_shift_ns) > GAP_PERIODS * BUNDLE_PERIOD_NS
+
+
+def telemetry_gaps(vehicle_ns: np.ndarray, wall_ns: np.ndarray, *, lockstep: bool,
+                   period_ns: int = BUNDLE_PERIOD_NS, periods: int = GAP_PERIODS) -> list[TelemetryGap]:
+    """The gaps of a flight's telemetry (samples sorted by vehicle time, wall ns when each
+    arrived): more than `periods` bundle periods between two samples on the vehicle clock (frames
+    lost, or the vehicle's clock jumped), or (real time only: a lockstep vehicle's clock waits for
+    the ground station by design) on the wall clock with the vehicle's clock behind by as much
+    after it (a stalled vehicle; a ground station that paused has the frames it missed queued,
+    its clock offset unchanged: no gap). The period is the longer of `period_ns` and the
+    samples' median spacing."""
+    v = np.asarray(vehicle_ns, dtype=np.int64)
+    w = np.asarray(wall_ns, dtype=np.int64)
+    if len(v) < 2:
+        return []
+    dv, dw = np.diff(v), np.diff(w)
+    # a vehicle asked for a slower ATTITUDE (MAV_CMD_SET_MESSAGE_INTERVAL) has a longer period
+    moving = dv[dv > 0]
+    limit = periods * max(period_ns, int(np.median(moving)) if len(moving) else 0)
+    lag = w - v  # how far the vehicle's clock is behind the wall clock, plus each frame's delay
+    cand = np.nonzero((dv > limit) | ((dw > limit) if not lockstep else False))[0]
+    bounds = [0, *(int(i) + 1 for i in cand), len(v)]
+    out = []
+    for k, i in enumerate(cand):
+        shift = 0
+        if not lockstep:  # the least delayed frame of the stretch on each side gives the clock offset
+            shift = int(lag[bounds[k + 1]:bounds[k + 2]].min() - lag[bounds[k]:bounds[k + 1]].min())
+        if dv[i] <= limit and abs(shift) <= limit:
+            continue  # the ground station paused: the vehicle's frames waited for it
+        out.append(TelemetryGap(int(v[i]), int(v[i + 1]), int(w[i]), int(w[i + 1]), shift))
+    return out
+
+
+def gap_faults(gaps: list[TelemetryGap], arm_ns: int) -> tuple[list[Fault], list[str]]:
+    """The faults of a flight's telemetry gaps and the note each puts beside the figures."""
+    faults, notes = [], []
+    for g in gaps:
+        at_s = (g.vehicle_before_ns - arm_ns) / 1e9
+        if g.stalled:
+            how = "stopped" if g.clock_shift_ns > 0 else "jumped"
+            text = (f"the vehicle's clock {how}: {g.vehicle_s:.2f} s of vehicle time over {g.wall_s:.2f} s of "
+                    "wall time without telemetry")
+            faults.append(Fault(FAULT_STALL, text, at_s, g.wall_before_ns, g.wall_s))
+        else:
+            text = f"no telemetry for {g.vehicle_s:.2f} s of vehicle time"
+            faults.append(Fault(FAULT_TELEMETRY_GAP, text, at_s, g.wall_before_ns, g.vehicle_s))
+        notes.append(f"telemetry gap {max(g.wall_s, g.vehicle_s):.1f} s at {at_s:.1f} s ({text}): the "
+                     "telemetry figures exclude it" + ("; the setpoints are placed on the vehicle clock on each "
+                                                       "side of it separately" if g.stalled else ""))
+    return faults, notes
+
+
+
+
+# --- faults from the ground station's events ---------------------------------------------------
+
+#: how the vehicle's STATUSTEXT begins when its onboard log stops (docs/architecture.md, "Faults of a flight")
+ONBOARD_LOG_STOPPED_TEXT = "onboard log stopped"
+#: STATUSTEXT severities at or below this are errors (MAV_SEVERITY_ERROR = 3)
+_SEVERITY_ERROR = 3
+
+
+#: how far (ns) from a refused command's report the vehicle's STATUSTEXT saying why is looked for
+_REASON_WINDOW_NS = 2_000_000_000
+
+
+def _vehicle_reason(events: list[tuple[int, GcsEventBase]], wall_ns: int, kind: str) -> str | None:
+    """The vehicle's own words for refusing a scenario event of `kind` (its STATUSTEXT
+    `<kind> refused: ...`, near the report of the refusal), if it said any."""
+    for w, ev in events:
+        if (isinstance(ev, StatusText) and abs(w - wall_ns) <= _REASON_WINDOW_NS
+                and ev.text.lower().startswith(f"{kind} refused")):
+            return ev.text
+    return None
+
+
+def event_faults(events: list[tuple[int, GcsEventBase]], time_s: Callable[[int], float | None]) -> list[Fault]:
+    """The faults the ground station's events of one flight tell (events: (wall ns, event), in
+    order, those between its arming and its end): the vehicle lost, the link lost and regained, a
+    scenario event refused, the onboard log stopped. time_s(wall_ns): vehicle time since arming."""
+    out: list[Fault] = []
+    lost: tuple[int, LinkLost] | None = None
+    vehicle_lost = False
+    for wall, ev in events:
+        if isinstance(ev, VehicleLost):
+            vehicle_lost = True
+            out.append(Fault(FAULT_VEHICLE_LOST, ev.reason or ev.text, time_s(wall), wall, None))
+        elif isinstance(ev, LinkLost):
+            lost = (wall, ev)
+        elif isinstance(ev, LinkRegained) and lost is not None:
+            w0, l_ev = lost
+            silent_s = l_ev.silence_s + (wall - w0) / 1e9
+            start = w0 - int(l_ev.silence_s * 1e9)
+            out.append(Fault(FAULT_LINK_LOST, f"no frame from the vehicle for {silent_s:.2f} s, then regained",
+                             time_s(start), start, silent_s))
+            lost = None
+        elif isinstance(ev, CommandFailed) and ev.event is not None:
+            at = ev.at_s if ev.at_s is not None else time_s(wall)
+            why = _vehicle_reason(events, wall, ev.event)
+            out.append(Fault(FAULT_EVENT_REFUSED, ev.text + (f" ({why})" if why else ""), at, wall, None))
+        elif (isinstance(ev, StatusText) and ev.severity <= _SEVERITY_ERROR
+              and ev.text.lower().startswith(ONBOARD_LOG_STOPPED_TEXT)):
+            out.append(Fault(FAULT_ONBOARD_LOG_STOPPED, ev.text, time_s(wall), wall, None))
+    if lost is not None and not vehicle_lost:
+        w0, l_ev = lost
+        start = w0 - int(l_ev.silence_s * 1e9)
+        out.append(Fault(FAULT_LINK_LOST, f"{l_ev.text}; not regained before the flight ended", time_s(start),
+                         start, None))
+    return out
+
+
+def flight_faults(events: list[tuple[int, GcsEventBase]], arm_wall_ns: int | None, arm_ns: int,
+                  att_vehicle_ns: np.ndarray | None, att_wall_ns: np.ndarray | None, *,
+                  lockstep: bool) -> list[Fault]:
+    """A flight's faults while it is live (the TUI's last flight; a recording's are read by
+    gcs.report.recording): `event_faults` of its events (times from the wall clock since
+    arming) and `gap_faults` of its ATTITUDE samples (vehicle ns since boot, wall ns), in time order."""
+
+    def time_s(wall_ns: int) -> float | None:
+        return None if arm_wall_ns is None else (wall_ns - arm_wall_ns) / 1e9
+
+    faults = event_faults(events, time_s)
+    if att_vehicle_ns is not None and att_wall_ns is not None and len(att_vehicle_ns):
+        v = np.asarray(att_vehicle_ns).astype(np.int64)
+        w = np.asarray(att_wall_ns).astype(np.int64)
+        sel = v >= arm_ns
+        order = np.argsort(v[sel], kind="stable")
+        faults += gap_faults(telemetry_gaps(v[sel][order], w[sel][order], lockstep=lockstep), arm_ns)[0]
+    return sorted(faults, key=lambda f: f.wall_ns if f.wall_ns is not None else 0)

@@ -45,15 +45,16 @@ the bundles missing from the vehicle's 66 ms cadence, and the latency (TIMESYNC 
 the housekeeping thread emits them as a `LinkStats` event once a second (`stats_period_s`).
 
 Vehicle state comes from MAVLink fields, never from STATUSTEXT words: armed from HEARTBEAT
-base_mode, the failsafe and its causes from HEARTBEAT system_status and custom_mode
-(protocol.vehicle_state.failsafe_causes), kept in `LinkHealth.failsafe_causes`; a change
+base_mode, the flight mode from HEARTBEAT custom_mode (PX4's layout, protocol.vehicle_state.mode_name:
+`LinkHealth.flight_mode`), the failsafe from HEARTBEAT system_status (MAV_STATE_CRITICAL) and its
+causes from SYS_STATUS's health bits (protocol.vehicle_state.health_causes; a disarmed CRITICAL
+vehicle without one: the GCS heartbeat's disarm), kept in `LinkHealth.failsafe_causes`; a change
 raises `FailsafeChanged`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import logging
 import os
 import socket
@@ -66,10 +67,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.commands import CommandManager
+from gcs.commands import CommandManager, RoundTrip
 from gcs.events import (
     FailsafeChanged,
     GcsEventBase,
@@ -81,13 +81,17 @@ from gcs.events import (
     VehicleFound,
 )
 from gcs.params_cache import ParamsCache
-from protocol.framing import CRC_BYTES, HEADER_V2, SIGNATURE_BYTES, Frame, has_nonfinite, parse_bytes
+from protocol.framing import Frame, has_nonfinite, parse_bytes
 from protocol.link import GCS_COMPID, GCS_SYSID, TELEMETRY_PERIOD_NS, VEHICLE_COMPID, VEHICLE_SYSID
-from protocol.mavfast import FastMAVLink, pack_into
+from protocol.link_budget import LineShare, line_share
+from protocol.mavfast import FastMAVLink
+from protocol.mavfast import send as mavfast_send
+from protocol.signing import SignatureChecker, signing_timestamp_now
 from protocol.statustext import StatustextAssembler
 from protocol.telemetry import SETPOINT_RX_NAME
 from protocol.text_safety import is_safe, safe_text
-from protocol.vehicle_state import failsafe_causes
+from protocol.vehicle_state import GCS_HEARTBEAT_CAUSE, health_causes, mode_name
+from runtime.mavlink_env import mavlink2_environment, mavutil
 from runtime.signing_key import SigningKeyFileError, load_signing_key
 
 __all__ = ["DEFAULT_CONNECTION", "SIGNED_VEHICLE_HINT", "LinkClient", "LinkConfigError", "LinkCounters", "LinkHealth",
@@ -97,6 +101,10 @@ __all__ = ["DEFAULT_CONNECTION", "SIGNED_VEHICLE_HINT", "LinkClient", "LinkConfi
 log = logging.getLogger(__name__)
 
 DEFAULT_CONNECTION = "udpout:127.0.0.1:14560"
+#: a vehicle LINK_LOSS_PCT from which a command's first retry goes out early (gcs.commands)
+LOSSY_PCT = 5.0
+#: setpoints closer than this are a full-rate stream (the streamer yielding sends one every 100 ms)
+DENSE_GAP_NS = 50_000_000
 
 _UDP_PREFIXES = ("udp:", "udpin:", "udpout:", "udpbcast:")
 _TCP_PREFIXES = ("tcp:", "tcpin:")
@@ -157,11 +165,12 @@ def validate_connection_string(conn: str) -> None:
 def open_connection(conn: str, source_system: int = GCS_SYSID, source_component: int = GCS_COMPID):
     """A pymavlink connection speaking MAVLink 2 with the common dialect; LinkConfigError if it fails."""
     validate_connection_string(conn)
-    # mavutil picks the MAVLink 2 dialect module by this variable when the dialect is set.
-    os.environ["MAVLINK20"] = "1"
+    # mavutil picks the MAVLink 2 dialect module by MAVLINK20 when the dialect is set: in this block
+    # only, the process's environment is left as it was (runtime.mavlink_env)
     try:
-        c = mavutil.mavlink_connection(conn, source_system=source_system, source_component=source_component,
-                                       dialect="common", autoreconnect=False)
+        with mavlink2_environment():
+            c = mavutil().mavlink_connection(conn, source_system=source_system, source_component=source_component,
+                                             dialect="common", autoreconnect=False)
     except (OSError, ValueError) as exc:
         raise LinkConfigError(f"--connect {conn!r}: cannot open: {exc}") from None
     if getattr(c, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":
@@ -180,10 +189,6 @@ AUTOPILOT_NAMES = {mav.MAV_AUTOPILOT_PX4: "PX4", mav.MAV_AUTOPILOT_ARDUPILOTMEGA
 SIGNED_VEHICLE_HINT = "the vehicle signs its frames: give --signing-key FILE"
 #: bytes of socket receive buffer asked for (a burst of hostile datagrams must not push out the vehicle's)
 RCVBUF_BYTES = 4 * 1024 * 1024
-#: MAVLink signing timestamps count 10 us units from 2015-01-01 00:00:00 UTC
-SIGNING_EPOCH_UNIX_S = 1_420_070_400
-#: a new signed stream may start at most one minute (10 us units) behind our clock
-SIGNING_NEW_STREAM_WINDOW = 6_000_000
 
 
 def _a(name: str) -> str:
@@ -467,9 +472,11 @@ class LinkHealth:
     statustexts: int
     #: the vehicle's HEARTBEAT system_status (MAV_STATE), None before its first HEARTBEAT
     system_status: int | None = None
-    #: the active failsafe causes from the vehicle's HEARTBEAT (protocol.vehicle_state.FAILSAFE_BITS
-    #: names, e.g. ("setpoint_timeout",)); empty: none
+    #: the active failsafe causes (protocol.vehicle_state names, e.g. ("setpoint_timeout",)): HEARTBEAT
+    #: system_status CRITICAL, the cause from SYS_STATUS's health bits; empty: none
     failsafe_causes: tuple[str, ...] = ()
+    #: the flight mode from HEARTBEAT custom_mode (PX4's layout: "OFFBOARD", "STABILIZED"); "" before one
+    flight_mode: str = ""
     #: "waiting" (no vehicle yet), "connected" or "lost"; `state_text` says it in words
     state: str = "waiting"
     #: e.g. "waiting for a vehicle on udpout:127.0.0.1:14560 (no HEARTBEAT for 12 s)"
@@ -533,48 +540,26 @@ def _stats_text(v: LinkView) -> str:
 
 
 class SignatureCheck:
-    """Incoming MAVLink 2 signatures with one key: the digest, and a timestamp per (link id,
-    sysid, compid) stream that only moves on a good signature (so a forged frame can never
-    make the vehicle's next frames look like replays)."""
+    """Incoming MAVLink 2 signatures with one key: protocol.signing.SignatureChecker (the SITL's
+    endpoint checks with the same one: digest, and a timestamp per (link id, sysid, compid)
+    stream that only moves on a good signature), its verdict as True (good) or False."""
 
     def __init__(self, key: bytes) -> None:
-        self._key = bytes(key)
-        self._streams: dict[tuple[int, int, int], int] = {}
+        self._checker = SignatureChecker(key)
 
     def check(self, frame: bytes, sysid: int, compid: int, our_timestamp: int) -> bool:
-        if len(frame) < HEADER_V2 + CRC_BYTES + SIGNATURE_BYTES:
-            return False
-        link_id = frame[-13]
-        ts = int.from_bytes(frame[-12:-6], "little")
-        if hashlib.sha256(self._key + bytes(frame[:-6])).digest()[:6] != bytes(frame[-6:]):
-            return False
-        key = (link_id, sysid, compid)
-        last = self._streams.get(key)
-        if last is not None:
-            if ts <= last:
-                return False
-        elif ts + SIGNING_NEW_STREAM_WINDOW < our_timestamp:
-            return False
-        self._streams[key] = ts
-        return True
+        return self._checker.check(frame, sysid, compid, our_timestamp)[0] == SignatureChecker.OK
 
 
 # --- the client ----------------------------------------------------------------------------
 
 
 def _send(sender: Any, msg: mav.MAVLink_message) -> None:
-    """pymavlink's `MAVLink.send(msg)`, packing with protocol.mavfast.pack_into (the same bytes)."""
+    """pymavlink's `MAVLink.send(msg)`, packing as protocol.mavfast does (the same bytes)."""
     if not isinstance(sender, mav.MAVLink):
         sender.send(msg)  # a test's stand-in
         return
-    buf = pack_into(msg, sender)
-    sender.file.write(buf)
-    sender.seq = (sender.seq + 1) % 256
-    sender.total_packets_sent += 1
-    sender.total_bytes_sent += len(buf)
-    if (sender.send_callback is not None and sender.send_callback_args is not None
-            and sender.send_callback_kwargs is not None):
-        sender.send_callback(msg, *sender.send_callback_args, **sender.send_callback_kwargs)
+    mavfast_send(sender, msg)
 
 
 class LinkClient:
@@ -642,14 +627,23 @@ class LinkClient:
         self._assembler = StatustextAssembler()
         self._system_status: int | None = None
         self._failsafe: tuple[str, ...] = ()
+        self._health_causes: tuple[str, ...] = ()  # from the last SYS_STATUS
+        self._flight_mode = ""
         self._quiet = False
         self._telemetry = _Window(200)
         self._setpoints = _Window(4000)
         self._rtt_ms: deque[float] = deque(maxlen=300)
         self._timesync_sent: dict[int, int] = {}
         self._latest: dict[str, Any] = {}
-        self.commands = CommandManager(self.send, self._mono, hint=self.no_answer_hint)
-        self.params = ParamsCache(self.send, self._mono, self.target, hint=self.no_answer_hint)
+        # the round trip every retry waits on (gcs.commands.RoundTrip: TIMESYNC and first-attempt answers)
+        self.rtt = RoundTrip()
+        self._dense_sp_ns: int | None = None  # the last setpoint sent within DENSE_GAP_NS of the one before
+        self._last_sp_ns: int | None = None
+        self.commands = CommandManager(self.send, self._mono, hint=self.no_answer_hint, rtt=self.rtt,
+                                       line_hold_s=self.line_hold_s, measured=self.real_time_vehicle,
+                                       early_copy_s=self.early_copy_s)
+        self.params = ParamsCache(self.send, self._mono, self.target, hint=self.no_answer_hint, rtt=self.rtt,
+                                  line_hold_s=self.line_hold_s, measured=self.real_time_vehicle)
 
     def _reset_vehicle_state(self) -> None:
         self._last_rx_ns: int | None = None
@@ -767,7 +761,11 @@ class LinkClient:
             wall = self._wall()
             self._tx_frames += 1
         if msg.get_msgId() == mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
-            self._setpoints.add(self._mono())
+            now = self._mono()
+            self._setpoints.add(now)
+            if self._last_sp_ns is not None and now - self._last_sp_ns < DENSE_GAP_NS:
+                self._dense_sp_ns = now
+            self._last_sp_ns = now
         rec = self._recorder
         if rec is not None:
             rec.record("tx", msg, log_time_ns=wall)
@@ -775,13 +773,66 @@ class LinkClient:
             listener(msg, wall)
         return wall
 
-    def command(self, command: int, params=(), timeout_s: float = 0.5, retries: int = 3) -> Future:
-        """COMMAND_LONG to the vehicle; Future[CommandResult]."""
-        return self.commands.submit(command, params, self.target(), timeout_s, retries)
+    def command(self, command: int, params=(), timeout_s: float = 0.5, retries: int = 3,
+                total_s: float | None = None) -> Future:
+        """COMMAND_LONG to the vehicle; Future[CommandResult]. timeout_s: the least an attempt waits
+        (the measured round trip may make it longer, gcs.commands); total_s: a bound on the whole."""
+        return self.commands.submit(command, params, self.target(), timeout_s, retries, total_s)
 
-    def arm(self, arm: bool = True, timeout_s: float = 0.5, retries: int = 3) -> Future:
+    def arm(self, arm: bool = True, timeout_s: float = 0.5, retries: int = 3, total_s: float | None = None) -> Future:
         """MAV_CMD_COMPONENT_ARM_DISARM; Future[CommandResult]."""
-        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,), timeout_s, retries)
+        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,), timeout_s, retries, total_s)
+
+    # --- the control plane on a narrow line (docs/link-gcs.md, "Commands and parameters") ----
+
+    def line_share(self) -> LineShare:
+        """The line as the vehicle's LINK_* values say (a PARAM_SET of one still unanswered counts as
+        done: the line may already be the new one)."""
+        values = self.params.values()
+        values.update(self.params.requested())
+        return line_share(values)
+
+    def real_time_vehicle(self) -> bool:
+        """No lockstep acknowledgement (SYSTEM_TIME) has come: retries wait the measured round trip alone."""
+        return self._acked_time_ms is None
+
+    def early_copy_s(self) -> float:
+        """When a command's second copy goes out on a lossy line (LINK_LOSS_PCT of LOSSY_PCT or more,
+        a real-time vehicle, a measured round trip): half the smoothed round trip, 20 ms at least; 0
+        elsewhere (gcs.commands)."""
+        srtt = self.rtt.srtt_s
+        if srtt is None or not self.real_time_vehicle():
+            return 0.0
+        loss = self.params.get("LINK_LOSS_PCT")
+        if loss is None or not loss >= LOSSY_PCT:
+            return 0.0
+        return max(0.02, srtt / 2)
+
+    def control_pending(self) -> bool:
+        """A command or a parameter exchange waits for the vehicle's answer."""
+        return self.commands.pending() > 0 or self.params.pending() > 0
+
+    def yield_slots(self) -> bool:
+        """Whether the setpoint streamer should leave the line to commands and parameters now, on a
+        line the stream fills (protocol.link_budget.LineShare.narrow): while one is pending, and
+        while the vehicle is disarmed (its HEARTBEAT says so and no arm was accepted since: a
+        disarmed vehicle needs a fresh setpoint, not 200 a second, and the arm then finds room)."""
+        if self._acked_time_ms is not None:
+            return False
+        disarmed = self._armed is False and self.commands.last_arm_accepted is not True
+        return (disarmed or self.control_pending()) and self.line_share().narrow
+
+    def line_hold_s(self) -> float:
+        """How long a command or parameter request should still wait before it goes out: on a
+        narrow line, until the queue the full-rate stream kept full has room again (LineShare.room_s
+        after the last full-rate setpoint; 0: send now)."""
+        dense = self._dense_sp_ns
+        if dense is None or self._acked_time_ms is not None:
+            return 0.0  # nothing streamed yet, or a lockstep vehicle (its commands wait in no queue: docs/link.md)
+        share = self.line_share()
+        if not share.narrow:
+            return 0.0
+        return max(0.0, share.drain_s - (self._mono() - dense) / 1e9)
 
     # --- waiting ---------------------------------------------------------------------------
 
@@ -870,6 +921,10 @@ class LinkClient:
             items = sorted(self._others.items())
         return ", ".join(f"sysid {s} ({name})" for s, name in items)
 
+    def vehicle_armed(self) -> bool | None:
+        """The followed vehicle's armed flag from its last HEARTBEAT (None: no HEARTBEAT yet)."""
+        return self._armed
+
     def health(self) -> LinkHealth:
         now = self._mono()
         p50, p99 = self._telemetry.period_percentiles_ms((50.0, 99.0), 60)
@@ -907,6 +962,7 @@ class LinkClient:
             statustexts=self._statustext_count,
             system_status=self._system_status,
             failsafe_causes=self._failsafe,
+            flight_mode=self._flight_mode,
             state=state,
             state_text=text,
             counters=counters,
@@ -947,7 +1003,7 @@ class LinkClient:
 
     def _rx_loop(self) -> None:
         conn = self._conn
-        datagrams = isinstance(conn, (mavutil.mavudp, mavutil.mavmcast))
+        datagrams = isinstance(conn, (mavutil().mavudp, mavutil().mavmcast))
         tail = b""
         while not self._stop.is_set():
             try:
@@ -1005,7 +1061,7 @@ class LinkClient:
         c = self._counts
         msg = frame.msg
         if self._checker is not None:
-            our_ts = int((wall_ns / 1e9 - SIGNING_EPOCH_UNIX_S) * 100_000)
+            our_ts = signing_timestamp_now(wall_ns / 1e9)
             if not frame.signed or not self._checker.check(bytes(msg.get_msgbuf()), frame.sysid, frame.compid,
                                                             our_ts):
                 c["signing_rejected"] += 1
@@ -1122,6 +1178,9 @@ class LinkClient:
                     self._time_cond.notify_all()
         elif mtype == "HEARTBEAT":
             self._heartbeat(msg)
+        elif mtype == "SYS_STATUS":
+            self._health_causes = health_causes(int(msg.onboard_control_sensors_present),
+                                                int(msg.onboard_control_sensors_health))
         elif mtype == "COMMAND_ACK":
             self.commands.on_ack(msg)
         elif mtype == "PARAM_VALUE":
@@ -1133,9 +1192,15 @@ class LinkClient:
 
     def _heartbeat(self, msg) -> None:
         self._armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        status, mode = int(msg.system_status), int(msg.custom_mode)
+        status = int(msg.system_status)
         self._system_status = status
-        causes = failsafe_causes(status, mode)
+        if msg.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self._flight_mode = mode_name(int(msg.custom_mode))
+        # failsafe causes: system_status CRITICAL, the cause in SYS_STATUS's health bits (the vehicle
+        # sends it just before its HEARTBEAT); a disarmed CRITICAL vehicle without one: the GCS heartbeat
+        causes: tuple[str, ...] = ()
+        if status == mav.MAV_STATE_CRITICAL:
+            causes = self._health_causes or ((GCS_HEARTBEAT_CAUSE,) if not self._armed else ("unknown",))
         if causes != self._failsafe:
             self._failsafe = causes
             text = f"failsafe: {', '.join(causes)}" if causes else "failsafe cleared"
@@ -1162,6 +1227,7 @@ class LinkClient:
             sent = self._timesync_sent.pop(int(msg.ts1), None)
         if sent is not None:
             self._rtt_ms.append((mono_ns - sent) / 1e6)
+            self.rtt.add((mono_ns - sent) / 1e9)
 
     # --- housekeeping thread ---------------------------------------------------------------
 

@@ -11,8 +11,8 @@ import argparse
 import sys
 from typing import TextIO
 
-from protocol.link_budget import LinkBudget, profile_budget
-from protocol.link_profiles import PROFILE_NAMES
+from protocol.link_budget import LinkBudget, line_share, profile_budget
+from protocol.link_profiles import PROFILE_NAMES, link_profile
 from protocol.params import ParamError
 
 EXIT_USAGE = 2
@@ -66,6 +66,17 @@ def budget_table(b: LinkBudget) -> list[str]:
     return lines
 
 
+def control_plane_line(profile: str) -> str:
+    """What the ground station does for commands and parameters on this profile's line ('' when the
+    stream leaves room; docs/link-gcs.md, "Commands and parameters over a slow or lossy radio")."""
+    share = line_share(link_profile(profile))
+    if not share.narrow:
+        return ""
+    return (f"commands and parameters: the setpoint stream fills this line, so the GCS yields its slots "
+            f"(one setpoint every 100 ms) while one is pending or the vehicle is disarmed, and sends it once "
+            f"the queue has drained ({share.drain_s * 1e3:.0f} ms)")
+
+
 def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """`gcs link-budget`: print the table; exit 2 with one line for a missing or unknown profile."""
     out = sys.stdout if out is None else out
@@ -86,5 +97,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     if signed.baud:
         text += f"; about {signed.setpoints.through_hz:.0f} setpoints/s get through"
     lines.append(text)
+    control = control_plane_line(str(name))
+    if control:
+        lines.append(control)
     out.write("\n".join(lines) + "\n")
     return 0

@@ -1,20 +1,30 @@
 """The ground station's copy of the vehicle's parameters and the MAVLink parameter protocol.
 
 - `fetch_all`: PARAM_REQUEST_LIST, then PARAM_REQUEST_READ by index for every index still
-  missing once the stream has gone quiet (at most MAX_READS_PER_ROUND a round), for a few
-  rounds; the future gets the whole table or a `ParamFetchError` naming what the vehicle
-  did not answer. A param_count above MAX_PARAMS is not believed.
+  missing once the stream has gone quiet (at most MAX_READS_PER_ROUND a round), round after
+  round until the table is complete or an overall deadline that scales with the link (as
+  QGroundControl does: `fetch_timeout_s` or FETCH_ROUNDS round-trip timeouts, whichever is
+  longer, the quiet time itself twice the round-trip timeout at least); the future gets the
+  whole table or a `ParamFetchError` naming what the vehicle did not answer. A param_count
+  above MAX_PARAMS is not believed.
 - `read`: PARAM_REQUEST_READ by name, retried.
-- `set`: PARAM_SET, retried until a PARAM_VALUE for the name answers. The vehicle answers
+- `set`: PARAM_SET, retried until a PARAM_VALUE for the name answers, each attempt waiting the
+  round-trip timeout (gcs.commands.RoundTrip; `item_timeout_s` before one is measured, and at
+  least while `measured()` is false), for `set_total_s` in
+  all. A PARAM_SET is idempotent on the vehicle: a retry whose first copy arrived sets the same
+  value again and answers again. The vehicle answers
   a refused value with the unchanged value and a STATUSTEXT in the fixed form
   `PARAM_SET refused: <NAME>: <reason>` (protocol.vehicle_state; docs/architecture.md,
   "The link"), matched to the pending set by its exact name; the result carries the
   reason.
 
-Values arrive as float32. Integers are read either C-cast (the SITL's convention, see
-protocol.telemetry) or byte-wise (if an integer-typed value is not a whole number it is
-reinterpreted), and every value is shown as the shortest decimal that gives the same
+Values arrive as float32. Integers are read either byte-wise (the SITL's convention, as PX4's,
+see protocol.telemetry; an integer-typed value that is not a whole number is reinterpreted) or
+C-cast, and are sent byte-wise; every value is shown as the shortest decimal that gives the same
 float32 (2.12e-06, not 2.1199999e-06), as QGroundControl displays them.
+
+On a line the setpoint stream fills, a request waits until the streamer has left the line free
+(`line_hold_s`, from gcs.link; docs/link-gcs.md, "Commands and parameters").
 
 No I/O of its own: messages go out through the injected `send`, PARAM_VALUE and
 STATUSTEXT come in through `on_param_value` / `on_statustext` (receive thread), and
@@ -28,6 +38,7 @@ import logging
 import math
 import struct
 import threading
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -35,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from gcs.commands import RoundTrip
 from protocol.params import PARAMS
 from protocol.text_safety import safe_text
 from protocol.vehicle_state import parse_param_refusal
@@ -51,6 +63,8 @@ _INT_TYPES = {
 MAX_PARAMS = 4096
 #: PARAM_REQUEST_READs sent at most per retry round
 MAX_READS_PER_ROUND = 64
+#: the list's overall deadline is at least this many round-trip timeouts
+FETCH_ROUNDS = 40
 
 
 class ParamFetchError(RuntimeError):
@@ -124,6 +138,8 @@ class _SetOp:
     future: Future
     attempts: int = 0
     deadline_ns: int = 0
+    give_up_ns: int = 0
+    first_sent_ns: int = 0
     value: float | None = None
     refused_at_ns: int = 0
     reason: str = ""
@@ -149,9 +165,17 @@ class ParamsCache:
 
     def __init__(self, send: Callable[[mav.MAVLink_message], object], clock_ns: Callable[[], int],
                  target: Callable[[], tuple[int, int]] = lambda: (1, 1), *, quiet_s: float = 0.25,
-                 item_timeout_s: float = 0.5, retries: int = 5, reason_wait_s: float = 0.3,
-                 fetch_timeout_s: float = 10.0, hint: Callable[[], str | None] = lambda: None) -> None:
+                 item_timeout_s: float = 0.1, retries: int = 5, reason_wait_s: float = 0.3,
+                 fetch_timeout_s: float = 10.0, set_total_s: float = 8.0,
+                 hint: Callable[[], str | None] = lambda: None, rtt: RoundTrip | None = None,
+                 line_hold_s: Callable[[], float] = lambda: 0.0, measured: Callable[[], bool] = lambda: False) -> None:
         self._hint = hint
+        self._measured = measured
+        self.rtt = rtt if rtt is not None else RoundTrip()
+        self._line_hold_s = line_hold_s
+        self._set_total_ns = int(set_total_s * 1e9)
+        #: (attempts, answered) of every PARAM_SET ended, for the reports
+        self.set_history: deque[tuple[int, bool]] = deque(maxlen=1000)
         self._send = send
         self._clock_ns = clock_ns
         self._target = target
@@ -190,6 +214,17 @@ class ParamsCache:
         with self._lock:
             return self._count is not None and len(self._by_index) >= self._count
 
+    def pending(self) -> int:
+        """Exchanges waiting for the vehicle's answer: sets, reads and a list being fetched."""
+        with self._lock:
+            f = self._fetch
+            return len(self._sets) + len(self._reads) + (1 if f is not None and not f.future.done() else 0)
+
+    def requested(self) -> dict[str, float]:
+        """The values of the PARAM_SETs still waiting for their answer."""
+        with self._lock:
+            return {n: op.requested for n, op in self._sets.items()}
+
     def add_listener(self, callback: Callable[[str, float], None]) -> None:
         """callback(name, value) on every PARAM_VALUE (called on the receive thread: keep it short)."""
         self._listeners.append(callback)
@@ -211,7 +246,8 @@ class ParamsCache:
             if self._fetch is not None and not self._fetch.future.done():
                 return self._fetch.future
             fut: Future = Future()
-            self._fetch = _Fetch(fut, now, now + self._fetch_timeout_ns, now)
+            self._fetch = _Fetch(fut, now, now + max(self._fetch_timeout_ns, int(FETCH_ROUNDS * self.rtt.rto_s * 1e9)),
+                                 now)
             self._by_index.clear()
             self._count = None
         self._send_list_request()
@@ -238,12 +274,14 @@ class ParamsCache:
             known = PARAMS.get(name)
             ptype = mav.MAV_PARAM_TYPE_INT32 if known is not None and known.is_int else mav.MAV_PARAM_TYPE_REAL32
         op = _SetOp(name, float(value), ptype, Future())
+        op.give_up_ns = self._clock_ns() + self._set_total_ns
         with self._lock:
             old = self._sets.get(name)
             self._sets[name] = op
         if old is not None and not old.future.done():
             old.future.set_result(ParamSetResult(name, old.requested, old.value, False, "superseded", True))
-        self._send_set(op)
+        if self._line_hold_s() <= 0.0:
+            self._send_set(op)
         return op.future
 
     # --- incoming --------------------------------------------------------------------------
@@ -270,10 +308,13 @@ class ParamsCache:
             if r is not None:
                 done.extend((fut, value) for fut in r.futures)
             op = self._sets.get(name)
-            if op is not None and op.value is None:
+            if op is not None and op.value is None and op.attempts > 0:
+                if op.attempts == 1 and op.first_sent_ns:
+                    self.rtt.add((now - op.first_sent_ns) / 1e9)
                 op.value = value
                 if self._matches(op, value):
                     del self._sets[name]
+                    self.set_history.append((op.attempts, True))
                     done.append((op.future, ParamSetResult(name, op.requested, value, True)))
                 elif op.reason:
                     del self._sets[name]
@@ -302,8 +343,9 @@ class ParamsCache:
         with self._lock:
             op = self._sets.get(name)
             if op is not None:
+                if not op.reason:
+                    op.reason_at_ns = now
                 op.reason = reason
-                op.reason_at_ns = now
                 if op.value is not None:
                     del self._sets[name]
                     done.append((op.future, ParamSetResult(name, op.requested, op.value, False, reason)))
@@ -316,25 +358,23 @@ class ParamsCache:
         now = self._clock_ns()
         actions: list[Callable[[], None]] = []
         resolve: list[tuple[Future, object, bool]] = []
+        hold = self._line_hold_s() > 0.0
         with self._lock:
             f = self._fetch
             if f is not None and not f.future.done():
                 if now >= f.deadline_ns:
                     self._fetch = None
                     resolve.append((f.future, ParamFetchError(self._missing_text()), True))
-                elif now - f.last_activity_ns >= self._quiet_ns:
-                    if f.rounds >= self._retries:
-                        self._fetch = None
-                        resolve.append((f.future, ParamFetchError(self._missing_text()), True))
+                elif now - f.last_activity_ns >= max(self._quiet_ns, int(2e9 * self.rtt.rto_s)) and not hold:
+                    # round after round until the deadline (see the module docstring)
+                    f.rounds += 1
+                    f.last_activity_ns = now
+                    if self._count is None:
+                        actions.append(self._send_list_request)
                     else:
-                        f.rounds += 1
-                        f.last_activity_ns = now
-                        if self._count is None:
-                            actions.append(self._send_list_request)
-                        else:
-                            missing = [i for i in range(self._count) if i not in self._by_index]
-                            missing = missing[:MAX_READS_PER_ROUND]
-                            actions.append(functools.partial(self._send_index_reads, missing))
+                        missing = [i for i in range(self._count) if i not in self._by_index]
+                        missing = missing[:MAX_READS_PER_ROUND]
+                        actions.append(functools.partial(self._send_index_reads, missing))
             for name, op in list(self._sets.items()):
                 if op.value is not None:
                     if now - op.refused_at_ns >= self._reason_wait_ns:
@@ -346,15 +386,19 @@ class ParamsCache:
                     del self._sets[name]
                     resolve.append((op.future, ParamSetResult(name, op.requested, self._values.get(name), False,
                                                               op.reason), False))
-                elif now >= op.deadline_ns:
-                    if op.attempts <= self._retries:
-                        actions.append(functools.partial(self._send_set, op))
+                elif op.reason:
+                    pass  # the vehicle answered with its refusal: its PARAM_VALUE may still come, no retry
+                elif op.attempts == 0 or now >= op.deadline_ns:
+                    if op.attempts == 0 or now < op.give_up_ns:
+                        if not hold:
+                            actions.append(functools.partial(self._send_set, op))
                     else:
                         del self._sets[name]
+                        self.set_history.append((op.attempts, False))
                         resolve.append((op.future, ParamSetResult(name, op.requested, None, False, op.reason,
                                                                   timed_out=True, hint=self._hint() or ""), False))
             for name, r in list(self._reads.items()):
-                if now >= r.deadline_ns:
+                if now >= r.deadline_ns and not hold:
                     if r.attempts <= self._retries:
                         actions.append(functools.partial(self._send_read, r))
                     else:
@@ -418,17 +462,25 @@ class ParamsCache:
         for i in indexes:
             self._send(mav.MAVLink_param_request_read_message(sysid, compid, b"", i))
 
+    def _attempt_ns(self, attempt: int) -> int:
+        return int(self.rtt.attempt_timeout_s(attempt, self._item_timeout_ns / 1e9, self._measured()) * 1e9)
+
     def _send_read(self, op: _ReadOp) -> None:
         with self._lock:
+            op.deadline_ns = self._clock_ns() + self._attempt_ns(op.attempts)
             op.attempts += 1
-            op.deadline_ns = self._clock_ns() + self._item_timeout_ns
         sysid, compid = self._target()
         self._send(mav.MAVLink_param_request_read_message(sysid, compid, op.name.encode("ascii"), -1))
 
     def _send_set(self, op: _SetOp) -> None:
         with self._lock:
+            now = self._clock_ns()
+            if op.attempts == 0:
+                op.first_sent_ns = now
+            op.deadline_ns = now + self._attempt_ns(op.attempts)
             op.attempts += 1
-            op.deadline_ns = self._clock_ns() + self._item_timeout_ns
         sysid, compid = self._target()
-        self._send(mav.MAVLink_param_set_message(sysid, compid, op.name.encode("ascii"), op.requested,
-                                                 op.param_type))
+        wire = op.requested
+        if op.param_type in _INT_TYPES:  # integers bytewise, as the vehicle's AUTOPILOT_VERSION says (docs/link.md)
+            wire = struct.unpack("<f", struct.pack("<i", int(round(op.requested))))[0]
+        self._send(mav.MAVLink_param_set_message(sysid, compid, op.name.encode("ascii"), wire, op.param_type))

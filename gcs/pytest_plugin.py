@@ -13,16 +13,24 @@ recordings and the SITL's onboard log) in the test's tmp_path under `vehicle/`. 
 come from the `rdcdrc_vehicle` marker (any keyword of gcs.script.vehicle); `--rdcdrc-connect
 CONN` flies every such test against a running SITL instead of an embedded one. See
 docs/scripting.md. The import of gcs.script (pymavlink, numpy) waits for the first use.
+
+A test using the fixture that fails says where its recordings were kept: a section
+"rdcdrc vehicle" of its failure report names the folder and the .mcap files in it (and the
+test's `user_properties` hold ("rdcdrc_recordings", folder), for --junitxml).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 MARKER = "rdcdrc_vehicle"
+#: the user property (and the stash key below) naming the folder of a test's recordings
+RECORDINGS_PROPERTY = "rdcdrc_recordings"
+_RECORDINGS = pytest.StashKey[Path]()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -62,5 +70,31 @@ def vehicle(request: pytest.FixtureRequest, tmp_path: Any) -> Iterator[Any]:
 
     opts = vehicle_options(request)
     opts.setdefault("log_dir", tmp_path / "vehicle")
+    folder = Path(opts["log_dir"])
+    request.node.stash[_RECORDINGS] = folder
+    request.node.user_properties.append((RECORDINGS_PROPERTY, str(folder)))
     with script.vehicle(**opts) as v:
         yield v
+
+
+def recordings_text(folder: Path) -> str:
+    """Where a failed test's recordings are: the folder, and the .mcap files in it (newest last)."""
+    try:
+        files = sorted(folder.glob("*.mcap"), key=lambda p: (p.stat().st_mtime_ns, p.name))
+    except OSError:
+        files = []
+    lines = [f"recordings of the vehicle fixture kept in {folder}"]
+    lines += [f"  {p.name} ({p.stat().st_size} bytes)" for p in files if p.exists()]
+    if not files:
+        lines.append("  (no .mcap file written yet)")
+    return "\n".join(lines)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Generator[None, Any, None]:
+    """A failing test that used the `vehicle` fixture: its report gains a section naming its recordings."""
+    outcome = yield
+    report: pytest.TestReport = outcome.get_result()
+    folder = item.stash.get(_RECORDINGS, None)
+    if folder is not None and report.failed:
+        report.sections.append(("rdcdrc vehicle", recordings_text(folder)))

@@ -515,7 +515,10 @@ class Recorder:
             core.write_metadata(item[1])
 
     def _idle(self) -> None:
-        if self._core is not None:
+        # only with nothing queued: frames still waiting may belong to the chunk's second (their
+        # log time was read before the clock moved on), and sealing under them would split it
+        bg = self._bg
+        if self._core is not None and bg is not None and bg.queued == 0:
             self._core.end_chunk_if_stale(self._clock())
 
     # -- failure ---------------------------------------------------------------------

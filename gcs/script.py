@@ -59,6 +59,7 @@ import numpy as np
 
 from gcs.embedded import EmbeddedSitl, EmbeddedSitlError
 from gcs.engine.player import FlightInfo, FlightState
+from gcs.engine.scenario_files import open_scenario
 from gcs.engine.session import GcsSession, SessionConfig
 from gcs.engine.streamer import Setpoint
 from gcs.events import Armed, Disarmed
@@ -87,7 +88,6 @@ from protocol.scenario import (
     Scenario,
     SineSegment,
     StepSegment,
-    load_scenario,
 )
 
 __all__ = ["CommandRefusedError", "FlightFailedError", "ParamRefusedError", "ScriptError", "ScriptedFlight",
@@ -278,11 +278,13 @@ def _resolve_scenario(scenario: str | Path | Scenario) -> tuple[Scenario, str, s
     if isinstance(scenario, Scenario):
         return scenario, scenario_toml(scenario), scenario.name
     arg = str(scenario)
-    scen = load_scenario(arg)  # ScenarioError (a ValueError) names the file, line and field
-    path = Path(arg)
-    if path.suffix == ".toml" or path.exists():
-        return scen, path.read_text(), arg
-    return scen, scenario_toml(scen), arg
+    # the script's own path (any folder: its author is the user), read as the front ends read theirs
+    # (gcs.engine.scenario_files: a regular file of at most 1 MiB, a FIFO refused, never waited on);
+    # ScenarioError (a ValueError) names the file, line and field
+    found = open_scenario(arg, None)
+    if found.path is not None:
+        return found.scenario, found.toml_text, arg
+    return found.scenario, scenario_toml(found.scenario), arg
 
 
 # --- the script's setpoint source -------------------------------------------------------------
@@ -582,7 +584,7 @@ class ScriptedVehicle:
         self._current = _Current(arm_ms=-1, recording=path)
         try:
             self._stream(lambda _t: held, PREARM_MS / 1000.0)
-            self._answer("arming", self.session.arm(True))
+            self._answer("arming", self.session.arm_offboard())  # the standard flow: OFFBOARD, then arm
         except BaseException:
             self._current = None
             self.session.stop_streaming()

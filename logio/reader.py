@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import bisect
 import contextlib
-import gc
 import io
 import itertools
 import os
@@ -481,7 +480,10 @@ def read_columns(source: str | Path | LogReader,
 def read_columns_detailed(source: str | Path | LogReader, wanted: Mapping[str, Iterable[str]]) -> ColumnsRead:
     """read_columns, also saying which topics the fast path read."""
     wanted_t = {topic: tuple(fields) for topic, fields in wanted.items()}
-    with _opened(source) as log, _gc_paused():
+    # the garbage collector is left as it is (it is the process's, shared with every thread): on the
+    # fast path it costs nothing measurable (an onboard log of 23 MB: 1.01 s against 0.95 s with it
+    # paused), on read_series's fallback about a quarter (2.7 s against 2.1 s)
+    with _opened(source) as log:
         try:
             fast = _fast_columns(log, wanted_t)
         except _Unsupported:
@@ -496,19 +498,6 @@ def read_columns_detailed(source: str | Path | LogReader, wanted: Mapping[str, I
             else:
                 out[topic] = read_series(log, topic, fields)
         return ColumnsRead(out, frozenset(fast_topics))
-
-
-@contextlib.contextmanager
-def _gc_paused() -> Iterator[None]:
-    """Decoding ~10^5 small dicts and lists trips the cyclic garbage collector again and
-    again (it tripled the time of reading an onboard log); nothing cyclic is made here."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
 
 
 def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:

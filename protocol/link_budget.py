@@ -33,6 +33,7 @@ queueing delay, are not part of the budget.
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -326,3 +327,66 @@ def profile_budget(name: str, signed: bool = False) -> LinkBudget:
     """The budget of a named profile (protocol.link_profiles); ParamError naming the valid ones otherwise."""
     values = link_profile(name)
     return link_budget(values, name.strip().lower(), signed)
+
+
+# --- the control plane on a narrow line (docs/link-gcs.md, "Commands and parameters") ----------
+
+#: the largest frame that waits in a line's queue (bytes, unsigned): a PARAM_VALUE / PARAM_SET is 33-37,
+#: a COMMAND_LONG 41, SET_ATTITUDE_TARGET 51; the figure bounds how long a full queue takes to drain
+QUEUED_FRAME_BYTES = 51
+#: frames served after the stream yields before a command is sent (one for it, two for a bundle's head)
+ROOM_FRAMES = 3
+
+
+@dataclass(frozen=True, slots=True)
+class LineShare:
+    """Whether the setpoint stream can share a line with commands and parameters, from its LINK_* values.
+
+    narrow: a byte budget the stream fills (half duplex, or less than the uplink's own need), so a
+    command sent while it streams finds the queue full; room_s: how long the line takes to serve
+    ROOM_FRAMES frames once the stream stops (then the queue has room for a command: what the
+    control plane waits before it sends); drain_s: how long a full queue takes to drain, plus the
+    one-way latency and three standard deviations of jitter (the most a frame waits one way);
+    stream_bits_per_s: what the uplink's streams need.
+    """
+
+    baud: int
+    half_duplex: bool
+    queue: int
+    latency_ms: float
+    jitter_ms: float
+    stream_bits_per_s: float
+
+    @property
+    def narrow(self) -> bool:
+        return self.baud > 0 and (self.half_duplex or self.baud < self.stream_bits_per_s)
+
+    @property
+    def room_s(self) -> float:
+        if self.baud <= 0:
+            return 0.0
+        return ROOM_FRAMES * QUEUED_FRAME_BYTES * BITS_PER_BYTE / self.baud
+
+    @property
+    def drain_s(self) -> float:
+        if self.baud <= 0:
+            return 0.0
+        queued_s = max(self.queue, 1) * QUEUED_FRAME_BYTES * BITS_PER_BYTE / self.baud
+        return queued_s + (self.latency_ms + 3.0 * self.jitter_ms) / 1e3
+
+
+@functools.lru_cache(maxsize=1)
+def uplink_bits_per_s() -> float:
+    """What the uplink's streams need (bit/s, unsigned): the setpoints, HEARTBEAT and TIMESYNC."""
+    return sum(s.frame_bytes * BITS_PER_BYTE * s.rate_hz for s in streams() if s.direction == "uplink")
+
+
+def line_share(values: Mapping[str, float]) -> LineShare:
+    """The LineShare of a vehicle's LINK_* values (missing names: no budget, the table's defaults)."""
+    def get(name: str, default: float) -> float:
+        v = values.get(name)
+        return default if v is None or v != v else float(v)
+
+    return LineShare(baud=int(get("LINK_BAUD", 0.0)), half_duplex=bool(get("LINK_HALF_DUPLEX", 0.0)),
+                     queue=int(get("LINK_QUEUE", 16.0)), latency_ms=get("LINK_LAT_MS", 0.0),
+                     jitter_ms=get("LINK_JIT_MS", 0.0), stream_bits_per_s=uplink_bits_per_s())

@@ -16,7 +16,13 @@ per message type from the generated class's own tables:
   from a frame's bytes, with no message object: the GCS recorder's JSON path.
 - `pack_into(msg, mav)`: what `msg.pack(mav)` does for an unsigned MAVLink 2 sender (the
   same bytes, sequence number and message state), with the payload from the class's
-  tables instead of its generated `pack`.
+  tables instead of its generated `pack`; `FastMAVLink.send` (and `send(mav, msg)` for
+  any pymavlink MAVLink) is pymavlink's `send` packing with it.
+
+It reads the generated classes' tables (`unpacker`, `lengths`, `orders`, `array_lengths`,
+`crc_extra`, the `_<name>_raw` of char fields) and sets a message's `_header`, `_payload`,
+`_msgbuf`, `_crc` as pymavlink's pack and decode do: pyproject.toml pins pymavlink to the
+minor versions tested, and tests/test_mavfast.py fails when any of those moves.
 
 tests/test_mavfast.py checks all three against pymavlink for every message of the dialect.
 """
@@ -30,7 +36,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
-__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "message_plan", "pack_into"]
+__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "message_plan", "pack_into", "send"]
 
 _STX_V2 = 0xFD
 _HEADER = 10
@@ -224,8 +230,14 @@ def frame_fields(frame: bytes | bytearray, *, check_crc: bool = False
 
 
 class FastMAVLink(mav.MAVLink):  # type: ignore[misc]  # pymavlink has no type information
-    """pymavlink's MAVLink with a faster `decode` (see the module docstring); everything else,
-    sending included, is pymavlink's."""
+    """pymavlink's MAVLink with a faster `decode` and `send` (see the module docstring);
+    everything else is pymavlink's."""
+
+    def send(self, mavmsg: mav.MAVLink_message, force_mavlink1: bool = False) -> None:
+        """pymavlink's `MAVLink.send`: the frame written to `file`, the sequence number and the
+        totals moved on, `send_callback` called; packed by `pack_into` (the same bytes).
+        `send(sender, msg)` does the same for any pymavlink MAVLink (a connection's own)."""
+        send(self, mavmsg, force_mavlink1)
 
     def decode(self, msgbuf: bytearray) -> mav.MAVLink_message:
         if self.signing.secret_key is not None or mav.MAVLINK_IGNORE_CRC or _mcrf4xx is None:
@@ -250,6 +262,22 @@ class FastMAVLink(mav.MAVLink):  # type: ignore[misc]  # pymavlink has no type i
         m._crc = crc
         m._header = mav.MAVLink_header(plan.msgid, msgbuf[2], msgbuf[3], mlen, msgbuf[4], msgbuf[5], msgbuf[6])
         return m
+
+
+def send(sender: Any, msg: mav.MAVLink_message, force_mavlink1: bool = False) -> None:
+    """`sender.send(msg)` as pymavlink's `MAVLink.send` does it, for any pymavlink MAVLink (a
+    pymavlink connection's `mav` too), packed by `pack_into`: the same bytes and state."""
+    if force_mavlink1:
+        mav.MAVLink.send(sender, msg, force_mavlink1=True)
+        return
+    buf = pack_into(msg, sender)
+    sender.file.write(buf)
+    sender.seq = (sender.seq + 1) % 256
+    sender.total_packets_sent += 1
+    sender.total_bytes_sent += len(buf)
+    if (sender.send_callback is not None and sender.send_callback_args is not None
+            and sender.send_callback_kwargs is not None):
+        sender.send_callback(msg, *sender.send_callback_args, **sender.send_callback_kwargs)
 
 
 def pack_into(msg: mav.MAVLink_message, sender: mav.MAVLink) -> bytes:

@@ -101,16 +101,28 @@ def _cell(v: float, width: int = 8) -> str:
     return f"{'n/a':>{width}}" if not math.isfinite(v) else f"{v:{width}.2f}"
 
 
+def column_title(key: str) -> str:
+    """A table's heading for a column keyed `key`: the registered controller's own title
+    (protocol.controllers: "PD+DOB" stays "PD+DOB"), else the key in capitals."""
+    from protocol.controllers import ControllerError, controllers
+
+    try:
+        return next((c.title for c in controllers() if c.name == key), key.upper())
+    except ControllerError:
+        return key.upper()
+
+
 def format_table(columns: Mapping[str, Column], paper: Mapping[str, tuple[float, float, float]] | None = None,
                  title: str = "", rms: bool = False) -> str:
     """The paper's Table 1/2 layout: one column per run (its key as the heading), rows
     roll/pitch/yaw, max |error| in degrees (RMS with rms=True); "n/a" where a value is not finite.
+    A heading is column_title(key): a controller's registered title.
 
     columns: protocol.results.FlightMetrics (or ErrorStats) by heading. With `paper`, each
     cell shows our figure and the paper's in parentheses.
     """
     names = list(columns)
-    head = f"{'Angles (deg)':<14}" + "".join(f"{n.upper():>18}" for n in names)
+    head = f"{'Angles (deg)':<14}" + "".join(f"{column_title(n):>18}" for n in names)
     lines = [title] if title else []
     lines.append(head)
     for ax, axis in enumerate(AXIS_NAMES):
@@ -161,9 +173,35 @@ def format_metrics_table(columns: Mapping[str, FlightMetrics], title: str = "") 
     cells = {n: {m: _triple(v.as_tuple()) for m in METRIC_NAMES if (v := columns[n].get(m)) is not None}
              for n in names}
     rows = [m for m in METRIC_NAMES if any(m in cells[n] for n in names)]
-    width = max([len(c) for n in names for c in cells[n].values()] + [len(n) for n in names] + [8]) + 2
+    heads = {n: column_title(n) for n in names}
+    width = max([len(c) for n in names for c in cells[n].values()] + [len(h) for h in heads.values()] + [8]) + 2
     lines = [title] if title else []
-    lines.append(f"{'Metric (roll / pitch / yaw)':<28}" + "".join(f"{n.upper():>{width}}" for n in names))
+    lines.append(f"{'Metric (roll / pitch / yaw)':<28}" + "".join(f"{heads[n]:>{width}}" for n in names))
     for m in rows:
         lines.append(f"{METRIC_LABELS[m].long:<28}" + "".join(f"{cells[n].get(m, 'n/a'):>{width}}" for n in names))
     return "\n".join(lines)
+
+
+#: telemetry below this many frames a second is sparse: a max over it can miss the peaks
+SPARSE_TELEMETRY_HZ = 10.0
+
+
+def sparse_telemetry_note(samples: int, armed_s: float, largest_gap_s: float | None = None,
+                          onboard_max_deg: tuple[float, float, float] | None = None) -> str:
+    """What to say beside a table that rests on telemetry ('' when it is dense): the frame rate
+    (below SPARSE_TELEMETRY_HZ) or the largest gap (over 0.5 s), and the onboard log's max |error|
+    per axis when it is at hand (the 1 kHz figure the table should be read against)."""
+    rate = samples / armed_s if armed_s > 0 else 0.0
+    why = []
+    if rate < SPARSE_TELEMETRY_HZ:
+        why.append(f"{rate:.1f} frames/s, below {SPARSE_TELEMETRY_HZ:g}/s")
+    if largest_gap_s is not None and largest_gap_s > 0.5:
+        why.append(f"a gap of {largest_gap_s:.1f} s")
+    if not why:
+        return ""
+    text = f"sparse telemetry ({'; '.join(why)}): the telemetry's maxima can miss the peaks between frames"
+    if onboard_max_deg is not None:
+        r, p, y = onboard_max_deg
+        text += (f"; the onboard log (1 kHz, against the setpoint the vehicle held) says max |e| "
+                 f"{r:.2f} / {p:.2f} / {y:.2f} deg")
+    return text

@@ -10,12 +10,14 @@ each `--param`.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from protocol.link_profiles import link_profile
-from protocol.params import ParamError, spec
+from protocol.params import ParamError, param_specs, spec
+from protocol.suggest import did_you_mean
 
 
 class PresetFileError(ParamError):
@@ -36,10 +38,25 @@ class PresetFile:
 
 
 def _line_of(text: str, key: str) -> int:
+    """The line (1-based) where `key` is written: `KEY = v`, `"KEY" = v`, `KEY.x = v`, `[KEY]`, `[KEY.x]`,
+    `[[KEY]]`; 1 if it cannot be found (never 0: an editor's line numbers start at 1)."""
+    k = re.escape(key)
+    pattern = re.compile(rf"""^\s*(?:\[{{1,2}}\s*)?(?:{k}|"{k}"|'{k}')\s*(?:=|\.|\]|$)""")
     for n, line in enumerate(text.splitlines(), 1):
-        if line.split("=", 1)[0].strip().strip('"') == key:
+        if pattern.match(line):
             return n
-    return 0
+    return 1
+
+
+_TOML_AT = re.compile(r"\s*\(at line (\d+), column \d+\)\s*$")
+
+
+def _toml_error(path: Path, exc: tomllib.TOMLDecodeError) -> PresetFileError:
+    """`FILE:LINE: not valid TOML: why`, the line taken from the parser's own words."""
+    why = str(exc)
+    m = _TOML_AT.search(why)
+    line = getattr(exc, "lineno", None) or (int(m.group(1)) if m else 1)
+    return PresetFileError(f"{path}:{line}: not valid TOML: {_TOML_AT.sub('', why)}")
 
 
 def parse_preset_text(text: str, path: Path) -> PresetFile:
@@ -47,7 +64,7 @@ def parse_preset_text(text: str, path: Path) -> PresetFile:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise PresetFileError(f"{path}: not valid TOML: {exc}") from None
+        raise _toml_error(path, exc) from None
     values: dict[str, float] = {}
     for key, value in doc.items():
         where = f"{path}:{_line_of(text, key)}"
@@ -58,7 +75,8 @@ def parse_preset_text(text: str, path: Path) -> PresetFile:
         try:
             values[key] = spec(key).validate(float(value))
         except ParamError as exc:
-            raise PresetFileError(f"{where}: {exc}") from None
+            hint = did_you_mean(key, (p.name for p in param_specs())) if str(exc).startswith("unknown") else ""
+            raise PresetFileError(f"{where}: {exc}" + (f"; {hint}" if hint else "")) from None
         if not math.isfinite(values[key]):  # pragma: no cover - validate refuses it
             raise PresetFileError(f"{where}: {key}: not finite")
     header = "\n".join(line[1:].strip() for line in text.splitlines() if line.startswith("#"))

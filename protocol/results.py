@@ -12,6 +12,10 @@ the same numbers everywhere. The metric names and the JSON shape are a contract
 
 A metric a source cannot give is absent, not zero. Non-finite samples (a vehicle that
 sends NaN) are skipped and counted in `skipped_nonfinite`, never averaged in.
+
+Beyond these keys each run has `faults`: what happened to the flight that its figures do
+not show (`Fault`: kind, time, text; docs/architecture.md, "Faults of a flight"), `[]` when
+nothing did. The kinds are `FAULT_KINDS`.
 """
 
 from __future__ import annotations
@@ -227,6 +231,46 @@ def flight_metrics(series: FlightSeries) -> FlightMetrics:
     return FlightMetrics(ordered, int(len(t)), skipped)
 
 
+#: the vehicle stopped answering (no frame for the vehicle timeout, or its process exited)
+FAULT_VEHICLE_LOST = "vehicle_lost"
+#: the vehicle's clock stopped or jumped while the wall clock moved (a stalled SITL)
+FAULT_STALL = "stall"
+#: telemetry missing for more than a few bundle periods while the vehicle's clock moved
+FAULT_TELEMETRY_GAP = "telemetry_gap"
+#: the link was lost (no frame for the link timeout) and regained during the flight
+FAULT_LINK_LOST = "link_lost"
+#: the vehicle refused a scenario event's command (COMMAND_ACK not ACCEPTED) or did not answer it
+FAULT_EVENT_REFUSED = "event_refused"
+#: the vehicle's onboard log stopped (its STATUSTEXT, or SYS_STATUS LOGGING unhealthy)
+FAULT_ONBOARD_LOG_STOPPED = "onboard_log_stopped"
+FAULT_KINDS: tuple[str, ...] = (FAULT_VEHICLE_LOST, FAULT_STALL, FAULT_TELEMETRY_GAP, FAULT_LINK_LOST,
+                                FAULT_EVENT_REFUSED, FAULT_ONBOARD_LOG_STOPPED)
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """Something that happened to a flight: kind (FAULT_KINDS), text for people, time_s the
+    vehicle time since arming where known (None: not known), wall_ns the wall clock (ns since
+    the Unix epoch) where known, duration_s how long it lasted where it has a length."""
+
+    kind: str
+    text: str
+    time_s: float | None = None
+    wall_ns: int | None = None
+    duration_s: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": self.kind, "time_s": None if self.time_s is None else _json_float(round(self.time_s, 3)),
+                "wall_ns": self.wall_ns,
+                "duration_s": None if self.duration_s is None else _json_float(round(self.duration_s, 3)),
+                "text": self.text}
+
+    def describe(self) -> str:
+        """One line: `[kind] at 20.0 s: text`."""
+        at = f" at {self.time_s:.1f} s" if self.time_s is not None else ""
+        return f"[{self.kind}]{at}: {self.text}"
+
+
 @dataclass(frozen=True, slots=True)
 class RunResult:
     """One run (one flight, one source) in a `--json` document."""
@@ -242,6 +286,8 @@ class RunResult:
     metrics: FlightMetrics
     #: further facts for people (why a flight is incomplete, ...); not part of the metrics
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: what happened to the flight (Fault), in time order; empty: nothing
+    faults: tuple[Fault, ...] = field(default_factory=tuple)
 
     def to_json(self) -> dict[str, Any]:
         return {"name": self.name, "scenario": self.scenario, "controller": self.controller,
@@ -249,7 +295,7 @@ class RunResult:
                 "armed_s": round(float(self.armed_s), 6), "complete": bool(self.complete),
                 "metrics": self.metrics.to_json(),
                 "samples": self.metrics.samples, "skipped_nonfinite": self.metrics.skipped_nonfinite,
-                "notes": list(self.notes)}
+                "notes": list(self.notes), "faults": [f.to_json() for f in self.faults]}
 
 
 def results_document(runs: list[RunResult]) -> str:

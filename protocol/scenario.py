@@ -42,6 +42,7 @@ import io
 import math
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -65,13 +66,25 @@ FAILURE_TYPES: dict[str, int] = {
 }
 FAILURE_UNIT_TYPES: dict[str, tuple[str, ...]] = {"motor": ("ok", "off", "wrong"),
                                                   "gyro": ("ok", "stuck", "garbage", "delayed")}
-#: the highest instance of each unit (0 = all)
+#: the highest instance of each unit (0 = all): the vehicle's motors and gyros
+#: (sitl/vehicle/failures.py reads them from here)
 FAILURE_INSTANCES: dict[str, int] = {"motor": 4, "gyro": 1}
 #: the parameter a failure event sets first (the vehicle denies injection while it is 0)
 FAILURE_ENABLE_PARAM = "SYS_FAILURE_EN"
 
 #: Default decay of a gust, s (also what the SITL uses for a 31011 whose param 3 is 0).
 DEFAULT_GUST_DECAY_S = 2.0
+
+#: The vehicle's limits of the simulation commands, the one place both the SITL's link handler
+#: (which refuses a 31010 / 31011 beyond them) and the scenario file check read (a 1e30 kg load
+#: is finite, but no rig's; docs/scenarios.md gives each range): load mass kg, lever arm |x|, |y|
+#: m, body torque |component| N m, load duration s, gust peak N, gust decay s.
+MAX_LOAD_KG = 10.0
+MAX_LOAD_ARM_M = 2.0
+MAX_LOAD_TORQUE_NM = 10.0
+MAX_DURATION_S = 86_400.0
+MAX_GUST_N = 50.0
+MAX_GUST_DECAY_S = 600.0
 
 Params7 = tuple[float, float, float, float, float, float, float]
 _NO_PARAMS: Params7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -432,7 +445,10 @@ class _Ctx:
 
 
 def _num(table: dict[str, Any], key: str, ctx: _Ctx, line: int, *, required: bool = True, default: float = 0.0,
-         positive: bool = False, nonneg: bool = False) -> float:
+         positive: bool = False, nonneg: bool = False, top: float | None = None,
+         magnitude: float | None = None) -> float:
+    """A finite number; positive: > 0; nonneg: >= 0; top: at most this (the vehicle's limit,
+    said with the whole range); magnitude: |v| at most this."""
     if key not in table:
         if required:
             raise ctx.error(line, key, "missing")
@@ -444,6 +460,13 @@ def _num(table: dict[str, Any], key: str, ctx: _Ctx, line: int, *, required: boo
     v = float(v)
     if not math.isfinite(v):
         raise ctx.error(kline, key, f"{v} is not finite")
+    if top is not None:
+        low_ok = v > 0 if positive else v >= 0 if nonneg else True
+        if not low_ok or v > top:
+            lo = "(0" if positive else "[0" if nonneg else "(-inf"
+            raise ctx.error(kline, key, f"{v:g} is out of range; the vehicle takes {lo}, {top:g}]")
+    if magnitude is not None and abs(v) > magnitude:
+        raise ctx.error(kline, key, f"{v:g} is out of range; the vehicle takes [-{magnitude:g}, {magnitude:g}]")
     if positive and v <= 0:
         raise ctx.error(kline, key, f"{v} must be > 0")
     if nonneg and v < 0:
@@ -458,7 +481,8 @@ def _kind(tab: dict[str, Any], kinds: tuple[str, ...], ctx: _Ctx, line: int) -> 
     return str(kind)
 
 
-def _parse_segment(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float, base_dir: Path | None) -> Segment:
+def _parse_segment(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float, base_dir: Path | None,
+                   read_file: Callable[[Path], str] | None = None) -> Segment:
     line = ctx.line_of_table("setpoint", i)
     axis = tab.get("axis")
     if axis not in AXES:
@@ -479,18 +503,19 @@ def _parse_segment(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float, ba
         return SineSegment(ax, start, end, d2r(_num(tab, "amplitude_deg", ctx, line)),
                            _num(tab, "freq_hz", ctx, line, positive=True),
                            d2r(_num(tab, "phase_deg", ctx, line, required=False)))
-    ts, vs = _csv_samples(tab, ctx, line, base_dir)
+    ts, vs = _csv_samples(tab, ctx, line, base_dir, read_file)
     return CsvSegment(ax, start, end, ts, vs)
 
 
-def _csv_samples(tab: dict[str, Any], ctx: _Ctx, line: int,
-                 base_dir: Path | None) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """A csv segment's samples: a file of "t_s,value_deg" rows (times relative to start_s), or inline `data`."""
+def _csv_samples(tab: dict[str, Any], ctx: _Ctx, line: int, base_dir: Path | None,
+                 read_file: Callable[[Path], str] | None = None) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """A csv segment's samples: a file of "t_s,value_deg" rows (times relative to start_s), or inline `data`;
+    `read_file` reads the file (OSError if it may not: the ground station's bounded reader), else read_text."""
     if "file" in tab:
         name = tab["file"]
         path = Path(name) if base_dir is None else base_dir / name
         try:
-            text = path.read_text()
+            text = read_file(path) if read_file is not None else path.read_text()
         except OSError as exc:
             raise ctx.error(ctx.line_of_key("file", line), "file", f"cannot read {path}: {exc.strerror}") from None
     elif "data" in tab:
@@ -534,20 +559,25 @@ def _parse_event(tab: dict[str, Any], i: int, ctx: _Ctx, duration_s: float) -> E
         return _parse_link(tab, at, ctx, line)
     if kind == "load":
         torque = tab.get("torque_Nm", [0.0, 0.0, 0.0])
+        tline = ctx.line_of_key("torque_Nm", line)
         if not (isinstance(torque, list) and len(torque) == 3
                 and all(isinstance(x, _NUMBER) and not isinstance(x, bool) and math.isfinite(x) for x in torque)):
-            raise ctx.error(ctx.line_of_key("torque_Nm", line), "torque_Nm",
-                            f"expected 3 finite numbers, got {torque!r}")
-        return LoadEvent(at, mass_kg=_num(tab, "mass_kg", ctx, line, required=False, nonneg=True),
-                         x_m=_num(tab, "x_m", ctx, line, required=False),
-                         y_m=_num(tab, "y_m", ctx, line, required=False),
-                         duration_s=_num(tab, "duration_s", ctx, line, required=False, nonneg=True),
+            raise ctx.error(tline, "torque_Nm", f"expected 3 finite numbers, got {torque!r}")
+        big = next((float(x) for x in torque if abs(x) > MAX_LOAD_TORQUE_NM), None)
+        if big is not None:
+            raise ctx.error(tline, "torque_Nm", f"{big:g} is out of range; the vehicle takes "
+                                                f"[-{MAX_LOAD_TORQUE_NM:g}, {MAX_LOAD_TORQUE_NM:g}] per axis")
+        return LoadEvent(at, mass_kg=_num(tab, "mass_kg", ctx, line, required=False, nonneg=True, top=MAX_LOAD_KG),
+                         x_m=_num(tab, "x_m", ctx, line, required=False, magnitude=MAX_LOAD_ARM_M),
+                         y_m=_num(tab, "y_m", ctx, line, required=False, magnitude=MAX_LOAD_ARM_M),
+                         duration_s=_num(tab, "duration_s", ctx, line, required=False, nonneg=True,
+                                         top=MAX_DURATION_S),
                          torque_Nm=(float(torque[0]), float(torque[1]), float(torque[2])))
     if kind == "gust":
-        return GustEvent(at, peak1_N=_num(tab, "peak1_N", ctx, line, nonneg=True),
-                         peak2_N=_num(tab, "peak2_N", ctx, line, nonneg=True),
+        return GustEvent(at, peak1_N=_num(tab, "peak1_N", ctx, line, nonneg=True, top=MAX_GUST_N),
+                         peak2_N=_num(tab, "peak2_N", ctx, line, nonneg=True, top=MAX_GUST_N),
                          decay_s=_num(tab, "decay_s", ctx, line, required=False, default=DEFAULT_GUST_DECAY_S,
-                                      positive=True))
+                                      positive=True, top=MAX_GUST_DECAY_S))
     if kind == "clear":
         return ClearEvent(at)
     return ResetEvent(at)
@@ -596,6 +626,13 @@ def _parse_link(tab: dict[str, Any], at: float, ctx: _Ctx, line: int) -> LinkEve
     return LinkEvent(at, values=tuple((n, values[n]) for n in order if n in values), profile=str(profile))
 
 
+def _controller_names() -> tuple[str, ...]:
+    """The registered controllers' names (protocol.controllers: the built-in ones and the plug-ins)."""
+    from protocol.params import CONTROLLER_NAMES
+
+    return CONTROLLER_NAMES
+
+
 def _tables(doc: dict[str, Any], key: str, ctx: _Ctx) -> list[dict[str, Any]]:
     value = doc.get(key, [])
     if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
@@ -603,8 +640,10 @@ def _tables(doc: dict[str, Any], key: str, ctx: _Ctx) -> list[dict[str, Any]]:
     return value
 
 
-def parse_scenario(text: str, source: str = "<text>", base_dir: Path | None = None) -> Scenario:
-    """Parse scenario TOML text; ScenarioError names the file, line and field of any fault."""
+def parse_scenario(text: str, source: str = "<text>", base_dir: Path | None = None,
+                   read_file: Callable[[Path], str] | None = None) -> Scenario:
+    """Parse scenario TOML text; ScenarioError names the file, line and field of any fault. read_file:
+    what reads a csv segment's file (None: Path.read_text)."""
     ctx = _Ctx(text, source)
     try:
         doc = tomllib.loads(text)
@@ -619,14 +658,20 @@ def parse_scenario(text: str, source: str = "<text>", base_dir: Path | None = No
     if not isinstance(name, str) or not name:
         raise ctx.error(ctx.line_of_key("name"), "name", "missing or not a string")
     duration = _num(doc, "duration_s", ctx, ctx.line_of_key("duration_s"), positive=True)
-    segments = tuple(_parse_segment(t, i, ctx, duration, base_dir) for i, t in enumerate(_tables(doc, "setpoint", ctx)))
+    segments = tuple(_parse_segment(t, i, ctx, duration, base_dir, read_file)
+                     for i, t in enumerate(_tables(doc, "setpoint", ctx)))
     parsed = [_parse_event(t, i, ctx, duration) for i, t in enumerate(_tables(doc, "event", ctx))]
     events = tuple(sorted(parsed, key=lambda e: e.at_s))
     paper: dict[str, tuple[float, float, float]] = {}
     table = doc.get("paper_max_error_deg", {})
     if not isinstance(table, dict):
         raise ctx.error(ctx.line_of_key("paper_max_error_deg"), "paper_max_error_deg", "expected a table")
+    known = _controller_names()
+    head = next((i for i, t in enumerate(ctx.lines, start=1) if re.match(r"^\s*\[\s*paper_max_error_deg\s*\]", t)), 0)
     for ctrl, vals in table.items():
+        if ctrl not in known:
+            raise ctx.error(ctx.line_of_key(ctrl, head) if head else ctx.line_of_key(f"paper_max_error_deg.{ctrl}"),
+                            f"paper_max_error_deg.{ctrl}", f"unknown controller; valid: {', '.join(known)}")
         if (isinstance(vals, list) and len(vals) == 3
                 and all(isinstance(x, _NUMBER) and not isinstance(x, bool) for x in vals)):
             paper[ctrl] = (float(vals[0]), float(vals[1]), float(vals[2]))

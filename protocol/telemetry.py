@@ -9,9 +9,11 @@ station decodes the same messages, so the field mapping lives here once:
   to [0, 1]), DEBUG_VECT FC / FV / GAIN / UD (rad/s^2) and DIST (N m),
   ACTUATOR_OUTPUT_STATUS (rotor speeds, rad/s, in actuator[0..3]), and from the link handler
   DEBUG_VECT SPRX (the setpoints as the vehicle received them: `SetpointRxWindow`);
-- HEARTBEAT, SYS_STATUS, STATUSTEXT (chunked above 50 characters), PARAM_VALUE
-  (integers as their value cast to float, the ArduPilot convention), COMMAND_ACK,
-  SYSTEM_TIME (the lockstep acknowledgement), TIMESYNC, AUTOPILOT_VERSION;
+- HEARTBEAT (the flight mode in PX4's custom_mode layout, failsafes in system_status),
+  SYS_STATUS (failsafe causes in its health bits), STATUSTEXT (chunked above 50 characters),
+  PARAM_VALUE (integers bytewise, PX4's encoding: `param_to_wire` / `param_from_wire`),
+  COMMAND_ACK, SYSTEM_TIME (the lockstep acknowledgement), TIMESYNC, AUTOPILOT_VERSION,
+  MESSAGE_INTERVAL;
 - what the ground station sends that the vehicle acts on: `setpoint_message`
   (SET_ATTITUDE_TARGET), `command_long`; the GCS and the offline runner both build
   them here, so the vehicle gets the same frames from either.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -34,7 +37,7 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.link import DEBUG_VECT_NAMES, SETPOINT_TYPE_MASK, VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.mapping import euler_to_quat
 from protocol.params import ParamSpec, param_specs
-from protocol.vehicle_state import heartbeat_state
+from protocol.vehicle_state import MODE_STABILIZED, SENSORS_PRESENT, custom_mode_of, sensors_health
 
 Vec3 = tuple[float, float, float]
 
@@ -61,12 +64,13 @@ BUNDLE_COUNTS: dict[str, int] = {
     "ACTUATOR_OUTPUT_STATUS": 1,
 }
 
-#: AUTOPILOT_VERSION capabilities: MAVLink 2, float parameters C-cast, SET_ATTITUDE_TARGET.
+#: AUTOPILOT_VERSION capabilities: MAVLink 2, parameters bytewise (integers as their int32 bytes in
+#: the float field, as PX4; `param_to_wire`), SET_ATTITUDE_TARGET, MAV_CMD_DO_SET_MODE.
 CAPABILITIES = (
     mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
 )
 
 
@@ -195,16 +199,21 @@ def telemetry_bundle(tick: TickSnapshot, thrust_norm: float,
     return out
 
 
-def heartbeat(armed: bool, failsafe_bits: int = 0) -> mav.MAVLink_heartbeat_message:
-    """The vehicle's HEARTBEAT: a generic-autopilot quadrotor, armed flag in base_mode;
-    system_status and custom_mode from `protocol.vehicle_state.heartbeat_state` (MAV_STATE_CRITICAL
-    and the causes' bits while a failsafe is active)."""
+def heartbeat(armed: bool, main_mode: int = MODE_STABILIZED, critical: bool = False
+              ) -> mav.MAVLink_heartbeat_message:
+    """The vehicle's HEARTBEAT: a generic-autopilot quadrotor; base_mode the armed flag and
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode the PX4 main mode (protocol.vehicle_state);
+    system_status MAV_STATE_CRITICAL while a failsafe is active (critical), else ACTIVE armed and
+    STANDBY disarmed. The causes are in SYS_STATUS (`sys_status`), never in custom_mode."""
     base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
     if armed:
         base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
-    state, custom_mode = heartbeat_state(armed, failsafe_bits)
-    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC, base, custom_mode,
-                                         state, 3)
+    if critical:
+        state = mav.MAV_STATE_CRITICAL
+    else:
+        state = mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC, base,
+                                         custom_mode_of(main_mode), state, 3)
 
 
 def is_armed(msg: mav.MAVLink_heartbeat_message) -> bool:
@@ -212,28 +221,22 @@ def is_armed(msg: mav.MAVLink_heartbeat_message) -> bool:
     return bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-#: SYS_STATUS sensor bits present and enabled: gyro, AHRS, rate and attitude control, motors, logging.
-SENSORS_PRESENT = (
-    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | mav.MAV_SYS_STATUS_LOGGING
-)
-#: Health bits: every present sensor healthy, and no geofence breached (tools read an absent
-#: fence's health bit as "breached" otherwise).
-SENSORS_HEALTHY = SENSORS_PRESENT | mav.MAV_SYS_STATUS_GEOFENCE
-
-
 def sys_status(load_permille: float, errors_comm: int,
-               rejected_measurements: int = 0, *, drop_rate_comm: int = 0) -> mav.MAVLink_sys_status_message:
+               rejected_measurements: int = 0, *, drop_rate_comm: int = 0,
+               unhealthy: tuple[str, ...] = ()) -> mav.MAVLink_sys_status_message:
     """SYS_STATUS: load = loop CPU use in per mille (d%), errors_comm = rejected frames.
 
+    Sensors present and enabled: protocol.vehicle_state.SENSORS_PRESENT; health: every one healthy
+    but those of the active causes (`unhealthy`, names of protocol.vehicle_state.HEALTH_BITS), and no
+    geofence breached (tools read an absent fence's health bit as "breached" otherwise).
     errors_count1 carries the measurement guard's rejected samples. drop_rate_comm: frames the
     emulated radio link dropped in the last second, both directions, in 0.01 % (docs/link.md).
     No battery.
     """
     load = int(min(1000, max(0, round(load_permille))))
     drop = int(min(10_000, max(0, drop_rate_comm)))
-    return mav.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_HEALTHY, load,
+    health = sensors_health(unhealthy) | mav.MAV_SYS_STATUS_GEOFENCE
+    return mav.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, health, load,
                                           _UINT16_MAX, -1, -1, drop,
                                           min(_UINT16_MAX, int(errors_comm)),
                                           min(_UINT16_MAX, int(rejected_measurements)), 0, 0, 0)
@@ -275,11 +278,47 @@ def param_type(spec_: ParamSpec) -> int:
     return mav.MAV_PARAM_TYPE_INT32 if spec_.is_int else mav.MAV_PARAM_TYPE_REAL32
 
 
+#: MAV_PARAM_TYPE of the integer types -> struct format of their bytes (little-endian, in the float's 4)
+_INT_FORMATS: dict[int, str] = {
+    mav.MAV_PARAM_TYPE_UINT8: "<B", mav.MAV_PARAM_TYPE_INT8: "<b", mav.MAV_PARAM_TYPE_UINT16: "<H",
+    mav.MAV_PARAM_TYPE_INT16: "<h", mav.MAV_PARAM_TYPE_UINT32: "<I", mav.MAV_PARAM_TYPE_INT32: "<i",
+}
+INT_PARAM_TYPES = frozenset(_INT_FORMATS)
+
+
+def param_to_wire(value: float, is_int: bool) -> float:
+    """The float field of a PARAM_VALUE / PARAM_SET: a float as itself, an integer bytewise (its
+    int32 bytes read as a float32, PX4's encoding, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
+    if not is_int:
+        return float(value)
+    return float(struct.unpack("<f", struct.pack("<i", int(round(value))))[0])
+
+
+def param_from_wire(raw: float, param_type: int) -> float:
+    """The number a received param_value stands for. REAL32: itself. An integer type: bytewise, or,
+    when the float is a whole number, that number (a C-cast sender: MAVProxy, pymavlink). No value
+    of the table's integer ranges (|n| < 2**30) is a whole number bytewise except 0, so both read
+    unambiguously. ValueError for a type this vehicle does not use (REAL64, INT64, UINT64)."""
+    if param_type == mav.MAV_PARAM_TYPE_REAL32:
+        return float(raw)
+    fmt = _INT_FORMATS.get(int(param_type))
+    if fmt is None:
+        raise ValueError(f"param_type {param_type} is not supported (REAL32 or an integer type up to 32 bits)")
+    v = float(raw)
+    if math.isfinite(v) and v == round(v):
+        return v
+    data = struct.pack("<f", v)
+    size = struct.calcsize(fmt)
+    return float(struct.unpack(fmt, data[:size])[0])
+
+
 def param_value(name: str, value: float) -> mav.MAVLink_param_value_message:
-    """PARAM_VALUE of a table parameter (index = position in PARAM_SPECS; integers C-cast to float)."""
+    """PARAM_VALUE of a table parameter (index = position in the table; integers bytewise)."""
     index = param_index(name)
     specs = param_specs()
-    return mav.MAVLink_param_value_message(name.encode(), float(value), param_type(specs[index]), len(specs), index)
+    s = specs[index]
+    return mav.MAVLink_param_value_message(name.encode(), param_to_wire(value, s.is_int), param_type(s), len(specs),
+                                           index)
 
 
 def param_index(name: str) -> int:
@@ -333,6 +372,11 @@ def ftp_nak(request_payload: Sequence[int], target_system: int, target_component
     payload = list(head + bytes([err]))
     return mav.MAVLink_file_transfer_protocol_message(0, target_system, target_component,
                                                       payload + [0] * (251 - len(payload)))
+
+
+def message_interval(message_id: int, interval_us: int) -> mav.MAVLink_message_interval_message:
+    """MESSAGE_INTERVAL, the answer to MAV_CMD_GET_MESSAGE_INTERVAL (-1 off, 0 not sent by this vehicle)."""
+    return mav.MAVLink_message_interval_message(int(message_id), int(interval_us))
 
 
 def autopilot_version(sw_version: int = 0x0001_0000) -> mav.MAVLink_autopilot_version_message:

@@ -1,11 +1,13 @@
-"""Vehicle state carried in MAVLink fields, not prose (docs/architecture.md, "The link"). Pure.
+"""Vehicle state carried in MAVLink fields, not prose (docs/link.md, "Flight modes"). Pure.
 
-Failsafe. The SITL's HEARTBEAT says whether a failsafe is active and why:
-- `system_status` is MAV_STATE_CRITICAL while any failsafe is active, MAV_STATE_ACTIVE
-  when armed without one, MAV_STATE_STANDBY when disarmed without one;
-- `custom_mode` holds the causes as bits (FAILSAFE_BITS): bit 0 setpoint stream lost
-  (reference levelled), bit 1 GCS heartbeat lost (disarmed). The heartbeat-lost bit stays
-  set until the next arming, so a GCS that comes back sees why the vehicle disarmed.
+Flight mode. HEARTBEAT `custom_mode` in PX4's layout (below), with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+in `base_mode`, so standard ground stations (MAVSDK's telemetry.flight_mode()) read it.
+
+Failsafe. Never in `custom_mode`: HEARTBEAT `system_status` is MAV_STATE_CRITICAL while a failsafe
+is active (MAV_STATE_ACTIVE armed without one, MAV_STATE_STANDBY disarmed without one); SYS_STATUS
+health bits say which (`HEALTH_BITS`: the setpoint stream lost, the onboard log stopped); a
+disarmed vehicle that stays CRITICAL was disarmed by the GCS heartbeat failsafe (kept until the
+next arming: `GCS_HEARTBEAT_CAUSE`); a STATUSTEXT goes out on each change.
 
 Parameter refusals. When the SITL refuses a PARAM_SET it answers PARAM_VALUE with the
 unchanged value and a STATUSTEXT in exactly this form:
@@ -22,36 +24,7 @@ import re
 
 from pymavlink.dialects.v20 import common as mav
 
-FAILSAFE_SETPOINT_LOST = 1 << 0
-FAILSAFE_HEARTBEAT_LOST = 1 << 1
-
-#: custom_mode bit -> cause name (the names in gcs events and the TUI)
-FAILSAFE_BITS: dict[int, str] = {
-    FAILSAFE_SETPOINT_LOST: "setpoint_timeout",
-    FAILSAFE_HEARTBEAT_LOST: "gcs_heartbeat_timeout",
-}
-
-
-def heartbeat_state(armed: bool, failsafe_bits: int) -> tuple[int, int]:
-    """(system_status, custom_mode) for a HEARTBEAT."""
-    if failsafe_bits:
-        status = mav.MAV_STATE_CRITICAL
-    else:
-        status = mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY
-    return status, int(failsafe_bits) & 0xFFFFFFFF
-
-
-def failsafe_causes(system_status: int, custom_mode: int) -> tuple[str, ...]:
-    """The active failsafe causes of a HEARTBEAT from this SITL (empty: none)."""
-    if system_status != mav.MAV_STATE_CRITICAL and not custom_mode:
-        return ()
-    causes = tuple(name for bit, name in FAILSAFE_BITS.items() if custom_mode & bit)
-    if system_status == mav.MAV_STATE_CRITICAL and not causes:
-        return ("unknown",)
-    return causes
-
-
-# --- Flight modes and failsafe fields (the third round's contract; docs/link.md, "Modes") ---------
+# --- Flight modes and failsafe fields (docs/link.md, "Flight modes") ------------------------------
 #
 # HEARTBEAT `custom_mode` in PX4's layout: main mode in bits 16-23 (sub mode 24-31, 0 here), with
 # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED in `base_mode`. Failsafe causes are never in `custom_mode`:
@@ -89,7 +62,8 @@ HEALTH_BITS: dict[int, str] = {
     HEALTH_ONBOARD_LOG: "onboard_log_stopped",
 }
 #: what SYS_STATUS reports as present and enabled (the bits above plus the sensors and loops it has)
-SENSORS_PRESENT: int = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+SENSORS_PRESENT: int = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_AHRS
+                   | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
                    | HEALTH_SETPOINT_STREAM | HEALTH_ONBOARD_LOG)
 

@@ -12,7 +12,8 @@ the GIL, and the setpoint waits until it runs again. So:
   RLIMIT_NICE); where it was refused, the UI's process puts every thread of its own
   `UI_NICE` (+10) nicer instead (always permitted);
 - once it streams in real time (its SITL, if it starts one, already started: that keeps
-  ordinary scheduling), `fifo_threads` puts every thread of the engine child under
+  ordinary scheduling), its real-time policy (runtime.realtime_policy, which the engine
+  child's entry point hands its session) has `fifo_threads` put every thread of the engine child under
   SCHED_FIFO at `ENGINE_THREAD_FIFO` (5, below the streamer's 10 and the SITL loop's 50):
   then no ordinary process, the UI or any other, preempts a thread that holds the
   streamer's GIL. Those threads block on sockets, queues and timers and hold the CPU for
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 #: the engine child's nice value (all its threads), where permitted
@@ -118,44 +119,54 @@ def restore(done: Renice) -> bool:
     return ok
 
 
-def fifo_threads(priority: int) -> list[int]:
-    """SCHED_FIFO at `priority` for every thread of this process not already real-time (the
-    streamer keeps its own, higher one); the thread ids set. Threads they start inherit it.
-    Refused without CAP_SYS_NICE / RLIMIT_RTPRIO: then nothing changes and [] is returned."""
-    if not (hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO")) or not _supported():
-        return []
-    done: list[int] = []
-    for tid in thread_ids():
+def _sched_supported() -> bool:
+    return hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO") and _supported()
+
+
+def fifo_threads(priority: int, tids: Iterable[int]) -> dict[int, tuple[int, int]]:
+    """SCHED_FIFO at `priority` for the threads `tids` (kernel thread ids: the caller's own, or,
+    for an entry point that owns its process, `thread_ids()`), those not already real-time
+    (the streamer keeps its own, higher one). Threads they start inherit it. Returns each
+    changed thread's (policy, priority) before, for `restore_threads`. Refused without
+    CAP_SYS_NICE / RLIMIT_RTPRIO: then nothing changes and {} is returned."""
+    if not _sched_supported():
+        return {}
+    done: dict[int, tuple[int, int]] = {}
+    for tid in tids:
         try:
-            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+            old = os.sched_getscheduler(tid)
+            if old != os.SCHED_OTHER:
                 continue
+            old_prio = os.sched_getparam(tid).sched_priority
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-        except ProcessLookupError:
+        except ProcessLookupError:  # the thread ended meanwhile
             continue
         except OSError:
-            for t in done:
-                try:
-                    os.sched_setscheduler(t, os.SCHED_OTHER, os.sched_param(0))
-                except OSError:
-                    continue
-            return []
-        done.append(tid)
+            restore_threads(done, priority, frozenset(done))
+            return {}
+        done[tid] = (old, old_prio)
     return done
 
 
-def unfifo_threads(priority: int) -> list[int]:
-    """Undo `fifo_threads(priority)`: every thread of this process under SCHED_FIFO at exactly
-    `priority` (those it set and those they started since) back to ordinary scheduling, so a
-    process that goes on after its stream (a test calling the command line in-process, say) and
-    the processes it starts later are not left real-time. The thread ids changed."""
-    if not (hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_FIFO")) or not _supported():
+def restore_threads(before: dict[int, tuple[int, int]], priority: int, known: frozenset[int]) -> list[int]:
+    """Undo `fifo_threads(priority, ...)` that returned `before`: each of those threads back to its
+    policy before, and every thread not in `known` (started since, so by a raised thread, whose
+    setting it inherited) found at SCHED_FIFO `priority` back to ordinary scheduling, so a process
+    that goes on after its stream and the processes it starts later are not left real-time.
+    The thread ids changed."""
+    if not _sched_supported():
         return []
     done: list[int] = []
     for tid in thread_ids():
         try:
-            if os.sched_getscheduler(tid) != os.SCHED_FIFO or os.sched_getparam(tid).sched_priority != priority:
+            if tid in before:
+                policy, prio = before[tid]
+            elif tid not in known and (os.sched_getscheduler(tid) == os.SCHED_FIFO
+                                       and os.sched_getparam(tid).sched_priority == priority):
+                policy, prio = os.SCHED_OTHER, 0
+            else:
                 continue
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setscheduler(tid, policy, os.sched_param(prio))
         except OSError:  # the thread ended meanwhile (ProcessLookupError) or it is not ours to change
             continue
         done.append(tid)

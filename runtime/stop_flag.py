@@ -24,3 +24,33 @@ class StopFlag:
 
     def is_set(self) -> bool:
         return self._requested
+
+
+class TwoStageStop:
+    """Stop requests that come in two stages (docs/campaigns.md, "Running"): the first asks to
+    stop once the work in hand is done (`soft`), a second one, or one made with now=True
+    (SIGTERM), to stop at once (`now`). Like StopFlag, safe to call from a signal handler."""
+
+    __slots__ = ("_count", "_now", "reason")
+
+    def __init__(self) -> None:
+        self._count = 0
+        self._now = False
+        #: what asked first ("" = nothing yet): e.g. "Ctrl-C", "SIGTERM", "a write error"
+        self.reason = ""
+
+    def request(self, reason: str, now: bool = False) -> int:
+        """One more request; returns how many there have been."""
+        self._count += 1
+        self._now = self._now or now
+        if not self.reason:
+            self.reason = reason
+        return self._count
+
+    @property
+    def soft(self) -> bool:
+        return self._count >= 1
+
+    @property
+    def now(self) -> bool:
+        return self._now or self._count >= 2

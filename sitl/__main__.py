@@ -1,5 +1,9 @@
 import sys
 
-from sitl.cli import main
+try:
+    from sitl.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the program is still loading: one line, as anywhere else
+    sys.stderr.write("sitl: interrupted\n")
+    sys.exit(130)
 
 sys.exit(main())

@@ -2,7 +2,8 @@
 
     sitl [--listen HOST:PORT] [--lockstep] ...        the real-time SITL behind MAVLink (see sitl.runners.server)
     sitl sim --scenario paper-2 --controller rdcdrc   the offline runner
-    sitl sim --scenario paper-2 --compare             PID, CDRC and RDCDRC side by side (Table 1 layout)
+    sitl sim --scenario paper-2 --compare             every registered controller side by side (Table 1 layout)
+    sitl sim --scenario paper-2 --compare --controllers pid,rdcdrc   those two
     sitl sim --scenario paper-2 --json                one JSON document on stdout (protocol.results)
 
 Options anywhere: every option means the same before or after the sub-command
@@ -76,7 +77,12 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
     return [
         g.add_argument("--scenario", required=True, help="paper-1, paper-2, paper-3 or a scenario .toml file"),
         g.add_argument("--controller", default="rdcdrc", help=f"one of {', '.join(_controller_names())}"),
-        g.add_argument("--compare", action="store_true", help="run all three controllers and print the paper's table"),
+        g.add_argument("--compare", action="store_true",
+                       help=f"fly every registered controller ({', '.join(_controller_names())}; or those of "
+                            "--controllers) and print the paper's table"),
+        g.add_argument("--controllers", default=None, metavar="A,B,...",
+                       help="with --compare, the controllers to fly, comma-separated (default: every registered "
+                            "one)"),
         g.add_argument("--json", action="store_true",
                        help="print one JSON document of the runs' metrics on stdout (human text goes to stderr)"),
         g.add_argument("--workers", type=int, default=None, metavar="N",
@@ -100,8 +106,18 @@ def _run_sim(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     names = _controller_names()
+    if args.controllers is not None and not args.compare:
+        raise UsageError("sitl sim: error: --controllers goes with --compare (one controller: --controller NAME)")
     if args.compare:
         controllers = list(names)
+        if args.controllers is not None:
+            controllers = [c.strip().lower() for c in args.controllers.split(",") if c.strip()]
+            if not controllers:
+                raise UsageError("sitl sim: error: --controllers: none given")
+            for c in controllers:
+                if c not in names:
+                    raise ParamError(f"unknown controller {c!r} in --controllers; valid: {', '.join(names)}")
+            controllers = list(dict.fromkeys(controllers))
     else:
         name = args.controller.strip().lower()
         if name not in names:
@@ -155,9 +171,22 @@ def _run_sim(args: argparse.Namespace) -> int:
                                         scenario.paper_max_error_deg or None, title) + "\n")
     human.write("\n" + format_metrics_table({c: r.metrics for c, r in runs.items()},
                                             "Every metric (true = the true attitude, not the estimate):") + "\n")
+    human.write(_log_sizes_line([job.log_path for job in jobs if job.log_path is not None]))
     if args.json:
         sys.stdout.write(results_document([r.run_result() for r in runs.values()]) + "\n")
     return 0
+
+
+def _log_sizes_line(paths: Sequence[Path]) -> str:
+    """What the onboard logs of a `sitl sim` took on disk (about 20 MB a 60 s flight: every 1 kHz tick
+    of the controller and the plant), and how to write none; '' when none was written."""
+    sizes = [p.stat().st_size for p in paths if p.exists()]
+    if not sizes:
+        return ""
+    folders = sorted({str(p.parent) for p in paths})
+    what = f"{len(sizes)} onboard log{'s' if len(sizes) > 1 else ''}"
+    return (f"\n{what}: {sum(sizes) / 1e6:.1f} MB in {', '.join(f + '/' for f in folders)} "
+            f"(--no-log writes none)\n")
 
 
 def _print_run(human: TextIO, scenario_name: str, job: SimJob, run: OfflineRun) -> None:
@@ -188,6 +217,18 @@ def _tuning_cli() -> Any:
     return cli
 
 
+def _margins_cli() -> Any:
+    from sitl.studies import margins_run
+
+    return margins_run
+
+
+def _edge_cli() -> Any:
+    from sitl.studies import edge
+
+    return edge
+
+
 SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", add_server_arguments, _run_server)
 #: the sub-commands, by name
 COMMANDS: dict[str, Command] = {
@@ -196,6 +237,10 @@ COMMANDS: dict[str, Command] = {
                         _campaign_cli().add_arguments, lambda args: _campaign_cli().run(args)),
     "tune": Command("tune", "tune a controller's gains under a chatter budget and robustness constraints",
                     _tuning_cli().add_arguments, lambda args: _tuning_cli().run(args)),
+    "margins": Command("margins", "stability margins of a law's loop, identified on the simulated vehicle "
+                       "(docs/margins.md)", _margins_cli().add_arguments, lambda args: _margins_cli().run(args)),
+    "edge": Command("edge", "where a parameter's stable range ends, by bisection over offline flights "
+                    "(docs/margins.md)", _edge_cli().add_arguments, lambda args: _edge_cli().run(args)),
 }
 
 
@@ -254,9 +299,42 @@ def _refuse_foreign(command: str, leftovers: list[str]) -> None:
     raise UsageError(f"{mine}: error: unrecognized arguments: {' '.join(leftovers)} (see {mine} --help)")
 
 
+def _refuse_unknown_option(command: str, words: Sequence[str]) -> None:
+    """UsageError for a `--word` that is an option of no sitl command, with the closest one (`--scenaro`:
+    did you mean --scenario?), before argparse says something else (a required option missing)."""
+    from protocol.suggest import did_you_mean
+
+    mine = "sitl " + command if command else "sitl"
+    known: dict[str, argparse.Action] = {}
+    for name in (command, *(c for c in ("", *COMMANDS) if c != command)):
+        for option, act in _option_strings(build_parser(name)[1]).items():
+            known.setdefault(option, act)
+    own = [*_option_strings(build_parser(command)[1]), "--help"]
+    i = 0
+    while i < len(words):
+        word = words[i]
+        i += 1
+        if word == "--":
+            return
+        if not word.startswith("--"):
+            continue
+        flag, eq, _ = word.partition("=")
+        if flag == "--help":
+            continue
+        action = known.get(flag)
+        if action is None:
+            hint = did_you_mean(flag, own, n=1) or did_you_mean(flag, known, n=1)
+            raise UsageError(f"{mine}: error: unknown option {flag}"
+                             + (f": {hint}" if hint else f" (see {mine} --help)"))
+        if action.nargs != 0 and not eq:
+            i += 1  # its value, whatever it looks like
+
+
 def parse_args(argv: Sequence[str]) -> tuple[Command, argparse.Namespace]:
-    """The command and its options; UsageError with the one line to print."""
+    """The command and its options; UsageError with the one line to print (an unknown option with
+    the closest one's name)."""
     command, words = split_command(argv)
+    _refuse_unknown_option(command, words)
     parser, _ = build_parser(command)
     args, leftovers = parser.parse_known_args(words)
     if leftovers:
@@ -267,15 +345,34 @@ def parse_args(argv: Sequence[str]) -> tuple[Command, argparse.Namespace]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    name = "sitl"
     try:
         cmd, args = parse_args(sys.argv[1:] if argv is None else argv)
+        name = f"sitl {cmd.name}".rstrip()
+        from runtime.extras import missing_extra
+
+        missing = missing_extra(name)
+        if missing is not None:
+            sys.stderr.write(f"{missing}\n")
+            return EXIT_USAGE
         return cmd.run(args)
+    except ModuleNotFoundError as exc:  # an optional part of the install (runtime.extras) missing: one line
+        from runtime.extras import missing_extra_line
+
+        line = missing_extra_line(name, exc)
+        if line is None:
+            raise
+        sys.stderr.write(f"{line}\n")
+        return EXIT_USAGE
     except UsageError as exc:
         sys.stderr.write(f"{exc}\n")
         return EXIT_USAGE
     except (ParamError, ScenarioError) as exc:
         sys.stderr.write(f"sitl: error: {exc}\n")
         return EXIT_USAGE
+    except KeyboardInterrupt:  # Ctrl-C before a command's own handling of it (reading its files)
+        sys.stderr.write("sitl: interrupted\n")
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

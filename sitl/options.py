@@ -14,20 +14,26 @@ from collections.abc import Sequence
 
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT
 from protocol.link_profiles import PROFILE_NAMES
-from protocol.params import PRESET_NAMES, ParamError, ParamStore, preset_index
+from protocol.params import PRESET_NAMES, ParamError, ParamStore, param_specs, preset_index
 from protocol.presets import option_values
+from protocol.suggest import did_you_mean
 from runtime.realtime import DEFAULT_SPIN_NS
 
 DEFAULT_SWITCH_INTERVAL_US = 100.0
 
 
 def parse_param_assignments(items: Sequence[str]) -> dict[str, float]:
-    """NAME=VALUE strings to a dict; ParamError on a malformed one."""
+    """NAME=VALUE strings to a dict; ParamError on a malformed one, or an unknown name (with the
+    closest names: `RD_K9` -> did you mean RD_K1, ...)."""
     out: dict[str, float] = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep:
             raise ParamError(f"--param {item!r}: expected NAME=VALUE")
+        known = [p.name for p in param_specs()]
+        if name.strip() not in known:
+            hint = did_you_mean(name.strip(), known)
+            raise ParamError(f"unknown parameter {name.strip()!r}" + (f"; {hint}" if hint else ""))
         try:
             out[name.strip()] = float(value)
         except ValueError:
@@ -67,7 +73,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
         g.add_argument("--link", metavar="PROFILE", default=None, choices=PROFILE_NAMES,
                        help=f"emulate a radio link: {', '.join(PROFILE_NAMES)} (sets the LINK_* parameters)"),
         g.add_argument("--log-dir", default="logs", help="folder of the onboard log (default logs/)"),
-        g.add_argument("--no-log", action="store_true", help="do not write the onboard log"),
+        g.add_argument("--no-log", action="store_true",
+                       help="do not write the onboard log (every 1 kHz tick: about 20 MB a 60 s flight; "
+                            "sitl sim prints what its logs took)"),
     ]
 
 

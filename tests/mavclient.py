@@ -179,6 +179,11 @@ class MavClient:
         self.command(command, *params)
         return self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout, since).result
 
+    def offboard(self, timeout: float = 5.0) -> int:
+        """MAV_CMD_DO_SET_MODE OFFBOARD (PX4's layout): the MAV_RESULT. Flying setpoints needs it
+        before arming (docs/link.md, "Flight modes")."""
+        return self.command_ack(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, timeout=timeout)
+
     def param_set(self, name: str, value: float, ptype: int = mav.MAV_PARAM_TYPE_REAL32) -> None:
         self.send(mav.MAVLink_param_set_message(1, 1, name.encode(), value, ptype))
 
@@ -290,6 +295,8 @@ def fly_lockstep(c: MavClient, scenario, thrust_norm: float, window: int = 20, a
     for t in range(0, arm_at_ms + 1, 5):
         c.setpoint(t, scenario.reference_rad(0.0), thrust_norm)
     c.wait_ack_ms(arm_at_ms)
+    if c.offboard() != mav.MAV_RESULT_ACCEPTED:
+        raise AssertionError("OFFBOARD refused")
     if c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mav.MAV_RESULT_ACCEPTED:
         raise AssertionError("arming refused")
     n_ticks = int(round(scenario.duration_s * 1000))

@@ -130,6 +130,8 @@ n = 3
      "campaign.toml:3: presets: unknown preset 'fast'"),
     ("scenario = 2\ncontrollers = [\"pid\"]\nseeds = [1]\n", "campaign.toml:1: scenario: 2 is not a scenario"),
     ('scenario = "paper-2"\nseeds = [1]\n', "campaign.toml: controllers: missing"),
+    (GRID.replace("n = 5", "n = 100000"), "campaign.toml:11: [sample] n: 9600000 runs is more than 1000000"),
+    (GRID.replace("count = 4", "count = 100000"), "campaign.toml:4: seeds: 12000000 runs is more than 1000000"),
     ("scenario = [", "campaign.toml: not valid TOML"),
 ])
 def test_malformed_files_are_refused_with_file_line_and_field(text, message):
@@ -188,10 +190,10 @@ def test_campaign_writes_rows_in_run_order_with_the_contract_columns(flown):
     header = list(rows[0])
     assert header[:5] == ["run", "controller", "preset", "seed", "SIM_J_SCALE"]
     assert header[5:8] == ["max_abs_error_deg_roll", "max_abs_error_deg_pitch", "max_abs_error_deg_yaw"]
-    assert "max_abs_error_true_deg_pitch" in header and header[-1] == "diverged"
+    assert "max_abs_error_true_deg_pitch" in header and header[-2:] == ["diverged", "failed"]
     assert [r["run"] for r in rows] == [str(i) for i in range(16)]
     assert [r["preset"] for r in rows[:8]] == ["tuned"] * 4 + ["gains.toml"] * 4
-    assert {r["diverged"] for r in rows} == {"0"}
+    assert {r["diverged"] for r in rows} == {"0"} and {r["failed"] for r in rows} == {""}
     assert rows[0]["settling_s_roll"] != "" and rows[0]["settling_s_pitch"] == ""  # no step on pitch
     summary = (d / "out" / "summary.md").read_text()
     assert "Partial" not in summary and "| pid | tuned | 4 | 0 | 0.0 % |" in summary
@@ -403,3 +405,62 @@ def test_progress_bar_on_a_terminal_runs_to_the_end():
         for _ in range(3):
             p.add([_row(0, "pid", 1.0)])
     assert "3/3" in buf.getvalue()
+
+
+# --- refused events: failed rows, never normal ones ----------------------------------------------
+
+def test_a_scenario_event_beyond_the_vehicles_limits_is_refused_before_anything_flies(tmp_path):
+    (tmp_path / "s.toml").write_text(SHORT + '[[event]]\nat_s = 1.0\nkind = "load"\nmass_kg = 20.0\n')
+    (tmp_path / "c.toml").write_text('scenario = "s.toml"\ncontrollers = ["pid"]\nseeds = [1]\n')
+    proc = run_sitl("campaign", "c.toml", "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "sitl: error: c.toml:1: scenario: s.toml:11: field 'mass_kg': 20 is out of range; the vehicle takes [0, 10]"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_run_whose_event_the_vehicle_refused_is_a_failed_row_and_summary_says_so():
+    """A scenario built in code skips the file check: the vehicle refuses its 20 kg load in flight,
+    and the row is failed (the reason in runs.csv's last column), not a normal one."""
+    from protocol.scenario import LoadEvent, Scenario, StepSegment
+    from sitl.studies.campaign.runner import csv_header, run_one
+    from sitl.studies.campaign.summary import summary_markdown
+
+    scenario = Scenario("heavy", "", 1.0, (StepSegment(1, 0.2, 1.0, math.radians(5.0)),),
+                        (LoadEvent(0.5, mass_kg=20.0, x_m=0.1),))
+    row = run_one(RunSpec(0, "pid", "paper", 1), scenario, {})
+    assert row.metrics is not None  # it flew: only the load is missing
+    assert row.failed.startswith("the vehicle refused an event: load refused: mass 20 kg must be in [0, 10]")
+    assert row.cells()[-1] == row.failed and len(row.cells()) == len(csv_header(()))
+    ok = run_one(RunSpec(1, "pid", "paper", 1), Scenario("light", "", 1.0, scenario.segments,
+                                                         (LoadEvent(0.5, mass_kg=0.2, x_m=0.1),)), {})
+    assert ok.failed == "" and ok.cells()[-1] == ""
+    text = summary_markdown([row, ok], title="t", total_runs=2, interrupted=False, controllers=["pid"],
+                            facts={}, figures=[])
+    assert "**1 of 2 runs failed**" in text and "failed: 1" in text
+    assert "| 0 | pid | paper | 1 | the vehicle refused an event: load refused: mass 20 kg" in text
+
+
+def test_a_row_reads_back_bit_for_bit():
+    from sitl.studies.campaign.runner import row_from_cells
+
+    for row in (_row(3, "pid", 1.0 / 3.0), _row(4, "pid", None)):
+        again = row_from_cells(row.run, row.cells())
+        assert again.cells() == row.cells()
+    with pytest.raises(ValueError):
+        row_from_cells(RunSpec(3, "cdrc", "paper", 1, (("SIM_J_SCALE", 1.0),)), _row(3, "pid", 1.0).cells())
+
+
+def test_progress_after_a_resume_counts_from_the_rows_kept():
+    from sitl.studies.campaign.execute import Progress
+
+    t = [0.0]
+    buf = io.StringIO()
+    with Progress(10, stream=buf, clock=lambda: t[0], tty=False, already=4) as p:
+        t[0] = 2.0
+        p.add([_row(4, "pid", 1.0)])
+        t[0] = 4.0
+        p.add([_row(5, "pid", 1.0)])
+    lines = buf.getvalue().splitlines()
+    assert lines == ["campaign: 5/10 runs (50 %), 0 diverged, 0:00:02 elapsed, ETA 0:00:10",
+                     "campaign: 6/10 runs (60 %), 0 diverged, 0:00:04 elapsed, ETA 0:00:08"]

@@ -23,6 +23,7 @@ import pytest
 from mcap.reader import make_reader
 
 from gcs.events import Armed, ScenarioEnded, from_json
+from gcs.params_cache import decode_param_value
 from protocol import params
 from protocol.builtin_controllers import BUILTINS, CDRC, PID, RDCDRC
 from protocol.controllers import ControllerError, ControllerSpec, build_registry, controller, controllers
@@ -359,7 +360,7 @@ def test_plugin_flies_paper_1_through_gcs_fly_lockstep(pd_env):
         if topic == "/gcs/events":
             events.append(_event(obj))
         elif obj["param_id"] == "CTRL_TYPE":
-            ctrl_types.append(obj["param_value"])
+            ctrl_types.append(decode_param_value(obj["param_value"], obj["param_type"]))  # integers bytewise
     assert ctrl_types[-1] == 3.0  # the vehicle reported the PD's CTRL_TYPE
     armed = [e for e in events if isinstance(e, Armed)]
     ended = [e for e in events if isinstance(e, ScenarioEnded)]

@@ -16,6 +16,7 @@ from mavclient import MavClient, SitlProcess
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mav
 
+from protocol import telemetry as tm
 from protocol.mapping import nominal_thrust_norm
 from protocol.params import ParamStore
 from protocol.scenario import CommandAction, ParamAction, event_tick, load_scenario, parse_scenario, tick_time_s
@@ -42,6 +43,7 @@ def fly(c: MavClient, text: str, window: int = 20) -> None:
     c.heartbeat()
     c.setpoint(0, scen.reference_rad(0.0), THRUST)
     c.wait_ack_ms(0)
+    assert c.offboard() == mav.MAV_RESULT_ACCEPTED
     assert c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     events = sorted(scen.events, key=event_tick)
     ei = 0
@@ -120,7 +122,8 @@ def test_command_long_420_acks_denied_accepted_unsupported(tmp_path):
         assert c.command_ack(INJECT, MOTOR, mav.FAILURE_TYPE_WRONG, 1) == mav.MAV_RESULT_DENIED  # SYS_FAILURE_EN = 0
         assert "failure injection refused: SYS_FAILURE_EN is 0" in c.wait_statustext("SYS_FAILURE_EN", since=since)
         c.param_set("SYS_FAILURE_EN", 1, mav.MAV_PARAM_TYPE_INT32)
-        c.wait_for("PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN" and m.param_value == 1.0)
+        c.wait_for("PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN"  # an integer: bytewise
+                   and tm.param_from_wire(m.param_value, m.param_type) == 1.0)
         since = c.mark()
         assert c.command_ack(INJECT, MOTOR, mav.FAILURE_TYPE_WRONG, 1) == mav.MAV_RESULT_ACCEPTED
         assert c.wait_statustext("failure injected", since=since) == "failure injected: motor 1 WRONG (half thrust)"

@@ -68,6 +68,10 @@ def test_port_in_use_is_one_line_and_exit_2_before_anything_flies(tmp_path):
 
 # --- gcs fly --foxglove: the channels are the recording's ------------------------------------------
 
+#: client A's socket receive buffer (the kernel doubles it, up to net.core.rmem_max)
+A_RCVBUF_BYTES = 4 * 1024 * 1024
+
+
 class _FlyRun:
     """`gcs fly --lockstep --scenario paper-2 --foxglove 0 --record X.mcap`, a client subscribed to
     every channel as it appears (A), and a second one (B) connecting mid-flight."""
@@ -90,7 +94,10 @@ class _FlyRun:
         assert url is not None, "".join(self.stderr)
         drain = threading.Thread(target=lambda: self.stderr.extend(proc.stderr or ()), daemon=True)
         drain.start()
-        self.a = FoxgloveClient(url)
+        # A's socket holds what its reader has not read yet (4 MiB asked, the whole flight's frames): a
+        # lockstep flight runs as fast as the CPU allows, and on a loaded machine the test's reader thread
+        # falls behind; past the SDK's per-client backlog (1,024 messages) the server would drop the oldest
+        self.a = FoxgloveClient(url, rcvbuf_bytes=A_RCVBUF_BYTES)
         self.b: FoxgloveClient | None = None
         self.a_topics_when_b_came: set[str] = set()
         try:
@@ -145,14 +152,17 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
         by_key.setdefault((ch.topic, msg.log_time), []).append(bytes(msg.data))
     live = list(a.messages)
     assert len(live) > 20_000
-    # the bridge serves from the link's first frame; the recording starts just after the link (a GCS
-    # HEARTBEAT may go out between the two): what was served from the recording's first record on
+    # the bridge serves from the link's first frame to the link's close; the recording starts just after
+    # the link (a GCS HEARTBEAT may go out between the two) and stops at the flight's end, while the link
+    # still runs as `gcs fly` reads the recording back (HEARTBEAT, SYS_STATUS: longer on a loaded
+    # machine): what was served within the recording's span
     first_ns = min(log_time for _topic, log_time in by_key)
-    missing = [m for m in live if m.topic != EVENTS_TOPIC and m.log_time_ns >= first_ns
-               and m.payload not in by_key.get((m.topic, m.log_time_ns), [])]
-    assert missing == []
+    last_ns = max(log_time for _topic, log_time in by_key)
+    within = [m for m in live if m.topic != EVENTS_TOPIC and first_ns <= m.log_time_ns <= last_ns]
+    missing = [m for m in within if m.payload not in by_key.get((m.topic, m.log_time_ns), [])]
+    assert len(within) > 20_000 and missing == []
     # every ATTITUDE frame after A subscribed (the flight's 909, 60 s at 66 ms)
-    att = a.messages_on("/mavlink/rx/ATTITUDE")
+    att = [m for m in a.messages_on("/mavlink/rx/ATTITUDE") if m.log_time_ns <= last_ns]
     rec_att = [(lt, p) for _, lt, _, p in iter_messages(fly_run.rec, "/mavlink/rx/ATTITUDE")]
     first = att[0].log_time_ns
     assert [m.log_time_ns for m in att] == [lt for lt, _ in rec_att if lt >= first]
@@ -165,7 +175,7 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
         assert all(math.isclose(got[k], want[k], rel_tol=0, abs_tol=0) for k in ("roll", "pitch", "yaw"))
     # and every frame of the busy channels from the first one A got on each
     for topic in ("/mavlink/tx/SET_ATTITUDE_TARGET", "/mavlink/rx/DEBUG_VECT", "/mavlink/rx/ATTITUDE_TARGET"):
-        got = sorted(m.log_time_ns for m in a.messages_on(topic))
+        got = sorted(m.log_time_ns for m in a.messages_on(topic) if m.log_time_ns <= last_ns)
         want = sorted(lt for _, lt, _, _ in iter_messages(fly_run.rec, topic) if lt >= got[0])
         assert got == want, topic
     assert len(a.messages_on("/mavlink/tx/SET_ATTITUDE_TARGET")) > 11_000  # of the flight's 12,000
@@ -240,15 +250,16 @@ def test_parameters_read_set_and_refused(served):
         c.set_parameters({"TD_H0": h0["value"]})
 
 
-def test_session_services_arm_refused_without_a_setpoint_stream(served):
+def test_session_services_arm_without_a_setpoint_stream_arms_stabilized(served):
     session, bridge = served
     with FoxgloveClient(bridge.url) as c:
         assert c.wait_for(lambda: set(c.services) == set(SERVICE_NAMES), 5.0, "the services")
         assert not session.streaming
+        # no stream: the vehicle arms holding level, STABILIZED (docs/link.md, "Flight modes")
         res = c.call_service("arm", {})
-        assert not res.ok
-        assert res.message == "Refused: arm: MAV_CMD_COMPONENT_ARM_DISARM (400): MAV_RESULT_DENIED"
-        assert not session.health().link.armed
+        assert res.ok, res.message
+        res = c.call_service("disarm", {})
+        assert res.ok, res.message
         res = c.call_service("scenario_start", {"name": "paper-2"})
         assert (res.ok, res.message) == (False, "Refused: this caller flies its own")
         res = c.call_service("scenario_start", {"nmae": "paper-2"})

@@ -137,7 +137,7 @@ def test_nonfinite_fields_are_recorded_without_loss_and_counted(raw, tmp_path):
     from gcs.engine.session import GcsSession, SessionConfig
 
     path = tmp_path / "nan.mcap"
-    session = GcsSession(SessionConfig(connection=raw.connection, gil_switch_interval_s=None))
+    session = GcsSession(SessionConfig(connection=raw.connection))
     session.start()
     try:
         session.start_recording(path)

@@ -22,8 +22,13 @@ from gcs.events import FailsafeChanged, LinkLost, LinkRegained, StatusText, Vehi
 from gcs.link import LinkClient, LinkConfigError, SigningKeyFileError, load_signing_key, validate_connection_string
 from gcs.params_cache import decode_param_value
 from protocol.statustext import CHUNK_BYTES, StatustextAssembler, StatustextFields
-from protocol.telemetry import statustext
-from protocol.vehicle_state import FAILSAFE_HEARTBEAT_LOST, FAILSAFE_SETPOINT_LOST, heartbeat_state, param_refusal_text
+from protocol.telemetry import heartbeat as vehicle_heartbeat
+from protocol.telemetry import statustext, sys_status
+from protocol.vehicle_state import param_refusal_text
+
+#: the fake's failsafe knobs (what it reports in the fields protocol.vehicle_state defines)
+FAILSAFE_SETPOINT_LOST = 1
+FAILSAFE_HEARTBEAT_LOST = 2
 
 
 class FakeVehicle:
@@ -106,9 +111,11 @@ class FakeVehicle:
             now = time.monotonic()
             if now >= next_hb:
                 next_hb = now + self._hb_period
-                status, mode = heartbeat_state(self.armed, self.failsafe_bits)
-                self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC,
-                                                        128 if self.armed else 0, mode, status, 3))
+                # as the SITL: SYS_STATUS (the setpoint stream's health bit) just before the HEARTBEAT
+                # (system_status CRITICAL during a failsafe)
+                unhealthy = ("setpoint_timeout",) if self.failsafe_bits & FAILSAFE_SETPOINT_LOST else ()
+                self.send(sys_status(0.0, 0, unhealthy=unhealthy))
+                self.send(vehicle_heartbeat(self.armed, critical=bool(self.failsafe_bits)))
             try:
                 data, addr = self.sock.recvfrom(4096)
             except (TimeoutError, OSError):
@@ -204,8 +211,9 @@ def vehicle():
 def test_finds_vehicle_and_records_every_frame(vehicle):
     rec = ListRecorder()
     events = []
-    with LinkClient(vehicle.connection, recorder=rec) as link:
-        link.add_listener(events.append)
+    link = LinkClient(vehicle.connection, recorder=rec)
+    link.add_listener(events.append)  # before the link starts: its VehicleFound cannot come first
+    with link:
         assert link.wait_vehicle(3.0)
         assert link.target() == (1, 1)
         link.send_timesync()
@@ -220,7 +228,8 @@ def test_finds_vehicle_and_records_every_frame(vehicle):
     assert all(t is not None and t > 1.6e18 for _, _, t in rec.frames)
     assert any(m.get_type() == "HEARTBEAT" for d, m, _ in rec.frames if d == "tx")
     found = [e for e in events if isinstance(e, VehicleFound)]
-    assert found == [] or (found[0].sysid, found[0].compid, found[0].vehicle_type) == (1, 1, mav.MAV_TYPE_QUADROTOR)
+    assert len(found) == 1, events
+    assert (found[0].sysid, found[0].compid, found[0].vehicle_type) == (1, 1, mav.MAV_TYPE_QUADROTOR)
 
 
 def test_param_list_fills_missing_indexes(vehicle):
@@ -259,12 +268,15 @@ def test_command_retried_until_acknowledged(vehicle):
     assert confirmations == [0, 1, 2]
 
 
-def test_command_gives_up_after_retries(vehicle):
-    vehicle.drop_acks = 10
+def test_command_gives_up_at_its_total_bound(vehicle):
+    # a real-time vehicle: the attempts wait the measured round trip, as many as fit in total_s
+    # (the retries are a least); the ones dropped: every ack until the bound
+    vehicle.drop_acks = 1000
     with LinkClient(vehicle.connection) as link:
         assert link.wait_vehicle(3.0)
-        res = link.command(31010, (0.1, 0.0, 0.1, 10.0), timeout_s=0.05, retries=2).result(5.0)
-    assert res.timed_out and not res.accepted and res.attempts == 3
+        res = link.command(31010, (0.1, 0.0, 0.1, 10.0), timeout_s=0.05, retries=2, total_s=0.6).result(5.0)
+    assert res.timed_out and not res.accepted and res.attempts > 3
+    assert [m.confirmation for m in vehicle.commands] == list(range(res.attempts))
 
 
 def test_same_command_id_queued_in_order(vehicle):
@@ -413,13 +425,15 @@ def test_failsafe_from_heartbeat_fields_not_words():
             v.failsafe_bits = FAILSAFE_SETPOINT_LOST
             assert _wait(lambda: link.health().failsafe_causes == ("setpoint_timeout",))
             assert link.health().system_status == mav.MAV_STATE_CRITICAL and link.health().failsafe
-            v.failsafe_bits = FAILSAFE_SETPOINT_LOST | FAILSAFE_HEARTBEAT_LOST
-            assert _wait(lambda: len(link.health().failsafe_causes) == 2)
+            v.armed = False  # the heartbeat failsafe disarms: CRITICAL while disarmed says so
+            v.failsafe_bits = FAILSAFE_HEARTBEAT_LOST
+            assert _wait(lambda: link.health().failsafe_causes == ("gcs_heartbeat_timeout",))
+            assert link.health().flight_mode == "STABILIZED"
             v.failsafe_bits = 0
             assert _wait(lambda: link.health().failsafe_causes == ())
     changes = [e for e in events if isinstance(e, FailsafeChanged)]
     assert [(e.active, e.causes) for e in changes] == [
-        (True, ("setpoint_timeout",)), (True, ("setpoint_timeout", "gcs_heartbeat_timeout")), (False, ())]
+        (True, ("setpoint_timeout",)), (True, ("gcs_heartbeat_timeout",)), (False, ())]
 
 
 # --- STATUSTEXT reassembly (protocol.statustext) -----------------------------------------------
@@ -482,7 +496,7 @@ def test_session_events_are_typed_and_recorded(vehicle, tmp_path):
     from gcs.logread import read_events
     from protocol.scenario import GustEvent
 
-    session = GcsSession(SessionConfig(connection=vehicle.connection, gil_switch_interval_s=None))
+    session = GcsSession(SessionConfig(connection=vehicle.connection))
     got = []
     session.subscribe(got.append)
     path = tmp_path / "session.mcap"

@@ -124,3 +124,83 @@ def test_bad_frames_fail_as_in_pymavlink():
     assert isinstance(fast.decode(unknown), mav.MAVLink_unknown)
     assert frame_fields(bytes(unknown)) is None
     assert frame_fields(bytes(frame[:-1])) is None
+
+
+class _Sink:
+    """A MAVLink `file`: what was written, frame by frame."""
+
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write(self, buf) -> None:
+        self.frames.append(bytes(buf))
+
+
+def test_send_is_pymavlinks_send():
+    """FastMAVLink.send and mavfast.send on a plain pymavlink MAVLink: the bytes written, the
+    sequence numbers, the totals and the send callback are those of pymavlink's own send."""
+    from protocol import mavfast
+
+    ref_sink, fast_sink, plain_sink = _Sink(), _Sink(), _Sink()
+    ref, fast, plain = (mav.MAVLink(ref_sink, 7, 9), FastMAVLink(fast_sink, 7, 9), mav.MAVLink(plain_sink, 7, 9))
+    seen: list[tuple[str, str]] = []
+    for m, tag in ((ref, "ref"), (fast, "fast"), (plain, "plain")):
+        m.seq = 250  # wraps past 255
+        m.send_callback, m.send_callback_args, m.send_callback_kwargs = (
+            lambda msg, tag: seen.append((tag, msg.get_type())), (), {"tag": tag})
+    msgs = [mav.MAVLink_system_time_message(1000 * i, i) for i in range(8)]
+    msgs.append(mav.MAVLink_statustext_message(4, b"hello", 0, 0))
+    copies = [mav.MAVLink_system_time_message(1000 * i, i) for i in range(8)]
+    copies.append(mav.MAVLink_statustext_message(4, b"hello", 0, 0))
+    twins = [mav.MAVLink_system_time_message(1000 * i, i) for i in range(8)]
+    twins.append(mav.MAVLink_statustext_message(4, b"hello", 0, 0))
+    for msg, copy, twin in zip(msgs, copies, twins):
+        ref.send(msg)
+        fast.send(copy)
+        mavfast.send(plain, twin)
+    assert fast_sink.frames == ref_sink.frames and plain_sink.frames == ref_sink.frames
+    assert len(ref_sink.frames) == len(msgs)
+    for m in (fast, plain):
+        assert (m.seq, m.total_packets_sent, m.total_bytes_sent) == (ref.seq, ref.total_packets_sent,
+                                                                      ref.total_bytes_sent)
+    assert ref.seq == (250 + len(msgs)) % 256
+    assert [t for tag, t in seen if tag == "fast"] == [t for tag, t in seen if tag == "ref"] == \
+        [m.get_type() for m in msgs]
+
+
+def test_the_pymavlink_internals_mavfast_relies_on():
+    """What protocol.mavfast reads and writes of pymavlink beyond its documented API: when an
+    update moves any of it, this fails (pyproject.toml pins pymavlink to the versions tested)."""
+    import inspect
+
+    from pymavlink import __version__ as _unused  # noqa: F401  (the package is importable as such)
+
+    for cls in CLASSES:
+        for table in ("unpacker", "lengths", "orders", "ordered_fieldnames", "array_lengths", "fieldnames",
+                      "fieldtypes", "crc_extra", "id", "msgname"):
+            assert hasattr(cls, table), f"{cls.__name__}.{table}"
+        assert len(cls.lengths) == len(cls.orders) == len(cls.ordered_fieldnames) == len(cls.array_lengths)
+        assert sorted(cls.orders) == list(range(len(cls.fieldnames)))
+    # a packed and a decoded message carry these, as mavfast sets them
+    sender = mav.MAVLink(None, 1, 1)
+    msg = mav.MAVLink_statustext_message(4, b"hi", 0, 0)
+    msg.pack(sender)
+    for attr in ("_header", "_payload", "_msgbuf", "_crc", "_signed", "_text_raw"):
+        assert hasattr(msg, attr), attr
+    decoded = mav.MAVLink(None, 0, 0).decode(bytearray(msg.get_msgbuf()))
+    # pymavlink's decode keeps the frame from byte 6 as `_payload` (FastMAVLink.decode does the same)
+    assert bytes(decoded._payload) == bytes(msg.get_msgbuf())[6:-2] and decoded._crc == msg._crc
+    header = decoded._header
+    assert (header.msgId, header.incompat_flags, header.compat_flags, header.mlen, header.seq,
+            header.srcSystem, header.srcComponent) == (mav.MAVLINK_MSG_ID_STATUSTEXT, 0, 0, len(msg._payload),
+                                                        0, 1, 1)
+    # the sender's fields and the send mavfast mirrors: pymavlink's send still does exactly this
+    for attr in ("seq", "srcSystem", "srcComponent", "signing", "file", "total_packets_sent", "total_bytes_sent",
+                 "send_callback", "send_callback_args", "send_callback_kwargs"):
+        assert hasattr(sender, attr), attr
+    assert {"sign_outgoing", "secret_key", "sig_count", "timestamp"} <= set(vars(sender.signing))
+    body = [line.strip() for line in inspect.getsource(mav.MAVLink.send).splitlines()]
+    assert "buf = mavmsg.pack(self, force_mavlink1=force_mavlink1)" in body
+    assert "self.seq = (self.seq + 1) % 256" in body
+    assert "self.total_bytes_sent += len(buf)" in body
+    assert hasattr(mav, "MAVLINK_IGNORE_CRC") and mav.MAVLink_header.__init__ is not object.__init__

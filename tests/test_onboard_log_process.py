@@ -7,12 +7,11 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import orjson
+from gcs_procs import wait_until
+from mavclient import MavClient, SitlProcess
 from mcap.reader import make_reader
 from test_onboard_log import make_records, write_log
 
@@ -96,34 +95,45 @@ def _children(pid: int) -> list[int]:
 
 
 def test_sitl_keeps_flying_when_its_writer_process_is_killed(tmp_path):
+    """The SITL serves until told to stop (no fixed --duration: under load its writer process may
+    not have written a chunk before a short flight ends), its writer process is killed once a
+    chunk is out, and the loop is seen going on afterwards (ATTITUDE's vehicle time moves on by
+    half a second at least), then it is stopped."""
     stats = tmp_path / "stats.json"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--duration", "4",
-                             "--no-realtime", "--log-dir", str(tmp_path / "logs"), "--stats-json", str(stats)],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        sitl.stdout.readline()  # listening
+    with SitlProcess("--listen", "127.0.0.1:0", "--no-realtime", "--log-dir", str(tmp_path / "logs"),
+                     "--stats-json", str(stats), stderr_path=tmp_path / "sitl.err", timeout=60) as sitl:
         writers: list[int] = []
-        deadline = time.monotonic() + 30
-        while not writers and time.monotonic() < deadline:
-            writers = [p for p in _children(sitl.pid)
-                       if b"sitl.onboard.log_process" in Path(f"/proc/{p}/cmdline").read_bytes()]
-            time.sleep(0.05)
-        assert len(writers) == 1
+
+        def find_writer() -> bool:
+            writers[:] = [p for p in _children(sitl.proc.pid)
+                          if b"sitl.onboard.log_process" in Path(f"/proc/{p}/cmdline").read_bytes()]
+            return bool(writers)
+
+        assert wait_until(find_writer, 60) and len(writers) == 1
+        assert wait_until(lambda: list((tmp_path / "logs").glob("*.mcap")), 60)
         (log_file,) = (tmp_path / "logs").glob("*.mcap")
-        while not log_file.stat().st_size > 100_000 and sitl.poll() is None:  # a chunk is out: the loop runs
-            time.sleep(0.05)
+        assert wait_until(lambda: log_file.stat().st_size > 100_000, 60)  # a chunk is out: the loop runs
         os.kill(writers[0], signal.SIGKILL)
-        _, err = sitl.communicate(timeout=60)
-    finally:
-        if sitl.poll() is None:
-            sitl.kill()
-            sitl.wait()
-    assert sitl.returncode == 0, err
+        assert wait_until(lambda: "writer process ended" in sitl.stderr(), 60), sitl.stderr()
+        with MavClient(sitl.addr) as client:
+            client.heartbeat()
+            first = client.wait_for("ATTITUDE", timeout=30)
+            since = client.mark()
+            later = None
+            while later is None:
+                client.heartbeat()  # stay a peer (telemetry goes to peers that sent a HEARTBEAT)
+                try:
+                    later = client.wait_for("ATTITUDE", lambda m: m.time_boot_ms >= first.time_boot_ms + 500,
+                                            timeout=2.0, since=since)
+                except AssertionError:
+                    assert sitl.proc.poll() is None, sitl.stderr()
+        rc = sitl.stop(timeout=60)
+        err = sitl.stderr()
+    assert rc == 0, err
     lines = [ln for ln in err.splitlines() if "writer process ended" in ln]
     assert lines and "exit code -9); logging stopped" in lines[0], err  # said when it happened (and at exit)
     out = json.loads(stats.read_text())
-    assert out["loop"]["ticks"] >= 3500  # the 4 s flight went on
+    assert out["loop"]["ticks"] >= later.time_boot_ms  # the flight went on after the writer died
     assert out["onboard_log"]["error"] is not None and out["onboard_log"]["dropped"] > 0
     # what the writer process wrote before it died stays: whole chunks, recoverable
     result = recover(log_file)

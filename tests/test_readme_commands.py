@@ -1,10 +1,11 @@
-"""Every command in the README's fenced `sh` blocks, run as it is written.
+"""Every command in the fenced `sh` blocks of the README and of the manual (docs/**/*.md), run as written.
 
-The README is read here: every command line of an `sh` block (comments stripped, `;`-joined
-commands split) must match exactly one row of KINDS, the table below, which says how that kind
-of command is run and what proves it worked. A command the table does not know fails
-`test_every_readme_command_is_known`, so nobody adds an untested command; a row no README
-command matches fails it too, so the table cannot go stale.
+The README and every page of docs/ are read here: every command line of an `sh` block (comments
+stripped, `;`-joined commands split) must match exactly one row of KINDS, the table below, which
+says how that kind of command is run and what proves it worked. A command the table does not know
+fails `test_every_readme_command_is_known`, naming its page, so nobody adds an untested command; a
+row no command matches fails it too, so the table cannot go stale. A command shown on two pages is
+run once. Commands too long for a test (`sitl tune`, the 768-run studies) are in `text` blocks.
 
 Commands run in a fresh folder (pytest's tmp_path) that holds a `.venv` symlink to the venv
 running the tests, exactly as a user types them (`bash -c`, so globs and redirections are the
@@ -14,12 +15,14 @@ commands run verbatim; the table says what each one is. Everything flies lockste
 in real time; the slow ones (the `gcs compare` + `gcs report` flow, each `sitl sim --compare`)
 are a test each. The two fresh-machine commands are not re-run: their install steps are
 checked against `.ci/run`, which is what CI runs; their last part (`.venv/bin/gcs`) is the TUI
-command, which its own test runs. The SITL server commands bind the README's fixed port
-127.0.0.1:14560, one at a time (a file lock), and are probed with a HEARTBEAT over UDP.
+command, which its own test runs; they must be the README's own. The SITL server commands bind
+the README's fixed port 127.0.0.1:14560, one at a time (a file lock), and are probed with a
+HEARTBEAT over UDP; the Foxglove commands serve the port they name, one at a time (a file lock).
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import math
@@ -44,6 +47,7 @@ from logio.reader import channel_counts
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
+DOCS = REPO / "docs"
 CI_RUN = REPO / ".ci" / "run"
 VENV = Path(sys.prefix)
 SITL_ADDR = ("127.0.0.1", 14560)  # the README's: `sitl` binds it, `--connect` and MAVProxy use it
@@ -181,8 +185,19 @@ def kinds_of(command: str) -> list[Kind]:
     return [k for k in KINDS if re.fullmatch(k.pattern, command)]
 
 
+def pages() -> list[Path]:
+    """The README, then every page of the manual."""
+    return [README, *sorted(DOCS.rglob("*.md"))]
+
+
+def commands_by_page() -> dict[str, list[str]]:
+    """Each page's commands (its path relative to the repo), in order."""
+    return {str(p.relative_to(REPO)): readme_commands(p.read_text(encoding="utf-8")) for p in pages()}
+
+
 def _commands() -> list[str]:
-    return readme_commands(README.read_text(encoding="utf-8"))
+    """Every command of every page, each once, in page order."""
+    return list(dict.fromkeys(c for found in commands_by_page().values() for c in found))
 
 
 def commands_of(name: str) -> list[str]:
@@ -192,7 +207,7 @@ def commands_of(name: str) -> list[str]:
 def _one(name: str) -> str:
     found = commands_of(name)
     if not found:
-        pytest.fail(f"the README has no {name} command, which this test needs")
+        pytest.fail(f"neither the README nor docs/ has a {name} command, which this test needs")
     return found[0]
 
 
@@ -235,15 +250,30 @@ def logs(folder: Path, pattern: str) -> list[Path]:
 
 
 def test_every_readme_command_is_known():
+    by_page = commands_by_page()
+    assert len(by_page["README.md"]) >= 10, f"the README's sh blocks were not found: {by_page['README.md']}"
     commands = _commands()
-    assert len(commands) >= 10, f"the README's sh blocks were not found: {commands}"
-    unknown = [c for c in commands if not kinds_of(c)]
-    assert not unknown, ("README commands this test does not know (add a row to KINDS, with how it is run "
-                         f"and what proves it works): {unknown}")
+    unknown = [f"{page}: {c}" for page, found in by_page.items() for c in found if not kinds_of(c)]
+    assert not unknown, ("commands this test does not know (add a row to KINDS, with how it is run "
+                         f"and what proves it works; or show a long run in a `text` block): {unknown}")
     ambiguous = {c: [k.name for k in kinds_of(c)] for c in commands if len(kinds_of(c)) > 1}
     assert not ambiguous, ambiguous
     unused = [k.name for k in KINDS if not any(re.fullmatch(k.pattern, c) for c in commands)]
-    assert not unused, f"rows of KINDS no README command matches any more (remove them): {unused}"
+    assert not unused, f"rows of KINDS no command of the README or docs/ matches any more (remove them): {unused}"
+
+
+def test_the_front_page_has_the_quick_start():
+    # the README is the front page: the fresh-machine commands, an offline and a MAVLink flight, the TUI
+    readme = [[k.name for k in kinds_of(c)] for c in commands_by_page()["README.md"]]
+    for name in ("fresh-main", "fresh-test", "sitl-sim", "gcs-fly", "sitl-serve", "tui"):
+        assert [name] in readme, f"the README has no {name} command"
+    assert len(README.read_text(encoding="utf-8").splitlines()) <= 300, "the README is a front page: at most 300 lines"
+
+
+def test_the_docs_pages_are_found():
+    # the manual's commands are collected from these pages, or the rows they feed pass vacuously
+    found = commands_by_page()
+    assert {"docs/foxglove.md", "docs/link-flights.md", "docs/plant.md"} <= {p for p, c in found.items() if c}
 
 
 def test_the_parser_reads_comments_chains_and_quotes():
@@ -275,17 +305,18 @@ def test_pip_extras_are_what_ci_installs():
             f"`{command}` is not how .ci/run installs [{extra}]"
 
 
-def test_the_readme_key_map_is_the_tuis():
-    """The README's key table names, per screen, exactly the keys the TUI binds there."""
+@pytest.mark.parametrize("page", ["README.md", "docs/tui.md"])
+def test_the_readme_key_map_is_the_tuis(page):
+    """The key table of the README (and of the TUI's page) names, per screen, exactly the keys the TUI binds there."""
     from gcs.tui.screens.help import keymap_rows
 
     bound: dict[str, set[str]] = {}
     for screen, label, _what in keymap_rows():
         keys = [label] if label == "/" else label.split("/")
         bound.setdefault(screen, set()).update(keys)
-    text = README.read_text(encoding="utf-8")
+    text = (REPO / page).read_text(encoding="utf-8")
     rows = re.findall(r"^\| (\w+) \| ((?:`[^`]+` ?)+) \| [^|]+ \|$", text, re.M)
-    assert rows, "no key table in the README"
+    assert rows, f"no key table in {page}"
     readme: dict[str, set[str]] = {}
     for screen, keys in rows:
         readme.setdefault(screen, set()).update(re.findall(r"`([^`]+)`", keys))
@@ -351,6 +382,16 @@ def test_gcs_link_budget(command, tmp_path):
 # --- headless ground station -------------------------------------------------------------------
 
 
+@pytest.fixture
+def foxglove_ports() -> Iterator[None]:
+    """The fixed ports the Foxglove commands serve, one such command at a time on each."""
+    ports = sorted({int(p) for c in _commands() for p in re.findall(r"--foxglove (\d+)", c)})
+    with contextlib.ExitStack() as stack:
+        for port in ports:
+            stack.enter_context(port_lock(port))
+        yield
+
+
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory) -> Path:
     """A folder in which the README's `gcs fly` command ran; its stdout in fly.out."""
@@ -386,7 +427,7 @@ def test_gcs_fly_link(command, tmp_path):
 
 
 @pytest.mark.parametrize("command", commands_of("gcs-fly-foxglove"))
-def test_gcs_fly_foxglove(command, tmp_path):
+def test_gcs_fly_foxglove(command, tmp_path, foxglove_ports):
     from foxglove_client import FoxgloveClient
 
     port = int(re.fullmatch(KINDS_BY_NAME["gcs-fly-foxglove"].pattern, command).group(1))
@@ -520,7 +561,7 @@ def test_gcs_replay(command, flown, tmp_path):
 
 
 @pytest.mark.parametrize("command", commands_of("gcs-replay-foxglove"))
-def test_gcs_replay_foxglove(command, flown, tmp_path):
+def test_gcs_replay_foxglove(command, flown, tmp_path, foxglove_ports):
     from foxglove_replay_client import MessageData, ReplayClient
 
     folder = fresh_folder(tmp_path)
@@ -559,11 +600,18 @@ def test_tui(command, tmp_path):
 # --- the SITL server on the README's port ------------------------------------------------------
 
 
+@contextlib.contextmanager
+def port_lock(port: int) -> Iterator[None]:
+    """One README command at a time on a fixed port (other tests of the suite use free ports)."""
+    with open(Path(tempfile.gettempdir()) / f"rdcdrc-readme-{port}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 @pytest.fixture
 def readme_port() -> Iterator[None]:
-    """One README server at a time on 127.0.0.1:14560 (other tests of the suite use free ports)."""
-    with open(Path(tempfile.gettempdir()) / "rdcdrc-readme-14560.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    """One README server at a time on 127.0.0.1:14560."""
+    with port_lock(SITL_ADDR[1]):
         yield
 
 

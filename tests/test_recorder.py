@@ -176,6 +176,16 @@ def test_non_finite_floats_round_trip(tmp_path):
     assert [v for _, _, _, v in iter_messages(rec.path, "/mavlink/raw/rx")] == [bytes(m.get_msgbuf()) for m in frames]
 
 
+def _wait_until(pred, timeout_s: float = 60.0) -> bool:
+    """pred() became true within timeout_s (generous: the machine may be loaded)."""
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
 def test_chunks_hold_at_most_one_second_of_log_time(tmp_path):
     gcs, fc = links()
     clock = FakeClock()
@@ -199,12 +209,10 @@ def test_open_chunk_is_flushed_when_traffic_stops(tmp_path):
     rec = Recorder(tmp_path / "idle.mcap", {}, clock=clock)
     for i in range(10):
         rec.record("rx", packed(fc, fc.attitude_encode(i, 0, 0, 0, 0, 0, 0)))
-    time.sleep(0.2)
+    assert _wait_until(lambda: rec.stats()["last_log_time_ns"] == clock.t)  # the writer has the 10 frames
     size_before = rec.stats()["bytes"]
     clock.t += 1_500_000_000  # 1.5 s of silence on the link
-    deadline = time.monotonic() + 5
-    while rec.stats()["bytes"] == size_before and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert _wait_until(lambda: rec.stats()["bytes"] > size_before)  # the idle chunk is sealed, on its own
     # a copy of the still-open file (as a SIGKILL would leave it) recovers all 10 frames
     copy = tmp_path / "copy.mcap"
     shutil.copyfile(rec.path, copy)
@@ -261,7 +269,8 @@ def test_full_disk_stops_cleanly_and_the_file_recovers(tmp_path):
                    opener=lambda p: _SmallDisk(p, budget=60_000))
     for _ in range(8):
         traffic(rec, clock, 1.0, gcs, fc)  # the caller goes on, no exception
-        time.sleep(0.06)
+        # the writer takes that second before the next one comes (so the disk fills mid-recording)
+        assert _wait_until(lambda: rec.stats()["queued"] == 0)
     rec.close()
     st = rec.stats()
     assert st["error"] and "No space" in st["error"] and len(seen) == 1
@@ -332,9 +341,8 @@ while True:
         a.pack(fc)
         rec.record("rx", a)
     if step % 200 == 0:  # one second of log time: wait for the writer, then say how far it got
-        while rec.stats()["queued"]:
+        while rec.stats()["last_log_time_ns"] != t[0]:  # the writer has written this second's last frame
             time.sleep(0.002)
-        time.sleep(0.005)
         print(rec.stats()["last_log_time_ns"], flush=True)
 """
 

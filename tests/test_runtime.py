@@ -6,7 +6,7 @@ import hashlib
 
 import pytest
 
-from runtime.realtime import DeadlineScheduler, try_realtime_scheduling, wait_until_ns
+from runtime.realtime import DeadlineScheduler, wait_until_ns
 from runtime.signing_key import SigningKeyFileError, load_signing_key
 
 
@@ -55,22 +55,67 @@ def test_scheduler_below_one_period_skips_instead_of_catching_up():
     assert d2 == 15_000_000
 
 
-def test_realtime_scheduling_falls_back_quietly():
+_SCHEDULING_PROBE = """
+import json, os, resource, sys
+from runtime.realtime import try_realtime_scheduling  # imported before the privileges go: the files stay readable
+import ctypes.util  # what try_realtime_scheduling may import later
+if sys.argv[1] == "unprivileged" and os.geteuid() == 0:
+    os.setgid(65534)
+    os.setuid(65534)  # nobody: no CAP_SYS_NICE
+r = try_realtime_scheduling(1, pin=False)
+print(json.dumps({"fifo": r.fifo_priority, "nice": r.nice, "cpus": list(r.cpus), "message": r.message,
+                  "policy_fifo": os.sched_getscheduler(0) == os.SCHED_FIFO,
+                  "prio": os.sched_getparam(0).sched_priority, "os_nice": os.getpriority(os.PRIO_PROCESS, 0),
+                  "rtprio_limit": resource.getrlimit(resource.RLIMIT_RTPRIO)[0]}))
+"""
+
+
+def _scheduling(mode: str) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run([sys.executable, "-c", _SCHEDULING_PROBE, mode], capture_output=True, text=True,
+                          timeout=60, cwd="/", env={**os.environ, "PYTHONPATH": repo})
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def test_realtime_scheduling_says_what_took_effect():
+    """In a fresh process (pytest's own threads are never made real-time): the result is what the
+    kernel then reports for the thread, whichever way it went here."""
     import os
 
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-    nice = os.getpriority(os.PRIO_PROCESS, 0)
-    try:
-        r = try_realtime_scheduling(1, pin=False)
-        assert r.cpus == ()
-        assert r.fifo_priority in (0, 1)
-        assert (r.fifo_priority == 1) or r.message != "ok" or r.nice is not None
-    finally:  # this thread is pytest's: the processes every later test starts would inherit SCHED_FIFO
-        os.sched_setscheduler(0, policy, param)
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, nice)
-        except OSError:
-            pass  # a lowered nice value cannot be raised back without the privilege
+    if not hasattr(os, "sched_setscheduler"):
+        pytest.skip("SCHED_FIFO is Linux only")
+    out = _scheduling("as-is")
+    assert out["cpus"] == []  # pin=False
+    if out["fifo"] == 1:
+        assert out["policy_fifo"] and out["prio"] == 1 and out["message"] == "ok" and out["nice"] is None
+    else:
+        assert out["fifo"] == 0 and not out["policy_fifo"] and "SCHED_FIFO refused" in out["message"]
+        if out["nice"] is not None:
+            assert out["nice"] == out["os_nice"] == -10
+        else:
+            assert "nice -10 refused" in out["message"]
+
+
+def test_realtime_scheduling_falls_back_quietly_without_the_privilege():
+    """Without CAP_SYS_NICE (a root run drops to nobody first): SCHED_FIFO and nice -10 are both
+    refused, nothing changes, and the message names both; no exception."""
+    import os
+
+    if not hasattr(os, "sched_setscheduler"):
+        pytest.skip("SCHED_FIFO is Linux only")
+    out = _scheduling("unprivileged")
+    if out["rtprio_limit"] != 0:
+        pytest.skip("RLIMIT_RTPRIO lets an unprivileged process ask for SCHED_FIFO here")
+    assert (out["fifo"], out["nice"], out["policy_fifo"], out["prio"]) == (0, None, False, 0)
+    assert "SCHED_FIFO refused" in out["message"] and "nice -10 refused" in out["message"]
+    assert out["os_nice"] >= 0
 
 
 def test_key_file_of_32_raw_bytes_is_the_key(tmp_path):

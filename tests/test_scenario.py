@@ -19,6 +19,7 @@ from protocol.scenario import (
     ParamAction,
     RampSegment,
     ResetEvent,
+    Scenario,
     ScenarioError,
     SineSegment,
     StepSegment,
@@ -218,3 +219,68 @@ def test_the_shipped_motor_failure_scenario_is_paper_2_with_motor_1_at_half_thru
     assert loads == list(paper.events) and scen.duration_s == paper.duration_s
     (fail,) = [e for e in scen.events if isinstance(e, FailureEvent)]
     assert (fail.at_s, fail.unit, fail.type, fail.instance) == (10.0, "motor", "wrong", 1)
+
+
+# --- event ranges: the vehicle's own limits, checked in the file --------------------------------
+
+_LOAD = '[[event]]\nat_s = 1.0\nkind = "load"\n'
+_GUST = '[[event]]\nat_s = 1.0\nkind = "gust"\npeak1_N = 1.0\npeak2_N = 1.0\n'
+
+
+@pytest.mark.parametrize("body, fieldname, why", [
+    (_LOAD + "mass_kg = 20.0\n", "mass_kg", "20 is out of range; the vehicle takes [0, 10]"),
+    (_LOAD + "mass_kg = -0.5\n", "mass_kg", "-0.5 is out of range; the vehicle takes [0, 10]"),
+    (_LOAD + "mass_kg = 0.1\nx_m = 16\n", "x_m", "16 is out of range; the vehicle takes [-2, 2]"),
+    (_LOAD + "mass_kg = 0.1\ny_m = -2.5\n", "y_m", "-2.5 is out of range; the vehicle takes [-2, 2]"),
+    (_LOAD + "mass_kg = 0.1\nduration_s = 1e9\n", "duration_s",
+     "1e+09 is out of range; the vehicle takes [0, 86400]"),
+    (_LOAD + "torque_Nm = [0.0, -10.5, 0.0]\n", "torque_Nm",
+     "-10.5 is out of range; the vehicle takes [-10, 10] per axis"),
+    (_GUST.replace("peak1_N = 1.0", "peak1_N = 50.5"), "peak1_N", "50.5 is out of range; the vehicle takes [0, 50]"),
+    (_GUST.replace("peak2_N = 1.0", "peak2_N = 1e3"), "peak2_N", "1000 is out of range; the vehicle takes [0, 50]"),
+    (_GUST + "decay_s = 601\n", "decay_s", "601 is out of range; the vehicle takes (0, 600]"),
+    (_GUST + "decay_s = 0\n", "decay_s", "0 is out of range; the vehicle takes (0, 600]"),
+    ('[[event]]\nat_s = 1.0\nkind = "failure"\nunit = "gyro"\ntype = "stuck"\ninstance = 2\n', "instance",
+     "2 must be a whole number from 0 (all) to 1"),
+])
+def test_every_event_field_outside_the_vehicles_range_is_refused_with_its_line(body, fieldname, why):
+    text = BASE + body
+    with pytest.raises(ScenarioError) as ei:
+        parse_scenario(text, "r.toml")
+    line = max(i for i, t in enumerate(text.splitlines(), 1) if t.startswith(f"{fieldname} ="))  # the event's
+    assert str(ei.value) == f"r.toml:{line}: field '{fieldname}': {why}"
+
+
+def test_the_file_check_and_the_vehicle_share_one_limit():
+    """At each limit the file is accepted and the vehicle flies the event without a refusal; just
+    beyond it (an event built in code, which skips the file check) the vehicle refuses it with its
+    own words, which the campaign then marks as a failed row."""
+    from protocol.scenario import (
+        MAX_DURATION_S,
+        MAX_GUST_DECAY_S,
+        MAX_GUST_N,
+        MAX_LOAD_ARM_M,
+        MAX_LOAD_KG,
+        MAX_LOAD_TORQUE_NM,
+    )
+    from sitl.link import handler
+    from sitl.runners.offline import run_offline
+    from sitl.studies.campaign.runner import refusals
+
+    assert (handler.MAX_LOAD_KG, handler.MAX_GUST_N) == (MAX_LOAD_KG, MAX_GUST_N)
+    edge = parse_scenario(BASE.replace("30.0", "0.3") + _LOAD.replace("1.0", "0.1") +
+                          f"mass_kg = {MAX_LOAD_KG}\nx_m = {-MAX_LOAD_ARM_M}\ny_m = {MAX_LOAD_ARM_M}\n"
+                          f"duration_s = {MAX_DURATION_S}\ntorque_Nm = [{MAX_LOAD_TORQUE_NM}, 0.0, 0.0]\n"
+                          + _GUST.replace("1.0", "0.1", 1).replace("peak1_N = 1.0", f"peak1_N = {MAX_GUST_N}")
+                          + f"decay_s = {MAX_GUST_DECAY_S}\n", "edge.toml")
+    flight = run_offline(edge, "pid")
+    assert refusals(flight.notes) == ()
+    beyond = Scenario("beyond", "", 0.3, (), (LoadEvent(0.1, mass_kg=MAX_LOAD_KG * 2),
+                                              GustEvent(0.2, peak1_N=MAX_GUST_N + 1, peak2_N=0.0)))
+    flight = run_offline(beyond, "pid")
+    said = (f"load refused: mass {MAX_LOAD_KG * 2:g} kg must be in [0, {MAX_LOAD_KG:g}], duration 0 s in "
+            f"[0, {MAX_DURATION_S:g}]",
+            f"gust refused: peaks must be in [0, {MAX_GUST_N:g}] N, decay in (0, {MAX_GUST_DECAY_S:g}] s")
+    notes = refusals(flight.notes)
+    assert len(notes) == 2  # each as the first STATUSTEXT of its text (50 characters) says it
+    assert all(len(n) >= 40 and text.startswith(n) for n, text in zip(notes, said)), notes

@@ -83,6 +83,7 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
             c.setpoint(t_ms, (roll_rad, 0.0, 0.0))
             t_ms += 5
             time.sleep(0.005)
+        assert c.offboard() == mav.MAV_RESULT_ACCEPTED  # the setpoints are flown in OFFBOARD
         assert c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
         base = c.sys_status().errors_comm
 

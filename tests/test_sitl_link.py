@@ -7,6 +7,7 @@ import json
 import math
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -17,9 +18,11 @@ from mavclient import REPO, MavClient, SitlProcess
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mav
 
+from protocol import telemetry as tm
 from protocol.link import DEBUG_VECT_NAMES
 from protocol.mapping import quat_to_euler
 from protocol.params import PARAM_SPECS
+from protocol.vehicle_state import MODE_OFFBOARD, main_mode_of
 
 N_PARAMS = len(PARAM_SPECS)
 
@@ -76,7 +79,9 @@ def test_parameters_listed_read_set_and_refused(client):
     assert [m.param_id for m in values] == [s.name for s in PARAM_SPECS]
     assert all(m.param_count == N_PARAMS for m in values)
     by_name = {m.param_id: m for m in values}
-    assert by_name["CTRL_TYPE"].param_type == mav.MAV_PARAM_TYPE_INT32 and by_name["CTRL_TYPE"].param_value == 2.0
+    ctrl = by_name["CTRL_TYPE"]  # an integer, bytewise (PX4's encoding): its int32 bytes in the float
+    assert ctrl.param_type == mav.MAV_PARAM_TYPE_INT32 and tm.param_from_wire(ctrl.param_value, ctrl.param_type) == 2.0
+    assert struct.pack("<f", ctrl.param_value) == struct.pack("<i", 2)
     assert by_name["RD_K1"].param_type == mav.MAV_PARAM_TYPE_REAL32
 
     since = client.mark()
@@ -105,19 +110,22 @@ def test_parameters_listed_read_set_and_refused(client):
     client.barrier()
 
 
-def test_arming_refused_without_setpoints_then_accepted(client):
+def test_offboard_refused_without_setpoints_then_accepted(client):
     since = client.mark()
-    assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_DENIED
-    assert "no setpoint" in client.wait_statustext("arming refused", since=since)
+    assert client.offboard() == mav.MAV_RESULT_DENIED
+    assert "no setpoint" in client.wait_statustext("OFFBOARD refused", since=since)
     t = stream(client, 0.15)
+    assert client.offboard() == mav.MAV_RESULT_ACCEPTED
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     since = client.mark()
-    stream(client, 0.1, t0_ms=t)
-    client.wait_for("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, timeout=10.0, since=since)
-    # the controller cannot change in flight: refused with the reason, the value echoed
+    stream(client, 1.2, t0_ms=t)  # a 1 Hz HEARTBEAT comes while the setpoints do
+    hbs = [m for m in client.collect(since, mtype="HEARTBEAT") if m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED]
+    assert hbs and all(main_mode_of(m.custom_mode) == MODE_OFFBOARD for m in hbs)
+    # the controller cannot change in flight: refused with the reason, the value echoed (bytewise)
     since = client.mark()
     client.param_set("CTRL_TYPE", 0, mav.MAV_PARAM_TYPE_INT32)
-    assert client.wait_for("PARAM_VALUE", lambda m: m.param_id == "CTRL_TYPE", since=since).param_value == 2.0
+    pv = client.wait_for("PARAM_VALUE", lambda m: m.param_id == "CTRL_TYPE", since=since)
+    assert tm.param_from_wire(pv.param_value, pv.param_type) == 2.0
     assert "armed" in client.wait_statustext("CTRL_TYPE", since=since)
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mav.MAV_RESULT_ACCEPTED
 
@@ -125,6 +133,7 @@ def test_arming_refused_without_setpoints_then_accepted(client):
 def test_realtime_telemetry_bundle_at_its_period(client):
     since = client.mark()
     t = stream(client, 0.1)
+    assert client.offboard() == mav.MAV_RESULT_ACCEPTED
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     stream(client, 2.2, euler=(math.radians(5), 0.0, 0.0), t0_ms=t)
     # what came while the setpoints streamed: after it a busy machine can let the setpoint timeout's
@@ -161,6 +170,7 @@ def test_realtime_telemetry_bundle_at_its_period(client):
 
 def test_setpoint_loss_levels_the_reference_on_time(client):
     t = stream(client, 0.1, euler=(math.radians(5), 0.0, 0.0))
+    assert client.offboard() == mav.MAV_RESULT_ACCEPTED
     assert client.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     streaming = client.mark()
     stream(client, 0.8, euler=(math.radians(5), 0.0, 0.0), t0_ms=t)
@@ -206,6 +216,7 @@ def test_lockstep_bundle_counts_are_exact_and_heartbeat_timeout_is_wall_time(tmp
         c.wait_for("HEARTBEAT", timeout=15.0)  # on wall time, before any setpoint
         c.setpoint(0)
         c.wait_ack_ms(0)
+        assert c.offboard() == mav.MAV_RESULT_ACCEPTED
         assert c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
         # a heartbeat timeout of 30 s: on vehicle time it would fire in the 66 s flown below; on wall
         # time it does not, even on a busy machine (the flight takes a few seconds of wall time)

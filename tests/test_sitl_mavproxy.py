@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from mavclient import MavClient, SitlProcess
 
+from protocol import telemetry as tm
 from protocol.params import PARAM_SPECS
 
 pytest.importorskip("MAVProxy")
@@ -78,6 +79,11 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
             proc.stdin.write("param set RD_K2 1e6\n")
             proc.stdin.flush()
             out.wait(r"PARAM_SET refused: RD_K2")
+            # an integer: MAVProxy sends it C-cast with the INT32 type the PARAM_VALUE gave; the vehicle
+            # (bytewise, as PX4) reads a whole-number float of an integer type as that number
+            proc.stdin.write("param set SIM_SEED 7\nparam show SIM_SEED\n")
+            proc.stdin.flush()
+            out.wait(r"SIM_SEED\s+\S")  # MAVProxy handles its commands in order: the set went out
             proc.stdin.write("exit\n")
             proc.stdin.close()
         finally:
@@ -91,3 +97,11 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
             since = c.mark()
             c.param_read("RD_K2")
             assert c.wait_for("PARAM_VALUE", lambda m: m.param_id == "RD_K2", since=since).param_value == 3.5
+            for _ in range(40):  # MAVProxy's set may still be on its way
+                since = c.mark()
+                c.param_read("SIM_SEED")
+                pv = c.wait_for("PARAM_VALUE", lambda m: m.param_id == "SIM_SEED", since=since)
+                if tm.param_from_wire(pv.param_value, pv.param_type) == 7:
+                    break
+            else:
+                raise AssertionError("SIM_SEED never became 7 through MAVProxy's param set")

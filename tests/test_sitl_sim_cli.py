@@ -198,15 +198,16 @@ def test_a_misspelt_scenario_key_is_refused_with_file_line_and_field(tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_an_event_the_vehicle_refuses_is_reported_and_the_flight_completes(tmp_path):
+def test_an_event_beyond_the_vehicles_limits_is_refused_before_the_flight(tmp_path):
+    """The vehicle would refuse a 50 kg load in flight (and fly on without it): the file check,
+    reading the vehicle's own limit, refuses it first (docs/scenarios.md)."""
     scen = tmp_path / "heavy.toml"
     scen.write_text('name = "heavy"\nduration_s = 0.5\n[[event]]\nat_s = 0.1\nkind = "load"\nmass_kg = 50.0\n'
                     'y_m = 0.1\n')
     proc = run_sitl("sim", "--scenario", str(scen), "--no-log", "--json", cwd=tmp_path)
-    (run,) = _json_runs(proc)
-    assert run["complete"] is True
-    assert any("load refused" in n for n in run["notes"])
-    assert "vehicle: load refused" in proc.stderr
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"sitl: error: {scen}:6: field 'mass_kg': 50 is out of range; the vehicle takes [0, 10]"]
 
 
 def test_a_broken_plug_in_is_refused_in_one_line_not_a_traceback(tmp_path):

@@ -70,7 +70,8 @@ def test_heartbeat_statustext_and_param_value_encodings():
     assert tm.join_statustext(parts) == long_text
     assert len(tm.statustext(6, "short")) == 1
     pv = _roundtrip(tm.param_value("CTRL_TYPE", 2.0))
-    assert pv.param_type == mav.MAV_PARAM_TYPE_INT32 and pv.param_value == 2.0  # C-cast, ArduPilot style
+    assert pv.param_type == mav.MAV_PARAM_TYPE_INT32 and tm.param_from_wire(pv.param_value, pv.param_type) == 2.0
+    assert pv.param_value != 2.0  # bytewise, PX4 style (AUTOPILOT_VERSION: PARAM_ENCODE_BYTEWISE)
     assert pv.param_count == len(PARAM_SPECS) and pv.param_index == 0
     assert _roundtrip(tm.param_value("RD_K1", 3.0)).param_type == mav.MAV_PARAM_TYPE_REAL32
 
@@ -305,10 +306,11 @@ def test_handler_commands():
     h = LinkHandler(Vehicle())
     def cmd(c, *p):
         return _rx(mav.MAVLink_command_long_message(1, 1, c, 0, *(list(p) + [0.0] * (7 - len(p)))))
-    h.handle(cmd(400, 1))
+    h.handle(cmd(176, 1, 6))  # DO_SET_MODE OFFBOARD without a setpoint stream (docs/link.md, "Flight modes")
     assert _sent(h, "COMMAND_ACK")[-1].result == mav.MAV_RESULT_DENIED and not h.vehicle.armed
     assert h.counters.rejected == 0  # a state refusal is not a bad frame
     h.handle(_sp(0))
+    h.handle(cmd(176, 1, 6))
     h.handle(cmd(400, 1))
     assert _sent(h, "COMMAND_ACK")[-1].result == mav.MAV_RESULT_ACCEPTED and h.vehicle.armed
     h.handle(cmd(31010, 0.1, 0, 0.1, 10))
@@ -330,6 +332,7 @@ def test_handler_setpoint_failsafe_levels_the_reference_on_vehicle_time():
     p = ParamStore()
     h = LinkHandler(Vehicle(p))
     h.handle(_sp(0, euler=(0.1, 0.05, 0.2)))
+    h.handle(_rx(mav.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)))  # OFFBOARD
     h.handle(_rx(mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)))
     recs = [h.tick() for _ in range(501)]
     assert recs[499].eta_ref[0] == pytest.approx(0.1, abs=1e-6)  # tick at 499 ms: the setpoint holds

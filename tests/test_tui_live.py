@@ -51,7 +51,9 @@ def sitl():
 
 
 def _app(connection: str, tmp_path: Path, child: bool = False) -> tuple[GroundStationApp, UiEngine]:
-    kw = dict(connection=connection, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0)
+    # the scenario files these tests write are under tmp_path: a scenario folder (gcs --scenario-dir)
+    kw = dict(connection=connection, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0,
+              scenario_dirs=(str(tmp_path),))
     eng: UiEngine = ProcessEngine(**kw) if child else LocalEngine(**kw)
     return GroundStationApp(eng, log_dir=tmp_path, auto_compare=True), eng
 

@@ -390,12 +390,13 @@ from runtime import priority as pr
 ev = threading.Event()
 other = threading.Thread(target=ev.wait)
 other.start()
-done = pr.fifo_threads(3)
+known = frozenset(pr.thread_ids())
+done = pr.fifo_threads(3, pr.thread_ids())  # the threads named: here every one, as an entry point may
 late = threading.Thread(target=ev.wait)  # started by a FIFO thread: inherits it
 late.start()
 policies = [os.sched_getscheduler(t) == os.SCHED_FIFO for t in pr.thread_ids()]
 prios = [os.sched_getparam(t).sched_priority for t in pr.thread_ids()]
-undone = pr.unfifo_threads(3)  # what a session does when it closes
+undone = pr.restore_threads(done, 3, known)  # what the real-time policy does when undone
 after = [os.sched_getscheduler(t) == os.SCHED_FIFO for t in pr.thread_ids()]
 ev.set()
 print(json.dumps({"done": len(done), "fifo": policies, "prios": prios, "undone": len(undone), "after": after}))
@@ -404,7 +405,7 @@ print(json.dumps({"done": len(done), "fifo": policies, "prios": prios, "undone":
 
 def test_fifo_threads_for_every_thread_or_none():
     """runtime.priority.fifo_threads in a fresh process: every thread, those before and after, SCHED_FIFO
-    at the priority asked for where permitted; refused, none changed; unfifo_threads undoes it all."""
+    at the priority asked for where permitted; refused, none changed; restore_threads undoes it all."""
     import os
 
     if not os.path.isdir("/proc/self/task") or not hasattr(os, "SCHED_FIFO"):

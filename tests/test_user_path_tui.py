@@ -470,7 +470,8 @@ async def test_flight_with_a_gust_by_hand_is_marked(tmp_path):
     scen.write_text(SHORT_TOML)
     s = start_sitl(lockstep=True)
     try:
-        eng = LocalEngine(connection=s.connection_string, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0)
+        eng = LocalEngine(connection=s.connection_string, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0,
+                          scenario_dirs=(str(tmp_path),))  # where its scenario file is (gcs --scenario-dir)
         app = GroundStationApp(eng, log_dir=tmp_path, auto_compare=True, log_clock=False)
         async with app.run_test(size=(120, 40)) as pilot:
             await wait_for(pilot, lambda: eng.wait_ready(0) and app.status.link == "ok", timeout_s=30.0,

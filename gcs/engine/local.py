@@ -52,6 +52,7 @@ from gcs.engine.messages import (
     VehicleText,
 )
 from gcs.engine.rules import CommandAnswer, answered, command_answer, not_connected, scenario_refusal
+from gcs.engine.scenario_files import ScenarioFolders, ScenarioRefused, open_scenario
 from gcs.engine.slots import MAX_SKIPPED, CollectorSlots, Grid, SlotClock
 from gcs.engine.stats import STALE_S, EngineCounters, flight_active, recorder_figure, status_snapshot
 from gcs.engine.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
@@ -72,12 +73,16 @@ from gcs.events import (
     ScenarioStarted,
     StatusText,
     VehicleFound,
+    VehicleLost,
 )
+from gcs.flights import flight_faults
 from logio.writer import default_log_path
 from protocol.controllers import ControllerError, controller
 from protocol.params import PRESET_NAMES, controller_index, preset_index
 from protocol.params import default as param_default
-from protocol.scenario import Scenario, ScenarioError, load_scenario
+from protocol.results import Fault
+from protocol.scenario import Scenario, ScenarioError
+from runtime.realtime_policy import RealtimePolicy
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +94,7 @@ SHOWN_EVENTS: dict[type[GcsEventBase], str] = {
     LinkLost: "error", LinkRegained: "info", VehicleFound: "info", LinkFault: "warning",
     CommandFailed: "warning", RecorderError: "error", Armed: "info", Disarmed: "info",
     ScenarioStarted: "info", ScenarioEventSent: "info", ScenarioEnded: "info", FailsafeChanged: "warning",
+    VehicleLost: "error",
 }
 
 
@@ -108,9 +114,11 @@ class LocalEngine(UiEngine):
     start recording at once. vehicle_timeout_s: the wait after which "no vehicle yet" is
     said in the log pane (the link keeps waiting). session_config: extra SessionConfig
     fields (tests). stale_s: silence after which the link is shown lost. manage_gc: run
-    the garbage collector from the slots (the engine's own process only). thread_fifo_priority:
-    SCHED_FIFO for every thread of the process once it streams in real time (SessionConfig's, which
-    applies it; the engine's own process only).
+    the garbage collector from the slots (the engine's own process only). realtime: the entry
+    point's real-time policy (runtime.realtime_policy.RealtimePolicy; None: the process is left
+    as it is), which the session applies while it streams in real time: SCHED_FIFO for every
+    thread of the process only in the engine's own process. scenario_dirs: the folders scenario files may be
+    started from, besides the shipped scenarios (None: scenarios/ of the current directory).
     """
 
     def __init__(self, *, connection: str | None = None, lockstep: bool = False, signing_key_path: str | None = None,
@@ -119,8 +127,11 @@ class LocalEngine(UiEngine):
                  session_config: dict | None = None,
                  stale_s: float = STALE_S, status_hz: float = 5.0, telemetry_hz: float = 30.0,
                  manage_gc: bool = False, front_ends: tuple[tuple[str, FrontEndFactory], ...] = (),
-                 thread_fifo_priority: int | None = None) -> None:
+                 realtime: RealtimePolicy | None = None, scenario_dirs: tuple[str, ...] | None = None) -> None:
         super().__init__()
+        #: where scenario files may be read from (gcs --scenario-dir; gcs.engine.scenario_files)
+        self.scenario_folders = ScenarioFolders.of(scenario_dirs)
+        self.scenario_dirs = self.scenario_folders.shown  #: as named (the TUI's picker lists them)
         self.connection = connection or ""
         self.lockstep = lockstep
         self.signing_key_path = signing_key_path
@@ -134,9 +145,8 @@ class LocalEngine(UiEngine):
         self.status_period_s = 1.0 / status_hz
         self.telemetry_period_s = 1.0 / telemetry_hz
         self.manage_gc = manage_gc
-        #: SCHED_FIFO for every thread of this process once it streams in real time (runtime.priority:
-        #: the engine's own process only, never the UI's; None: no)
-        self.thread_fifo_priority = thread_fifo_priority
+        #: the entry point's real-time policy, handed to the session (None: nothing of the process changes)
+        self.realtime = realtime
         #: (label, factory) of the front ends served beside the link (the CLI passes Foxglove's,
         #: gcs.foxglove.live.EngineFrontEnd); each factory is called with the session and this engine
         self.front_ends = tuple(front_ends)
@@ -165,6 +175,8 @@ class LocalEngine(UiEngine):
         self._started: ScenarioStarted | None = None
         self._by_hand: list[str] = []  # what was added by hand during the scenario in flight
         self._by_hand_on = False  # from the scenario's start (run_scenario) to its end
+        #: the events of the scenario in flight (wall ns, event), for its faults (gcs.flights.event_faults)
+        self._flight_events: list[tuple[int, GcsEventBase]] = []
 
     # --- life cycle ------------------------------------------------------------------------
 
@@ -227,7 +239,15 @@ class LocalEngine(UiEngine):
             if now >= next_status:
                 self._post_status()
                 next_status = max(next_status + status_ns, now)
+                self._watch_vehicle()
             self.collector.step()
+
+    def _watch_vehicle(self) -> None:
+        """During a scenario flight: its vehicle gone (the embedded SITL exited) or silent for
+        vehicle_timeout_s ends it there (GcsSession.check_vehicle; the result shows the fault)."""
+        s = self.session
+        if s is not None:
+            s.check_vehicle(self.vehicle_timeout_s, self.sitl.exit_reason() if self.sitl is not None else None)
 
     def _realtime_grid(self) -> Grid | None:
         """The running real-time stream's deadlines, else None (lockstep has none)."""
@@ -256,7 +276,7 @@ class LocalEngine(UiEngine):
             self.sitl.start()
             self.connection = self.sitl.connection_string
         cfg = SessionConfig(connection=self.connection, lockstep=self.lockstep, signing_key=key,
-                            **{"thread_fifo_priority": self.thread_fifo_priority, **self.session_config})
+                            **{"realtime": self.realtime, **self.session_config})
         self.session = session = GcsSession(cfg)
         self._unsubs.append(session.subscribe(self._on_event))
         # frames straight from the link's receive thread, queued as they are; "tui-engine" decodes
@@ -291,7 +311,7 @@ class LocalEngine(UiEngine):
             self.post(ParamValue(name, value))
         if self.manage_gc:
             self.collector.take()  # before streaming: its first full collection takes ~15 ms
-        # the session puts this process's threads under SCHED_FIFO here (thread_fifo_priority), after
+        # the session puts this process's threads under SCHED_FIFO here (the policy's), after
         # the SITL child started (it keeps ordinary scheduling), and back when it closes
         session.start_manual(0.0, 0.0, 0.0)
         if self.record_at_start:
@@ -362,6 +382,8 @@ class LocalEngine(UiEngine):
 
     def _on_event(self, ev: GcsEventBase) -> None:
         """Dispatcher thread: one typed event (gcs.events)."""
+        if self._by_hand_on:
+            self._flight_events.append((time.time_ns(), ev))
         if isinstance(ev, StatusText):
             self.post(VehicleText(ev.severity, ev.text, time.time_ns()))
             return
@@ -396,12 +418,13 @@ class LocalEngine(UiEngine):
         if data is not None:
             timeout_s = self._param("FS_SP_TIMEOUT") or param_default("FS_SP_TIMEOUT")
             metrics = flight_metrics_of(scenario, data, sent, lockstep=self.lockstep, timeout_ns=int(timeout_s * 1e9))
+        events, self._flight_events = self._flight_events, []
         result = ScenarioResult(
             scenario=scenario.name if scenario else ev.scenario, title=scenario.title if scenario else "",
             controller=ctrl, preset=preset, ok=ev.ok, metrics=metrics,
             paper=dict(scenario.paper_max_error_deg) if scenario else {},
             paper_table=scenario.paper_table if scenario else "", error=ev.error or "", recording=self.recording,
-            manual=by_hand)
+            manual=by_hand, faults=_live_faults(events, data, lockstep=self.lockstep))
         self.post(ScenarioFinished(result))
         if self.session is not None and not self._stop.is_set():
             threading.Thread(target=self._resume_manual, name="tui-resume", daemon=True).start()
@@ -492,36 +515,55 @@ class LocalEngine(UiEngine):
             return answered(False, not_connected(label))
         if on and not s.streaming:
             s.start_manual(*(math.radians(x) for x in self._reference_deg))
-        return self._on_result(label, s.arm(on))
+        fut = s.arm(on)
+        if on:
+            fut.add_done_callback(lambda f: self._arm_unanswered(s, f))
+        return self._on_result(label, fut)
+
+    def _arm_unanswered(self, s: Any, fut: Future) -> None:
+        """An arm the vehicle never acknowledged: make sure it is disarmed (gcs.commands.ensure_disarmed,
+        on a thread of its own) and say which it is; the status bar's ARMED is the HEARTBEAT's alone."""
+        res = fut.result()
+        if not res.timed_out:
+            return
+
+        def check() -> None:
+            from gcs.commands import ensure_disarmed
+
+            verdict = ensure_disarmed(s.link)
+            self.post(LinkNotice(f"arm unanswered: {verdict.text}", "info" if verdict.disarmed else "error"))
+
+        threading.Thread(target=check, name="gcs-ensure-disarmed", daemon=True).start()
 
     def run_scenario(self, name_or_path: str) -> None:
         self.scenario_command(name_or_path)
 
     def scenario_command(self, name_or_path: str) -> Future[CommandAnswer]:
-        """Fly a scenario (a shipped name or a .toml file), refused while one flies or while armed
+        """Fly a scenario (a shipped name or a .toml file under the scenario folders: anything else is
+        refused before it is opened, engine.scenario_files), refused while one flies or while armed
         (engine.rules); the answer is known at once (the flight's end comes as ScenarioFinished)."""
         from gcs.engine.player import FlightInfo
 
+        try:  # first: a refusal of the name says nothing of the vehicle, nor of what lies outside the folders
+            found = open_scenario(name_or_path, self.scenario_folders)
+        except ScenarioRefused as exc:
+            return self._refused(str(exc), "error")
+        except ScenarioError as exc:
+            return self._refused(f"scenario: {exc}", "error")
         s = self._session("scenario")
         if s is None:
             return answered(False, not_connected("scenario"))
         refusal = scenario_refusal(self.flying, s.health().link.armed)
         if refusal is not None:
             return self._refused(refusal)
-        try:
-            scenario = load_scenario(name_or_path)
-        except ScenarioError as exc:
-            return self._refused(f"scenario: {exc}", "error")
+        scenario = found.scenario
         self._scenario = scenario
         ctrl = self._controller_name() or "?"
         preset = self._preset_name() or "?"
-        try:
-            text = Path(name_or_path).read_text() if Path(name_or_path).suffix == ".toml" else ""
-        except OSError:
-            text = ""
+        text = found.toml_text if found.path is not None else ""
         s.update_metadata({"scenario": scenario.name, "scenario_arg": name_or_path, "controller": ctrl,
                            "baselines": preset, **({"scenario_toml": text} if text else {})})
-        self._by_hand, self._by_hand_on = [], True
+        self._by_hand, self._by_hand_on, self._flight_events = [], True, []
         self._flight.begin()  # before arming: every frame of the flight, every setpoint sent for it
         self._sent.collect(True)
         try:
@@ -653,3 +695,12 @@ class LocalEngine(UiEngine):
             return  # reported as a RecorderError event
         self.post(LinkNotice(f"recording to {path}", "info", "recording"))
         self._post_status()
+
+
+def _live_faults(events: list[tuple[int, GcsEventBase]], data: Any, *, lockstep: bool) -> tuple[Fault, ...]:
+    """The faults of the flight just ended (gcs.flights.flight_faults): its events and its telemetry's gaps."""
+    arm_wall = next((w for w, ev in events if isinstance(ev, Armed)), None)
+    att = data.attitude if data is not None else None
+    arm_ns = data.window.arm_ns if data is not None else 0
+    return tuple(flight_faults(events, arm_wall, arm_ns, att[:, 1] if att is not None else None,
+                               att[:, 0] if att is not None else None, lockstep=lockstep))

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from gcs.engine.telemetry import Sample
-from protocol.results import FlightMetrics
+from protocol.results import Fault, FlightMetrics
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,8 +24,10 @@ class StatusSnapshot:
     armed: bool | None = None
     controller: str | None = None  #: pid, cdrc, rdcdrc
     preset: str | None = None  #: paper, tuned
-    #: the vehicle's active failsafe causes (protocol.vehicle_state.FAILSAFE_BITS names); empty: none
+    #: the vehicle's active failsafe causes (protocol.vehicle_state names); empty: none
     failsafe_causes: tuple[str, ...] = ()
+    #: the vehicle's flight mode from its HEARTBEAT ("OFFBOARD", "STABILIZED"); "": not known
+    flight_mode: str = ""
     setpoint_rate_hz: float | None = None
     telemetry_rate_hz: float | None = None
     rtt_ms: float | None = None
@@ -152,6 +154,9 @@ class ScenarioResult:
     #: what was added by hand while the scenario flew (a weight, a gust, a parameter change: the
     #: session's ManualCommand and ParamChanged events), in words; empty: the scenario alone
     manual: tuple[str, ...] = ()
+    #: what happened to the flight (protocol.results.Fault: the vehicle lost, a stall, the link
+    #: lost and regained, a scenario event refused, the onboard log stopped); empty: nothing
+    faults: tuple[Fault, ...] = ()
 
     @property
     def by_hand(self) -> bool:

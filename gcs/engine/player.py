@@ -1,8 +1,9 @@
 """The scenario player: a `SetpointSource` that flies one scenario (docs/architecture.md, "The link", "The logs").
 
 A scenario's clock starts at arming. The player streams the scenario's reference at
-t = 0 for `prearm_ms` (100 ms; at most 0.5 s in all), arms (COMMAND_LONG
-MAV_CMD_COMPONENT_ARM_DISARM, acknowledged), plays the reference and the disturbance
+t = 0 for `prearm_ms` (100 ms; at most 0.5 s in all), arms (`arm(True)`: the standard flow,
+MAV_CMD_DO_SET_MODE OFFBOARD then MAV_CMD_COMPONENT_ARM_DISARM, each acknowledged: the session's
+`offboard_then_arm`; docs/link.md, "Flight modes"), plays the reference and the disturbance
 events to the end, disarms, and ends the stream.
 
 Lockstep: everything happens between acknowledged setpoints on the vehicle's clock, so
@@ -51,6 +52,10 @@ log = logging.getLogger(__name__)
 STEP_MS = SETPOINT_PERIOD_NS // 1_000_000
 DEFAULT_PREARM_MS = 100
 MAX_PREARM_MS = 500
+#: real time: how long past the arm window the player waits to learn that an arm went through
+#: (a late COMMAND_ACK of a retried ARM, or the vehicle's 1 Hz HEARTBEAT saying armed when every
+#: acknowledgement was lost) before it calls the arming failed
+ARM_CONFIRM_MS = 1200
 
 
 class FlightState(enum.Enum):
@@ -118,7 +123,7 @@ class _Refused:
 class ScenarioPlayer:
     """Flies `scenario`; plug it into a streamer with `set_source` (see the module docstring).
 
-    arm(bool) -> Future[CommandResult]; command(cmd, params) -> Future[CommandResult];
+    arm(bool) -> Future[CommandResult] (arm(True): OFFBOARD, then ARM); command(cmd, params) -> Future[CommandResult];
     report(event): flight events (gcs.events) for /gcs/events; vehicle_time_now(): the
     vehicle clock's estimate in real time (unused in lockstep); info: the flight's
     controller, preset, seed and scenario text for the ScenarioStarted event.
@@ -132,7 +137,8 @@ class ScenarioPlayer:
                  vehicle_time_now: Callable[[], int | None] = lambda: None,
                  info: FlightInfo | None = None, prearm_ms: int = DEFAULT_PREARM_MS,
                  command_wait_s: float = 3.0,
-                 param_set: Callable[[str, float], Future[Any]] = _no_param_set) -> None:
+                 param_set: Callable[[str, float], Future[Any]] = _no_param_set,
+                 armed_now: Callable[[], bool | None] = lambda: None) -> None:
         if not 0 < prearm_ms <= MAX_PREARM_MS - 5 * STEP_MS:
             raise ValueError(f"prearm_ms must be in (0, {MAX_PREARM_MS - 5 * STEP_MS}], got {prearm_ms}")
         self.scenario = scenario
@@ -143,6 +149,8 @@ class ScenarioPlayer:
         self._param_set = param_set
         self._report = report
         self._vehicle_time_now = vehicle_time_now
+        self._armed_now = armed_now
+        self._arm_note = ""
         self._info = info if info is not None else FlightInfo()
         self._prearm_steps = -(-prearm_ms // STEP_MS)
         self._command_wait_s = command_wait_s
@@ -181,6 +189,14 @@ class ScenarioPlayer:
     def abort(self, reason: str = "aborted") -> None:
         """End the flight early: disarm at the next step and stop (any thread)."""
         self._abort = reason
+
+    def fail_now(self, reason: str) -> None:
+        """End the flight at once, failed, without another step: for a lockstep vehicle that
+        stopped answering (no step can be acknowledged, so no disarm can be sent); stop the
+        stream first. Nothing if the flight is over."""
+        if self._state in (FlightState.DONE, FlightState.FAILED):
+            return
+        self._finish(FlightState.FAILED, (self._t_arm_ms or 0) + self._tick, reason)
 
     @property
     def arm_time_boot_ms(self) -> int | None:
@@ -243,20 +259,31 @@ class ScenarioPlayer:
             if self.lockstep:
                 self._wait(self._arm_future)
         fut = self._arm_future
-        if not fut.done():
-            if elapsed >= MAX_PREARM_MS - STEP_MS:
+        unanswered = fut.done() and getattr(self._result(fut), "timed_out", False)
+        if not fut.done() or (unanswered and not self.lockstep):
+            if elapsed < MAX_PREARM_MS - STEP_MS and not unanswered:
+                return
+            # real time over a lossy radio: the ARM (sent within the window) may have gone through
+            # with every acknowledgement lost; the vehicle's HEARTBEAT says so (docs/link-gcs.md)
+            if not self.lockstep and self._armed_now() is True:
+                self._arm_note = " (its COMMAND_ACK lost: armed per the vehicle's HEARTBEAT)"
+            elif not self.lockstep and elapsed < MAX_PREARM_MS + ARM_CONFIRM_MS:
+                return
+            else:
                 self._finish(FlightState.FAILED, t_ms, "arming not acknowledged within 0.5 s of streaming")
-            return
-        res = self._result(fut)
-        if not res.accepted:
-            self._finish(FlightState.FAILED, t_ms, f"arming refused: {res.describe()}")
-            return
+                return
+        else:
+            res = self._result(fut)
+            if not res.accepted:
+                self._finish(FlightState.FAILED, t_ms, f"arming refused: {res.describe()}")
+                return
         self._t_arm_ms = t_ms
         vt = t_ms if self.lockstep else self._vehicle_time_now()
         self._arm_vehicle_ms = vt if vt is not None else t_ms
         self._tick = 0
         self._state = FlightState.PLAYING
-        self._report(Armed(f"armed at vehicle time {self._arm_vehicle_ms} ms", time_boot_ms=self._arm_vehicle_ms,
+        self._report(Armed(f"armed at vehicle time {self._arm_vehicle_ms} ms{self._arm_note}",
+                           time_boot_ms=self._arm_vehicle_ms,
                            gcs_time_boot_ms=t_ms, lockstep=self.lockstep, prearm_setpoints=self._prearm_count,
                            vehicle_time_estimated=not self.lockstep))
         info = self._info

@@ -29,6 +29,7 @@ from runtime.priority import (
     set_priority,
     shift_priority,
 )
+from runtime.realtime_policy import RealtimePolicy
 
 log = logging.getLogger(__name__)
 
@@ -206,7 +207,8 @@ def child_main(conn: Any, kwargs: dict, parent_pid: int | None = None, engine_ni
         done = set_priority(engine_nice)
         conn.send(Priority(engine_nice, done.applied, done.error))
     send_lock = threading.Lock()
-    eng = LocalEngine(**{"manage_gc": True, "thread_fifo_priority": engine_fifo, **kwargs})
+    # this process is the engine's own: its entry point's real-time policy covers all its threads
+    eng = LocalEngine(**{"manage_gc": True, "realtime": RealtimePolicy.ground_station(engine_fifo), **kwargs})
 
     def send(item: Reply) -> None:
         with send_lock:
@@ -263,6 +265,8 @@ class ProcessEngine(UiEngine):
         self.renice = Renice()  #: what was done to this process's priority
         self.lockstep = bool(kwargs.get("lockstep", False))
         self.connection = kwargs.get("connection") or ""
+        #: the folders its scenario files may come from (LocalEngine's scenario_dirs; the TUI's picker lists them)
+        self.scenario_dirs: tuple[str, ...] = tuple(kwargs.get("scenario_dirs") or ("scenarios",))
         self._proc: Any = None
         self._conn: Any = None
         self._reader: threading.Thread | None = None

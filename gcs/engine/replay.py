@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.engine.telemetry import TELEMETRY_MESSAGES, Sample, decode_message
-from gcs.events import Armed, EventDecodeError, GcsEventBase, ScenarioStarted, from_json
+from gcs.events import Armed, EventDecodeError, GcsEventBase, LinkStats, ScenarioStarted, from_json
 from gcs.logread import LogFile, check_mcap_file, iter_messages, open_log, read_columns
 from gcs.logread import read_events as logread_events
 from logio.errors import LogError, TruncatedLogError
@@ -240,13 +240,21 @@ class ReplaySource:
         self.log.close()
 
 
-def read_events(path: str | Path) -> list[ReplayEvent]:
+#: events recorded on a period, not because something happened (LinkStats: once a second); the
+#: replay's event navigation (n / N, the event list) leaves them out, or they would bury the
+#: weights, failures and link losses one looks for
+PERIODIC_EVENT_KINDS = frozenset({LinkStats.kind})
+
+
+def read_events(path: str | Path, *, periodic: bool = False) -> list[ReplayEvent]:
     """The recording's typed /gcs/events (gcs.logread.read_events) and whole STATUSTEXTs
-    (protocol.statustext), in log-time order; only those channels' chunks are read."""
+    (protocol.statustext), in log-time order; only those channels' chunks are read. Without
+    `periodic`, the events of PERIODIC_EVENT_KINDS are left out (the replay's navigation)."""
     out: list[ReplayEvent] = []
     with open_log(path) as log:
         if EVENTS_TOPIC in log.channels:
-            out += [ReplayEvent(lt, ev.kind, ev.text) for lt, ev in logread_events(log)]
+            out += [ReplayEvent(lt, ev.kind, ev.text) for lt, ev in logread_events(log)
+                    if periodic or ev.kind not in PERIODIC_EVENT_KINDS]
         if TEXT_TOPIC in log.channels:
             assembler = StatustextAssembler()
             for _topic, lt, _pt, payload in iter_messages(log, [TEXT_TOPIC]):

@@ -23,7 +23,6 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -32,8 +31,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mav
+
 from gcs import __version__
 from gcs.commands import CommandResult, run_actions
+from gcs.engine.event_words import event_words
 from gcs.engine.player import FlightInfo, FlightProgress, FlightState, ScenarioPlayer
 from gcs.engine.streamer import (
     DEFAULT_LOCKSTEP_WINDOW,
@@ -44,12 +46,42 @@ from gcs.engine.streamer import (
     StreamerStats,
     nominal_thrust_norm,
 )
-from gcs.events import GcsEventBase, LinkFault, ManualCommand, ParamChanged, ParamRefused, RecorderError
+from gcs.events import GcsEventBase, LinkFault, ManualCommand, ParamChanged, ParamRefused, RecorderError, VehicleLost
 from gcs.link import DEFAULT_CONNECTION, LinkClient, LinkHealth
 from gcs.params_cache import ParamSetResult
 from protocol.scenario import Event, Scenario
+from protocol.vehicle_state import MODE_OFFBOARD
+from runtime.realtime_policy import RealtimePolicy
 
 log = logging.getLogger(__name__)
+
+#: MAV_CMD_DO_SET_MODE OFFBOARD in PX4's custom-mode layout (protocol.vehicle_state)
+SET_MODE_OFFBOARD = (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MODE_OFFBOARD))
+
+
+def offboard_then_arm(link, timeout_s: float, retries: int) -> Future:
+    """DO_SET_MODE OFFBOARD, then ARM once it is accepted: Future[CommandResult] (the mode's if refused)."""
+    out: Future = Future()
+
+    def armed(f: Future) -> None:
+        try:
+            out.set_result(f.result())
+        except Exception as exc:  # noqa: BLE001 - handed on to the caller's Future
+            out.set_exception(exc)
+
+    def moded(f: Future) -> None:
+        try:
+            res = f.result()
+        except Exception as exc:  # noqa: BLE001 - handed on to the caller's Future
+            out.set_exception(exc)
+            return
+        if not res.accepted:
+            out.set_result(res)
+            return
+        link.arm(True, timeout_s, retries).add_done_callback(armed)
+
+    link.command(mav.MAV_CMD_DO_SET_MODE, SET_MODE_OFFBOARD, timeout_s, retries).add_done_callback(moded)
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,18 +94,20 @@ class SessionConfig:
     link fault. flight_real_time_factor: lockstep flights as fast as possible (None) or
     paced; manual_real_time_factor: manual streaming in lockstep (1.0 = real time).
     command_timeout_s/retries: COMMAND_LONG (lockstep flights wait longer since the
-    vehicle clock stands still). gil_switch_interval_s: sys.setswitchinterval while the
-    session runs (None: leave it), so no other thread holds the GIL long enough to delay
-    a setpoint (docs/architecture.md, "Timing and threads"); 100 us, as the SITL's loop uses. streamer_fifo_priority:
-    SCHED_FIFO priority asked for the real-time streamer's thread (None: normal
-    scheduling; falls back quietly where not permitted). On the 2-core machine under other
-    load it took the setpoint inter-arrival p99 from 5.6-6.3 ms to 5.1 ms
-    (benchmarks/bench_link.py); it sleeps 4.8 ms of every 5, so it cannot starve anything.
+    vehicle clock stands still). realtime: what the session may change in its process
+    while it streams in real time (runtime.realtime_policy.RealtimePolicy: the GIL switch
+    interval, SCHED_FIFO for the streamer's thread and for the threads of the process),
+    applied at start and undone at close; never in lockstep. None (the default): the
+    session changes nothing of the process; the entry points that own their process
+    (`gcs fly`, the TUI's engine child) pass `RealtimePolicy.ground_station()`. On the
+    2-core machine under other load the streamer's SCHED_FIFO took the setpoint
+    inter-arrival p99 from 5.6-6.3 ms to 5.1 ms (benchmarks/bench_link.py); it sleeps
+    4.8 ms of every 5, so it cannot starve anything.
     target_system: the system id followed on a link that several vehicles share.
     lockstep_window: lockstep setpoints sent before their acknowledgement (gcs.engine.streamer; 1 is
-    stop-and-wait). lockstep_gil_switch_interval_s: what gil_switch_interval_s is in lockstep,
-    where no deadline is kept (None: Python's 5 ms; measured on paper-2, window 256: GCS CPU
-    1.1-1.3 s instead of 1.3-1.7 s at 100 us, docs/architecture.md "Lockstep through the GCS").
+    stop-and-wait). In lockstep no deadline is kept, and the switch interval stays as it is
+    (measured on paper-2, window 256: GCS CPU 1.1-1.3 s at Python's 5 ms instead of 1.3-1.7 s
+    at 100 us, docs/architecture.md "Lockstep through the GCS").
     """
 
     connection: str = DEFAULT_CONNECTION
@@ -86,18 +120,15 @@ class SessionConfig:
     command_timeout_s: float = 0.1
     command_retries: int = 3
     lockstep_command_timeout_s: float = 0.5
-    gil_switch_interval_s: float | None = 0.0001
     timesync_period_s: float = 1.0
-    streamer_fifo_priority: int | None = 10
     #: the vehicle's system id (--target-system): frames of other systems are counted and ignored
     target_system: int = 1
     lockstep_window: int = DEFAULT_LOCKSTEP_WINDOW
-    lockstep_gil_switch_interval_s: float | None = None
-    #: SCHED_FIFO for every other thread of this process once it streams in real time
-    #: (runtime.priority.fifo_threads; None: leave them): the thread holding the streamer's GIL
-    #: is then not preempted by ordinary processes. For a process of its own (headless `gcs fly`,
-    #: the TUI's engine child), after any SITL child started; never in lockstep.
-    thread_fifo_priority: int | None = None
+    #: the entry point's real-time policy (see above; None: nothing of the process is changed).
+    #: Its thread_fifo_priority raises every thread of the process once it streams in real time
+    #: (the thread holding the streamer's GIL is then not preempted by ordinary processes): for a
+    #: process of its own (headless `gcs fly`, the TUI's engine child), after any SITL child started.
+    realtime: RealtimePolicy | None = None
 
 
 _DONE_STATES = (FlightState.DONE, FlightState.FAILED)
@@ -145,10 +176,11 @@ class GcsSession:
         self._dispatcher: threading.Thread | None = None
         self._manual = ManualSource(self.thrust_norm())
         self._player: ScenarioPlayer | None = None
-        self._old_switch: float | None = None
+        self._vehicle_lost: ScenarioPlayer | None = None  #: the flight whose vehicle was lost (check_vehicle)
+        self._policy_applied = False
         self._started = False
         self._threads_raised = False
-        self.fifo_threads: list[int] = []  #: thread ids put under SCHED_FIFO (thread_fifo_priority)
+        self.fifo_threads: list[int] = []  #: thread ids put under SCHED_FIFO (the policy's thread_fifo_priority)
         self.streamer: LockstepStreamer | RealtimeStreamer
         if config.lockstep:
             self.streamer = LockstepStreamer(self.link.send, self.link.wait_vehicle_time, start_ms=self._vehicle_ms,
@@ -157,9 +189,9 @@ class GcsSession:
                                              clock_ns=mono_clock_ns)
         else:
             self.streamer = RealtimeStreamer(self.link.send, boot_ns=self.boot_ns, target=self.link.target,
-                                             clock_ns=mono_clock_ns)
-        if not config.lockstep:  # lockstep waits on acknowledgements: no deadlines to keep
-            self.streamer.fifo_priority = config.streamer_fifo_priority
+                                             clock_ns=mono_clock_ns, yield_slots=self.link.yield_slots)
+        if not config.lockstep and config.realtime is not None:  # lockstep waits on acknowledgements: no deadlines
+            self.streamer.fifo_priority = config.realtime.streamer_fifo_priority
         self.link.add_listener(self._on_link_event)
         self.link.add_message_listener(self._on_message)
 
@@ -168,10 +200,9 @@ class GcsSession:
     def start(self) -> GcsSession:
         """Open the link (gcs.link.LinkConfigError if the connection cannot be opened)."""
         cfg = self.config
-        interval = cfg.lockstep_gil_switch_interval_s if cfg.lockstep else cfg.gil_switch_interval_s
-        if interval is not None:
-            self._old_switch = sys.getswitchinterval()
-            sys.setswitchinterval(interval)
+        if cfg.realtime is not None and not cfg.lockstep:
+            cfg.realtime.apply()
+            self._policy_applied = True
         self._dispatcher = threading.Thread(target=self._dispatch_loop, name="gcs-events", daemon=True)
         self._dispatcher.start()
         try:
@@ -194,14 +225,10 @@ class GcsSession:
         self._dispatch_q.put(None)
         if self._dispatcher is not None:
             self._dispatcher.join(2.0)
-        if self._old_switch is not None:
-            sys.setswitchinterval(self._old_switch)
-            self._old_switch = None
-        if self.fifo_threads and self.config.thread_fifo_priority is not None:
-            from runtime.priority import unfifo_threads
-
-            unfifo_threads(self.config.thread_fifo_priority)
-            self.fifo_threads = []
+        if self._policy_applied and self.config.realtime is not None:
+            self.config.realtime.undo()
+            self._policy_applied = False
+        self.fifo_threads = []
         self._threads_raised = False
         self._started = False
 
@@ -382,10 +409,20 @@ class GcsSession:
         return self.config.command_timeout_s, self.config.command_retries
 
     def arm(self, arm: bool = True) -> Future:
-        """Arm (or disarm); Future[CommandResult]. The vehicle refuses arming without a fresh setpoint
-        stream: start one (start_manual) first."""
+        """Arm (or disarm); Future[CommandResult]. The standard flow (docs/link.md, "Flight modes"):
+        while this session streams setpoints, MAV_CMD_DO_SET_MODE OFFBOARD first, then ARM (the
+        Future: the mode's result if it was refused, else the ARM's); without a stream, ARM alone
+        (the vehicle arms holding level, STABILIZED)."""
         timeout, retries = self._command_timing()
+        if arm and self.streaming:
+            return offboard_then_arm(self.link, timeout, retries)
         return self.link.arm(arm, timeout, retries)
+
+    def arm_offboard(self) -> Future:
+        """DO_SET_MODE OFFBOARD then ARM, whether or not this session streams now (a caller that
+        streamed setpoints just before); Future[CommandResult]."""
+        timeout, retries = self._command_timing()
+        return offboard_then_arm(self.link, timeout, retries)
 
     def disarm(self) -> Future:
         return self.arm(False)
@@ -402,7 +439,10 @@ class GcsSession:
 
         def done(f: Future) -> None:
             res: CommandResult = f.result()
-            self.record_event(ManualCommand(f"{label}: {res.describe()}", command=int(command), params=p,
+            # with words given (send_event: "load 0.1 kg at (0, 0.1) m for 10 s"), an accepted answer is
+            # "accepted", not the raw MAVLink names (a clear travels as the load's own command)
+            answer = "accepted" if text and res.accepted else res.describe()
+            self.record_event(ManualCommand(f"{label}: {answer}", command=int(command), params=p,
                                             accepted=res.accepted, time_boot_ms=sent_ms))
 
         fut.add_done_callback(done)
@@ -412,7 +452,7 @@ class GcsSession:
         """A scenario event now, by hand: its actions (protocol.scenario), one after the other
         (gcs.commands.run_actions): a disturbance's simulation command, a failure's PARAM_SET
         SYS_FAILURE_EN = 1 then MAV_CMD_INJECT_FAILURE, a link event's PARAM_SETs."""
-        label = f"{event.kind} (by hand)"
+        label = event_words(event)  # gcs.engine.event_words: what it does, never the raw command
         return run_actions(event.actions(), lambda cmd, params: self.command(cmd, params, text=label),
                            self.set_param)
 
@@ -480,11 +520,13 @@ class GcsSession:
         wait_s = (timeout * (retries + 1) + 1.0) if lockstep else 3.0
         player = ScenarioPlayer(
             scenario, thrust_norm=self.thrust_norm(), lockstep=lockstep,
-            arm=lambda on: self.link.arm(on, timeout, retries),
+            arm=lambda on: (offboard_then_arm(self.link, timeout, retries) if on
+                            else self.link.arm(on, timeout, retries)),
             command=lambda cmd, params: self.link.command(cmd, params, timeout, retries),
             param_set=self.set_param,
             report=self.record_event,
             vehicle_time_now=self.link.estimate_vehicle_time_ms,
+            armed_now=self.link.vehicle_armed,
             info=info, command_wait_s=wait_s)
         self._player = player
         if isinstance(self.streamer, LockstepStreamer):
@@ -498,14 +540,13 @@ class GcsSession:
         return player
 
     def _raise_threads(self) -> None:
-        """SessionConfig.thread_fifo_priority: once, at the first real-time stream."""
-        prio = self.config.thread_fifo_priority
-        if prio is None or self.config.lockstep or self._threads_raised:
+        """The policy's thread_fifo_priority (SessionConfig.realtime): once, at the first real-time stream,
+        every thread of the process (the entry point that passed the policy owns it)."""
+        policy = self.config.realtime
+        if policy is None or not self._policy_applied or self._threads_raised:
             return
-        from runtime.priority import fifo_threads
-
         self._threads_raised = True
-        self.fifo_threads = fifo_threads(prio)
+        self.fifo_threads = policy.raise_threads()
 
     def wait_flight(self, timeout_s: float | None = None) -> FlightProgress | None:
         """Blocking: until the current flight is over and the stream has stopped."""
@@ -520,6 +561,30 @@ class GcsSession:
     @property
     def player(self) -> ScenarioPlayer | None:
         return self._player
+
+    def check_vehicle(self, timeout_s: float, process_gone: str | None = None) -> str | None:
+        """During a flight: whether the vehicle stopped answering, i.e. its process is gone
+        (`process_gone`: why, e.g. an embedded SITL's exit_reason()) or no frame came from it for
+        `timeout_s`. If so (once a flight), the VehicleLost event is recorded and the flight ended
+        there (a disarm is tried; its scenario_end says not ok); returns why, else None."""
+        player = self._player
+        if player is None or player.state in _DONE_STATES or self._vehicle_lost is player:
+            return None
+        age_s = self.link.health().last_rx_age_s
+        if process_gone is not None:
+            reason = f"the vehicle's process {process_gone}"
+        elif age_s is not None and age_s >= timeout_s:
+            reason = f"no frame from the vehicle for {age_s:.1f} s"
+        else:
+            return None
+        self._vehicle_lost = player
+        self.record_event(VehicleLost(f"the vehicle stopped answering: {reason}", silence_s=float(age_s or 0.0),
+                                      reason=reason))
+        player.abort(f"the vehicle stopped answering: {reason}")
+        if self.config.lockstep:  # no step can be acknowledged any more: no disarm either
+            self.streamer.stop()
+            player.fail_now(f"the vehicle stopped answering: {reason}")
+        return reason
 
     def _vehicle_ms(self) -> int:
         known = [t for t in (self.link.acked_time_ms(), self.link.vehicle_time_ms()) if t is not None]

@@ -9,6 +9,12 @@ SITL's loop does the same through the same module, runtime.realtime.
 A deadline missed by a whole period or more is skipped (a burst of stale setpoints
 would help nobody) and counted. time_boot_ms is the deadline on the GCS's own clock (ms
 since the session's start), so setpoints are stamped on an exact 5 ms grid.
+On a line the stream cannot share (`yield_slots()` true: the link's
+gcs.link.LinkClient.yield_slots, a command or parameter exchange pending on a narrow line),
+the streamer yields its slots to the control plane: it sends one setpoint every
+`yield_period_ns` (100 ms, well inside the vehicle's 0.5 s setpoint timeout) and skips the
+rest, still asking the source for each (a player's clock and checks go on); the skipped
+slots are counted (`StreamerStats.yielded`; docs/link-gcs.md, "Commands and parameters").
 
 Lockstep (`LockstepStreamer`): a virtual clock. It sends the setpoint stamped T, calls the
 source's `after_step` (where scenario events go out: the vehicle handles its frames in the
@@ -52,6 +58,8 @@ from runtime.realtime import DEFAULT_SPIN_NS, set_timer_slack_ns, try_fifo_prior
 log = logging.getLogger(__name__)
 
 SETPOINT_PERIOD_MS = SETPOINT_PERIOD_NS // 1_000_000
+#: while yielding to commands and parameters, one setpoint this often (ns)
+YIELD_PERIOD_NS = 100_000_000
 #: lockstep setpoints sent before their acknowledgement (docs/architecture.md, "Lockstep through the GCS")
 DEFAULT_LOCKSTEP_WINDOW = 256
 _UINT32 = 0xFFFF_FFFF
@@ -191,6 +199,18 @@ class StreamerStats:
     ack_wait_p99_ms: float | None = None
     ack_timeouts: int = 0
     fifo: bool = False
+    #: slots left to commands and parameters on a narrow line (real time)
+    yielded: int = 0
+    #: the stream's first and last send on the streamer's clock (ns; None before the first)
+    first_sent_ns: int | None = None
+    last_sent_ns: int | None = None
+
+    def sent_rate_hz(self) -> float | None:
+        """Setpoints sent per second between the first and the last send (None: fewer than two)."""
+        if self.first_sent_ns is None or self.last_sent_ns is None or self.sent < 2:
+            return None
+        span_ns = self.last_sent_ns - self.first_sent_ns
+        return (self.sent - 1) * 1e9 / span_ns if span_ns > 0 else None
 
 
 def _percentiles(values: list[float] | np.ndarray) -> tuple[float | None, float | None, float | None]:
@@ -221,6 +241,7 @@ class _StreamerBase:
         self._last_ms: int | None = None
         self._slack_set = False
         self._send_times: deque[int] = deque(maxlen=2001)
+        self._first_sent_ns: int | None = None
         self._error: BaseException | None = None
         self.fifo_priority: int | None = None  #: SCHED_FIFO priority to ask for on the thread (None: no)
         self._fifo_set = False
@@ -282,7 +303,10 @@ class _StreamerBase:
 
     def _emit(self, t_ms: int, sp: Setpoint) -> None:
         self._send(setpoint_message(t_ms, sp, self._target()))
-        self._send_times.append(self._clock())
+        now = self._clock()
+        if self._first_sent_ns is None:
+            self._first_sent_ns = now
+        self._send_times.append(now)
         self._sent += 1
         self._last_ms = t_ms
 
@@ -308,8 +332,13 @@ class RealtimeStreamer(_StreamerBase):
                  boot_ns: int | None = None, period_ns: int = SETPOINT_PERIOD_NS, spin_ns: int = DEFAULT_SPIN_NS,
                  target: Callable[[], tuple[int, int]] = lambda: (1, 1),
                  clock_ns: Callable[[], int] = time.monotonic_ns,
-                 sleep_s: Callable[[float], None] = time.sleep) -> None:
+                 sleep_s: Callable[[float], None] = time.sleep,
+                 yield_slots: Callable[[], bool] | None = None,
+                 yield_period_ns: int = YIELD_PERIOD_NS) -> None:
         super().__init__(send, source, target, clock_ns, sleep_s)
+        self.yield_slots = yield_slots
+        self.yield_period_ns = int(yield_period_ns)
+        self._yielded = 0
         self.period_ns = int(period_ns)
         self.spin_ns = int(spin_ns)
         self.boot_ns = clock_ns() if boot_ns is None else int(boot_ns)
@@ -341,14 +370,28 @@ class RealtimeStreamer(_StreamerBase):
             sp = source.setpoint_at(t_ms)
             if sp is None:
                 return
-            self._emit(t_ms, sp)
+            if self._yielding(deadline):
+                self._yielded += 1
+            else:
+                self._emit(t_ms, sp)
             source.after_step(t_ms)
             k += 1
 
+    def _yielding(self, now_ns: int) -> bool:
+        """Whether this slot is left to the control plane (see the module docstring)."""
+        ask = self.yield_slots
+        # half a period early counts as due: the last send went out a little after its own deadline
+        due = self.yield_period_ns - self.period_ns // 2
+        if ask is None or not self._send_times or now_ns - self._send_times[-1] >= due:
+            return False
+        return bool(ask())
+
     def stats(self) -> StreamerStats:
         p50, p99, pmax = _percentiles(self._periods_ms())
+        last = self._send_times[-1] if self._send_times else None
         return StreamerStats(self.mode, self.running, self._sent, self._skipped, self._last_ms, self._slack_set,
-                             p50, p99, pmax, fifo=self._fifo_set)
+                             p50, p99, pmax, fifo=self._fifo_set, yielded=self._yielded,
+                             first_sent_ns=self._first_sent_ns, last_sent_ns=last)
 
 
 class LockstepStreamer(_StreamerBase):

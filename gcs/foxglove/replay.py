@@ -57,6 +57,7 @@ from foxglove.websocket import (
 
 from gcs.foxglove.channels import ChannelSet, ChannelSpec, spec_from_mcap
 from gcs.foxglove.server import FoxgloveAddress, FoxgloveAddressError, check_port, parse_address
+from gcs.params_cache import decode_param_value
 from logio.reader import LogReader, iter_messages, iter_records, open_log
 from protocol.logschema import MESSAGE_ENCODING
 
@@ -401,6 +402,9 @@ class RecordingSource:
         for topic, lt, pt, payload in iter_messages(self.log, PARAM_VALUE_TOPIC):
             if isinstance(payload, dict) and isinstance(payload.get("param_id"), str):
                 value = payload.get("param_value")
+                ptype = payload.get("param_type")
+                if isinstance(value, (int, float)) and isinstance(ptype, int):
+                    value = decode_param_value(float(value), ptype)  # integers bytewise (docs/link.md)
                 if isinstance(value, (int, float)) and math.isfinite(value):
                     out.append((self.rule.vehicle_ns(topic, lt, pt), payload["param_id"], float(value)))
         return out

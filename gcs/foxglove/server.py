@@ -20,17 +20,21 @@ connecting mid-flight is advertised it at once).
 Each client has its own queue of `backlog` messages in the SDK; a client that stops
 reading loses its oldest messages (the SDK drops them) and costs the others and the
 streamer nothing; one whose control queue fills is disconnected by the SDK.
+A client's invalid messages (the SDK logs each as an ERROR) are counted per client
+(`BridgeCounters.bad_messages`, `bad_messages_by_client`): the first of each client is
+logged as a warning, the rest at DEBUG, and closing the bridge says the totals in one line.
 """
 
 from __future__ import annotations
 
 import errno
 import logging
+import re
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import foxglove
@@ -96,6 +100,45 @@ class BridgeCounters:
     unsubscribed: int = 0  #: frames not encoded: nobody subscribes to their channel
     events: int = 0  #: /gcs/events messages logged
     failures: int = 0  #: frames or events that could not be published (logged once)
+    bad_messages: int = 0  #: invalid messages clients sent (the SDK's "Invalid message from ..."), counted
+    #: the same by client address ("127.0.0.1:58450")
+    bad_messages_by_client: dict[str, int] = field(default_factory=dict)
+
+
+#: the SDK's logger of what a client sends, and its words for a message it cannot take
+SDK_CLIENT_LOGGER = "foxglove.websocket.connected_client"
+_INVALID = re.compile(r"^Invalid message from (\S+?):? ")
+
+
+class BadMessageFilter(logging.Filter):
+    """Counts the SDK's "Invalid message from CLIENT: why" records (one ERROR line each) into
+    `counters`: the first of each client goes on as a WARNING saying that further ones are
+    counted, the others at DEBUG (shown with -vv). Other records pass unchanged. Installed on
+    the SDK's logger by a bridge while it serves (several bridges in one process each count
+    what any of them is sent: the SDK's words do not say which server)."""
+
+    def __init__(self, counters: BridgeCounters) -> None:
+        super().__init__()
+        self.counters = counters
+        self._lock = threading.Lock()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        m = _INVALID.match(record.getMessage())
+        if m is None:
+            return True
+        client = m.group(1)
+        with self._lock:
+            self.counters.bad_messages += 1
+            n = self.counters.bad_messages_by_client.get(client, 0) + 1
+            self.counters.bad_messages_by_client[client] = n
+        if n == 1:
+            record.msg = f"foxglove: {record.getMessage()} (further invalid messages from {client} are counted)"
+            record.args = ()
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+            return True
+        if record.levelno > logging.DEBUG:
+            record.levelno, record.levelname = logging.DEBUG, "DEBUG"
+        return logging.getLogger(SDK_CLIENT_LOGGER).isEnabledFor(logging.DEBUG) or log.isEnabledFor(logging.DEBUG)
 
 
 class FoxgloveBridge:
@@ -121,6 +164,8 @@ class FoxgloveBridge:
         self._frame_hooks: list[Callable[[str, Any], None]] = []
         self._failed_once = False
         self._closed = False
+        self._bad_filter = BadMessageFilter(self.counters)
+        logging.getLogger(SDK_CLIENT_LOGGER).addFilter(self._bad_filter)
         caps = [Capability.Parameters] if listener is not None else []
         if services:
             caps.append(Capability.Services)
@@ -130,6 +175,7 @@ class FoxgloveBridge:
                 supported_encodings=["json"], services=services or None, context=self.context,
                 message_backlog_size=backlog)
         except RuntimeError as exc:
+            logging.getLogger(SDK_CLIENT_LOGGER).removeFilter(self._bad_filter)
             text = str(exc)
             if "in use" in text:
                 raise FoxgloveAddressError(f"--foxglove {address.port}: port in use (choose another)") from None
@@ -198,6 +244,11 @@ class FoxgloveBridge:
             time.sleep(CLOSE_GRACE_S)  # the SDK's threads send what its client queues still hold
         self.server.stop()
         self.channels.close()
+        logging.getLogger(SDK_CLIENT_LOGGER).removeFilter(self._bad_filter)
+        bad = self.counters.bad_messages
+        if bad:
+            clients = len(self.counters.bad_messages_by_client)
+            log.warning("foxglove: %d invalid message(s) from %d client(s) were counted and ignored", bad, clients)
 
     def __enter__(self) -> FoxgloveBridge:
         return self

@@ -1,8 +1,10 @@
 """The services: the TUI's commands over Foxglove (docs/foxglove.md, "Services").
 
 `arm`, `disarm`, `scenario_start` (request ``{"name": "paper-2"}``, a shipped name or a
-.toml path), `scenario_stop`, `load` (request ``{"weight": "roll"}`` or ``"pitch"``, the
-TUI's two weights; default roll), `gust`, `clear`. Each asks a `CommandHost`:
+.toml file under the scenario folders named at start: gcs.engine.scenario_files; anything
+else is refused before it is opened, in one line that says nothing of the file),
+`scenario_stop`, `load` (request ``{"weight": "roll"}`` or ``"pitch"``, the TUI's two weights;
+default roll), `gust`, `clear`. Each asks a `CommandHost`:
 the TUI's engine (gcs.engine.local.LocalEngine, whose keys do the same) or, in
 `gcs fly` / `gcs compare`, `SessionCommands` over the session. The refusals are the
 engine's (gcs.engine.rules): a scenario while one flies or while armed; arming is
@@ -62,11 +64,17 @@ class SessionCommands:
 
     own_flights: the text of the refusal of scenario_start when the caller flies its own
     scenarios (gcs fly, compare); None: scenarios are flown here (the same rules as the TUI's).
+    scenario_dirs: the folders scenario files may come from (gcs.engine.scenario_files; None:
+    its default, scenarios/ of the current directory).
     """
 
-    def __init__(self, session: Any, *, own_flights: str | None = None) -> None:
+    def __init__(self, session: Any, *, own_flights: str | None = None,
+                 scenario_dirs: tuple[str, ...] | None = None) -> None:
+        from gcs.engine.scenario_files import ScenarioFolders
+
         self._session = session
         self.own_flights = own_flights
+        self.folders = ScenarioFolders.of(scenario_dirs)
 
     def _flying(self) -> bool:
         from gcs.engine.player import FlightState
@@ -79,19 +87,23 @@ class SessionCommands:
 
     def scenario_command(self, name_or_path: str) -> Future[CommandAnswer]:
         from gcs.engine.player import FlightInfo
-        from protocol.scenario import ScenarioError, load_scenario
+        from gcs.engine.scenario_files import ScenarioRefused, open_scenario
+        from protocol.scenario import ScenarioError
 
-        refusal = scenario_refusal(self._flying(), self._session.health().link.armed)
-        if refusal is None:
-            refusal = self.own_flights
-        if refusal is not None:
-            return answered(False, refusal)
-        try:
-            scenario = load_scenario(name_or_path)
+        if self.own_flights is not None:  # nothing is read for a caller that flies its own
+            return answered(False, self.own_flights)
+        try:  # a name outside the folders is refused before anything is opened, in one line
+            found = open_scenario(name_or_path, self.folders)
+        except ScenarioRefused as exc:
+            return answered(False, str(exc))
         except ScenarioError as exc:
             return answered(False, f"scenario: {exc}")
+        refusal = scenario_refusal(self._flying(), self._session.health().link.armed)
+        if refusal is not None:
+            return answered(False, refusal)
+        scenario = found.scenario
         try:
-            self._session.fly(scenario, FlightInfo())
+            self._session.fly(scenario, FlightInfo(scenario_toml=found.toml_text if found.path else ""))
         except RuntimeError as exc:
             return answered(False, f"scenario: {exc}")
         return answered(True, f"scenario {scenario.name} ({scenario.duration_s:g} s)")
@@ -177,7 +189,8 @@ def build_services(host: CommandHost, *, timeout_s: float = ANSWER_TIMEOUT_S) ->
     table: list[tuple[str, dict[str, Any], Callable[[ServiceRequest], bytes]]] = [
         ("arm", empty, simple(lambda: host.arm_command(True))),
         ("disarm", empty, simple(lambda: host.arm_command(False))),
-        ("scenario_start", {"name": {"type": "string", "description": "paper-1, paper-2, paper-3 or a .toml path"}},
+        ("scenario_start", {"name": {"type": "string", "description": "paper-1, paper-2, paper-3 or a .toml file "
+                                                                      "under the scenario folders"}},
          scenario_start),
         ("scenario_stop", empty, simple(host.stop_command)),
         ("load", {"weight": {"type": "string", "enum": list(WEIGHTS)}}, load),

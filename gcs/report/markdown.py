@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.flights import Flight
+from gcs.flights import SOURCE_ONBOARD, SOURCE_TELEMETRY, Flight
 from gcs.report.controllers import controller_info
 from gcs.report.figures import FIGURES, SOURCE_TITLES
 from gcs.report.runs import ReportRun, Step
+from protocol.metrics import sparse_telemetry_note
 from protocol.results import (
     AXIS_NAMES,
     CHATTER_RMS,
@@ -164,6 +165,15 @@ def settling_table(columns: list[tuple[str, ReportRun]]) -> list[str]:
     return lines + md_table(["Step"] + [f"{n} (s)" for n in names], rows)
 
 
+def _onboard_max(run: ReportRun) -> tuple[float, float, float] | None:
+    """The onboard log's max |error| per axis of the run (None: not every axis known)."""
+    res = run.results.get(SOURCE_ONBOARD)
+    vals = [axis_value(res, MAX_ABS_ERROR_DEG, ax) for ax in range(3)]
+    if any(v is None for v in vals):
+        return None
+    return (float(vals[0] or 0.0), float(vals[1] or 0.0), float(vals[2] or 0.0))
+
+
 def run_section(run: ReportRun) -> list[str]:
     f = run.flight
     scen = f"{f.scenario_def.title} ({f.scenario_def.name})" if f.scenario_def else f.scenario
@@ -177,12 +187,19 @@ def run_section(run: ReportRun) -> list[str]:
     lines.append(f"- Armed at vehicle time {f.arm_ns / 1e9:.3f} s ({f.armed_from}); window {f.armed_s:.3f} s since "
                  "arming" + (f", cut at the scenario's {f.scenario_def.duration_s:g} s" if f.scenario_def else ""))
     lines.append("- Complete: yes" if f.complete else f"- Complete: **no, cut short** after {f.armed_s:.3f} s")
+    for fault in f.faults:  # what happened to the flight (docs/architecture.md, "Faults of a flight")
+        lines.append(f"- **Fault {fault.describe()}**")
     for src, res in run.results.items():
         if f.samples(src) is None:
             continue
         skipped = res.metrics.skipped_nonfinite
         lines.append(f"- {SOURCE_TITLES[src]}: {res.metrics.samples} samples in the window"
                      + (f", {skipped} with non-finite values left out" if skipped else ""))
+        if src == SOURCE_TELEMETRY:
+            sparse = sparse_telemetry_note(res.metrics.samples, f.armed_s,
+                                           onboard_max_deg=_onboard_max(run) if f.onboard is not None else None)
+            if sparse:
+                lines.append(f"- **Note: {sparse}**")
     for note in f.notes:
         lines.append(f"- Note: {note}")
     lines.append("")

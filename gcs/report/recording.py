@@ -20,11 +20,22 @@ advances to it first), in real time at its time_boot_ms plus the median offset b
 the GCS's clock and the vehicle's; level after FS_SP_TIMEOUT without one, as the
 vehicle's failsafe does. Each ATTITUDE sample (vehicle time) in the window is compared
 with the setpoint in force at that time; u_D is DEBUG_VECT "UD" held at the sample times.
+A real-time vehicle that stalled (its clock stopped while the wall clock moved: a telemetry
+gap, gcs.flights.telemetry_gaps) has a new clock offset after the stall: the offset is
+taken on each side of every stall separately, and a setpoint sent during one takes effect
+when the vehicle resumed.
+
+Faults (protocol.results.Fault; docs/architecture.md, "Faults of a flight"): from the events
+between a flight's arming and its end (gcs.flights.event_faults: the vehicle lost, the
+link lost and regained, a scenario event refused, the vehicle's `onboard log stopped`
+STATUSTEXT), from SYS_STATUS (the LOGGING health bit clear) and from the telemetry's gaps. A
+flight whose vehicle was lost is not complete.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,23 +43,31 @@ import numpy as np
 
 from gcs.events import Armed, Disarmed, GcsEventBase, ScenarioEnded, ScenarioStarted, VehicleFound
 from gcs.flights import (
+    ONBOARD_LOG_STOPPED_TEXT,
     SOURCE_TELEMETRY,
     Flight,
     FlightSamples,
     HeldSetpoints,
+    TelemetryGap,
     Trace,
+    event_faults,
+    gap_faults,
     held_setpoints_euler,
     hold_at,
     setpoint_euler_rad,
+    telemetry_gaps,
     window_trace,
 )
 from gcs.logread import channel_counts, open_log, read_columns, read_events_detailed
+from gcs.params_cache import decode_param_value
 from gcs.report.controllers import controller_name_of
 from protocol.link import DEBUG_VECT_NAMES
 from protocol.logschema import mavlink_topic
 from protocol.params import PRESET_NAMES
 from protocol.params import default as param_default
+from protocol.results import FAULT_LINK_LOST, FAULT_ONBOARD_LOG_STOPPED, FAULT_VEHICLE_LOST, Fault
 from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from protocol.vehicle_state import HEALTH_ONBOARD_LOG
 
 T_ATTITUDE = mavlink_topic("rx", "ATTITUDE")
 T_TARGET = mavlink_topic("rx", "ATTITUDE_TARGET")
@@ -57,6 +76,7 @@ T_ACTUATORS = mavlink_topic("rx", "ACTUATOR_OUTPUT_STATUS")
 T_HEARTBEAT = mavlink_topic("rx", "HEARTBEAT")
 T_SYSTEM_TIME = mavlink_topic("rx", "SYSTEM_TIME")
 T_PARAM = mavlink_topic("rx", "PARAM_VALUE")
+T_SYS_STATUS = mavlink_topic("rx", "SYS_STATUS")
 T_SETPOINT = mavlink_topic("tx", "SET_ATTITUDE_TARGET")
 T_COMMAND = mavlink_topic("tx", "COMMAND_LONG")
 
@@ -70,7 +90,8 @@ RECORDING_TOPICS: dict[str, tuple[str, ...]] = {
     T_COMMAND: ("command", "param1"),
     T_HEARTBEAT: ("base_mode",),
     T_SYSTEM_TIME: ("time_boot_ms",),
-    T_PARAM: ("param_id", "param_value"),
+    T_PARAM: ("param_id", "param_value", "param_type"),
+    T_SYS_STATUS: ("onboard_control_sensors_present", "onboard_control_sensors_health"),
 }
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
@@ -182,6 +203,9 @@ def _param_before(rec: _Recording, name: str, wall_ns: int | None) -> float | No
     if not len(idx):
         return None
     v = float(np.asarray(p["param_value"], dtype=float)[idx[-1]])
+    ptype = p["param_type"][idx[-1]] if "param_type" in p else None
+    if isinstance(ptype, (int, float)) and math.isfinite(ptype):
+        v = decode_param_value(v, int(ptype))  # integers bytewise (docs/link.md, "Flight modes")
     return v if math.isfinite(v) else None
 
 
@@ -278,10 +302,12 @@ def _lockstep_reason(rec: _Recording, arm: _Edge, stamps_ms: np.ndarray) -> str 
 
 # --- the reference ------------------------------------------------------------------------------
 
-def held_setpoints(rec: _Recording, clock: ClockMap, first_arm: _Edge | None) -> HeldSetpoints | None:
+def held_setpoints(rec: _Recording, clock: ClockMap, first_arm: _Edge | None,
+                   stalls: Sequence[TelemetryGap] = ()) -> HeldSetpoints | None:
     """The recording's setpoints as the vehicle held them (gcs.flights.held_setpoints_euler):
     in lockstep at their own time_boot_ms, in real time shifted by the median GCS -> vehicle
-    clock offset that the telemetry gives."""
+    clock offset that the telemetry gives, taken between the vehicle's stalls (`stalls`, sorted
+    by wall time) separately; a setpoint sent during a stall takes effect when the vehicle resumed."""
     sp = rec.cols.get(T_SETPOINT)
     if sp is None or not len(sp["log_time_ns"]):
         return None
@@ -290,10 +316,49 @@ def held_setpoints(rec: _Recording, clock: ClockMap, first_arm: _Edge | None) ->
     stamps = np.asarray(sp["time_boot_ms"], dtype=np.int64)
     why = _lockstep_reason(rec, first_arm, stamps[ok]) if first_arm is not None else None
     tbm = stamps[ok] * _MS
-    offset = 0
-    if not why and clock and len(tbm):
-        offset = int(np.median(clock(sp["log_time_ns"][ok]) - tbm))
-    return held_setpoints_euler(stamps, euler, offset_ns=offset, lockstep_reason=why)
+    if why or not clock or not len(tbm):
+        return held_setpoints_euler(stamps, euler, offset_ns=0, lockstep_reason=why)
+    lt = np.asarray(sp["log_time_ns"], dtype=np.int64)[ok]
+    raw = clock(lt) - tbm
+    if not stalls:
+        return held_setpoints_euler(stamps, euler, offset_ns=int(np.median(raw)), lockstep_reason=why)
+    after = np.array([g.wall_after_ns for g in stalls], dtype=np.int64)
+    before = np.array([g.wall_before_ns for g in stalls], dtype=np.int64)
+    seg = np.searchsorted(before, lt, side="left")  # a setpoint sent during stall k belongs after it
+    inside = np.zeros(len(lt), dtype=bool)
+    for b, a in zip(before, after):
+        inside |= (lt > b) & (lt <= a)
+    v = np.zeros(len(lt), dtype=np.int64)
+    for k in range(len(stalls) + 1):
+        sel = seg == k
+        if not sel.any():
+            continue
+        clean = sel & ~inside
+        off = int(np.median(raw[clean] if clean.any() else raw[sel]))
+        v[sel] = tbm[sel] + off
+        if k > 0:
+            v[sel] = np.maximum(v[sel], stalls[k - 1].vehicle_after_ns)
+    placed = np.full(len(stamps), -1, dtype=np.int64)
+    placed[np.nonzero(ok)[0]] = v
+    # held_setpoints_euler places each one at stamp x 1 ms + offset: stamps in ns, offset 0
+    return _held_at(placed, euler, ok)
+
+
+def _held_at(vehicle_ns: np.ndarray, euler: np.ndarray, ok: np.ndarray) -> HeldSetpoints:
+    """HeldSetpoints from setpoints already placed on the vehicle clock (ns; rows not ok refused)."""
+    v = vehicle_ns[ok]
+    order = np.argsort(v, kind="stable")
+    return HeldSetpoints(v[order], euler[ok][order], int((~ok).sum()), None)
+
+
+def _stalls(att: dict[str, np.ndarray] | None, lockstep: bool) -> list[TelemetryGap]:
+    """The recording's stalls (the vehicle's clock stopped or jumped: real time only), by wall time."""
+    if att is None or lockstep or len(att["log_time_ns"]) < 2:
+        return []
+    lt = np.asarray(att["log_time_ns"], dtype=np.int64)
+    order = np.argsort(lt, kind="stable")
+    gaps = telemetry_gaps(np.asarray(att["publish_time_ns"], dtype=np.int64)[order], lt[order], lockstep=False)
+    return [g for g in gaps if g.stalled]
 
 
 # --- the flights ----------------------------------------------------------------------------------
@@ -312,16 +377,17 @@ def _match_started(rec: _Recording, arm: _Edge, next_arm: _Edge | None) -> tuple
     return None, None
 
 
-def _match_ended(rec: _Recording, arm: _Edge, started_lt: int | None, next_arm: _Edge | None) -> ScenarioEnded | None:
+def _match_ended(rec: _Recording, arm: _Edge, started_lt: int | None,
+                 next_arm: _Edge | None) -> tuple[ScenarioEnded | None, int | None]:
     ends = [(r.log_time_ns, r.event) for r in rec.events if isinstance(r.event, ScenarioEnded)]
-    for _, ev in ends:
+    for lt, ev in ends:
         if ev.arm_time_boot_ms and ev.arm_time_boot_ms * _MS == arm.vehicle_ns:
-            return ev
+            return ev, lt
     lo = started_lt if started_lt is not None else arm.wall_ns
     if lo is None:
-        return None
+        return None, None
     hi = next_arm.wall_ns if next_arm is not None and next_arm.wall_ns is not None else None
-    return next((ev for lt, ev in ends if lt >= lo and (hi is None or lt < hi)), None)
+    return next(((ev, lt) for lt, ev in ends if lt >= lo and (hi is None or lt < hi)), (None, None))
 
 
 def _identity(rec: _Recording, arm: _Edge) -> tuple[int | None, int | None]:
@@ -350,6 +416,9 @@ def _flights(rec: _Recording) -> list[Flight]:
     if not arms:
         return []
     setpoints = held_setpoints(rec, clock, arms[0])
+    stalls = _stalls(att, setpoints is None or setpoints.lockstep_reason is not None)
+    if stalls:
+        setpoints = held_setpoints(rec, clock, arms[0], stalls)
     params_md = _json_params(md)
     shared_notes: list[str] = []
     if rec.bad_events:
@@ -382,7 +451,7 @@ def _flights(rec: _Recording) -> list[Flight]:
             notes.append("no disarming recorded: the flight's window ends "
                          + ("at the next arming" if limit is not None else "with the recording"))
         started, started_lt = _match_started(rec, arm, nxt)
-        ended = _match_ended(rec, arm, started_lt, nxt)
+        ended, ended_lt = _match_ended(rec, arm, started_lt, nxt)
         if started is None and not any_started and len(arms) == 1 and md.get("scenario"):
             notes.append("no scenario_start event: the scenario named in the recording's metadata")
             scen = _scenario_def(rec, None, notes)
@@ -423,15 +492,64 @@ def _flights(rec: _Recording) -> list[Flight]:
         timeout_s = _param_before(rec, "FS_SP_TIMEOUT", arm.wall_ns) or params_md.get("FS_SP_TIMEOUT") \
             or param_default("FS_SP_TIMEOUT")
         sysid, compid = _identity(rec, arm)
+        lockstep = (setpoints.lockstep_reason is not None) if setpoints is not None else arm.lockstep
+        end_wall = ended_lt if ended_lt is not None else (nxt.wall_ns if nxt is not None else None)
+        faults = _faults(rec, att, clock, arm, end_ns, end_wall, lockstep, notes)
+        if complete and any(f.kind == FAULT_VEHICLE_LOST for f in faults):
+            complete = False
+            notes.append("cut short (the vehicle stopped answering)")
         telemetry = None
         if att is not None:
             telemetry = _telemetry(rec, att, setpoints, arm.vehicle_ns, end_ns, int(timeout_s * _S), notes)
         flights.append(Flight(
             path=rec.path, index=i, scenario=name, controller=controller, preset=preset, seed=seed_v,
             arm_ns=arm.vehicle_ns, end_ns=end_ns, complete=complete, armed_from=arm.how, scenario_def=scen,
-            lockstep=(setpoints.lockstep_reason is not None) if setpoints is not None else arm.lockstep,
-            sysid=sysid, compid=compid, arm_wall_ns=arm.wall_ns, telemetry=telemetry, notes=tuple(notes)))
+            lockstep=lockstep, sysid=sysid, compid=compid, arm_wall_ns=arm.wall_ns, telemetry=telemetry,
+            notes=tuple(notes), faults=tuple(faults)))
     return flights
+
+
+def _faults(rec: _Recording, att: dict[str, np.ndarray] | None, clock: ClockMap, arm: _Edge, end_ns: int,
+            end_wall: int | None, lockstep: bool, notes: list[str]) -> list[Fault]:
+    """What happened to the flight between its arming and its end (see the module docstring), in
+    time order; the notes its telemetry gaps put beside the figures go to `notes`."""
+    lo = arm.wall_ns
+
+    def inside(lt: int) -> bool:
+        return (lo is None or lt >= lo) and (end_wall is None or lt <= end_wall)
+
+    def time_s(wall_ns: int) -> float | None:
+        return float(clock([wall_ns])[0] - arm.vehicle_ns) / 1e9 if clock else None
+
+    events = [(r.log_time_ns, r.event) for r in rec.events if inside(r.log_time_ns)]
+    faults = event_faults(events, time_s)
+    sys_status = rec.cols.get(T_SYS_STATUS)
+    if sys_status is not None and not any(f.kind == FAULT_ONBOARD_LOG_STOPPED for f in faults):
+        lt = np.asarray(sys_status["log_time_ns"], dtype=np.int64)
+        present = np.asarray(sys_status["onboard_control_sensors_present"], dtype=np.int64)
+        health = np.asarray(sys_status["onboard_control_sensors_health"], dtype=np.int64)
+        bad = (present & HEALTH_ONBOARD_LOG != 0) & (health & HEALTH_ONBOARD_LOG == 0)
+        bad &= np.array([inside(int(x)) for x in lt], dtype=bool) if len(lt) else bad
+        if bad.any():
+            first = int(lt[np.nonzero(bad)[0][0]])
+            faults.append(Fault(FAULT_ONBOARD_LOG_STOPPED, f"{ONBOARD_LOG_STOPPED_TEXT}: SYS_STATUS says the "
+                                "onboard log is not healthy (LOGGING)", time_s(first), first))
+    if att is not None:
+        v = np.asarray(att["publish_time_ns"], dtype=np.int64)
+        w = np.asarray(att["log_time_ns"], dtype=np.int64)
+        sel = (v >= arm.vehicle_ns) & (v < end_ns)
+        order = np.argsort(v[sel], kind="stable")
+        gap_f, gap_notes = gap_faults(telemetry_gaps(v[sel][order], w[sel][order], lockstep=lockstep),
+                                      arm.vehicle_ns)
+        faults += gap_f
+        notes += gap_notes
+    vehicle_lost = [f for f in faults if f.kind == FAULT_VEHICLE_LOST]
+    if vehicle_lost:
+        # what follows the vehicle's loss is the loss itself, not a gap or a lost link of its own
+        t_lost = vehicle_lost[0].wall_ns or 0
+        faults = [f for f in faults if f.kind == FAULT_VEHICLE_LOST or (f.wall_ns or 0) < t_lost - int(_S)
+                  or f.kind != FAULT_LINK_LOST]
+    return sorted(faults, key=lambda f: (f.wall_ns if f.wall_ns is not None else 0))
 
 
 def _telemetry(rec: _Recording, att: dict[str, np.ndarray], setpoints: HeldSetpoints | None, arm_ns: int,

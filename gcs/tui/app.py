@@ -326,7 +326,7 @@ def engine_kwargs(args: Any, front_ends: tuple[tuple[str, Any], ...] = ()) -> di
                 signing_key_path=getattr(args, "signing_key", None), log_dir=log_dir,
                 record=bool(getattr(args, "record", False)), sitl_log_dir=sitl_log_dir,
                 vehicle_timeout_s=float(getattr(args, "vehicle_timeout", 15.0) or 15.0),
-                front_ends=tuple(front_ends))
+                front_ends=tuple(front_ends), scenario_dirs=tuple(getattr(args, "scenario_dir", None) or ()) or None)
 
 
 def run_tui(args: Any, front_ends: tuple[tuple[str, Any], ...] = ()) -> int:
@@ -340,8 +340,10 @@ def run_tui(args: Any, front_ends: tuple[tuple[str, Any], ...] = ()) -> int:
     engine: UiEngine
     if os.environ.get("RDCDRC_TUI_ENGINE", "process") == "thread":
         from gcs.engine.local import LocalEngine
+        from runtime.realtime_policy import RealtimePolicy
 
-        engine = LocalEngine(**engine_kwargs(args, front_ends))
+        # this process is the entry point: the streamer's policy, never the UI's threads under SCHED_FIFO
+        engine = LocalEngine(**engine_kwargs(args, front_ends), realtime=RealtimePolicy.ground_station(None))
     else:
         from gcs.engine.process import ProcessEngine
 

@@ -28,7 +28,6 @@ were queued), which it hands back to `send_frames` when they are due.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import select
 import socket
@@ -42,7 +41,9 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.framing import parse_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.mavfast import FastMAVLink, pack_into
-from protocol.signing import SIGNING_KEY_BYTES
+
+# one signature checker on both sides (protocol.signing)
+from protocol.signing import SignatureChecker, signing_timestamp_now
 
 log = logging.getLogger("sitl.link.endpoint")
 
@@ -59,10 +60,6 @@ CONTROL_MSG_IDS = frozenset({
     mav.MAVLINK_MSG_ID_SETUP_SIGNING,
 })
 
-#: MAVLink signing timestamps count 10 us units from 2015-01-01 00:00:00 UTC.
-SIGNING_EPOCH_UNIX_S = 1_420_070_400
-#: A new signed stream may start at most this far (10 us units) behind our timestamp: one minute.
-SIGNING_NEW_STREAM_WINDOW = 6_000_000
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
 DEFAULT_PEER_TIMEOUT_S = 10.0
 #: Peers served at most; heartbeats from further addresses are accepted but get no telemetry.
@@ -89,43 +86,6 @@ def parse_host_port(text: str) -> Address:
     if not 0 <= port <= 65535:
         raise ValueError(f"--listen {text!r}: port {port} is out of range 0-65535")
     return host.strip("[]"), port
-
-
-def signing_timestamp_now(unix_s: float) -> int:
-    """MAVLink signing timestamp (10 us units since 2015) of a Unix time in s."""
-    return int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
-
-
-class SignatureChecker:
-    """Incoming signature and replay checks, one timestamp per (link id, sysid, compid) stream."""
-
-    OK = "ok"
-    BAD = "bad signature"
-    REPLAY = "replay"
-    STALE_STREAM = "stale new stream"
-
-    def __init__(self, key: bytes) -> None:
-        if len(key) != SIGNING_KEY_BYTES:
-            raise ValueError("signing key must be 32 bytes")
-        self.key = bytes(key)
-        self.streams: dict[tuple[int, int, int], int] = {}
-
-    def check(self, frame: bytes | bytearray, sysid: int, compid: int, our_timestamp: int) -> tuple[str, int]:
-        """(verdict, frame timestamp) of a signed frame; the stream's timestamp moves only on OK."""
-        link_id = frame[-13]
-        ts = int.from_bytes(frame[-12:-6], "little")
-        digest = hashlib.sha256(self.key + bytes(frame[:-6])).digest()[:6]
-        if digest != bytes(frame[-6:]):
-            return self.BAD, ts
-        key = (link_id, sysid, compid)
-        last = self.streams.get(key)
-        if last is not None:
-            if ts <= last:
-                return self.REPLAY, ts
-        elif ts + SIGNING_NEW_STREAM_WINDOW < our_timestamp:
-            return self.STALE_STREAM, ts
-        self.streams[key] = ts
-        return self.OK, ts
 
 
 @dataclass(slots=True)

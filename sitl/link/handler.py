@@ -14,13 +14,29 @@ ticks), and the runner passes the heartbeat-failsafe clock (`hb_clock_ns`).
 
 `errors_comm` (SYS_STATUS) = endpoint.counters.rejected + counters.rejected: frames that
 did not parse or authenticate, refused setpoints, refused or unknown parameters, and
-unsupported commands or commands with non-finite parameters. A state refusal (arming
+unsupported commands or commands with non-finite parameters. A state refusal (OFFBOARD
 without a setpoint stream) is answered DENIED but is not a bad frame.
 
+Flight modes (docs/link.md, "Flight modes"): STABILIZED (level attitude hold at the airframe's
+hover thrust) and OFFBOARD (the SET_ATTITUDE_TARGET stream). The vehicle boots in STABILIZED and
+arms in the mode it is in, with or without a setpoint stream; MAV_CMD_DO_SET_MODE (PX4's custom
+mode layout) or MAV_CMD_DO_SET_STANDARD_MODE switch. OFFBOARD needs a setpoint within
+FS_SP_TIMEOUT; losing the stream in OFFBOARD falls back to STABILIZED (the setpoint failsafe), and
+the stream coming back returns to OFFBOARD (a fallback only: a commanded STABILIZED stays).
+Setpoints are taken while disarmed (they are the reference arming starts from) and in OFFBOARD;
+armed in STABILIZED they are only kept for the switch.
+
 Vehicle state goes out in MAVLink fields, not prose (protocol.vehicle_state): HEARTBEAT
-system_status / custom_mode carry the active failsafes (`failsafe_bits`; the 1 Hz
-HEARTBEAT reports them, the STATUSTEXT goes out at once), and every refused PARAM_SET is answered with
-PARAM_VALUE (the unchanged value) and the STATUSTEXT `PARAM_SET refused: <NAME>: <reason>`.
+custom_mode the mode, system_status MAV_STATE_CRITICAL during a failsafe, SYS_STATUS health bits
+its cause (`unhealthy_causes`), a STATUSTEXT on each change; every refused PARAM_SET is answered
+with PARAM_VALUE (the unchanged value) and the STATUSTEXT `PARAM_SET refused: <NAME>: <reason>`.
+Parameters are encoded bytewise (protocol.telemetry.param_to_wire), and a PARAM_SET whose
+param_type is not the parameter's is refused.
+
+Message intervals (MAV_CMD_SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL, per message id): the
+bundle's messages default to the 66 ms bundle, HEARTBEAT and SYS_STATUS to 1 s; an interval is
+rounded to whole ticks and runs on the vehicle clock's grid (t % interval == 0), so lockstep
+repeats. MAV_CMD_REQUEST_MESSAGE answers every message the vehicle sends (`message_providers`).
 """
 
 from __future__ import annotations
@@ -46,8 +62,23 @@ from protocol.link import (
 )
 from protocol.mapping import QuaternionError, checked_quat_to_euler
 from protocol.params import ParamError, param_specs, spec
-from protocol.scenario import DEFAULT_GUST_DECAY_S
-from protocol.vehicle_state import param_refusal_text
+from protocol.scenario import (
+    DEFAULT_GUST_DECAY_S,
+    MAX_DURATION_S,
+    MAX_GUST_DECAY_S,
+    MAX_GUST_N,
+    MAX_LOAD_ARM_M,
+    MAX_LOAD_KG,
+    MAX_LOAD_TORQUE_NM,
+)
+from protocol.vehicle_state import (
+    GCS_HEARTBEAT_CAUSE,
+    HEALTH_BITS,
+    MODE_NAMES,
+    MODE_OFFBOARD,
+    MODE_STABILIZED,
+    param_refusal_text,
+)
 from sitl.link.endpoint import Address, Received
 from sitl.vehicle.clock import lockstep_ticks
 from sitl.vehicle.failsafe import Failsafe, FailsafeEvent
@@ -61,18 +92,31 @@ log = logging.getLogger("sitl.link")
 #: SET_ATTITUDE_TARGET type_mask bits (MAVLink ATTITUDE_TARGET_TYPEMASK).
 TYPEMASK_THRUST_IGNORE = 64
 TYPEMASK_ATTITUDE_IGNORE = 128
-#: Limits of the simulation commands (a 1e30 kg load is finite, but no rig's): mass kg,
-#: lever arm m, body torque N m, duration s, gust peak N, gust decay s.
-MAX_LOAD_KG = 10.0
-MAX_LOAD_ARM_M = 2.0
-MAX_LOAD_TORQUE_NM = 10.0
-MAX_DURATION_S = 86_400.0
-MAX_GUST_N = 50.0
-MAX_GUST_DECAY_S = 600.0
+# The limits of the simulation commands (MAX_LOAD_KG, ..., MAX_GUST_DECAY_S) are protocol.scenario's:
+# one place, which the scenario file check reads too (docs/scenarios.md).
 
 #: Internal command result: refused for its parameter values (answered DENIED, counted as a
 #: rejected frame, unlike a refusal for the vehicle's state such as arming without setpoints).
 RESULT_INVALID = -1
+
+#: PX4's AUTO main mode and its LOITER sub mode: MAVSDK's "Hold" (offboard.stop() asks for it). An
+#: attitude rig holds level attitude: STABILIZED.
+PX4_MAIN_MODE_AUTO = 4
+PX4_SUB_MODE_AUTO_LOITER = 3
+#: MAV_CMD_DO_SET_STANDARD_MODE modes this vehicle answers, all with STABILIZED (it holds attitude
+#: only); the others are denied
+STANDARD_MODES_STABILIZED = frozenset({mav.MAV_STANDARD_MODE_POSITION_HOLD, mav.MAV_STANDARD_MODE_ALTITUDE_HOLD,
+                                       mav.MAV_STANDARD_MODE_SAFE_RECOVERY})
+#: the setpoint stream's cause name (protocol.vehicle_state.HEALTH_BITS)
+SETPOINT_CAUSE = HEALTH_BITS[mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER]
+
+#: Message ids of the telemetry bundle (the interval they share by default: TELEMETRY_PERIOD_NS).
+BUNDLE_IDS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, mav.MAVLINK_MSG_ID_DEBUG_VECT,
+              mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
+#: Message ids the runner sends once a second by default.
+ONCE_A_SECOND_IDS = (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_SYS_STATUS)
+#: Shortest interval a stream may be set to (one tick), us.
+MIN_INTERVAL_US = TICK_NS // 1000
 
 SEV_INFO = mav.MAV_SEVERITY_INFO
 SEV_WARNING = mav.MAV_SEVERITY_WARNING
@@ -234,6 +278,10 @@ class LinkHandler:
             mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
             mav.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
+            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mav.MAV_CMD_DO_SET_STANDARD_MODE: self._cmd_set_standard_mode,
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_interval,
+            mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
         }
         #: how many leading params each command reads; NaN in the others is MAVLink's "unused" (MAVSDK
         #: sends it) and reads as 0, while a non-finite param a command reads refuses the command
@@ -245,8 +293,22 @@ class LinkHandler:
             mav.MAV_CMD_REQUEST_MESSAGE: 1,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: 1,
             mav.MAV_CMD_INJECT_FAILURE: 3,
+            mav.MAV_CMD_DO_SET_MODE: 3,
+            mav.MAV_CMD_DO_SET_STANDARD_MODE: 1,
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL: 2,
+            mav.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
         }
-        self._followup: mav.MAVLink_message | None = None
+        self._followup: list[mav.MAVLink_message] = []
+        #: the flight mode (PX4 main mode, protocol.vehicle_state); STABILIZED at boot
+        self.main_mode = MODE_STABILIZED
+        #: the setpoint failsafe moved OFFBOARD to STABILIZED: the stream's return goes back
+        self._fallback = False
+        #: the latest valid setpoint's content: attitude (rad) and total thrust (N), None if never sent
+        self._sp_euler: tuple[float, float, float] | None = None
+        self._sp_thrust_N: float | None = None
+        #: the interval set per message id, ns (-1: off); absent: the default
+        self.intervals_ns: dict[int, int] = {}
+        self._bundle_default = True
         # the last command run: ((sender, command, params), its frame's seq, its MAV_RESULT)
         self._last_command: tuple[tuple[int, int, int, tuple[float, ...]], int, int] | None = None
         self._last_key_seq: tuple[tuple[int, int, int, tuple[float, ...]], int] | None = None
@@ -255,17 +317,78 @@ class LinkHandler:
             mav.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: tm.autopilot_version,
             mav.MAVLINK_MSG_ID_SYSTEM_TIME: lambda: tm.system_time(self.vehicle.t_ns, self._unix_us()),
+            mav.MAVLINK_MSG_ID_SYS_STATUS: lambda: tm.sys_status(0.0, self.counters.rejected,
+                                                                 self.vehicle.guard.rejected_count,
+                                                                 unhealthy=self.unhealthy_causes()),
         }
 
     # --- state ------------------------------------------------------------------------------
 
-    def failsafe_bits(self) -> int:
-        """The active failsafes as HEARTBEAT custom_mode bits."""
-        return self.failsafe.bits(self.vehicle.armed)
+    def failsafe_causes(self) -> tuple[str, ...]:
+        """The active failsafe causes (names of protocol.vehicle_state): the setpoint stream lost
+        while armed in OFFBOARD's fallback, the GCS heartbeat's disarm until the next arming."""
+        fs = self.failsafe
+        out: tuple[str, ...] = ()
+        if self.vehicle.armed and fs.setpoint_lost:
+            out += (SETPOINT_CAUSE,)
+        if fs.disarmed_by_heartbeat_loss:
+            out += (GCS_HEARTBEAT_CAUSE,)
+        return out
+
+    def unhealthy_causes(self) -> tuple[str, ...]:
+        """The causes SYS_STATUS reports as unhealthy bits (those with a bit: the setpoint stream)."""
+        return tuple(c for c in self.failsafe_causes() if c in HEALTH_BITS.values())
 
     def heartbeat(self) -> mav.MAVLink_heartbeat_message:
-        """The vehicle's HEARTBEAT now: armed flag, failsafe state and causes."""
-        return tm.heartbeat(self.vehicle.armed, self.failsafe_bits())
+        """The vehicle's HEARTBEAT now: armed flag, the flight mode, CRITICAL during a failsafe."""
+        return tm.heartbeat(self.vehicle.armed, self.main_mode, bool(self.failsafe_causes()))
+
+    @property
+    def mode_name(self) -> str:
+        return MODE_NAMES[self.main_mode]
+
+    def _hover_thrust_N(self) -> float:
+        v = self.vehicle
+        return v.config.hover_thrust_n(v.params["SIM_THRUST_ACC"])
+
+    def _stabilize(self) -> None:
+        """STABILIZED's reference: level (the yaw held) at the airframe's hover thrust."""
+        v = self.vehicle
+        v.set_reference((0.0, 0.0, v.eta_ref[2]))
+        v.set_thrust(self._hover_thrust_N())
+
+    def _apply_setpoint(self) -> None:
+        """OFFBOARD's reference: the latest setpoint's content."""
+        v = self.vehicle
+        if self._sp_euler is not None:
+            v.set_reference(self._sp_euler)
+        if self._sp_thrust_N is not None:
+            v.set_thrust(self._sp_thrust_N)
+
+    def set_mode(self, main_mode: int) -> tuple[int, str | None]:
+        """Switch to a PX4 main mode (OFFBOARD or STABILIZED): (MAV_RESULT, the reason or the news)."""
+        v = self.vehicle
+        if main_mode == MODE_OFFBOARD:
+            timeout_s = v.params["FS_SP_TIMEOUT"]
+            if not self.failsafe.setpoint_fresh(v.t_ns, timeout_s):
+                age = self.failsafe.setpoint_age_s(v.t_ns)
+                why = "no setpoint received" if age is None else f"last setpoint {age:.2f} s ago"
+                return mav.MAV_RESULT_DENIED, f"OFFBOARD refused: {why} (need one within {timeout_s:g} s)"
+            was = self.main_mode
+            self.main_mode = MODE_OFFBOARD
+            self._fallback = False
+            self.failsafe.setpoint_lost = False
+            self._apply_setpoint()
+            return mav.MAV_RESULT_ACCEPTED, None if was == MODE_OFFBOARD else "mode OFFBOARD"
+        if main_mode == MODE_STABILIZED:
+            was = self.main_mode
+            self.main_mode = MODE_STABILIZED
+            self._fallback = False
+            if v.armed and was != MODE_STABILIZED:
+                self._stabilize()
+            return mav.MAV_RESULT_ACCEPTED, None if was == MODE_STABILIZED else "mode STABILIZED"
+        return mav.MAV_RESULT_DENIED, (f"mode {main_mode} refused: this vehicle has OFFBOARD "
+                                       f"({MODE_OFFBOARD}) and STABILIZED ({MODE_STABILIZED})")
 
     # --- the tick -------------------------------------------------------------------------
 
@@ -276,21 +399,64 @@ class LinkHandler:
         last = fs.last_setpoint_ns
         # cheap test first (every tick): the timeout is read from the table only when it may have run out
         if (last is not None and not fs.setpoint_lost and v.armed
-                and v.t_ns - last >= self._sp_timeout_floor_ns):
+                and v.t_ns - last >= self._sp_timeout_floor_ns and self.main_mode == MODE_OFFBOARD):
             timeout_s = v.params["FS_SP_TIMEOUT"]
             if fs.check_setpoint(v.t_ns, timeout_s, True) is FailsafeEvent.SETPOINT_LOST:
-                ref = v.eta_ref
-                v.set_reference((0.0, 0.0, ref[2]))
+                self.main_mode = MODE_STABILIZED
+                self._fallback = True
+                self._stabilize()
                 self.notify("failsafe", SEV_CRITICAL,
-                            f"failsafe: no setpoint for {timeout_s:g} s, reference level", limit=False)
+                            f"failsafe: no setpoint for {timeout_s:g} s, STABILIZED (reference level)",
+                            limit=False)
         rec = v.tick()
-        if rec.t_ns % TELEMETRY_PERIOD_NS == 0:
-            urgent = self.outbox.urgent
-            for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N, self.setpoint_rx.snapshot(rec.t_ns)):
-                urgent.append((m, None))
+        if self._bundle_default:
+            if rec.t_ns % TELEMETRY_PERIOD_NS == 0:
+                urgent = self.outbox.urgent
+                for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N,
+                                             self.setpoint_rx.snapshot(rec.t_ns)):
+                    urgent.append((m, None))
+        else:
+            self._streams(rec)
         if self.on_record is not None:
             self.on_record(rec)
         return rec
+
+    def _streams(self, rec: TickRecord) -> None:
+        """The messages due at this tick when some interval is not the default (see the module docstring)."""
+        t = rec.t_ns
+        due: set[int] = set()
+        for mid in BUNDLE_IDS:
+            iv = self.intervals_ns.get(mid, TELEMETRY_PERIOD_NS)
+            if iv > 0 and t % iv == 0:
+                due.add(mid)
+        urgent = self.outbox.urgent
+        if due:
+            v = self.vehicle
+            for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N, self.setpoint_rx.snapshot(t)):
+                if m.get_msgId() in due:
+                    urgent.append((m, None))
+        for mid, iv in self.intervals_ns.items():
+            if mid in BUNDLE_IDS or iv <= 0 or t % iv:
+                continue
+            provider = self.message_providers.get(mid)
+            if provider is not None:
+                urgent.append((provider(), None))
+
+    def stream_on(self, message_id: int) -> bool:
+        """False when a message sent once a second by the runner (HEARTBEAT, SYS_STATUS) was set to
+        another interval (-1 off, or a tick stream of its own)."""
+        return message_id not in self.intervals_ns
+
+    def interval_us(self, message_id: int) -> int:
+        """MESSAGE_INTERVAL's interval_us for a message id: -1 off, 0 not sent by this vehicle."""
+        iv = self.intervals_ns.get(message_id)
+        if iv is not None:
+            return -1 if iv < 0 else iv // 1000
+        if message_id in BUNDLE_IDS:
+            return TELEMETRY_PERIOD_NS // 1000
+        if message_id in ONCE_A_SECOND_IDS:
+            return 1_000_000
+        return 0
 
     def advance(self, n_ticks: int) -> None:
         """Run n_ticks ticks (lockstep), the reference held."""
@@ -393,11 +559,21 @@ class LinkHandler:
         else:
             self.counters.setpoints += 1
             if euler is not None:
-                v.set_reference(euler)
+                self._sp_euler = euler
             if use_thrust:
-                v.set_thrust(tm.thrust_from_link(thrust, self._max_thrust_N))
+                self._sp_thrust_N = tm.thrust_from_link(thrust, self._max_thrust_N)
             if self.failsafe.on_setpoint(v.t_ns) is FailsafeEvent.SETPOINT_RESUMED:
-                self.notify("failsafe", SEV_INFO, "setpoint stream resumed", limit=False)
+                if self._fallback:
+                    self._fallback = False
+                    self.main_mode = MODE_OFFBOARD
+                    self.notify("failsafe", SEV_INFO, "setpoint stream resumed, OFFBOARD", limit=False)
+                else:
+                    self.notify("failsafe", SEV_INFO, "setpoint stream resumed", limit=False)
+            if not v.armed or self.main_mode == MODE_OFFBOARD:
+                if euler is not None:
+                    v.set_reference(euler)
+                if use_thrust:
+                    v.set_thrust(self._sp_thrust_N)  # type: ignore[arg-type]
         if self.lockstep:
             self.outbox.send(tm.system_time(v.t_ns, self._unix_us()), rx.addr)
 
@@ -459,9 +635,10 @@ class LinkHandler:
         if reason is not None:
             sev = SEV_INFO if result == mav.MAV_RESULT_ACCEPTED else SEV_WARNING
             self.notify(f"cmd:{command}", sev, reason, addr)
-        if handler is not None and result == mav.MAV_RESULT_ACCEPTED and self._followup is not None:
-            self.outbox.send(self._followup, addr)
-        self._followup = None
+        if handler is not None and result == mav.MAV_RESULT_ACCEPTED:
+            for m in self._followup:
+                self.outbox.send(m, addr)
+        self._followup = []
 
     def _on_command_int(self, rx: Received) -> None:
         m = rx.msg
@@ -470,7 +647,7 @@ class LinkHandler:
             return
         self.counters.commands += 1
         hdr = m.get_header()
-        if m.command == mav.MAV_CMD_INJECT_FAILURE:  # its params 1-3 are the same in COMMAND_INT
+        if m.command in self._commands:  # none of them is positional: params 1-4 are the same in COMMAND_INT
             self._run_command(m.command, [m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z],
                               hdr, rx.addr)
             return
@@ -488,18 +665,18 @@ class LinkHandler:
             return RESULT_INVALID, f"arm/disarm: param 1 must be 1 (arm) or 0 (disarm), got {p[0]:g}"
         if v.armed:
             return mav.MAV_RESULT_ACCEPTED, None
-        timeout_s = v.params["FS_SP_TIMEOUT"]
-        if not self.failsafe.setpoint_fresh(v.t_ns, timeout_s):
-            age = self.failsafe.setpoint_age_s(v.t_ns)
-            why = "no setpoint received" if age is None else f"last setpoint {age:.2f} s ago"
-            return mav.MAV_RESULT_DENIED, f"arming refused: {why} (need one within {timeout_s:g} s)"
+        if self.main_mode == MODE_OFFBOARD and not self.failsafe.setpoint_fresh(v.t_ns, v.params["FS_SP_TIMEOUT"]):
+            self.main_mode = MODE_STABILIZED  # the stream went while disarmed: arm holding level
         try:
             v.arm()
         except (ArmingError, ParamError) as exc:
             return mav.MAV_RESULT_DENIED, f"arming refused: {exc}"
         self._max_thrust_N = v.max_thrust_N
         self.failsafe.on_arm(self._hb_clock())
-        return mav.MAV_RESULT_ACCEPTED, f"armed, {v.ctrl_name.upper()}"
+        self._fallback = False
+        if self.main_mode == MODE_STABILIZED:
+            self._stabilize()
+        return mav.MAV_RESULT_ACCEPTED, f"armed, {v.ctrl_name.upper()}, {self.mode_name}"
 
     def _cmd_load(self, p: list[float]) -> tuple[int, str | None]:
         v = self.vehicle
@@ -551,17 +728,85 @@ class LinkHandler:
             return RESULT_INVALID, decision.text
         return decision.result, decision.text
 
+    def _cmd_set_mode(self, p: list[float]) -> tuple[int, str | None]:
+        """MAV_CMD_DO_SET_MODE in PX4's layout: param 1 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (other base
+        mode flags, such as MAVSDK's armed flag, are ignored), param 2 the main mode, param 3 the sub
+        mode. MAVSDK's Hold (AUTO/LOITER) is STABILIZED here."""
+        base, main, sub = p[0], p[1], p[2]
+        if not (base == int(base) and main == int(main) and sub == int(sub)):
+            return RESULT_INVALID, "set mode refused: params 1-3 must be whole numbers"
+        if not int(base) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mav.MAV_RESULT_DENIED, ("set mode refused: param 1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED "
+                                           f"(1) with param 2 a PX4 main mode: OFFBOARD {MODE_OFFBOARD}, "
+                                           f"STABILIZED {MODE_STABILIZED}")
+        main_mode = int(main)
+        if main_mode == PX4_MAIN_MODE_AUTO and int(sub) == PX4_SUB_MODE_AUTO_LOITER:
+            main_mode = MODE_STABILIZED
+        return self.set_mode(main_mode)
+
+    def _cmd_set_standard_mode(self, p: list[float]) -> tuple[int, str | None]:
+        if p[0] in STANDARD_MODES_STABILIZED:
+            return self.set_mode(MODE_STABILIZED)
+        return mav.MAV_RESULT_DENIED, (f"standard mode {p[0]:g} refused: this vehicle holds attitude only "
+                                       "(POSITION_HOLD, ALTITUDE_HOLD, SAFE_RECOVERY: STABILIZED)")
+
+    def _cmd_set_interval(self, p: list[float]) -> tuple[int, str | None]:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: param 1 message id, param 2 interval us (-1 off, 0 default)."""
+        mid, us = p[0], p[1]
+        if mid != int(mid) or int(mid) not in self.message_providers and int(mid) not in BUNDLE_IDS:
+            return mav.MAV_RESULT_DENIED, f"message interval refused: this vehicle does not send message {mid:g}"
+        m = int(mid)
+        if m == mav.MAVLINK_MSG_ID_HEARTBEAT and us != 0:
+            return mav.MAV_RESULT_DENIED, "message interval refused: HEARTBEAT stays at 1 Hz"
+        if us == 0:
+            self.intervals_ns.pop(m, None)
+        elif us == -1:
+            self.intervals_ns[m] = -1
+        elif us >= MIN_INTERVAL_US and us <= 60e6:
+            self.intervals_ns[m] = max(1, round(us / MIN_INTERVAL_US)) * TICK_NS
+        else:
+            return RESULT_INVALID, (f"message interval refused: {us:g} us must be -1 (off), 0 (default) or "
+                                    f"in [{MIN_INTERVAL_US}, 60000000]")
+        self._bundle_default = not self.intervals_ns
+        return mav.MAV_RESULT_ACCEPTED, None
+
+    def _cmd_get_interval(self, p: list[float]) -> tuple[int, str | None]:
+        if p[0] != int(p[0]):
+            return RESULT_INVALID, "message interval: param 1 must be a message id"
+        self._followup = [tm.message_interval(int(p[0]), self.interval_us(int(p[0])))]
+        return mav.MAV_RESULT_ACCEPTED, None
+
+    def _bundle_now(self) -> list[mav.MAVLink_message]:
+        rec = self.vehicle.last_record
+        if rec is None:
+            return []
+        v = self.vehicle
+        return tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N, self.setpoint_rx.snapshot(rec.t_ns))
+
     def _cmd_request_message(self, p: list[float]) -> tuple[int, str | None]:
-        provider = self.message_providers.get(int(p[0]))
-        if provider is None or p[0] != int(p[0]):
+        """MAV_CMD_REQUEST_MESSAGE: the message (every one of the bundle's DEBUG_VECTs for DEBUG_VECT);
+        the bundle's messages from the last tick (DENIED before the first)."""
+        if p[0] != int(p[0]):
             return mav.MAV_RESULT_DENIED, None
-        self._followup = provider()
+        mid = int(p[0])
+        if mid in BUNDLE_IDS:
+            msgs = [m for m in self._bundle_now() if m.get_msgId() == mid]
+            if not msgs:
+                return mav.MAV_RESULT_DENIED, None
+            self._followup = msgs
+            return mav.MAV_RESULT_ACCEPTED, None
+        if mid == mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            return mav.MAV_RESULT_DENIED, None
+        provider = self.message_providers.get(mid)
+        if provider is None:
+            return mav.MAV_RESULT_DENIED, None
+        self._followup = [provider()]
         return mav.MAV_RESULT_ACCEPTED, None
 
     def _cmd_request_capabilities(self, p: list[float]) -> tuple[int, str | None]:
         if p[0] != 1.0:
             return mav.MAV_RESULT_DENIED, None
-        self._followup = tm.autopilot_version()
+        self._followup = [tm.autopilot_version()]
         return mav.MAV_RESULT_ACCEPTED, None
 
     # parameters
@@ -612,10 +857,9 @@ class LinkHandler:
             return
         params = self.vehicle.params
         before = params.as_dict()
-        value = m.param_value
-        if math.isfinite(value) and not spec(name).is_int:
-            value = tm.decimal_from_float32(value)
+        s = spec(name)
         try:
+            value = self._param_set_value(s.is_int, m.param_value, m.param_type)
             self.vehicle.set_param(name, value)
         except ParamError as exc:
             self.counters.params_refused += 1
@@ -629,6 +873,25 @@ class LinkHandler:
                 self.outbox.send(tm.param_value(s.name, after[s.name]), rx.addr)
         if name.startswith("SIM_") and self.vehicle.armed:
             self.notify(f"param:{name}", SEV_INFO, f"{name} takes effect at the next arm", rx.addr)
+
+    @staticmethod
+    def _param_set_value(is_int: bool, raw: float, param_type: int) -> float:
+        """The value a PARAM_SET carries, decoded by its param_type (bytewise integers; a C-cast
+        whole number is read too: protocol.telemetry.param_from_wire); ParamError when the type is
+        not the parameter's."""
+        want = mav.MAV_PARAM_TYPE_INT32 if is_int else mav.MAV_PARAM_TYPE_REAL32
+        is_int_type = param_type in tm.INT_PARAM_TYPES
+        if is_int != is_int_type:
+            got = mav.enums["MAV_PARAM_TYPE"].get(param_type)
+            got_name = got.name if got is not None else str(param_type)
+            kind = "an integer" if is_int else "a float"
+            raise ParamError(f"param_type {got_name} does not match the parameter's: it is {kind} "
+                             f"({mav.enums['MAV_PARAM_TYPE'][want].name})")
+        try:
+            value = tm.param_from_wire(raw, param_type)
+        except ValueError as exc:
+            raise ParamError(str(exc)) from None
+        return tm.decimal_from_float32(value) if not is_int and math.isfinite(value) else value
 
     # time
 

@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol import telemetry as tm
 from protocol.link import LOCKSTEP_MAX_STEP_NS, VEHICLE_COMPID, VEHICLE_SYSID
+from protocol.vehicle_state import HEALTH_ONBOARD_LOG
 from sitl.link.emulator import DirectionCounters, LinkConfig, LinkEmulator
 from sitl.link.endpoint import Address, MavEndpoint, OutFrame, Received
 from sitl.link.handler import SEV_WARNING, LinkHandler
@@ -38,12 +39,14 @@ LOCKSTEP_BULK_PER_PASS = 64
 
 _SETPOINT_ID = mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SYSTEM_TIME_ID = mav.MAVLINK_MSG_ID_SYSTEM_TIME
+_SYS_STATUS_ID = mav.MAVLINK_MSG_ID_SYS_STATUS
 #: Lockstep: what the vehicle sends that carries no vehicle time (answers the GCS waits for with
 #: the vehicle clock stopped, and the wall-clock HEARTBEAT / SYS_STATUS): loss only (docs/link.md).
 UNTIMED_DOWNLINK_IDS = frozenset({
     mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_SYS_STATUS, mav.MAVLINK_MSG_ID_COMMAND_ACK,
     mav.MAVLINK_MSG_ID_PARAM_VALUE, mav.MAVLINK_MSG_ID_STATUSTEXT, mav.MAVLINK_MSG_ID_TIMESYNC,
     mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mav.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+    mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL,
 })
 
 
@@ -71,6 +74,9 @@ class VehicleService:
         self.link: LinkEmulator[Any] | None = None
         self._link_on = False
         self._drop_mark = (0, 0)  # (offered, dropped) at the last SYS_STATUS
+        #: why the onboard log stopped (None: it runs, or there is none): SYS_STATUS clears its LOGGING
+        #: health bit while set (sitl.runners.server sets it from the log's on_error)
+        self.onboard_log_stopped: str | None = None
         self.sync_link()
 
     # --- the emulated link ------------------------------------------------------------------
@@ -170,8 +176,12 @@ class VehicleService:
         urgent.clear()
         return items
 
-    def _offer_downlink(self, items: Iterable[tuple[mav.MAVLink_message, Address | None]], now_ns: int) -> None:
-        """Pack and offer what the vehicle sends; lockstep's SYSTEM_TIME and untimed frames go now."""
+    def _offer_downlink(self, items: Iterable[tuple[mav.MAVLink_message, Address | None]], now_ns: int,
+                        acks: list[OutFrame] | None = None) -> None:
+        """Pack and offer what the vehicle sends; lockstep's SYSTEM_TIME (into `acks` when given, to go
+        after the frames due) and untimed frames go now. Lockstep: an answer to one peer's request
+        (`also` set: MAV_CMD_REQUEST_MESSAGE's, say) is untimed too, whatever its message, so what a
+        ground station asks at a wall-clock moment never moves the loss draws of the telemetry."""
         link = self.link
         assert link is not None
         down = link.downlink
@@ -182,8 +192,8 @@ class VehicleService:
             frame = pack(msg, also)
             mid = msg.get_msgId()
             if lockstep and mid == _SYSTEM_TIME_ID:
-                direct.append(frame)
-            elif lockstep and mid in UNTIMED_DOWNLINK_IDS:
+                (direct if acks is None else acks).append(frame)
+            elif lockstep and (mid in UNTIMED_DOWNLINK_IDS or also is not None):
                 if down.pass_untimed(len(frame.buf), mid):
                     direct.append(frame)
             else:
@@ -209,11 +219,16 @@ class VehicleService:
                 n = min(n, link.downlink.room(now) - len(items))
             for _ in range(max(0, n)):
                 items.append(bulk.popleft())
+        acks: list[OutFrame] = []
         if items:
-            self._offer_downlink(items, now)
+            self._offer_downlink(items, now, acks)
         due = link.downlink.due(now)
         if due:
             self.endpoint.send_frames(due)
+        if acks:
+            # lockstep: the acknowledgement last, so a ground station that has it has every frame
+            # due by its stamp (docs/link.md, "Time")
+            self.endpoint.send_frames(acks)
 
     def link_counters(self) -> tuple[DirectionCounters, DirectionCounters]:
         """(uplink, downlink) counters; zeros while the link was never on."""
@@ -308,7 +323,20 @@ class VehicleService:
         return n
 
     def status_messages(self, load_permille: float, roll: bool = False) -> list[mav.MAVLink_message]:
-        """The once-a-second HEARTBEAT and SYS_STATUS (roll=True: the drop-rate window restarts)."""
-        return [self.handler.heartbeat(),
-                tm.sys_status(load_permille, self.errors_comm, self.handler.vehicle.guard.rejected_count,
-                              drop_rate_comm=self.drop_rate_centipct(roll))]
+        """The once-a-second SYS_STATUS and HEARTBEAT (roll=True: the drop-rate window restarts).
+        SYS_STATUS is left out once MAV_CMD_SET_MESSAGE_INTERVAL gave it another interval."""
+        out: list[mav.MAVLink_message] = []
+        if self.handler.stream_on(_SYS_STATUS_ID):
+            out.append(self.sys_status(load_permille, roll))  # first: a GCS reads its health with the HEARTBEAT
+        out.append(self.handler.heartbeat())
+        return out
+
+    def sys_status(self, load_permille: float, roll: bool = False) -> mav.MAVLink_sys_status_message:
+        """SYS_STATUS now: load, rejected frames, the link's drop rate, and the health bits of the
+        failsafe causes (protocol.vehicle_state.HEALTH_BITS) and of a stopped onboard log."""
+        h = self.handler
+        status = tm.sys_status(load_permille, self.errors_comm, h.vehicle.guard.rejected_count,
+                               drop_rate_comm=self.drop_rate_centipct(roll), unhealthy=h.unhealthy_causes())
+        if self.onboard_log_stopped is not None:
+            status.onboard_control_sensors_health &= ~HEALTH_ONBOARD_LOG
+        return status

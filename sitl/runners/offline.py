@@ -3,7 +3,8 @@
 It is a lockstep flight without a socket. An in-process ground station sends the
 vehicle the frames a lockstep GCS sends (`protocol.telemetry`): a GCS HEARTBEAT every
 second of vehicle time, a SET_ATTITUDE_TARGET stamped every 5 ms carrying the scenario's
-reference and the nominal thrust, MAV_CMD_COMPONENT_ARM_DISARM, and each event's
+reference and the nominal thrust, MAV_CMD_DO_SET_MODE OFFBOARD and MAV_CMD_COMPONENT_ARM_DISARM
+(the standard flow: stream, switch to OFFBOARD, arm; docs/link.md, "Flight modes"), and each event's
 `Event.actions()` (COMMAND_LONG, PARAM_SET) after the setpoint of its tick. The frames are packed
 once before the flight (`flight_plan`: nothing a lockstep GCS sends depends on the
 vehicle's answers), then delivered one at a time through a `MemoryEndpoint` into the same
@@ -14,8 +15,8 @@ lockstep flight over UDP agree by construction, failsafes and refusals included
 
 The flight arms at vehicle time 0; tick k of the scenario is vehicle tick k. With the emulated
 radio link on (LINK_*, docs/link.md) the ground station asks again for what the link lost
-(commands, parameter sets), and arms as soon as the first setpoint has crossed the link (about
-LINK_LAT_MS later); the scenario's clock stays the vehicle clock.
+(commands, parameter sets), and switches to OFFBOARD and arms as soon as the first setpoint has
+crossed the link (about LINK_LAT_MS later); the scenario's clock stays the vehicle clock.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ from protocol.results import (
     step_responses,
 )
 from protocol.scenario import CommandAction, ParamAction, Scenario, event_tick, tick_time_s
+from protocol.vehicle_state import MODE_OFFBOARD
 from sitl.link.endpoint import MEMORY_PEER, MemoryEndpoint
 from sitl.link.handler import LinkHandler
 from sitl.link.service import VehicleService
@@ -149,7 +151,8 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
     numbers included), and the DISARM that ends the flight. Pure: nothing here depends on the
     vehicle's answers, so the frames are packed once, before the flight.
 
-    A GCS HEARTBEAT, the setpoint stamped 0, ARM, then after every tick k on the 5 ms grid the
+    A GCS HEARTBEAT, the setpoint stamped 0, DO_SET_MODE OFFBOARD, ARM (these two commands are the
+    plan's first: `START_COMMANDS`), then after every tick k on the 5 ms grid the
     setpoint stamped k ms (the reference sampled at k, held between), a HEARTBEAT each vehicle
     second, and each event's actions (commands, parameter sets) after the setpoint of its tick (an
     event off the grid gets a setpoint of its own, the reference still held)."""
@@ -168,8 +171,10 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
         add(COMMAND, tm.command_long(cmd, params), cmd)
 
     def param_set(name: str, value: float) -> None:
-        add(PARAM, mav.MAVLink_param_set_message(VEHICLE_SYSID, VEHICLE_COMPID, name.encode(), value,
-                                                 tm.param_type(spec(name))), tm.param_index(name))
+        s = spec(name)
+        add(PARAM, mav.MAVLink_param_set_message(VEHICLE_SYSID, VEHICLE_COMPID, name.encode(),
+                                                 tm.param_to_wire(value, s.is_int), tm.param_type(s)),
+            tm.param_index(name))
 
     events = sorted(scenario.events, key=event_tick)
     ei = 0
@@ -187,6 +192,7 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
     heartbeat()
     held = scenario.reference_rad(0.0)
     add(SETPOINT, tm.setpoint_message(0, held, thrust_norm), 0)
+    command(*SET_MODE_OFFBOARD)
     command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
     events_until(0)
     for tick in _send_ticks(scenario.n_ticks, [event_tick(e) for e in events]):
@@ -199,6 +205,12 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
     command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
     return out[:-1], out[-1]
 
+
+#: MAV_CMD_DO_SET_MODE OFFBOARD in PX4's layout (protocol.vehicle_state)
+SET_MODE_OFFBOARD: tuple[int, tuple[float, ...]] = (
+    mav.MAV_CMD_DO_SET_MODE, (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MODE_OFFBOARD)))
+#: the plan's first commands, which start the flight: DO_SET_MODE OFFBOARD, ARM
+START_COMMANDS = 2
 
 #: With the emulated link on: tries after the first for a command or parameter set without an
 #: answer, and how long (vehicle time) the ground station keeps asking to arm.
@@ -291,26 +303,39 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     wall0 = time.perf_counter()
     frames, disarm = flight_plan(scenario, nominal_thrust_norm(params.as_dict()))
     send = gcs.send
-    arming = True
-    arm: PlannedFrame | None = None  # an ARM sent again after each setpoint until accepted (link on)
-    notes_before_arm = 0
+    start_left = START_COMMANDS
+    # the start commands not accepted yet, in order (link on: sent again after each setpoint)
+    start: list[PlannedFrame] = []
+    notes_before_start = 0
+
+    def try_start() -> int | None:
+        while start:
+            result = send(start[0])
+            if result != mav.MAV_RESULT_ACCEPTED:
+                return result
+            start.pop(0)
+        return mav.MAV_RESULT_ACCEPTED
+
     for frame in frames:
-        n_notes = len(gcs.notes)
-        result = send(frame)
-        if arm is not None and frame.kind == SETPOINT:
-            if send(arm) == mav.MAV_RESULT_ACCEPTED:
-                arm = None
-                del gcs.notes[notes_before_arm:]  # the refusals while the first setpoint was on its way
-            elif vehicle.t_ns >= MAX_ARM_WAIT_NS:
-                raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or "no answer"))
-        if arming and frame.kind == COMMAND:  # the first command is ARM
-            arming = False
+        if start_left and frame.kind == COMMAND:
+            start_left -= 1
+            start.append(frame)
+            if len(start) > 1:
+                continue  # waits behind DO_SET_MODE: arming now would arm in STABILIZED
+            n_notes = len(gcs.notes)
+            result = try_start()
             if result != mav.MAV_RESULT_ACCEPTED:
                 if not gcs.link_on:
                     raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or f"MAV_RESULT {result}"))
-                # the emulated link delays the first setpoint: arm once it has arrived (docs/link.md)
-                arm = frame
-                notes_before_arm = n_notes
+                # the emulated link delays the first setpoint: OFFBOARD and arming once it has arrived
+                notes_before_start = n_notes
+            continue
+        send(frame)
+        if start and frame.kind == SETPOINT:
+            if try_start() == mav.MAV_RESULT_ACCEPTED:
+                del gcs.notes[notes_before_start:]  # the refusals while the first setpoint was on its way
+            elif vehicle.t_ns >= MAX_ARM_WAIT_NS:
+                raise OfflineFlightError("arming refused: " + ("; ".join(gcs.notes) or "no answer"))
     complete = vehicle.armed
     send(disarm)
     wall = time.perf_counter() - wall0

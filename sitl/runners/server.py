@@ -43,9 +43,8 @@ from runtime.realtime import (
     DeadlineScheduler,
     WallTimer,
     get_timer_slack_ns,
-    set_timer_slack_ns,
-    try_realtime_scheduling,
 )
+from runtime.realtime_policy import RealtimePolicy
 from runtime.signing_key import load_signing_key
 from runtime.stop_flag import StopFlag
 from sitl.link.endpoint import EndpointError, UdpEndpoint, parse_host_port
@@ -108,6 +107,12 @@ class Server:
 
     def __init__(self, cfg: ServerConfig, on_listening: Callable[[tuple[str, int]], None] | None = None) -> None:
         self.cfg = cfg
+        #: what the server asks of its process while it runs (run() applies it and undoes it): the GIL
+        #: switch interval, and in real time the loop thread's timer slack, SCHED_FIFO and CPU
+        self._policy = RealtimePolicy(switch_interval_s=cfg.switch_interval_s,
+                                      timer_slack_ns=1 if cfg.timer_slack else None,
+                                      loop_fifo_priority=cfg.rt_priority if cfg.realtime else None,
+                                      loop_cpu=cfg.cpu)
         self.endpoint = UdpEndpoint(cfg.host, cfg.port, cfg.signing_key)
         self.address = self.endpoint.address
         self._stop = StopFlag()  # set by SIGINT/SIGTERM: a lock-free flag (runtime.stop_flag)
@@ -136,7 +141,7 @@ class Server:
         return self.service.errors_comm
 
     def _sys_status(self) -> mav.MAVLink_sys_status_message:
-        return self.service.status_messages(self._load * 1000.0)[1]
+        return self.service.sys_status(self._load * 1000.0)
 
     def _open_log(self) -> None:
         if self.cfg.log_dir is None:
@@ -158,15 +163,26 @@ class Server:
         # Real time: a writer process encodes and compresses, so no tick waits for it. Lockstep has no
         # deadline: encoding in the loop's own thread is cheaper than sharing the GIL with a writer
         # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread); the bytes are the same.
-        self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep)
+        self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep,
+                                  on_error=self._onboard_log_stopped)
         self.handler.on_record = self.onboard.append
         log.info("onboard log %s", self.onboard.path)
+
+    def _onboard_log_stopped(self, text: str) -> None:
+        """The onboard log's on_error (the loop's thread): the GCS is told at once, a STATUSTEXT
+        `onboard log stopped: <reason>` (ERROR), and by SYS_STATUS's LOGGING health bit, clear from now on."""
+        reason = text
+        if self.onboard is not None:
+            reason = reason.replace(f"onboard log {self.onboard.path}: ", "")
+        self.service.onboard_log_stopped = reason
+        self.handler.notify("onboard_log", mav.MAV_SEVERITY_ERROR, f"onboard log stopped: {reason}", limit=False)
 
     def run(self) -> int:
         cfg = self.cfg
         old_handlers = self.install_signals() if cfg.install_signals else {}
-        old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(cfg.switch_interval_s)
+        # what this entry point asks of its process, in one object, undone however the run ends
+        # (runtime.realtime_policy): the switch interval here, the loop thread's in _run_realtime
+        self._policy.apply()
         try:
             self._open_log()
             if cfg.gc_freeze:
@@ -177,7 +193,7 @@ class Server:
             else:
                 self._run_realtime()
         finally:
-            sys.setswitchinterval(old_switch)
+            self._policy.undo()
             if self.onboard is not None:
                 self.onboard.close()
                 if self.onboard.error:
@@ -216,12 +232,11 @@ class Server:
 
     def _run_realtime(self) -> None:
         cfg = self.cfg
-        if cfg.timer_slack:
-            ok = set_timer_slack_ns(1)
-            log.info("timer slack %s (%s ns)", "set to 1 ns" if ok else "unchanged (not permitted)",
+        slack_ok, rt = self._policy.claim_loop_thread()
+        if slack_ok is not None:
+            log.info("timer slack %s (%s ns)", "set to 1 ns" if slack_ok else "unchanged (not permitted)",
                      get_timer_slack_ns())
-        if cfg.realtime:
-            rt = try_realtime_scheduling(cfg.rt_priority, cfg.cpu)
+        if rt is not None:
             log.info("real-time scheduling: SCHED_FIFO %s, nice %s, CPUs %s (%s)",
                      rt.fifo_priority or "not set", "unchanged" if rt.nice is None else rt.nice,
                      rt.cpus or "all", rt.message)

@@ -1,8 +1,9 @@
 """Failsafes: setpoint loss -> level reference; GCS heartbeat loss -> disarm. Pure.
 
-See docs/architecture.md, "The link". What is active is reported as the HEARTBEAT's
-bits (`bits`, protocol.vehicle_state): the setpoint bit while the stream is lost, the
-heartbeat bit from the disarm it caused until the next arming.
+See docs/link.md, "Flight modes". What is active is reported by the link handler in MAVLink
+fields (protocol.vehicle_state): HEARTBEAT system_status CRITICAL and the SYS_STATUS health bit
+of the setpoint stream while it is lost (`setpoint_lost`), CRITICAL from the heartbeat failsafe's
+disarm until the next arming (`disarmed_by_heartbeat_loss`).
 
 Every method takes its times from the caller: the setpoint timeout always on the
 vehicle clock (ns since boot), the heartbeat timeout on whatever clock the runner
@@ -15,8 +16,6 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-
-from protocol.vehicle_state import FAILSAFE_HEARTBEAT_LOST, FAILSAFE_SETPOINT_LOST
 
 
 class FailsafeEvent(enum.Enum):
@@ -98,12 +97,3 @@ class Failsafe:
             self.disarmed_by_heartbeat_loss = True
             return FailsafeEvent.HEARTBEAT_LOST
         return None
-
-    def bits(self, armed: bool) -> int:
-        """The active causes as HEARTBEAT custom_mode bits (protocol.vehicle_state.FAILSAFE_BITS)."""
-        out = 0
-        if armed and self.setpoint_lost:
-            out |= FAILSAFE_SETPOINT_LOST
-        if self.disarmed_by_heartbeat_loss:
-            out |= FAILSAFE_HEARTBEAT_LOST
-        return out

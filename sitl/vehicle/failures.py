@@ -27,10 +27,13 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
+from protocol.scenario import FAILURE_INSTANCES
+
 UNIT_MOTOR = mav.FAILURE_UNIT_SYSTEM_MOTOR
 UNIT_GYRO = mav.FAILURE_UNIT_SENSOR_GYRO
-N_MOTORS = 4
-N_GYROS = 1
+#: the vehicle's motors and gyros: one place (protocol.scenario), which the scenario file check reads too
+N_MOTORS = FAILURE_INSTANCES["motor"]
+N_GYROS = FAILURE_INSTANCES["gyro"]
 
 #: the thrust scale of a motor per FAILURE_TYPE
 MOTOR_SCALES: dict[int, float] = {

@@ -1,10 +1,11 @@
 """The comparison view: the flights of this session side by side (one column per flight,
 newest on the right: max |error|, RMS error and RMS u_D per axis), the last flight's table
-with its error if it failed, and the paper's Table 1/2 layout (one column per controller)
-once the same scenario was flown with several controllers. A flight where a weight, a gust
-or a parameter change was added by hand (ScenarioResult.manual) is marked "by hand" and
-left out of the paper's layout. Every figure comes from protocol.results.flight_metrics;
-controllers are named and ordered by the registry (protocol.controllers)."""
+with its error if it failed and its faults (ScenarioResult.faults), and the paper's Table 1/2
+layout (one column per controller) once the same scenario was flown with several
+controllers. A flight where a weight, a gust or a parameter change was added by hand
+(ScenarioResult.manual) is marked "by hand" and left out of the paper's layout. Every
+figure comes from protocol.results.flight_metrics; controllers are named and ordered by the
+registry (protocol.controllers)."""
 
 from __future__ import annotations
 
@@ -51,6 +52,8 @@ def result_table(r: ScenarioResult) -> str:
     lines = [head]
     if r.manual:
         lines.append(f"  {BY_HAND_MARK} added by hand during the flight: {'; '.join(r.manual)}")
+    for f in r.faults:  # what happened to the flight that its figures do not show
+        lines.append(f"  ! {f.describe()}")
     m = r.metrics
     if m is None:
         lines.append("  no ATTITUDE samples: no error figures")
@@ -172,8 +175,10 @@ class CompareScreen(Screen):
                      "layout appears.")
         else:
             last = results[-1]
-            t.append("Last flight" + ("" if last.ok else "  (did not complete)") + "\n",
-                     "bold underline" if last.ok else "bold underline red")
+            marks = ("" if last.ok else "  (did not complete)") + (f"  ({len(last.faults)} fault(s))"
+                                                                   if last.faults else "")
+            t.append("Last flight" + marks + "\n",
+                     "bold underline" if last.ok and not last.faults else "bold underline red")
             t.append(result_table(last) + "\n\n")
             if len(results) > 1:
                 t.append("Flights side by side\n", "bold underline")

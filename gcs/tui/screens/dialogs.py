@@ -128,12 +128,13 @@ class FilterPicker(Dialog):
 
 
 class ScenarioPicker(FilterPicker):
-    """Choose a scenario: the shipped ones, a .toml in ., ./scenarios or logs/, or a typed path."""
+    """Choose a scenario: the shipped ones, a .toml in the scenario folders (gcs --scenario-dir; default
+    scenarios/: the engine flies files from there only, gcs.engine.scenario_files), or a typed path."""
 
     HEADING = "[b]Run a scenario[/b]  (type to filter, Enter runs the highlighted one, Esc cancels)"
     PLACEHOLDER = "type to filter (e.g. 2), or the path of a scenario .toml file"
 
-    def __init__(self, folders: tuple[str, ...] = (".", "scenarios", "logs")) -> None:
+    def __init__(self, folders: tuple[str, ...] = ("scenarios",)) -> None:
         super().__init__()
         self.folders = folders
 

@@ -119,7 +119,9 @@ class FlyScreen(Screen):
             if path:
                 self.station.engine.run_scenario(path)
 
-        self.app.push_screen(ScenarioPicker(), chosen)
+        # the folders the engine may read scenario files from (gcs --scenario-dir; default scenarios/)
+        self.app.push_screen(ScenarioPicker(tuple(getattr(self.station.engine, "scenario_dirs", ("scenarios",)))),
+                             chosen)
 
     def action_stop(self) -> None:
         self.station.engine.stop_scenario()

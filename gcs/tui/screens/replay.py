@@ -34,6 +34,7 @@ from textual.widgets.option_list import Option
 from textual.worker import get_current_worker
 
 from gcs.engine.replay import (
+    PERIODIC_EVENT_KINDS,
     ReplayEvent,
     ReplayPlayer,
     ReplayPosition,
@@ -275,6 +276,8 @@ class ReplayScreen(Screen):
                 self.post_message(VehicleText(sev, text, log_ns, "replay"))
         elif kind == "events":
             for log_ns, event in payload[0]:
+                if event.kind in PERIODIC_EVENT_KINDS:  # once a second: the live log pane does not show them either
+                    continue
                 self.post_message(LinkNotice(f"[{event.kind}] {event.text}", "info", "replay-event", log_ns))
         elif kind == "position":
             self.post_message(ReplayMoved(payload[0]))

@@ -44,7 +44,7 @@ def _num(v: float | None, fmt: str, none: str = "--") -> str:
     return none if v is None else format(v, fmt)
 
 
-#: failsafe cause (protocol.vehicle_state.FAILSAFE_BITS names) -> the bar's words
+#: failsafe cause (protocol.vehicle_state names) -> the bar's words
 FAILSAFE_LABELS = {"setpoint_timeout": "setpoint lost", "gcs_heartbeat_timeout": "heartbeat lost"}
 
 
@@ -55,12 +55,15 @@ def failsafe_label(causes: tuple[str, ...]) -> str:
 
 LINK_STYLES = {"ok": "bold black on green", "lost": "bold white on red", "connecting": "black on yellow",
                "waiting": "bold black on dark_orange", "no link": "white on grey23", "replay": "bold black on cyan"}
+#: the flight modes as line 1 shows them (docs/tui.md)
+MODE_SHORT = {"OFFBOARD": "OFFB", "STABILIZED": "STAB"}
 #: the width the bar's first line is made to fit while the link waits (the words first)
 WAITING_COLUMNS = 100
 
 
 def _line1_rest(st: StatusSnapshot) -> Text:
-    """Line 1 after the link's badge: armed, controller/preset, failsafe, rates, round trip, loss."""
+    """Line 1 after the link's badge: armed, controller/preset, failsafe (else the flight mode), rates,
+    round trip, loss."""
     t = Text(" ")
     if st.armed is None:
         t.append("armed?", "dim")
@@ -75,6 +78,9 @@ def _line1_rest(st: StatusSnapshot) -> Text:
     t.append(" ")
     if st.failsafe_causes:
         t.append(f" FAILSAFE {failsafe_label(st.failsafe_causes)} ", "bold white on red")
+    elif st.flight_mode:  # no failsafe: the vehicle's flight mode (HEARTBEAT custom_mode) in its place,
+        # short so line 1 fits 80 columns (OFFB = OFFBOARD, STAB = STABILIZED)
+        t.append(MODE_SHORT.get(st.flight_mode, st.flight_mode), "bold" if st.flight_mode == "OFFBOARD" else "yellow")
     else:
         t.append("fs ok", "dim")
     t.append(f" sp {_num(st.setpoint_rate_hz, '.0f')}/s", "")

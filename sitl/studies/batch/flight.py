@@ -23,8 +23,8 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.link import GCS_COMPID, GCS_SYSID
 from protocol.mapping import QuaternionError, checked_quat_to_euler, max_total_thrust_n, nominal_thrust_norm
 from protocol.results import FlightMetrics
-from protocol.scenario import Scenario
-from sitl.link.handler import MAX_DURATION_S, MAX_LOAD_ARM_M, MAX_LOAD_KG, MAX_LOAD_TORQUE_NM
+from protocol.scenario import MAX_DURATION_S, MAX_LOAD_ARM_M, MAX_LOAD_KG, MAX_LOAD_TORQUE_NM, Scenario
+from protocol.vehicle_state import MODE_OFFBOARD
 from sitl.plant.config import AirframeConfig
 from sitl.runners.offline import COMMAND, HEARTBEAT, SETPOINT, flight_plan, tick_table_metrics
 from sitl.studies.batch.kernel import REC_WIDTH
@@ -59,6 +59,7 @@ def scenario_tape(scenario: Scenario, thrust_norm: float) -> Tape | str:
     codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
     t_ns = 0
     armed = False
+    offboard = False
     cur: tuple[float, float, float] | None = None
     thrust: float | None = None
     segments: list[tuple[int, int, tuple[float, float, float]]] = []  # (from tick, to tick, reference)
@@ -89,6 +90,14 @@ def scenario_tape(scenario: Scenario, thrust_norm: float) -> Tape | str:
         if frame.kind != COMMAND:
             return "a parameter set during the flight"
         p = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
+        if m.command == mav.MAV_CMD_DO_SET_MODE:
+            # the plan's OFFBOARD switch before arming (docs/link.md, "Flight modes"): the batch
+            # stepper flies OFFBOARD from the first tick, as the scalar vehicle then does
+            if (not armed and t_ns == 0 and int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    and int(p[1]) == MODE_OFFBOARD):
+                offboard = True
+                continue
+            return "a mode change during the flight"
         if m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0 and not armed and t_ns == 0:
                 armed = True
@@ -105,6 +114,8 @@ def scenario_tape(scenario: Scenario, thrust_norm: float) -> Tape | str:
         loads.append(LoadSpec(mass, x, y, t_ns // TICK_NS, dur, (tx, ty, tz)))
     if thrust is None or not armed:
         return "no setpoint or no arming"
+    if not offboard:
+        return "armed outside OFFBOARD"
     n_ticks = t_ns // TICK_NS
     ref = np.zeros((n_ticks, 3))
     for a, b, r in segments:

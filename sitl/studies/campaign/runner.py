@@ -5,7 +5,9 @@ table is built in a fixed order, the scenario flown with `sitl.runners.offline.r
 metrics taken from `protocol.results.flight_metrics` (through the run's result) and
 flattened in the column order of runs.csv. A run that diverges, or that the vehicle does
 not fly (OfflineFlightError), is a row with `diverged` = 1, never an exception
-(docs/campaigns.md, "Divergence").
+(docs/campaigns.md, "Divergence"). A run in which the vehicle refused an event (a load beyond
+its limits, a failure it does not have) is a failed row: `failed` says why (docs/campaigns.md,
+"Outputs").
 """
 
 from __future__ import annotations
@@ -32,14 +34,16 @@ METRIC_COLUMNS = tuple(f"{m}_{a}" for m in METRIC_NAMES for a in AXIS_NAMES)
 @dataclass(frozen=True, slots=True)
 class RunRow:
     """One run's outcome: the run, its metrics (None when the vehicle did not fly it),
-    whether it diverged, whether the flight reached the scenario's end armed, and the
-    vehicle's notes (or why it did not fly)."""
+    whether it diverged, whether the flight reached the scenario's end armed, the
+    vehicle's notes (or why it did not fly), and why the row failed ("" = it did not): an
+    event the vehicle refused, a flight it did not fly, a worker process that died."""
 
     run: RunSpec
     metrics: FlightMetrics | None
     diverged: bool
     complete: bool = True
     notes: tuple[str, ...] = ()
+    failed: str = ""
 
     def value(self, metric: str, axis: str) -> float:
         """One metric on one axis; NaN when absent."""
@@ -59,13 +63,14 @@ class RunRow:
 
     def cells(self) -> list[str]:
         """The row of runs.csv: run, controller, preset, seed, the varied values, the metrics
-        (METRIC_AXIS; empty where absent), diverged. Floats as repr, so they read back exactly."""
+        (METRIC_AXIS; empty where absent), diverged, failed. Floats as repr, so they read back exactly."""
         r = self.run
         out = [str(r.run), r.controller, r.preset, str(r.seed), *(_cell(v) for _, v in r.varied)]
         for m in METRIC_NAMES:
             av = self.metrics.get(m) if self.metrics is not None else None
             out += [_cell(x) for x in (av.as_tuple() if av is not None else (None, None, None))]
         out.append("1" if self.diverged else "0")
+        out.append(self.failed)
         return out
 
 
@@ -77,7 +82,40 @@ def _cell(v: float | None) -> str:
 
 def csv_header(varied_names: Sequence[str]) -> list[str]:
     """The columns of runs.csv."""
-    return ["run", "controller", "preset", "seed", *varied_names, *METRIC_COLUMNS, "diverged"]
+    return ["run", "controller", "preset", "seed", *varied_names, *METRIC_COLUMNS, "diverged", "failed"]
+
+
+def row_from_cells(run: RunSpec, cells: Sequence[str]) -> RunRow:
+    """A row of runs.csv read back (`--resume`): the cells of `RunRow.cells()` for this run,
+    whose metrics come back bit for bit. ValueError if a cell is not what cells() writes."""
+    from protocol.results import AxisValues
+
+    n_fixed = 4 + len(run.varied)
+    n_metric = 3 * len(METRIC_NAMES)
+    if len(cells) != n_fixed + n_metric + 2:
+        raise ValueError(f"{len(cells)} cells, expected {n_fixed + n_metric + 2}")
+    values: dict[str, AxisValues] = {}
+    for i, m in enumerate(METRIC_NAMES):
+        xs = [None if c == "" else float(c) for c in cells[n_fixed + 3 * i:n_fixed + 3 * i + 3]]
+        if any(x is not None for x in xs):
+            values[m] = AxisValues(xs[0], xs[1], xs[2])
+    div, failed = cells[n_fixed + n_metric], cells[n_fixed + n_metric + 1]
+    if div not in ("0", "1"):
+        raise ValueError(f"diverged {div!r} is not 0 or 1")
+    metrics = FlightMetrics(values, 0) if values else None
+    row = RunRow(run, metrics, div == "1", True, (), failed)
+    if row.cells() != list(cells):
+        raise ValueError("the cells do not read back as written")
+    return row
+
+
+#: the words of a vehicle's notice that refused an event (sitl/link/handler.py, sitl/vehicle/failures.py)
+REFUSAL_WORDS = ("refused", "not supported")
+
+
+def refusals(notes: Sequence[str]) -> tuple[str, ...]:
+    """The vehicle's notes that say it refused an event (load, gust, failure, parameter set)."""
+    return tuple(n for n in notes if any(w in n for w in REFUSAL_WORDS))
 
 
 def run_params(run: RunSpec, base_params: Mapping[str, float]) -> ParamStore:
@@ -117,11 +155,13 @@ def run_one(run: RunSpec, scenario: Scenario, base_params: Mapping[str, float]) 
         try:
             flight = run_offline(scenario, run.controller, params)
         except OfflineFlightError as exc:
-            return RunRow(run, None, True, False, (f"not flown: {exc}",))
+            return RunRow(run, None, True, False, (f"not flown: {exc}",), f"not flown: {exc}")
         except ArithmeticError as exc:  # OverflowError in a math call of a run gone to infinity
             return RunRow(run, None, True, False, (f"stopped: {type(exc).__name__}: {exc}",))
     div = diverged(flight.eta_true_rad, flight.eta_rad, flight.u_D_rad_s2)
-    return RunRow(run, flight.metrics, div, flight.complete, flight.notes)
+    refused = refusals(flight.notes)
+    failed = "the vehicle refused an event: " + "; ".join(refused) if refused else ""
+    return RunRow(run, flight.metrics, div, flight.complete, flight.notes, failed)
 
 
 def run_chunk(runs: Sequence[RunSpec], scenario: Scenario, base_params: Mapping[str, float],

@@ -319,8 +319,25 @@ def parse_spec(text: str, source: str, controller_names: Sequence[str] | None = 
                        base_preset_file=_resolve(base, base_file) if base_file else None,
                        preset_paths=tuple(preset_paths))
     if out.n_runs > MAX_RUNS:
-        raise ck.fail("seeds", f"{out.n_runs} runs is more than {MAX_RUNS}; fewer seeds, values or points")
+        raise _too_many(ck, out)
     return out
+
+
+def _too_many(ck: _Checker, s: CampaignSpec) -> CampaignSpecError:
+    """More than MAX_RUNS runs: blamed on the largest factor (the seeds, [sample] n, the [vary] lists)."""
+    n_grid = 1
+    for _, values in s.grid:
+        n_grid *= len(values)
+    n_sampled = _n_sampled(s.sample, len(s.ranges))
+    why = (f"{s.n_runs} runs is more than {MAX_RUNS} ({len(s.controllers)} controllers x {len(s.presets)} presets "
+           f"x {len(s.seeds)} seeds x {n_grid} listed x {n_sampled} sampled points)")
+    biggest = max(len(s.seeds), n_grid, n_sampled)
+    if n_sampled == biggest and s.ranges:
+        what = "n" if s.sample.method != "grid" else f"n ** {len(s.ranges)} ranges (grid)"
+        return ck.fail("n", f"{why}; a smaller {what}", "sample", "[sample] n")
+    if n_grid == biggest and s.grid and n_grid > len(s.seeds):
+        return ck.fail("vary", f"{why}; fewer listed values", label="[vary]")
+    return ck.fail("seeds", f"{why}; fewer seeds, values or points")
 
 
 def _seeds(ck: _Checker, doc: Mapping[str, Any]) -> tuple[int, ...]:

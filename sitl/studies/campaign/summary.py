@@ -130,18 +130,40 @@ def _pct(k: int, n: int) -> str:
     return f"{100.0 * k / n:.1f} %" if n else "-"
 
 
+#: failed runs listed one by one in summary.md (the others are in runs.csv)
+MAX_FAILED_LISTED = 20
+
+
 def summary_markdown(rows: Sequence[RunRow], *, title: str, total_runs: int, interrupted: bool,
-                     controllers: Sequence[str], facts: Mapping[str, str], figures: Sequence[str]) -> str:
-    """The text of summary.md. facts: lines "name: value" said at the top (scenario, spec, ...)."""
+                     controllers: Sequence[str], facts: Mapping[str, str], figures: Sequence[str],
+                     stopped_by: str = "interrupted", figures_missing: str = "") -> str:
+    """The text of summary.md. facts: lines "name: value" said at the top (scenario, spec, ...);
+    stopped_by: what ended a partial campaign ("interrupted", "SIGTERM", ...); figures_missing:
+    why the figures are not there ("" = they are)."""
     rows = sorted(rows, key=lambda r: r.run.run)
     g = groups(rows)
+    failed = [r for r in rows if r.failed]
     out = [f"# Campaign: {title}", ""]
     if interrupted or len(rows) < total_runs:
-        out += [f"**Partial: {len(rows)} of {total_runs} runs finished (interrupted).** "
-                "Every figure below is over the finished runs only.", ""]
+        out += [f"**Partial: {len(rows)} of {total_runs} runs finished ({stopped_by}).** "
+                "Every figure below is over the finished runs only; `sitl campaign ... --resume` flies "
+                "the others.", ""]
+    if failed:
+        out += [f"**{len(failed)} of {len(rows)} runs failed**: their rows are not normal flights "
+                "(the `failed` column of runs.csv says why; \"Failed runs\" below). Their figures are "
+                "counted as they are (empty when not flown).", ""]
     for k, v in facts.items():
         out.append(f"- {k}: {v}")
-    out += [f"- runs: {len(rows)} of {total_runs}; diverged: {sum(r.diverged for r in rows)}", ""]
+    out += [f"- runs: {len(rows)} of {total_runs}; diverged: {sum(r.diverged for r in rows)}; "
+            f"failed: {len(failed)}", ""]
+    if failed:
+        out += ["## Failed runs", "", "| run | controller | preset | seed | why |", "|---:|---|---|---:|---|"]
+        for r in failed[:MAX_FAILED_LISTED]:
+            why = r.failed.replace("|", "\\|")
+            out.append(f"| {r.run.run} | {r.run.controller} | {r.run.preset} | {r.run.seed} | {why} |")
+        if len(failed) > MAX_FAILED_LISTED:
+            out.append(f"| ... | | | | {len(failed) - MAX_FAILED_LISTED} more in runs.csv |")
+        out.append("")
     out += ["Each metric is taken on its worst axis (the largest of roll, pitch and yaw in that run); "
             "median, p90 and worst are over the runs of one controller and preset, diverged runs included "
             "with the values they have. A diverged run: |true angle| > 60 deg or a non-finite state.", ""]
@@ -186,6 +208,8 @@ def summary_markdown(rows: Sequence[RunRow], *, title: str, total_runs: int, int
         out.append("")
     if figures:
         out += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    if figures_missing:
+        out += ["## Figures", "", f"Not written: {figures_missing}.", ""]
     return "\n".join(out)
 
 
