@@ -271,11 +271,15 @@ def test_integer_parameters_go_bytewise_and_param_set_honours_param_type():
         assert b.vehicle.params[name] == value and tm.param_from_wire(pv.param_value, pv.param_type) == value
     b.send(mav.MAVLink_param_set_message(1, 1, b"SIM_SEED", 9.0, int32))
     assert b.vehicle.params["SIM_SEED"] == 9
-    # a type that is not the parameter's is refused with the reason, the value unchanged
-    msgs = b.send(mav.MAVLink_param_set_message(1, 1, b"SIM_SEED", 3.0, mav.MAV_PARAM_TYPE_REAL32))
+    # REAL32 for an integer: a client that does not know the type (MAVProxy with a generic
+    # autopilot sends every set so): a whole number is that number, C-cast; anything else refused
+    b.send(mav.MAVLink_param_set_message(1, 1, b"SIM_SEED", 3.0, mav.MAV_PARAM_TYPE_REAL32))
+    assert b.vehicle.params["SIM_SEED"] == 3
+    msgs = b.send(mav.MAVLink_param_set_message(1, 1, b"SIM_SEED", 3.5, mav.MAV_PARAM_TYPE_REAL32))
     name, reason = _refusal(msgs, "SIM_SEED")
-    assert name == "SIM_SEED" and "MAV_PARAM_TYPE_REAL32" in reason and "integer" in reason
-    assert b.vehicle.params["SIM_SEED"] == 9
+    assert name == "SIM_SEED" and "whole number" in reason and "integer" in reason
+    assert b.vehicle.params["SIM_SEED"] == 3
+    # a bytewise integer for a float parameter is refused with the reason, the value unchanged
     msgs = b.send(mav.MAVLink_param_set_message(1, 1, b"RD_K1", tm.param_to_wire(4, True), int32))
     assert _refusal(msgs, "RD_K1")[0] == "RD_K1" and b.vehicle.params["RD_K1"] != 4
     # what the issue saw: a bytewise value read as a float (RD_K1 = 5.6e-45) cannot happen now

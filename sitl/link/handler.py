@@ -881,6 +881,13 @@ class LinkHandler:
         not the parameter's."""
         want = mav.MAV_PARAM_TYPE_INT32 if is_int else mav.MAV_PARAM_TYPE_REAL32
         is_int_type = param_type in tm.INT_PARAM_TYPES
+        if is_int and param_type == mav.MAV_PARAM_TYPE_REAL32:
+            # a client that does not know the parameter's type sends the number as a float (MAVProxy
+            # with a generic autopilot, pymavlink's param_set_send): C-cast, so a whole number is it
+            v = float(raw)
+            if not (math.isfinite(v) and v == round(v)):
+                raise ParamError(f"{v!r} is not a whole number: the parameter is an integer (MAV_PARAM_TYPE_INT32)")
+            return v
         if is_int != is_int_type:
             got = mav.enums["MAV_PARAM_TYPE"].get(param_type)
             got_name = got.name if got is not None else str(param_type)
