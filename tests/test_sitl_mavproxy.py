@@ -105,3 +105,53 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
                     break
             else:
                 raise AssertionError("SIM_SEED never became 7 through MAVProxy's param set")
+
+
+@pytest.mark.skipif(mavproxy_exe() is None, reason="mavproxy.py not on PATH")
+def test_mavproxy_arms_and_switches_modes(tmp_path):
+    """MAVProxy's `arm throttle`, `mode 6` / `mode 7` (a generic autopilot has no mode names in
+    MAVProxy: the main mode's number goes out as MAV_CMD_DO_SET_MODE) and `disarm`: the vehicle's
+    HEARTBEAT says what happened (docs/link.md, "Flight modes")."""
+    from protocol.vehicle_state import MODE_OFFBOARD, MODE_STABILIZED, main_mode_of
+
+    with SitlProcess("--listen", "127.0.0.1:0", "--no-log", stderr_path=tmp_path / "sitl.err") as s:
+        host, port = s.addr
+        proc = subprocess.Popen([mavproxy_exe(), f"--master=udpout:{host}:{port}", "--nowait"],
+                                cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, bufsize=1)
+        out = Lines(proc.stdout)
+        try:
+            out.wait(r"Detected vehicle 1:1")
+            with MavClient(s.addr) as c:
+                c.heartbeat()
+
+                def heartbeat_where(pred, what: str):
+                    for _ in range(40):
+                        c.heartbeat()  # the vehicle serves the peers whose HEARTBEAT it hears
+                        since = c.mark()
+                        hb = c.wait_for("HEARTBEAT", lambda m: m.get_srcSystem() == 1, since=since)
+                        if pred(hb):
+                            return hb
+                    raise AssertionError(f"the vehicle's HEARTBEAT never showed {what}:\n" + "\n".join(out.seen))
+
+                proc.stdin.write("arm throttle\n")
+                proc.stdin.flush()
+                hb = heartbeat_where(lambda m: m.base_mode & 128, "armed")  # MAV_MODE_FLAG_SAFETY_ARMED
+                assert main_mode_of(hb.custom_mode) == MODE_STABILIZED  # armed with no stream: STABILIZED
+                # OFFBOARD needs a setpoint stream: refused without one, the mode unchanged
+                proc.stdin.write(f"mode {MODE_OFFBOARD}\n")
+                proc.stdin.flush()
+                out.wait(r"OFFBOARD|offboard|setpoint", timeout=20.0)
+                hb = heartbeat_where(lambda m: m.base_mode & 128, "still armed")
+                assert main_mode_of(hb.custom_mode) == MODE_STABILIZED
+                proc.stdin.write("disarm\n")
+                proc.stdin.flush()
+                heartbeat_where(lambda m: not m.base_mode & 128, "disarmed")
+            proc.stdin.write("exit\n")
+            proc.stdin.close()
+        finally:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
