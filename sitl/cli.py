@@ -229,6 +229,12 @@ def _edge_cli() -> Any:
     return edge
 
 
+def _study_cli() -> Any:
+    from sitl.studies import study
+
+    return study
+
+
 SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", add_server_arguments, _run_server)
 #: the sub-commands, by name
 COMMANDS: dict[str, Command] = {
@@ -241,6 +247,8 @@ COMMANDS: dict[str, Command] = {
                        "(docs/margins.md)", _margins_cli().add_arguments, lambda args: _margins_cli().run(args)),
     "edge": Command("edge", "where a parameter's stable range ends, by bisection over offline flights "
                     "(docs/margins.md)", _edge_cli().add_arguments, lambda args: _edge_cli().run(args)),
+    "study": Command("study", "run a study file's campaigns, margins and edges into one report.html "
+                     "(docs/study.md)", _study_cli().add_arguments, lambda args: _study_cli().run(args)),
 }
 
 

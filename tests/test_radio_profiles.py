@@ -7,8 +7,13 @@ from __future__ import annotations
 
 import re
 from concurrent.futures import Future
+from pathlib import Path
 
 from gcs_procs import run_gcs, start_sitl, wait_until
+
+from gcs.engine.player import ARM_TRIES
+from gcs.events import Armed, CommandFailed
+from gcs.logread import read_events
 
 SHORT = """
 name = "short-radio"
@@ -42,13 +47,30 @@ def _sent_rate(stderr: str) -> float:
     return float(m.group(1))
 
 
-#: the one way a flight over these radios may still fail (docs/link-gcs.md, "Known limits"): the arm's
-#: answer later than the scenario player's 0.5 s of streaming; the GCS then makes sure of the disarm
-ARM_WINDOW = "arming not acknowledged within 0.5 s of streaming; the vehicle is disarmed (its HEARTBEAT says so"
+#: the one way a flight over these radios may still fail (docs/link-gcs.md, "Arming over a lossy radio"):
+#: every one of the player's arming tries unanswered within its 0.5 s of streaming, the link unable to
+#: carry the exchange; the GCS then makes sure of the disarm and says so in the flight's one line
+ARM_WINDOW = (f"arming not acknowledged within 0.5 s of streaming ({ARM_TRIES} tries); the vehicle is disarmed "
+              "(its HEARTBEAT says so")
+
+
+def _arming_tries(log_dir: Path) -> int:
+    """The try that armed, from the recording: the Armed event's note, checked against the events
+    that said each try before it went unanswered."""
+    (rec,) = log_dir.glob("gcs-*.mcap")
+    events = [e for _, e in read_events(rec)]
+    (armed,) = [e for e in events if isinstance(e, Armed)]
+    failed = [e for e in events if isinstance(e, CommandFailed) and e.text.startswith("arming try ")]
+    m = re.search(r"\(arming try (\d+) of (\d+)\)", armed.text)
+    tries = int(m.group(1)) if m else 1
+    assert m is None or int(m.group(2)) == ARM_TRIES, armed.text
+    assert [e.text.split(" not ")[0] for e in failed] == [f"arming try {k} of {ARM_TRIES}" for k in range(1, tries)]
+    return tries
 
 
 def _flights(tmp_path, profile: str, n: int) -> list:
-    """n flights over `profile`; each either flew (exit 0) or failed in the one line of ARM_WINDOW."""
+    """n flights over `profile`: (process, the arming try that armed) of each that flew (exit 0); any
+    other must have failed in the one line of ARM_WINDOW, never otherwise."""
     done = []
     for k in range(n):
         proc = _fly(tmp_path, f"{profile}-{k}", profile)
@@ -57,27 +79,32 @@ def _flights(tmp_path, profile: str, n: int) -> list:
             assert proc.returncode == 1 and len(lines) == 1 and ARM_WINDOW in lines[0], proc.stderr
             continue
         assert "tracking error from the recording" in proc.stdout
-        done.append(proc)
+        done.append((proc, _arming_tries(tmp_path / f"{profile}-{k}")))
     return done
 
 
 def test_real_time_flights_over_lossy_bursty_complete(tmp_path):
+    # each flight completes (its arm retried when a try went unanswered) or fails in ARM_WINDOW's one
+    # line, three tries unanswered: a link that could not carry the exchange, said so
     done = _flights(tmp_path, "lossy-bursty", 3)
     assert done, "none of 3 flights over lossy-bursty completed"
-    for proc in done:
+    for proc, tries in done:
         # every PARAM_SET of the profile and the flight's commands were answered, however many tries it took
         m = re.search(r"control: (\d+) commands and parameter sets took (\d+) attempts, (\d+) unanswered",
                       proc.stderr)
-        assert m and int(m.group(3)) == 0, proc.stderr
+        # (a try given up drops its mode change or its arm still retried: one unanswered each)
+        assert m and int(m.group(3)) <= tries - 1, proc.stderr
         assert int(m.group(2)) >= int(m.group(1))
-        # no byte budget: the streamer never yields, and the vehicle's counter says what got through
-        assert _sent_rate(proc.stderr) >= 190
+        # no byte budget: the streamer never yields, and the vehicle's counter says what got through;
+        # a flight that needed a second try streamed nothing between its tries (docs/link-gcs.md)
+        if tries == 1:
+            assert _sent_rate(proc.stderr) >= 190
         assert "yielded" not in proc.stderr
 
 
 def test_real_time_flight_over_sik_57k_arms_and_completes(tmp_path):
-    (proc, *_) = _flights(tmp_path, "sik-57k", 1) or _flights(tmp_path, "sik-57k", 1) or [None]
-    assert proc is not None, "two flights over sik-57k did not arm in time"
+    ((proc, _),) = _flights(tmp_path, "sik-57k", 1) or [(None, 0)]
+    assert proc is not None, "the flight over sik-57k did not arm in three tries"
     # the half-duplex line: the streamer left slots to the mode, the arm, the gust and the disarm
     m = re.search(r"\((\d+) slots yielded to commands and parameters\)", proc.stderr)
     assert m and int(m.group(1)) > 0, proc.stderr

@@ -15,7 +15,12 @@ before the next one, and commands are waited for. An event off the 5 ms grid get
 step of its own, carrying the held reference.
 
 Real time: the same sequence on the GCS's clock; commands are sent without blocking the
-streamer and their acknowledgements are checked at the following steps.
+streamer and their acknowledgements are checked at the following steps. An arm that got no
+answer (and no HEARTBEAT saying armed) is tried again, `ARM_TRIES` in all, when the session
+gives `make_sure_disarmed`: the player goes silent (`Setpoint.silent`), has the vehicle made
+sure of disarmed, waits `RETRY_SILENCE_MS` past the vehicle's setpoint timeout and starts the
+pre-arm afresh, so each try streams at most 0.5 s before its ARM (docs/link-gcs.md, "Arming
+over a lossy radio").
 
 Scenario events become what the event's own `actions()` says (protocol.scenario): a
 disturbance is its simulation command (`event_command`: load -> 31010, gust -> 31011,
@@ -56,6 +61,13 @@ MAX_PREARM_MS = 500
 #: (a late COMMAND_ACK of a retried ARM, or the vehicle's 1 Hz HEARTBEAT saying armed when every
 #: acknowledgement was lost) before it calls the arming failed
 ARM_CONFIRM_MS = 1200
+#: real time: tries of the whole pre-arm (stream, OFFBOARD, ARM) before the flight fails; between two
+#: the vehicle is made sure of disarmed and the stream stays silent for RETRY_SILENCE_MS
+#: (docs/link-gcs.md, "Arming over a lossy radio")
+ARM_TRIES = 3
+#: the silence between two arming tries: past the vehicle's setpoint timeout (FS_SP_TIMEOUT, 0.5 s),
+#: so the next try's stream starts afresh and is again at most 0.5 s long when the ARM goes out
+RETRY_SILENCE_MS = 700
 
 
 class FlightState(enum.Enum):
@@ -138,7 +150,9 @@ class ScenarioPlayer:
                  info: FlightInfo | None = None, prearm_ms: int = DEFAULT_PREARM_MS,
                  command_wait_s: float = 3.0,
                  param_set: Callable[[str, float], Future[Any]] = _no_param_set,
-                 armed_now: Callable[[], bool | None] = lambda: None) -> None:
+                 armed_now: Callable[[], bool | None] = lambda: None,
+                 make_sure_disarmed: Callable[[], Future[Any]] | None = None,
+                 arm_tries: int = ARM_TRIES) -> None:
         if not 0 < prearm_ms <= MAX_PREARM_MS - 5 * STEP_MS:
             raise ValueError(f"prearm_ms must be in (0, {MAX_PREARM_MS - 5 * STEP_MS}], got {prearm_ms}")
         self.scenario = scenario
@@ -150,6 +164,11 @@ class ScenarioPlayer:
         self._report = report
         self._vehicle_time_now = vehicle_time_now
         self._armed_now = armed_now
+        self._make_sure_disarmed = make_sure_disarmed
+        self._arm_tries = max(1, int(arm_tries)) if make_sure_disarmed is not None and not lockstep else 1
+        self._arm_try = 1
+        self._disarm_check: Future[Any] | None = None  # between two tries: the disarm being made sure of
+        self._silent_until_ms: int | None = None
         self._arm_note = ""
         self._info = info if info is not None else FlightInfo()
         self._prearm_steps = -(-prearm_ms // STEP_MS)
@@ -223,6 +242,8 @@ class ScenarioPlayer:
         if st in (FlightState.DONE, FlightState.FAILED):
             return None
         if st is FlightState.PREARM:
+            if self._disarm_check is not None or self._silent_until_ms is not None:
+                return Setpoint(self._hold, self.thrust_norm, silent=True)
             if self._prearm_start_ms is None:
                 self._prearm_start_ms = t_ms
             return Setpoint(self._hold, self.thrust_norm)
@@ -247,10 +268,13 @@ class ScenarioPlayer:
         return self.scenario.reference_rad(scenario_time_s(tick))
 
     def _prearm_step(self, t_ms: int) -> None:
-        self._prearm_count += 1
         if self._abort:
             self._finish(FlightState.FAILED, t_ms, f"{self._abort} before arming")
             return
+        if self._disarm_check is not None or self._silent_until_ms is not None:
+            self._between_tries(t_ms)
+            return
+        self._prearm_count += 1
         elapsed = t_ms - (self._prearm_start_ms if self._prearm_start_ms is not None else t_ms)
         if self._arm_future is None:
             if self._prearm_count < self._prearm_steps or (self.lockstep and t_ms % STEP_MS):
@@ -269,14 +293,20 @@ class ScenarioPlayer:
                 self._arm_note = " (its COMMAND_ACK lost: armed per the vehicle's HEARTBEAT)"
             elif not self.lockstep and elapsed < MAX_PREARM_MS + ARM_CONFIRM_MS:
                 return
+            elif self._arm_try < self._arm_tries and self._make_sure_disarmed is not None:
+                self._retry_arming(t_ms)
+                return
             else:
-                self._finish(FlightState.FAILED, t_ms, "arming not acknowledged within 0.5 s of streaming")
+                tries = f" ({self._arm_tries} tries)" if self._arm_tries > 1 else ""
+                self._finish(FlightState.FAILED, t_ms, f"arming not acknowledged within 0.5 s of streaming{tries}")
                 return
         else:
             res = self._result(fut)
             if not res.accepted:
                 self._finish(FlightState.FAILED, t_ms, f"arming refused: {res.describe()}")
                 return
+        if self._arm_try > 1:
+            self._arm_note += f" (arming try {self._arm_try} of {self._arm_tries})"
         self._t_arm_ms = t_ms
         vt = t_ms if self.lockstep else self._vehicle_time_now()
         self._arm_vehicle_ms = vt if vt is not None else t_ms
@@ -293,6 +323,42 @@ class ScenarioPlayer:
             arm_time_boot_ms=self._arm_vehicle_ms, lockstep=self.lockstep, thrust_norm=self.thrust_norm,
             controller=info.controller, preset=info.preset, seed=info.seed, scenario_toml=info.scenario_toml))
         self._play_step(t_ms)
+
+    def _retry_arming(self, t_ms: int) -> None:
+        """Real time: this try's OFFBOARD + ARM went unanswered: go silent, make sure the vehicle is
+        disarmed (an ARM may have gone through unheard), and try again after RETRY_SILENCE_MS."""
+        assert self._make_sure_disarmed is not None
+        self._report(CommandFailed(
+            f"arming try {self._arm_try} of {self._arm_tries} not acknowledged within 0.5 s of streaming; "
+            f"making sure of the disarm, then {RETRY_SILENCE_MS} ms without setpoints and again",
+            command=mav.MAV_CMD_COMPONENT_ARM_DISARM, result=None))
+        self._disarm_check = self._make_sure_disarmed()
+
+    def _between_tries(self, t_ms: int) -> None:
+        check = self._disarm_check
+        if check is not None:
+            if not check.done():
+                return
+            self._disarm_check = None
+            try:
+                verdict = check.result(0)
+                disarmed, text = bool(verdict.disarmed), str(verdict.text)
+            except Exception as exc:  # noqa: BLE001 - a check that could not run: the vehicle may be armed
+                disarmed, text = False, f"the vehicle may still be ARMED: the disarm could not be made sure of ({exc})"
+            if not disarmed:
+                self._finish(FlightState.FAILED, t_ms, f"arming not acknowledged within 0.5 s of streaming (try "
+                                                       f"{self._arm_try} of {self._arm_tries}); {text}")
+                return
+            self._silent_until_ms = t_ms + RETRY_SILENCE_MS
+            return
+        if self._silent_until_ms is not None and t_ms < self._silent_until_ms:
+            return
+        self._silent_until_ms = None
+        self._arm_try += 1
+        self._prearm_start_ms = None
+        self._prearm_count = 0
+        self._arm_future = None
+        self._arm_note = ""
 
     def _play_step(self, t_ms: int) -> None:
         tick = t_ms - (self._t_arm_ms or 0)

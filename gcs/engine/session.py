@@ -34,7 +34,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import __version__
-from gcs.commands import CommandResult, run_actions
+from gcs.commands import CommandResult, ensure_disarmed, run_actions
 from gcs.engine.event_words import event_words
 from gcs.engine.player import FlightInfo, FlightProgress, FlightState, ScenarioPlayer
 from gcs.engine.streamer import (
@@ -57,6 +57,10 @@ log = logging.getLogger(__name__)
 
 #: MAV_CMD_DO_SET_MODE OFFBOARD in PX4's custom-mode layout (protocol.vehicle_state)
 SET_MODE_OFFBOARD = (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MODE_OFFBOARD))
+
+
+#: between two arming tries of a real-time flight: how long the disarm is retried (s) before the tries end
+RETRY_DISARM_S = 2.0
 
 
 def offboard_then_arm(link, timeout_s: float, retries: int) -> Future:
@@ -509,6 +513,23 @@ class GcsSession:
 
     # --- flights ---------------------------------------------------------------------------
 
+    def _make_sure_disarmed_async(self) -> Future:
+        """gcs.commands.ensure_disarmed on a thread of its own: Future[DisarmCheck] (the player's
+        check between two arming tries; it never blocks the streamer). The try's DO_SET_MODE still
+        retried is dropped first, so its late answer cannot send an ARM of the old try."""
+        out: Future = Future()
+        link = self.link
+
+        def run() -> None:
+            try:
+                link.commands.cancel(mav.MAV_CMD_DO_SET_MODE, "superseded by the next arming try")
+                out.set_result(ensure_disarmed(link, total_s=RETRY_DISARM_S))
+            except Exception as exc:  # noqa: BLE001 - handed on to the player
+                out.set_exception(exc)
+
+        threading.Thread(target=run, name="gcs-make-sure-disarmed", daemon=True).start()
+        return out
+
     def fly(self, scenario: Scenario, info: FlightInfo | None = None) -> ScenarioPlayer:
         """Start flying `scenario` (non-blocking): pre-arm stream, arm, play, disarm, stop.
         Returns the player (progress(), wait(), abort()). info: what the ScenarioStarted
@@ -527,6 +548,7 @@ class GcsSession:
             report=self.record_event,
             vehicle_time_now=self.link.estimate_vehicle_time_ms,
             armed_now=self.link.vehicle_armed,
+            make_sure_disarmed=None if lockstep else self._make_sure_disarmed_async,
             info=info, command_wait_s=wait_s)
         self._player = player
         if isinstance(self.streamer, LockstepStreamer):

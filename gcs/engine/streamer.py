@@ -106,6 +106,9 @@ class Setpoint:
 
     eta_ref_rad: Vec3
     thrust_norm: float
+    #: real time: a step the source keeps its clock on but that sends nothing (a scenario player
+    #: silent between arming tries, docs/link-gcs.md); lockstep sends every step
+    silent: bool = False
 
 
 def setpoint_message(time_boot_ms: int, sp: Setpoint,
@@ -370,7 +373,9 @@ class RealtimeStreamer(_StreamerBase):
             sp = source.setpoint_at(t_ms)
             if sp is None:
                 return
-            if self._yielding(deadline):
+            if sp.silent:
+                pass
+            elif self._yielding(deadline):
                 self._yielded += 1
             else:
                 self._emit(t_ms, sp)

@@ -203,6 +203,13 @@ def _output_names() -> tuple[str, ...]:
     return ("runs.csv", "summary.md", KEY_FILE, *(f for f, _, _ in FIGURES))
 
 
+def _derived_outputs() -> tuple[str, ...]:
+    """Files a campaign writes from its rows beside those: --force removes them with the others."""
+    from sitl.studies.campaign.summary import PARAM_FIGURE, SUMMARY_JSON
+
+    return (SUMMARY_JSON, PARAM_FIGURE)
+
+
 def read_runs_csv(path: Path, campaign: Campaign) -> list[RunRow]:
     """The rows of an earlier runs.csv of this campaign (--resume), each read back bit for bit.
     A last line cut short (the campaign was killed while writing it) is left out; any other
@@ -241,7 +248,7 @@ def prior_rows(out: Path, campaign: Campaign, *, resume: bool, force: bool) -> l
     if not present:
         return []
     if force:
-        for n in present:
+        for n in (*present, *(d for d in _derived_outputs() if (out / d).exists())):
             try:
                 (out / n).unlink()
             except OSError as exc:
@@ -327,7 +334,8 @@ def run(args: argparse.Namespace) -> int:
     )
     from sitl.studies.campaign.execute import _hms as hms
     from sitl.studies.campaign.runner import csv_header
-    from sitl.studies.campaign.summary import box_plots, summary_markdown
+    from sitl.studies.campaign.stats import campaign_stats
+    from sitl.studies.campaign.summary import SUMMARY_JSON, box_plots, param_plots, summary_json, summary_markdown
 
     _refuse_common(args)
     if args.resume and args.force:
@@ -414,10 +422,13 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     figures: list[str] = []
     figures_missing = ""
+    report = campaign_stats(final)
     try:
         figures = box_plots(final, out)
+        figures += param_plots(report, out)
     except OSError as exc:
-        figures_missing = f"cannot write the box plots in {out}: {exc.strerror or exc}"
+        what = "the box plots" if not figures else "by_param.png"
+        figures_missing = f"cannot write {what} in {out}: {exc.strerror or exc}"
     facts = {"campaign file": spec.source, "scenario": campaign.scenario.name,
              "controllers": ", ".join(spec.controllers), "presets": ", ".join(spec.presets),
              "seeds": f"{len(spec.seeds)} ({spec.seeds[0]}..{spec.seeds[-1]})",
@@ -429,11 +440,14 @@ def run(args: argparse.Namespace) -> int:
     text = summary_markdown(final, title=f"{spec.source} ({campaign.scenario.name})", total_runs=len(runs),
                             interrupted=interrupted, controllers=spec.controllers, facts=facts,
                             figures=figures, stopped_by=stop.reason or "interrupted",
-                            figures_missing=figures_missing)
+                            figures_missing=figures_missing, report=report)
+    target = out / SUMMARY_JSON
     try:
-        _write_whole(out / "summary.md", text + "\n")
+        _write_whole(target, summary_json(report) + "\n")
+        target = out / "summary.md"
+        _write_whole(target, text + "\n")
     except OSError as exc:
-        sys.stderr.write(f"sitl campaign: error: cannot write {out / 'summary.md'}: {exc.strerror or exc} "
+        sys.stderr.write(f"sitl campaign: error: cannot write {target}: {exc.strerror or exc} "
                          f"({len(final)} finished rows kept in {csv_path})\n")
         return EXIT_FAILED
     if figures_missing:

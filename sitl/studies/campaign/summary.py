@@ -5,11 +5,16 @@ its worst axis (the largest of roll, pitch, yaw of that run), so one number per 
 diverged run counts with the values it has. Pairs: two controllers' runs of the same
 case (preset, seed, varied values), compared on max_abs_error_true_deg, worst axis; a run
 without that value (not flown) loses, two such runs tie. docs/campaigns.md, "Outputs".
+The statistics (paired differences with intervals and p-values, divergence intervals, each
+metric against each varied parameter) come from sitl.studies.campaign.stats: summary.md
+tabulates them, summary_json gives summary.json, param_plots draws by_param.png
+(docs/campaigns.md, "Statistics").
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -23,8 +28,10 @@ from protocol.results import (
     EFFORT_RMS,
     MAX_ABS_ERROR_TRUE_DEG,
     METRIC_NAMES,
+    RMS_ERROR_TRUE_DEG,
 )
 from sitl.studies.campaign.runner import RunRow
+from sitl.studies.campaign.stats import HEADLINE, WORST, CampaignStats, Interval, Rate, campaign_stats, to_json
 
 #: the paper's ordering of max error (best first), where all three ran
 PAPER_ORDER = ("rdcdrc", "cdrc", "pid")
@@ -32,6 +39,12 @@ PAPER_ORDER = ("rdcdrc", "cdrc", "pid")
 FIGURES = (("max_error_true.png", MAX_ABS_ERROR_TRUE_DEG, "max |true error|, worst axis (deg)"),
            ("chatter.png", CHATTER_RMS, "chatter RMS of u_D[k] - u_D[k-1], worst axis (rad/s^2)"),
            ("effort.png", EFFORT_RMS, "effort RMS of u_D, worst axis (rad/s^2)"))
+#: the figure of each headline metric and the divergence rate against each varied parameter
+PARAM_FIGURE = "by_param.png"
+#: the statistics, beside summary.md
+SUMMARY_JSON = "summary.json"
+#: the metrics drawn against each varied parameter
+PARAM_FIGURE_METRICS = (MAX_ABS_ERROR_TRUE_DEG, CHATTER_RMS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,11 +149,15 @@ MAX_FAILED_LISTED = 20
 
 def summary_markdown(rows: Sequence[RunRow], *, title: str, total_runs: int, interrupted: bool,
                      controllers: Sequence[str], facts: Mapping[str, str], figures: Sequence[str],
-                     stopped_by: str = "interrupted", figures_missing: str = "") -> str:
+                     stopped_by: str = "interrupted", figures_missing: str = "",
+                     report: CampaignStats | None = None) -> str:
     """The text of summary.md. facts: lines "name: value" said at the top (scenario, spec, ...);
     stopped_by: what ended a partial campaign ("interrupted", "SIGTERM", ...); figures_missing:
-    why the figures are not there ("" = they are)."""
+    why the figures are not there ("" = they are); report: the rows' statistics (computed here
+    when None)."""
     rows = sorted(rows, key=lambda r: r.run.run)
+    if report is None:
+        report = campaign_stats(rows)
     g = groups(rows)
     failed = [r for r in rows if r.failed]
     out = [f"# Campaign: {title}", ""]
@@ -206,6 +223,7 @@ def summary_markdown(rows: Sequence[RunRow], *, title: str, total_runs: int, int
             n = orders[None].get(preset, (0, 0))[1]
             out.append(f"| {preset} ({n} cases) | " + " | ".join(cells) + " |")
         out.append("")
+    out += statistics_markdown(report)
     if figures:
         out += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     if figures_missing:
@@ -247,3 +265,119 @@ def box_plots(rows: Sequence[RunRow], folder: Path) -> list[str]:
         plt.close(fig)
         names.append(fname)
     return names
+
+
+def _ci(i: Interval | None) -> str:
+    return "-" if i is None else f"[{_f(i.lo)}, {_f(i.hi)}]"
+
+
+def _rate_cell(r: Rate) -> str:
+    return f"{r.k}/{r.n} = {_pct(r.k, r.n)} [{_pct3(r.ci95.lo)}, {_pct3(r.ci95.hi)}]" if r.n else "-"
+
+
+def _pct3(x: float) -> str:
+    return "-" if math.isnan(x) else f"{100.0 * x:.1f} %"
+
+
+def _p(x: float) -> str:
+    if math.isnan(x):
+        return "-"
+    return "< 1e-4" if x < 1e-4 else f"{x:.3g}"
+
+
+def statistics_markdown(report: CampaignStats) -> list[str]:
+    """The lines of summary.md's statistics: paired differences of the headline metrics (worst
+    axis), divergence per unit with its Clopper–Pearson interval, and per varied parameter."""
+    out = [f"## Statistics (unit: {report.unit})", "",
+           "Paired differences a - b over the cases both laws flew normally (a diverged, failed or "
+           "valueless run on either side leaves its case out: `excluded`), averaged over the seeds of each "
+           "plant sample; median, percentile-bootstrap 95 % interval of the median "
+           f"({report.resamples} resamples, seed {report.seed}), two-sided Wilcoxon signed-rank p. "
+           "Every metric and axis is in summary.json.", ""]
+    pairs = [p for p in report.pairs if p.metric in HEADLINE and p.axis == WORST]
+    if pairs:
+        out += ["| a | b | metric (worst axis) | n | median a - b [95 % CI] | p | excluded |",
+                "|---|---|---|---:|---:|---:|---:|"]
+        for p in pairs:
+            out.append(f"| {p.a} | {p.b} | {p.metric} | {p.n} | {_f(p.median_diff)} {_ci(p.ci95)} | "
+                       f"{_p(p.p_value)} | {p.excluded} |")
+        out.append("")
+    out += [f"## Divergence per {report.unit.split(' (')[0]} (diverged if any of its runs did), "
+            "Clopper-Pearson 95 %", "",
+            "| controller | preset | diverged / units [95 % CI] | runs | diverged runs | failed |",
+            "|---|---|---:|---:|---:|---:|"]
+    for d in report.divergence:
+        out.append(f"| {d.controller} | {d.preset} | {_rate_cell(d.rate)} | {d.runs} | {d.diverged_runs} | "
+                   f"{d.failed} |")
+    out.append("")
+    for name, cells in report.by_param.items():
+        out += [f"## Against {name}", "",
+                "Medians (worst axis) over the normal runs at each value"
+                + (" (quantile bins [lo, hi))" if any(c.bin is not None for c in cells) else "")
+                + "; divergence over its plant samples.", "",
+                f"| {name} | law | runs | median {MAX_ABS_ERROR_TRUE_DEG} | median {RMS_ERROR_TRUE_DEG} | "
+                f"median {CHATTER_RMS} | diverged [95 % CI] |",
+                "|---:|---|---:|---:|---:|---:|---:|"]
+        for c in sorted(cells, key=lambda c: (c.value, c.controller, c.preset)):
+            where = _f(c.value) if c.bin is None else _ci(c.bin)
+            out.append(f"| {where} | {c.controller}/{c.preset} | {c.runs} | "
+                       f"{_f(c.medians.get(MAX_ABS_ERROR_TRUE_DEG, math.nan))} | "
+                       f"{_f(c.medians.get(RMS_ERROR_TRUE_DEG, math.nan))} | "
+                       f"{_f(c.medians.get(CHATTER_RMS, math.nan))} | {_rate_cell(c.divergence)} |")
+        out.append("")
+    return out
+
+
+def summary_json(report: CampaignStats) -> str:
+    """The text of summary.json (no NaN or inf in it: null)."""
+    return json.dumps(to_json(report), indent=1, allow_nan=False)
+
+
+def param_plots(report: CampaignStats, folder: Path) -> list[str]:
+    """by_param.png (matplotlib Agg): a row per varied parameter, a column per metric of
+    PARAM_FIGURE_METRICS (median, worst axis) and one of the divergence rate with its
+    Clopper-Pearson interval, a line per law (colour: controller; dashes: preset). Returns the
+    file names written (none when nothing is varied)."""
+    if not report.by_param:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from protocol.controllers import controllers
+
+    colours = {c.name: c.color for c in controllers()}
+    names = list(report.by_param)
+    presets = list(dict.fromkeys(c.preset for cells in report.by_param.values() for c in cells))
+    dashes = ("-", "--", ":", "-.")
+    ncol = len(PARAM_FIGURE_METRICS) + 1
+    fig, axes = plt.subplots(len(names), ncol, figsize=(4.0 * ncol, 3.0 * len(names)), dpi=100, squeeze=False)
+    for i, name in enumerate(names):
+        cells = report.by_param[name]
+        laws = list(dict.fromkeys((c.controller, c.preset) for c in cells))
+        for ctrl, preset in laws:
+            mine = sorted((c for c in cells if (c.controller, c.preset) == (ctrl, preset)), key=lambda c: c.value)
+            x = [c.value for c in mine]
+            style = {"color": colours.get(ctrl, "#444444"), "linestyle": dashes[presets.index(preset) % len(dashes)],
+                     "marker": "o", "markersize": 3, "label": f"{ctrl}/{preset}"}
+            for j, metric in enumerate(PARAM_FIGURE_METRICS):
+                axes[i][j].plot(x, [c.medians.get(metric, math.nan) for c in mine], **style)
+            rate = [c.divergence.rate for c in mine]
+            axes[i][-1].plot(x, rate, **style)
+            axes[i][-1].fill_between(x, [c.divergence.ci95.lo for c in mine], [c.divergence.ci95.hi for c in mine],
+                                     color=style["color"], alpha=0.12)
+        for j, metric in enumerate(PARAM_FIGURE_METRICS):
+            axes[i][j].set_ylabel(f"median {metric}", fontsize=7)
+        axes[i][-1].set_ylabel("diverged share (95 % CI)", fontsize=7)
+        axes[i][-1].set_ylim(-0.02, 1.02)
+        for ax in axes[i]:
+            ax.set_xlabel(name, fontsize=8)
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"each metric against each varied parameter (unit: {report.unit})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(folder / PARAM_FIGURE)
+    plt.close(fig)
+    return [PARAM_FIGURE]
