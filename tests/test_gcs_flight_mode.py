@@ -26,9 +26,11 @@ def _wait(cond, timeout_s: float = 15.0) -> bool:
 
 
 def test_the_status_bar_shows_the_mode_or_the_failsafe_in_its_place():
-    assert "OFFBOARD" in status_lines(demo_status(flight_mode="OFFBOARD")).plain.split("\n")[0]
+    # line 1 shows the mode short (OFFB, STAB) so it fits 80 columns beside the link's figures
+    assert " OFFB sp " in status_lines(demo_status(flight_mode="OFFBOARD")).plain.split("\n")[0]
+    assert " STAB sp " in status_lines(demo_status(flight_mode="STABILIZED")).plain.split("\n")[0]
     line = status_lines(demo_status(flight_mode="STABILIZED", failsafe_causes=("setpoint_timeout",))).plain
-    assert "FAILSAFE setpoint lost" in line and "STABILIZED" not in line
+    assert "FAILSAFE setpoint lost" in line and "STAB" not in line.split("\n")[0]
     assert all(len(x) <= 80 for x in status_lines(demo_status(flight_mode="STABILIZED")).plain.split("\n")[:1])
 
 

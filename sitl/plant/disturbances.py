@@ -21,7 +21,7 @@ its affine part is then only the load's body torque.
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -391,6 +391,109 @@ class SwingingLoad:
 
 
 
+#: Gust jet: from this many decay times (plus log(19/26)) after the opening the decaying term
+#: 19 e^(-(t - t0 - 0.04)/tau) / 26 is below 2^-58, a sixteenth of the last bit (2^-54) of 7/26: v is 7/26 exactly.
+_FLOOR_DECAYS = 58.0 * math.log(2.0) + math.log((JET_PEAK_M_S - JET_FLOOR_M_S) / JET_PEAK_M_S)
+
+# How DisturbanceSet evaluates an active model between two plan changes (see DisturbanceSet).
+_CONST = 0  # a fixed contribution (a load in its window, a calm gust at its floor)
+_FLOOR = 1  # a turbulent gust at its floor: (v/26)^2 fixed, only the noise varies
+_CALL = 2  # anything else: its own affine_Nm
+
+
+def gust_floor_s(gust: Gust) -> float:
+    """Time from which the gust's jet speed is exactly its floor (the decaying term below the last bit), s."""
+    return gust.start_s + JET_OPENING_S + gust.decay_s * _FLOOR_DECAYS
+
+
+def _at_floor(gust: Gust, t_s: float) -> bool:
+    dt = t_s - gust.start_s
+    return dt >= JET_OPENING_S and (
+        gust._v_floor + gust._v_span * math.exp((JET_OPENING_S - dt) * gust._inv_decay) == gust._v_floor)
+
+
+class _Plan:
+    """The active models of a DisturbanceSet between two changes, in the order added.
+
+    entries: (kind, payload) per active model: _CONST with its 6 coefficients, _FLOOR with
+    (gust, -arm, k_T / k_F), _CALL with the model. With bank (at least DisturbanceSet.bank_min
+    floor gusts) the floor gusts are evaluated together with numpy and the contributions summed
+    by a sequential cumulative sum over the columns of coef (column 0 is +0.0, then one column
+    per entry): the same additions in the same order as the scalar loop, hence the same bits.
+    coef holds the rows (moment x, moment y, torque z) the floor gusts feed, or all six rows when
+    a model is asked one by one; otherwise the other three sums are fixed (fixed).
+    """
+
+    __slots__ = ("lo_s", "hi_s", "entries", "bank", "coef", "fixed", "call_cols", "ix", "starts", "ks",
+                 "offs", "noise", "turb", "vv", "p1", "p2", "narm", "ratio", "gusts", "buf", "safe_from_s",
+                 "safe_until_s")
+
+    def __init__(self, lo_s: float, hi_s: float, entries: list[tuple[int, Any]], bank_min: int) -> None:
+        self.lo_s = lo_s
+        self.hi_s = hi_s
+        self.entries = entries
+        floor = [(j, p) for j, (k, p) in enumerate(entries) if k == _FLOOR]
+        self.bank = len(floor) >= bank_min
+        if not self.bank:
+            return
+        m = len(entries)
+        self.call_cols: list[tuple[int, Disturbance]] = [
+            (j + 1, p) for j, (k, p) in enumerate(entries) if k == _CALL]
+        full = bool(self.call_cols)
+        rows = (0, 1, 2, 3, 4, 5) if full else (0, 1, 5)
+        coef = np.zeros((len(rows), m + 1))
+        mz = cx = cy = 0.0
+        for j, (kind, payload) in enumerate(entries):
+            if kind == _CONST:
+                c = payload  # 6 floats
+                coef[:, j + 1] = [c[r] for r in rows]
+                mz += c[2]
+                cx += c[3]
+                cy += c[4]
+        self.coef = coef
+        self.fixed = (mz, cx, cy)
+        cols = np.array([j + 1 for j, _ in floor], dtype=np.intp)
+        self.ix = np.ix_(np.array([0, 1, 5 if full else 2], dtype=np.intp), cols)
+        gusts: list[Gust] = [p[0] for _, p in floor]
+        self.gusts = gusts
+        self.starts = np.array([g.start_s for g in gusts])
+        self.ks = np.array([g._k for g in gusts], dtype=np.int64)
+        self.offs = np.arange(len(gusts), dtype=np.int64) * _NOISE_BLOCK - self.ks
+        self.noise = np.array([g._block for g in gusts])
+        self.turb = np.array([g.turbulence for g in gusts])
+        vf = gusts[0]._v_floor
+        self.vv = vf * vf
+        self.p1 = np.array([g.peak1_N for g in gusts])
+        self.p2 = np.array([g.peak2_N for g in gusts])
+        self.narm = np.array([-g._arm for g in gusts])
+        self.ratio = np.array([g._ratio for g in gusts])
+        self.buf = np.empty((3, len(gusts)))
+        self.safe_from_s = self.safe_until_s = 0.0
+        self.bounds()
+
+    def bounds(self) -> None:
+        """[safe_from, safe_until): times at which every floor gust's grid index is inside its block.
+
+        Index int((t - start) 1000 + 1e-6) - k; the margins (1 us, 2 us) are far above the rounding.
+        """
+        self.safe_from_s = float(np.max(self.starts + self.ks / _TURB_RATE)) + 1e-6
+        self.safe_until_s = float(np.min(self.starts + (self.ks + _NOISE_BLOCK) / _TURB_RATE)) - 2e-6
+
+    def take_block(self, r: int) -> None:
+        """Copy gust r's current block (after it drew one)."""
+        g = self.gusts[r]
+        self.ks[r] = g._k
+        self.offs[r] = r * _NOISE_BLOCK - g._k
+        self.noise[r] = g._block
+
+    def refresh_noise(self) -> None:
+        """Copy the blocks of the gusts that drew a new one since (the scalar path draws them)."""
+        for r, g in enumerate(self.gusts):
+            if g._k != self.ks[r]:
+                self.take_block(r)
+        self.bounds()
+
+
 class DisturbanceSet:
     """The disturbances acting on one airframe: add, clear, sum; expired ones are dropped.
 
@@ -398,17 +501,35 @@ class DisturbanceSet:
     and the pendulum length and damping (SIM_PEND_LEN > 0: every HangingLoad with a mass
     added becomes a SwingingLoad); rng (optional) is the parent generator a new gust's
     turbulence generator is spawned from (spawning does not consume rng's own stream).
+
+    Cost per step (docs/plant.md, "Cost per step"): the active models are planned once per
+    change (a model added, cleared, dropped, a window opening or closing, a gust reaching its
+    floor): loads become constant coefficients, a gust at its floor keeps only its noise to
+    look up. With bank_min or more turbulent gusts at their floor the set evaluates them with
+    numpy in one pass, so a step's cost stays nearly flat however many gusts a flight has had;
+    the sum keeps the models' order, so the figures are bit-identical to summing model by model.
+    calls_last_step counts the models evaluated one by one (their own affine_Nm or the scalar
+    floor-gust path) in the last affine_Nm. Once added, a gust's noise is the set's to draw
+    (the plan copies its blocks): call its turbulence_noise only on a gust outside a set.
     """
 
-    __slots__ = ("_models", "_config", "_rng", "_next_expiry_s", "swinging_loads")
+    __slots__ = ("_models", "_config", "_rng", "_next_expiry_s", "swinging_loads", "_plan", "bank_min",
+                 "calls_last_step")
 
-    def __init__(self, config: AirframeConfig | None = None, rng: np.random.Generator | None = None) -> None:
+    #: Default number of floor gusts from which they are evaluated together (numpy) rather than one by one.
+    BANK_MIN = 24
+
+    def __init__(self, config: AirframeConfig | None = None, rng: np.random.Generator | None = None,
+                 bank_min: int | None = None) -> None:
         self._models: list[Disturbance] = []
         self._next_expiry_s = math.inf
         self._config = AirframeConfig() if config is None else config
         self._rng = rng
         #: The SwingingLoads among the models (empty unless SIM_PEND_LEN > 0).
         self.swinging_loads: list[SwingingLoad] = []
+        self._plan: _Plan | None = None
+        self.bank_min = self.BANK_MIN if bank_min is None else max(1, int(bank_min))
+        self.calls_last_step = 0
 
     def reseed(self, rng: np.random.Generator | None) -> None:
         """Use rng as the parent of later gusts' generators."""
@@ -430,11 +551,13 @@ class DisturbanceSet:
             model = swing
         self._models.append(model)
         self._next_expiry_s = min(self._next_expiry_s, model.end_s)
+        self._plan = None
 
     def clear(self) -> None:
         self._models.clear()
         self.swinging_loads.clear()
         self._next_expiry_s = math.inf
+        self._plan = None
 
     def reset_swing(self) -> None:
         """Every swinging load back to hanging straight down, at rest."""
@@ -477,26 +600,174 @@ class DisturbanceSet:
         self.add(gust)
         return gust
 
+    def planned_floor_gusts(self) -> int:
+        """How many gusts the current plan evaluates together with numpy (0: none, or no plan yet)."""
+        p = self._plan
+        return len(p.gusts) if p is not None and p.bank else 0
+
+    def _make_plan(self, t_s: float) -> _Plan:
+        """Classify the models at t_s and find the interval [lo, hi) over which that holds."""
+        lo = -math.inf
+        hi = math.inf
+        entries: list[tuple[int, Any]] = []
+        for m in self._models:
+            kind = type(m)
+            if kind is HangingLoad or kind is SwingingLoad or kind is Gust:
+                start = m.start_s  # type: ignore[attr-defined]
+                end = m.end_s
+                if t_s < start:
+                    hi = min(hi, start)
+                    continue
+                lo = max(lo, start)
+                if t_s >= end:
+                    lo = max(lo, end)
+                    continue
+                hi = min(hi, end)
+                if kind is Gust:
+                    g: Gust = m  # type: ignore[assignment]
+                    floor_s = gust_floor_s(g)
+                    if t_s < floor_s or not _at_floor(g, t_s):
+                        # (not at the floor past floor_s would be a libm surprise: asked again in 1 s)
+                        hi = min(hi, floor_s if t_s < floor_s else t_s + 1.0)
+                        entries.append((_CALL, g))
+                        continue
+                    lo = max(lo, floor_s)
+                    if g.turbulence == 0.0:
+                        entries.append((_CONST, _flat(g.affine_Nm(t_s))))
+                    elif len(g._block) == _NOISE_BLOCK:
+                        entries.append((_FLOOR, (g, -g._arm, g._ratio)))
+                    else:  # noise not drawn yet (first asked at its floor): one by one for a step
+                        hi = min(hi, t_s + TURBULENCE_DT_S)
+                        entries.append((_CALL, g))
+                else:
+                    entries.append((_CONST, _flat(m._aff)))  # type: ignore[attr-defined]
+            else:  # another model: asked every step (its own window)
+                entries.append((_CALL, m))
+        return _Plan(lo, hi, entries, self.bank_min)
+
     def affine_Nm(self, t_s: float) -> Affine:
         """Summed (moment, torque) of the models active at t_s, N m; drops expired models."""
         models = self._models
         if not models:
+            self.calls_last_step = 0
             return _ZERO_AFFINE
         if t_s >= self._next_expiry_s:
             models = self._models = [m for m in models if not m.expired(t_s)]
             self._next_expiry_s = self._earliest_end()
             if self.swinging_loads:
                 self.swinging_loads = [m for m in self.swinging_loads if not m.expired(t_s)]
+            self._plan = None
+        plan = self._plan
+        if plan is None or not plan.lo_s <= t_s < plan.hi_s:
+            plan = self._plan = self._make_plan(t_s)
+        if plan.bank:
+            aff = self._bank_affine(plan, t_s)
+            if aff is not None:
+                return aff
+            aff = self._scalar_affine(plan.entries, t_s)
+            plan.refresh_noise()
+            return aff
+        return self._scalar_affine(plan.entries, t_s)
+
+    def _scalar_affine(self, entries: list[tuple[int, Any]], t_s: float) -> Affine:
+        """The sum model by model, in order (zero terms skipped: they leave a sum from +0.0 unchanged)."""
         mx = my = mz = cx = cy = cz = 0.0
-        for m in models:
-            (ax, ay, az), (tx, ty, tz) = m.affine_Nm(t_s)
+        calls = 0
+        for kind, payload in entries:
+            if kind == _CONST:
+                ax, ay, az, tx, ty, tz = payload
+                mx += ax
+                my += ay
+                mz += az
+                cx += tx
+                cy += ty
+                cz += tz
+                continue
+            calls += 1
+            if kind == _FLOOR:
+                g, narm, ratio = payload
+                # Gust.force_scale at the floor: v = 7/26 exactly; Gust.turbulence_noise inlined.
+                i = int((t_s - g.start_s) * _TURB_RATE + 1e-6) - g._k
+                block = g._block
+                n = block[i] if 0 <= i < len(block) else g.turbulence_noise(t_s)
+                v = g._v_floor
+                f = v * v
+                f *= 1.0 + g.turbulence * n
+                if f == 0.0:
+                    continue
+                f1 = g.peak1_N * f
+                f2 = g.peak2_N * f
+                mx += f1 * narm
+                my += f2 * narm
+                cz += ratio * (f1 - f2)
+                continue
+            (ax, ay, az), (tx, ty, tz) = payload.affine_Nm(t_s)
             mx += ax
             my += ay
             mz += az
             cx += tx
             cy += ty
             cz += tz
+        self.calls_last_step = calls
         return (mx, my, mz), (cx, cy, cz)
+
+    def _bank_affine(self, plan: _Plan, t_s: float) -> Affine | None:
+        """The sum with the floor gusts evaluated together. Blocks they need are drawn here in the
+        models' order (as the scalar path would); None when time went back before a block (the
+        scalar path's rule then answers)."""
+        if not plan.safe_from_s <= t_s < plan.safe_until_s or plan.call_cols:
+            if not self._draw_blocks(plan, t_s):
+                return None
+        n = plan.noise.take(((t_s - plan.starts) * _TURB_RATE + 1e-6).astype(np.int64) + plan.offs)
+        f = plan.turb * n
+        f += 1.0
+        f *= plan.vv
+        f1 = plan.p1 * f
+        f2 = plan.p2 * f
+        buf = plan.buf
+        np.multiply(f1, plan.narm, out=buf[0])
+        np.multiply(f2, plan.narm, out=buf[1])
+        f1 -= f2
+        np.multiply(f1, plan.ratio, out=buf[2])
+        coef = plan.coef
+        coef[plan.ix] = buf
+        calls = len(plan.call_cols)
+        self.calls_last_step = calls
+        if calls:
+            for j, m in plan.call_cols:
+                coef[:, j] = _flat(m.affine_Nm(t_s))
+            s = np.cumsum(coef, axis=1)[:, -1].tolist()
+            return (s[0], s[1], s[2]), (s[3], s[4], s[5])
+        mx, my, cz = np.cumsum(coef, axis=1)[:, -1].tolist()
+        mz, cx, cy = plan.fixed
+        return (mx, my, mz), (cx, cy, cz)
+
+    def _draw_blocks(self, plan: _Plan, t_s: float) -> bool:
+        """Draw the noise blocks the models need at t_s, in their order; False if time went back."""
+        idx = ((t_s - plan.starts) * _TURB_RATE + 1e-6).astype(np.int64) - plan.ks
+        draws: list[tuple[int, int]] = []
+        if idx.max() >= _NOISE_BLOCK or idx.min() < 0:
+            cols = plan.ix[1][0]
+            draws = [(int(cols[r]), r) for r in np.flatnonzero((idx >= _NOISE_BLOCK) | (idx < 0)).tolist()]
+        for c, (col, m) in enumerate(plan.call_cols):
+            # A turbulent gust asked one by one may draw a block too: all draws in the models' order.
+            if type(m) is Gust and m.turbulence != 0.0:  # type: ignore[attr-defined]
+                g: Gust = m  # type: ignore[assignment]
+                dt = t_s - g.start_s
+                if dt > 0.0 and not 0 <= int(dt * _TURB_RATE + 1e-6) - g._k < len(g._block):
+                    draws.append((col, -1 - c))
+        if not draws:
+            return True
+        draws.sort()
+        for _, r in draws:
+            if r >= 0:
+                plan.gusts[r].turbulence_noise(t_s)  # draws its block(s)
+                plan.take_block(r)
+            else:
+                plan.call_cols[-1 - r][1].affine_Nm(t_s)  # draws; asked again for its value
+        plan.bounds()
+        idx = ((t_s - plan.starts) * _TURB_RATE + 1e-6).astype(np.int64) - plan.ks
+        return not (idx.max() >= _NOISE_BLOCK or idx.min() < 0)
 
     def _earliest_end(self) -> float:
         return min((m.end_s for m in self._models), default=math.inf)
@@ -504,3 +775,8 @@ class DisturbanceSet:
     def torque_Nm(self, t_s: float, q: Quat) -> Vec3:
         """Summed body torque of the active models at t_s and attitude q, N m."""
         return _affine_torque(self.affine_Nm(t_s), q)
+
+
+def _flat(aff: Affine) -> tuple[float, float, float, float, float, float]:
+    (ax, ay, az), (tx, ty, tz) = aff
+    return (ax, ay, az, tx, ty, tz)
