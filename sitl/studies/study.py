@@ -41,7 +41,6 @@ import datetime as dt
 import difflib
 import json
 import math
-import os
 import re
 import shlex
 import sys
@@ -54,6 +53,7 @@ from typing import TYPE_CHECKING, Any
 
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError
+from sitl.studies.campaign.cli import write_whole
 from sitl.studies.campaign.spec import TOP_KEYS as CAMPAIGN_KEYS
 from sitl.studies.report_html import Figure, Report, Section, Table, parse_summary_markdown, records_table
 
@@ -546,16 +546,6 @@ def _version() -> str:
         return "unknown"
 
 
-def _write_whole(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _read_png(path: Path, caption: str) -> Figure | None:
     try:
         return Figure(caption, path.read_bytes())
@@ -599,7 +589,7 @@ def _margins_part(entry: MarginsEntry, values: Mapping[str, float], out: Path) -
     results = [[identify_axis(values, ax, a) for ax in axes] for a in entry.amplitudes]
     doc = margins_document(entry.controller, values, results, by_amplitude=True, preset_file=entry.preset_file)
     stem = f"margins-{entry.index + 1}"
-    _write_whole(out / f"{stem}.json", json.dumps(doc) + "\n")
+    write_whole(out / f"{stem}.json", json.dumps(doc) + "\n")
     label = f"{entry.controller} ({_preset_name(values)}{' + ' + entry.preset_file if entry.preset_file else ''})"
     write_bode(out / f"{stem}.png", label, results)
     sys.stderr.write(f"study: margins {entry.index + 1} ({entry.controller}, {entry.axis}) in "
@@ -623,7 +613,7 @@ def _edge_part(entry: EdgeEntry, req: EdgeRequest, out: Path) -> Section:
            "preset_file": req.preset_file, "scenario": req.scenario.name, "duration_s": req.scenario.duration_s,
            "seeds": list(req.seeds)}
     stem = f"edge-{entry.index + 1}"
-    _write_whole(out / f"{stem}.json", json.dumps(doc) + "\n")
+    write_whole(out / f"{stem}.json", json.dumps(doc) + "\n")
     sys.stderr.write(f"study: edge {entry.index + 1} ({entry.controller}, {entry.param}): {edge.runs} runs in "
                      f"{time.monotonic() - t0:.1f} s: {out / (stem + '.json')}\n")
     return edge_section(entry, doc)
@@ -669,7 +659,7 @@ def run(args: argparse.Namespace) -> int:
     command = shlex.join(["sitl", "study", str(src), "--out", str(out)])
     report = Report(f"Study: {src.name}", command, f"{started:%Y-%m-%d %H:%M:%S} UTC", _version(), tuple(sections))
     try:
-        _write_whole(out / REPORT, report_html(report))
+        write_whole(out / REPORT, report_html(report))
     except OSError as exc:
         sys.stderr.write(f"sitl study: error: cannot write {out / REPORT}: {exc.strerror or exc}\n")
         return 1

@@ -271,7 +271,7 @@ def prior_rows(out: Path, campaign: Campaign, *, resume: bool, force: bool) -> l
     return read_runs_csv(out / "runs.csv", campaign)
 
 
-def _write_whole(path: Path, text: str) -> None:
+def write_whole(path: Path, text: str) -> None:
     """Write a file whole or not at all (a temporary file renamed over it; OSError if it fails)."""
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -351,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
     csv_path = out / "runs.csv"
     runs_file = RunsFile(csv_path, csv_header(spec.varied_names))
     try:
-        _write_whole(out / KEY_FILE, campaign_key(campaign) + "\n")
+        write_whole(out / KEY_FILE, campaign_key(campaign) + "\n")
         runs_file.start(kept)
     except (OSError, OutputError) as exc:
         msg = str(exc) if isinstance(exc, OutputError) else f"cannot write {out / KEY_FILE}: {exc.strerror or exc}"
@@ -443,9 +443,9 @@ def run(args: argparse.Namespace) -> int:
                             figures_missing=figures_missing, report=report)
     target = out / SUMMARY_JSON
     try:
-        _write_whole(target, summary_json(report) + "\n")
+        write_whole(target, summary_json(report) + "\n")
         target = out / "summary.md"
-        _write_whole(target, text + "\n")
+        write_whole(target, text + "\n")
     except OSError as exc:
         sys.stderr.write(f"sitl campaign: error: cannot write {target}: {exc.strerror or exc} "
                          f"({len(final)} finished rows kept in {csv_path})\n")
