@@ -1,6 +1,6 @@
 """Benchmark: endurance of a long real-time flight, `gcs fly` against the real-time SITL.
 
-    python benchmarks/bench_endurance.py [--minutes 20] [--block-minutes 5] [--keep DIR]
+    python benchmarks/bench_endurance.py [--minutes 20] [--block-minutes 5] [--log-rate HZ] [--keep DIR]
 
 It writes a scenario (docs/scenarios.md) of `--minutes` minutes: a slow roll and yaw sine
 all along and, every 20 s, a `clear`, a hanging weight (10 s on, alternating arms) and
@@ -46,6 +46,9 @@ EVENT_PERIOD_S = 20.0
 RSS_FLAT_MB = 2.0
 COST_RATIO_MAX = 1.2
 LATE_PCT_MAX = 0.2
+#: a 0.5 s gust's jet is at its floor speed (exactly) this long after it fires: 0.04 s opening,
+#: then about 40 decay times (sitl/plant/disturbances.py)
+GUST_FLOOR_S = 0.04 + 0.5 * 40.0
 
 
 def scenario_toml(minutes: float, pile_up: bool = False) -> str:
@@ -134,6 +137,7 @@ class RssSampler:
     loads: list[tuple[float, float]] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
+    t0: float = 0.0  #: time.monotonic() of the first sample (samples' times count from it)
 
     def sample(self, t0: float) -> None:
         row: dict[str, float] = {}
@@ -149,7 +153,7 @@ class RssSampler:
         self.samples.append((time.monotonic() - t0, row))
 
     def start(self) -> None:
-        t0 = time.monotonic()
+        t0 = self.t0 = time.monotonic()
 
         def loop() -> None:
             self.sample(t0)
@@ -220,7 +224,7 @@ def run(args: argparse.Namespace, workdir: Path) -> int:
     env.update(dict(kv.split("=", 1) for kv in args.child_env))
     run_mod = [sys.executable, args.child_wrapper] if args.child_wrapper else [sys.executable, "-m"]
     sitl_cmd = [*run_mod, "sitl", "--listen", "127.0.0.1:0", "--stats-json", str(stats_path),
-                "--log-dir", str(logs), *args.sitl_arg]
+                "--log-dir", str(logs), "--log-rate", str(args.log_rate), *args.sitl_arg]
     sitl_err = open(workdir / "sitl.stderr", "w")
     sitl = subprocess.Popen(sitl_cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=sitl_err, text=True, env=env)
     gcs: subprocess.Popen[str] | None = None
@@ -228,6 +232,7 @@ def run(args: argparse.Namespace, workdir: Path) -> int:
     try:
         assert sitl.stdout is not None
         line = sitl.stdout.readline().split()
+        listening_s = time.monotonic()  # about the vehicle clock's 0 (the SITL starts it as it binds)
         if not line:
             sys.stderr.write(f"bench_endurance: the SITL did not start; see {workdir / 'sitl.stderr'}\n")
             return 1
@@ -258,12 +263,14 @@ def run(args: argparse.Namespace, workdir: Path) -> int:
         sitl_err.close()
     stats = json.loads(stats_path.read_text())
     onboard = Path(stats["onboard_log"]["path"])
-    report(args, sampler, loop_records(onboard), stats, wall_s, onboard)
+    report(args, sampler, loop_records(onboard), stats, wall_s, onboard, sampler.t0 - listening_s)
     return 0
 
 
 def report(args: argparse.Namespace, sampler: RssSampler, loops: list[dict], stats: dict, wall_s: float,
-           onboard: Path) -> None:
+           onboard: Path, sampler_lag_s: float = 0.0) -> None:
+    """sampler_lag_s: the samples' time 0 after the vehicle clock's 0 (s), to tell the samples taken
+    in the flight from those after it (the GCS's own report work once it has landed)."""
     minutes = float(args.minutes)
     block_min = args.block_minutes or (5.0 if minutes >= 10 else minutes / 4.0)
     duration_s = minutes * 60.0
@@ -279,7 +286,10 @@ def report(args: argparse.Namespace, sampler: RssSampler, loops: list[dict], sta
     nblocks = max(1, int(round(duration_s / (block_min * 60.0))))
     print(f"endurance: {minutes:g} min real-time flight, a weight and a gust every {EVENT_PERIOD_S:.0f} s; "
           f"gcs fly {wall_s:.0f} s wall; {os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.2f} at the end")
-    print(f"onboard log {onboard.stat().st_size / 1e6:.0f} MB, {len(loops)} /fc/loop records")
+    size_mb = onboard.stat().st_size / 1e6
+    span_h = (loops[-1]["t_ns"] - loops[0]["t_ns"]) / 3.6e12 if len(loops) > 1 else float("nan")
+    print(f"onboard log {size_mb:.1f} MB at --log-rate {args.log_rate} Hz, {len(loops)} /fc/loop records: "
+          f"{size_mb / span_h:.0f} MB per hour of real time (the target of issue 20: <= 150 MB/h)")
     head = f"{'block (min)':<12}" + "".join(f"{lab[:24]:>26}" for lab in labels)
     head += f"{'cost p50 us':>12}{'min p50':>8}{'late':>7}{'late %':>8}{'load':>6}"
     print("RSS in MB at the block's end; tick cost: median (and lowest) of the per-second p50s; "
@@ -317,6 +327,15 @@ def report(args: argparse.Namespace, sampler: RssSampler, loops: list[dict], sta
                 print(f"{m:<8}{statistics.median(r['tick_cost_p50_us'] for r in recs):>12.1f}"
                       f"{sum(int(r.get('late_ticks', 0)) for r in recs):>7}")
     half = duration_s / 2.0
+    # the RSS samples taken in the flight: from arming (vehicle time) to the scenario's end, in the
+    # sampler's time; a sample after it sees the GCS building its results, not the flight
+    arm_s = (t_first / 1e9 - sampler_lag_s) if t_arm is not None else 0.0
+    in_flight = [(t - arm_s, row) for t, row in samples if t - arm_s <= duration_s + 1.0]
+    after = [(t - arm_s, row) for t, row in samples if t - arm_s > duration_s + 1.0]
+    if after:
+        print(f"RSS after the flight's end ({len(after)} sample(s), not judged): "
+              + ", ".join(f"{lab} {mb:.1f} MB" for lab, mb in after[-1][1].items() if ">" not in lab))
+    samples = in_flight
     ok_all = True
     print("verdicts:")
     for lab in labels:
@@ -355,7 +374,9 @@ def report(args: argparse.Namespace, sampler: RssSampler, loops: list[dict], sta
 
 def jets_cost(repeat: int, ticks: int) -> int:
     """The vehicle tick's cost with 0, 15, 30 and 60 gusts blowing (what --pile-up accumulates
-    over 5, 10 and 20 minutes), in one process, the variants alternating, `repeat` rounds."""
+    over 5, 10 and 20 minutes), in one process, the variants alternating, `repeat` rounds. The
+    gusts are measured at their floor, as --pile-up has them (each fired 20 s after the last: its
+    jet is at the floor speed when the next one comes), so ticks run past the last one's floor."""
     from sitl.vehicle.tick import Vehicle
 
     counts = (0, 15, 30, 60)
@@ -367,7 +388,7 @@ def jets_cost(repeat: int, ticks: int) -> int:
             v.add_gust(0.6, 0.4, 0.5)
             for _ in range(50):
                 v.tick()
-        for _ in range(2000):
+        for _ in range(int(round(GUST_FLOOR_S * 1000)) + 2000):  # every jet at its floor
             v.tick()
         vehicles[n] = v
     per_tick: dict[int, list[float]] = {n: [] for n in counts}
@@ -397,6 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per-minute", action="store_true", help="also print tick cost and late ticks per minute")
     ap.add_argument("--pile-up", action="store_true",
                     help="no `clear` between cycles: every gust keeps blowing, one more jet each 20 s")
+    ap.add_argument("--log-rate", type=int, default=1000, metavar="HZ",
+                    help="the SITL's --log-rate (default 1000: every tick)")
     ap.add_argument("--sitl-arg", action="append", default=[], help="extra argument for the SITL (repeatable)")
     ap.add_argument("--child-env", action="append", default=[], metavar="NAME=VALUE",
                     help="environment variable for both children (repeatable)")

@@ -125,7 +125,7 @@ def stop_and_wait(addr: tuple[str, int], scenario_name: str) -> float:
 
     from protocol import telemetry as tm
     from protocol.mapping import max_total_thrust_n, thrust_to_normalised
-    from protocol.mavfast import pack_into
+    from protocol.mavfast import pack_next
     from protocol.params import ParamStore
     from protocol.scenario import event_tick, load_scenario, tick_time_s
 
@@ -142,8 +142,7 @@ def stop_and_wait(addr: tuple[str, int], scenario_name: str) -> float:
     ack_id = mav.MAVLINK_MSG_ID_COMMAND_ACK
 
     def send(msg: mav.MAVLink_message) -> None:
-        sock.send(pack_into(msg, tx))  # pymavlink's bytes, less Python (the client should cost little)
-        tx.seq = (tx.seq + 1) % 256
+        sock.send(pack_next(msg, tx))  # pymavlink's bytes, less Python (the client should cost little)
 
     def wait(pred: Callable[[int, bytes], bool]) -> None:
         while True:

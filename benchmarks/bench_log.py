@@ -8,7 +8,7 @@ cost per record() call, and the time to open the file and read the 10 s around r
 instants (target <= 0.5 s).
 
 Onboard log: a 60 s offline run (60 000 ticks, synchronous mode), reading it back
-(logio.reader.read_columns, the fast column path, against read_series), the background
+(logio.columns.read_columns, the fast column path, against read_series), the background
 mode's append() cost, and the lateness of a 1 kHz timing thread with and without the
 background writer running. --sim: wall time of ``sitl sim --scenario paper-2
 --controller rdcdrc`` with and without its onboard log (budget: <= 1.9 s with it).
@@ -39,7 +39,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pymavlink.dialects.v20 import common  # noqa: E402
 
 from gcs.recorder import Recorder  # noqa: E402
-from logio.reader import channel_counts, iter_messages, open_log, read_columns_detailed, read_series  # noqa: E402
+from logio.columns import read_columns_detailed, read_series  # noqa: E402
+from logio.reader import channel_counts, iter_messages, open_log  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000  # fake wall clock (ns since the epoch)
 DEBUG_NAMES = (b"FC", b"FV", b"GAIN", b"UD", b"DIST")

@@ -67,6 +67,7 @@ def client_main(addr: tuple[str, int], seconds: float) -> int:
     from pymavlink.dialects.v20 import common as mav
 
     from protocol.mapping import euler_to_quat
+    from protocol.mavfast import pack_next
     from runtime.realtime import DeadlineScheduler, set_timer_slack_ns
 
     set_timer_slack_ns(1)
@@ -76,8 +77,7 @@ def client_main(addr: tuple[str, int], seconds: float) -> int:
     tx = mav.MAVLink(None, 255, 190)
 
     def send(msg) -> None:
-        sock.sendto(msg.pack(tx), addr)
-        tx.seq = (tx.seq + 1) % 256
+        sock.sendto(pack_next(msg, tx), addr)
 
     hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
     sched = DeadlineScheduler(5_000_000, spin_ns=200_000)

@@ -51,6 +51,8 @@ PR_SET_PDEATHSIG = 1
 _LISTEN_RE = re.compile(r"listening on\s+(\S+):(\d+)")
 #: the reason in the SITL's "onboard log PATH: REASON; logging stopped"
 _LOG_STOPPED_RE = re.compile(r"onboard log \S+\.mcap: (.*)$")
+#: the SITL's stderr line naming the onboard log it opened (sitl/runners/server.py)
+_LOG_OPENED_RE = re.compile(r"onboard log (\S+\.mcap)$")
 #: the onboard log's file names (sitl-<UTC time>.mcap)
 ONBOARD_LOG_GLOB = "sitl-*.mcap"
 #: how the SITL's stderr line ends when its onboard log stops (sitl/onboard/log.py)
@@ -119,6 +121,7 @@ class EmbeddedSitl:
         self._logs_before: set[Path] = set()
         self._spawned_at = 0.0
         self._log_stopped: list[str] = []
+        self._logs_said: list[Path] = []
 
     def command_line(self) -> list[str]:
         cmd = [self.python, "-m", "sitl", "--listen", f"{self.host}:{self.port}"]
@@ -153,7 +156,11 @@ class EmbeddedSitl:
             return set()
 
     def onboard_logs(self) -> list[Path]:
-        """The onboard logs that appeared in log_dir since this child started (sorted by name)."""
+        """The onboard logs this child said it opened (its stderr's `onboard log PATH`; several children
+        may share log_dir), else those that appeared in log_dir since it started (sorted by name)."""
+        said = [p for p in self._logs_said if p.exists()]
+        if said:
+            return sorted(said)
         return sorted(self._onboard_files() - self._logs_before)
 
     def start(self) -> EmbeddedSitl:
@@ -210,6 +217,9 @@ class EmbeddedSitl:
                 said = line.split(ONBOARD_LOG_STOPPED_MARK)[0]
                 m = _LOG_STOPPED_RE.search(said)
                 self._log_stopped.append(m.group(1) if m else said)
+            elif name == "stderr" and (opened := _LOG_OPENED_RE.search(line)) is not None:
+                path = Path(opened.group(1))
+                self._logs_said.append((path if path.is_absolute() else Path(self.cwd or ".") / path).absolute())
             if not self._listen.is_set() and name == "stdout":
                 m = _LISTEN_RE.search(line)
                 if m:

@@ -1,5 +1,5 @@
-"""Reading the MCAP logs from the GCS side: logio.reader (re-exported here, see there
-for the functions and their errors) plus the typed ``/gcs/events`` reader.
+"""Reading the MCAP logs from the GCS side: logio.reader and logio.columns (re-exported here,
+see there for the functions and their errors) plus the typed ``/gcs/events`` reader.
 
 ``read_events`` gives (log_time_ns, event) with every event a gcs.events dataclass; a
 record that is not one of the kinds (an older recording's free-form event, a damaged
@@ -13,19 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gcs.events import EventDecodeError, GcsEventBase, from_json
-from logio.reader import (
-    ColumnsRead,
-    LogFile,
-    LogReader,
-    channel_counts,
-    check_mcap_file,
-    iter_messages,
-    open_log,
-    read_columns,
-    read_columns_detailed,
-    read_metadata,
-    read_series,
-)
+from logio.columns import ColumnsRead, read_columns, read_columns_detailed, read_series
+from logio.reader import LogFile, LogReader, channel_counts, check_mcap_file, iter_messages, open_log, read_metadata
 from logio.schema import schema_errors
 from protocol.logschema import EVENTS_TOPIC
 

@@ -516,10 +516,13 @@ class Recorder:
 
     def _idle(self) -> None:
         # only with nothing queued: frames still waiting may belong to the chunk's second (their
-        # log time was read before the clock moved on), and sealing under them would split it
+        # log time was read before the clock moved on), and sealing under them would split it.
+        # The clock is read before the queue is looked at: read after, a frame queued (and the
+        # clock moved on) in between would be left out of the chunk its second was sealed in
         bg = self._bg
+        now_ns = self._clock()
         if self._core is not None and bg is not None and bg.queued == 0:
-            self._core.end_chunk_if_stale(self._clock())
+            self._core.end_chunk_if_stale(now_ns)
 
     # -- failure ---------------------------------------------------------------------
     def _fail(self, exc: OSError) -> None:

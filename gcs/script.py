@@ -16,7 +16,9 @@
 Everything goes through the ground station's own engine (gcs.engine.session.GcsSession: the link,
 the setpoint streamer, the recorder, the scenario player) and the one SITL launcher
 (gcs.embedded.EmbeddedSitl); nothing of `sitl` is imported. Leaving the block disarms,
-stops the stream, closes the link and stops the SITL child, also on an exception.
+stops the stream, closes the link and stops the SITL child, also on an exception. What a
+script streams is gcs.engine.setpoints' ReferenceSource; `scenario_toml` (a Scenario as its
+file) is protocol.scenario_text's, re-exported here.
 
 Flights. A flight is arming to disarming. Each has its own GCS recording in `log_dir`
 (`gcs-<UTC time>.mcap`) and, with an embedded SITL, its stretch of the SITL's 1 kHz
@@ -44,7 +46,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import json
 import logging
 import math
 import tempfile
@@ -61,7 +62,7 @@ from gcs.embedded import EmbeddedSitl, EmbeddedSitlError
 from gcs.engine.player import FlightInfo, FlightState
 from gcs.engine.scenario_files import open_scenario
 from gcs.engine.session import GcsSession, SessionConfig
-from gcs.engine.streamer import Setpoint
+from gcs.engine.setpoints import STEP_MS, ReferenceFn, ReferenceSource, Vec3, as_reference
 from gcs.events import Armed, Disarmed
 from gcs.flights import (
     SOURCE_ONBOARD,
@@ -72,34 +73,16 @@ from gcs.flights import (
 )
 from gcs.report.onboard import flights_from_onboard
 from gcs.report.recording import flights_from_recording
-from protocol.link import SETPOINT_PERIOD_NS
 from protocol.params import PRESET_NAMES, controller_index, preset_index
 from protocol.results import FlightMetrics, FlightSeries, RunResult, flight_metrics
-from protocol.scenario import (
-    AXES,
-    ClearEvent,
-    CsvSegment,
-    FailureEvent,
-    GustEvent,
-    LinkEvent,
-    LoadEvent,
-    RampSegment,
-    ResetEvent,
-    Scenario,
-    SineSegment,
-    StepSegment,
-)
+from protocol.scenario import ClearEvent, GustEvent, LoadEvent, ResetEvent, Scenario
+from protocol.scenario_text import scenario_toml
 
 __all__ = ["CommandRefusedError", "FlightFailedError", "ParamRefusedError", "ScriptError", "ScriptedFlight",
            "ScriptedVehicle", "VehicleStartError", "scenario_toml", "vehicle"]
 
 log = logging.getLogger(__name__)
 
-Vec3 = tuple[float, float, float]
-#: a reference function: t_s (s since the call) -> (roll, pitch, yaw) rad
-ReferenceFn = Callable[[float], Sequence[float]]
-
-STEP_MS = SETPOINT_PERIOD_NS // 1_000_000
 #: pre-arm streaming before an arm() (the scenario player streams as long)
 PREARM_MS = 100
 #: how long a PARAM_SET or a command may take to be answered, s
@@ -219,58 +202,7 @@ class ScriptedFlight:
         return tuple(math.nan if x is None else float(x) for x in v.as_tuple())  # type: ignore[return-value]
 
 
-# --- scenarios as text ------------------------------------------------------------------------
-
-
-def _toml_str(text: str) -> str:
-    return json.dumps(text, ensure_ascii=False)
-
-
-def _num(x: float) -> str:
-    return repr(float(x))
-
-
-def scenario_toml(scenario: Scenario) -> str:
-    """The scenario file (TOML, docs/scenarios.md) that parses back to `scenario`; angles in
-    degrees as the format has them (a csv segment's samples inline as `data`)."""
-    lines = [f"name = {_toml_str(scenario.name)}", f"title = {_toml_str(scenario.title)}",
-             f"duration_s = {_num(scenario.duration_s)}"]
-    if scenario.paper_table:
-        lines.append(f"paper_table = {_toml_str(scenario.paper_table)}")
-    deg = math.degrees
-    for seg in scenario.segments:
-        lines += ["", "[[setpoint]]", f'axis = "{AXES[seg.axis]}"', f'kind = "{seg.kind}"',
-                  f"start_s = {_num(seg.start_s)}", f"end_s = {_num(seg.end_s)}"]
-        if isinstance(seg, StepSegment):
-            lines.append(f"value_deg = {_num(deg(seg.value_rad))}")
-        elif isinstance(seg, RampSegment):
-            lines += [f"from_deg = {_num(deg(seg.from_rad))}", f"to_deg = {_num(deg(seg.to_rad))}"]
-        elif isinstance(seg, SineSegment):
-            lines += [f"amplitude_deg = {_num(deg(seg.amplitude_rad))}", f"freq_hz = {_num(seg.freq_hz)}",
-                      f"phase_deg = {_num(deg(seg.phase_rad))}"]
-        elif isinstance(seg, CsvSegment):
-            rows = "\n".join(f"{_num(t)},{_num(deg(v))}" for t, v in zip(seg.t_s, seg.value_rad))
-            lines.append(f'data = """\n{rows}\n"""')
-    for ev in scenario.events:
-        lines += ["", "[[event]]", f"at_s = {_num(ev.at_s)}", f'kind = "{ev.kind}"']
-        if isinstance(ev, LoadEvent):
-            t = ev.torque_Nm
-            lines += [f"mass_kg = {_num(ev.mass_kg)}", f"x_m = {_num(ev.x_m)}", f"y_m = {_num(ev.y_m)}",
-                      f"duration_s = {_num(ev.duration_s)}", f"torque_Nm = [{_num(t[0])}, {_num(t[1])}, {_num(t[2])}]"]
-        elif isinstance(ev, GustEvent):
-            lines += [f"peak1_N = {_num(ev.peak1_N)}", f"peak2_N = {_num(ev.peak2_N)}",
-                      f"decay_s = {_num(ev.decay_s)}"]
-        elif isinstance(ev, FailureEvent):
-            lines += [f"unit = {_toml_str(ev.unit)}", f"type = {_toml_str(ev.type)}", f"instance = {ev.instance}"]
-        elif isinstance(ev, LinkEvent):
-            if ev.profile:
-                lines.append(f"profile = {_toml_str(ev.profile)}")
-            lines += [f"{name} = {_num(value)}" for name, value in ev.values]
-    if scenario.paper_max_error_deg:
-        lines += ["", "[paper_max_error_deg]"]
-        for ctrl, vals in scenario.paper_max_error_deg.items():
-            lines.append(f"{ctrl} = [{', '.join(_num(x) for x in vals)}]")
-    return "\n".join(lines) + "\n"
+# --- scenarios ------------------------------------------------------------------------------
 
 
 def _resolve_scenario(scenario: str | Path | Scenario) -> tuple[Scenario, str, str]:
@@ -285,102 +217,6 @@ def _resolve_scenario(scenario: str | Path | Scenario) -> tuple[Scenario, str, s
     if found.path is not None:
         return found.scenario, found.toml_text, arg
     return found.scenario, scenario_toml(found.scenario), arg
-
-
-# --- the script's setpoint source -------------------------------------------------------------
-
-
-class _HeldSamples:
-    """(t_s, roll, pitch, yaw) samples from an iterable, each held until the next; consumed as time goes."""
-
-    def __init__(self, samples: Iterable[Sequence[float]]) -> None:
-        self._it = iter(samples)
-        self._cur: Vec3 | None = None
-        self._next = self._pull()
-
-    def _pull(self) -> tuple[float, Vec3] | None:
-        item = next(self._it, None)
-        if item is None:
-            return None
-        if len(item) != 4:
-            raise ValueError(f"a setpoint sample is (t_s, roll_rad, pitch_rad, yaw_rad), got {item!r}")
-        return float(item[0]), (float(item[1]), float(item[2]), float(item[3]))
-
-    def __call__(self, t_s: float) -> Vec3:
-        while self._next is not None and self._next[0] <= t_s + 1e-9:
-            self._cur = self._next[1]
-            self._next = self._pull()
-        if self._cur is None:
-            return self._next[1] if self._next is not None else (0.0, 0.0, 0.0)
-        return self._cur
-
-
-def _as_reference(setpoints: ReferenceFn | Iterable[Sequence[float]]) -> Callable[[float], Sequence[float]]:
-    if callable(setpoints):
-        return setpoints
-    return _HeldSamples(setpoints)
-
-
-class _ScriptSource:
-    """The streamer's source while the script streams (gcs.engine.streamer.SetpointSource).
-
-    reference(t_s) with t_s = (stamp - start_ms) / 1000. Lockstep: the stamps are the 5 ms grid
-    and start_ms + duration_ms exactly; the stream ends after that one (the clock then stands).
-    Real time: after duration_ms it sets `done` and holds the last reference (never ends).
-    A reference that raises or is not finite ends the stream (lockstep) or is held over
-    (real time); the error is kept in `error` for the script's thread to raise.
-    """
-
-    def __init__(self, reference: Callable[[float], Sequence[float]], thrust_norm: float, *, lockstep: bool,
-                 start_ms: int | None, duration_ms: int | None, hold: Vec3,
-                 tap: Callable[[int, Vec3], None]) -> None:
-        self._reference = reference
-        self._thrust = float(thrust_norm)
-        self._lockstep = lockstep
-        self._start_ms = start_ms
-        self._duration_ms = duration_ms
-        self._hold = hold
-        self._tap = tap
-        self.done = threading.Event()
-        self.error: BaseException | None = None
-
-    @property
-    def held(self) -> Vec3:
-        return self._hold
-
-    def next_step_ms(self, t_ms: int) -> int:
-        nxt = (t_ms // STEP_MS + 1) * STEP_MS
-        if self._start_ms is not None and self._duration_ms is not None:
-            end = self._start_ms + self._duration_ms
-            if t_ms < end < nxt:
-                return end
-        return nxt
-
-    def setpoint_at(self, time_boot_ms: int) -> Setpoint | None:
-        if self._start_ms is None:
-            self._start_ms = time_boot_ms
-        rel_ms = time_boot_ms - self._start_ms
-        if self.done.is_set() or (self._duration_ms is not None and rel_ms > self._duration_ms):
-            self.done.set()
-            if self._lockstep:
-                return None
-        else:
-            try:
-                r = self._reference(rel_ms / 1000.0)
-                ref = (float(r[0]), float(r[1]), float(r[2]))
-                if not all(math.isfinite(x) for x in ref):
-                    raise ValueError(f"the reference at t_s={rel_ms / 1000.0:g} is not finite: {ref}")
-                self._hold = ref
-            except Exception as exc:  # the user's function: raised again on the script's thread
-                self.error = exc
-                self.done.set()
-                if self._lockstep:
-                    return None
-        self._tap(time_boot_ms, self._hold)
-        return Setpoint(self._hold, self._thrust)
-
-    def after_step(self, time_boot_ms: int) -> None:
-        return None
 
 
 # --- the vehicle ------------------------------------------------------------------------------
@@ -408,7 +244,7 @@ class ScriptedVehicle:
         self._lock = threading.Lock()
         self._attitude: list[tuple[int, float, float, float]] = []
         self._current: _Current | None = None
-        self._source: _ScriptSource | None = None
+        self._source: ReferenceSource | None = None
         self._last: ScriptedFlight | None = None
         self._closed = False
         self._last_ref: Vec3 = (0.0, 0.0, 0.0)
@@ -512,14 +348,14 @@ class ScriptedVehicle:
             with self._lock:
                 self._attitude.append((int(msg.time_boot_ms), float(msg.roll), float(msg.pitch), float(msg.yaw)))
 
-    def _stream(self, reference: Callable[[float], Sequence[float]], duration_s: float | None) -> _ScriptSource:
-        """Stream `reference` for duration_s of vehicle time (see _ScriptSource); blocks until done."""
+    def _stream(self, reference: Callable[[float], Sequence[float]], duration_s: float | None) -> ReferenceSource:
+        """Stream `reference` for duration_s of vehicle time (see ReferenceSource); blocks until done."""
         s = self.session
         duration_ms = None if duration_s is None else int(round(duration_s * 1000))
         if duration_ms is not None and duration_ms < 0:
             raise ValueError(f"duration_s must be >= 0, got {duration_s}")
         start = self.vehicle_time_ms() if self.lockstep else None
-        src = _ScriptSource(reference, s.thrust_norm(), lockstep=self.lockstep, start_ms=start,
+        src = ReferenceSource(reference, s.thrust_norm(), lockstep=self.lockstep, start_ms=start,
                             duration_ms=duration_ms, hold=self._last_ref, tap=self._tap)
         if duration_ms == 0:
             return src
@@ -611,7 +447,7 @@ class ScriptedVehicle:
         t_s counts from this call. Afterwards the last reference is held (see the module
         docstring). An exception of the function is raised here."""
         self._require_armed("fly_setpoints")
-        self._stream(_as_reference(setpoints), float(duration_s))
+        self._stream(as_reference(setpoints), float(duration_s))
 
     def hold(self, duration_s: float, roll_rad: float | None = None, pitch_rad: float | None = None,
              yaw_rad: float | None = None) -> None:

@@ -25,10 +25,10 @@ from logio.errors import LogNotFoundError, TlogFormatError
 from logio.reader import iter_messages
 from protocol.link import GCS_SYSID
 from protocol.logschema import RAW_RX_TOPIC, RAW_TX_TOPIC
+from protocol.signing import SIGNATURE_BYTES
 
 _TS = struct.Struct(">Q")
 _V1, _V2 = 0xFE, 0xFD
-_SIGNATURE_LEN = 13
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ def frame_length(header: bytes) -> int:
     (+13 when signed), v1 is 8 + payload. Raises TlogFormatError for a bad start byte."""
     magic = header[0]
     if magic == _V2:
-        return 12 + header[1] + (_SIGNATURE_LEN if header[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        return 12 + header[1] + (SIGNATURE_BYTES if header[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
     if magic == _V1:
         return 8 + header[1]
     raise TlogFormatError(f"byte 0x{magic:02x} where a MAVLink frame should start")

@@ -1,7 +1,7 @@
 """Recovery of a log whose writer was killed (``gcs recover LOG.mcap``): rebuild a valid,
 indexed ``LOG.recovered.mcap`` (docs/architecture.md, "The logs").
 
-Built on the reader's record scanning (logio.reader.scan_records): every whole record
+Built on the reader's record scanning (logio.records.scan_records): every whole record
 is kept (schemas, channels, messages, metadata, attachments), in order, with the
 input's chunk boundaries, written through logio.writer.McapWriter; the scan stops at the
 first cut-off or damaged record (the tail). Both writers seal a chunk at least every
@@ -22,16 +22,8 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Header, McapRecord, Message, Metadata, Schema
 
 from logio.errors import LogError, TruncatedLogError
-from logio.reader import (
-    DAMAGE_ERRORS,
-    MCAP_MAGIC,
-    RawRecord,
-    check_mcap_file,
-    chunk_records,
-    open_log,
-    parse_record,
-    scan_records,
-)
+from logio.reader import check_mcap_file, open_log
+from logio.records import DAMAGE_ERRORS, MCAP_MAGIC, RawRecord, chunk_records, parse_record, scan_records
 from logio.writer import McapWriter
 
 logger = logging.getLogger(__name__)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import datetime as dt
 import functools
 import logging
+import os
 import struct
 import threading
 import time
@@ -92,6 +93,23 @@ def default_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime,
         path = folder / f"{prefix}-{stamp}-{n}.mcap"
         n += 1
     return path
+
+
+def claim_log_path(folder: str | Path, prefix: str, now_utc: dt.datetime) -> Path:
+    """default_log_path, the file created empty at once (O_EXCL): processes starting in the same
+    second (embedded SITLs flying side by side) each get their own name. A folder where nothing can
+    be created: the path unclaimed, for the log's own open to report."""
+    taken: set[Path] = set()
+    while True:
+        path = default_log_path(folder, prefix, now_utc, taken)
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            taken.add(path)
+            continue
+        except OSError:
+            pass  # the log's own open says what is wrong
+        return path
 
 
 def json_default(obj: Any) -> Any:
@@ -318,6 +336,32 @@ class McapWriter:
         idx.append(len(buf))
         buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
+
+    def add_pair(self, cid_a: int, data_a: bytes, cid_b: int, data_b: bytes, log_time: int) -> None:
+        """Two messages of one log_time (= publish_time, sequence 0) on two other channels: the
+        same bytes as add(cid_a, ...) then add(cid_b, ...), one call (the onboard log's tick)."""
+        buf = self._buf
+        if not buf or cid_a == cid_b or log_time // self._span != self._key or log_time < self._start \
+                or len(buf) + MESSAGE_RECORD_OVERHEAD + len(data_a) >= self._chunk_bytes:
+            self.add(cid_a, log_time, log_time, data_a)
+            self.add(cid_b, log_time, log_time, data_b)
+            return
+        if log_time > self._end:
+            self._end = log_time
+        index = self._index
+        at = len(buf)
+        idx = index.get(cid_a)
+        if idx is None:
+            idx = index[cid_a] = []
+        idx += (log_time, at)
+        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data_a), cid_a, 0, log_time, log_time)
+        buf += data_a
+        idx = index.get(cid_b)
+        if idx is None:
+            idx = index[cid_b] = []
+        idx += (log_time, len(buf))
+        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data_b), cid_b, 0, log_time, log_time)
+        buf += data_b
 
     @property
     def chunk_bytes_open(self) -> int:

@@ -68,8 +68,8 @@ RDCDRC = ControllerSpec(
     params=(  # paper eqs. 18-19, 24, 28-32
         param("RD_K1", 3.0, 0.0, 100.0, "1/s", "RDCDRC outer-loop gain k1", "rdcdrc", min_exclusive=True),
         param("RD_K2", 2.5, 0.0, 500.0, "1/s", "RDCDRC inner-loop gain k2", "rdcdrc", min_exclusive=True),
-        param("RD_K3", 2.0, 0.0, 100.0, "rad/s^2", "RDCDRC constant switching gain k3", "rdcdrc",
-              min_exclusive=True),
+        param("RD_K3", 2.0, 0.0, 100.0, "rad/s^2", "RDCDRC constant switching gain k3 (0: the k3 sign term off)",
+              "rdcdrc"),
         param("RD_DELTA", 0.3, 0.0, 10.0, "rad/s", "RDCDRC boundary layer delta of sat()", "rdcdrc",
               min_exclusive=True),
         param("RD_KW", 10.0, 0.0, 1000.0, "rad/s", "RDCDRC DRC gain k_w (low-pass cut-off)", "rdcdrc",
@@ -77,6 +77,8 @@ RDCDRC = ControllerSpec(
         param("RD_ZETA", 50.0, 0.0, 1000.0, "rad/s",
               "RDCDRC observer bandwidth zeta (alpha1 = 2 zeta, alpha2 = zeta^2)", "rdcdrc", min_exclusive=True),
         param("RD_D", -0.1, -1.0, 0.0, "", "RDCDRC observer exponent parameter d", "rdcdrc"),
+        param("RD_KA", 1.0, 0.0, 10.0, "",
+              "RDCDRC variable-gain scale: a = RD_KA |fv_hat| (1: the paper's law, 0: the term off)", "rdcdrc"),
     ),
     description="robust dual-channel disturbance rejection (the paper's law)",
 )

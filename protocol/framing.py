@@ -28,6 +28,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
+from protocol.signing import IFLAG_SIGNED, SIGNATURE_BYTES
+
 __all__ = ["Frame", "ParsedBytes", "has_nonfinite", "parse_bytes", "MAX_FRAME_BYTES"]
 
 STX_V2 = 0xFD
@@ -35,8 +37,6 @@ STX_V1 = 0xFE
 HEADER_V2 = 10
 HEADER_V1 = 6
 CRC_BYTES = 2
-SIGNATURE_BYTES = 13
-IFLAG_SIGNED = 0x01
 #: the longest MAVLink 2 frame: header, 255 payload bytes, CRC, signature
 MAX_FRAME_BYTES = HEADER_V2 + 255 + CRC_BYTES + SIGNATURE_BYTES
 

@@ -43,11 +43,10 @@ from pymavlink.dialects.v20 import common as mav
 from protocol import telemetry as tm
 from protocol.link import GCS_COMPID, GCS_SYSID, SETPOINT_PERIOD_NS, TELEMETRY_PERIOD_NS, VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.link_profiles import link_profile
+from protocol.signing import SIGNATURE_BYTES
 
 #: bits a byte costs on the UART (start, 8 data bits, stop)
 BITS_PER_BYTE = 10
-#: bytes a MAVLink 2 signature adds to a frame
-SIGNATURE_BYTES = 13
 SETPOINT_RATE_HZ = 1e9 / SETPOINT_PERIOD_NS
 BUNDLE_RATE_HZ = 1e9 / TELEMETRY_PERIOD_NS
 #: a monotonic clock in ns with every byte non-zero (TIMESYNC's ts1/tc1 as long as they get)

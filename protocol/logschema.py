@@ -86,6 +86,21 @@ METADATA_NAME = "rdcdrc"  #: name of the metadata record(s); later records overr
 MAX_CHUNK_SPAN_NS = 1_000_000_000  #: a chunk holds at most this much log time (docs/architecture.md, "The logs")
 MAVLINK_SCHEMA_PREFIX = "mavlink.common."  #: schema name of a decoded channel: prefix + message name
 
+# --- the onboard log's rate (`--log-rate`, docs/architecture.md, "The logs") ---
+ONBOARD_TICK_HZ = 1000  #: the vehicle's tick rate: a lossless onboard log keeps every tick
+#: the rates `--log-rate` takes: those dividing the tick rate (every Nth tick kept)
+LOG_RATES_HZ = tuple(hz for hz in range(ONBOARD_TICK_HZ, 0, -1) if ONBOARD_TICK_HZ % hz == 0)
+#: metadata key of a decimated onboard log's rate (Hz, as a string); absent: every tick (1000)
+LOG_RATE_KEY = "log_rate_hz"
+
+
+def log_rate_error(log_rate_hz: object) -> str | None:
+    """Why log_rate_hz is not an onboard log rate (one line naming the valid ones), or None."""
+    if type(log_rate_hz) is int and log_rate_hz in LOG_RATES_HZ:
+        return None
+    return (f"{log_rate_hz!r} Hz is not an onboard log rate: it must divide {ONBOARD_TICK_HZ} "
+            f"(every Nth tick is kept); valid: {', '.join(str(hz) for hz in LOG_RATES_HZ)}")
+
 
 def metadata_strings(metadata: Mapping[str, Any]) -> dict[str, str]:
     """MCAP metadata wants str -> str: strings stay, anything else becomes compact JSON

@@ -16,15 +16,32 @@ per message type from the generated class's own tables:
   from a frame's bytes, with no message object: the GCS recorder's JSON path.
 - `pack_into(msg, mav)`: what `msg.pack(mav)` does for an unsigned MAVLink 2 sender (the
   same bytes, sequence number and message state), with the payload from the class's
-  tables instead of its generated `pack`; `FastMAVLink.send` (and `send(mav, msg)` for
-  any pymavlink MAVLink) is pymavlink's `send` packing with it.
+  tables instead of its generated `pack`.
+- `pack_next(msg, mav)`: `pack_into` with the sender's sequence number moved on, as
+  pymavlink's `MAVLink.send` moves it: the frame of a sender that moves its bytes itself
+  (the SITL's endpoint, a lockstep plan). `send(mav, msg)` (and `FastMAVLink.send`) is
+  pymavlink's `MAVLink.send` packing with `pack_into`, for any pymavlink MAVLink (a
+  connection's own: the GCS's link).
 
-It reads the generated classes' tables (`unpacker`, `lengths`, `orders`, `array_lengths`,
-`crc_extra`, the `_<name>_raw` of char fields) and sets a message's `_header`, `_payload`,
-`_msgbuf`, `_crc` as pymavlink's pack and decode do: pyproject.toml pins pymavlink to the
-minor versions tested, and tests/test_mavfast.py fails when any of those moves.
+One send path: every frame this project sends is packed by pymavlink's own `pack`/`send` or
+by `pack_next` here, and this is the only module that touches pymavlink beyond its public
+API (tests/test_architecture.py fails on a private attribute written anywhere else). What
+it relies on, exactly:
 
-tests/test_mavfast.py checks all three against pymavlink for every message of the dialect.
+- read, on the generated message classes: `unpacker`, `lengths`, `orders`,
+  `ordered_fieldnames`, `array_lengths`, `fieldnames`, `fieldtypes`, `crc_extra`, `id`,
+  and on a message the `_<name>_raw` bytes of its char fields;
+- written, on a message, as pymavlink's pack and decode write them: `_header`, `_payload`,
+  `_msgbuf`, `_crc` (pack and decode) and `_signed` (decode);
+- on a sender (public attributes, as pymavlink's `MAVLink.send` uses them): `seq`,
+  `srcSystem`, `srcComponent`, `file`, `total_packets_sent`, `total_bytes_sent`,
+  `send_callback*`, and `signing.sign_outgoing`, `signing.secret_key`, `signing.sig_count`;
+- `MAVLINK_IGNORE_CRC` and `MAVLink_header` of the dialect module.
+
+pyproject.toml pins pymavlink to the minor versions tested, and tests/test_mavfast.py fails
+when any of those moves.
+
+tests/test_mavfast.py checks all of it against pymavlink for every message of the dialect.
 """
 
 from __future__ import annotations
@@ -36,14 +53,13 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
-__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "message_plan", "pack_into", "send"]
+from protocol.framing import HEADER_V2, STX_V2
+from protocol.signing import IFLAG_SIGNED, SIGNATURE_BYTES
 
-_STX_V2 = 0xFD
-_HEADER = 10
-_SIG = 13
-_IFLAG_SIGNED = 0x01
+__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "message_plan", "pack_into", "pack_next", "send"]
+
 _CRC = struct.Struct("<H")
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_HEADER_V2_STRUCT = struct.Struct("<BBBBBBBHB")
 
 try:  # the CRC pymavlink itself uses when fastcrc is installed (it is a pymavlink dependency here)
     from fastcrc import crc16 as _fastcrc16
@@ -176,14 +192,14 @@ def _plan_of_frame(frame: bytes | bytearray) -> tuple[MessagePlan, int, int] | N
     """(plan, payload length, signature length) of a well-formed MAVLink 2 frame of a known
     message (its length as the header says; the CRC is not checked), else None."""
     n = len(frame)
-    if n < _HEADER + 2 or frame[0] != _STX_V2:
+    if n < HEADER_V2 + 2 or frame[0] != STX_V2:
         return None
     flags = frame[2]
-    if flags & ~_IFLAG_SIGNED & 0xFF:
+    if flags & ~IFLAG_SIGNED & 0xFF:
         return None
     mlen = frame[1]
-    sig = _SIG if flags & _IFLAG_SIGNED else 0
-    if mlen != n - (_HEADER + 2 + sig):
+    sig = SIGNATURE_BYTES if flags & IFLAG_SIGNED else 0
+    if mlen != n - (HEADER_V2 + 2 + sig):
         return None
     plan = message_plan(frame[7] | (frame[8] << 8) | (frame[9] << 16))
     if plan is None:
@@ -192,14 +208,14 @@ def _plan_of_frame(frame: bytes | bytearray) -> tuple[MessagePlan, int, int] | N
 
 
 def _crc_ok(frame: bytes | bytearray, mlen: int, plan: MessagePlan) -> bool:
-    end = _HEADER + mlen
+    end = HEADER_V2 + mlen
     if _mcrf4xx is None or mav.MAVLINK_IGNORE_CRC:
         return _mcrf4xx is not None
     return _mcrf4xx(bytes(frame[1:end]) + plan.crc_extra, 0xFFFF) == (frame[end] | (frame[end + 1] << 8))
 
 
 def _padded(frame: bytes | bytearray, mlen: int, size: int) -> bytes:
-    payload = bytes(frame[_HEADER:_HEADER + mlen])
+    payload = bytes(frame[HEADER_V2:HEADER_V2 + mlen])
     if mlen < size:
         return payload + bytes(size - mlen)
     return payload[:size]
@@ -248,7 +264,7 @@ class FastMAVLink(mav.MAVLink):  # type: ignore[misc]  # pymavlink has no type i
         plan, mlen, sig = found
         if not _crc_ok(msgbuf, mlen, plan):
             return super().decode(msgbuf)  # raises pymavlink's own "invalid MAVLink CRC"
-        end = _HEADER + mlen
+        end = HEADER_V2 + mlen
         crc = msgbuf[end] | (msgbuf[end + 1] << 8)
         try:
             m = plan.cls(*plan.values(_padded(msgbuf, mlen, plan.size)))
@@ -266,7 +282,8 @@ class FastMAVLink(mav.MAVLink):  # type: ignore[misc]  # pymavlink has no type i
 
 def send(sender: Any, msg: mav.MAVLink_message, force_mavlink1: bool = False) -> None:
     """`sender.send(msg)` as pymavlink's `MAVLink.send` does it, for any pymavlink MAVLink (a
-    pymavlink connection's `mav` too), packed by `pack_into`: the same bytes and state."""
+    pymavlink connection's `mav` too), packed by `pack_into`: the same bytes and state (the
+    sequence number moves on once the frame is written, as in pymavlink)."""
     if force_mavlink1:
         mav.MAVLink.send(sender, msg, force_mavlink1=True)
         return
@@ -278,6 +295,14 @@ def send(sender: Any, msg: mav.MAVLink_message, force_mavlink1: bool = False) ->
     if (sender.send_callback is not None and sender.send_callback_args is not None
             and sender.send_callback_kwargs is not None):
         sender.send_callback(msg, *sender.send_callback_args, **sender.send_callback_kwargs)
+
+
+def pack_next(msg: mav.MAVLink_message, sender: Any) -> bytes:
+    """One frame with the sender's sequence number, which then moves on (as pymavlink's
+    `MAVLink.send` moves it): `pack_into`, or pymavlink's pack for a signing sender."""
+    buf = pack_into(msg, sender)
+    sender.seq = (sender.seq + 1) % 256
+    return buf
 
 
 def pack_into(msg: mav.MAVLink_message, sender: mav.MAVLink) -> bytes:
@@ -302,7 +327,7 @@ def pack_into(msg: mav.MAVLink_message, sender: mav.MAVLink) -> bytes:
         plen -= 1
     payload = payload[:plen]
     mid = plan.msgid
-    head = _HEADER_V2.pack(_STX_V2, plen, 0, 0, sender.seq, sender.srcSystem, sender.srcComponent, mid & 0xFFFF,
+    head = _HEADER_V2_STRUCT.pack(STX_V2, plen, 0, 0, sender.seq, sender.srcSystem, sender.srcComponent, mid & 0xFFFF,
                            mid >> 16)
     body = head + payload
     crc = _mcrf4xx(body[1:] + plan.crc_extra, 0xFFFF)

@@ -138,7 +138,8 @@ def _core_tail() -> tuple[ParamSpec, ...]:
         _p("SIM_THRUST_ACC", 11.0, 0.0, 40.0, "m/s^2", "Total thrust per unit mass used by the offline runner", "sim"),
         _p("SIM_OMEGA_MIN", 150.0, 0.0, 5000.0, "rad/s", "Rotor speed lower limit (idle)", "sim"),
         _p("SIM_OMEGA_MAX", 1900.0, 10.0, 10000.0, "rad/s", "Rotor speed upper limit", "sim"),
-        _p("SIM_MOTOR_TAU", 0.030, 0.0, 1.0, "s", "Rotor speed first-order lag", "sim"),
+        _p("SIM_MOTOR_TAU", 0.030, 0.0, 1.0, "s",
+           "Rotor speed first-order lag (spin-up); 30 ms is an assumption, the paper gives none", "sim"),
         _p("SIM_COM_X", 0.002, -0.1, 0.1, "m", "Rig: centre of mass x from the pivot (body FRD)", "sim"),
         _p("SIM_COM_Y", -0.003, -0.1, 0.1, "m", "Rig: centre of mass y from the pivot (body FRD)", "sim"),
         _p("SIM_COM_Z", 0.004, -0.1, 0.1, "m", "Rig: centre of mass z from the pivot (body FRD)", "sim"),
@@ -167,6 +168,18 @@ def _core_tail() -> tuple[ParamSpec, ...]:
         _p("SIM_EFF_M2", 1.0, 0.0, 1.0, "", "Motor 2 efficiency: share of the commanded omega^2 delivered", "sim"),
         _p("SIM_EFF_M3", 1.0, 0.0, 1.0, "", "Motor 3 efficiency: share of the commanded omega^2 delivered", "sim"),
         _p("SIM_EFF_M4", 1.0, 0.0, 1.0, "", "Motor 4 efficiency: share of the commanded omega^2 delivered", "sim"),
+        # A rig's imperfections (docs/plant.md): defaults reproduce the plant without them exactly
+        _p("SIM_ESC_DELAY", 0, 0, 200, "ticks", "ESC and compute delay of the rotor commands (whole 1 ms ticks)", "sim",
+           is_int=True),
+        _p("SIM_ESC_STEPS", 0, 0, 65535, "", "ESC command levels over [OMEGA_MIN, OMEGA_MAX] (0 = continuous)", "sim",
+           is_int=True),
+        _p("SIM_MOTOR_SLEW", 0.0, 0.0, 1e7, "rad/s^2", "Rotor speed slew-rate limit (0 = none)", "sim"),
+        _p("SIM_MOTOR_TAU_DN", 0.0, 0.0, 1.0, "s", "Rotor spin-down time constant (0 = SIM_MOTOR_TAU)", "sim"),
+        _p("SIM_GYRO_QUANT", 0.0, 0.0, 0.1, "rad/s", "Gyro quantisation step, one LSB (0 = none)", "sim"),
+        _p("SIM_GYRO_LPF", 0.0, 0.0, 450.0, "Hz", "Gyro 2nd-order Butterworth low-pass cutoff (0 = none)", "sim"),
+        _p("SIM_VIB_GYRO", 0.0, 0.0, 1.0, "rad/s", "Gyro vibration per rotor at its rotation frequency", "sim"),
+        _p("SIM_CF_GAIN", 0.0, 0.0, 100.0, "1/s",
+           "Complementary-filter attitude estimate's gain (0 = truth plus noise)", "sim"),
         # Failure injection (MAV_CMD_INJECT_FAILURE)
         _p("SYS_FAILURE_EN", 0, 0, 1, "", "1 = accept MAV_CMD_INJECT_FAILURE (0 = denied)", "failure", is_int=True),
         # Link emulation in the SITL's endpoint (docs/link.md)

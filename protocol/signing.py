@@ -1,10 +1,16 @@
-"""MAVLink 2 signing keys, derived the same way on both sides (and as MAVProxy does). Pure."""
+"""MAVLink 2 signing, one place for both sides: the keys (derived as MAVProxy does), the frame's
+signing constants, and the check of incoming signatures (the SITL's endpoint and the GCS's link
+both use `SignatureChecker`). Pure."""
 
 from __future__ import annotations
 
 import hashlib
 
 SIGNING_KEY_BYTES = 32
+#: MAVLink 2 incompatibility flag of a signed frame
+IFLAG_SIGNED = 0x01
+#: bytes a signature adds to a MAVLink 2 frame: link id (1), timestamp (6), digest (6)
+SIGNATURE_BYTES = 13
 
 
 class SigningKeyError(ValueError):
@@ -36,7 +42,7 @@ SIGNING_EPOCH_UNIX_S = 1_420_070_400
 #: a new signed stream may start at most this far (10 us units) behind our timestamp: one minute
 SIGNING_NEW_STREAM_WINDOW = 6_000_000
 #: bytes of a MAVLink 2 frame around its payload: header (10), CRC (2), signature (13)
-_MIN_SIGNED_FRAME = 10 + 2 + 13
+_MIN_SIGNED_FRAME = 10 + 2 + SIGNATURE_BYTES
 
 
 def signing_timestamp_now(unix_s: float) -> int:

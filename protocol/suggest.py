@@ -1,9 +1,10 @@
-"""Did-you-mean for names people type (options, parameters): the closest known names. Pure."""
+"""Did-you-mean for names people type (options, parameters): the closest known names, and the scan of a
+command line for an unknown option that `gcs` and `sitl` share. Pure."""
 
 from __future__ import annotations
 
 import difflib
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable, Mapping, Sequence
 
 _CUTOFF = 0.6  #: difflib.get_close_matches' own
 
@@ -31,3 +32,31 @@ def did_you_mean(word: str, known: Iterable[str], n: int = 3) -> str:
         return ""
     shown = close[0] if len(close) == 1 else f"{', '.join(close[:-1])} or {close[-1]}"
     return f"did you mean {shown}?"
+
+
+def unknown_option(words: Sequence[str], takes_value: Mapping[str, bool],
+                   suggest_from: Sequence[Iterable[str]], skip: Collection[str] = ()) -> tuple[str, str] | None:
+    """The first `--flag` of a command line that is no known option, with its did-you-mean hint ('' when
+    nothing is close): (flag, hint), or None when every one is known. Options anywhere
+    (docs/architecture.md, CLI): read before argparse, which would say something else first.
+
+    `takes_value` maps every known flag to whether it takes a value (the next word, unless given as
+    `--flag=VALUE`: skipped, whatever it looks like); words after `--` are not read; flags in `skip`
+    are passed over. The hint is the first close name found in `suggest_from`, list by list."""
+    i = 0
+    while i < len(words):
+        word = words[i]
+        i += 1
+        if word == "--":
+            return None
+        if not word.startswith("--"):
+            continue
+        flag, eq, _ = word.partition("=")
+        if flag in skip:
+            continue
+        if flag not in takes_value:
+            hint = next((h for names in suggest_from if (h := did_you_mean(flag, names, n=1))), "")
+            return flag, hint
+        if takes_value[flag] and not eq:
+            i += 1
+    return None

@@ -22,7 +22,7 @@ EXTRA_MODULES: dict[str, tuple[str, ...]] = {
 #: the commands that need an extra whole, checked before they start (so none stops half-way)
 COMMAND_EXTRAS: dict[str, str] = {
     "sitl campaign": "studies", "sitl tune": "studies", "sitl margins": "studies", "sitl edge": "studies",
-    "sitl study": "studies",
+    "sitl study": "studies", "sitl rejection": "studies",
 }
 
 

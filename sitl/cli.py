@@ -145,7 +145,7 @@ def _run_sim(args: argparse.Namespace) -> int:
             taken.append(log_path)
         jobs.append(SimJob(scenario, ctrl, params, log_path,
                            {"scenario": scenario.name, "controller": ctrl, "mode": "offline",
-                            "baselines": args.baselines, "params": params.as_dict()}))
+                            "baselines": args.baselines, "params": params.as_dict()}, args.log_rate))
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     runs = {}
     flown = fly_jobs(jobs, workers)
@@ -229,6 +229,12 @@ def _edge_cli() -> Any:
     return edge
 
 
+def _rejection_cli() -> Any:
+    from sitl.studies import rejection
+
+    return rejection
+
+
 def _study_cli() -> Any:
     from sitl.studies import study
 
@@ -247,6 +253,9 @@ COMMANDS: dict[str, Command] = {
                        "(docs/margins.md)", _margins_cli().add_arguments, lambda args: _margins_cli().run(args)),
     "edge": Command("edge", "where a parameter's stable range ends, by bisection over offline flights "
                     "(docs/margins.md)", _edge_cli().add_arguments, lambda args: _edge_cli().run(args)),
+    "rejection": Command("rejection", "sensitivity |S(jw)| to torque disturbances and a gyro-noise sweep "
+                         "(docs/margins.md)", _rejection_cli().add_arguments,
+                         lambda args: _rejection_cli().run(args)),
     "study": Command("study", "run a study file's campaigns, margins and edges into one report.html "
                      "(docs/study.md)", _study_cli().add_arguments, lambda args: _study_cli().run(args)),
 }
@@ -310,7 +319,7 @@ def _refuse_foreign(command: str, leftovers: list[str]) -> None:
 def _refuse_unknown_option(command: str, words: Sequence[str]) -> None:
     """UsageError for a `--word` that is an option of no sitl command, with the closest one (`--scenaro`:
     did you mean --scenario?), before argparse says something else (a required option missing)."""
-    from protocol.suggest import did_you_mean
+    from protocol.suggest import unknown_option
 
     mine = "sitl " + command if command else "sitl"
     known: dict[str, argparse.Action] = {}
@@ -318,24 +327,11 @@ def _refuse_unknown_option(command: str, words: Sequence[str]) -> None:
         for option, act in _option_strings(build_parser(name)[1]).items():
             known.setdefault(option, act)
     own = [*_option_strings(build_parser(command)[1]), "--help"]
-    i = 0
-    while i < len(words):
-        word = words[i]
-        i += 1
-        if word == "--":
-            return
-        if not word.startswith("--"):
-            continue
-        flag, eq, _ = word.partition("=")
-        if flag == "--help":
-            continue
-        action = known.get(flag)
-        if action is None:
-            hint = did_you_mean(flag, own, n=1) or did_you_mean(flag, known, n=1)
-            raise UsageError(f"{mine}: error: unknown option {flag}"
-                             + (f": {hint}" if hint else f" (see {mine} --help)"))
-        if action.nargs != 0 and not eq:
-            i += 1  # its value, whatever it looks like
+    found = unknown_option(words, {flag: act.nargs != 0 for flag, act in known.items()}, (own, known),
+                           skip=("--help",))
+    if found is not None:
+        flag, hint = found
+        raise UsageError(f"{mine}: error: unknown option {flag}" + (f": {hint}" if hint else f" (see {mine} --help)"))
 
 
 def parse_args(argv: Sequence[str]) -> tuple[Command, argparse.Namespace]:

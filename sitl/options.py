@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT
 from protocol.link_profiles import PROFILE_NAMES
+from protocol.logschema import ONBOARD_TICK_HZ, log_rate_error
 from protocol.params import PRESET_NAMES, ParamError, ParamStore, param_specs, preset_index
 from protocol.presets import option_values
 from protocol.suggest import did_you_mean
@@ -54,6 +55,18 @@ def build_params(baselines: str, assignments: Sequence[str], seed: int | None,
     return store
 
 
+def log_rate_hz(text: str) -> int:
+    """--log-rate's value: a rate (Hz) dividing the 1 kHz tick; ArgumentTypeError naming the valid ones."""
+    try:
+        hz: int | str = int(text)
+    except ValueError:
+        hz = text
+    why = log_rate_error(hz)
+    if why is not None:
+        raise argparse.ArgumentTypeError(why)
+    return int(hz)
+
+
 def params_from_args(args: argparse.Namespace) -> ParamStore:
     """build_params from the common options of a parsed sitl command line."""
     return build_params(args.baselines, args.param, args.seed, args.preset_file, args.link)
@@ -76,6 +89,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
         g.add_argument("--no-log", action="store_true",
                        help="do not write the onboard log (every 1 kHz tick: about 20 MB a 60 s flight; "
                             "sitl sim prints what its logs took)"),
+        g.add_argument("--log-rate", type=log_rate_hz, default=ONBOARD_TICK_HZ, metavar="HZ",
+                       help=f"ticks per second the onboard log keeps of /fc/control and /fc/truth: a divisor of "
+                            f"{ONBOARD_TICK_HZ} (default {ONBOARD_TICK_HZ}: every tick; 100: about 140 MB an hour "
+                            "of real-time flight instead of 1.4 GB)"),
     ]
 
 

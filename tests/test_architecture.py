@@ -127,7 +127,7 @@ def test_front_ends_do_not_import_each_other(front, others):
 
 
 def test_only_the_entry_point_imports_the_cli():
-    bad = [v for v in _violations("gcs", ("gcs.cli",)) if not v.startswith(("gcs/cli.py", "gcs/__main__.py"))]
+    bad = [v for v in _violations("gcs", ("gcs.cli",)) if not v.startswith(("gcs/cli/", "gcs/__main__.py"))]
     assert bad == []
 
 

@@ -12,11 +12,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from waits import wait_until
 
 from protocol.results import AxisValues, FlightMetrics
 from sitl.studies.campaign.spec import CampaignSpecError, RunSpec, expand_runs, parse_spec, sampled_points
@@ -356,11 +356,8 @@ def test_ctrl_c_keeps_the_finished_rows_and_says_partial(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sitl", "campaign", "c.toml", "--out", "out", "--workers", "1"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     csv_path = tmp_path / "out" / "runs.csv"
-    deadline = time.monotonic() + 90  # only a hang fails this
-    while time.monotonic() < deadline:
-        if csv_path.exists() and csv_path.read_text().count("\n") >= 3:
-            break
-        time.sleep(0.1)
+    # only a hang fails this (were the rows late, the partial count below would say so)
+    wait_until(lambda: csv_path.exists() and csv_path.read_text().count("\n") >= 3, 90, poll_s=0.1)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=90)
     assert proc.returncode == 130, err

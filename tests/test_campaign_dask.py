@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from waits import wait_for
 
 DASK = Path(sys.executable).parent / "dask"
 SHORT = ('name = "short"\nduration_s = 2.0\n[[setpoint]]\naxis = "pitch"\nkind = "step"\nstart_s = 0.5\n'
@@ -52,12 +52,15 @@ def cluster(tmp_path_factory) -> Iterator[str]:
             [str(DASK), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
              "--scheduler-file", str(sched_file)], cwd=d, stdout=subprocess.DEVNULL,
             stderr=logs[0]))
-        deadline = time.monotonic() + 60  # only a hang fails this
-        while not sched_file.exists() and time.monotonic() < deadline:
+        def written() -> str | None:
+            """The scheduler's address once its file reads as whole JSON (None before)."""
             assert procs[0].poll() is None, (d / "scheduler.log").read_text()
-            time.sleep(0.2)
-        time.sleep(0.2)  # the file is written whole, but give it a moment
-        address = json.loads(sched_file.read_text())["address"]
+            try:
+                return str(json.loads(sched_file.read_text())["address"])
+            except (FileNotFoundError, ValueError, KeyError):
+                return None
+
+        address = wait_for("the scheduler file", written, 60, poll_s=0.2)  # only a hang fails this
         procs.append(subprocess.Popen(
             [str(DASK), "worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
              "--host", "127.0.0.1"], cwd=d, stdout=subprocess.DEVNULL, stderr=logs[1]))

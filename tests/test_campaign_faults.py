@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from waits import wait_until
 
 # a gust (which the batch stepper does not model) keeps every run on the one-run-at-a-time path, so
 # runs are in the air when a signal comes (docs/batch.md, "What it models, what falls back")
@@ -59,11 +60,8 @@ def _rows_in(path: Path) -> int:
 
 
 def _wait_for(cond: Callable[[], bool], what: str) -> None:
-    deadline = time.monotonic() + WAIT_S
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+    if not wait_until(cond, WAIT_S, poll_s=0.05):
+        raise AssertionError(f"timed out waiting for {what}")
 
 
 def _children(pid: int) -> list[int]:
@@ -218,7 +216,7 @@ def test_ctrl_c_twice_stops_at_once_without_a_traceback_or_a_worker_left(tmp_pat
 def test_ctrl_c_at_the_start_is_one_line_without_a_traceback(tmp_path: Path, after_s: float) -> None:
     d = _setup(tmp_path)
     proc = _start(d, "early")
-    time.sleep(after_s)  # when the signal comes; nothing asserted on time
+    time.sleep(after_s)  # sleep-ok: when the signal comes is the parameter; nothing asserted on time
     os.killpg(proc.pid, signal.SIGINT)
     code = _finish(proc)
     err = _stderr(d, "early")

@@ -62,6 +62,7 @@ def test_a_study_command_without_its_extra_says_which_to_install(tmp_path, comma
             "margins": ["--controller", "pid", "--json"],
             "edge": ["--controller", "pid", "--param", "SIM_MOTOR_TAU", "--from", "0.02", "--to", "0.2", "--json"],
             "study": [str(spec), "--out", str(tmp_path / "out")],
+            "rejection": ["--controller", "pid", "--json"],
             }[words[0]]
     for module in EXTRA_MODULES["studies"]:  # whichever of its modules is missing
         out = _run((module,), "sitl", *words, *args, cwd=tmp_path)

@@ -203,7 +203,7 @@ def test_sitl_stalled_for_3_s_is_flagged_and_its_window_noted(fly) -> None:
     sitl = f.sitl_pid()
     os.kill(sitl, signal.SIGSTOP)
     try:
-        time.sleep(3.0)  # the stall itself (what is tested is how the flight reports it)
+        time.sleep(3.0)  # sleep-ok: the stall itself (what is tested is how the flight reports it)
     finally:
         os.kill(sitl, signal.SIGCONT)
     rc, doc, err = f.finish()

@@ -5,12 +5,12 @@ Recordings are read back with logio. No wall-clock assertions: counts and queues
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import socket
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -106,7 +106,8 @@ class _FlyRun:
                 if self.b is None and len(self.a.messages_on("/mavlink/rx/ATTITUDE")) >= 200:
                     self.a_topics_when_b_came = set(self.a.topics())
                     self.b = FoxgloveClient(url)
-                time.sleep(0.02)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(0.02)  # the flight's end, or 20 ms on to subscribe to what appeared since
             self.returncode = proc.wait(60)
             drain.join(10)
             self.stdout = proc.stdout.read() if proc.stdout else ""
@@ -158,11 +159,24 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
     # machine): what was served within the recording's span
     first_ns = min(log_time for _topic, log_time in by_key)
     last_ns = max(log_time for _topic, log_time in by_key)
+    last_on: dict[str, int] = {}  # each topic's last log time in the recording
+    for topic, log_time in by_key:
+        last_on[topic] = max(log_time, last_on.get(topic, log_time))
     within = [m for m in live if m.topic != EVENTS_TOPIC and first_ns <= m.log_time_ns <= last_ns]
     missing = [m for m in within if m.payload not in by_key.get((m.topic, m.log_time_ns), [])]
-    assert len(within) > 20_000 and missing == []
-    # every ATTITUDE frame after A subscribed (the flight's 909, 60 s at 66 ms)
-    att = [m for m in a.messages_on("/mavlink/rx/ATTITUDE") if m.log_time_ns <= last_ns]
+    # What raced: the recording stops while the link's threads still run. A thread stamps a frame's
+    # log time, then records it: a frame stamped just before the stop reaches the recorder just after
+    # (dropped) yet is served, while another thread's later frame was recorded. One thread sends or
+    # receives each decoded topic, so such a frame comes after its own topic's last recorded one (its
+    # raw twin has the same direction and log time); any other frame missing is a real mismatch.
+    raw = (RAW_RX_TOPIC, RAW_TX_TOPIC)
+    in_flight = [m for m in missing if m.topic not in raw and m.log_time_ns > last_on.get(m.topic, -1)]
+    twins = {(m.topic.split("/")[2], m.log_time_ns) for m in in_flight}  # ("rx" | "tx", log time)
+    unexplained = [m for m in missing if m not in in_flight
+                   and not (m.topic in raw and (m.topic.split("/")[3], m.log_time_ns) in twins)]
+    assert len(within) > 20_000 and unexplained == [] and len(in_flight) <= 4, (unexplained[:5], in_flight)
+    # every ATTITUDE frame after A subscribed (the flight's 909, 60 s at 66 ms), up to the recording's last
+    att = [m for m in a.messages_on("/mavlink/rx/ATTITUDE") if m.log_time_ns <= last_on["/mavlink/rx/ATTITUDE"]]
     rec_att = [(lt, p) for _, lt, _, p in iter_messages(fly_run.rec, "/mavlink/rx/ATTITUDE")]
     first = att[0].log_time_ns
     assert [m.log_time_ns for m in att] == [lt for lt, _ in rec_att if lt >= first]
@@ -175,7 +189,7 @@ def test_fly_messages_received_live_are_the_recordings_bytes(fly_run):
         assert all(math.isclose(got[k], want[k], rel_tol=0, abs_tol=0) for k in ("roll", "pitch", "yaw"))
     # and every frame of the busy channels from the first one A got on each
     for topic in ("/mavlink/tx/SET_ATTITUDE_TARGET", "/mavlink/rx/DEBUG_VECT", "/mavlink/rx/ATTITUDE_TARGET"):
-        got = sorted(m.log_time_ns for m in a.messages_on(topic) if m.log_time_ns <= last_ns)
+        got = sorted(m.log_time_ns for m in a.messages_on(topic) if m.log_time_ns <= last_on[topic])
         want = sorted(lt for _, lt, _, _ in iter_messages(fly_run.rec, topic) if lt >= got[0])
         assert got == want, topic
     assert len(a.messages_on("/mavlink/tx/SET_ATTITUDE_TARGET")) > 11_000  # of the flight's 12,000
@@ -394,8 +408,10 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         assert wait_until(lambda: bridge.queued == 0, 10.0)
         stop.set()
         watcher.join()
-        time.sleep(0.5)
         recorded = [lt for _, lt, _, _ in iter_messages(rec, "/mavlink/rx/ATTITUDE") if lt >= subscribed_ns]
+        # served (bridge.queued == 0) is not yet read: wait for the healthy client's reader to have them all
+        wait_until(lambda: set(recorded) <= {m.log_time_ns for m in healthy.messages_on("/mavlink/rx/ATTITUDE")},
+                   30.0, poll_s=0.05)
         got = {m.log_time_ns for m in healthy.messages_on("/mavlink/rx/ATTITUDE")}
         assert len(recorded) >= 900 and set(recorded) <= got
         setpoints = sum(1 for _ in iter_messages(rec, "/mavlink/tx/SET_ATTITUDE_TARGET"))

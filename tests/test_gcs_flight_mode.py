@@ -8,6 +8,7 @@ import time
 
 from mavclient import SitlProcess
 from pymavlink.dialects.v20 import common as mav
+from waits import wait_until
 
 from gcs.engine.session import SET_MODE_OFFBOARD, offboard_then_arm
 from gcs.link import LinkClient
@@ -17,12 +18,7 @@ from protocol import telemetry as tm
 
 
 def _wait(cond, timeout_s: float = 15.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return False
+    return wait_until(cond, timeout_s)
 
 
 def test_the_status_bar_shows_the_mode_or_the_failsafe_in_its_place():
@@ -48,7 +44,7 @@ def test_link_reads_the_mode_and_the_setpoint_failsafe_from_a_real_sitl(tmp_path
             for _ in range(n):
                 link.send(tm.setpoint_message(t_ms, (0.0, 0.0, 0.0), 0.291))
                 t_ms += 5
-                time.sleep(0.005)
+                time.sleep(0.005)  # sleep-ok: the 200 Hz setpoint stream's pace
 
         stream(20)
         assert offboard_then_arm(link, 1.0, 3).result(10.0).accepted

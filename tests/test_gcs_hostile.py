@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import math
 import socket
-import time
 from dataclasses import dataclass
 
 import pytest
 from gcs_procs import SHORT_PAPER_1, free_udp_port, run_gcs, wait_until
 from hostile_relay import ESCAPES, ScriptedVehicle
 from pymavlink.dialects.v20 import common as mav
+from waits import wait_for
 
 from gcs.events import StatusText
 from gcs.link import SIGNED_VEHICLE_HINT, LinkClient
@@ -276,7 +276,7 @@ def test_the_chosen_vehicle_is_followed_and_the_others_counted(raw):
         assert h.other_systems == ((1, "GENERIC"), (3, "PX4"))
         assert h.counters.foreign_frames == 2
         raw.send(raw.frame(mav.MAVLink_attitude_message(66, 0.5, 0, 0, 0, 0, 0), sysid=1))
-        time.sleep(0.2)
+        assert wait_until(lambda: link.health().counters.foreign_frames == 3, 10.0)  # the link has taken it
         assert link.latest("ATTITUDE") is None  # sysid 1's telemetry is not this vehicle's
     finally:
         link.close()
@@ -297,11 +297,14 @@ def test_with_no_vehicle_the_link_says_what_it_waits_for_and_keeps_trying():
     port = free_udp_port()
     link = LinkClient(f"udpout:127.0.0.1:{port}").start()
     try:
-        time.sleep(1.2)
-        h = link.health()
+        # the link's own clock says how long it has waited: a second of it, whatever the machine's load
+        def waited_a_second():
+            h = link.health()
+            return h if "HEARTBEAT for 1 s" in h.state_text else None
+
+        h = wait_for("a second without a vehicle", waited_a_second, 30.0)
         assert h.state == "waiting" and not h.connected
-        assert h.state_text.startswith(f"waiting for a vehicle on udpout:127.0.0.1:{port} (no HEARTBEAT for ")
-        assert "for 1 s" in h.state_text or "for 2 s" in h.state_text
+        assert h.state_text.startswith(f"waiting for a vehicle on udpout:127.0.0.1:{port} (no HEARTBEAT for 1 s")
         with ScriptedVehicle(port=port):  # a vehicle that comes up later is found: the link kept sending
             assert link.wait_vehicle(3.0)
             assert link.health().state == "connected"

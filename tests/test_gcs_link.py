@@ -17,6 +17,7 @@ from concurrent.futures import Future
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
+from waits import wait_until
 
 from gcs.events import FailsafeChanged, LinkLost, LinkRegained, StatusText, VehicleFound
 from gcs.link import LinkClient, LinkConfigError, SigningKeyFileError, load_signing_key, validate_connection_string
@@ -193,12 +194,7 @@ class ListRecorder:
 
 
 def _wait(pred, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
+    return wait_until(pred, timeout_s, poll_s=0.01)
 
 
 @pytest.fixture
@@ -317,7 +313,7 @@ def test_closing_on_purpose_is_quiet():
         link.add_listener(events.append)
         assert link.wait_vehicle(3.0)
     link.close()  # the vehicle went away just before: still no event from the closing link
-    time.sleep(0.3)
+    time.sleep(0.3)  # sleep-ok: a silence longer than the 0.2 s link timeout is what is tested
     assert not any(isinstance(e, LinkLost) for e in events)
 
 
@@ -420,7 +416,7 @@ def test_failsafe_from_heartbeat_fields_not_words():
             assert link.wait_vehicle(3.0)
             v.say("failsafe: setpoint stream lost")  # words only: no failsafe state
             assert _wait(lambda: any(isinstance(e, StatusText) for e in events))
-            time.sleep(0.15)
+            time.sleep(0.15)  # sleep-ok: a silence: no failsafe state may follow the words
             assert link.health().failsafe_causes == ()
             v.failsafe_bits = FAILSAFE_SETPOINT_LOST
             assert _wait(lambda: link.health().failsafe_causes == ("setpoint_timeout",))

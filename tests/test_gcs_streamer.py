@@ -8,6 +8,7 @@ from concurrent.futures import Future
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
+from waits import wait_until
 
 from gcs.commands import CommandResult
 from gcs.engine.player import FlightInfo, FlightState, ScenarioPlayer, event_command, scenario_time_s
@@ -113,9 +114,7 @@ def test_realtime_thread_streams_on_the_grid_until_stopped():
     src = ManualSource(0.29)
     s = RealtimeStreamer(lambda m: sent.append(m.time_boot_ms), src)
     s.start()
-    deadline = time.monotonic() + 10.0
-    while len(sent) < 20 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_until(lambda: len(sent) >= 20, 10.0, poll_s=0.01)
     s.stop()
     assert not s.running and s.error is None
     n = len(sent)
@@ -123,7 +122,7 @@ def test_realtime_thread_streams_on_the_grid_until_stopped():
     assert all(t % 5 == 0 for t in sent)
     assert all(b > a for a, b in zip(sent, sent[1:]))
     assert s.stats().sent == n
-    time.sleep(0.05)
+    time.sleep(0.05)  # sleep-ok: the silence after stop() is what is tested (10 periods of the grid)
     assert len(sent) == n
 
 

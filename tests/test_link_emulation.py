@@ -336,6 +336,21 @@ def test_57k_budget_delivers_112_setpoints_a_second_and_says_so_once(tmp_path):
     assert up["offered"] == up["delivered"] + up["queue_dropped"] + up["in_flight"] + up["lost"]
 
 
+def _vehicle_moves_on(c: MavClient, ms: int) -> None:
+    """Until the vehicle's clock (ATTITUDE's time_boot_ms, through the lossy link) is `ms` past now."""
+    since = c.mark()
+    c.heartbeat()
+    first = c.wait_for("ATTITUDE", timeout=30, since=since)
+    for _ in range(30):
+        c.heartbeat()  # stay a peer (telemetry goes to peers that sent a HEARTBEAT)
+        try:
+            c.wait_for("ATTITUDE", lambda m: m.time_boot_ms >= first.time_boot_ms + ms, timeout=2.0, since=since)
+            return
+        except AssertionError:
+            continue
+    raise AssertionError(f"the vehicle's clock did not move on by {ms} ms")
+
+
 def test_live_link_parameters_refused_with_the_reason_and_the_link_unchanged(tmp_path):
     stats = tmp_path / "stats.json"
     with SitlProcess("--listen", "127.0.0.1:0", "--no-log", "--link", "wifi", "--stats-json", str(stats),
@@ -368,8 +383,8 @@ def test_live_link_parameters_refused_with_the_reason_and_the_link_unchanged(tmp
         since = c.mark()
         for k in range(400):
             c.send(mav.MAVLink_timesync_message(0, 10_000 + k))
-            time.sleep(0.002)
-        time.sleep(1.0)
+            time.sleep(0.002)  # sleep-ok: sent as a 500 Hz stream, not a burst that overflows the socket
+        _vehicle_moves_on(c, 1000)  # a lost reply never comes: wait a second of the vehicle's clock instead
         got = sum(1 for m in c.collect(since, mtype="TIMESYNC") if 10_000 <= m.ts1 < 10_400)
         assert abs(got / 400 - 0.36) < 4 * math.sqrt(0.36 * 0.64 / 400)
     summary = json.loads(stats.read_text())
@@ -386,7 +401,7 @@ def test_sys_status_drop_rate_comm_counts_both_directions(tmp_path):
                 c.heartbeat()
             c.setpoint(5 * k)
             k += 1
-            time.sleep(0.005)
+            time.sleep(0.005)  # sleep-ok: the 200 Hz setpoint stream's pace is what the rates are counted on
         rates = [m.drop_rate_comm for m in c.collect(0, mtype="SYS_STATUS")]
     # the first window began before the client; after it, per second ~ 200 setpoints up and
     # ~ 130 telemetry frames down at 30 %: 4 sigma is about 10 points

@@ -146,9 +146,9 @@ def test_a_late_acknowledgement_resends_the_newest_setpoint():
     s.run()
     assert sent[0] == 5 and sent[1] == 10  # the first step waited for its own acknowledgement
     assert len(faults) == 2 and not faults[0].recovered and faults[1].recovered and faults[1].resends == 2
-    i = sent.index(faults[0].time_boot_ms)
+    assert faults[0].time_boot_ms in sent
     assert sent.count(sent[-1]) == 1 and len(sent) == len(set(sent)) + 2  # the newest sent twice more
-    assert sent[-1] == 105 and acked[0] == 105 and i >= 0
+    assert sent[-1] == 105 and acked[0] == 105
 
 
 def test_window_one_is_stop_and_wait():
@@ -272,6 +272,7 @@ def test_the_recorders_bytes_path_writes_what_the_message_path_writes(tmp_path):
 
 def test_index_reading_gives_what_the_scan_gives(tmp_path):
     import logio.reader as reader
+    import logio.records as records
     from gcs.events import LinkFault
     from gcs.recorder import Recorder
 
@@ -291,9 +292,9 @@ def test_index_reading_gives_what_the_scan_gives(tmp_path):
                                (None, t0 + 1_000_000_000, t0 + 3_500_000_000), (["/mavlink/raw/tx"], t0, None)):
             wanted = topics
             fast = [(c.topic, m.log_time, m.data) for c, m in
-                    reader._messages_in_time_order(log, wanted, lo, hi, reader._chunk_messages_indexed)]
+                    reader._messages_in_time_order(log, wanted, lo, hi, records.chunk_messages_indexed)]
             slow = [(c.topic, m.log_time, m.data) for c, m in
-                    reader._messages_in_time_order(log, wanted, lo, hi, reader._chunk_messages)]
+                    reader._messages_in_time_order(log, wanted, lo, hi, records.chunk_messages_parsed)]
             assert fast == slow and fast
 
 

@@ -204,3 +204,23 @@ def test_the_pymavlink_internals_mavfast_relies_on():
     assert "self.seq = (self.seq + 1) % 256" in body
     assert "self.total_bytes_sent += len(buf)" in body
     assert hasattr(mav, "MAVLINK_IGNORE_CRC") and mav.MAVLink_header.__init__ is not object.__init__
+
+
+def test_pack_next_is_pymavlinks_pack_and_sequence():
+    """pack_next: the frame pymavlink's pack gives, the sequence number moved on as pymavlink's
+    send moves it (wrapping past 255), for an unsigned and for a signing sender (whose frames
+    pymavlink itself packs and signs)."""
+    from protocol.mavfast import pack_next
+
+    for key in (None, bytes(range(32))):
+        ref, fast = mav.MAVLink(None, 3, 4), mav.MAVLink(None, 3, 4)
+        for m in (ref, fast):
+            m.seq = 253
+            if key is not None:
+                m.signing.secret_key, m.signing.sign_outgoing, m.signing.timestamp = key, True, 1000
+        for i in range(6):
+            want = bytes(mav.MAVLink_system_time_message(1000 * i, i).pack(ref))
+            ref.seq = (ref.seq + 1) % 256
+            assert pack_next(mav.MAVLink_system_time_message(1000 * i, i), fast) == want
+            assert fast.seq == ref.seq == (254 + i) % 256
+        assert fast.signing.timestamp == ref.signing.timestamp

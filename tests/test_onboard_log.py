@@ -19,8 +19,10 @@ import pytest
 from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
+from waits import wait_until
 
-from logio.reader import iter_messages, read_columns_detailed, read_series
+from logio.columns import read_columns_detailed, read_series
+from logio.reader import iter_messages
 from logio.recover import recover
 from logio.schema import schema_errors
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
@@ -260,24 +262,23 @@ for i, rec in enumerate(records):
     log.append(rec)
     if i and i % 1000 == 0:  # the first tick of a new second: it seals the previous second's chunk
         while log.stats()["chunks"] < i // 1000:  # the writer process has sealed and written it
-            time.sleep(0.002)
+            time.sleep(0.002)  # sleep-ok: the child program's poll (it has no test helpers)
         print(rec.t_ns, log.stats()["chunks"], flush=True)
-time.sleep(60)
+time.sleep(60)  # sleep-ok: the child program waits to be killed
 """
 
 
 def _pid_gone(pid: int, timeout_s: float = 30.0) -> bool:
     """Wait for a process that is not our child (an orphan) to end."""
-    import time
 
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    def gone() -> bool:
         try:
             os.kill(pid, 0)
         except ProcessLookupError:
             return True
-        time.sleep(0.02)
-    return False
+        return False
+
+    return wait_until(gone, timeout_s)
 
 
 @pytest.mark.parametrize("kill_writer_too", [False, True])

@@ -15,6 +15,7 @@ from mavclient import MavClient, SitlProcess
 from mcap.reader import make_reader
 from test_onboard_log import make_records, write_log
 
+from logio.errors import LogError
 from logio.reader import iter_messages
 from logio.recover import recover
 from protocol.logschema import TOPIC_CONTROL, TOPIC_LOOP
@@ -94,6 +95,16 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _whole_ticks(log_file: Path, probe: Path) -> int:
+    """The /fc/control ticks in the whole chunks of a copy of `log_file` as it is now."""
+    probe.write_bytes(log_file.read_bytes())
+    try:
+        result = recover(probe)
+    except LogError:  # not even a whole header yet
+        return 0
+    return sum(1 for _ in iter_messages(result.output or probe, TOPIC_CONTROL))
+
+
 def test_sitl_keeps_flying_when_its_writer_process_is_killed(tmp_path):
     """The SITL serves until told to stop (no fixed --duration: under load its writer process may
     not have written a chunk before a short flight ends), its writer process is killed once a
@@ -112,7 +123,9 @@ def test_sitl_keeps_flying_when_its_writer_process_is_killed(tmp_path):
         assert wait_until(find_writer, 60) and len(writers) == 1
         assert wait_until(lambda: list((tmp_path / "logs").glob("*.mcap")), 60)
         (log_file,) = (tmp_path / "logs").glob("*.mcap")
-        assert wait_until(lambda: log_file.stat().st_size > 100_000, 60)  # a chunk is out: the loop runs
+        # a whole chunk of 1000 ticks is out (the loop runs). Not "the file passed 100 kB": the file
+        # grows page by page while a chunk is written, and a SIGKILL stops the write() mid-chunk
+        assert wait_until(lambda: _whole_ticks(log_file, tmp_path / "probe.mcap") >= 1000, 60, poll_s=0.2)
         os.kill(writers[0], signal.SIGKILL)
         assert wait_until(lambda: "writer process ended" in sitl.stderr(), 60), sitl.stderr()
         with MavClient(sitl.addr) as client:

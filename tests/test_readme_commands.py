@@ -16,14 +16,16 @@ in real time; the slow ones (the `gcs compare` + `gcs report` flow, each `sitl s
 are a test each. The two fresh-machine commands are not re-run: their install steps are
 checked against `.ci/run`, which is what CI runs; their last part (`.venv/bin/gcs`) is the TUI
 command, which its own test runs; they must be the README's own. The SITL server commands bind
-the README's fixed port 127.0.0.1:14560, one at a time (a file lock), and are probed with a
-HEARTBEAT over UDP; the Foxglove commands serve the port they name, one at a time (a file lock).
+the README's fixed port 127.0.0.1:14560 and are probed with a HEARTBEAT over UDP; the Foxglove
+commands serve the port they name. Each such command runs in a network namespace of its own
+(tests/netns.py: `unshare -n`, as root), its probes and second commands (MAVProxy, the TUI) made
+in that namespace, so no fixed port is bound in the host's network and a user's running `sitl`
+is never in the way. Only where namespaces are unavailable (not root, or no `unshare`/`nsenter`)
+do they fall back to the host's network, one at a time per port under a file lock.
 """
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import math
 import os
@@ -33,15 +35,15 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from mavclient import MavClient
+from netns import Isolation, isolation
+from waits import wait_until
 
 from logio.reader import channel_counts
 
@@ -136,9 +138,10 @@ KINDS: tuple[Kind, ...] = (
          "exit 0; the error table; the recording it names, and one onboard log, both in logs/"),
     Kind("gcs-compare", r"\.venv/bin/gcs compare --scenario [\w.-]+ --lockstep",
          "run to its exit, in a folder that already holds the gcs-fly command's files",
-         "exit 0; the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC; three recordings and one more onboard log"),
+         "exit 0; the Roll/Pitch/Yaw table of PID, CDRC, RDCDRC; three recordings and three more onboard logs "
+         "(one SITL a flight)"),
     Kind("gcs-report", r"\.venv/bin/gcs report logs/gcs-\*\.mcap --onboard logs/sitl-\*\.mcap --out report/",
-         "right after gcs-compare in the same folder (so the globs expand to 4 recordings and 2 onboard logs)",
+         "right after gcs-compare in the same folder (so the globs expand to 4 recordings and 4 onboard logs)",
          "exit 0; report/report.md names every flight, each paired with its 1 kHz onboard log; its PNGs exist"),
     Kind("gcs-report-json", r"\.venv/bin/gcs report logs/gcs-\*\.mcap --onboard logs/sitl-\*\.mcap --json > "
          r"[\w./-]+\.json",
@@ -383,13 +386,12 @@ def test_gcs_link_budget(command, tmp_path):
 
 
 @pytest.fixture
-def foxglove_ports() -> Iterator[None]:
-    """The fixed ports the Foxglove commands serve, one such command at a time on each."""
+def foxglove_ports() -> Iterator[Isolation]:
+    """The Foxglove commands' fixed ports: each command in its own network namespace (or, the fallback,
+    one such command at a time on each port of the host's network)."""
     ports = sorted({int(p) for c in _commands() for p in re.findall(r"--foxglove (\d+)", c)})
-    with contextlib.ExitStack() as stack:
-        for port in ports:
-            stack.enter_context(port_lock(port))
-        yield
+    with isolation(ports) as net:
+        yield net
 
 
 @pytest.fixture(scope="module")
@@ -432,7 +434,8 @@ def test_gcs_fly_foxglove(command, tmp_path, foxglove_ports):
 
     port = int(re.fullmatch(KINDS_BY_NAME["gcs-fly-foxglove"].pattern, command).group(1))
     folder = fresh_folder(tmp_path)
-    proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stdout=subprocess.PIPE,
+    net = foxglove_ports
+    proc = subprocess.Popen(net.argv(command), cwd=folder, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
         lines: list[str] = []
@@ -442,7 +445,7 @@ def test_gcs_fly_foxglove(command, tmp_path, foxglove_ports):
                 break
         assert lines and lines[-1].strip() == f"foxglove: ws://127.0.0.1:{port}", lines
         threading.Thread(target=proc.stderr.read, daemon=True).start()  # the pipe never fills
-        with FoxgloveClient(f"ws://127.0.0.1:{port}") as client:
+        with net.make(proc.pid, lambda: FoxgloveClient(f"ws://127.0.0.1:{port}")) as client:
             topics = client.wait_topics(["/mavlink/rx/ATTITUDE"], 60.0)
             client.subscribe([topics["/mavlink/rx/ATTITUDE"]["id"]])
             client.wait_for(lambda: client.messages_on("/mavlink/rx/ATTITUDE"), 60.0, "a live ATTITUDE")
@@ -454,7 +457,8 @@ def test_gcs_fly_foxglove(command, tmp_path, foxglove_ports):
 
 
 def test_gcs_compare_then_report(flown, tmp_path):
-    """compare, then the report commands as written: 4 flights in 4 recordings, 2 onboard logs."""
+    """compare, then the report commands as written: 4 flights in 4 recordings, 4 onboard logs (compare flies its
+    flights side by side, one SITL each)."""
     folder = fresh_folder(tmp_path)
     (folder / "logs").mkdir()
     for path in logs(flown, "*.mcap"):
@@ -465,14 +469,15 @@ def test_gcs_compare_then_report(flown, tmp_path):
     named = re.findall(r"^recording (\w+): (\S+\.mcap)$", compare.stdout, re.M)
     assert [n for n, _ in named] == ["pid", "cdrc", "rdcdrc"], compare.stdout
     assert all((folder / p).exists() for _, p in named)
-    assert len(logs(folder, "gcs-*.mcap")) == 4 and len(logs(folder, "sitl-*.mcap")) == 2
+    assert len(logs(folder, "gcs-*.mcap")) == 4 and len(logs(folder, "sitl-*.mcap")) == 4
 
     scenario = re.search(r"--scenario ([\w.-]+)", _one("gcs-compare")).group(1)
     flown_run = "{}-{}".format(*re.search(r"--scenario ([\w.-]+) --controller (\w+)", _one("gcs-fly")).groups())
     expected = {flown_run} | {f"{scenario}-{c}" for c in ("pid", "cdrc", "rdcdrc")}
-    (compare_onboard,) = {p.name for p in logs(folder, "sitl-*.mcap")} - fly_onboard
-    # paired by the vehicle's identity and clock: both SITLs are system 1 and their clocks both start at 0
-    onboard_of = {name: f"logs/{compare_onboard}" for name in expected} | {flown_run: f"logs/{min(fly_onboard)}"}
+    compare_onboard = {f"logs/{p.name}" for p in logs(folder, "sitl-*.mcap")} - {f"logs/{n}" for n in fly_onboard}
+    # paired by the vehicle's identity, clock and attitudes: every SITL is system 1 with a clock from 0, and
+    # each compare flight had a SITL of its own, so each has its own onboard log
+    compared = sorted(expected - {flown_run})
 
     for command in commands_of("gcs-report"):
         run(command, folder)
@@ -480,7 +485,8 @@ def test_gcs_compare_then_report(flown, tmp_path):
         listed = re.findall(r"^\| \[([\w.-]+)\]\(#run-[\w.-]+\) \| .*\| 1 kHz onboard log \| yes \|", md, re.M)
         assert sorted(listed) == sorted(expected), md[:3000]
         sections = dict(re.findall(r"^## Run ([\w.-]+)\n(?:.*\n)*?- Onboard log: `([^`]+)`", md, re.M))
-        assert sections == onboard_of, md[:3000]
+        assert set(sections) == expected and sections[flown_run] == f"logs/{min(fly_onboard)}", md[:3000]
+        assert sorted(sections[name] for name in compared) == sorted(compare_onboard), md[:3000]
         assert len(list((folder / "report").glob("*.png"))) >= len(expected)
 
     for command in commands_of("gcs-report-json"):
@@ -531,12 +537,15 @@ def tmux_pane(command: str, folder: Path):
 
 def wait_match(pane, pattern: str, timeout_s: float = 30.0) -> str:
     """The screen once `pattern` matches on it."""
-    deadline = time.monotonic() + timeout_s
-    while not re.search(pattern, screen := pane.text()):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"/{pattern}/ not on the screen after {timeout_s:g} s:\n{screen}")
-        time.sleep(0.1)
-    return screen
+    seen: list[str] = []
+
+    def matches() -> bool:
+        seen[:] = [pane.text()]
+        return re.search(pattern, seen[0]) is not None
+
+    if not wait_until(matches, timeout_s, poll_s=0.1):
+        raise AssertionError(f"/{pattern}/ not on the screen after {timeout_s:g} s:\n{seen[0]}")
+    return seen[0]
 
 
 def quit_pane(pane) -> None:
@@ -567,15 +576,18 @@ def test_gcs_replay_foxglove(command, flown, tmp_path, foxglove_ports):
     folder = fresh_folder(tmp_path)
     (folder / "logs").mkdir()
     shutil.copy2(recording_of(flown), folder / DATED)
-    proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stderr=subprocess.PIPE, text=True,
+    net = foxglove_ports
+    proc = subprocess.Popen(net.argv(command), cwd=folder, stderr=subprocess.PIPE, text=True,
                             stdin=subprocess.DEVNULL)
     try:
         line = proc.stderr.readline()
         assert line.startswith("foxglove: ws://127.0.0.1:8765 "), line
-        with ReplayClient("ws://127.0.0.1:8765") as client:
-            client.subscribe("/mavlink/rx/ATTITUDE")
+        with net.make(proc.pid, lambda: ReplayClient("ws://127.0.0.1:8765")) as client:
+            subs = client.subscribe("/mavlink/rx/ATTITUDE")
             assert client.request("play", 16.0).status == "playing"
-            assert isinstance(client.wait_for(lambda m: isinstance(m, MessageData), 30.0), MessageData)
+            frame = client.wait_for(lambda m: isinstance(m, MessageData), 30.0)
+            assert isinstance(frame, MessageData) and subs[frame.subscription_id] == "/mavlink/rx/ATTITUDE"
+            assert "time_boot_ms" in json.loads(frame.data)  # an ATTITUDE message, decoded as the recording holds it
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0
     finally:
@@ -600,29 +612,24 @@ def test_tui(command, tmp_path):
 # --- the SITL server on the README's port ------------------------------------------------------
 
 
-@contextlib.contextmanager
-def port_lock(port: int) -> Iterator[None]:
-    """One README command at a time on a fixed port (other tests of the suite use free ports)."""
-    with open(Path(tempfile.gettempdir()) / f"rdcdrc-readme-{port}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield
-
-
 @pytest.fixture
-def readme_port() -> Iterator[None]:
-    """One README server at a time on 127.0.0.1:14560."""
-    with port_lock(SITL_ADDR[1]):
-        yield
+def readme_port() -> Iterator[Isolation]:
+    """127.0.0.1:14560 for each README server: its own network namespace (or, the fallback, one
+    server at a time on the host's port)."""
+    with isolation([SITL_ADDR[1]]) as net:
+        yield net
 
 
 class Server:
-    """A README `sitl` command started as written in `folder`; stop() sends SIGINT."""
+    """A README `sitl` command started as written in `folder` (in its own network namespace when
+    `net` isolates); stop() sends SIGINT. `client()` makes a MavClient where the server is."""
 
-    def __init__(self, command: str, folder: Path) -> None:
+    def __init__(self, command: str, folder: Path, net: Isolation) -> None:
         self.command = command
+        self.net = net
         self.err = open(folder / "sitl.err", "w")
         self.err_path = folder / "sitl.err"
-        self.proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen(net.argv(command), cwd=folder, stdout=subprocess.PIPE,
                                      stderr=self.err, text=True, stdin=subprocess.DEVNULL)
         self.lines: list[str] = []
         started = threading.Event()
@@ -632,6 +639,13 @@ class Server:
         if line != f"listening on {SITL_ADDR[0]}:{SITL_ADDR[1]}":
             self.stop()
             raise AssertionError(f"`{command}` did not start: {line!r}\n{self.err_path.read_text()}")
+
+    def client(self, key: bytes | None = None) -> MavClient:
+        return self.net.make(self.proc.pid, lambda: MavClient(SITL_ADDR, key=key))
+
+    def enter(self, command: str) -> str:
+        """`command` as a shell line that runs where the server is."""
+        return self.net.enter(self.proc.pid, command)
 
     def _read(self, started: threading.Event) -> None:
         """Every stdout line (so the pipe never fills); `started` once the first has come, or at EOF."""
@@ -664,9 +678,9 @@ def test_sitl_server(name, tmp_path, readme_port):
     key = os.urandom(32)
     (folder / "key.bin").write_bytes(key)
     for command in commands:
-        server = Server(command, folder)
+        server = Server(command, folder, readme_port)
         try:
-            with MavClient(SITL_ADDR, key=key if name == "sitl-serve-signing" else None) as c:
+            with server.client(key=key if name == "sitl-serve-signing" else None) as c:
                 hb = None
                 for _ in range(10):  # an emulated radio may lose a heartbeat either way
                     c.heartbeat()
@@ -682,7 +696,7 @@ def test_sitl_server(name, tmp_path, readme_port):
                 if name == "sitl-serve-signing":
                     assert hb.get_header().incompat_flags & mav.MAVLINK_IFLAG_SIGNED
                     base = c.sys_status().errors_comm
-                    with MavClient(SITL_ADDR) as unsigned:
+                    with server.client() as unsigned:
                         unsigned.setpoint(0)
                     c.barrier()
                     assert c.sys_status().errors_comm == base + 1
@@ -695,9 +709,9 @@ def test_sitl_server(name, tmp_path, readme_port):
 @pytest.mark.parametrize("command", commands_of("tui-connect"))
 def test_tui_connect(command, tmp_path, readme_port):
     folder = fresh_folder(tmp_path)
-    server = Server(_one("sitl-serve"), folder)
+    server = Server(_one("sitl-serve"), folder, readme_port)
     try:
-        pane = tmux_pane(command, folder)
+        pane = tmux_pane(server.enter(command), folder)
         try:
             pane.wait("LINK OK", 90.0)
             pane.wait("Attitude deg")
@@ -715,8 +729,8 @@ def test_mavproxy(command, tmp_path, readme_port):
     from test_sitl_mavproxy import Lines
 
     folder = fresh_folder(tmp_path)
-    server = Server(_one("sitl-serve"), folder)
-    proc = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=folder, stdin=subprocess.PIPE,
+    server = Server(_one("sitl-serve"), folder, readme_port)
+    proc = subprocess.Popen(["bash", "-c", f"exec {server.enter(command)}"], cwd=folder, stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
     out = Lines(proc.stdout)
     try:
@@ -727,13 +741,13 @@ def test_mavproxy(command, tmp_path, readme_port):
         out.wait(r"RD_K1\s+\d")
         proc.stdin.write("param set RD_K2 3\n")
         proc.stdin.flush()
-        for _ in range(40):  # MAVProxy's cache takes the value when the PARAM_VALUE echo arrives
+
+        def shows_3() -> bool:  # MAVProxy's cache takes the value when the PARAM_VALUE echo arrives
             proc.stdin.write("param show RD_K2\n")
             proc.stdin.flush()
-            if re.search(r"RD_K2\s+3(\.0+)?\b", out.wait(r"RD_K2\s+\d")):
-                break
-            time.sleep(0.1)
-        else:
+            return re.search(r"RD_K2\s+3(\.0+)?\b", out.wait(r"RD_K2\s+\d")) is not None
+
+        if not wait_until(shows_3, 30.0, poll_s=0.1):
             raise AssertionError("MAVProxy never showed RD_K2 3:\n" + "\n".join(out.seen))
         proc.stdin.write("exit\n")
         proc.stdin.close()

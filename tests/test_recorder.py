@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common
 from recorder_helpers import T0, FakeClock, links, packed, traffic
+from waits import wait_until
 
 from gcs.events import FailsafeChanged, ParamRefused, events_json_schema, to_json
 from gcs.logread import (
@@ -178,12 +178,7 @@ def test_non_finite_floats_round_trip(tmp_path):
 
 def _wait_until(pred, timeout_s: float = 60.0) -> bool:
     """pred() became true within timeout_s (generous: the machine may be loaded)."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
+    return wait_until(pred, timeout_s, poll_s=0.005)
 
 
 def test_chunks_hold_at_most_one_second_of_log_time(tmp_path):
@@ -342,7 +337,7 @@ while True:
         rec.record("rx", a)
     if step % 200 == 0:  # one second of log time: wait for the writer, then say how far it got
         while rec.stats()["last_log_time_ns"] != t[0]:  # the writer has written this second's last frame
-            time.sleep(0.002)
+            time.sleep(0.002)  # sleep-ok: the child program's poll (it has no test helpers)
         print(rec.stats()["last_log_time_ns"], flush=True)
 """
 

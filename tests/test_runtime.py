@@ -115,7 +115,7 @@ def test_realtime_scheduling_falls_back_quietly_without_the_privilege():
         pytest.skip("RLIMIT_RTPRIO lets an unprivileged process ask for SCHED_FIFO here")
     assert (out["fifo"], out["nice"], out["policy_fifo"], out["prio"]) == (0, None, False, 0)
     assert "SCHED_FIFO refused" in out["message"] and "nice -10 refused" in out["message"]
-    assert out["os_nice"] >= 0
+    assert out["os_nice"] == os.getpriority(os.PRIO_PROCESS, 0)  # nothing changed: the nice it inherited
 
 
 def test_key_file_of_32_raw_bytes_is_the_key(tmp_path):

@@ -82,7 +82,7 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
         for _ in range(20):
             c.setpoint(t_ms, (roll_rad, 0.0, 0.0))
             t_ms += 5
-            time.sleep(0.005)
+            time.sleep(0.005)  # sleep-ok: the 200 Hz setpoint stream's pace
         assert c.offboard() == mav.MAV_RESULT_ACCEPTED  # the setpoints are flown in OFFBOARD
         assert c.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
         base = c.sys_status().errors_comm
@@ -111,7 +111,7 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
             k += 1
             delay = start + k * 0.005 - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                time.sleep(delay)  # sleep-ok: the 200 Hz setpoint stream's pace
         c.barrier()
         stream_end = c.mark()
         errors = c.sys_status().errors_comm - base

@@ -45,7 +45,7 @@ def stream(c: MavClient, seconds: float, euler=(0.0, 0.0, 0.0), t0_ms: int = 0, 
         k += 1
         delay = start + k * 0.005 - time.monotonic()
         if delay > 0:
-            time.sleep(delay)
+            time.sleep(delay)  # sleep-ok: the 200 Hz setpoint stream's pace (a real-time stream is tested)
 
 
 @pytest.fixture(scope="module")

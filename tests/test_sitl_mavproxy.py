@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from mavclient import MavClient, SitlProcess
+from waits import wait_until
 
 from protocol import telemetry as tm
 from protocol.params import PARAM_SPECS
@@ -68,13 +69,13 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
             out.wait(r"RD_K1\s+3(\.0+)?\b")
             proc.stdin.write("param set RD_K2 3.5\n")
             proc.stdin.flush()
-            for _ in range(40):  # MAVProxy's cache takes the value when the PARAM_VALUE echo arrives
+
+            def shows_3_5() -> bool:  # MAVProxy's cache takes the value when the PARAM_VALUE echo arrives
                 proc.stdin.write("param show RD_K2\n")
                 proc.stdin.flush()
-                if re.search(r"RD_K2\s+3\.5", out.wait(r"RD_K2\s+\d")):
-                    break
-                time.sleep(0.1)
-            else:
+                return re.search(r"RD_K2\s+3\.5", out.wait(r"RD_K2\s+\d")) is not None
+
+            if not wait_until(shows_3_5, 30.0, poll_s=0.1):
                 raise AssertionError("MAVProxy never showed RD_K2 3.5:\n" + "\n".join(out.seen))
             proc.stdin.write("param set RD_K2 1e6\n")
             proc.stdin.flush()
@@ -97,13 +98,14 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
             since = c.mark()
             c.param_read("RD_K2")
             assert c.wait_for("PARAM_VALUE", lambda m: m.param_id == "RD_K2", since=since).param_value == 3.5
-            for _ in range(40):  # MAVProxy's set may still be on its way
+            def seed_is_7() -> bool:  # MAVProxy's set may still be on its way: asked again until it came
                 since = c.mark()
                 c.param_read("SIM_SEED")
                 pv = c.wait_for("PARAM_VALUE", lambda m: m.param_id == "SIM_SEED", since=since)
-                if tm.param_from_wire(pv.param_value, pv.param_type) == 7:
-                    break
-            else:
+                return tm.param_from_wire(pv.param_value, pv.param_type) == 7
+
+            # bounded by time, not by a count of reads (40 fast round trips can all come before the set)
+            if not wait_until(seed_is_7, 30.0, poll_s=0.05):
                 raise AssertionError("SIM_SEED never became 7 through MAVProxy's param set")
 
 

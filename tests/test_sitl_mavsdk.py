@@ -21,6 +21,7 @@ import orjson
 import pytest
 from mavclient import MavClient, SitlProcess
 from mcap.reader import make_reader
+from waits import wait_for
 
 from sitl.onboard.log import TOPIC_EVENTS
 
@@ -93,14 +94,7 @@ def test_mavsdk_is_denied_while_sys_failure_en_is_0(tmp_path):
 
 def wait_until(what: str, condition, timeout_s: float = 20.0):
     """Poll condition() until it is truthy (MAVSDK's getters read its latest state); its value."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.05)
+    return wait_for(what, condition, timeout_s, poll_s=0.05)
 
 
 def test_mavsdk_offboard_attitude_example_flies(tmp_path):
@@ -119,7 +113,7 @@ def test_mavsdk_offboard_attitude_example_flies(tmp_path):
             rolls = []
             for roll_deg in (15.0, -15.0):
                 offboard.set_attitude(Attitude(roll_deg, 0.0, 0.0, 0.6))
-                time.sleep(2.0)  # the example's hold
+                time.sleep(2.0)  # sleep-ok: the example's hold (what the MAVSDK example does)
                 rolls.append(telemetry.attitude_euler().roll_deg)
             offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.6))
             offboard.stop()  # MAVSDK asks for Hold: STABILIZED on this attitude rig

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from offline_runs import scenario_text
+from waits import wait_until
 
 from protocol.logschema import CONTROL_SCHEMA, TRUTH_SCHEMA
 
@@ -81,17 +82,17 @@ def test_workers_below_one_is_refused_in_one_line(tmp_path):
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_ends_a_compare_in_one_line_with_the_logs_closed(tmp_path, workers):
     import signal
-    import time
 
     from logio.reader import read_metadata
 
     proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--compare", "--workers",
                              workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while not list((tmp_path / "logs").glob("*.mcap")) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)  # in the air
+    logs = tmp_path / "logs"
+    assert wait_until(lambda: list(logs.glob("*.mcap")), 60)
+    sizes = {p: p.stat().st_size for p in logs.glob("*.mcap")}
+    # in the air: a log has grown past what it held when it appeared (a chunk of flight is out)
+    assert wait_until(lambda: any(p.stat().st_size > n for p, n in sizes.items()), 60)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

@@ -1,5 +1,5 @@
 """tlog export/import (gcs/tlog.py), recovery of cut recordings (logio/recover.py) and the
-reader's errors, time windows and fast column path (logio/reader.py, through gcs/logread.py)."""
+reader's errors, time windows and fast column path (logio/reader.py and logio/columns.py, through gcs/logread.py)."""
 
 from __future__ import annotations
 

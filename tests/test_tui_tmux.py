@@ -14,11 +14,11 @@ import shlex
 import shutil
 import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
 
 import pytest
+from waits import wait_until
 
 TMUX = shutil.which("tmux") or ("/usr/bin/tmux" if os.path.exists("/usr/bin/tmux") else None)
 pytestmark = pytest.mark.skipif(TMUX is None, reason="tmux is not installed")
@@ -48,29 +48,25 @@ class Pane:
 
     def wait(self, needle: str, timeout_s: float = 30.0) -> str:
         """The screen once `needle` is on it (generous deadlines: a busy machine is slow, never wrong)."""
-        t0 = time.monotonic()
-        while True:
-            screen = self.text()
-            if needle in screen:
-                return screen
-            if time.monotonic() - t0 > timeout_s:
-                raise AssertionError(f"{needle!r} not on the screen after {timeout_s:g} s:\n{screen}")
-            time.sleep(0.1)
+        seen: list[str] = []
+
+        def on_screen() -> bool:
+            seen[:] = [self.text()]
+            return needle in seen[0]
+
+        if not wait_until(on_screen, timeout_s, poll_s=0.1):
+            raise AssertionError(f"{needle!r} not on the screen after {timeout_s:g} s:\n{seen[0]}")
+        return seen[0]
 
     def wait_gone(self, needle: str, timeout_s: float = 30.0) -> None:
-        t0 = time.monotonic()
-        while needle in (screen := self.text()):
-            if time.monotonic() - t0 > timeout_s:
-                raise AssertionError(f"{needle!r} still on the screen after {timeout_s:g} s:\n{screen}")
-            time.sleep(0.1)
+        if not wait_until(lambda: needle not in self.text(), timeout_s, poll_s=0.1):
+            raise AssertionError(f"{needle!r} still on the screen after {timeout_s:g} s:\n{self.text()}")
 
     def exit_status(self, timeout_s: float = 60.0) -> str:
         """The TUI's exit status, as the shell that ran it wrote it (128 + N: killed by signal N)."""
-        t0 = time.monotonic()
-        while not (self.status_file.exists() and self.status_file.read_text().strip()):
-            if time.monotonic() - t0 > timeout_s:
-                raise AssertionError(f"the TUI did not exit within {timeout_s:g} s:\n{self.text()}")
-            time.sleep(0.1)
+        if not wait_until(lambda: self.status_file.exists() and self.status_file.read_text().strip(), timeout_s,
+                          poll_s=0.1):
+            raise AssertionError(f"the TUI did not exit within {timeout_s:g} s:\n{self.text()}")
         return self.status_file.read_text().strip()
 
     def close(self) -> None:

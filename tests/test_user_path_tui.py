@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from waits import wait_until
 
 from gcs.tui.app import GroundStationApp, engine_kwargs
 from gcs.tui.demo import StaticEngine, demo_status, write_demo_recording
@@ -338,9 +339,7 @@ def test_kill_9_of_the_tui_leaves_no_engine_or_sitl(tmp_path):
         assert any("spawn_main" in _cmdline(p) for p in started), names  # the engine child
         assert any("-m sitl" in _cmdline(p) for p in started), names  # its SITL grandchild
         os.kill(tui, signal.SIGKILL)
-        deadline = time.monotonic() + 15.0
-        while any(_alive(p) for p in started) and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_until(lambda: not any(_alive(p) for p in started), 15.0, poll_s=0.1)
         left = [f"{p}: {_cmdline(p)}" for p in started if _alive(p)]
         assert not left, f"still running 15 s after kill -9 of the TUI: {left}"
     finally:

@@ -9,6 +9,13 @@ a limit: a `saturated` field of `/fc/truth` where the log has one, else omega_ra
 within SATURATION_TOL of SIM_OMEGA_MIN / SIM_OMEGA_MAX (the log's parameters, else the
 defaults). The controller is the one `ctrl` names on most of the stretch; the scenario
 comes from the log's metadata (or, paired, from the recording: gcs.report.pairing).
+
+A decimated log (`--log-rate`: its metadata's ``log_rate_hz`` below 1000, one tick kept in
+1000 / rate) gives its flights from the ticks it kept: the gap that ends a flight is
+DISARMED_GAP_TICKS ms of its own ticks (at least one), the tracking errors and effort come
+from those ticks, and the metrics that need every tick (chatter: u_D[k] - u_D[k-1] over
+consecutive 1 ms ticks; the saturation share) are omitted; each such flight has a note naming
+the rate (docs/architecture.md, "The logs").
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from gcs.flights import SOURCE_ONBOARD, Flight, FlightSamples, Trace
 from gcs.logread import LogReader, channel_counts, open_log, read_columns
 from gcs.report.controllers import controller_name_of
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
-from protocol.logschema import TOPIC_CONTROL, TOPIC_TRUTH
+from protocol.logschema import LOG_RATE_KEY, ONBOARD_TICK_HZ, TOPIC_CONTROL, TOPIC_TRUTH
 from protocol.params import PRESET_NAMES
 from protocol.params import default as param_default
 from protocol.scenario import Scenario, ScenarioError, load_scenario
@@ -64,6 +71,14 @@ def _int_md(md: dict[str, str], key: str) -> int | None:
         return None
 
 
+def log_rate_of(md: dict[str, str]) -> int:
+    """The ticks per second an onboard log kept (its metadata's log_rate_hz; absent or not a
+    divisor of the tick rate: every tick)."""
+    rate = _int_md(md, LOG_RATE_KEY)
+    return rate if rate is not None and 0 < rate <= ONBOARD_TICK_HZ and ONBOARD_TICK_HZ % rate == 0 \
+        else ONBOARD_TICK_HZ
+
+
 def read_onboard_data(path: Path) -> tuple[dict[str, str], dict[str, dict[str, np.ndarray]]]:
     """(the log's metadata, {topic: columns}) of an onboard log."""
     with open_log(path) as log:
@@ -74,12 +89,14 @@ def read_onboard_data(path: Path) -> tuple[dict[str, str], dict[str, dict[str, n
         return log.metadata, read_columns(log, wanted)
 
 
-def armed_stretches(v_ns: np.ndarray, active: np.ndarray, gap_ticks: int = DISARMED_GAP_TICKS) -> list[tuple[int, int]]:
-    """[start, stop) index ranges of armed ticks (see the module docstring); v_ns sorted."""
+def armed_stretches(v_ns: np.ndarray, active: np.ndarray, gap_ticks: int = DISARMED_GAP_TICKS,
+                    tick_ns: int = _MS) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of armed ticks (see the module docstring); v_ns sorted;
+    tick_ns: the time from one logged tick to the next (a decimated log's is longer)."""
     idx = np.nonzero(active)[0]
     if not len(idx):
         return []
-    breaks = np.nonzero((np.diff(idx) > gap_ticks) | (np.diff(v_ns[idx]) > gap_ticks * _MS))[0]
+    breaks = np.nonzero((np.diff(idx) > gap_ticks) | (np.diff(v_ns[idx]) > gap_ticks * tick_ns))[0]
     starts = np.concatenate([[idx[0]], idx[breaks + 1]])
     stops = np.concatenate([idx[breaks] + 1, [idx[-1] + 1]])
     return [(int(a), int(b)) for a, b in zip(starts, stops)]
@@ -121,10 +138,15 @@ def read_onboard_flights(path: Path) -> list[Flight]:
     preset_i = params.get("CTRL_PRESET")
     preset = PRESET_NAMES[int(preset_i)] if preset_i is not None and 0 <= int(preset_i) < len(PRESET_NAMES) else ""
     seed = int(params["SIM_SEED"]) if "SIM_SEED" in params else None
+    rate_hz = log_rate_of(md)
+    every = ONBOARD_TICK_HZ // rate_hz  #: 1 ms ticks from one logged tick to the next
     flights = []
-    for i, (a, b) in enumerate(armed_stretches(v, active)):
-        arm_ns, end_ns = int(v[a]), int(v[b - 1]) + _MS
+    for i, (a, b) in enumerate(armed_stretches(v, active, max(1, DISARMED_GAP_TICKS // every), every * _MS)):
+        arm_ns, end_ns = int(v[a]), int(v[b - 1]) + every * _MS
         notes: list[str] = []
+        if every > 1:
+            notes.append(f"onboard log at {rate_hz} Hz (--log-rate: one tick in {every}): errors and effort from "
+                         "those ticks; chatter and saturation, which need every tick, omitted")
         if scen is not None:
             end_ns = min(end_ns, arm_ns + int(round(scen.duration_s * 1e9)))
         sel = (v >= arm_ns) & (v < end_ns)
@@ -144,7 +166,8 @@ def read_onboard_flights(path: Path) -> list[Flight]:
             k = np.clip(np.searchsorted(tv, v[sel]), 0, len(tv) - 1)
             hit = tv[k] == v[sel]
             if (~hit).any():
-                notes.append(f"1 kHz onboard log: {int((~hit).sum())} tick(s) without a {TOPIC_TRUTH} record")
+                notes.append(f"{rate_hz} Hz onboard log: {int((~hit).sum())} tick(s) without a {TOPIC_TRUTH} "
+                             "record")
 
             eta_true = _at_ticks(truth["eta"], torder, k, hit)
             omega = _at_ticks(truth["omega_rad_s"], torder, k, hit)
@@ -161,7 +184,7 @@ def read_onboard_flights(path: Path) -> list[Flight]:
             traces["omega"] = Trace(t, omega)
         samples = FlightSamples(SOURCE_ONBOARD, path, t, traces["eta"].values, traces["ref"].values,
                                 eta_true_rad=eta_true, u_D_rad_s2=traces["u_D"].values, saturated=sat,
-                                per_tick=True, traces=traces)
+                                per_tick=every == 1, traces=traces)
         if scen is not None:
             complete = (end_ns - arm_ns) >= int(round(scen.duration_s * 1e9)) - _MS
         else:

@@ -25,6 +25,7 @@ from gcs.engine.messages import LinkNotice, ParamValue, StatusSnapshot, StatusUp
 from gcs.engine.telemetry import Sample, decode_message
 from gcs.events import ScenarioEnded, ScenarioEventSent, ScenarioStarted
 from gcs.tlog import iter_tlog
+from protocol.mavfast import pack_next
 
 TELEMETRY_EVERY_TICKS = 66
 DEMO_WALL0_NS = 1_780_000_000_000_000_000  # a fixed wall clock for demo recordings
@@ -148,8 +149,7 @@ def write_demo_recording(path: str | Path, seconds: float = DEMO_SECONDS, wall0_
     enc.robust_parsing = True
 
     def packed(m):
-        m.pack(enc)
-        enc.seq = (enc.seq + 1) % 256
+        pack_next(m, enc)
         return m
 
     scenario = DEMO_SCENARIO

@@ -2,22 +2,20 @@
 
 The same TD and outer loop as RDCDRC; a linear inner loop; the SMO, fed the full
 u_D, estimates the whole lumped disturbance, which is subtracted directly:
-u_D = u_lin - f_hat. No DRC integral, no switching terms.
+u_D = u_lin - f_hat. No DRC integral, no switching terms. The arithmetic of one tick is
+sitl.numerics.law_fns.cdrc_law (compiled, shared with the batch kernel).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from protocol.mapping import wrap_pi
 from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.observer import SlidingModeObserver, check_observer_exponent
 from sitl.control.td import TdGains, check_gains, read_param
+from sitl.numerics.law_fns import cdrc_law
 from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
-
-_PI = math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,23 +88,10 @@ class CdrcController(TdLaw[CdrcGains]):
         smo = self._smo
         fh = smo.f_hat  # previous tick's estimate
         sh = smo.sigma_hat
-        k1 = self._k1
-        k2 = self._k2
-        r20, r21, r22 = r2
-        s0, s1, s2 = sigma
-
-        # Outer loop (eq. 32), yaw error wrapped.
-        e2 = eta[2] - r1[2]
-        if not -_PI < e2 <= _PI:
-            e2 = wrap_pi(e2)
-        sr0 = r20 - k1 * (eta[0] - r1[0])
-        sr1 = r21 - k1 * (eta[1] - r1[1])
-        sr2 = r22 - k1 * e2
-
-        # Linear inner loop, then subtract the lumped-disturbance estimate.
-        u0 = xi[0] - k1 * (s0 - r20) - k2 * (s0 - sr0)
-        u1 = xi[1] - k1 * (s1 - r21) - k2 * (s1 - sr1)
-        u2 = xi[2] - k1 * (s2 - r22) - k2 * (s2 - sr2)
-        u_d = (u0 - fh[0], u1 - fh[1], u2 - fh[2])
-        smo.update(u_d, sigma)
-        return ControlOutput(r1, r2, xi, (sr0, sr1, sr2), (u0, u1, u2), u_d, ZERO3, fh, sh, ZERO3)
+        dt = self.dt_s
+        g1, g2 = smo.exponents
+        sr, u_lin, u_d, smo.sigma_hat, smo.f_hat = cdrc_law(
+            r1[0], r1[1], r1[2], r2[0], r2[1], r2[2], xi[0], xi[1], xi[2], eta[0], eta[1], eta[2],
+            sigma[0], sigma[1], sigma[2], sh[0], sh[1], sh[2], fh[0], fh[1], fh[2], self._k1, self._k2, dt,
+            smo.alpha1 * dt, smo.alpha2 * dt, g1, g2)
+        return ControlOutput(r1, r2, xi, sr, u_lin, u_d, ZERO3, fh, sh, ZERO3)

@@ -1,23 +1,17 @@
 """Sliding mode observer (paper eqs. 18-19) and disturbance rejection compensator (eq. 24).
 
-Both are integrated with forward Euler at the control period (1 ms by default).
+Both are integrated with forward Euler at the control period (1 ms by default). The classes
+hold the states; the arithmetic is sitl.numerics.observer_fns (compiled, shared with the batch
+kernel).
 Units: rates rad/s, inputs, disturbances and compensations rad/s^2.
 """
 
 from __future__ import annotations
 
-import math
-
+from sitl.numerics.observer_fns import drc_step, smo_step, theta
 from sitl.numerics.vectors import Vec3
 
-_copysign = math.copysign
-
-
-def theta(x: float, gamma: float) -> float:
-    """Theta(x, gamma) = |x|^gamma sign(x), with Theta(0, gamma) = 0 for every gamma >= 0."""
-    if x == 0.0:
-        return 0.0
-    return _copysign(abs(x) ** gamma, x)
+__all__ = ["DisturbanceRejectionCompensator", "SlidingModeObserver", "check_observer_exponent", "theta"]
 
 
 def check_observer_exponent(d: float) -> None:
@@ -78,36 +72,11 @@ class SlidingModeObserver:
     def update(self, u: Vec3, sigma: Vec3) -> None:
         """One forward-Euler step with input u (rad/s^2) and measured rates sigma (rad/s)."""
         dt = self.dt_s
-        a1 = self._alpha1 * dt
-        a2 = self._alpha2 * dt
-        g1 = self._g1
-        g2 = self._g2
-        sh0, sh1, sh2 = self.sigma_hat
-        f0, f1, f2 = self.f_hat
-        e0 = sigma[0] - sh0
-        e1 = sigma[1] - sh1
-        e2 = sigma[2] - sh2
-        # Theta(e, g) = |e|^g sign(e); zero at e == 0 (also when g2 == 0, d == -1).
-        if e0 != 0.0:
-            m = abs(e0)
-            s_hat0 = sh0 + dt * (u[0] + f0) + a1 * _copysign(m**g1, e0)
-            f0 += a2 * _copysign(m**g2, e0)
-        else:
-            s_hat0 = sh0 + dt * (u[0] + f0)
-        if e1 != 0.0:
-            m = abs(e1)
-            s_hat1 = sh1 + dt * (u[1] + f1) + a1 * _copysign(m**g1, e1)
-            f1 += a2 * _copysign(m**g2, e1)
-        else:
-            s_hat1 = sh1 + dt * (u[1] + f1)
-        if e2 != 0.0:
-            m = abs(e2)
-            s_hat2 = sh2 + dt * (u[2] + f2) + a1 * _copysign(m**g1, e2)
-            f2 += a2 * _copysign(m**g2, e2)
-        else:
-            s_hat2 = sh2 + dt * (u[2] + f2)
-        self.sigma_hat = (s_hat0, s_hat1, s_hat2)
-        self.f_hat = (f0, f1, f2)
+        sh = self.sigma_hat
+        f = self.f_hat
+        self.sigma_hat, self.f_hat = smo_step(sh[0], sh[1], sh[2], f[0], f[1], f[2], u[0], u[1], u[2],
+                                              sigma[0], sigma[1], sigma[2], dt, self._alpha1 * dt,
+                                              self._alpha2 * dt, self._g1, self._g2)
 
 
 class DisturbanceRejectionCompensator:
@@ -137,6 +106,5 @@ class DisturbanceRejectionCompensator:
 
     def update(self, fv_hat: Vec3) -> None:
         """One Euler step with the virtual-disturbance estimate fv_hat (rad/s^2)."""
-        g = self.k_w * self.dt_s
-        c0, c1, c2 = self.f_c
-        self.f_c = (c0 + g * fv_hat[0], c1 + g * fv_hat[1], c2 + g * fv_hat[2])
+        c = self.f_c
+        self.f_c = drc_step(c[0], c[1], c[2], fv_hat[0], fv_hat[1], fv_hat[2], self.k_w * self.dt_s)

@@ -6,7 +6,8 @@ u_D = P e + I_state - D d(sigma_f)/dt, e = sigma_r - sigma, where sigma_f is the
 measured rate through a first-order low-pass at MC_DTERM_CUTOFF Hz (derivative on
 the measurement, as PX4's rate_control). The integrator is updated after the
 output, clamped to +-MC_RATE_INT_LIM, and frozen on an axis the mixer reported
-saturated on the previous tick whenever integrating would grow its magnitude.
+saturated on the previous tick whenever integrating would grow its magnitude. The arithmetic
+of one tick is sitl.numerics.law_fns.pid_law (compiled, shared with the batch kernel).
 """
 
 from __future__ import annotations
@@ -15,12 +16,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from protocol.mapping import wrap_pi
 from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.td import TdGains, check_gains, read_param
+from sitl.numerics.law_fns import pid_law
 from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
-
-_PI = math.pi
 
 
 def _axes(values: Mapping[str, float], pattern: str) -> Vec3:
@@ -133,52 +132,12 @@ class PidController(TdLaw[PidGains]):
         rp = self._rp
         ri = self._ri_dt
         rd = self._rd_over_dt
-        lim = self._lim
-        s0, s1, s2 = sigma
-
-        # Angle loop: rate setpoint with the TD's rate as feed-forward; yaw wrapped.
-        e2 = r1[2] - eta[2]
-        if not -_PI < e2 <= _PI:
-            e2 = wrap_pi(e2)
-        sr0 = r2[0] + ap[0] * (r1[0] - eta[0])
-        sr1 = r2[1] + ap[1] * (r1[1] - eta[1])
-        sr2 = r2[2] + ap[2] * e2
-
-        # Derivative of the low-passed measurement (zero on the first tick).
-        if self._primed:
-            alpha = self._alpha
-            f0, f1, f2 = self._sigma_f
-            d0 = alpha * (s0 - f0)
-            d1 = alpha * (s1 - f1)
-            d2 = alpha * (s2 - f2)
-            self._sigma_f = (f0 + d0, f1 + d1, f2 + d2)
-        else:
-            d0 = d1 = d2 = 0.0
-            self._sigma_f = (s0, s1, s2)
-            self._primed = True
-
-        # Rate loop output with the integrator as it stands, then the integrator update.
-        i0, i1, i2 = self._integral
-        e0 = sr0 - s0
-        e1 = sr1 - s1
-        e2 = sr2 - s2
-        u_d = (
-            rp[0] * e0 + i0 - rd[0] * d0,
-            rp[1] * e1 + i1 - rd[1] * d1,
-            rp[2] * e2 + i2 - rd[2] * d2,
-        )
-        n0 = i0 + ri[0] * e0
-        n1 = i1 + ri[1] * e1
-        n2 = i2 + ri[2] * e2
-        if saturated[0] and abs(n0) > abs(i0):
-            n0 = i0
-        if saturated[1] and abs(n1) > abs(i1):
-            n1 = i1
-        if saturated[2] and abs(n2) > abs(i2):
-            n2 = i2
-        self._integral = (
-            lim if n0 > lim else (-lim if n0 < -lim else n0),
-            lim if n1 > lim else (-lim if n1 < -lim else n1),
-            lim if n2 > lim else (-lim if n2 < -lim else n2),
-        )
-        return ControlOutput(r1, r2, xi, (sr0, sr1, sr2), u_d, u_d, ZERO3, ZERO3, ZERO3, ZERO3)
+        i = self._integral
+        f = self._sigma_f
+        sr, u_d, self._integral, self._sigma_f = pid_law(
+            r1[0], r1[1], r1[2], r2[0], r2[1], r2[2], eta[0], eta[1], eta[2], sigma[0], sigma[1], sigma[2],
+            i[0], i[1], i[2], f[0], f[1], f[2], self._primed, saturated[0], saturated[1], saturated[2],
+            ap[0], ap[1], ap[2], rp[0], rp[1], rp[2], ri[0], ri[1], ri[2], rd[0], rd[1], rd[2],
+            self._lim, self._alpha)
+        self._primed = True
+        return ControlOutput(r1, r2, xi, sr, u_d, u_d, ZERO3, ZERO3, ZERO3, ZERO3)

@@ -4,21 +4,20 @@ One update, in the order docs/architecture.md, "The one tick" makes a contract:
 TD step if due -> outer loop (eq. 32) -> inner loop (eq. 28) with fv_hat and f_c
 from the previous tick -> u_D = u_I - f_c (eq. 29) -> SMO update with this tick's
 u_I and sigma (eqs. 18-19) -> DRC integral update with the new fv_hat (eq. 24).
+The arithmetic of one tick is sitl.numerics.law_fns.rdcdrc_law (compiled, shared with the
+batch kernel); the class holds the gains and the states.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from protocol.mapping import wrap_pi
 from sitl.control.base import ControlOutput, TdLaw
 from sitl.control.observer import DisturbanceRejectionCompensator, SlidingModeObserver, check_observer_exponent
 from sitl.control.td import TdGains, check_gains, read_param, sign
+from sitl.numerics.law_fns import rdcdrc_law
 from sitl.numerics.vectors import NO_SATURATION, Vec3
-
-_PI = math.pi
 
 
 def sat(x: float, delta: float) -> float:
@@ -31,7 +30,8 @@ def sat(x: float, delta: float) -> float:
 @dataclass(frozen=True, slots=True)
 class RdcdrcGains:
     """RDCDRC gains. k1 (1/s), k2 (1/s), k3 (rad/s^2), delta (rad/s), k_w (rad/s),
-    zeta (rad/s), d (-), and the TD's gains."""
+    zeta (rad/s), d (-), the TD's gains, and ka (-): the variable gain is a = ka |fv_hat|
+    (1 the paper's law, 0 the term off: docs/controllers.md)."""
 
     k1: float
     k2: float
@@ -41,6 +41,7 @@ class RdcdrcGains:
     zeta: float
     d: float
     td: TdGains
+    ka: float = 1.0
 
     @classmethod
     def from_params(cls, values: Mapping[str, float]) -> RdcdrcGains:
@@ -53,11 +54,12 @@ class RdcdrcGains:
             k_w=read_param(values, "RD_KW"),
             zeta=read_param(values, "RD_ZETA"),
             d=read_param(values, "RD_D"),
+            ka=read_param(values, "RD_KA"),
             td=TdGains.from_params(values),
         )
 
     def __post_init__(self) -> None:
-        check_gains(self, positive=("k1", "k2", "k3", "delta", "k_w", "zeta"))
+        check_gains(self, positive=("k1", "k2", "delta", "k_w", "zeta"))
         check_observer_exponent(self.d)
 
 
@@ -69,7 +71,7 @@ class RdcdrcController(TdLaw[RdcdrcGains]):
     """
 
     Gains = RdcdrcGains
-    __slots__ = ("_smo", "_drc", "_k1", "_k2", "_k3", "_delta", "_inv_delta")
+    __slots__ = ("_smo", "_drc", "_k1", "_k2", "_k3", "_delta", "_inv_delta", "_ka")
 
     def __init__(self, gains: RdcdrcGains, dt_s: float = 0.001) -> None:
         """gains: see RdcdrcGains; dt_s: control period (s)."""
@@ -91,6 +93,7 @@ class RdcdrcController(TdLaw[RdcdrcGains]):
         self._k1 = gains.k1
         self._k2 = gains.k2
         self._k3 = gains.k3
+        self._ka = gains.ka
         self._delta = gains.delta
         self._inv_delta = 1.0 / gains.delta
         self._smo.set_gains(gains.zeta, gains.d)
@@ -116,39 +119,13 @@ class RdcdrcController(TdLaw[RdcdrcGains]):
         fv = smo.f_hat  # previous tick's estimate: used by this tick's law
         sh = smo.sigma_hat
         fc = self._drc.f_c
-        k1 = self._k1
-        k2 = self._k2
-        k3 = self._k3
-        delta = self._delta
-        inv_delta = self._inv_delta
-        r20, r21, r22 = r2
-        s0, s1, s2 = sigma
-
-        # Outer loop (eq. 32): e_eta = eta - eta_r1 (yaw wrapped), sigma_r = u_O.
-        e2 = eta[2] - r1[2]
-        if not -_PI < e2 <= _PI:
-            e2 = wrap_pi(e2)
-        sr0 = r20 - k1 * (eta[0] - r1[0])
-        sr1 = r21 - k1 * (eta[1] - r1[1])
-        sr2 = r22 - k1 * e2
-
-        # Inner loop (eq. 28) with a = |fv_hat| and sat(e_sigma, delta).
-        es = s0 - sr0
-        sg = 1.0 if es > 0.0 else (-1.0 if es < 0.0 else 0.0)
-        a0 = abs(fv[0])
-        u0 = xi[0] - k1 * (s0 - r20) - k2 * es - k3 * sg - a0 * (sg if abs(es) >= delta else es * inv_delta)
-        es = s1 - sr1
-        sg = 1.0 if es > 0.0 else (-1.0 if es < 0.0 else 0.0)
-        a1 = abs(fv[1])
-        u1 = xi[1] - k1 * (s1 - r21) - k2 * es - k3 * sg - a1 * (sg if abs(es) >= delta else es * inv_delta)
-        es = s2 - sr2
-        sg = 1.0 if es > 0.0 else (-1.0 if es < 0.0 else 0.0)
-        a2 = abs(fv[2])
-        u2 = xi[2] - k1 * (s2 - r22) - k2 * es - k3 * sg - a2 * (sg if abs(es) >= delta else es * inv_delta)
-        u_i = (u0, u1, u2)
-
-        # Output (eq. 29), then the observer and the DRC for the next tick.
-        u_d = (u0 - fc[0], u1 - fc[1], u2 - fc[2])
-        smo.update(u_i, sigma)
-        self._drc.update(smo.f_hat)
-        return ControlOutput(r1, r2, xi, (sr0, sr1, sr2), u_i, u_d, fc, fv, sh, (a0, a1, a2))
+        dt = self.dt_s
+        a1_dt, a2_dt = smo.alpha1 * dt, smo.alpha2 * dt
+        g1, g2 = smo.exponents
+        sr, u_i, u_d, smo.sigma_hat, smo.f_hat, self._drc.f_c = rdcdrc_law(
+            r1[0], r1[1], r1[2], r2[0], r2[1], r2[2], xi[0], xi[1], xi[2], eta[0], eta[1], eta[2],
+            sigma[0], sigma[1], sigma[2], sh[0], sh[1], sh[2], fv[0], fv[1], fv[2], fc[0], fc[1], fc[2],
+            self._k1, self._k2, self._k3, self._delta, self._inv_delta, dt, a1_dt, a2_dt, g1, g2,
+            self._drc.k_w * dt, self._ka)
+        ka = self._ka
+        return ControlOutput(r1, r2, xi, sr, u_i, u_d, fc, fv, sh, (ka * abs(fv[0]), ka * abs(fv[1]), ka * abs(fv[2])))

@@ -1,4 +1,5 @@
-"""Tracking differentiator (paper eqs. 12-15, discrete fhan form).
+"""Tracking differentiator (paper eqs. 12-15, discrete fhan form): the state and interface;
+the arithmetic is sitl.numerics.td_fns (compiled, shared with the batch kernel).
 
 The TD turns the sample-and-hold attitude reference (rad) into a smooth reference
 eta_r1 (rad), its rate eta_r2 (rad/s) and its acceleration xi (rad/s^2). It is
@@ -14,46 +15,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from protocol import params
-from protocol.mapping import wrap_pi
+from sitl.numerics.td_fns import fhan, sign, td_advance, td_step
 from sitl.numerics.vectors import Vec3
 
-_PI = math.pi
-_sqrt = math.sqrt
-
-
-def sign(x: float) -> float:
-    """Sign of x as a float: 1.0, -1.0, or 0.0 at x == 0 (the paper's sign())."""
-    if x > 0.0:
-        return 1.0
-    if x < 0.0:
-        return -1.0
-    return 0.0
-
-
-def fhan(x1: float, x2: float, r0: float, h0: float) -> float:
-    """Han's time-optimal synthesis function, exactly the paper's discrete form.
-
-    x1: tracking error eta_r1 - eta_r (rad); x2: eta_r2 (rad/s); r0: speed factor
-    (rad/s^2); h0: filter factor (s). Returns the reference acceleration (rad/s^2),
-    bounded by r0 in magnitude.
-    """
-    d1 = r0 * h0 * h0
-    a0 = h0 * x2
-    y = x1 + a0
-    a1 = _sqrt(d1 * (d1 + 8.0 * abs(y)))
-    a2 = a0 + sign(y) * (a1 - d1) * 0.5
-    sy = (sign(y + d1) - sign(y - d1)) * 0.5
-    a = (a0 + y - a2) * sy + a2
-    sa = (sign(a + d1) - sign(a - d1)) * 0.5
-    sg_a = sign(a)
-    return -r0 * (a / d1 - sg_a) * sa - r0 * sg_a
-
-
-def _wrap_if_needed(angle_rad: float) -> float:
-    """wrap_pi, skipping the call when the angle is already in (-pi, pi]."""
-    if -_PI < angle_rad <= _PI:
-        return angle_rad
-    return wrap_pi(angle_rad)
+__all__ = ["TdGains", "TrackingDifferentiator", "check_gains", "fhan", "read_param", "sign"]
 
 
 class TrackingDifferentiator:
@@ -116,19 +81,10 @@ class TrackingDifferentiator:
 
         xi = fhan(x1 - ref, x2, r0, h0); then x1 += h x2 (old x2), x2 += h xi.
         """
-        r0 = self.r0
-        h0 = self.h0
-        h = self.h_s
-        x10, x11, x12 = self._x1
-        x20, x21, x22 = self._x2
-        # Yaw: the reference as seen from x1, the short way round the circle.
-        ref2 = x12 + _wrap_if_needed(ref[2] - x12)
-        xi0 = fhan(x10 - ref[0], x20, r0, h0)
-        xi1 = fhan(x11 - ref[1], x21, r0, h0)
-        xi2 = fhan(x12 - ref2, x22, r0, h0)
-        self._x1 = (x10 + h * x20, x11 + h * x21, _wrap_if_needed(x12 + h * x22))
-        self._x2 = (x20 + h * xi0, x21 + h * xi1, x22 + h * xi2)
-        self._xi = (xi0, xi1, xi2)
+        x1 = self._x1
+        x2 = self._x2
+        self._x1, self._x2, self._xi = td_step(x1[0], x1[1], x1[2], x2[0], x2[1], x2[2], ref[0], ref[1], ref[2],
+                                               self.r0, self.h0, self.h_s)
 
     def output(self, ticks_since_step: int, dt_s: float) -> tuple[Vec3, Vec3, Vec3]:
         """(eta_r1, eta_r2, xi) for a control tick ticks_since_step ticks of dt_s after a step.
@@ -140,15 +96,8 @@ class TrackingDifferentiator:
         x2 = self._x2
         if ticks_since_step <= 0:
             return self._x1, x2, self._xi
-        t = ticks_since_step * dt_s
-        if t > self.h_s:
-            t = self.h_s
         x1 = self._x1
-        return (
-            (x1[0] + x2[0] * t, x1[1] + x2[1] * t, _wrap_if_needed(x1[2] + x2[2] * t)),
-            x2,
-            self._xi,
-        )
+        return td_advance(x1[0], x1[1], x1[2], x2[0], x2[1], x2[2], ticks_since_step, dt_s, self.h_s), x2, self._xi
 
     def tick(self, ref: Vec3, td_due: bool, dt_s: float) -> tuple[Vec3, Vec3, Vec3]:
         """One control tick of dt_s: step towards ref (rad) if td_due, then output().

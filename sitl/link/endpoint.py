@@ -40,7 +40,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.framing import parse_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
-from protocol.mavfast import FastMAVLink, pack_into
+from protocol.mavfast import FastMAVLink, pack_next
 
 # one signature checker on both sides (protocol.signing)
 from protocol.signing import SignatureChecker, signing_timestamp_now
@@ -248,9 +248,7 @@ class MavEndpoint:
         tx = self._tx
         if tx.signing.sign_outgoing:
             tx.signing.timestamp = max(tx.signing.timestamp, signing_timestamp_now(self._unix()))
-        buf = pack_into(msg, tx)  # msg.pack(tx), with less Python per frame (protocol.mavfast)
-        tx.seq = (tx.seq + 1) % 256
-        return buf
+        return pack_next(msg, tx)  # pymavlink's pack and sequence number, less Python per frame (protocol.mavfast)
 
     def send(self, msg: mav.MAVLink_message, also: Address | None = None) -> None:
         """Send to every peer, and to `also` (a requester that is not a peer yet)."""

@@ -11,6 +11,12 @@ GARBAGE, DELAYED): the faults active after it (docs/failures.md). A metadata rec
 vehicle's identity (``sysid``, ``compid``: the report pairs a recording's flight with its
 onboard log by them) and the caller's dict (values as strings).
 
+``log_rate_hz`` (``--log-rate``, as PX4's logging profiles): a rate dividing 1000 keeps the
+first tick and every (1000 / rate)th after it on /fc/control and /fc/truth; /fc/loop and
+/fc/events keep every message (an event on a tick not kept is still logged, in order). A
+decimated log's metadata says ``log_rate_hz``; a lossless one (the default, 1000) has no such
+key, so its bytes are those of a log before the option.
+
 Written through logio.writer (the one MCAP writing path): chunks of one whole second of
 vehicle time ([k s, k+1 s)) or 8 MiB. Every mode packs a tick into the same fixed-size
 record (sitl/onboard/log_process.py, ``SLOT``: one ``struct.pack_into``) and encodes it with the same
@@ -53,7 +59,7 @@ from typing import Any, BinaryIO
 
 from logio.writer import BackgroundWriter, chunk_header_bytes, default_log_path, message_index_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
-from protocol.logschema import metadata_strings
+from protocol.logschema import LOG_RATE_KEY, ONBOARD_TICK_HZ, log_rate_error, metadata_strings
 from sitl.onboard import log_process as lp
 from sitl.onboard.log_process import EVENTS_SCHEMA, LIBRARY, SLOT, SLOT_BYTES, TOPIC_EVENTS, TickEncoder
 from sitl.vehicle.records import TickRecord
@@ -101,7 +107,11 @@ class OnboardLog:
     the first write failure (in the process mode from the thread that calls append or
     append_loop, or close). opener: how the file is opened (tests; implies the writer thread
     when background); default ``open(path, "wb", buffering=0)``. fsize_limit_bytes: the
-    writer process's file size limit (tests: a disk that fills up).
+    writer process's file size limit (tests: a disk that fills up). log_rate_hz: ticks
+    per second kept (a divisor of 1000; ValueError otherwise; see the module docstring).
+    seal_in_thread (background=False): compress sealed chunks on the writer's sealer thread
+    (offline: the other core is idle) or, False, in the caller (lockstep: a stop-and-wait
+    GCS has the other core, and a sealer thread taking the GIL back delays round trips).
 
     Attributes: path, error (str or None), error_count, dropped (ticks not logged
     because the ring or queue was full or logging had stopped), start_s (the writer
@@ -117,8 +127,16 @@ class OnboardLog:
         on_error: Callable[[str], None] | None = None,
         opener: Callable[[Path], BinaryIO] | None = None,
         fsize_limit_bytes: int = 0,
+        log_rate_hz: int = ONBOARD_TICK_HZ,
+        seal_in_thread: bool = True,
     ):
+        why = log_rate_error(log_rate_hz)
+        if why is not None:
+            raise ValueError(why)
         self.path = Path(path)
+        self.log_rate_hz = log_rate_hz
+        self._every = ONBOARD_TICK_HZ // log_rate_hz  #: keep one tick in this many
+        self._seen = 0  #: ticks offered to append (kept or not)
         self.error: str | None = None
         self.error_count = 0
         self.background = background
@@ -141,13 +159,14 @@ class OnboardLog:
         self._side = 0
         self._final: dict[str, int] = {}
         self._one = bytearray(SLOT_BYTES)
-        meta = metadata_strings({"sysid": VEHICLE_SYSID, "compid": VEHICLE_COMPID, **metadata})
+        rate = {LOG_RATE_KEY: log_rate_hz} if log_rate_hz != ONBOARD_TICK_HZ else {}
+        meta = metadata_strings({"sysid": VEHICLE_SYSID, "compid": VEHICLE_COMPID, **metadata, **rate})
         if background and opener is None and self._start_process(meta, fsize_limit_bytes):
             return
         try:
             self._stream = (opener or _open_unbuffered)(self.path)
             # encoding in the caller's thread: chunks are compressed and written on the other core
-            self._enc = TickEncoder(self._stream, meta, seal_in_thread=not background)
+            self._enc = TickEncoder(self._stream, meta, seal_in_thread=seal_in_thread and not background)
         except OSError as exc:
             self._fail(exc)
             return
@@ -249,7 +268,15 @@ class OnboardLog:
 
     # -- the caller's side ----------------------------------------------------
     def append(self, record: TickRecord) -> None:
-        """Log one tick (both /fc/control and /fc/truth). Never raises on write errors."""
+        """Log one tick (both /fc/control and /fc/truth; at a log_rate_hz below 1000 only one
+        tick in 1000 / log_rate_hz, its events always). Never raises on write errors."""
+        if self._every > 1:
+            k = self._seen
+            self._seen = k + 1
+            if k % self._every:
+                if record.events:
+                    self._append_events(record)
+                return
         hdr = self._hdr
         if hdr is not None:  # the writer process
             n = self._written
@@ -278,6 +305,19 @@ class OnboardLog:
                 self._enc.tick(_unpack_from(one))
                 if record.events:
                     self._enc.events(_events(record))
+            except OSError as exc:
+                self._fail(exc)
+
+    def _append_events(self, record: TickRecord) -> None:
+        """The events of a tick not kept (after the ticks kept before it)."""
+        if self._hdr is not None:
+            if not (self._failed or self._closed):
+                self._send("events", _events(record))
+        elif self._bg is not None:
+            self._bg.put(("events", 0, _events(record)))
+        elif not (self._failed or self._closed) and self._enc is not None:
+            try:
+                self._enc.events(_events(record))
             except OSError as exc:
                 self._fail(exc)
 

@@ -119,6 +119,7 @@ class TickEncoder:
         self.ticks = 0
         self.last_t = 0
         self._add = w.add
+        self._add_pair = w.add_pair
         self._dumps = orjson.dumps
         sids = [w.register_schema(str(schema.get("title", topic)), SCHEMA_ENCODING, orjson.dumps(schema))
                 for _, topic, schema in _CHANNELS]
@@ -131,16 +132,14 @@ class TickEncoder:
         """/fc/control and /fc/truth of one unpacked SLOT (the 1 kHz path: kept short)."""
         t = v[0]
         dumps = self._dumps
-        add = self._add
-        add(CH_CONTROL, t, t, dumps({
+        self._add_pair(CH_CONTROL, dumps({
             "t_ns": t, "ctrl": v[1], "eta": v[3:6], "sigma": v[6:9], "eta_ref": v[9:12],
             "eta_r1": v[12:15], "eta_r2": v[15:18], "xi": v[18:21], "sigma_r": v[21:24], "u_I": v[24:27],
             "u_D": v[27:30], "f_c": v[30:33], "fv_hat": v[33:36], "sigma_hat": v[36:39], "gain": v[39:42],
-        }, option=JSON_OPTIONS))
-        add(CH_TRUTH, t, t, dumps({
+        }, option=JSON_OPTIONS), CH_TRUTH, dumps({
             "t_ns": t, "eta": v[42:45], "sigma": v[45:48], "omega_rad_s": v[48:52], "dist_torque_Nm": v[52:55],
             "saturated": v[55] != 0.0,
-        }, option=JSON_OPTIONS))
+        }, option=JSON_OPTIONS), t)
         self.last_t = t
         self.ticks += 1
 
@@ -267,6 +266,10 @@ def run_writer(shm_path: str, slots: int, path: str, fsize_limit_bytes: int = 0)
         block = mmap.mmap(fd, HEADER_BYTES + slots * SLOT_BYTES)
     finally:
         os.close(fd)
+    # map every page of the block now (the caller has touched them all): this process's RSS is then
+    # flat from the start, not growing for minutes while a decimated log (--log-rate) first walks the ring
+    for off in range(0, len(block), mmap.PAGESIZE):
+        _ = block[off]
     pipe = _PipeReader(sys.stdin.fileno())
     metadata = None
     while metadata is None and not pipe.eof:

@@ -8,6 +8,9 @@ taken at the step's start time t_s, the attitude dependence evaluated per stage)
 While swinging loads hang (SIM_PEND_LEN > 0, docs/plant.md) the body and the pendulums
 are one state integrated by one RK4 step (`_step_swinging`), the string tensions solved
 per stage from the coupled equations; otherwise the body alone is stepped as before.
+
+A rig's imperfections (docs/plant.md): the rotor commands pass an ESC delay and quantisation
+(`sitl.plant.esc`) before the lag, and the rotors' angles turn the gyro's vibration.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from protocol.mapping import quat_to_euler
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import DisturbanceSet, SwingingLoad, body_to_world, world_to_body
+from sitl.plant.esc import CommandDelay, quantise_command
 from sitl.plant.motors import Motors, Rotor4
 from sitl.plant.rig import Quat, Rig, lever_torque_Nm
 from sitl.plant.rigid_body import LEVEL, RigidBody, TorqueFn
@@ -50,7 +54,7 @@ class Airframe:
     __slots__ = (
         "config", "disturbances", "sensors", "_body", "_motors", "_rig", "_coef",
         "_torque_fn", "_frozen", "_dist_aff", "_dist_q", "_euler", "_swing_torque",
-        "_inv_j", "_gyro_coef",
+        "_inv_j", "_gyro_coef", "_esc_delay", "_esc_steps",
     )
 
     def __init__(self, config: AirframeConfig, rng: np.random.Generator) -> None:
@@ -75,6 +79,9 @@ class Airframe:
         jx, jy, jz = config.true_inertia
         self._inv_j: Vec3 = (1.0 / jx, 1.0 / jy, 1.0 / jz)
         self._gyro_coef: Vec3 = ((jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz)
+        self._esc_delay = (CommandDelay(config.esc_delay_ticks, config.omega_min_rad_s)
+                           if config.esc_delay_ticks > 0 else None)
+        self._esc_steps = int(config.esc_steps)
         self.reset_level()
 
     def _make_torque_fn(self) -> TorqueFn:
@@ -131,6 +138,8 @@ class Airframe:
         self._euler = None
         self._swing_torque = ZERO3
         self.disturbances.reset_swing()
+        if self._esc_delay is not None:
+            self._esc_delay.reset()
 
     def set_state(self, q: Quat, omega: Vec3) -> None:
         """Put the body at attitude q (w, x, y, z; normalised) with body rates omega (rad/s)."""
@@ -159,7 +168,16 @@ class Airframe:
                 self._swing_torque = self._static_swing_torque(t_s)
             return
         motors = self._motors
+        if self._esc_delay is not None:
+            omega_cmd_rad_s = self._esc_delay.push(omega_cmd_rad_s)
+        if self._esc_steps > 0:
+            cfg = self.config
+            omega_cmd_rad_s = quantise_command(omega_cmd_rad_s, cfg.omega_min_rad_s, cfg.omega_max_rad_s,
+                                               self._esc_steps)
         motors.step(omega_cmd_rad_s, dt_s)
+        vib = self.sensors.vibration
+        if vib is not None:
+            vib.advance(motors.omega_rad_s, dt_s)
         rx, ry, rz = motors.torque_Nm()
         aff = self.disturbances.affine_Nm(t_s)
         (dmx, dmy, dmz), (dcx, dcy, dcz) = aff

@@ -41,7 +41,10 @@ class AirframeConfig:
     gravity and load_gravity m/s^2. The hard plant (docs/plant.md): att_lat_ticks and
     gyro_lat_ticks whole 1 ms ticks, gyro_bias_rad_s rad/s, pend_len_m m (0: loads are
     rigid forces along gravity), pend_damp_per_s 1/s, kf_scale and efficiency per motor
-    (unitless, the mixer assumes 1).
+    (unitless, the mixer assumes 1). A rig's imperfections (docs/plant.md): esc_delay_ticks
+    whole ticks, esc_steps command levels (0 continuous), motor_slew_rad_s2 rad/s^2 (0 none),
+    motor_tau_dn_s s (0: motor_tau_s), gyro_quant_rad_s rad/s (0 none), gyro_lpf_hz Hz
+    (0 none), vib_gyro_rad_s rad/s, cf_gain_per_s 1/s (0: the attitude is truth plus noise).
     """
 
     jxx: float = default("SIM_JXX")
@@ -71,6 +74,14 @@ class AirframeConfig:
     pend_damp_per_s: float = default("SIM_PEND_DAMP")
     kf_scale: Rotor4 = _d4("SIM_KF_M1", "SIM_KF_M2", "SIM_KF_M3", "SIM_KF_M4")
     efficiency: Rotor4 = _d4("SIM_EFF_M1", "SIM_EFF_M2", "SIM_EFF_M3", "SIM_EFF_M4")
+    esc_delay_ticks: int = int(default("SIM_ESC_DELAY"))
+    esc_steps: int = int(default("SIM_ESC_STEPS"))
+    motor_slew_rad_s2: float = default("SIM_MOTOR_SLEW")
+    motor_tau_dn_s: float = default("SIM_MOTOR_TAU_DN")
+    gyro_quant_rad_s: float = default("SIM_GYRO_QUANT")
+    gyro_lpf_hz: float = default("SIM_GYRO_LPF")
+    vib_gyro_rad_s: float = default("SIM_VIB_GYRO")
+    cf_gain_per_s: float = default("SIM_CF_GAIN")
 
     def __post_init__(self) -> None:
         if not self.omega_min_rad_s < self.omega_max_rad_s:
@@ -83,6 +94,14 @@ class AirframeConfig:
             raise ParamError("SIM_PEND_LEN and SIM_PEND_DAMP must be >= 0")
         if min(self.kf_scale) <= 0.0 or min(self.efficiency) < 0.0:
             raise ParamError("SIM_KF_M* must be > 0 and SIM_EFF_M* >= 0")
+        if self.esc_delay_ticks < 0 or self.esc_steps < 0:
+            raise ParamError("SIM_ESC_DELAY and SIM_ESC_STEPS must be whole numbers >= 0")
+        if min(self.motor_slew_rad_s2, self.motor_tau_dn_s, self.gyro_quant_rad_s, self.vib_gyro_rad_s) < 0.0:
+            raise ParamError("SIM_MOTOR_SLEW, SIM_MOTOR_TAU_DN, SIM_GYRO_QUANT and SIM_VIB_GYRO must be >= 0")
+        if not 0.0 <= self.gyro_lpf_hz < 500.0:
+            raise ParamError("SIM_GYRO_LPF must be 0 (off) or below 500 Hz, half the 1 kHz gyro rate")
+        if not 0.0 <= self.cf_gain_per_s < 1000.0:
+            raise ParamError("SIM_CF_GAIN must be 0 (off) or below 1000 1/s, the 1 kHz update rate")
 
     @classmethod
     def from_params(cls, values: Mapping[str, float]) -> AirframeConfig:
@@ -126,7 +145,23 @@ class AirframeConfig:
             pend_damp_per_s=get("SIM_PEND_DAMP"),
             kf_scale=(get("SIM_KF_M1"), get("SIM_KF_M2"), get("SIM_KF_M3"), get("SIM_KF_M4")),
             efficiency=(get("SIM_EFF_M1"), get("SIM_EFF_M2"), get("SIM_EFF_M3"), get("SIM_EFF_M4")),
+            esc_delay_ticks=int(get("SIM_ESC_DELAY")),
+            esc_steps=int(get("SIM_ESC_STEPS")),
+            motor_slew_rad_s2=get("SIM_MOTOR_SLEW"),
+            motor_tau_dn_s=get("SIM_MOTOR_TAU_DN"),
+            gyro_quant_rad_s=get("SIM_GYRO_QUANT"),
+            gyro_lpf_hz=get("SIM_GYRO_LPF"),
+            vib_gyro_rad_s=get("SIM_VIB_GYRO"),
+            cf_gain_per_s=get("SIM_CF_GAIN"),
         )
+
+    @property
+    def rig_imperfections(self) -> bool:
+        """True if any of a rig's imperfections (docs/plant.md) differs from its default."""
+        return (self.esc_delay_ticks != 0 or self.esc_steps != 0 or self.motor_slew_rad_s2 != 0.0
+                or (self.motor_tau_dn_s != 0.0 and self.motor_tau_dn_s != self.motor_tau_s)
+                or self.gyro_quant_rad_s != 0.0 or self.gyro_lpf_hz != 0.0 or self.vib_gyro_rad_s != 0.0
+                or self.cf_gain_per_s != 0.0)
 
     @property
     def nominal_inertia(self) -> Vec3:

@@ -5,26 +5,28 @@ pushes T_i = k_F w_i^2 along -z body, so
 
     tau_x = l (T4 - T2),   tau_y = l (T1 - T3),
     tau_z = k_T (w1^2 + w3^2 - w2^2 - w4^2)   (rotors 1 and 3 give +z reaction).
+
+The classes hold the constants and the rotor states; the arithmetic (mixer, lag, rotor torque)
+is sitl.numerics.mixer_fns and motor_fns (compiled, shared with the batch kernel).
 """
 
 from __future__ import annotations
 
 import math
 
+from sitl.numerics.mixer_fns import mix
+from sitl.numerics.motor_fns import lag4, rotor_torque
 from sitl.numerics.vectors import Vec3
 from sitl.plant.config import AirframeConfig, Rotor4
+from sitl.plant.esc import RotorLag
 
 __all__ = ["Mixer", "Motors", "Rotor4", "rotor_torque_Nm"]
 
 
 def rotor_torque_Nm(omega_rad_s: Rotor4, arm_length_m: float, k_f: float, k_t: float) -> Vec3:
     """Body torque (N m) of the four rotors at speeds omega_rad_s (rad/s)."""
-    s1 = omega_rad_s[0] * omega_rad_s[0]
-    s2 = omega_rad_s[1] * omega_rad_s[1]
-    s3 = omega_rad_s[2] * omega_rad_s[2]
-    s4 = omega_rad_s[3] * omega_rad_s[3]
-    lk = arm_length_m * k_f
-    return (lk * (s4 - s2), lk * (s1 - s3), k_t * (s1 + s3 - s2 - s4))
+    w = omega_rad_s
+    return rotor_torque(w[0], w[1], w[2], w[3], arm_length_m * k_f, k_t, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 
 
 class Mixer:
@@ -48,37 +50,8 @@ class Mixer:
         w_i^2 is clipped to [w_min^2, w_max^2]. saturated is per axis: roll if rotor 2
         or 4 was clipped, pitch if 1 or 3, yaw if any.
         """
-        s = total_thrust_N * self._inv_kf * 0.25  # S/4
-        x = torque_Nm[0] * self._inv_lkf * 0.5  # X/2
-        y = torque_Nm[1] * self._inv_lkf * 0.5  # Y/2
-        z = torque_Nm[2] * self._inv_kt * 0.25  # Z/4
-        s1 = s + z + y
-        s3 = s + z - y
-        s2 = s - z - x
-        s4 = s - z + x
-        lo = self._s_min
-        hi = self._s_max
-        c1 = c2 = c3 = c4 = False
-        if s1 < lo:
-            s1, c1 = lo, True
-        elif s1 > hi:
-            s1, c1 = hi, True
-        if s2 < lo:
-            s2, c2 = lo, True
-        elif s2 > hi:
-            s2, c2 = hi, True
-        if s3 < lo:
-            s3, c3 = lo, True
-        elif s3 > hi:
-            s3, c3 = hi, True
-        if s4 < lo:
-            s4, c4 = lo, True
-        elif s4 > hi:
-            s4, c4 = hi, True
-        sqrt = math.sqrt
-        roll = c2 or c4
-        pitch = c1 or c3
-        return (sqrt(s1), sqrt(s2), sqrt(s3), sqrt(s4)), (roll, pitch, roll or pitch)
+        return mix(torque_Nm[0], torque_Nm[1], torque_Nm[2], total_thrust_N, self._inv_kf, self._inv_lkf,
+                   self._inv_kt, self._s_min, self._s_max)
 
 
 class Motors:
@@ -93,7 +66,7 @@ class Motors:
 
     __slots__ = (
         "_w", "_tau", "_lo", "_hi", "_k_f", "_k_t", "_lkf", "_dt", "_alpha",
-        "_plain", "_eff_root", "_kf_scale", "_fault", "_cf", "_ct",
+        "_plain", "_eff_root", "_kf_scale", "_fault", "_cf", "_ct", "lag",
     )
 
     def __init__(self, config: AirframeConfig) -> None:
@@ -113,6 +86,8 @@ class Motors:
         self._cf: Rotor4 = self._fault
         self._ct: Rotor4 = self._fault
         self._plain = True
+        #: A rig's lag (slew limit, spin-down constant: sitl.plant.esc.RotorLag) or None: the plain lag.
+        self.lag: RotorLag | None = RotorLag.from_config(config)
         self._update()
 
     def _update(self) -> None:
@@ -154,16 +129,21 @@ class Motors:
         a = self._alpha
         lo = self._lo
         hi = self._hi
-        w1, w2, w3, w4 = self._w
         c1, c2, c3, c4 = omega_cmd_rad_s
-        c1 = lo if c1 < lo else hi if c1 > hi else c1
-        c2 = lo if c2 < lo else hi if c2 > hi else c2
-        c3 = lo if c3 < lo else hi if c3 > hi else c3
-        c4 = lo if c4 < lo else hi if c4 > hi else c4
-        if not self._plain:
+        if self.lag is not None:
+            c1 = lo if c1 < lo else hi if c1 > hi else c1
+            c2 = lo if c2 < lo else hi if c2 > hi else c2
+            c3 = lo if c3 < lo else hi if c3 > hi else c3
+            c4 = lo if c4 < lo else hi if c4 > hi else c4
+            if not self._plain:
+                e = self._eff_root
+                c1, c2, c3, c4 = c1 * e[0], c2 * e[1], c3 * e[2], c4 * e[3]
+            w = self.lag.step(self._w, (c1, c2, c3, c4), dt_s)
+        else:
+            # sitl.numerics.motor_fns: clip, sqrt(eff) (x 1.0 on the plain rotors), the lag (up = down)
+            w1, w2, w3, w4 = self._w
             e = self._eff_root
-            c1, c2, c3, c4 = c1 * e[0], c2 * e[1], c3 * e[2], c4 * e[3]
-        w = (w1 + (c1 - w1) * a, w2 + (c2 - w2) * a, w3 + (c3 - w3) * a, w4 + (c4 - w4) * a)
+            w = lag4(w1, w2, w3, w4, c1, c2, c3, c4, lo, hi, e[0], e[1], e[2], e[3], a, a)
         self._w = w
         return w
 
@@ -184,21 +164,11 @@ class Motors:
 
     def torque_Nm(self) -> Vec3:
         """Body torque of the rotors at their current speeds, N m."""
-        w1, w2, w3, w4 = self._w
-        s1 = w1 * w1
-        s2 = w2 * w2
-        s3 = w3 * w3
-        s4 = w4 * w4
-        lk = self._lkf
-        if self._plain:
-            return (lk * (s4 - s2), lk * (s1 - s3), self._k_t * (s1 + s3 - s2 - s4))
+        w = self._w
         f = self._cf
         d = self._ct
-        return (
-            lk * (f[3] * s4 - f[1] * s2),
-            lk * (f[0] * s1 - f[2] * s3),
-            self._k_t * (d[0] * s1 + d[2] * s3 - d[1] * s2 - d[3] * s4),
-        )
+        return rotor_torque(w[0], w[1], w[2], w[3], self._lkf, self._k_t, f[0], f[1], f[2], f[3],
+                            d[0], d[1], d[2], d[3])
 
     def thrusts_N(self) -> Rotor4:
         """Each rotor's thrust, N (along -z body)."""

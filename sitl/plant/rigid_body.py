@@ -6,16 +6,18 @@ in protocol/mapping.py), and body rates omega = (p, q, r) FRD in rad/s.
     dq/dt = 1/2 q (x) (0, omega)
     J domega/dt = tau - omega x (J omega)      (J diagonal, the TRUE inertia, kg m^2)
 
-The quaternion is renormalised after every step. Plain Python floats throughout:
-this runs four stages per 1 ms tick.
+The quaternion is renormalised after every step. The class holds the state; the arithmetic
+(the stages and their combination) is sitl.numerics.rigid_fns, compiled and shared with the
+batch kernel, the torque of each stage given by the caller's Python function.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from protocol.mapping import quat_to_euler
+from sitl.numerics.rigid_fns import last_stage, rk4_rig_step, stage
 from sitl.numerics.vectors import Vec3
 
 Quat = tuple[float, float, float, float]
@@ -75,64 +77,34 @@ class RigidBody:
         ax, ay, az = self._ax, self._ay, self._az
         ix, iy, iz = self._ix, self._iy, self._iz
         h = 0.5 * dt_s
-        w0, x0, y0, z0 = self.q
-        p0, q0, r0 = self.omega
+        q = self.q
+        omega = self.omega
+        w0, x0, y0, z0 = q
+        p0, q0, r0 = omega
+        # Stage 1 at the start, 2 and 3 at the midpoints along k1 and k2, 4 at the end along k3.
+        tx, ty, tz = torque_fn(q, omega)
+        k1, s = stage(w0, x0, y0, z0, p0, q0, r0, w0, x0, y0, z0, p0, q0, r0, tx, ty, tz, ax, ay, az, ix, iy, iz, h)
+        tx, ty, tz = torque_fn((s[0], s[1], s[2], s[3]), (s[4], s[5], s[6]))
+        k2, s = stage(w0, x0, y0, z0, p0, q0, r0, *s, tx, ty, tz, ax, ay, az, ix, iy, iz, h)
+        tx, ty, tz = torque_fn((s[0], s[1], s[2], s[3]), (s[4], s[5], s[6]))
+        k3, s = stage(w0, x0, y0, z0, p0, q0, r0, *s, tx, ty, tz, ax, ay, az, ix, iy, iz, dt_s)
+        tx, ty, tz = torque_fn((s[0], s[1], s[2], s[3]), (s[4], s[5], s[6]))
+        self.q, self.omega = last_stage(w0, x0, y0, z0, p0, q0, r0, *k1, *k2, *k3, *s, tx, ty, tz,
+                                        ax, ay, az, ix, iy, iz, dt_s)
 
-        # Stage 1 at the start.
-        tx, ty, tz = torque_fn(self.q, self.omega)
-        kw1 = -0.5 * (x0 * p0 + y0 * q0 + z0 * r0)
-        kx1 = 0.5 * (w0 * p0 + y0 * r0 - z0 * q0)
-        ky1 = 0.5 * (w0 * q0 + z0 * p0 - x0 * r0)
-        kz1 = 0.5 * (w0 * r0 + x0 * q0 - y0 * p0)
-        kp1 = tx * ix + ax * q0 * r0
-        kq1 = ty * iy + ay * r0 * p0
-        kr1 = tz * iz + az * p0 * q0
+    def step_rig(self, dt_s: float, coef: Sequence[float], viscous_Nms: Vec3, coulomb_Nm: Vec3,
+                 smoothing_rad_s: float) -> None:
+        """One RK4 step of dt_s under the rig's stage torque, all compiled (the batch kernel's step).
 
-        # Stage 2 at the midpoint along k1.
-        w, x, y, z = w0 + h * kw1, x0 + h * kx1, y0 + h * ky1, z0 + h * kz1
-        p, q, r = p0 + h * kp1, q0 + h * kq1, r0 + h * kr1
-        tx, ty, tz = torque_fn((w, x, y, z), (p, q, r))
-        kw2 = -0.5 * (x * p + y * q + z * r)
-        kx2 = 0.5 * (w * p + y * r - z * q)
-        ky2 = 0.5 * (w * q + z * p - x * r)
-        kz2 = 0.5 * (w * r + x * q - y * p)
-        kp2 = tx * ix + ax * q * r
-        kq2 = ty * iy + ay * r * p
-        kr2 = tz * iz + az * p * q
-
-        # Stage 3 at the midpoint along k2.
-        w, x, y, z = w0 + h * kw2, x0 + h * kx2, y0 + h * ky2, z0 + h * kz2
-        p, q, r = p0 + h * kp2, q0 + h * kq2, r0 + h * kr2
-        tx, ty, tz = torque_fn((w, x, y, z), (p, q, r))
-        kw3 = -0.5 * (x * p + y * q + z * r)
-        kx3 = 0.5 * (w * p + y * r - z * q)
-        ky3 = 0.5 * (w * q + z * p - x * r)
-        kz3 = 0.5 * (w * r + x * q - y * p)
-        kp3 = tx * ix + ax * q * r
-        kq3 = ty * iy + ay * r * p
-        kr3 = tz * iz + az * p * q
-
-        # Stage 4 at the end along k3.
-        w, x, y, z = w0 + dt_s * kw3, x0 + dt_s * kx3, y0 + dt_s * ky3, z0 + dt_s * kz3
-        p, q, r = p0 + dt_s * kp3, q0 + dt_s * kq3, r0 + dt_s * kr3
-        tx, ty, tz = torque_fn((w, x, y, z), (p, q, r))
-        kw4 = -0.5 * (x * p + y * q + z * r)
-        kx4 = 0.5 * (w * p + y * r - z * q)
-        ky4 = 0.5 * (w * q + z * p - x * r)
-        kz4 = 0.5 * (w * r + x * q - y * p)
-        kp4 = tx * ix + ax * q * r
-        kq4 = ty * iy + ay * r * p
-        kr4 = tz * iz + az * p * q
-
-        s = dt_s / 6.0
-        w = w0 + s * (kw1 + 2.0 * (kw2 + kw3) + kw4)
-        x = x0 + s * (kx1 + 2.0 * (kx2 + kx3) + kx4)
-        y = y0 + s * (ky1 + 2.0 * (ky2 + ky3) + ky4)
-        z = z0 + s * (kz1 + 2.0 * (kz2 + kz3) + kz4)
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        self.q = (w * n, x * n, y * n, z * n)
-        self.omega = (
-            p0 + s * (kp1 + 2.0 * (kp2 + kp3) + kp4),
-            q0 + s * (kq1 + 2.0 * (kq2 + kq3) + kq4),
-            r0 + s * (kr1 + 2.0 * (kr2 + kr3) + kr4),
-        )
+        coef = (moment of the forces along world down, N m; constant body torque, N m), held
+        over the step; the friction -b omega - c tanh(omega / omega_s). The same floats as
+        step() with the airframe's torque function of these coefficients.
+        """
+        q = self.q
+        w = self.omega
+        b = viscous_Nms
+        c = coulomb_Nm
+        self.q, self.omega = rk4_rig_step(q[0], q[1], q[2], q[3], w[0], w[1], w[2], coef[0], coef[1], coef[2],
+                                          coef[3], coef[4], coef[5], b[0], b[1], b[2], c[0], c[1], c[2],
+                                          1.0 / smoothing_rad_s, (self._ax, self._ay, self._az),
+                                          (self._ix, self._iy, self._iz), dt_s)

@@ -5,8 +5,11 @@ so one tick costs a list index, and the sequence depends only on the generator's
 
 The hard plant (docs/plant.md) adds, per measurement, a latency in whole ticks (a
 delay line of the true values; the noise is the current tick's draw), a constant gyro
-bias, and the gyro faults of failure injection (`GyroFault`). With none of them the
-fast path is taken, the same arithmetic as without them.
+bias, and the gyro faults of failure injection (`GyroFault`); a rig's imperfections
+(docs/plant.md) add vibration at the rotor frequency, quantisation and a low-pass filter to
+the gyro (`sitl.plant.imu`) and a complementary-filter attitude estimate
+(`sitl.plant.estimator`). With none of them the fast path is taken, the same arithmetic as
+without them.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import numpy as np
 
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.config import AirframeConfig
+from sitl.plant.estimator import ComplementaryFilter
+from sitl.plant.imu import GyroLowPass, RotorVibration, quantise3
 
 #: Ticks of noise drawn per call to the generator.
 BLOCK = 1024
@@ -26,6 +31,8 @@ BLOCK = 1024
 GYRO_DELAYED_TICKS = 20
 #: Gyro noise multiplier of GyroFault.GARBAGE.
 GYRO_GARBAGE_GAIN = 10.0
+#: One measurement per control tick, s (the gyro filter's and the estimator's sample period).
+SAMPLE_S = 1e-3
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
@@ -81,6 +88,7 @@ class Sensors:
     __slots__ = (
         "_rng", "_scale", "_rows", "_i", "_plain", "_att_line", "_gyro_line", "_fault_line",
         "_bias", "_gyro_fault", "_last_sigma", "_stuck", "_att_lat", "_gyro_lat",
+        "vibration", "_lpf", "_gyro_quant", "_cf",
     )
 
     def __init__(self, config: AirframeConfig, rng: np.random.Generator) -> None:
@@ -101,13 +109,19 @@ class Sensors:
         self._gyro_fault = GyroFault.OK
         self._last_sigma: Vec3 = ZERO3
         self._stuck: Vec3 = ZERO3
+        #: The rotors' vibration on the gyro (the airframe turns it with the rotor speeds), or None.
+        self.vibration = RotorVibration(config.vib_gyro_rad_s) if config.vib_gyro_rad_s > 0.0 else None
+        self._lpf = GyroLowPass(config.gyro_lpf_hz, 1.0 / SAMPLE_S) if config.gyro_lpf_hz > 0.0 else None
+        self._gyro_quant = float(config.gyro_quant_rad_s)
+        self._cf = ComplementaryFilter(config.cf_gain_per_s, SAMPLE_S) if config.cf_gain_per_s > 0.0 else None
         self._plain = True
         self._update_plain()
 
     def _update_plain(self) -> None:
         self._plain = (
             self._att_line is None and self._gyro_line is None and self._bias == ZERO3
-            and self._gyro_fault is GyroFault.OK
+            and self._gyro_fault is GyroFault.OK and self.vibration is None and self._lpf is None
+            and self._gyro_quant == 0.0 and self._cf is None
         )
 
     def reseed(self, rng: np.random.Generator) -> None:
@@ -175,9 +189,22 @@ class Sensors:
         eta = (eta_true[0] + n[0], eta_true[1] + n[1], yaw)
         fault = self._gyro_fault
         if fault is GyroFault.STUCK:
-            return eta, self._stuck
-        k = GYRO_GARBAGE_GAIN if fault is GyroFault.GARBAGE else 1.0
-        b = self._bias
-        sigma = (sigma_true[0] + b[0] + k * n[3], sigma_true[1] + b[1] + k * n[4], sigma_true[2] + b[2] + k * n[5])
-        self._last_sigma = sigma
+            sigma = self._stuck
+        else:
+            k = GYRO_GARBAGE_GAIN if fault is GyroFault.GARBAGE else 1.0
+            b = self._bias
+            sigma = (sigma_true[0] + b[0] + k * n[3], sigma_true[1] + b[1] + k * n[4],
+                     sigma_true[2] + b[2] + k * n[5])
+            vib = self.vibration
+            if vib is not None:
+                v = vib.gyro_rad_s()
+                sigma = (sigma[0] + v[0], sigma[1] + v[1], sigma[2] + v[2])
+            if self._gyro_quant > 0.0:
+                sigma = quantise3(sigma, self._gyro_quant)
+            self._last_sigma = sigma
+        # the raw gyro (sigma) feeds the estimator; the controller reads it through the low-pass
+        if self._cf is not None:
+            eta = self._cf.update(eta, sigma)
+        if self._lpf is not None:
+            sigma = self._lpf.apply(sigma)
         return eta, sigma

@@ -40,6 +40,7 @@ from protocol.link import (
     VEHICLE_SYSID,
 )
 from protocol.mapping import nominal_thrust_norm
+from protocol.mavfast import pack_next
 from protocol.params import PRESET_NAMES, ParamStore, controller_index, spec
 from protocol.results import (
     MAX_ABS_ERROR_DEG,
@@ -160,8 +161,7 @@ def flight_plan(scenario: Scenario, thrust_norm: float) -> tuple[list[PlannedFra
     out: list[PlannedFrame] = []
 
     def add(kind: int, msg: mav.MAVLink_message, answer: int) -> None:
-        out.append(PlannedFrame(kind, msg.pack(codec), answer))
-        codec.seq = (codec.seq + 1) & 0xFF
+        out.append(PlannedFrame(kind, pack_next(msg, codec), answer))
 
     def heartbeat() -> None:
         add(HEARTBEAT, mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,

@@ -37,6 +37,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mav
 
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT, HEARTBEAT_PERIOD_NS
+from protocol.logschema import ONBOARD_TICK_HZ
 from protocol.params import ParamError, ParamStore
 from runtime.realtime import (
     DEFAULT_SPIN_NS,
@@ -81,6 +82,7 @@ class ServerConfig:
     lockstep: bool = False
     signing_key: bytes | None = None
     log_dir: Path | None = Path("logs")
+    log_rate_hz: int = ONBOARD_TICK_HZ  #: ticks per second the onboard log keeps (--log-rate)
     duration_s: float = 0.0
     stats_json: Path | None = None
     spin_ns: int = DEFAULT_SPIN_NS
@@ -146,7 +148,8 @@ class Server:
     def _open_log(self) -> None:
         if self.cfg.log_dir is None:
             return
-        from sitl.onboard.log import OnboardLog, default_log_path
+        from logio.writer import claim_log_path
+        from sitl.onboard.log import OnboardLog
 
         folder = Path(self.cfg.log_dir)
         try:
@@ -162,9 +165,12 @@ class Server:
             meta["started_utc"] = now.isoformat()  # lockstep logs hold vehicle time only (bit-identical runs)
         # Real time: a writer process encodes and compresses, so no tick waits for it. Lockstep has no
         # deadline: encoding in the loop's own thread is cheaper than sharing the GIL with a writer
-        # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread); the bytes are the same.
-        self.onboard = OnboardLog(default_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep,
-                                  on_error=self._onboard_log_stopped)
+        # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread), and so is compressing the
+        # sealed chunks (a stop-and-wait GCS holds the other core: its 60 s flight took a median 9.2 s
+        # against 12.4 s with the sealer thread, benchmarks/bench_lockstep.py's client); the bytes are the same.
+        self.onboard = OnboardLog(claim_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep,
+                                  on_error=self._onboard_log_stopped, log_rate_hz=self.cfg.log_rate_hz,
+                                  seal_in_thread=False)
         self.handler.on_record = self.onboard.append
         log.info("onboard log %s", self.onboard.path)
 
@@ -350,7 +356,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
     params = params_from_args(args)
     return ServerConfig(
         host=host, port=port, lockstep=args.lockstep, signing_key=key,
-        log_dir=None if args.no_log else Path(args.log_dir),
+        log_dir=None if args.no_log else Path(args.log_dir), log_rate_hz=args.log_rate,
         duration_s=max(0.0, args.duration), stats_json=Path(args.stats_json) if args.stats_json else None,
         spin_ns=int(max(0.0, args.spin_us) * 1000), timer_slack=not args.no_timer_slack,
         realtime=args.realtime, rt_priority=args.rt_priority, cpu=args.cpu,

@@ -16,6 +16,7 @@ from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.logschema import ONBOARD_TICK_HZ
 from protocol.params import ParamStore
 from protocol.scenario import Scenario
 from runtime.workers import flight_pool
@@ -32,6 +33,7 @@ class SimJob:
     params: ParamStore
     log_path: Path | None = None
     log_metadata: Mapping[str, object] = field(default_factory=dict)
+    log_rate_hz: int = ONBOARD_TICK_HZ  #: ticks per second the log keeps (--log-rate)
 
 
 def fly_job(job: SimJob) -> OfflineRun:
@@ -41,7 +43,8 @@ def fly_job(job: SimJob) -> OfflineRun:
 
     onboard = None
     if job.log_path is not None:
-        onboard = OnboardLog(job.log_path, dict(job.log_metadata), background=False)
+        onboard = OnboardLog(job.log_path, dict(job.log_metadata), background=False,
+                             log_rate_hz=job.log_rate_hz)
     try:
         return run_offline(job.scenario, job.controller, job.params, on_tick=onboard.append if onboard else None)
     finally:

@@ -19,11 +19,19 @@
     duration_s = 4.0                   # optional: fly only the scenario's first seconds
     preset_file = "../presets/x.toml"  # optional
     params = ["SIM_J_SCALE=1.1"]       # optional fixed NAME=VALUE list
+    [[rejection]]                      # the options of `sitl rejection` (docs/margins.md, "Rejection")
+    controllers = ["pid", "rdcdrc"]    # every law named is swept; one figure overlays them
+    axis = "roll"                      # roll | pitch | yaw | all (default all)
+    amplitude = 5.0                    # optional, rad/s^2 at u_D
+    freqs_hz = [0.5, 1, 2, 5, 10]      # optional (default the margins' 30 from 0.3 to 120 Hz)
+    noise = [0.0025, 0.005, 0.01]      # optional gyro noise sweep, rad/s ([] or [0]: none)
+    scenario = "paper-2"               # optional, and seeds, duration_s, preset_file, param as above
 
 A campaign file is a study file too (the report of that one campaign). Every campaign is flown by
 the campaign code itself (`sitl.studies.campaign.cli.run`: runs.csv, summary.md, summary.json when
 it writes one, the box plots in DIR/campaign-NAME/), every margins entry by `identify_axis`
-(DIR/margins-K.json and its Bode figure), every edge entry by `find_edge` (DIR/edge-K.json); then
+(DIR/margins-K.json and its Bode figure), every edge entry by `find_edge` (DIR/edge-K.json), every
+rejection entry by `sitl.studies.rejection.run_request` (DIR/rejection-K.json and its figure); then
 DIR/report.html (sitl.studies.report_html) shows every table, each row with the command that
 reproduces it. Every entry is checked before anything flies; a fault is one line
 `FILE:LINE: [[margins]] 1 amplitude: why`. docs/study.md, "sitl study".
@@ -60,11 +68,14 @@ from sitl.studies.report_html import Figure, Report, Section, Table, parse_summa
 if TYPE_CHECKING:
     from sitl.studies.campaign.cli import Campaign
     from sitl.studies.edge import EdgeRequest
+    from sitl.studies.rejection import RejectionRequest
 
-STUDY_KEYS = ("campaign", "margins", "edge")
+STUDY_KEYS = ("campaign", "margins", "edge", "rejection")
 CAMPAIGN_ENTRY_KEYS = ("path", "name")
 MARGINS_KEYS = ("controller", "axis", "amplitude", "preset_file", "param")
 EDGE_KEYS = ("controller", "param", "from", "to", "scenario", "seeds", "duration_s", "preset_file", "params")
+REJECTION_KEYS = ("controllers", "axis", "amplitude", "freqs_hz", "noise", "scenario", "seeds", "duration_s",
+                  "preset_file", "param")
 AXES = ("roll", "pitch", "yaw", "all")
 #: the page the study writes in --out
 REPORT = "report.html"
@@ -114,6 +125,20 @@ class MarginsEntry:
         return shlex.join(["sitl", "margins", *self.argv(axis, amplitudes), "--json"])
 
 
+def _flight_argv(scenario: str, seeds: int, duration_s: float | None, preset_file: str | None,
+                 params: Sequence[str]) -> list[str]:
+    """The options of the flights an edge or rejection entry flies: scenario, seeds, duration,
+    preset file and fixed values."""
+    out = ["--scenario", scenario, "--seeds", str(seeds)]
+    if duration_s is not None:
+        out += ["--duration-s", f"{duration_s:g}"]
+    if preset_file:
+        out += ["--preset-file", preset_file]
+    for p in params:
+        out += ["--param", p]
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class EdgeEntry:
     """A `sitl edge` run: its options."""
@@ -132,17 +157,46 @@ class EdgeEntry:
 
     def argv(self) -> list[str]:
         out = ["--controller", self.controller, "--param", self.param, "--from", f"{self.from_value:g}",
-               "--to", f"{self.to_value:g}", "--scenario", self.scenario, "--seeds", str(self.seeds)]
-        if self.duration_s is not None:
-            out += ["--duration-s", f"{self.duration_s:g}"]
-        if self.preset_file:
-            out += ["--preset-file", self.preset_file]
-        for p in self.params:
-            out += ["--param", p]
-        return out
+               "--to", f"{self.to_value:g}"]
+        return out + _flight_argv(self.scenario, self.seeds, self.duration_s, self.preset_file, self.params)
 
     def command(self) -> str:
         return shlex.join(["sitl", "edge", *self.argv(), "--json"])
+
+
+@dataclass(frozen=True, slots=True)
+class RejectionEntry:
+    """A `sitl rejection` run per law: its options."""
+
+    index: int
+    controllers: tuple[str, ...]
+    axis: str
+    amplitude: float | None
+    freqs_hz: tuple[float, ...]
+    noise: tuple[float, ...] | None
+    scenario: str
+    seeds: int
+    duration_s: float | None
+    preset_file: str | None
+    params: tuple[str, ...]
+    line: int = 0
+
+    def argv(self, controller: str, axis: str | None = None, noise: Sequence[float] | None = None) -> list[str]:
+        """The options of `sitl rejection` for one law (one axis, or one noise value: one row's command)."""
+        out = ["--controller", controller, "--axis", axis or self.axis]
+        if self.amplitude is not None:
+            out += ["--amplitude", f"{self.amplitude:g}"]
+        for f in self.freqs_hz:
+            out += ["--freq", f"{f:g}"]
+        vals = self.noise if noise is None else tuple(noise)
+        for x in vals or ():
+            out += ["--noise", f"{x:g}"]
+        if vals is not None and not vals:
+            out += ["--noise", "0"]  # no sweep
+        return out + _flight_argv(self.scenario, self.seeds, self.duration_s, self.preset_file, self.params)
+
+    def command(self, controller: str, axis: str | None = None, noise: Sequence[float] | None = None) -> str:
+        return shlex.join(["sitl", "rejection", *self.argv(controller, axis, noise), "--json"])
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,6 +208,7 @@ class StudySpec:
     margins: tuple[MarginsEntry, ...]
     edges: tuple[EdgeEntry, ...]
     is_campaign_file: bool = False
+    rejections: tuple[RejectionEntry, ...] = ()
 
 
 def entry_line(text: str, table: str, index: int, key: str | None = None) -> int:
@@ -342,7 +397,35 @@ def parse_study(text: str, source: str, base_dir: Path | None = None) -> StudySp
                                _resolve(base, scen) if scen.endswith(".toml") else scen, seeds,
                                e.number("duration_s", required=False), e.path("preset_file", base),
                                e.assignments("params"), e.line))
-    return StudySpec(source, tuple(campaigns), tuple(margins), tuple(edges))
+    rejections: list[RejectionEntry] = []
+    for i, d in enumerate(doc.get("rejection", [])):
+        e = _Entry(text, source, "rejection", i, d, REJECTION_KEYS)
+        ctrls = e.doc.get("controllers")
+        if isinstance(ctrls, str):
+            ctrls = [ctrls]
+        if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) and c.strip() for c in ctrls):
+            raise e.fail("controllers", f"{ctrls!r}: give a list of laws, e.g. [\"pid\", \"rdcdrc\"]")
+        axis = e.string("axis", "all") or "all"
+        if axis not in AXES:
+            raise e.fail("axis", f"{axis!r}: give one of {', '.join(AXES)}")
+        lists: dict[str, tuple[float, ...] | None] = {}
+        for key in ("freqs_hz", "noise"):
+            raw = e.doc.get(key)
+            if raw is None:
+                lists[key] = None
+                continue
+            if not isinstance(raw, list) or any(isinstance(x, bool) or not isinstance(x, int | float) for x in raw):
+                raise e.fail(key, f"{raw!r}: give a list of numbers")
+            lists[key] = tuple(float(x) for x in raw if key != "noise" or x != 0)
+        seeds = e.doc.get("seeds", 1)
+        if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 64:
+            raise e.fail("seeds", f"{seeds!r}: give a whole number of seeds, 1 to 64")
+        scen = e.string("scenario", "paper-2") or "paper-2"
+        rejections.append(RejectionEntry(
+            i, tuple(c.strip().lower() for c in ctrls), axis, e.number("amplitude", required=False),
+            lists["freqs_hz"] or (), lists["noise"], _resolve(base, scen) if scen.endswith(".toml") else scen, seeds,
+            e.number("duration_s", required=False), e.path("preset_file", base), e.assignments("param"), e.line))
+    return StudySpec(source, tuple(campaigns), tuple(margins), tuple(edges), rejections=tuple(rejections))
 
 
 # --- checking every entry with the commands' own code --------------------------------------------------
@@ -379,6 +462,13 @@ def margins_values(entry: MarginsEntry) -> dict[str, float]:
     return store.as_dict()
 
 
+def rejection_requests(entry: RejectionEntry) -> tuple[RejectionRequest, ...]:
+    """What `sitl rejection` flies for each law of this entry (RejectionError, ParamError or ScenarioError)."""
+    from sitl.studies.rejection import add_arguments, parse_request
+
+    return tuple(parse_request(_namespace(add_arguments, entry.argv(c))) for c in entry.controllers)
+
+
 def edge_request(entry: EdgeEntry) -> EdgeRequest:
     """What `sitl edge` flies for this entry (EdgeError, ParamError or ScenarioError on a fault)."""
     from sitl.studies.edge import add_arguments, parse_request
@@ -393,12 +483,14 @@ class Checked:
     campaigns: tuple[Campaign, ...]
     margins: tuple[dict[str, float], ...]
     edges: tuple[EdgeRequest, ...]
+    rejections: tuple[tuple[RejectionRequest, ...], ...] = ()
 
 
 def check_study(spec: StudySpec, text: str) -> Checked:
     """Load and check every entry before anything flies; StudyError (one line, file and line) on a fault."""
     from sitl.studies.campaign.cli import load_campaign
     from sitl.studies.edge import EdgeError
+    from sitl.studies.rejection import RejectionError
 
     campaigns = []
     for c in spec.campaigns:
@@ -420,7 +512,13 @@ def check_study(spec: StudySpec, text: str) -> Checked:
             requests.append(edge_request(e))
         except (EdgeError, ParamError, ScenarioError) as exc:
             raise StudyError(f"{spec.source}:{e.line}: [[edge]] {e.index + 1}: {exc}") from None
-    return Checked(tuple(campaigns), tuple(values), tuple(requests))
+    rejections = []
+    for r in spec.rejections:
+        try:
+            rejections.append(rejection_requests(r))
+        except (RejectionError, ParamError, ScenarioError) as exc:
+            raise StudyError(f"{spec.source}:{r.line}: [[rejection]] {r.index + 1}: {exc}") from None
+    return Checked(tuple(campaigns), tuple(values), tuple(requests), tuple(rejections))
 
 
 # --- the report's sections (pure: what the parts wrote in, sections out) --------------------------------
@@ -508,6 +606,43 @@ def edge_section(entry: EdgeEntry, doc: Mapping[str, Any]) -> Section:
              ("seeds", fmt_value(doc.get("seeds"))), ("fixed values", ", ".join(entry.params) or "none"))
     return Section(f"Edge {entry.index + 1}: {entry.controller}, {entry.param}", cmd, facts, (),
                    (bracket, probes))
+
+
+def rejection_section(entry: RejectionEntry, docs: Sequence[Mapping[str, Any]], figure: Figure | None) -> Section:
+    """The sensitivity peaks (a row per law and axis) and the gyro-noise sweep (a row per law and
+    noise) of `sitl rejection --json` documents, each row with its command."""
+    from sitl.studies.report_html import fmt_value
+
+    peaks, peak_cmds, sweep, sweep_cmds, notes = [], [], [], [], []
+    for d in docs:
+        ctrl = str(d["controller"])
+        for axis, s in d["sensitivity"].items():
+            peaks.append((ctrl, axis, fmt_value(s.get("peak_db")), fmt_value(s.get("peak_hz")),
+                          fmt_value(s.get("rejection_bandwidth_hz")), fmt_value(s.get("max_angle_deg")),
+                          fmt_value(s.get("saturation_pct")), "diverged" if s.get("diverged") else "flies"))
+            peak_cmds.append(entry.command(ctrl, axis, noise=()))
+            if s.get("diverged"):
+                notes.append(f"{ctrl} {axis}: the sweep diverged (|angle| > 60 deg): no sensitivity")
+        for p in d["noise_sweep"]["points"]:
+            sweep.append((ctrl, fmt_value(p["gyro_noise_rad_s"]), *(fmt_value(x) for x in p["chatter_rms_rad_s2"]),
+                          *(fmt_value(x) for x in p["rms_error_true_deg"]), f"{p['diverged']}/{p['seeds']}"))
+            sweep_cmds.append(entry.command(ctrl, "roll", noise=[p["gyro_noise_rad_s"]]))
+    tables = [Table("Sensitivity S = V/D to a sine torque disturbance at u_D: its peak",
+                    ("law", "axis", "peak |S| dB", "at Hz", "|S| < 1 up to Hz", "max angle deg", "saturation %",
+                     "verdict"), tuple(peaks), tuple(peak_cmds))]
+    if sweep:
+        first = docs[0]["noise_sweep"]
+        tables.append(Table(f"Gyro-noise sweep on {first['scenario']} ({fmt_value(first['duration_s'])} s): "
+                            "mean over the seeds that flew",
+                            ("law", "gyro noise rad/s", "chatter roll rad/s^2", "chatter pitch", "chatter yaw",
+                             "rms true error roll deg", "error pitch", "error yaw", "diverged"),
+                            tuple(sweep), tuple(sweep_cmds)))
+    facts = (("laws", ", ".join(entry.controllers)), ("axis", entry.axis),
+             ("amplitude rad/s^2", fmt_value(docs[0]["amplitude_rad_s2"]) if docs else "-"),
+             ("preset file", entry.preset_file or "none"), ("fixed values", ", ".join(entry.params) or "none"))
+    whole = "; ".join(entry.command(c) for c in entry.controllers)
+    return Section(f"Rejection {entry.index + 1}: {', '.join(entry.controllers)}, {entry.axis}", whole, facts,
+                   tuple(notes), tuple(tables), (figure,) if figure else ())
 
 
 # --- the command -------------------------------------------------------------------------------------
@@ -619,6 +754,20 @@ def _edge_part(entry: EdgeEntry, req: EdgeRequest, out: Path) -> Section:
     return edge_section(entry, doc)
 
 
+def _rejection_part(entry: RejectionEntry, requests: Sequence[RejectionRequest], out: Path) -> Section:
+    from sitl.studies.rejection import run_request, write_figure
+
+    t0 = time.monotonic()
+    docs = [run_request(r) for r in requests]
+    stem = f"rejection-{entry.index + 1}"
+    write_whole(out / f"{stem}.json", json.dumps({"rejection": docs}) + "\n")
+    write_figure(out / f"{stem}.png", docs)
+    sys.stderr.write(f"study: rejection {entry.index + 1} ({', '.join(entry.controllers)}, {entry.axis}) in "
+                     f"{time.monotonic() - t0:.1f} s: {out / (stem + '.json')}\n")
+    return rejection_section(entry, docs, _read_png(out / f"{stem}.png",
+                                                    "|S(jw)| per law and axis; chatter and error against gyro noise"))
+
+
 def run(args: argparse.Namespace) -> int:
     """`sitl study`: 0; 2 with one line on a fault of the study; a campaign's own exit status if it stops."""
     _refuse_common(args)
@@ -654,6 +803,8 @@ def run(args: argparse.Namespace) -> int:
         sections.append(_margins_part(m, values, out))
     for e, req in zip(spec.edges, checked.edges):
         sections.append(_edge_part(e, req, out))
+    for r, reqs in zip(spec.rejections, checked.rejections):
+        sections.append(_rejection_part(r, reqs, out))
     from sitl.studies.report_html import report_html
 
     command = shlex.join(["sitl", "study", str(src), "--out", str(out)])

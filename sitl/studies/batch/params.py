@@ -53,7 +53,8 @@ def unsupported(values: Mapping[str, float]) -> str | None:
     """Why the batch tick cannot fly a vehicle with these parameter values, or None if it can.
 
     Not modelled: plug-in laws, the emulated link (LINK_*), sensor latency (SIM_ATT_LAT,
-    SIM_GYRO_LAT), swinging loads (SIM_PEND_LEN > 0), and failsafe timeouts short enough
+    SIM_GYRO_LAT), swinging loads (SIM_PEND_LEN > 0), a rig's imperfections (docs/plant.md),
+    and failsafe timeouts short enough
     to fire in a scenario flight (docs/batch.md, "What falls back").
     """
     name = controller_name(int(values["CTRL_TYPE"]))
@@ -63,8 +64,13 @@ def unsupported(values: Mapping[str, float]) -> str | None:
         return "the emulated link (LINK_*)"
     if values["SIM_ATT_LAT"] != 0.0 or values["SIM_GYRO_LAT"] != 0.0:
         return "sensor latency (SIM_ATT_LAT, SIM_GYRO_LAT)"
+    if name == "rdcdrc" and values["RD_KA"] != 1.0:
+        return "RDCDRC's variable-gain scale RD_KA other than 1"
     if values["SIM_PEND_LEN"] > 0.0:
         return "swinging loads (SIM_PEND_LEN > 0)"
+    if AirframeConfig.from_params(values).rig_imperfections:
+        return ("a rig's imperfections (SIM_ESC_DELAY/STEPS, SIM_MOTOR_SLEW/TAU_DN, SIM_GYRO_QUANT/LPF,"
+                " SIM_VIB_GYRO, SIM_CF_GAIN)")
     if values["FS_SP_TIMEOUT"] <= 0.005 or values["FS_HB_TIMEOUT"] <= 1.0:
         return "a failsafe timeout shorter than the scenario's setpoint or heartbeat period"
     return None

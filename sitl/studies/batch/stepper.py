@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl.numerics.jit import compiled
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.disturbances import HangingLoad
 from sitl.studies.batch.kernel import N_STATE, Q0, REC_WIDTH, ROT0, step_chunk
@@ -132,7 +133,7 @@ class BatchStepper:
             out = noise[v - a]
             self._rngs[v].standard_normal(out=out)
             out *= self._scale[v]
-        step_chunk(self.S[a:b], self.P[a:b], self.ctrl[a:b], self.td_every[a:b], noise, ref, t_s, k0,
+        compiled(step_chunk)(self.S[a:b], self.P[a:b], self.ctrl[a:b], self.td_every[a:b], noise, ref, t_s, k0,
                    self._loads[a:b], self._n_loads[a:b], self.records, self._rec_row[a:b], k0, TICK_S)
 
 

@@ -193,6 +193,10 @@ class TrialResult:
     nominal_diverged: bool = False
 
     @property
+    def flights(self) -> int:
+        return len(self.nominal) + len(self.robust)
+
+    @property
     def chatter_margin_rad_s2(self) -> float:
         return self.chatter_budget_rad_s2 - self.chatter_rad_s2
 

@@ -12,9 +12,11 @@ of its parameters and seed, so the same request always gives the same figures.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from protocol.results import AXIS_NAMES, CHATTER_RMS, EFFORT_RMS, MAX_ABS_ERROR_TRUE_DEG
 from protocol.scenario import Scenario
-from sitl.studies.campaign.runner import RunRow, run_one
+from sitl.studies.campaign.runner import RunRow, run_chunk, run_one
 from sitl.studies.campaign.spec import RunSpec
 from sitl.studies.tuning.problem import RunFigures, RunRequest
 
@@ -42,3 +44,22 @@ class OfflineRunner:
         spec = RunSpec(run=self.runs, controller=request.controller, preset="paper", seed=request.seed)
         self.runs += 1
         return figures_of(run_one(spec, self.scenario, base))
+
+
+class ChunkRunner:
+    """Flies many RunRequests on one scenario at once as campaign runs
+    (`sitl.studies.campaign.runner.run_chunk`): the batch stepper flies together every run it
+    models (docs/batch.md), the offline runner the others; the figures are the same as
+    OfflineRunner's, float for float. `runs` counts the flights flown."""
+
+    def __init__(self, scenario: Scenario, batch: bool = True) -> None:
+        self.scenario = scenario
+        self.batch = batch
+        self.runs = 0
+
+    def __call__(self, requests: Sequence[RunRequest]) -> list[RunFigures]:
+        specs = [RunSpec(run=i, controller=r.controller, preset="paper", seed=r.seed,
+                         varied=tuple((k, float(v)) for k, v in r.overrides.items() if k != "SIM_SEED"))
+                 for i, r in enumerate(requests)]
+        self.runs += len(specs)
+        return [figures_of(row) for row in run_chunk(specs, self.scenario, {}, batch=self.batch)]
