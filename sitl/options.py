@@ -91,8 +91,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
                             "sitl sim prints what its logs took)"),
         g.add_argument("--log-rate", type=log_rate_hz, default=ONBOARD_TICK_HZ, metavar="HZ",
                        help=f"ticks per second the onboard log keeps of /fc/control and /fc/truth: a divisor of "
-                            f"{ONBOARD_TICK_HZ} (default {ONBOARD_TICK_HZ}: every tick; 100: about 140 MB an hour "
-                            "of real-time flight instead of 1.4 GB)"),
+                            f"{ONBOARD_TICK_HZ} (default {ONBOARD_TICK_HZ}: every tick; 50: about 90 MB an hour "
+                            "of real-time flight instead of 1.6 GB)"),
     ]
 
 

@@ -51,8 +51,18 @@ def _one_line(out, extra: str, command: str) -> None:
     assert lines[0].startswith(f"{command}: needs the {extra} extra") and f"pip install -e '.[{extra}]'" in lines[0]
 
 
-@pytest.mark.parametrize("command", sorted(COMMAND_EXTRAS))
-def test_a_study_command_without_its_extra_says_which_to_install(tmp_path, command):
+#: each study command with one of the studies extra's modules missing, the modules taken in turn,
+#: so every command and every module is refused once (a process start each, not one per pair)
+_COMMAND_MODULE = [(c, EXTRA_MODULES["studies"][i % len(EXTRA_MODULES["studies"])])
+                   for i, c in enumerate(sorted(COMMAND_EXTRAS))]
+
+
+def test_every_module_of_the_studies_extra_is_paired_with_a_command() -> None:
+    assert {m for _, m in _COMMAND_MODULE} == set(EXTRA_MODULES["studies"])
+
+
+@pytest.mark.parametrize("command,module", _COMMAND_MODULE)
+def test_a_study_command_without_its_extra_says_which_to_install(tmp_path, command, module):
     spec = tmp_path / "c.toml"
     spec.write_text('scenario = "paper-1"\ncontrollers = ["pid"]\npresets = ["paper"]\nseeds = [1]\n')
     words = command.split()[1:]
@@ -64,10 +74,9 @@ def test_a_study_command_without_its_extra_says_which_to_install(tmp_path, comma
             "study": [str(spec), "--out", str(tmp_path / "out")],
             "rejection": ["--controller", "pid", "--json"],
             }[words[0]]
-    for module in EXTRA_MODULES["studies"]:  # whichever of its modules is missing
-        out = _run((module,), "sitl", *words, *args, cwd=tmp_path)
-        _one_line(out, "studies", command)
-        assert f"'{module}'" in out.stderr
+    out = _run((module,), "sitl", *words, *args, cwd=tmp_path)
+    _one_line(out, "studies", command)
+    assert f"'{module}'" in out.stderr
     assert not (tmp_path / "out").exists() and not (tmp_path / "t.toml").exists()  # nothing started
 
 
@@ -111,13 +120,15 @@ print(json.dumps({"failed": failed, "done": done}))
 
 def test_the_core_commands_work_without_the_extras(tmp_path):
     """`sitl sim` (the flight's metrics), `gcs fly` in lockstep (an embedded SITL) and `gcs report`
-    of what they wrote, with none of the extras' modules importable."""
-    sim = _run(ALL_EXTRAS, "sitl", "sim", "--scenario", "paper-1", "--controller", "pid", "--json",
+    of what they wrote, with none of the extras' modules importable (a 3 s step scenario)."""
+    (tmp_path / "step.toml").write_text('name = "step"\nduration_s = 3.0\n[[setpoint]]\naxis = "roll"\n'
+                                        'kind = "step"\nstart_s = 0.5\nvalue_deg = 10.0\n')
+    sim = _run(ALL_EXTRAS, "sitl", "sim", "--scenario", "step.toml", "--controller", "pid", "--json",
                "--log-dir", str(tmp_path / "sim"), cwd=tmp_path)
     assert sim.returncode == 0, sim.stderr
     (run,) = json.loads(sim.stdout)["runs"]
     assert run["controller"] == "pid" and run["complete"] and "max_abs_error_true_deg" in run["metrics"]
-    fly = _run(ALL_EXTRAS, "gcs", "fly", "--lockstep", "--scenario", "paper-1", "--json",
+    fly = _run(ALL_EXTRAS, "gcs", "fly", "--lockstep", "--scenario", "step.toml", "--json",
                "--log-dir", str(tmp_path / "fly"), cwd=tmp_path)
     assert fly.returncode == 0, fly.stderr
     assert json.loads(fly.stdout)["runs"]

@@ -18,7 +18,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats as sps  # type: ignore[import-untyped]
 
 from protocol.results import (
     AXIS_NAMES,
@@ -123,6 +122,8 @@ def clopper_pearson(k: int, n: int, confidence: float = CONFIDENCE) -> Rate:
     if n <= 0:
         return Rate(k, n, math.nan, Interval(math.nan, math.nan))
     alpha = 1.0 - confidence
+    from scipy import stats as sps  # type: ignore[import-untyped]  # here: its import costs seconds
+
     lo = 0.0 if k == 0 else float(sps.beta.ppf(alpha / 2, k, n - k + 1))
     hi = 1.0 if k == n else float(sps.beta.ppf(1 - alpha / 2, k + 1, n - k))
     return Rate(k, n, k / n, Interval(lo, hi))
@@ -153,6 +154,8 @@ def wilcoxon_p(d: np.ndarray) -> float:
         return math.nan
     if not np.any(d != 0):
         return 1.0
+    from scipy import stats as sps  # type: ignore[import-untyped]  # here: its import costs seconds
+
     return float(sps.wilcoxon(d).pvalue)
 
 
