@@ -231,7 +231,7 @@ def test_the_plugins_vehicle_fixture_runs_the_users_example(tmp_path):
     """The example as a user runs it: pytest with the plugin (entry point, or the example's conftest)."""
     example = ROOT / "examples" / "test_my_controller.py"
     out = subprocess.run([sys.executable, "-m", "pytest", str(example), "-q", "-k", "step", "-p", "no:cacheprovider",
-                          "-p", "no:xdist", "--strict-markers", "--basetemp", str(tmp_path / "t")],
+                          "-n", "0", "--strict-markers", "--basetemp", str(tmp_path / "t")],
                          capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "1 passed" in out.stdout

@@ -154,7 +154,7 @@ def wilcoxon_p(d: np.ndarray) -> float:
         return math.nan
     if not np.any(d != 0):
         return 1.0
-    from scipy import stats as sps  # type: ignore[import-untyped]  # here: its import costs seconds
+    from scipy import stats as sps  # here: its import costs seconds
 
     return float(sps.wilcoxon(d).pvalue)
 
