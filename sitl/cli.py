@@ -246,18 +246,19 @@ SERVE = Command("", "serve MAVLink: the real-time or lockstep SITL", add_server_
 COMMANDS: dict[str, Command] = {
     "sim": Command("sim", "fly a scenario offline, as fast as the CPU allows", _add_sim_arguments, _run_sim),
     "campaign": Command("campaign", "fly every combination of a campaign file offline, on all cores or a cluster",
-                        _campaign_cli().add_arguments, lambda args: _campaign_cli().run(args)),
+                        lambda p: _campaign_cli().add_arguments(p), lambda args: _campaign_cli().run(args)),
     "tune": Command("tune", "tune a controller's gains under a chatter budget and robustness constraints",
-                    _tuning_cli().add_arguments, lambda args: _tuning_cli().run(args)),
+                    lambda p: _tuning_cli().add_arguments(p), lambda args: _tuning_cli().run(args)),
     "margins": Command("margins", "stability margins of a law's loop, identified on the simulated vehicle "
-                       "(docs/margins.md)", _margins_cli().add_arguments, lambda args: _margins_cli().run(args)),
+                       "(docs/margins.md)", lambda p: _margins_cli().add_arguments(p),
+                       lambda args: _margins_cli().run(args)),
     "edge": Command("edge", "where a parameter's stable range ends, by bisection over offline flights "
-                    "(docs/margins.md)", _edge_cli().add_arguments, lambda args: _edge_cli().run(args)),
+                    "(docs/margins.md)", lambda p: _edge_cli().add_arguments(p), lambda args: _edge_cli().run(args)),
     "rejection": Command("rejection", "sensitivity |S(jw)| to torque disturbances and a gyro-noise sweep "
-                         "(docs/margins.md)", _rejection_cli().add_arguments,
+                         "(docs/margins.md)", lambda p: _rejection_cli().add_arguments(p),
                          lambda args: _rejection_cli().run(args)),
     "study": Command("study", "run a study file's campaigns, margins and edges into one report.html "
-                     "(docs/study.md)", _study_cli().add_arguments, lambda args: _study_cli().run(args)),
+                     "(docs/study.md)", lambda p: _study_cli().add_arguments(p), lambda args: _study_cli().run(args)),
 }
 
 
@@ -283,10 +284,12 @@ def _option_strings(actions: Sequence[argparse.Action]) -> dict[str, argparse.Ac
 
 def split_command(argv: Sequence[str]) -> tuple[str, list[str]]:
     """(sub-command or '', the other words): the first word that is no option nor an option's value."""
+    words = list(argv)
+    if not any(w in COMMANDS for w in words):
+        return "", words  # no word names a sub-command: the parsers (and the studies' imports) are not needed
     known: dict[str, argparse.Action] = {}
     for name in ("", *COMMANDS):
         known.update(_option_strings(build_parser(name)[1]))
-    words = list(argv)
     i = 0
     while i < len(words):
         w = words[i]
@@ -322,6 +325,9 @@ def _refuse_unknown_option(command: str, words: Sequence[str]) -> None:
     from protocol.suggest import unknown_option
 
     mine = "sitl " + command if command else "sitl"
+    own_flags = _option_strings(build_parser(command)[1])
+    if all(w.split("=", 1)[0] in own_flags or w == "--help" for w in words if w.startswith("--")):
+        return  # every option is the command's own: the other commands' parsers are not needed
     known: dict[str, argparse.Action] = {}
     for name in (command, *(c for c in ("", *COMMANDS) if c != command)):
         for option, act in _option_strings(build_parser(name)[1]).items():
