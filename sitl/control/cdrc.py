@@ -3,7 +3,7 @@
 The same TD and outer loop as RDCDRC; a linear inner loop; the SMO, fed the full
 u_D, estimates the whole lumped disturbance, which is subtracted directly:
 u_D = u_lin - f_hat. No DRC integral, no switching terms. The arithmetic of one tick is
-sitl.numerics.law_fns.cdrc_law (compiled, shared with the batch kernel).
+sitl.numerics.law_fns.cdrc_law (shared with the batch kernel, which compiles it).
 """
 
 from __future__ import annotations

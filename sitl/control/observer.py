@@ -1,7 +1,7 @@
 """Sliding mode observer (paper eqs. 18-19) and disturbance rejection compensator (eq. 24).
 
 Both are integrated with forward Euler at the control period (1 ms by default). The classes
-hold the states; the arithmetic is sitl.numerics.observer_fns (compiled, shared with the batch
+hold the states; the arithmetic is sitl.numerics.observer_fns (shared with the batch
 kernel).
 Units: rates rad/s, inputs, disturbances and compensations rad/s^2.
 """

@@ -7,7 +7,7 @@ measured rate through a first-order low-pass at MC_DTERM_CUTOFF Hz (derivative o
 the measurement, as PX4's rate_control). The integrator is updated after the
 output, clamped to +-MC_RATE_INT_LIM, and frozen on an axis the mixer reported
 saturated on the previous tick whenever integrating would grow its magnitude. The arithmetic
-of one tick is sitl.numerics.law_fns.pid_law (compiled, shared with the batch kernel).
+of one tick is sitl.numerics.law_fns.pid_law (shared with the batch kernel, which compiles it).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ One update, in the order docs/architecture.md, "The one tick" makes a contract:
 TD step if due -> outer loop (eq. 32) -> inner loop (eq. 28) with fv_hat and f_c
 from the previous tick -> u_D = u_I - f_c (eq. 29) -> SMO update with this tick's
 u_I and sigma (eqs. 18-19) -> DRC integral update with the new fv_hat (eq. 24).
-The arithmetic of one tick is sitl.numerics.law_fns.rdcdrc_law (compiled, shared with the
+The arithmetic of one tick is sitl.numerics.law_fns.rdcdrc_law (shared with the
 batch kernel); the class holds the gains and the states.
 """
 

@@ -1,5 +1,5 @@
 """Tracking differentiator (paper eqs. 12-15, discrete fhan form): the state and interface;
-the arithmetic is sitl.numerics.td_fns (compiled, shared with the batch kernel).
+the arithmetic is sitl.numerics.td_fns (shared with the batch kernel, which compiles it).
 
 The TD turns the sample-and-hold attitude reference (rad) into a smooth reference
 eta_r1 (rad), its rate eta_r2 (rad/s) and its acceleration xi (rad/s^2). It is

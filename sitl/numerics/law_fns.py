@@ -1,4 +1,5 @@
-"""The three built-in laws' arithmetic per tick (docs/controllers.md, "The built-in laws"), compiled.
+"""The three built-in laws' arithmetic per tick (docs/controllers.md, "The built-in laws"),
+marked by jit (CPython in the classes, compiled in the batch kernel).
 
 Each function is one tick of a law after the TD's output (r1 = eta_r1, r2 = eta_r2, xi): the
 outer loop, the inner loop per axis, and the updates of the law's states, in the order

@@ -1,4 +1,5 @@
-"""The '+' frame's mixer arithmetic (docs/architecture.md, "The plant"), compiled.
+"""The '+' frame's mixer arithmetic (docs/architecture.md, "The plant"),
+marked by jit (CPython in the classes, compiled in the batch kernel).
 
 The inverse of the nominal rotor model: body torque (N m) and total thrust (N) to rotor
 speed commands (rad/s), w_i^2 clipped to [w_min^2, w_max^2]. Called by

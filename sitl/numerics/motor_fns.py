@@ -1,4 +1,5 @@
-"""The rotors' arithmetic (docs/architecture.md, "The plant"), compiled: the first-order speed
+"""The rotors' arithmetic (docs/architecture.md, "The plant"),
+marked by jit (CPython in the classes, compiled in the batch kernel): the first-order speed
 lag and the rotor torque. Called by sitl.plant.motors.Motors and by the batch kernel.
 """
 

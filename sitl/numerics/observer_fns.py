@@ -1,4 +1,5 @@
-"""The sliding mode observer's and the DRC's arithmetic (paper eqs. 18-19, 24), compiled.
+"""The sliding mode observer's and the DRC's arithmetic (paper eqs. 18-19, 24),
+marked by jit (CPython in the classes, compiled in the batch kernel).
 
 Forward Euler at the control period. Called by sitl.control.observer, the laws of
 sitl.numerics.law_fns and, through them, the batch kernel.

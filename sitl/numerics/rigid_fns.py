@@ -1,4 +1,5 @@
-"""The rigid body's and the rig's arithmetic (docs/architecture.md, "The plant"), compiled.
+"""The rigid body's and the rig's arithmetic (docs/architecture.md, "The plant"),
+marked by jit (CPython in the classes, compiled in the batch kernel).
 
 Euler's equations for a diagonal inertia, the quaternion kinematics dq/dt = 1/2 q (x) (0, omega),
 the four RK4 stages and their combination (the quaternion renormalised), and the gimbal rig's

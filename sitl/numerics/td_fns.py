@@ -1,4 +1,5 @@
-"""The tracking differentiator's arithmetic (docs/architecture.md, "The control law"), compiled.
+"""The tracking differentiator's arithmetic (docs/architecture.md, "The control law"),
+marked by jit (CPython in the classes, compiled in the batch kernel).
 
 fhan (paper eqs. 12-15, discrete form), the three-axis TD step with the yaw axis on the circle,
 and the linear advance between steps. Called by sitl.control.td and by the batch kernel.

@@ -15,12 +15,12 @@ A rig's imperfections (docs/plant.md): the rotor commands pass an ESC delay and 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from protocol.mapping import quat_to_euler
+from sitl.numerics.rigid_fns import stage_torque
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import DisturbanceSet, SwingingLoad, body_to_world, world_to_body
@@ -89,20 +89,10 @@ class Airframe:
         bx, by, bz = self._rig.viscous_Nms
         cx, cy, cz = self._rig.coulomb_Nm
         k = 1.0 / self._rig.smoothing_rad_s
-        tanh = math.tanh
 
-        def torque(q: Quat, omega: Vec3) -> Vec3:
-            w, x, y, z = q
-            p, qq, r = omega
+        def torque(q: Quat, omega: Vec3) -> Vec3:  # the rig's stage torque, written once in rigid_fns
             mx, my, mz, tx, ty, tz = coef
-            gx = 2.0 * (x * z - w * y)
-            gy = 2.0 * (y * z + w * x)
-            gz = 1.0 - 2.0 * (x * x + y * y)
-            return (
-                tx + my * gz - mz * gy - bx * p - cx * tanh(p * k),
-                ty + mz * gx - mx * gz - by * qq - cy * tanh(qq * k),
-                tz + mx * gy - my * gx - bz * r - cz * tanh(r * k),
-            )
+            return stage_torque(mx, my, mz, tx, ty, tz, bx, by, bz, cx, cy, cz, k, *q, *omega)
 
         return torque
 
@@ -198,7 +188,8 @@ class Airframe:
                 self._step_swinging(dt_s, swinging)
                 return
             self._swing_torque = ZERO3
-        body.step(dt_s, self._torque_fn)
+        rig = self._rig  # the same floats as body.step(dt_s, self._torque_fn), in one call (tests/test_numerics.py)
+        body.step_rig(dt_s, self._coef, rig.viscous_Nms, rig.coulomb_Nm, rig.smoothing_rad_s)
 
     def _static_swing_torque(self, t_s: float) -> Vec3:
         tx = ty = tz = 0.0

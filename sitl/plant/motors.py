@@ -7,7 +7,7 @@ pushes T_i = k_F w_i^2 along -z body, so
     tau_z = k_T (w1^2 + w3^2 - w2^2 - w4^2)   (rotors 1 and 3 give +z reaction).
 
 The classes hold the constants and the rotor states; the arithmetic (mixer, lag, rotor torque)
-is sitl.numerics.mixer_fns and motor_fns (compiled, shared with the batch kernel).
+is sitl.numerics.mixer_fns and motor_fns (shared with the batch kernel, which compiles them).
 """
 
 from __future__ import annotations

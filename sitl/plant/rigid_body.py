@@ -7,7 +7,7 @@ in protocol/mapping.py), and body rates omega = (p, q, r) FRD in rad/s.
     J domega/dt = tau - omega x (J omega)      (J diagonal, the TRUE inertia, kg m^2)
 
 The quaternion is renormalised after every step. The class holds the state; the arithmetic
-(the stages and their combination) is sitl.numerics.rigid_fns, compiled and shared with the
+(the stages and their combination) is sitl.numerics.rigid_fns, shared with (and compiled by) the
 batch kernel, the torque of each stage given by the caller's Python function.
 """
 
@@ -94,7 +94,7 @@ class RigidBody:
 
     def step_rig(self, dt_s: float, coef: Sequence[float], viscous_Nms: Vec3, coulomb_Nm: Vec3,
                  smoothing_rad_s: float) -> None:
-        """One RK4 step of dt_s under the rig's stage torque, all compiled (the batch kernel's step).
+        """One RK4 step of dt_s under the rig's stage torque in one call (the batch kernel's step).
 
         coef = (moment of the forces along world down, N m; constant body torque, N m), held
         over the step; the friction -b omega - c tanh(omega / omega_s). The same floats as
