@@ -19,9 +19,10 @@ See docs/architecture.md, "Timing and threads".
 
 from __future__ import annotations
 
+import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -29,9 +30,9 @@ if TYPE_CHECKING:
     import ctypes
 
 __all__ = [
-    "DEFAULT_MAX_CATCH_UP_NS", "DEFAULT_SPIN_NS", "FALLBACK_NICE", "DeadlineScheduler", "RealtimeResult",
-    "WallTimer", "get_timer_slack_ns", "set_timer_slack_ns", "try_fifo_priority", "try_realtime_scheduling",
-    "wait_until_ns",
+    "DEFAULT_MAX_CATCH_UP_NS", "DEFAULT_SPIN_NS", "FALLBACK_NICE", "SPIN_ENV", "DeadlineScheduler", "RealtimeResult",
+    "WallTimer", "get_timer_slack_ns", "set_timer_slack_ns", "spin_ns_from_env", "try_fifo_priority",
+    "try_realtime_scheduling", "wait_until_ns",
 ]
 
 PR_SET_TIMERSLACK = 29
@@ -39,10 +40,28 @@ PR_GET_TIMERSLACK = 30
 
 #: Default spin before a deadline: sleep until this long before it, then busy-wait.
 DEFAULT_SPIN_NS = 200_000
+#: The environment variable an entry point reads for its spin when no option gives one, in us
+#: (a test harness running many vehicles on two cores sets 0: the waits sleep, no CPU is burnt)
+SPIN_ENV = "RDCDRC_SPIN_US"
 #: A stall longer than this re-anchors the deadline grid instead of running the backlog.
 DEFAULT_MAX_CATCH_UP_NS = 1_000_000_000
 #: Fallback when SCHED_FIFO is refused: a higher CFS weight.
 FALLBACK_NICE = -10
+
+
+def spin_ns_from_env(environ: Mapping[str, str]) -> int | None:
+    """The spin an entry point uses when no option gives one: `$RDCDRC_SPIN_US` (us, >= 0) in ns,
+    or None when unset. ValueError, saying what to set, for a value that is not a number >= 0."""
+    text = environ.get(SPIN_ENV)
+    if text is None or text.strip() == "":
+        return None
+    try:
+        spin_us = float(text)
+    except ValueError:
+        spin_us = math.nan
+    if not 0 <= spin_us < math.inf:
+        raise ValueError(f"{SPIN_ENV}={text!r} is not a number of microseconds >= 0 (unset it, or set e.g. 0 or 200)")
+    return int(spin_us * 1000)
 
 
 def _libc() -> ctypes.CDLL | None:

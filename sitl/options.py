@@ -18,7 +18,7 @@ from protocol.logschema import ONBOARD_TICK_HZ, log_rate_error
 from protocol.params import PRESET_NAMES, ParamError, ParamStore, param_specs, preset_index
 from protocol.presets import option_values
 from protocol.suggest import did_you_mean
-from runtime.realtime import DEFAULT_SPIN_NS
+from runtime.realtime import DEFAULT_SPIN_NS, SPIN_ENV
 
 DEFAULT_SWITCH_INTERVAL_US = 100.0
 
@@ -113,8 +113,9 @@ def add_server_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
             help="stop after S seconds of wall time (default 0: run until SIGINT/SIGTERM)"),
         add("--stats-json", metavar="FILE", default=None,
             help="write the loop statistics and link counters to FILE as JSON at exit"),
-        add("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
-            help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000})"),
+        add("--spin-us", type=float, default=None, metavar="US",
+            help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000}, or "
+                 f"${SPIN_ENV} when set; that also sets the lockstep loop's wait for the next setpoint)"),
         add("--no-timer-slack", action="store_true",
             help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns"),
         add("--realtime", action=argparse.BooleanOptionalAction, default=True,

@@ -1,13 +1,25 @@
 """Session-wide fixtures. `offline_flight`: offline flights cached for the whole run, so the
 closed-loop and regression tests share a flight instead of flying it twice, and flown side by
 side ahead of a module's cases by `prefetch` (offline_runs.OfflineFlights). Imports stay inside
-the fixture, so a test that does not use it does not load the simulator."""
+the fixture, so a test that does not use it does not load the simulator.
+
+The suite runs many real-time vehicles at once on two cores, so the SITLs it starts (its own and
+those the README's commands start) sleep to their deadlines instead of spinning the last 200 us
+of each millisecond: `RDCDRC_SPIN_US=0` (runtime.realtime.SPIN_ENV) unless the caller set it.
+No test asserts timing; the benchmarks keep the default spin."""
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import pytest
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    from runtime.realtime import SPIN_ENV
+
+    os.environ.setdefault(SPIN_ENV, "0")
 
 
 @pytest.fixture(scope="session")

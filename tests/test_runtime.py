@@ -139,3 +139,58 @@ def test_unusable_key_files_name_the_file_and_the_reason(tmp_path, content):
         load_signing_key(p)
     assert str(p) in str(ei.value) and ei.value.reason
     assert isinstance(ei.value, ValueError)
+
+
+# --- the spin an entry point reads from its environment ($RDCDRC_SPIN_US) --------------------------
+
+def test_spin_from_the_environment_is_in_microseconds_and_none_when_unset():
+    from runtime.realtime import SPIN_ENV, spin_ns_from_env
+
+    assert spin_ns_from_env({}) is None
+    assert spin_ns_from_env({SPIN_ENV: " "}) is None
+    assert spin_ns_from_env({SPIN_ENV: "0"}) == 0
+    assert spin_ns_from_env({SPIN_ENV: "150"}) == 150_000
+    assert spin_ns_from_env({SPIN_ENV: "2.5"}) == 2_500
+
+
+@pytest.mark.parametrize("text", ["abc", "-1", "nan", "inf"])
+def test_a_bad_spin_in_the_environment_says_what_to_set(text):
+    from runtime.realtime import SPIN_ENV, spin_ns_from_env
+
+    with pytest.raises(ValueError, match=r"RDCDRC_SPIN_US=.* is not a number of microseconds >= 0"):
+        spin_ns_from_env({SPIN_ENV: text})
+
+
+@pytest.mark.parametrize(("env", "argv", "spin_ns", "lockstep_spin_ns"), [
+    (None, [], 200_000, 200_000),                      # the defaults
+    ("0", [], 0, 0),                                   # the environment: both waits sleep
+    ("0", ["--spin-us", "120"], 120_000, 0),           # the option wins for the real-time loop
+    ("50", ["--lockstep"], 50_000, 50_000),
+])
+def test_the_sitl_takes_its_spin_from_the_option_then_the_environment(monkeypatch, env, argv, spin_ns,
+                                                                      lockstep_spin_ns):
+    from runtime.realtime import SPIN_ENV
+    from sitl.cli import parse_args
+    from sitl.runners.server import config_from_args
+
+    if env is None:
+        monkeypatch.delenv(SPIN_ENV, raising=False)
+    else:
+        monkeypatch.setenv(SPIN_ENV, env)
+    _, args = parse_args(["--listen", "127.0.0.1:0", "--no-log", *argv])
+    cfg = config_from_args(args)
+    assert (cfg.spin_ns, cfg.lockstep_spin_ns) == (spin_ns, lockstep_spin_ns)
+
+
+def test_the_sitl_refuses_a_bad_spin_in_its_environment_in_one_line(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "RDCDRC_SPIN_US": "fast"}
+    proc = subprocess.run([sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--no-log", "--duration", "5"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].endswith(
+        "RDCDRC_SPIN_US='fast' is not a number of microseconds >= 0 (unset it, or set e.g. 0 or 200)")
+    assert "Traceback" not in proc.stderr

@@ -25,6 +25,7 @@ import datetime as dt
 import gc
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -44,6 +45,7 @@ from runtime.realtime import (
     DeadlineScheduler,
     WallTimer,
     get_timer_slack_ns,
+    spin_ns_from_env,
 )
 from runtime.realtime_policy import RealtimePolicy
 from runtime.signing_key import load_signing_key
@@ -354,14 +356,20 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
     host, port = parse_host_port(args.listen)
     key = load_signing_key(args.signing_key) if args.signing_key else None
     params = params_from_args(args)
+    env_spin_ns = spin_ns_from_env(os.environ)  # an entry point reads its own environment
+    if args.spin_us is not None:
+        spin_ns = int(max(0.0, args.spin_us) * 1000)
+    else:
+        spin_ns = DEFAULT_SPIN_NS if env_spin_ns is None else env_spin_ns
     return ServerConfig(
         host=host, port=port, lockstep=args.lockstep, signing_key=key,
         log_dir=None if args.no_log else Path(args.log_dir), log_rate_hz=args.log_rate,
         duration_s=max(0.0, args.duration), stats_json=Path(args.stats_json) if args.stats_json else None,
-        spin_ns=int(max(0.0, args.spin_us) * 1000), timer_slack=not args.no_timer_slack,
+        spin_ns=spin_ns, timer_slack=not args.no_timer_slack,
         realtime=args.realtime, rt_priority=args.rt_priority, cpu=args.cpu,
         switch_interval_s=max(1e-6, args.switch_interval_us * 1e-6), params=params,
         metadata={"baselines": args.baselines, "signing": bool(key)},
+        lockstep_spin_ns=LOCKSTEP_SPIN_NS if env_spin_ns is None else env_spin_ns,
     )
 
 
