@@ -115,7 +115,7 @@ def add_server_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
             help="write the loop statistics and link counters to FILE as JSON at exit"),
         add("--spin-us", type=float, default=None, metavar="US",
             help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000}, or "
-                 f"${SPIN_ENV} when set; that also sets the lockstep loop's wait for the next setpoint)"),
+                 f"${SPIN_ENV} when set)"),
         add("--no-timer-slack", action="store_true",
             help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns"),
         add("--realtime", action=argparse.BooleanOptionalAction, default=True,

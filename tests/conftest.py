@@ -11,6 +11,7 @@ No test asserts timing; the benchmarks keep the default spin."""
 from __future__ import annotations
 
 import os
+import signal
 from typing import Any
 
 import pytest
@@ -20,6 +21,12 @@ def pytest_configure(config: pytest.Config) -> None:
     from runtime.realtime import SPIN_ENV
 
     os.environ.setdefault(SPIN_ENV, "0")
+    # Started in the background by a shell without job control (`pytest ... &`, nohup), the run
+    # inherits SIGINT ignored, and so would every process it starts: the tests that press Ctrl-C
+    # (SIGINT to a child's process group) would see it ignored. A caught SIGINT is reset to the
+    # default on exec, so the children start as a terminal's would.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

@@ -163,9 +163,9 @@ def test_a_bad_spin_in_the_environment_says_what_to_set(text):
 
 @pytest.mark.parametrize(("env", "argv", "spin_ns", "lockstep_spin_ns"), [
     (None, [], 200_000, 200_000),                      # the defaults
-    ("0", [], 0, 0),                                   # the environment: both waits sleep
-    ("0", ["--spin-us", "120"], 120_000, 0),           # the option wins for the real-time loop
-    ("50", ["--lockstep"], 50_000, 50_000),
+    ("0", [], 0, 200_000),                             # the environment: the real-time loop sleeps
+    ("0", ["--spin-us", "120"], 120_000, 200_000),     # the option wins
+    ("50", ["--lockstep"], 50_000, 200_000),           # the lockstep wait keeps its own (it saves CPU)
 ])
 def test_the_sitl_takes_its_spin_from_the_option_then_the_environment(monkeypatch, env, argv, spin_ns,
                                                                       lockstep_spin_ns):

@@ -85,13 +85,9 @@ def test_ctrl_c_ends_a_compare_in_one_line_with_the_logs_closed(tmp_path, worker
 
     from logio.reader import read_metadata
 
-    # 90 s of flight each (three in turn with --workers 1), so the compare is still in the air when
-    # Ctrl-C comes however loaded the machine (paper-2's 60 s could all be flown before a slow poll)
-    long_hold = tmp_path / "long-hold.toml"
-    long_hold.write_text('name = "long-hold"\nduration_s = 90.0\n')
-    proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", str(long_hold), "--compare",
-                             "--workers", workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--compare", "--workers",
+                             workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     logs = tmp_path / "logs"
     assert wait_until(lambda: list(logs.glob("*.mcap")), 60)
     sizes = {p: p.stat().st_size for p in logs.glob("*.mcap")}

@@ -369,7 +369,6 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         realtime=args.realtime, rt_priority=args.rt_priority, cpu=args.cpu,
         switch_interval_s=max(1e-6, args.switch_interval_us * 1e-6), params=params,
         metadata={"baselines": args.baselines, "signing": bool(key)},
-        lockstep_spin_ns=LOCKSTEP_SPIN_NS if env_spin_ns is None else env_spin_ns,
     )
 
 
