@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
+from runtime.blas import one_blas_thread
 from sitl.options import add_common_arguments, add_server_arguments, params_from_args
 
 if TYPE_CHECKING:
@@ -354,6 +355,7 @@ def parse_args(argv: Sequence[str]) -> tuple[Command, argparse.Namespace]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    one_blas_thread(os.environ, sys.modules)  # before numpy loads (runtime/blas.py)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     name = "sitl"
     try:

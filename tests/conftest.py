@@ -21,6 +21,9 @@ def pytest_configure(config: pytest.Config) -> None:
     from runtime.realtime import SPIN_ENV
 
     os.environ.setdefault(SPIN_ENV, "0")
+    # the workers and every process they start load numpy with one OpenBLAS thread, as the
+    # entry points do (runtime/blas.py): 0.1 s of CPU less at each start
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # Started in the background by a shell without job control (`pytest ... &`, nohup), the run
     # inherits SIGINT ignored, and so would every process it starts: the tests that press Ctrl-C
     # (SIGINT to a child's process group) would see it ignored. A caught SIGINT is reset to the

@@ -194,3 +194,32 @@ def test_the_sitl_refuses_a_bad_spin_in_its_environment_in_one_line(tmp_path):
     assert proc.stderr.strip().splitlines()[-1].endswith(
         "RDCDRC_SPIN_US='fast' is not a number of microseconds >= 0 (unset it, or set e.g. 0 or 200)")
     assert "Traceback" not in proc.stderr
+
+
+# --- one OpenBLAS thread for the programs (runtime/blas.py) ----------------------------------------
+
+def test_one_blas_thread_is_set_before_numpy_and_never_over_the_users_value():
+    import types
+
+    from runtime.blas import BLAS_THREADS_ENV, one_blas_thread
+
+    env: dict[str, str] = {}
+    assert one_blas_thread(env, {}) is True and env == {BLAS_THREADS_ENV: "1"}
+    env = {BLAS_THREADS_ENV: "4"}
+    assert one_blas_thread(env, {}) is False and env == {BLAS_THREADS_ENV: "4"}  # the user's own
+    env = {}
+    assert one_blas_thread(env, {"numpy": types.ModuleType("numpy")}) is False and env == {}  # too late: left
+
+
+def test_a_sitl_started_without_the_variable_loads_numpy_with_one_blas_thread(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    code = ("import os, sys; from sitl.cli import main; sys.argv = ['sitl', '--help']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print('ENV', os.environ.get('OPENBLAS_NUM_THREADS'))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.stdout.strip().splitlines()[-1] == "ENV 1", proc.stdout + proc.stderr

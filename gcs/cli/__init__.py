@@ -37,6 +37,7 @@ starts), `vehicle` (the embedded SITL, the session, one flight), `progress` (the
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -45,6 +46,7 @@ from gcs.cli.files import cmd_export, cmd_import, cmd_link_budget, cmd_recover, 
 from gcs.cli.flights import cmd_compare, cmd_fly
 from gcs.cli.inputs import scenario_text
 from gcs.cli.options import OPTIONS, POSITIONALS, TUI, parse_args
+from runtime.blas import one_blas_thread
 
 __all__ = ["OPTIONS", "POSITIONALS", "TUI", "UsageError", "main", "parse_args", "scenario_text"]
 
@@ -54,6 +56,7 @@ _COMMANDS = {"replay": cmd_replay, "fly": cmd_fly, "compare": cmd_compare, "reco
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    one_blas_thread(os.environ, sys.modules)  # before numpy loads (runtime/blas.py)
     try:
         args = parse_args(argv)
     except UsageError as exc:
