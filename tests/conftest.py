@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 from typing import Any
 
 import pytest
@@ -24,6 +25,12 @@ def pytest_configure(config: pytest.Config) -> None:
     # the workers and every process they start load numpy with one OpenBLAS thread, as the
     # entry points do (runtime/blas.py): 0.1 s of CPU less at each start
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # A machine that sets PYTHONDONTWRITEBYTECODE makes every process the suite starts (SITLs,
+    # ground stations, workers) compile the project's sources again: 0.14 s of CPU a SITL start
+    # (0.41 s -> 0.27 s). The suite's processes keep the bytecode, in the usual
+    # __pycache__ folders (ignored by git).
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    sys.dont_write_bytecode = False
     # Started in the background by a shell without job control (`pytest ... &`, nohup), the run
     # inherits SIGINT ignored, and so would every process it starts: the tests that press Ctrl-C
     # (SIGINT to a child's process group) would see it ignored. A caught SIGINT is reset to the
