@@ -304,7 +304,8 @@ def test_pip_extras_are_what_ci_installs():
     for command in commands_of("pip-extra"):
         extra = re.fullmatch(KINDS_BY_NAME["pip-extra"].pattern, command).group(1)
         assert extra in extras, f"pyproject.toml has no [{extra}] extra"
-        assert shlex.split(command) in [[t for t in p if t != "-q"] for p in ci_pips], \
+        # -q and --no-compile change what pip prints and whether it compiles bytecode, not what it installs
+        assert shlex.split(command) in [[t for t in p if t not in ("-q", "--no-compile")] for p in ci_pips], \
             f"`{command}` is not how .ci/run installs [{extra}]"
 
 
