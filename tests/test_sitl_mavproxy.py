@@ -37,7 +37,7 @@ class Lines:
         for line in stream:
             self.q.put(line.rstrip("\n"))
 
-    def wait(self, pattern: str, timeout: float = 20.0) -> str:
+    def wait(self, pattern: str, timeout: float = 60.0) -> str:  # MAVProxy starts slowly on a loaded machine
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout
         while True:

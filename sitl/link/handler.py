@@ -6,11 +6,12 @@ flown over UDP in lockstep get the same treatment, failsafes included.
 
 `LinkHandler` owns the vehicle's side of the link: setpoints into the TD's
 sample-and-hold (lockstep: the vehicle clock advances to the setpoint's stamp first),
-the parameter protocol, COMMAND_LONG with COMMAND_ACK, TIMESYNC, the failsafes, and the
-telemetry bundle every 66 ms of vehicle time. It has no socket and no clock of its own:
-messages come in as `endpoint.Received`, everything it sends goes to `outbox`
-(`urgent` in order, `bulk` for the parameter list, which the runner spreads over
-ticks), and the runner passes the heartbeat-failsafe clock (`hb_clock_ns`).
+the parameter protocol (routed to `sitl.link.params.ParamProtocol`), COMMAND_LONG with
+COMMAND_ACK, TIMESYNC, the failsafes, and the telemetry bundle every 66 ms of vehicle time.
+It has no socket and no clock of its own: messages come in as `endpoint.Received`, everything
+it sends goes to `outbox` (`sitl.link.outbox`: `urgent` in order, `bulk` for the parameter
+list, which the runner spreads over ticks), and the runner passes the heartbeat-failsafe
+clock (`hb_clock_ns`).
 
 `errors_comm` (SYS_STATUS) = endpoint.counters.rejected + counters.rejected: frames that
 did not parse or authenticate, refused setpoints, refused or unknown parameters, and
@@ -44,9 +45,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -57,11 +56,9 @@ from protocol.link import (
     CMD_SIM_RESET,
     LOCKSTEP_MAX_STEP_NS,
     TELEMETRY_PERIOD_NS,
-    VEHICLE_COMPID,
-    VEHICLE_SYSID,
 )
 from protocol.mapping import QuaternionError, checked_quat_to_euler
-from protocol.params import ParamError, param_specs, spec
+from protocol.params import ParamError, spec
 from protocol.scenario import (
     DEFAULT_GUST_DECAY_S,
     MAX_DURATION_S,
@@ -77,9 +74,10 @@ from protocol.vehicle_state import (
     MODE_NAMES,
     MODE_OFFBOARD,
     MODE_STABILIZED,
-    param_refusal_text,
 )
 from sitl.link.endpoint import Address, Received
+from sitl.link.outbox import HandlerCounters, Outbox, RateLimiter, all_finite, for_us
+from sitl.link.params import ParamProtocol
 from sitl.vehicle.clock import lockstep_ticks
 from sitl.vehicle.failsafe import Failsafe, FailsafeEvent
 from sitl.vehicle.failures import INVALID as FAILURE_INVALID
@@ -123,106 +121,6 @@ SEV_WARNING = mav.MAV_SEVERITY_WARNING
 SEV_CRITICAL = mav.MAV_SEVERITY_CRITICAL
 
 
-@dataclass(slots=True)
-class HandlerCounters:
-    """What the handler accepted and refused. `rejected` goes into SYS_STATUS errors_comm."""
-
-    setpoints: int = 0
-    setpoints_refused: int = 0
-    setpoints_stale: int = 0
-    commands: int = 0
-    commands_unsupported: int = 0
-    commands_bad_params: int = 0  # non-finite or out-of-range parameters
-    commands_denied: int = 0
-    commands_repeated: int = 0  # a retransmission of the last command, answered again, not run again
-    handler_faults: int = 0
-    param_sets: int = 0
-    params_refused: int = 0
-    params_unknown: int = 0
-    param_lists: int = 0
-    heartbeats: int = 0
-    timesyncs: int = 0
-    not_for_us: int = 0
-    ignored: int = 0
-    statustexts: int = 0
-    statustexts_suppressed: int = 0
-    lockstep_ticks: int = 0
-
-    @property
-    def rejected(self) -> int:
-        return (self.setpoints_refused + self.commands_unsupported + self.commands_bad_params
-                + self.params_refused + self.params_unknown + self.handler_faults)
-
-    def as_dict(self) -> dict[str, int]:
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
-        d["rejected"] = self.rejected
-        return d
-
-
-class Outbox:
-    """Messages waiting for the endpoint: (message, extra address or None)."""
-
-    def __init__(self) -> None:
-        self.urgent: deque[tuple[mav.MAVLink_message, Address | None]] = deque()
-        self.bulk: deque[tuple[mav.MAVLink_message, Address | None]] = deque()
-
-    def send(self, msg: mav.MAVLink_message, also: Address | None = None) -> None:
-        self.urgent.append((msg, also))
-
-    def send_bulk(self, msg: mav.MAVLink_message, also: Address | None = None) -> None:
-        self.bulk.append((msg, also))
-
-    def __len__(self) -> int:
-        return len(self.urgent) + len(self.bulk)
-
-
-class RateLimiter:
-    """Token buckets per key (STATUSTEXT spam control): `allow(key, now_s)`."""
-
-    def __init__(self, burst: float = 5.0, per_s: float = 1.0, global_burst: float = 20.0,
-                 global_per_s: float = 10.0) -> None:
-        self.burst, self.per_s = burst, per_s
-        self.global_burst, self.global_per_s = global_burst, global_per_s
-        self._buckets: dict[str, tuple[float, float]] = {}
-        self._global = (global_burst, 0.0)
-
-    def _take(self, tokens: float, last_s: float, now_s: float, burst: float, rate: float) -> tuple[bool, float]:
-        tokens = min(burst, tokens + (now_s - last_s) * rate)
-        if tokens >= 1.0:
-            return True, tokens - 1.0
-        return False, tokens
-
-    def allow(self, key: str, now_s: float) -> bool:
-        tokens, last = self._buckets.get(key, (self.burst, now_s))
-        ok, tokens = self._take(tokens, last, now_s, self.burst, self.per_s)
-        self._buckets[key] = (tokens, now_s)
-        if not ok:
-            return False
-        g_tokens, g_last = self._global
-        ok, g_tokens = self._take(g_tokens, g_last if g_last else now_s, now_s, self.global_burst, self.global_per_s)
-        self._global = (g_tokens, now_s)
-        if len(self._buckets) > 1024:
-            self._buckets.clear()
-        return ok
-
-
-def _finite(values) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-def _refusal_reason(name: str, exc: Exception) -> str:
-    """The reason of a refused parameter, without the parameter's own name in front."""
-    text = str(exc)
-    prefix = f"{name}: "
-    return text[len(prefix):] if text.startswith(prefix) else text
-
-
-def _for_us(target_system: int, target_component: int | None = None) -> bool:
-    if target_system not in (0, VEHICLE_SYSID):
-        return False
-    return target_component is None or target_component in (0, VEHICLE_COMPID)
-
-
 class LinkHandler:
     """The vehicle's side of the link; see the module docstring.
 
@@ -251,6 +149,7 @@ class LinkHandler:
         self.outbox = Outbox()
         self.counters = HandlerCounters()
         self.limiter = RateLimiter()
+        self.param_protocol = ParamProtocol(vehicle, self.counters, self.outbox, self.notify)
         self.last_setpoint_stamp_ms: int | None = None
         #: the setpoints as the vehicle received them (DEBUG_VECT SPRX in every bundle; docs/link-gcs.md)
         self.setpoint_rx = tm.SetpointRxWindow()
@@ -264,9 +163,9 @@ class LinkHandler:
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mav.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
             mav.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
-            mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
-            mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
-            mav.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self.param_protocol.on_list,
+            mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self.param_protocol.on_read,
+            mav.MAVLINK_MSG_ID_PARAM_SET: self.param_protocol.on_set,
             mav.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mav.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
         }
@@ -529,7 +428,7 @@ class LinkHandler:
 
     def _on_setpoint(self, rx: Received) -> None:
         m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
+        if not for_us(m.target_system, m.target_component):
             self.counters.not_for_us += 1
             return
         v = self.vehicle
@@ -581,7 +480,7 @@ class LinkHandler:
 
     def _on_command_long(self, rx: Received) -> None:
         m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
+        if not for_us(m.target_system, m.target_component):
             self.counters.not_for_us += 1
             return
         self.counters.commands += 1
@@ -618,7 +517,7 @@ class LinkHandler:
         if handler is None:
             self.counters.commands_unsupported += 1
             result, reason = mav.MAV_RESULT_UNSUPPORTED, None  # the ACK says it; tools probe often
-        elif not _finite(params):
+        elif not all_finite(params):
             self.counters.commands_bad_params += 1
             result, reason = mav.MAV_RESULT_DENIED, f"command {command} refused: a parameter is not finite"
         else:
@@ -642,7 +541,7 @@ class LinkHandler:
 
     def _on_command_int(self, rx: Received) -> None:
         m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
+        if not for_us(m.target_system, m.target_component):
             self.counters.not_for_us += 1
             return
         self.counters.commands += 1
@@ -811,100 +710,11 @@ class LinkHandler:
 
     # parameters
 
-    def _on_param_list(self, rx: Received) -> None:
-        m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
-            self.counters.not_for_us += 1
-            return
-        self.counters.param_lists += 1
-        values = self.vehicle.params.as_dict()
-        for s in param_specs():
-            self.outbox.send_bulk(tm.param_value(s.name, values[s.name]), rx.addr)
-
-    def _on_param_read(self, rx: Received) -> None:
-        m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
-            self.counters.not_for_us += 1
-            return
-        name = tm.param_id(m.param_id)
-        if m.param_index >= 0:
-            specs = param_specs()
-            if m.param_index >= len(specs):
-                self.counters.params_unknown += 1
-                self.notify("param:?", SEV_WARNING, f"no parameter with index {m.param_index}", rx.addr)
-                return
-            name = specs[m.param_index].name
-        try:
-            spec(name)
-        except ParamError as exc:
-            self.counters.params_unknown += 1
-            self.notify("param:?", SEV_WARNING, str(exc), rx.addr)
-            return
-        self.outbox.send(tm.param_value(name, self.vehicle.params[name]), rx.addr)
-
-    def _on_param_set(self, rx: Received) -> None:
-        m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
-            self.counters.not_for_us += 1
-            return
-        self.counters.param_sets += 1
-        name = tm.param_id(m.param_id)
-        try:
-            spec(name)
-        except ParamError:
-            self.counters.params_unknown += 1
-            self.notify("param:?", SEV_WARNING, param_refusal_text(name, "unknown parameter"), rx.addr)
-            return
-        params = self.vehicle.params
-        before = params.as_dict()
-        s = spec(name)
-        try:
-            value = self._param_set_value(s.is_int, m.param_value, m.param_type)
-            self.vehicle.set_param(name, value)
-        except ParamError as exc:
-            self.counters.params_refused += 1
-            self.outbox.send(tm.param_value(name, params[name]), rx.addr)
-            self.notify(f"param:{name}", SEV_WARNING, param_refusal_text(name, _refusal_reason(name, exc)), rx.addr)
-            return
-        after = params.as_dict()
-        self.outbox.send(tm.param_value(name, after[name]), rx.addr)
-        for s in param_specs():
-            if s.name != name and after[s.name] != before[s.name]:
-                self.outbox.send(tm.param_value(s.name, after[s.name]), rx.addr)
-        if name.startswith("SIM_") and self.vehicle.armed:
-            self.notify(f"param:{name}", SEV_INFO, f"{name} takes effect at the next arm", rx.addr)
-
-    @staticmethod
-    def _param_set_value(is_int: bool, raw: float, param_type: int) -> float:
-        """The value a PARAM_SET carries, decoded by its param_type (bytewise integers; a C-cast
-        whole number is read too: protocol.telemetry.param_from_wire); ParamError when the type is
-        not the parameter's."""
-        want = mav.MAV_PARAM_TYPE_INT32 if is_int else mav.MAV_PARAM_TYPE_REAL32
-        is_int_type = param_type in tm.INT_PARAM_TYPES
-        if is_int and param_type == mav.MAV_PARAM_TYPE_REAL32:
-            # a client that does not know the parameter's type sends the number as a float (MAVProxy
-            # with a generic autopilot, pymavlink's param_set_send): C-cast, so a whole number is it
-            v = float(raw)
-            if not (math.isfinite(v) and v == round(v)):
-                raise ParamError(f"{v!r} is not a whole number: the parameter is an integer (MAV_PARAM_TYPE_INT32)")
-            return v
-        if is_int != is_int_type:
-            got = mav.enums["MAV_PARAM_TYPE"].get(param_type)
-            got_name = got.name if got is not None else str(param_type)
-            kind = "an integer" if is_int else "a float"
-            raise ParamError(f"param_type {got_name} does not match the parameter's: it is {kind} "
-                             f"({mav.enums['MAV_PARAM_TYPE'][want].name})")
-        try:
-            value = tm.param_from_wire(raw, param_type)
-        except ValueError as exc:
-            raise ParamError(str(exc)) from None
-        return tm.decimal_from_float32(value) if not is_int and math.isfinite(value) else value
-
     # time
 
     def _on_ftp(self, rx: Received) -> None:
         m = rx.msg
-        if not _for_us(m.target_system, m.target_component):
+        if not for_us(m.target_system, m.target_component):
             self.counters.not_for_us += 1
             return
         hdr = m.get_header()
