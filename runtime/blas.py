@@ -3,7 +3,7 @@
 numpy's bundled OpenBLAS starts a thread per core when numpy is imported and lets them spin
 for a while: on this 2-core machine that cost 0.1 s of CPU at every start of a process that
 imports numpy (numpy 2.4: 210 ms of CPU for 110 ms of wall time, 113 ms with one thread), and a
-SITL's start 0.50 s -> 0.38 s. Nothing here multiplies large matrices, and the studies run one
+SITL's start 0.48-0.64 s of CPU -> 0.37-0.42 s. Nothing here multiplies large matrices, and the studies run one
 flight a process, so the extra threads only compete with the 1 kHz loop and with each other.
 
 `one_blas_thread` is what an entry point (`sitl`, `gcs`) calls first in its `main()`, before

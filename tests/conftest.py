@@ -19,12 +19,13 @@ import pytest
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    from runtime.blas import BLAS_THREADS_ENV
     from runtime.realtime import SPIN_ENV
 
     os.environ.setdefault(SPIN_ENV, "0")
     # the workers and every process they start load numpy with one OpenBLAS thread, as the
     # entry points do (runtime/blas.py): 0.1 s of CPU less at each start
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault(BLAS_THREADS_ENV, "1")
     # A machine that sets PYTHONDONTWRITEBYTECODE makes every process the suite starts (SITLs,
     # ground stations, workers) compile the project's sources again: 0.14 s of CPU a SITL start
     # (0.41 s -> 0.27 s). The suite's processes keep the bytecode, in the usual

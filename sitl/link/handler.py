@@ -29,10 +29,8 @@ armed in STABILIZED they are only kept for the switch.
 
 Vehicle state goes out in MAVLink fields, not prose (protocol.vehicle_state): HEARTBEAT
 custom_mode the mode, system_status MAV_STATE_CRITICAL during a failsafe, SYS_STATUS health bits
-its cause (`unhealthy_causes`), a STATUSTEXT on each change; every refused PARAM_SET is answered
-with PARAM_VALUE (the unchanged value) and the STATUSTEXT `PARAM_SET refused: <NAME>: <reason>`.
-Parameters are encoded bytewise (protocol.telemetry.param_to_wire), and a PARAM_SET whose
-param_type is not the parameter's is refused.
+its cause (`unhealthy_causes`), a STATUSTEXT on each change. How parameters are encoded and
+refused: sitl.link.params.
 
 Message intervals (MAV_CMD_SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL, per message id): the
 bundle's messages default to the 66 ms bundle, HEARTBEAT and SYS_STATUS to 1 s; an interval is

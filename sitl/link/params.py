@@ -1,4 +1,4 @@
-"""The parameter protocol on the vehicle's side (docs/link.md, "Parameters").
+"""The parameter protocol on the vehicle's side (docs/architecture.md, "The link").
 
 PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET for `sitl.link.handler.LinkHandler`, which
 routes those messages here. Values are encoded bytewise (protocol.telemetry.param_to_wire); a
