@@ -82,9 +82,25 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
             out.wait(r"PARAM_SET refused: RD_K2")
             # an integer: MAVProxy sends it C-cast with the INT32 type the PARAM_VALUE gave; the vehicle
             # (bytewise, as PX4) reads a whole-number float of an integer type as that number
-            proc.stdin.write("param set SIM_SEED 7\nparam show SIM_SEED\n")
+            proc.stdin.write("param set SIM_SEED 7\n")
             proc.stdin.flush()
-            out.wait(r"SIM_SEED\s+\S")  # MAVProxy handles its commands in order: the set went out
+            # read back by a second client while MAVProxy still runs: told to exit at once, MAVProxy
+            # could leave before its set went out (the vehicle counted two PARAM_SETs, not three)
+            with MavClient(s.addr) as c:
+                c.heartbeat()
+                since = c.mark()
+                c.param_read("RD_K2")
+                assert c.wait_for("PARAM_VALUE", lambda m: m.param_id == "RD_K2", since=since).param_value == 3.5
+
+                def seed_is_7() -> bool:  # MAVProxy's set may still be on its way: asked again until it came
+                    since = c.mark()
+                    c.param_read("SIM_SEED")
+                    pv = c.wait_for("PARAM_VALUE", lambda m: m.param_id == "SIM_SEED", since=since)
+                    return tm.param_from_wire(pv.param_value, pv.param_type) == 7
+
+                # bounded by time, not by a count of reads (40 fast round trips can all come before the set)
+                if not wait_until(seed_is_7, 30.0, poll_s=0.05):
+                    raise AssertionError("SIM_SEED never became 7 through MAVProxy's param set")
             proc.stdin.write("exit\n")
             proc.stdin.close()
         finally:
@@ -93,20 +109,6 @@ def test_mavproxy_sees_the_vehicle_lists_and_sets_parameters(tmp_path):
             except subprocess.TimeoutExpired:  # MAVProxy's own shutdown is not under test
                 proc.kill()
                 proc.wait()
-        with MavClient(s.addr) as c:
-            c.heartbeat()
-            since = c.mark()
-            c.param_read("RD_K2")
-            assert c.wait_for("PARAM_VALUE", lambda m: m.param_id == "RD_K2", since=since).param_value == 3.5
-            def seed_is_7() -> bool:  # MAVProxy's set may still be on its way: asked again until it came
-                since = c.mark()
-                c.param_read("SIM_SEED")
-                pv = c.wait_for("PARAM_VALUE", lambda m: m.param_id == "SIM_SEED", since=since)
-                return tm.param_from_wire(pv.param_value, pv.param_type) == 7
-
-            # bounded by time, not by a count of reads (40 fast round trips can all come before the set)
-            if not wait_until(seed_is_7, 30.0, poll_s=0.05):
-                raise AssertionError("SIM_SEED never became 7 through MAVProxy's param set")
 
 
 @pytest.mark.skipif(mavproxy_exe() is None, reason="mavproxy.py not on PATH")
