@@ -25,6 +25,17 @@ class MeasurementGuard:
         self.rejected_count = 0
         self.rejected_components = 0
 
+    @property
+    def last_good(self) -> tuple[Vec3, Vec3]:
+        """The last good (eta, sigma): what a non-finite component is held at."""
+        return self._eta, self._sigma
+
+    def restore(self, eta: Vec3, sigma: Vec3, rejected_count: int) -> None:
+        """Set the last good values and the count of rejected measurements (the compiled tick's hand-over)."""
+        self._eta = (float(eta[0]), float(eta[1]), float(eta[2]))
+        self._sigma = (float(sigma[0]), float(sigma[1]), float(sigma[2]))
+        self.rejected_count = int(rejected_count)
+
     def reset(self) -> None:
         """Forget the last good values (back to zeros); the counters are kept."""
         self._eta = (0.0, 0.0, 0.0)

@@ -100,6 +100,17 @@ class PidController(TdLaw[PidGains]):
         """The low-passed measured rates of the derivative path (rad/s)."""
         return self._sigma_f
 
+    @property
+    def primed(self) -> bool:
+        """True once an update has started the derivative filter."""
+        return self._primed
+
+    def set_state(self, integral: Vec3, sigma_filtered: Vec3, primed: bool) -> None:
+        """Set the integrators, the filtered rates and the primed flag (the compiled tick's hand-over)."""
+        self._integral = (float(integral[0]), float(integral[1]), float(integral[2]))
+        self._sigma_f = (float(sigma_filtered[0]), float(sigma_filtered[1]), float(sigma_filtered[2]))
+        self._primed = bool(primed)
+
     def set_gains(self, gains: PidGains) -> None:
         """Use new gains from the next update on; integrators and filter state are kept."""
         super().set_gains(gains)

@@ -55,8 +55,17 @@ class TrackingDifferentiator:
         self._xi = (0.0, 0.0, 0.0)
         self._ticks = 0
 
-    def set_state(self, eta_r1: Vec3, eta_r2: Vec3, xi: Vec3 = (0.0, 0.0, 0.0)) -> None:
-        """Set the state directly (rad, rad/s, rad/s^2): for tests and bumpless starts."""
+    @property
+    def ticks_since_step(self) -> int:
+        """Control ticks since the last step (tick()'s count)."""
+        return self._ticks
+
+    def set_state(self, eta_r1: Vec3, eta_r2: Vec3, xi: Vec3 = (0.0, 0.0, 0.0),
+                  ticks_since_step: int | None = None) -> None:
+        """Set the state directly (rad, rad/s, rad/s^2; and tick()'s count if given): for tests,
+        bumpless starts and the compiled tick's hand-over (sitl.vehicle.compiled)."""
+        if ticks_since_step is not None:
+            self._ticks = int(ticks_since_step)
         self._x1 = (float(eta_r1[0]), float(eta_r1[1]), float(eta_r1[2]))
         self._x2 = (float(eta_r2[0]), float(eta_r2[1]), float(eta_r2[2]))
         self._xi = (float(xi[0]), float(xi[1]), float(xi[2]))

@@ -215,7 +215,7 @@ class LinkHandler:
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: tm.autopilot_version,
             mav.MAVLINK_MSG_ID_SYSTEM_TIME: lambda: tm.system_time(self.vehicle.t_ns, self._unix_us()),
             mav.MAVLINK_MSG_ID_SYS_STATUS: lambda: tm.sys_status(0.0, self.counters.rejected,
-                                                                 self.vehicle.guard.rejected_count,
+                                                                 self.vehicle.rejected_measurements,
                                                                  unhealthy=self.unhealthy_causes()),
         }
 

@@ -335,7 +335,7 @@ class VehicleService:
         """SYS_STATUS now: load, rejected frames, the link's drop rate, and the health bits of the
         failsafe causes (protocol.vehicle_state.HEALTH_BITS) and of a stopped onboard log."""
         h = self.handler
-        status = tm.sys_status(load_permille, self.errors_comm, h.vehicle.guard.rejected_count,
+        status = tm.sys_status(load_permille, self.errors_comm, h.vehicle.rejected_measurements,
                                drop_rate_comm=self.drop_rate_centipct(roll), unhealthy=h.unhealthy_causes())
         if self.onboard_log_stopped is not None:
             status.onboard_control_sensors_health &= ~HEALTH_ONBOARD_LOG

@@ -131,9 +131,25 @@ class Airframe:
         if self._esc_delay is not None:
             self._esc_delay.reset()
 
-    def set_state(self, q: Quat, omega: Vec3) -> None:
-        """Put the body at attitude q (w, x, y, z; normalised) with body rates omega (rad/s)."""
-        self._body.reset(q, omega)
+    def set_state(self, q: Quat, omega: Vec3, normalise: bool = True) -> None:
+        """Put the body at attitude q (w, x, y, z; normalised unless normalise is False) with body
+        rates omega (rad/s)."""
+        self._body.reset(q, omega, normalise)
+        self._euler = None
+
+    def set_rotor_speeds(self, omega_rad_s: Rotor4) -> None:
+        """Set the rotors' mechanical speeds (rad/s; the compiled tick's hand-over)."""
+        self._motors.set_speeds(omega_rad_s)
+
+    def true_rotor_speeds(self) -> Rotor4:
+        """The rotors' mechanical speeds (rad/s), no fault scaling."""
+        return self._motors.omega_true_rad_s
+
+    def record_disturbance(self, affine: tuple[Vec3, Vec3], q: Quat) -> None:
+        """Keep a step's disturbance coefficients and the attitude at its start, as step() does,
+        for dist_torque_Nm (the compiled tick steps the body itself)."""
+        self._dist_aff = affine
+        self._dist_q = q
         self._euler = None
 
     @property

@@ -121,6 +121,10 @@ class Motors:
         w = self._lo if omega_rad_s is None else min(self._hi, max(self._lo, omega_rad_s))
         self._w = (w, w, w, w)
 
+    def set_speeds(self, omega_rad_s: Rotor4) -> None:
+        """Set each rotor's mechanical speed (rad/s) as it is (the compiled tick's hand-over)."""
+        self._w = (float(omega_rad_s[0]), float(omega_rad_s[1]), float(omega_rad_s[2]), float(omega_rad_s[3]))
+
     def step(self, omega_cmd_rad_s: Rotor4, dt_s: float) -> Rotor4:
         """Advance the lag by dt_s: w += (w_cmd - w)(1 - exp(-dt/tau)) exactly. Returns speeds."""
         if dt_s != self._dt:

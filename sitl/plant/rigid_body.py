@@ -47,10 +47,14 @@ class RigidBody:
     def inertia_kg_m2(self) -> Vec3:
         return (self._jx, self._jy, self._jz)
 
-    def reset(self, q: Quat = LEVEL, omega: Vec3 = (0.0, 0.0, 0.0)) -> None:
-        """Set the state; q is normalised."""
-        n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        self.q = (q[0] * n, q[1] * n, q[2] * n, q[3] * n)
+    def reset(self, q: Quat = LEVEL, omega: Vec3 = (0.0, 0.0, 0.0), normalise: bool = True) -> None:
+        """Set the state; q is normalised (unless normalise is False: q is taken as it is, a unit
+        quaternion the caller already has, e.g. from the compiled tick)."""
+        if normalise:
+            n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            self.q = (q[0] * n, q[1] * n, q[2] * n, q[3] * n)
+        else:
+            self.q = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         self.omega = (float(omega[0]), float(omega[1]), float(omega[2]))
 
     def euler(self) -> Vec3:

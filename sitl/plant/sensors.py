@@ -86,7 +86,7 @@ class Sensors:
     """
 
     __slots__ = (
-        "_rng", "_scale", "_rows", "_i", "_plain", "_att_line", "_gyro_line", "_fault_line",
+        "_rng", "_scale", "_rows", "_block", "_i", "_plain", "_att_line", "_gyro_line", "_fault_line",
         "_bias", "_gyro_fault", "_last_sigma", "_stuck", "_att_lat", "_gyro_lat",
         "vibration", "_lpf", "_gyro_quant", "_cf",
     )
@@ -97,6 +97,7 @@ class Sensors:
         self._scale = np.array([a, a, a, g, g, g])
         self._rng = rng
         self._rows: list[list[float]] = []
+        self._block = np.empty((0, 6))
         self._i = 0
         self._att_lat = int(config.att_lat_ticks)
         self._gyro_lat = int(config.gyro_lat_ticks)
@@ -149,9 +150,29 @@ class Sensors:
         self._update_plain()
 
     def _refill(self) -> list[list[float]]:
-        self._rows = (self._rng.standard_normal((BLOCK, 6)) * self._scale).tolist()
+        self._block = self._rng.standard_normal((BLOCK, 6)) * self._scale
+        self._rows = self._block.tolist()
         self._i = 0
         return self._rows
+
+    def next_draws(self) -> tuple[np.ndarray, int]:
+        """This tick's six scaled noise draws, as (block, row) of an array: the draws measure()
+        would add, the position advanced the same way (the compiled tick adds them itself)."""
+        i = self._i
+        if i >= len(self._rows):
+            self._refill()
+            i = 0
+        self._i = i + 1
+        return self._block, i
+
+    @property
+    def last_sigma(self) -> Vec3:
+        """The last gyro value measured (rad/s; what a STUCK fault holds)."""
+        return self._last_sigma
+
+    @last_sigma.setter
+    def last_sigma(self, sigma: Vec3) -> None:
+        self._last_sigma = (float(sigma[0]), float(sigma[1]), float(sigma[2]))
 
     def measure(self, eta_true: Vec3, sigma_true: Vec3) -> tuple[Vec3, Vec3]:
         """One tick's (eta_meas rad, sigma_meas rad/s) from the true Euler angles and body rates."""

@@ -341,7 +341,7 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     wall = time.perf_counter() - wall0
     preset = PRESET_NAMES[int(params["CTRL_PRESET"])]
     return _result(scenario, controller, preset, int(params["SIM_SEED"]), samples, wall, complete,
-                   vehicle.guard.rejected_count, tuple(gcs.notes))
+                   vehicle.rejected_measurements, tuple(gcs.notes))
 
 
 class _TickLog:

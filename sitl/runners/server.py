@@ -329,7 +329,7 @@ class Server:
             "errors_comm": self.errors_comm,
             "endpoint": self.endpoint.counters.as_dict(),
             "link": {**self.handler.counters.as_dict(), **self.service.link_summary()},
-            "rejected_measurements": self.vehicle.guard.rejected_count,
+            "rejected_measurements": self.vehicle.rejected_measurements,
         }
         stats = getattr(self, "loop_stats", None)
         if stats is not None:

@@ -17,17 +17,16 @@ from protocol.params import ParamError, ParamStore, controller_name, is_gain_par
 from sitl.control.base import ControlOutput
 from sitl.control.factory import make_controller
 from sitl.control.guard import MeasurementGuard
+from sitl.numerics.layout import TICK_NS, TICK_S
 from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
 from sitl.plant.airframe import Airframe
 from sitl.plant.config import AirframeConfig
 from sitl.plant.disturbances import Gust, HangingLoad
 from sitl.plant.motors import Mixer
 from sitl.plant.sensors import GyroFault
+from sitl.vehicle import compiled as compiled_tick
 from sitl.vehicle.failures import NO_FAULTS, UNIT_MOTOR, FailureRequest, FaultEvent, FaultState
 from sitl.vehicle.records import TickRecord
-
-TICK_NS = 1_000_000
-TICK_S = TICK_NS * 1e-9
 
 _ZERO_OUTPUT = ControlOutput(ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3)
 
@@ -50,8 +49,13 @@ class VehicleStatus:
 class Vehicle:
     """The simulated quadrotor and its flight controller, stepped one 1 ms tick at a time."""
 
-    def __init__(self, params: ParamStore | None = None) -> None:
+    def __init__(self, params: ParamStore | None = None, compiled: bool = False) -> None:
+        """params: the parameter table (default: the defaults); compiled: fly the armed ticks with
+        the compiled tick where it models the vehicle (sitl.vehicle.compiled; the runner warms it
+        up first), else the readable classes in CPython. Either gives the same floats."""
         self.params = params if params is not None else ParamStore()
+        self._use_compiled = bool(compiled) and compiled_tick.ready()
+        self._fast: compiled_tick.CompiledTick | None = None
         self.t_ns = 0
         self._t_arm_ns = 0
         self.armed = False
@@ -72,6 +76,7 @@ class Vehicle:
 
     def _build_plant(self) -> None:
         values = self.params.as_dict()
+        self._plant_values = values  # what the airframe was built from (SIM_* apply at the next arm)
         self.config = AirframeConfig.from_params(values)
         seed = int(values["SIM_SEED"])
         self._sensor_rng = np.random.default_rng([seed, 0])
@@ -103,8 +108,45 @@ class Vehicle:
     def last_record(self) -> TickRecord | None:
         return self._last_record
 
+    @property
+    def rejected_measurements(self) -> int:
+        """Measurements in which the guard held a non-finite component (MeasurementGuard.rejected_count)."""
+        fast = self._fast
+        return fast.rejected if fast is not None else self.guard.rejected_count
+
+    @property
+    def tick_path(self) -> str:
+        """"compiled" while the armed ticks run the compiled tick, else "python"."""
+        return "compiled" if self._fast is not None else "python"
+
     def status(self) -> VehicleStatus:
-        return VehicleStatus(self.t_ns, self.armed, self._ctrl_type, self.thrust_N, self.guard.rejected_count)
+        return VehicleStatus(self.t_ns, self.armed, self._ctrl_type, self.thrust_N, self.rejected_measurements)
+
+    # --- the compiled tick's hand-over (sitl/vehicle/compiled.py) --------------------------------
+
+    def _law_values(self) -> dict[str, float]:
+        """The plant's values as built at arming, with the laws' gains as they are now."""
+        merged = dict(self._plant_values)
+        merged.update({k: v for k, v in self.params.as_dict().items() if is_gain_param(k) or k == "CTRL_TYPE"})
+        return merged
+
+    def _enter_compiled(self) -> None:
+        if not (self._use_compiled and self.armed) or self._fast is not None:
+            return
+        values = self._law_values()
+        if compiled_tick.eligible(values, self.controller, self._faults.any) is not None:
+            return
+        fast = compiled_tick.CompiledTick(values, self.thrust_N, TICK_S)
+        fast.from_objects(self.controller, self.airframe, self.guard, self._saturated)
+        self._fast = fast
+
+    def _leave_compiled(self) -> None:
+        fast = self._fast
+        if fast is None:
+            return
+        fast.to_objects(self.controller, self.airframe, self.guard)
+        self._saturated = fast.saturated
+        self._fast = None
 
     # --- commands -----------------------------------------------------------------------------
 
@@ -120,9 +162,11 @@ class Vehicle:
         self._ticks_since_arm = 0
         self._t_arm_ns = self.t_ns
         self.armed = True
+        self._enter_compiled()
 
     def disarm(self) -> None:
         """Rotors to idle, airframe back at rest on the bracket's stop, level."""
+        self._leave_compiled()
         self.armed = False
         self.airframe.reset_level()
         self.controller.reset()
@@ -130,11 +174,13 @@ class Vehicle:
 
     def reset(self) -> None:
         """Simulation reset (31012): level, at rest, controller states zeroed, loads cleared. Keeps armed."""
+        self._leave_compiled()
         self.airframe.reset_level()
         self.airframe.disturbances.clear()
         self.controller.reset()
         self._saturated = NO_SATURATION
         self._ticks_since_arm = 0
+        self._enter_compiled()
 
     def set_reference(self, eta_ref: Vec3) -> None:
         """The latest received reference (rad), held until the next one. Must be finite."""
@@ -148,6 +194,8 @@ class Vehicle:
         if not math.isfinite(total_thrust_N) or total_thrust_N < 0:
             raise ValueError(f"thrust must be finite and >= 0, got {total_thrust_N}")
         self.thrust_N = float(total_thrust_N)
+        if self._fast is not None:
+            self._fast.set_thrust(self.thrust_N)
 
     def set_param(self, name: str, value: float) -> float:
         """Validate and apply a parameter; ParamError (unchanged) when refused."""
@@ -162,6 +210,8 @@ class Vehicle:
             # the TD, the preset and every registered law's own rows (plug-ins' included) reach the law live
             self.controller.set_params(self.params.as_dict())
             self._td_every = max(1, round(self.params["TD_H"] / TICK_S))
+            if self._fast is not None:
+                self._fast.set_gains(self._law_values())
         # SIM_* parameters take effect at the next arm (the airframe is rebuilt there).
         return stored
 
@@ -191,10 +241,12 @@ class Vehicle:
         """Apply an accepted MAV_CMD_INJECT_FAILURE from the next tick on; the faults persist until
         OK is injected for them (arming, disarming and reset keep them). The next tick's record
         carries the event (the onboard log's /fc/events)."""
+        self._leave_compiled()
         self._faults = self._faults.apply(request)
         motor = request.unit == UNIT_MOTOR
         self._apply_faults(motors=motor, gyro=not motor)  # the other unit's fault (a gyro delay line) untouched
         self._fault_events.append(FaultEvent(request.describe(), self._faults))
+        self._enter_compiled()  # again once every failure is cleared
         return self._faults
 
     def _apply_faults(self, motors: bool = True, gyro: bool = True) -> None:
@@ -223,6 +275,8 @@ class Vehicle:
         """
         t_s = self._sim_time_s()
         af = self.airframe
+        if self._fast is not None:
+            return self._tick_compiled(t_s, af)
         truth_eta = af.euler()
         truth_sigma = af.omega_body()
         if self.armed:
@@ -242,6 +296,29 @@ class Vehicle:
         self._last_output = out
         rec = TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, truth_eta, truth_sigma,
                          af.omega_rotor(), af.dist_torque_Nm(), self.armed and self._saturated[2])
+        if self._fault_events:
+            rec.events = tuple(self._fault_events)
+            self._fault_events.clear()
+        self._last_record = rec
+        self.t_ns += TICK_NS
+        return rec
+
+    def _tick_compiled(self, t_s: float, af: Airframe) -> TickRecord:
+        """tick()'s armed branch as one compiled call (sitl/vehicle/compiled.py): the same floats."""
+        noise, row = self.sensors.next_draws()
+        aff = af.disturbances.affine_Nm(t_s)
+        td_due = self._ticks_since_arm % self._td_every == 0
+        o = self._fast.step(td_due, self._eta_ref, noise, row, aff)  # type: ignore[union-attr]
+        self._ticks_since_arm += 1
+        af.record_disturbance(aff, (o[49], o[50], o[51], o[52]))
+        out = ControlOutput((o[12], o[13], o[14]), (o[15], o[16], o[17]), (o[18], o[19], o[20]),
+                            (o[21], o[22], o[23]), (o[24], o[25], o[26]), (o[27], o[28], o[29]),
+                            (o[30], o[31], o[32]), (o[33], o[34], o[35]), (o[36], o[37], o[38]),
+                            (o[39], o[40], o[41]))
+        self._last_output = out
+        rec = TickRecord(self.t_ns, self._ctrl_type, (o[6], o[7], o[8]), (o[9], o[10], o[11]), self._eta_ref, out,
+                         (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[42], o[43], o[44], o[45]),
+                         af.dist_torque_Nm(), o[48] != 0.0)
         if self._fault_events:
             rec.events = tuple(self._fault_events)
             self._fault_events.clear()

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.params import ParamStore, controller_index
-from sitl.studies.batch.params import THRUST, VehicleConstants, vehicle_constants
+from sitl.numerics.layout import THRUST
 from sitl.studies.batch.stepper import LoadSpec
+from sitl.vehicle.rows import VehicleConstants, vehicle_constants
 from sitl.vehicle.tick import Vehicle
 
 _CONTROLLERS = ("pid", "cdrc", "rdcdrc")

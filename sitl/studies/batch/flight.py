@@ -28,9 +28,9 @@ from protocol.vehicle_state import MODE_OFFBOARD
 from sitl.plant.config import AirframeConfig
 from sitl.runners.offline import COMMAND, HEARTBEAT, SETPOINT, flight_plan, tick_table_metrics
 from sitl.studies.batch.kernel import REC_WIDTH
-from sitl.studies.batch.params import vehicle_constants
 from sitl.studies.batch.stepper import BatchStepper, LoadSpec
 from sitl.vehicle.clock import lockstep_ticks
+from sitl.vehicle.rows import vehicle_constants
 from sitl.vehicle.tick import TICK_NS
 
 #: the simulation command of an external load (31010, docs/link-gcs.md)

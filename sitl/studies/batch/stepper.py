@@ -17,10 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.numerics.jit import compiled
+from sitl.numerics.layout import Q0
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.disturbances import HangingLoad
-from sitl.studies.batch.kernel import N_STATE, Q0, REC_WIDTH, ROT0, step_chunk
-from sitl.studies.batch.params import MOT_LO, VehicleConstants, stack
+from sitl.studies.batch.kernel import REC_WIDTH, step_chunk
+from sitl.vehicle.rows import VehicleConstants, initial_state, stack
 from sitl.vehicle.tick import TICK_NS, TICK_S
 
 #: Ticks per chunk: the noise of a chunk is drawn before it (N x CHUNK_TICKS x 6 floats).
@@ -61,10 +62,7 @@ class BatchStepper:
             raise ValueError("a batch needs at least one vehicle")
         self.constants = list(constants)
         self.P, self.ctrl, self.td_every = stack(self.constants)
-        self.S = np.zeros((n, N_STATE))
-        self.S[:, Q0] = 1.0  # level, at rest
-        for i in range(4):
-            self.S[:, ROT0 + i] = self.P[:, MOT_LO]  # rotors at idle
+        self.S = np.stack([initial_state(row) for row in self.P])  # level, at rest, rotors at idle
         self._rngs = [np.random.default_rng([c.seed, 0]) for c in self.constants]
         self._scale = np.stack([c.noise_scale for c in self.constants])
         per = [list(x) for x in loads] if loads is not None else [[] for _ in range(n)]
@@ -141,7 +139,7 @@ def warm_up() -> None:
     """Compile the batch tick (or load it from numba's cache) now: a process that forks workers
     calls this first, so that they inherit it instead of each loading it again."""
     from protocol.params import ParamStore
-    from sitl.studies.batch.params import vehicle_constants
+    from sitl.vehicle.rows import vehicle_constants
 
     c = vehicle_constants(ParamStore().as_dict())
     BatchStepper([c], [[LoadSpec(0.1, 0.0, 0.1, 0, 0.0)]], record=[0], record_ticks=2).run(np.zeros((2, 3)))

@@ -1,0 +1,42 @@
+"""The rows the compiled tick reads and writes (docs/batch.md, "The compiled tick").
+
+A vehicle's constants row P[column], its state row S[column] and one tick's record
+OUT[column], as flat float arrays: `sitl.numerics.tick_fns.vehicle_tick` steps one vehicle
+one tick on them, the scalar path (`sitl.vehicle.compiled`) and the batch kernel
+(`sitl.studies.batch.kernel`) alike. `sitl.vehicle.rows` fills P from the parameter values.
+"""
+
+from __future__ import annotations
+
+#: One control tick: ns, and s (vehicle time is a count of them).
+TICK_NS = 1_000_000
+TICK_S = TICK_NS * 1e-9
+
+# Columns of the constants row (P[column]).
+(JN0, JN1, JN2, THRUST, MIX_INV_KF, MIX_INV_LKF, MIX_INV_KT, MIX_SMIN, MIX_SMAX,
+ MOT_ALPHA, MOT_LO, MOT_HI, MOT_LKF, MOT_KT, EFF0, EFF1, EFF2, EFF3, CF0, CF1, CF2, CF3,
+ RB_AX, RB_AY, RB_AZ, RB_IX, RB_IY, RB_IZ, GM0, GM1, GM2, VISC0, VISC1, VISC2, COUL0, COUL1, COUL2,
+ RIG_K, BIAS0, BIAS1, BIAS2, TD_R0, TD_H0, TD_HS, K1, K2, K3, DELTA, INV_DELTA,
+ SMO_A1, SMO_A2, SMO_G1, SMO_G2, DRC_G, AP0, AP1, AP2, RP0, RP1, RP2, RI0, RI1, RI2,
+ RD0, RD1, RD2, INT_LIM, PID_ALPHA, KA, N_CONST) = range(70)
+
+# Columns of the state row (S[column]): attitude quaternion, body rates, rotor speeds, the TD
+# (x1, x2, xi), the observer (sigma_hat, fv_hat), the DRC (f_c), PID's integrators and
+# filtered rates, the guard's last good values, the mixer's saturation flags, PID's primed
+# flag, ticks since the TD's last step, and the guard's count of rejected measurements.
+(Q0, Q1, Q2, Q3, W0, W1, W2, ROT0, ROT1, ROT2, ROT3, X10, X11, X12, X20, X21, X22, XI0, XI1, XI2,
+ SH0, SH1, SH2, FH0, FH1, FH2, FC0, FC1, FC2, PI0, PI1, PI2, PF0, PF1, PF2, GE0, GE1, GE2, GS0, GS1, GS2,
+ SAT0, SAT1, SAT2, PRIMED, TD_TICKS, REJECTED, N_STATE) = range(48)
+
+# Columns of one tick's record (OUT[column]): the true attitude and rates at the tick's start,
+# the measurements as the law saw them, the law's output (sitl.control.base.ControlOutput's
+# fields in order), the rotor speeds after the step, the mixer's saturation flags (1.0 / 0.0)
+# and the attitude quaternion at the step's start (where the disturbances' torque is reported).
+(O_TE, O_TS, O_ETA, O_SIGMA, O_R1, O_R2, O_XI, O_SR, O_UI, O_UD, O_FC, O_FV, O_SH, O_GAIN) = range(0, 42, 3)
+O_ROT = 42
+O_SAT = 46
+O_Q = 49
+OUT_WIDTH = 53
+
+#: Controller codes of the compiled tick (CTRL_TYPE of the three built-in laws).
+CTRL_PID, CTRL_CDRC, CTRL_RDCDRC = 0, 1, 2

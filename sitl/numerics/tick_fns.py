@@ -1,0 +1,239 @@
+"""One vehicle's tick on its rows, marked by jit: what the compiled paths run (docs/batch.md,
+"The compiled tick").
+
+`vehicle_tick` is `sitl.vehicle.tick.Vehicle.tick`'s armed branch for a built-in law on the
+plant the compiled tick models, in the same order (docs/architecture.md, "The one tick"):
+truth -> sensors -> guard -> TD -> law -> mixer -> motors -> rig and disturbances -> RK4. It
+composes the functions of this package that the readable classes call too, so its floats are
+theirs. The scalar path calls it once a tick (`sitl.vehicle.compiled.CompiledTick`); the batch
+kernel calls it for every vehicle and tick of a chunk (`sitl.studies.batch.kernel.step_chunk`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl.numerics.jit import jit
+from sitl.numerics.law_fns import cdrc_law, pid_law, rdcdrc_law
+from sitl.numerics.layout import (
+    AP0,
+    BIAS0,
+    CF0,
+    COUL0,
+    CTRL_CDRC,
+    CTRL_PID,
+    DELTA,
+    DRC_G,
+    EFF0,
+    FC0,
+    FH0,
+    GE0,
+    GM0,
+    GS0,
+    INT_LIM,
+    INV_DELTA,
+    JN0,
+    K1,
+    K2,
+    K3,
+    KA,
+    MIX_INV_KF,
+    MIX_INV_KT,
+    MIX_INV_LKF,
+    MIX_SMAX,
+    MIX_SMIN,
+    MOT_ALPHA,
+    MOT_HI,
+    MOT_KT,
+    MOT_LKF,
+    MOT_LO,
+    O_ETA,
+    O_FC,
+    O_FV,
+    O_GAIN,
+    O_Q,
+    O_R1,
+    O_R2,
+    O_ROT,
+    O_SAT,
+    O_SH,
+    O_SIGMA,
+    O_SR,
+    O_TE,
+    O_TS,
+    O_UD,
+    O_UI,
+    O_XI,
+    PF0,
+    PI0,
+    PID_ALPHA,
+    PRIMED,
+    Q0,
+    RB_AX,
+    RB_IX,
+    RD0,
+    REJECTED,
+    RI0,
+    RIG_K,
+    ROT0,
+    RP0,
+    SAT0,
+    SH0,
+    SMO_A1,
+    SMO_A2,
+    SMO_G1,
+    SMO_G2,
+    TD_H0,
+    TD_HS,
+    TD_R0,
+    TD_TICKS,
+    THRUST,
+    VISC0,
+    W0,
+    X10,
+    X20,
+    XI0,
+)
+from sitl.numerics.mixer_fns import mix
+from sitl.numerics.motor_fns import lag4, rotor_torque
+from sitl.numerics.rigid_fns import rk4_rig_step
+from sitl.numerics.td_fns import td_advance, td_step
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+@jit
+def _held(value: float, last: float) -> tuple[float, int]:
+    """The guard on one component: (value, 0) if finite, else (last good value, 1)."""
+    if math.isfinite(value):
+        return value, 0
+    return last, 1
+
+
+@jit
+def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np.ndarray, i: int,
+                 rf0: float, rf1: float, rf2: float, dmx: float, dmy: float, dmz: float,
+                 dcx: float, dcy: float, dcz: float, dt: float, out: np.ndarray) -> None:
+    """Advance the vehicle of state row s (constants row p, law code `law`) by one armed tick.
+
+    td_due: the TD steps this tick; noise[i, :6]: this tick's sensor draws, already scaled
+    (attitude then gyro, as sitl.plant.sensors.Sensors draws them); rf: the reference held
+    (rad); dm, dc: the disturbances' total moment (N m, turned with the attitude like the rig's
+    gravity) and constant body torque (N m) over the step; dt: the tick (s). out gets the
+    tick's record (columns O_* of sitl.numerics.layout).
+    """
+    qw, qx, qy, qz = s[Q0], s[Q0 + 1], s[Q0 + 2], s[Q0 + 3]
+    ts0, ts1, ts2 = s[W0], s[W0 + 1], s[W0 + 2]
+    # --- truth and sensors (Sensors.measure; the general formula is the plain one when the bias is zero) ---
+    te0 = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    sn = 2.0 * (qw * qy - qz * qx)
+    te1 = math.asin(max(-1.0, min(1.0, sn)))
+    te2 = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    yaw = te2 + noise[i, 2]
+    if yaw > _PI:
+        yaw -= _TWO_PI
+    elif yaw <= -_PI:
+        yaw += _TWO_PI
+    e0 = te0 + noise[i, 0]
+    e1 = te1 + noise[i, 1]
+    e2 = yaw
+    m0 = ts0 + p[BIAS0] + noise[i, 3]
+    m1 = ts1 + p[BIAS0 + 1] + noise[i, 4]
+    m2 = ts2 + p[BIAS0 + 2] + noise[i, 5]
+    # --- MeasurementGuard.filter ---
+    total = e0 + e1 + e2 + m0 + m1 + m2
+    if not total - total == 0.0:
+        e0, h0 = _held(e0, s[GE0])
+        e1, h1 = _held(e1, s[GE0 + 1])
+        e2, h2 = _held(e2, s[GE0 + 2])
+        m0, h3 = _held(m0, s[GS0])
+        m1, h4 = _held(m1, s[GS0 + 1])
+        m2, h5 = _held(m2, s[GS0 + 2])
+        if h0 + h1 + h2 + h3 + h4 + h5:
+            s[REJECTED] += 1.0
+    s[GE0], s[GE0 + 1], s[GE0 + 2], s[GS0], s[GS0 + 1], s[GS0 + 2] = e0, e1, e2, m0, m1, m2
+    # --- TrackingDifferentiator.tick ---
+    x10, x11, x12 = s[X10], s[X10 + 1], s[X10 + 2]
+    x20, x21, x22 = s[X20], s[X20 + 1], s[X20 + 2]
+    if td_due:
+        (x10, x11, x12), (x20, x21, x22), (xv0, xv1, xv2) = td_step(
+            x10, x11, x12, x20, x21, x22, rf0, rf1, rf2, p[TD_R0], p[TD_H0], p[TD_HS])
+        s[X10], s[X10 + 1], s[X10 + 2] = x10, x11, x12
+        s[X20], s[X20 + 1], s[X20 + 2] = x20, x21, x22
+        s[XI0], s[XI0 + 1], s[XI0 + 2] = xv0, xv1, xv2
+        s[TD_TICKS] = 0.0
+        r10, r11, r12 = x10, x11, x12
+    else:
+        xv0, xv1, xv2 = s[XI0], s[XI0 + 1], s[XI0 + 2]
+        s[TD_TICKS] += 1.0
+        r10, r11, r12 = td_advance(x10, x11, x12, x20, x21, x22, s[TD_TICKS], dt, p[TD_HS])
+    # --- the law (the observer's and the DRC's states used are the previous tick's) ---
+    sh0, sh1, sh2 = s[SH0], s[SH0 + 1], s[SH0 + 2]
+    fh0, fh1, fh2 = s[FH0], s[FH0 + 1], s[FH0 + 2]
+    fc0, fc1, fc2 = s[FC0], s[FC0 + 1], s[FC0 + 2]
+    g0 = g1 = g2 = 0.0
+    if law == CTRL_PID:
+        (sr0, sr1, sr2), (u0, u1, u2), (pi0, pi1, pi2), (pf0, pf1, pf2) = pid_law(
+            r10, r11, r12, x20, x21, x22, e0, e1, e2, m0, m1, m2, s[PI0], s[PI0 + 1], s[PI0 + 2],
+            s[PF0], s[PF0 + 1], s[PF0 + 2], s[PRIMED] != 0.0, s[SAT0] != 0.0, s[SAT0 + 1] != 0.0, s[SAT0 + 2] != 0.0,
+            p[AP0], p[AP0 + 1], p[AP0 + 2], p[RP0], p[RP0 + 1], p[RP0 + 2], p[RI0], p[RI0 + 1], p[RI0 + 2],
+            p[RD0], p[RD0 + 1], p[RD0 + 2], p[INT_LIM], p[PID_ALPHA])
+        s[PI0], s[PI0 + 1], s[PI0 + 2] = pi0, pi1, pi2
+        s[PF0], s[PF0 + 1], s[PF0 + 2] = pf0, pf1, pf2
+        s[PRIMED] = 1.0
+        ui0, ui1, ui2 = u0, u1, u2
+    elif law == CTRL_CDRC:
+        (sr0, sr1, sr2), (ui0, ui1, ui2), (u0, u1, u2), (n0, n1, n2), (v0, v1, v2) = cdrc_law(
+            r10, r11, r12, x20, x21, x22, xv0, xv1, xv2, e0, e1, e2, m0, m1, m2, sh0, sh1, sh2,
+            fh0, fh1, fh2, p[K1], p[K2], dt, p[SMO_A1], p[SMO_A2], p[SMO_G1], p[SMO_G2])
+        s[SH0], s[SH0 + 1], s[SH0 + 2] = n0, n1, n2
+        s[FH0], s[FH0 + 1], s[FH0 + 2] = v0, v1, v2
+    else:
+        ka = p[KA]
+        (sr0, sr1, sr2), (ui0, ui1, ui2), (u0, u1, u2), (n0, n1, n2), (v0, v1, v2), (c0, c1, c2) = rdcdrc_law(
+            r10, r11, r12, x20, x21, x22, xv0, xv1, xv2, e0, e1, e2, m0, m1, m2, sh0, sh1, sh2,
+            fh0, fh1, fh2, fc0, fc1, fc2, p[K1], p[K2], p[K3], p[DELTA], p[INV_DELTA], dt,
+            p[SMO_A1], p[SMO_A2], p[SMO_G1], p[SMO_G2], p[DRC_G], ka)
+        s[SH0], s[SH0 + 1], s[SH0 + 2] = n0, n1, n2
+        s[FH0], s[FH0 + 1], s[FH0 + 2] = v0, v1, v2
+        s[FC0], s[FC0 + 1], s[FC0 + 2] = c0, c1, c2
+        g0, g1, g2 = ka * abs(fh0), ka * abs(fh1), ka * abs(fh2)
+    # --- Mixer.mix (torque = J_nominal u_D) ---
+    (oc1, oc2, oc3, oc4), (sat0, sat1, sat2) = mix(
+        p[JN0] * u0, p[JN0 + 1] * u1, p[JN0 + 2] * u2, p[THRUST], p[MIX_INV_KF], p[MIX_INV_LKF], p[MIX_INV_KT],
+        p[MIX_SMIN], p[MIX_SMAX])
+    # --- Motors.step, Motors.torque_Nm (the general formulas; factors 1 give the plain ones) ---
+    w1, w2, w3, w4 = lag4(s[ROT0], s[ROT0 + 1], s[ROT0 + 2], s[ROT0 + 3], oc1, oc2, oc3, oc4, p[MOT_LO], p[MOT_HI],
+                          p[EFF0], p[EFF0 + 1], p[EFF0 + 2], p[EFF0 + 3], p[MOT_ALPHA], p[MOT_ALPHA])
+    rx, ry, rz = rotor_torque(w1, w2, w3, w4, p[MOT_LKF], p[MOT_KT], p[CF0], p[CF0 + 1], p[CF0 + 2], p[CF0 + 3],
+                              1.0, 1.0, 1.0, 1.0)
+    # --- RigidBody.step (RK4) under the rig's stage torque ---
+    (nw, nx, ny, nz), (n0, n1, n2) = rk4_rig_step(
+        qw, qx, qy, qz, ts0, ts1, ts2, p[GM0] + dmx, p[GM0 + 1] + dmy, p[GM0 + 2] + dmz, rx + dcx, ry + dcy,
+        rz + dcz, p[VISC0], p[VISC0 + 1], p[VISC0 + 2], p[COUL0], p[COUL0 + 1], p[COUL0 + 2], p[RIG_K],
+        (p[RB_AX], p[RB_AX + 1], p[RB_AX + 2]), (p[RB_IX], p[RB_IX + 1], p[RB_IX + 2]), dt)
+    s[Q0], s[Q0 + 1], s[Q0 + 2], s[Q0 + 3] = nw, nx, ny, nz
+    s[W0], s[W0 + 1], s[W0 + 2] = n0, n1, n2
+    s[ROT0], s[ROT0 + 1], s[ROT0 + 2], s[ROT0 + 3] = w1, w2, w3, w4
+    s[SAT0], s[SAT0 + 1], s[SAT0 + 2] = (1.0 if sat0 else 0.0), (1.0 if sat1 else 0.0), (1.0 if sat2 else 0.0)
+    # --- the record ---
+    out[O_TE], out[O_TE + 1], out[O_TE + 2] = te0, te1, te2
+    out[O_TS], out[O_TS + 1], out[O_TS + 2] = ts0, ts1, ts2
+    out[O_ETA], out[O_ETA + 1], out[O_ETA + 2] = e0, e1, e2
+    out[O_SIGMA], out[O_SIGMA + 1], out[O_SIGMA + 2] = m0, m1, m2
+    out[O_R1], out[O_R1 + 1], out[O_R1 + 2] = r10, r11, r12
+    out[O_R2], out[O_R2 + 1], out[O_R2 + 2] = x20, x21, x22
+    out[O_XI], out[O_XI + 1], out[O_XI + 2] = xv0, xv1, xv2
+    out[O_SR], out[O_SR + 1], out[O_SR + 2] = sr0, sr1, sr2
+    out[O_UI], out[O_UI + 1], out[O_UI + 2] = ui0, ui1, ui2
+    out[O_UD], out[O_UD + 1], out[O_UD + 2] = u0, u1, u2
+    out[O_FC], out[O_FC + 1], out[O_FC + 2] = fc0, fc1, fc2
+    out[O_FV], out[O_FV + 1], out[O_FV + 2] = fh0, fh1, fh2
+    out[O_SH], out[O_SH + 1], out[O_SH + 2] = sh0, sh1, sh2
+    out[O_GAIN], out[O_GAIN + 1], out[O_GAIN + 2] = g0, g1, g2
+    out[O_ROT], out[O_ROT + 1], out[O_ROT + 2], out[O_ROT + 3] = w1, w2, w3, w4
+    out[O_SAT], out[O_SAT + 1], out[O_SAT + 2] = s[SAT0], s[SAT0 + 1], s[SAT0 + 2]
+    out[O_Q], out[O_Q + 1], out[O_Q + 2], out[O_Q + 3] = qw, qx, qy, qz
