@@ -32,7 +32,13 @@ from typing import TYPE_CHECKING, Any, TextIO
 from protocol.params import ParamError
 from protocol.scenario import ScenarioError, load_scenario
 from runtime.blas import one_blas_thread
-from sitl.options import add_common_arguments, add_server_arguments, params_from_args
+from sitl.options import (
+    add_common_arguments,
+    add_server_arguments,
+    add_tick_argument,
+    compiled_from_args,
+    params_from_args,
+)
 
 if TYPE_CHECKING:
     from sitl.runners.offline import OfflineRun
@@ -89,6 +95,7 @@ def _add_sim_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
         g.add_argument("--workers", type=int, default=None, metavar="N",
                        help="with --compare, fly up to N flights side by side in processes (default: one per "
                             "core; the figures and logs do not depend on it)"),
+        add_tick_argument(g),
     ]
 
 
@@ -130,6 +137,10 @@ def _run_sim(args: argparse.Namespace) -> int:
     logging.getLogger("sitl.link").setLevel(logging.WARNING)
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"sitl sim: error: --workers {args.workers}: give at least 1")
+    try:
+        compiled = compiled_from_args(args)  # warmed here: forked workers inherit it
+    except ValueError as exc:
+        raise UsageError(f"sitl sim: error: {exc}") from None
     jobs = []
     taken: list[Path] = []
     for ctrl in controllers:
@@ -146,7 +157,7 @@ def _run_sim(args: argparse.Namespace) -> int:
             taken.append(log_path)
         jobs.append(SimJob(scenario, ctrl, params, log_path,
                            {"scenario": scenario.name, "controller": ctrl, "mode": "offline",
-                            "baselines": args.baselines, "params": params.as_dict()}, args.log_rate))
+                            "baselines": args.baselines, "params": params.as_dict()}, args.log_rate, compiled))
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     runs = {}
     flown = fly_jobs(jobs, workers)

@@ -72,6 +72,34 @@ def params_from_args(args: argparse.Namespace) -> ParamStore:
     return build_params(args.baselines, args.param, args.seed, args.preset_file, args.link)
 
 
+TICK_CHOICES = ("compiled", "python")
+
+
+def add_tick_argument(group: argparse._ArgumentGroup) -> argparse.Action:
+    """--tick: which tick flies the armed vehicle (sitl.vehicle.compiled; the same floats either way)."""
+    return group.add_argument(
+        "--tick", choices=TICK_CHOICES, default=None,
+        help="the armed tick: compiled (numba, the default where it is installed) or python (the readable "
+             "classes); the figures and logs are the same to the bit")
+
+
+def compiled_from_args(args: argparse.Namespace) -> bool:
+    """Whether to fly the compiled tick, warmed up here (before any loop starts). ValueError when
+    --tick compiled is asked for without numba."""
+    from sitl.vehicle import compiled as compiled_tick
+
+    choice = getattr(args, "tick", None)
+    if choice == "python":
+        return False
+    why = compiled_tick.available()
+    if why is not None:
+        if choice == "compiled":
+            raise ValueError(f"--tick compiled: {why}")
+        return False
+    compiled_tick.warm_up()
+    return True
+
+
 def add_common_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
     """The options every sitl command takes; returns their actions."""
     g = parser.add_argument_group("every sitl command")
@@ -116,6 +144,7 @@ def add_server_arguments(parser: argparse.ArgumentParser) -> list[argparse.Actio
         add("--spin-us", type=float, default=None, metavar="US",
             help=f"busy-wait this long before each deadline (default {DEFAULT_SPIN_NS // 1000}, or "
                  f"${SPIN_ENV} when set)"),
+        add_tick_argument(g),
         add("--no-timer-slack", action="store_true",
             help="leave the thread's timer slack at the kernel default (50 us) instead of 1 ns"),
         add("--realtime", action=argparse.BooleanOptionalAction, default=True,

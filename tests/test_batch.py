@@ -14,11 +14,11 @@ from protocol.scenario import LoadEvent, Scenario, load_scenario
 from sitl.studies.batch.draws import random_fleet, scalar_truth, step_reference
 from sitl.studies.batch.flight import scenario_tape
 from sitl.studies.batch.params import unsupported
-from sitl.vehicle.rows import vehicle_constants
 from sitl.studies.batch.stepper import CHUNK_TICKS, BatchStepper, LoadSpec
 from sitl.studies.campaign.execute import RowSink, run_local
 from sitl.studies.campaign.runner import batch_rows, run_chunk, run_one
 from sitl.studies.campaign.spec import RunSpec, expand_runs, parse_spec
+from sitl.vehicle.rows import vehicle_constants
 
 TICKS = 2500  # 2.5 s: every step of the reference, the loads on and off, yaw through +-180 deg
 

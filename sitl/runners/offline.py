@@ -286,15 +286,17 @@ def _send_ticks(n_ticks: int, event_ticks: list[int]) -> list[int]:
 
 
 def run_offline(scenario: Scenario, controller: str, params: ParamStore | None = None,
-                on_tick: Callable[[TickRecord], None] | None = None) -> OfflineRun:
+                on_tick: Callable[[TickRecord], None] | None = None, compiled: bool = False) -> OfflineRun:
     """Fly `scenario` with `controller` ('pid', 'cdrc', 'rdcdrc'); on_tick receives every tick's record.
 
     OfflineFlightError when the vehicle refuses to arm or does not follow the setpoints.
-    A refused event command does not stop the flight; its STATUSTEXT is in `notes`.
+    A refused event command does not stop the flight; its STATUSTEXT is in `notes`. compiled:
+    fly the compiled tick where it models the vehicle (sitl.vehicle.compiled, warmed up by the
+    caller), with the same floats.
     """
     params = params if params is not None else ParamStore()
     params.set("CTRL_TYPE", controller_index(controller))
-    vehicle = Vehicle(params)
+    vehicle = Vehicle(params, compiled=compiled)
     handler = LinkHandler(vehicle, lockstep=True, unix_us=lambda: 0, monotonic_s=lambda: vehicle.t_ns * 1e-9)
     endpoint = MemoryEndpoint(encode_outgoing=False)
     gcs = _GroundStation(endpoint, VehicleService(endpoint, handler))

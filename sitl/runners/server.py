@@ -53,7 +53,7 @@ from runtime.stop_flag import StopFlag
 from sitl.link.endpoint import EndpointError, UdpEndpoint, parse_host_port
 from sitl.link.handler import LinkHandler
 from sitl.link.service import VehicleService
-from sitl.options import DEFAULT_SWITCH_INTERVAL_US, params_from_args
+from sitl.options import DEFAULT_SWITCH_INTERVAL_US, compiled_from_args, params_from_args
 from sitl.runners.loopstats import LoopStats
 from sitl.vehicle.tick import TICK_NS, Vehicle
 
@@ -95,6 +95,8 @@ class ServerConfig:
     switch_interval_s: float = DEFAULT_SWITCH_INTERVAL_US * 1e-6
     params: ParamStore = field(default_factory=ParamStore)
     metadata: dict = field(default_factory=dict)
+    #: fly the compiled tick (sitl.vehicle.compiled): Server() warms it up before its loop starts
+    compiled: bool = False
     install_signals: bool = True
     gc_freeze: bool = True
     #: lockstep: polling without sleeping after a pass that received frames, ns (0: never)
@@ -121,7 +123,11 @@ class Server:
         self.address = self.endpoint.address
         self._stop = StopFlag()  # set by SIGINT/SIGTERM: a lock-free flag (runtime.stop_flag)
         self._signals_installed = False
-        self.vehicle = Vehicle(cfg.params)
+        if cfg.compiled:
+            from sitl.vehicle import compiled as compiled_tick
+
+            compiled_tick.warm_up()  # before the loop: nothing compiles in the middle of a flight
+        self.vehicle = Vehicle(cfg.params, compiled=cfg.compiled)
         self.onboard: Any = None  # sitl.onboard.log.OnboardLog once opened
         self.summary: dict = {}
         self._wall0_ns = time.monotonic_ns()
@@ -356,6 +362,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
     host, port = parse_host_port(args.listen)
     key = load_signing_key(args.signing_key) if args.signing_key else None
     params = params_from_args(args)
+    compiled = compiled_from_args(args)
     env_spin_ns = spin_ns_from_env(os.environ)  # an entry point reads its own environment
     if args.spin_us is not None:
         spin_ns = int(max(0.0, args.spin_us) * 1000)
@@ -368,7 +375,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         spin_ns=spin_ns, timer_slack=not args.no_timer_slack,
         realtime=args.realtime, rt_priority=args.rt_priority, cpu=args.cpu,
         switch_interval_s=max(1e-6, args.switch_interval_us * 1e-6), params=params,
-        metadata={"baselines": args.baselines, "signing": bool(key)},
+        metadata={"baselines": args.baselines, "signing": bool(key)}, compiled=compiled,
     )
 
 

@@ -34,6 +34,7 @@ class SimJob:
     log_path: Path | None = None
     log_metadata: Mapping[str, object] = field(default_factory=dict)
     log_rate_hz: int = ONBOARD_TICK_HZ  #: ticks per second the log keeps (--log-rate)
+    compiled: bool = False  #: fly the compiled tick (sitl.vehicle.compiled; warmed up in the worker if not inherited)
 
 
 def fly_job(job: SimJob) -> OfflineRun:
@@ -41,12 +42,17 @@ def fly_job(job: SimJob) -> OfflineRun:
     Its onboard log, if any, is closed whatever happens."""
     from sitl.onboard.log import OnboardLog
 
+    if job.compiled:
+        from sitl.vehicle import compiled as compiled_tick
+
+        compiled_tick.warm_up()  # a forked worker has it from its parent already
     onboard = None
     if job.log_path is not None:
         onboard = OnboardLog(job.log_path, dict(job.log_metadata), background=False,
                              log_rate_hz=job.log_rate_hz)
     try:
-        return run_offline(job.scenario, job.controller, job.params, on_tick=onboard.append if onboard else None)
+        return run_offline(job.scenario, job.controller, job.params, on_tick=onboard.append if onboard else None,
+                           compiled=job.compiled)
     finally:
         if onboard is not None:
             onboard.close()

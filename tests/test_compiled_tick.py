@@ -1,0 +1,152 @@
+"""The compiled tick (sitl/vehicle/compiled.py, docs/batch.md "The compiled tick"): the same
+floats as the readable classes on every record field, through every hand-over between them."""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from offline_runs import scenario_text
+from pymavlink.dialects.v20 import common as mav
+
+from protocol.params import ParamStore
+from sitl.vehicle import compiled as compiled_tick
+from sitl.vehicle.failures import UNIT_GYRO, UNIT_MOTOR, FailureRequest
+from sitl.vehicle.records import TickRecord
+from sitl.vehicle.tick import Vehicle
+
+GAIN_OF = {0: "MC_ROLL_P", 1: "CDRC_K1", 2: "RD_K1"}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def warm() -> None:
+    compiled_tick.warm_up()
+
+
+def fields(r: TickRecord) -> tuple:
+    return (r.t_ns, r.ctrl, r.eta, r.sigma, r.eta_ref, r.control, r.truth_eta, r.truth_sigma, r.omega_rad_s,
+            r.dist_torque_Nm, r.saturated, r.events)
+
+
+def fly(ctrl: int, compiled: bool, script: dict[int, object], n: int, **params: float) -> tuple[list, list[str]]:
+    p = ParamStore()
+    p.set("CTRL_TYPE", ctrl)
+    for k, v in params.items():
+        p.set(k, v)
+    v = Vehicle(p, compiled=compiled)
+    v.arm()
+    recs, paths = [], []
+    for k in range(n):
+        action = script.get(k)
+        if action is not None:
+            action(v)  # type: ignore[operator]
+        recs.append(fields(v.tick()))
+        paths.append(v.tick_path)
+    return recs, paths
+
+
+def events(ctrl: int) -> dict[int, object]:
+    return {
+        100: lambda v: v.set_reference((math.radians(12.0), 0.0, 0.0)),
+        400: lambda v: v.add_load(0.1, 0.0, 0.1, 1.0),
+        900: lambda v: v.add_gust(0.6, 0.4, 2.0),
+        1300: lambda v: v.set_param(GAIN_OF[ctrl], 4.0),
+        1500: lambda v: v.set_thrust(v.thrust_N * 1.05),
+        1700: lambda v: v.inject_failure(FailureRequest(UNIT_MOTOR, mav.FAILURE_TYPE_WRONG, 2)),
+        1900: lambda v: v.inject_failure(FailureRequest(UNIT_MOTOR, mav.FAILURE_TYPE_OK, 2)),
+        2100: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_STUCK, 1)),
+        2200: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_OK, 1)),
+        2400: lambda v: v.reset(),
+        2500: lambda v: v.set_reference((0.0, math.radians(-8.0), math.radians(179.0))),
+        2800: lambda v: v.disarm(),
+        2900: lambda v: v.arm(),
+    }
+
+
+@pytest.mark.parametrize("ctrl", [0, 1, 2])
+def test_every_field_of_every_tick_is_the_classes_through_every_hand_over(ctrl: int) -> None:
+    """Loads, a gust, a live gain, a thrust change, a motor and a gyro failure injected and
+    cleared (the Python tick flies while one is active), a reset, a disarm and an arm: every
+    record field equal to the bit, and the compiled tick flying where it can."""
+    py, py_paths = fly(ctrl, False, events(ctrl), 3300)
+    cp, cp_paths = fly(ctrl, True, events(ctrl), 3300)
+    bad = [k for k, (a, b) in enumerate(zip(py, cp, strict=True)) if a != b]
+    assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
+    assert set(py_paths) == {"python"}
+    assert cp_paths[0] == "compiled" and cp_paths[1750] == "python" and cp_paths[1950] == "compiled"
+    assert cp_paths[2150] == "python" and cp_paths[2300] == "compiled" and cp_paths[2850] == "python"
+    assert cp_paths[-1] == "compiled"
+    moved = max(abs(r[6][0]) for r in cp)
+    assert moved > math.radians(5.0)  # it flew the step
+
+
+def test_rdcdrc_variable_gain_scale_is_modelled() -> None:
+    script = {100: lambda v: v.set_reference((math.radians(8.0), 0.0, 0.0)), 500: lambda v: v.set_param("RD_KA", 0.0)}
+    py, _ = fly(2, False, script, 1200, RD_KA=0.5)
+    cp, paths = fly(2, True, script, 1200, RD_KA=0.5)
+    assert py == cp and set(paths) == {"compiled"}
+
+
+def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
+    for name, value in (("SIM_ATT_LAT", 2.0), ("SIM_PEND_LEN", 0.3), ("SIM_ESC_DELAY", 2.0)):
+        _, paths = fly(2, True, {}, 5, **{name: value})
+        assert set(paths) == {"python"}, name
+    assert compiled_tick.eligible(ParamStore().as_dict(), object(), False) == "a plug-in law"  # type: ignore[arg-type]
+    assert "failure" in (compiled_tick.eligible(ParamStore().as_dict(), Vehicle().controller, True) or "")
+
+
+def test_a_vehicle_not_asked_for_it_keeps_the_python_tick() -> None:
+    v = Vehicle()
+    v.arm()
+    v.tick()
+    assert v.tick_path == "python"
+
+
+def test_a_measurement_the_guard_holds_is_counted_the_same() -> None:
+    """A non-finite state reaches the sensors as NaN: both ticks hold the last good values and
+    count the same rejected measurements."""
+    def poison(v: Vehicle) -> None:
+        v._leave_compiled()  # put NaN rates into the body through the readable objects
+        v.airframe.set_state(v.airframe.quaternion, (math.nan, 0.0, 0.0), normalise=False)
+        v._enter_compiled()
+
+    py, _ = fly(2, False, {50: poison}, 60)
+    cp, _ = fly(2, True, {50: poison}, 60)
+    assert [r[3] for r in py] == [r[3] for r in cp]  # sigma as the law saw it
+    counts = []
+    for compiled in (False, True):
+        v = Vehicle(compiled=compiled)
+        v.arm()
+        for k in range(60):
+            if k == 50:
+                poison(v)
+            v.tick()
+        counts.append(v.rejected_measurements)
+    assert counts[0] == counts[1] > 0
+
+
+def run_sitl(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sitl", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_sitl_sim_gives_the_same_document_and_log_bytes_on_either_tick(tmp_path: Path) -> None:
+    """paper-3 cut to 12 s (the gust at 10 s), three controllers: `--tick compiled` and
+    `--tick python` print the same JSON document and write the same onboard logs, byte for byte."""
+    scen = tmp_path / "paper-3-cut.toml"
+    scen.write_text(scenario_text("paper-3", 12.0))
+    docs, logs = [], []
+    for tick in ("python", "compiled"):
+        proc = run_sitl("sim", "--scenario", str(scen), "--compare", "--workers", "1", "--json", "--tick", tick,
+                        "--log-dir", str(tmp_path / tick), cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        docs.append(proc.stdout)
+        named = re.findall(r"onboard log: (\S+)$", proc.stderr, re.M)
+        assert len(named) == 3, proc.stderr
+        logs.append([Path(p).read_bytes() for p in named])
+    assert docs[0] == docs[1]
+    assert logs[0] == logs[1]
