@@ -21,7 +21,9 @@ to CPU 0, for a machine where other SCHED_FIFO SITLs already hold the last CPU);
 slack-off (kernel timer slack 50 us), gil-5ms (Python's default 5 ms switch interval, log
 on), spin-0 (sleep only), spin-500, realtime (SCHED_FIFO and
 one CPU, where permitted; nice -10 otherwise) and its rt-* variants; link-wifi (log-off with
-the emulated link on, profile wifi: what the link costs when it works).
+the emulated link on, profile wifi: what the link costs when it works); python-tick and
+rt-log-off-python-tick (the default and rt-log-off with `--tick python`: the readable classes'
+tick instead of the compiled one, docs/batch.md).
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ VARIANTS: dict[str, list[str]] = {
     "spin-0": ["--no-realtime", "--spin-us", "0"],
     "spin-500": ["--no-realtime", "--spin-us", "500"],
     "realtime": [],  # the SITL's default
+    "python-tick": ["--tick", "python"],  # the default with the readable classes' tick (docs/batch.md)
+    "rt-log-off-python-tick": ["--realtime", "--no-log", "--tick", "python"],
     "rt-log-off": ["--realtime", "--no-log"],
     # the same two pinned to CPU 0: when other real-time SITLs already hold the last CPU (the default pin)
     "default-cpu0": ["--cpu", "0"],

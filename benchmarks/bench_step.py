@@ -1,15 +1,19 @@
-"""Cost of one closed-loop tick (controller + observer + mixer + plant) and of a 60 s offline run.
+"""Cost of one closed-loop tick (controller + observer + mixer + plant) and of a 60 s offline run,
+the compiled tick against the Python one, side by side in one run.
 
-    python benchmarks/bench_step.py [--ticks 20000]
+    python benchmarks/bench_step.py [--ticks 20000] [--rounds 3]
 
-Prints median and p99 microseconds per tick for each controller on scenario 2's
-loads, then the wall time of `sitl sim --scenario paper-2` per controller (the
-onboard log written as well). Target: <= 20 us median per tick, a 60 s scenario in <= 2 s.
+Prints median and p99 microseconds per tick for each controller on scenario 2's loads and a
+gust, on either tick (`Vehicle(compiled=...)`), then `sitl sim --scenario paper-2` per
+controller, `--tick python` and `--tick compiled` alternating, with and without the onboard
+log: the command's wall time and its CPU time (user + system of the child). Target (issue 20):
+the 60 s flight with its log <= 0.5x the plain-Python reference, without it <= 0.3x.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import subprocess
 import sys
 import tempfile
@@ -19,11 +23,12 @@ import numpy as np
 
 from protocol.controllers import controllers
 from protocol.params import ParamStore
+from sitl.vehicle import compiled as compiled_tick
 from sitl.vehicle.tick import Vehicle
 
 
-def tick_costs_us(ctrl_type: int, ticks: int) -> np.ndarray:
-    v = Vehicle(ParamStore({"CTRL_TYPE": ctrl_type}))
+def tick_costs_us(ctrl_type: int, ticks: int, compiled: bool) -> np.ndarray:
+    v = Vehicle(ParamStore({"CTRL_TYPE": ctrl_type}), compiled=compiled)
     v.set_reference((0.05, -0.05, 0.1))
     v.arm()
     v.add_load(0.1, 0.0, 0.1, 0.0)
@@ -41,29 +46,50 @@ def tick_costs_us(ctrl_type: int, ticks: int) -> np.ndarray:
     return out / 1e3
 
 
+def child_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def sim(name: str, tick: str, log_dir: str | None) -> tuple[float, float]:
+    """(wall s, CPU s) of one `sitl sim --scenario paper-2` process."""
+    cmd = [sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--controller", name, "--tick", tick]
+    cmd += ["--log-dir", log_dir] if log_dir is not None else ["--no-log"]
+    c0 = child_cpu_s()
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    return time.perf_counter() - t0, child_cpu_s() - c0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=20000)
+    ap.add_argument("--rounds", type=int, default=3, help="sitl sim runs per tick and log setting (alternating)")
     args = ap.parse_args()
+    compiled_tick.warm_up()
     print(f"closed-loop tick (controller + observer + mixer + plant), {args.ticks} ticks, loads and gust on")
     specs = controllers()
     for spec in specs:
         name = spec.name
-        c = tick_costs_us(spec.ctrl_type, args.ticks)
-        print(f"  {name:<7} median {np.median(c):6.1f} us   p99 {np.percentile(c, 99):6.1f} us")
-    print("60 s sitl sim --scenario paper-2 (with onboard log), wall time of the whole command:")
+        for compiled in (False, True):
+            c = tick_costs_us(spec.ctrl_type, args.ticks, compiled)
+            print(f"  {name:<7} {'compiled' if compiled else 'python':<8} median {np.median(c):6.1f} us   "
+                  f"p99 {np.percentile(c, 99):6.1f} us")
+    print(f"60 s sitl sim --scenario paper-2, whole command, {args.rounds} rounds alternating: wall / CPU s")
     with tempfile.TemporaryDirectory() as d:
-        for name in (spec.name for spec in specs):
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--controller", name,
-                            "--log-dir", d], check=True, capture_output=True)
-            wall = time.perf_counter() - t0
-            print(f"  {name:<7} {wall:5.2f} s  ({60 / wall:4.0f}x real time)")
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--controller", name,
-                            "--no-log"], check=True, capture_output=True)
-            wall = time.perf_counter() - t0
-            print(f"  {name:<7} {wall:5.2f} s  without the log")
+        for name in ("rdcdrc", "pid"):
+            for log_dir, what in ((d, "log on"), (None, "--no-log")):
+                got: dict[str, list[tuple[float, float]]] = {"python": [], "compiled": []}
+                for _ in range(args.rounds):
+                    for tick in ("python", "compiled"):
+                        got[tick].append(sim(name, tick, log_dir))
+                py_cpu = sorted(c for _, c in got["python"])
+                co_cpu = sorted(c for _, c in got["compiled"])
+                for tick in ("python", "compiled"):
+                    runs = ", ".join(f"{w:.2f}/{c:.2f}" for w, c in got[tick])
+                    print(f"  {name:<7} {what:<9} --tick {tick:<8} {runs}")
+                ratio = co_cpu[len(co_cpu) // 2] / py_cpu[len(py_cpu) // 2]
+                print(f"  {name:<7} {what:<9} compiled / python CPU, medians: {ratio:.2f}x")
     return 0
 
 

@@ -96,7 +96,7 @@ def eligible(values: Mapping[str, float], controller: AttitudeController, faults
     tick, or None if the compiled one can fly it."""
     if not ready():
         return "the compiled tick is not warm (sitl.vehicle.compiled.warm_up)"
-    if type(controller) not in _BUILT_IN:
+    if not isinstance(controller, _BUILT_IN) or type(controller) not in _BUILT_IN:  # exactly a built-in class
         return "a plug-in law"
     if faults_any:
         return "an injected failure"

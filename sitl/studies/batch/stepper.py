@@ -62,7 +62,8 @@ class BatchStepper:
             raise ValueError("a batch needs at least one vehicle")
         self.constants = list(constants)
         self.P, self.ctrl, self.td_every = stack(self.constants)
-        self.S = np.stack([initial_state(row) for row in self.P])  # level, at rest, rotors at idle
+        #: the state rows: level, at rest, rotors at idle
+        self.S: np.ndarray = np.stack([initial_state(row) for row in self.P])
         self._rngs = [np.random.default_rng([c.seed, 0]) for c in self.constants]
         self._scale = np.stack([c.noise_scale for c in self.constants])
         per = [list(x) for x in loads] if loads is not None else [[] for _ in range(n)]
@@ -89,7 +90,7 @@ class BatchStepper:
 
     @property
     def n(self) -> int:
-        return self.S.shape[0]
+        return int(self.S.shape[0])
 
     def true_quaternions(self) -> np.ndarray:
         """[N, 4] attitude quaternions (w, x, y, z) now."""
