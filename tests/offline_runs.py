@@ -3,7 +3,9 @@
 It holds no tests. `fly_offline` flies a built-in scenario (optionally cut short) with
 one controller, baseline preset and seed, and returns what the vehicle recorded tick by
 tick. In-process it collects the vehicle's own tick records through `run_offline`'s
-`on_tick`, so it does not depend on the runner's result type; when the in-process runner
+`on_tick`, so it does not depend on the runner's result type, on the compiled tick where numba
+is installed (as `sitl sim` flies by default; tests/test_compiled_tick.py holds it equal to the
+Python tick); when the in-process runner
 is gone or takes no `on_tick`, it runs `sitl sim --json` as a subprocess instead (then
 only the metrics come back). The metrics come from `protocol.results.flight_metrics`, the
 one place they are computed.
@@ -77,7 +79,14 @@ def fly_offline(name: str, controller: str, preset: str = "paper", seed: int = 1
         return _fly_subprocess(text, name, scenario.duration_s, controller, preset, seed)
     params = ParamStore({"CTRL_PRESET": preset_index(preset), "SIM_SEED": seed})
     recs: list = []
-    run_offline(scenario, controller, params, on_tick=recs.append)
+    kwargs = {}
+    if "compiled" in inspect.signature(run_offline).parameters:  # the compiled tick, as `sitl sim` flies
+        from sitl.vehicle import compiled as compiled_tick
+
+        if compiled_tick.available() is None:
+            compiled_tick.warm_up()
+            kwargs["compiled"] = True
+    run_offline(scenario, controller, params, on_tick=recs.append, **kwargs)
     t_ns = np.array([r.t_ns for r in recs], dtype=np.int64)
     t_s = (t_ns - t_ns[0]) / 1e9
     eta = np.array([r.eta for r in recs], dtype=float)

@@ -99,6 +99,13 @@ def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
     assert "failure" in (compiled_tick.eligible(ParamStore().as_dict(), Vehicle().controller, True) or "")
 
 
+def test_the_record_is_read_where_the_compiled_tick_writes_it() -> None:
+    from sitl.numerics import layout
+
+    assert {name: getattr(layout, name) for name in compiled_tick.OUT_POSITIONS} == compiled_tick.OUT_POSITIONS
+    assert layout.OUT_WIDTH == layout.O_Q + 4
+
+
 def test_a_vehicle_not_asked_for_it_keeps_the_python_tick() -> None:
     v = Vehicle()
     v.arm()

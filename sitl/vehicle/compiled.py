@@ -23,32 +23,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sitl.control.base import ControlOutput
 from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
 from sitl.control.rdcdrc import RdcdrcController
-from sitl.numerics.layout import (
-    CTRL_CDRC,
-    CTRL_PID,
-    FC0,
-    FH0,
-    GE0,
-    GS0,
-    OUT_WIDTH,
-    PF0,
-    PI0,
-    PRIMED,
-    Q0,
-    REJECTED,
-    ROT0,
-    SAT0,
-    SH0,
-    TD_TICKS,
-    THRUST,
-    W0,
-    X10,
-    X20,
-    XI0,
-)
+from sitl.numerics import layout as col
 from sitl.vehicle.rows import initial_state, tick_unsupported, vehicle_constants
 
 if TYPE_CHECKING:
@@ -57,6 +36,17 @@ if TYPE_CHECKING:
     from sitl.plant.airframe import Airframe
 
 _BUILT_IN = (PidController, CdrcController, RdcdrcController)
+Vec3 = tuple[float, float, float]
+#: What CompiledTick.step returns: true eta and sigma at the tick's start, eta and sigma as the law
+#: saw them, the law's output, the rotor speeds after the step, the attitude quaternion at the
+#: step's start, the mixer's yaw-axis saturation (the record's flag).
+StepResult = tuple[Vec3, Vec3, Vec3, Vec3, ControlOutput, tuple[float, float, float, float],
+                   tuple[float, float, float, float], bool]
+#: The record's columns where step() reads them by position (sitl.numerics.layout's O_* names;
+#: tests/test_compiled_tick.py holds the two equal).
+OUT_POSITIONS = {"O_TE": 0, "O_TS": 3, "O_ETA": 6, "O_SIGMA": 9, "O_R1": 12, "O_R2": 15, "O_XI": 18, "O_SR": 21,
+                 "O_UI": 24, "O_UD": 27, "O_FC": 30, "O_FV": 33, "O_SH": 36, "O_GAIN": 39, "O_ROT": 42,
+                 "O_SAT": 46, "O_Q": 49}
 _state: dict[str, Any] = {}  # the compiled function once warm (filled by warm_up)
 
 
@@ -82,7 +72,7 @@ def warm_up() -> None:
     c = vehicle_constants(ParamStore().as_dict())
     s = initial_state(c.row)
     fn(s, c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-3,
-       np.empty(OUT_WIDTH))
+       np.empty(col.OUT_WIDTH))
     _state["tick"] = fn
 
 
@@ -119,35 +109,41 @@ class CompiledTick:
         self.law = c.ctrl
         self.dt_s = dt_s
         self.s = initial_state(c.row)
-        self.out = np.empty(OUT_WIDTH)
+        self.out = np.empty(col.OUT_WIDTH)
         self._fn = _state["tick"]
 
     def set_thrust(self, thrust_N: float) -> None:
-        self.p[THRUST] = thrust_N
+        self.p[col.THRUST] = thrust_N
 
     def set_gains(self, values: Mapping[str, float]) -> None:
         """New gains (the laws' and the TD's parameters) from the next tick on; states kept."""
         merged = dict(self._values)
         merged.update(values)
-        thrust = float(self.p[THRUST])
+        thrust = float(self.p[col.THRUST])
         self.p = vehicle_constants(merged, thrust).row
 
-    def step(self, td_due: bool, ref: tuple[float, float, float], noise: np.ndarray, row: int,
-             affine: tuple[tuple[float, float, float], tuple[float, float, float]]) -> list[float]:
-        """One armed tick; the record's floats (columns O_* of sitl.numerics.layout)."""
+    def step(self, td_due: bool, ref: Vec3, noise: np.ndarray, row: int, affine: tuple[Vec3, Vec3]) -> StepResult:
+        """One armed tick (td_due: the TD steps; ref: the reference held, rad; noise[row]: this
+        tick's scaled draws; affine: the disturbances' moment and torque, N m); see StepResult."""
         (mx, my, mz), (tx, ty, tz) = affine
         self._fn(self.s, self.p, self.law, td_due, noise, row, ref[0], ref[1], ref[2], mx, my, mz, tx, ty, tz,
                  self.dt_s, self.out)
-        return self.out.tolist()  # type: ignore[no-any-return]
+        o = self.out.tolist()  # read by position: OUT_POSITIONS
+        out = ControlOutput((o[12], o[13], o[14]), (o[15], o[16], o[17]), (o[18], o[19], o[20]),
+                            (o[21], o[22], o[23]), (o[24], o[25], o[26]), (o[27], o[28], o[29]),
+                            (o[30], o[31], o[32]), (o[33], o[34], o[35]), (o[36], o[37], o[38]),
+                            (o[39], o[40], o[41]))
+        return ((o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]), (o[9], o[10], o[11]), out,
+                (o[42], o[43], o[44], o[45]), (o[49], o[50], o[51], o[52]), o[48] != 0.0)
 
     @property
     def rejected(self) -> int:
-        return int(self.s[REJECTED])
+        return int(self.s[col.REJECTED])
 
     @property
     def saturated(self) -> tuple[bool, bool, bool]:
         s = self.s
-        return s[SAT0] != 0.0, s[SAT0 + 1] != 0.0, s[SAT0 + 2] != 0.0
+        return s[col.SAT0] != 0.0, s[col.SAT0 + 1] != 0.0, s[col.SAT0 + 2] != 0.0
 
     # --- the hand-over ----------------------------------------------------------------------------
 
@@ -155,28 +151,28 @@ class CompiledTick:
                      saturated: tuple[bool, bool, bool]) -> None:
         """Take the state of the readable objects."""
         s = self.s
-        s[Q0:Q0 + 4] = airframe.quaternion
-        s[W0:W0 + 3] = airframe.omega_body()
-        s[ROT0:ROT0 + 4] = airframe.true_rotor_speeds()
+        s[col.Q0:col.Q0 + 4] = airframe.quaternion
+        s[col.W0:col.W0 + 3] = airframe.omega_body()
+        s[col.ROT0:col.ROT0 + 4] = airframe.true_rotor_speeds()
         td = controller.td  # type: ignore[attr-defined]
-        s[X10:X10 + 3] = td.eta_r1
-        s[X20:X20 + 3] = td.eta_r2
-        s[XI0:XI0 + 3] = td.xi
-        s[TD_TICKS] = td.ticks_since_step
+        s[col.X10:col.X10 + 3] = td.eta_r1
+        s[col.X20:col.X20 + 3] = td.eta_r2
+        s[col.XI0:col.XI0 + 3] = td.xi
+        s[col.TD_TICKS] = td.ticks_since_step
         if isinstance(controller, PidController):
-            s[PI0:PI0 + 3] = controller.integral
-            s[PF0:PF0 + 3] = controller.sigma_filtered
-            s[PRIMED] = 1.0 if controller.primed else 0.0
+            s[col.PI0:col.PI0 + 3] = controller.integral
+            s[col.PF0:col.PF0 + 3] = controller.sigma_filtered
+            s[col.PRIMED] = 1.0 if controller.primed else 0.0
         elif isinstance(controller, CdrcController | RdcdrcController):
-            s[SH0:SH0 + 3] = controller.observer.sigma_hat
-            s[FH0:FH0 + 3] = controller.observer.f_hat
+            s[col.SH0:col.SH0 + 3] = controller.observer.sigma_hat
+            s[col.FH0:col.FH0 + 3] = controller.observer.f_hat
             if isinstance(controller, RdcdrcController):
-                s[FC0:FC0 + 3] = controller.drc.f_c
+                s[col.FC0:col.FC0 + 3] = controller.drc.f_c
         eta, sigma = guard.last_good
-        s[GE0:GE0 + 3] = eta
-        s[GS0:GS0 + 3] = sigma
-        s[REJECTED] = guard.rejected_count
-        s[SAT0:SAT0 + 3] = [1.0 if x else 0.0 for x in saturated]
+        s[col.GE0:col.GE0 + 3] = eta
+        s[col.GS0:col.GS0 + 3] = sigma
+        s[col.REJECTED] = guard.rejected_count
+        s[col.SAT0:col.SAT0 + 3] = [1.0 if x else 0.0 for x in saturated]
 
     def to_objects(self, controller: AttitudeController, airframe: Airframe, guard: MeasurementGuard) -> None:
         """Give the state back to the readable objects (the saturation flags: `saturated`)."""
@@ -185,15 +181,15 @@ class CompiledTick:
         def vec(i: int) -> tuple[float, float, float]:
             return (v[i], v[i + 1], v[i + 2])
 
-        airframe.set_state((v[Q0], v[Q0 + 1], v[Q0 + 2], v[Q0 + 3]), vec(W0), normalise=False)
-        airframe.set_rotor_speeds((v[ROT0], v[ROT0 + 1], v[ROT0 + 2], v[ROT0 + 3]))
-        airframe.sensors.last_sigma = vec(GS0)
-        controller.td.set_state(vec(X10), vec(X20), vec(XI0), int(v[TD_TICKS]))  # type: ignore[attr-defined]
-        if self.law == CTRL_PID and isinstance(controller, PidController):
-            controller.set_state(vec(PI0), vec(PF0), v[PRIMED] != 0.0)
+        airframe.set_state((v[col.Q0], v[col.Q0 + 1], v[col.Q0 + 2], v[col.Q0 + 3]), vec(col.W0), normalise=False)
+        airframe.set_rotor_speeds((v[col.ROT0], v[col.ROT0 + 1], v[col.ROT0 + 2], v[col.ROT0 + 3]))
+        airframe.sensors.last_sigma = vec(col.GS0)
+        controller.td.set_state(vec(col.X10), vec(col.X20), vec(col.XI0), int(v[col.TD_TICKS]))  # type: ignore[attr-defined]
+        if self.law == col.CTRL_PID and isinstance(controller, PidController):
+            controller.set_state(vec(col.PI0), vec(col.PF0), v[col.PRIMED] != 0.0)
         elif isinstance(controller, CdrcController | RdcdrcController):
-            controller.observer.sigma_hat = vec(SH0)
-            controller.observer.f_hat = vec(FH0)
-            if self.law != CTRL_CDRC and isinstance(controller, RdcdrcController):
-                controller.drc.f_c = vec(FC0)
-        guard.restore(vec(GE0), vec(GS0), int(v[REJECTED]))
+            controller.observer.sigma_hat = vec(col.SH0)
+            controller.observer.f_hat = vec(col.FH0)
+            if self.law != col.CTRL_CDRC and isinstance(controller, RdcdrcController):
+                controller.drc.f_c = vec(col.FC0)
+        guard.restore(vec(col.GE0), vec(col.GS0), int(v[col.REJECTED]))

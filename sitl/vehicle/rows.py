@@ -18,75 +18,10 @@ from protocol.params import controller_name
 from sitl.control.cdrc import CdrcGains
 from sitl.control.pid import PidGains, lowpass_alpha
 from sitl.control.rdcdrc import RdcdrcGains
-from sitl.numerics.layout import (
-    AP0,
-    AP2,
-    BIAS0,
-    BIAS2,
-    CF0,
-    CF3,
-    COUL0,
-    COUL2,
-    CTRL_CDRC,
-    CTRL_PID,
-    CTRL_RDCDRC,
-    DELTA,
-    DRC_G,
-    EFF0,
-    EFF3,
-    GM0,
-    GM2,
-    INT_LIM,
-    INV_DELTA,
-    JN0,
-    JN2,
-    K1,
-    K2,
-    K3,
-    KA,
-    MIX_INV_KF,
-    MIX_INV_KT,
-    MIX_INV_LKF,
-    MIX_SMAX,
-    MIX_SMIN,
-    MOT_ALPHA,
-    MOT_HI,
-    MOT_KT,
-    MOT_LKF,
-    MOT_LO,
-    N_CONST,
-    N_STATE,
-    PID_ALPHA,
-    Q0,
-    RB_AX,
-    RB_AY,
-    RB_AZ,
-    RB_IX,
-    RB_IY,
-    RB_IZ,
-    RD0,
-    RD2,
-    RI0,
-    RI2,
-    RIG_K,
-    ROT0,
-    RP0,
-    RP2,
-    SMO_A1,
-    SMO_A2,
-    SMO_G1,
-    SMO_G2,
-    TD_H0,
-    TD_HS,
-    TD_R0,
-    THRUST,
-    TICK_S,
-    VISC0,
-    VISC2,
-)
+from sitl.numerics import layout as col
 from sitl.plant.config import AirframeConfig
 
-_CTRL_CODES = {"pid": CTRL_PID, "cdrc": CTRL_CDRC, "rdcdrc": CTRL_RDCDRC}
+_CTRL_CODES = {"pid": col.CTRL_PID, "cdrc": col.CTRL_CDRC, "rdcdrc": col.CTRL_RDCDRC}
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,9 +59,9 @@ def tick_unsupported(values: Mapping[str, float]) -> str | None:
 
 def initial_state(p: np.ndarray) -> np.ndarray:
     """The state row of a vehicle just armed: level, at rest, rotors at idle, every law state zero."""
-    s = np.zeros(N_STATE)
-    s[Q0] = 1.0
-    s[ROT0:ROT0 + 4] = p[MOT_LO]
+    s = np.zeros(col.N_STATE)
+    s[col.Q0] = 1.0
+    s[col.ROT0:col.ROT0 + 4] = p[col.MOT_LO]
     return s
 
 
@@ -136,61 +71,61 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
     cfg = AirframeConfig.from_params(values)
     name = controller_name(int(values["CTRL_TYPE"]))
     ctrl = _CTRL_CODES[name]
-    dt = TICK_S
-    p = np.zeros(N_CONST)
-    p[JN0:JN2 + 1] = cfg.nominal_inertia
-    p[THRUST] = cfg.hover_thrust_n(values["SIM_THRUST_ACC"]) if thrust_N is None else thrust_N
+    dt = col.TICK_S
+    p = np.zeros(col.N_CONST)
+    p[col.JN0:col.JN2 + 1] = cfg.nominal_inertia
+    p[col.THRUST] = cfg.hover_thrust_n(values["SIM_THRUST_ACC"]) if thrust_N is None else thrust_N
     # Mixer
-    p[MIX_INV_KF] = 1.0 / cfg.k_f
-    p[MIX_INV_LKF] = 1.0 / (cfg.arm_length_m * cfg.k_f)
-    p[MIX_INV_KT] = 1.0 / cfg.k_t
-    p[MIX_SMIN] = cfg.omega_min_rad_s**2
-    p[MIX_SMAX] = cfg.omega_max_rad_s**2
+    p[col.MIX_INV_KF] = 1.0 / cfg.k_f
+    p[col.MIX_INV_LKF] = 1.0 / (cfg.arm_length_m * cfg.k_f)
+    p[col.MIX_INV_KT] = 1.0 / cfg.k_t
+    p[col.MIX_SMIN] = cfg.omega_min_rad_s**2
+    p[col.MIX_SMAX] = cfg.omega_max_rad_s**2
     # Motors (the general formulas; every factor 1 gives the plain model's floats)
     tau = cfg.motor_tau_s
-    p[MOT_ALPHA] = 1.0 - math.exp(-dt / tau) if tau > 0.0 else 1.0
-    p[MOT_LO] = cfg.omega_min_rad_s
-    p[MOT_HI] = cfg.omega_max_rad_s
-    p[MOT_LKF] = cfg.arm_length_m * cfg.k_f
-    p[MOT_KT] = cfg.k_t
-    p[EFF0:EFF3 + 1] = [math.sqrt(e) for e in cfg.efficiency]
-    p[CF0:CF3 + 1] = [float(k) for k in cfg.kf_scale]
+    p[col.MOT_ALPHA] = 1.0 - math.exp(-dt / tau) if tau > 0.0 else 1.0
+    p[col.MOT_LO] = cfg.omega_min_rad_s
+    p[col.MOT_HI] = cfg.omega_max_rad_s
+    p[col.MOT_LKF] = cfg.arm_length_m * cfg.k_f
+    p[col.MOT_KT] = cfg.k_t
+    p[col.EFF0:col.EFF3 + 1] = [math.sqrt(e) for e in cfg.efficiency]
+    p[col.CF0:col.CF3 + 1] = [float(k) for k in cfg.kf_scale]
     # Rigid body (true inertia)
     jx, jy, jz = cfg.true_inertia
-    p[RB_AX] = (jy - jz) / jx
-    p[RB_AY] = (jz - jx) / jy
-    p[RB_AZ] = (jx - jy) / jz
-    p[RB_IX], p[RB_IY], p[RB_IZ] = 1.0 / jx, 1.0 / jy, 1.0 / jz
+    p[col.RB_AX] = (jy - jz) / jx
+    p[col.RB_AY] = (jz - jx) / jy
+    p[col.RB_AZ] = (jx - jy) / jz
+    p[col.RB_IX], p[col.RB_IY], p[col.RB_IZ] = 1.0 / jx, 1.0 / jy, 1.0 / jz
     # Rig
     mg = cfg.mass_kg * cfg.gravity
     r = cfg.com_offset_m
-    p[GM0:GM2 + 1] = (mg * r[0], mg * r[1], mg * r[2])
-    p[VISC0:VISC2 + 1] = cfg.viscous_Nms
-    p[COUL0:COUL2 + 1] = cfg.coulomb_Nm
-    p[RIG_K] = 1.0 / cfg.coulomb_smoothing_rad_s
-    p[BIAS0:BIAS2 + 1] = [float(b) for b in cfg.gyro_bias_rad_s]
+    p[col.GM0:col.GM2 + 1] = (mg * r[0], mg * r[1], mg * r[2])
+    p[col.VISC0:col.VISC2 + 1] = cfg.viscous_Nms
+    p[col.COUL0:col.COUL2 + 1] = cfg.coulomb_Nm
+    p[col.RIG_K] = 1.0 / cfg.coulomb_smoothing_rad_s
+    p[col.BIAS0:col.BIAS2 + 1] = [float(b) for b in cfg.gyro_bias_rad_s]
     # The law
     gains: PidGains | CdrcGains | RdcdrcGains
-    if ctrl == CTRL_PID:
+    if ctrl == col.CTRL_PID:
         gains = PidGains.from_params(values)
-        p[AP0:AP2 + 1] = gains.angle_p
-        p[RP0:RP2 + 1] = gains.rate_p
-        p[RI0:RI2 + 1] = (gains.rate_i[0] * dt, gains.rate_i[1] * dt, gains.rate_i[2] * dt)
-        p[RD0:RD2 + 1] = (gains.rate_d[0] / dt, gains.rate_d[1] / dt, gains.rate_d[2] / dt)
-        p[INT_LIM] = gains.int_lim
-        p[PID_ALPHA] = lowpass_alpha(gains.dterm_cutoff_hz, dt)
-    elif ctrl == CTRL_CDRC:
+        p[col.AP0:col.AP2 + 1] = gains.angle_p
+        p[col.RP0:col.RP2 + 1] = gains.rate_p
+        p[col.RI0:col.RI2 + 1] = (gains.rate_i[0] * dt, gains.rate_i[1] * dt, gains.rate_i[2] * dt)
+        p[col.RD0:col.RD2 + 1] = (gains.rate_d[0] / dt, gains.rate_d[1] / dt, gains.rate_d[2] / dt)
+        p[col.INT_LIM] = gains.int_lim
+        p[col.PID_ALPHA] = lowpass_alpha(gains.dterm_cutoff_hz, dt)
+    elif ctrl == col.CTRL_CDRC:
         gains = CdrcGains.from_params(values)
-        p[K1], p[K2] = gains.k1, gains.k2
+        p[col.K1], p[col.K2] = gains.k1, gains.k2
         _observer(p, gains.zeta, gains.d, dt)
     else:
         gains = RdcdrcGains.from_params(values)
-        p[K1], p[K2], p[K3] = gains.k1, gains.k2, gains.k3
-        p[DELTA], p[INV_DELTA] = gains.delta, 1.0 / gains.delta
+        p[col.K1], p[col.K2], p[col.K3] = gains.k1, gains.k2, gains.k3
+        p[col.DELTA], p[col.INV_DELTA] = gains.delta, 1.0 / gains.delta
         _observer(p, gains.zeta, gains.d, dt)
-        p[DRC_G] = gains.k_w * dt
-        p[KA] = gains.ka
-    p[TD_R0], p[TD_H0], p[TD_HS] = gains.td.r0, gains.td.h0, gains.td.h
+        p[col.DRC_G] = gains.k_w * dt
+        p[col.KA] = gains.ka
+    p[col.TD_R0], p[col.TD_H0], p[col.TD_HS] = gains.td.r0, gains.td.h0, gains.td.h
     a = cfg.att_noise_rad
     g = cfg.gyro_noise_rad_s
     return VehicleConstants(p, ctrl, max(1, round(values["TD_H"] / dt)), np.array([a, a, a, g, g, g]), cfg,
@@ -199,14 +134,14 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
 
 def _observer(p: np.ndarray, zeta: float, d: float, dt: float) -> None:
     """The SMO's per-step factors, as SlidingModeObserver.set_gains and update compute them."""
-    p[SMO_A1] = (2.0 * zeta) * dt
-    p[SMO_A2] = (zeta * zeta) * dt
-    p[SMO_G1] = 1.0 / (1.0 - d)
-    p[SMO_G2] = (1.0 + d) / (1.0 - d)
+    p[col.SMO_A1] = (2.0 * zeta) * dt
+    p[col.SMO_A2] = (zeta * zeta) * dt
+    p[col.SMO_G1] = 1.0 / (1.0 - d)
+    p[col.SMO_G2] = (1.0 + d) / (1.0 - d)
 
 
 def stack(constants: Sequence[VehicleConstants]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(P[N, N_CONST], ctrl[N] int64, td_every[N] int64) of a batch."""
+    """(P[N, col.N_CONST], ctrl[N] int64, td_every[N] int64) of a batch."""
     return (np.ascontiguousarray(np.stack([c.row for c in constants])),
             np.array([c.ctrl for c in constants], dtype=np.int64),
             np.array([c.td_every for c in constants], dtype=np.int64))

@@ -293,32 +293,25 @@ class Vehicle:
         else:
             eta, sigma = truth_eta, truth_sigma
             out = _ZERO_OUTPUT
-        self._last_output = out
-        rec = TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, truth_eta, truth_sigma,
-                         af.omega_rotor(), af.dist_torque_Nm(), self.armed and self._saturated[2])
-        if self._fault_events:
-            rec.events = tuple(self._fault_events)
-            self._fault_events.clear()
-        self._last_record = rec
-        self.t_ns += TICK_NS
-        return rec
+        return self._finish(TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, truth_eta,
+                                       truth_sigma, af.omega_rotor(), af.dist_torque_Nm(),
+                                       self.armed and self._saturated[2]))
 
     def _tick_compiled(self, t_s: float, af: Airframe) -> TickRecord:
         """tick()'s armed branch as one compiled call (sitl/vehicle/compiled.py): the same floats."""
         noise, row = self.sensors.next_draws()
         aff = af.disturbances.affine_Nm(t_s)
         td_due = self._ticks_since_arm % self._td_every == 0
-        o = self._fast.step(td_due, self._eta_ref, noise, row, aff)  # type: ignore[union-attr]
+        te, ts, eta, sigma, out, rotors, q, saturated = self._fast.step(  # type: ignore[union-attr]
+            td_due, self._eta_ref, noise, row, aff)
         self._ticks_since_arm += 1
-        af.record_disturbance(aff, (o[49], o[50], o[51], o[52]))
-        out = ControlOutput((o[12], o[13], o[14]), (o[15], o[16], o[17]), (o[18], o[19], o[20]),
-                            (o[21], o[22], o[23]), (o[24], o[25], o[26]), (o[27], o[28], o[29]),
-                            (o[30], o[31], o[32]), (o[33], o[34], o[35]), (o[36], o[37], o[38]),
-                            (o[39], o[40], o[41]))
-        self._last_output = out
-        rec = TickRecord(self.t_ns, self._ctrl_type, (o[6], o[7], o[8]), (o[9], o[10], o[11]), self._eta_ref, out,
-                         (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[42], o[43], o[44], o[45]),
-                         af.dist_torque_Nm(), o[48] != 0.0)
+        af.record_disturbance(aff, q)
+        return self._finish(TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, te, ts, rotors,
+                                       af.dist_torque_Nm(), saturated))
+
+    def _finish(self, rec: TickRecord) -> TickRecord:
+        """Keep the tick's record (the failures injected since the last one on it) and count the tick."""
+        self._last_output = rec.control
         if self._fault_events:
             rec.events = tuple(self._fault_events)
             self._fault_events.clear()
