@@ -10,6 +10,7 @@ them apart without importing the server.
 from __future__ import annotations
 
 import argparse
+import os
 from collections.abc import Sequence
 
 from protocol.link import DEFAULT_LISTEN_HOST, DEFAULT_LISTEN_PORT
@@ -73,6 +74,8 @@ def params_from_args(args: argparse.Namespace) -> ParamStore:
 
 
 TICK_CHOICES = ("compiled", "python")
+#: The environment variable an entry point reads for --tick when the option gives none.
+TICK_ENV = "RDCDRC_TICK"
 
 
 def add_tick_argument(group: argparse._ArgumentGroup) -> argparse.Action:
@@ -80,21 +83,27 @@ def add_tick_argument(group: argparse._ArgumentGroup) -> argparse.Action:
     return group.add_argument(
         "--tick", choices=TICK_CHOICES, default=None,
         help="the armed tick: compiled (numba, the default where it is installed) or python (the readable "
-             "classes); the figures and logs are the same to the bit")
+             f"classes); the figures and logs are the same to the bit (default ${TICK_ENV} when set)")
 
 
 def compiled_from_args(args: argparse.Namespace) -> bool:
-    """Whether to fly the compiled tick, warmed up here (before any loop starts). ValueError when
-    --tick compiled is asked for without numba."""
+    """Whether to fly the compiled tick, warmed up here (before any loop starts): --tick, else
+    $RDCDRC_TICK, else compiled where numba is installed. ValueError when compiled is asked for
+    without numba, or $RDCDRC_TICK is neither name."""
     from sitl.vehicle import compiled as compiled_tick
 
     choice = getattr(args, "tick", None)
+    if choice is None:
+        env = os.environ.get(TICK_ENV, "").strip()  # an entry point reads its own environment
+        if env and env not in TICK_CHOICES:
+            raise ValueError(f"${TICK_ENV}={env!r}: set it to {' or '.join(TICK_CHOICES)}, or unset it")
+        choice = env or None
     if choice == "python":
         return False
     why = compiled_tick.available()
     if why is not None:
         if choice == "compiled":
-            raise ValueError(f"--tick compiled: {why}")
+            raise ValueError(f"the compiled tick (--tick or ${TICK_ENV}): {why}")
         return False
     compiled_tick.warm_up()
     return True
