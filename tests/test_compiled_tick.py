@@ -157,3 +157,15 @@ def test_sitl_sim_gives_the_same_document_and_log_bytes_on_either_tick(tmp_path:
         logs.append([Path(p).read_bytes() for p in named])
     assert docs[0] == docs[1]
     assert logs[0] == logs[1]
+
+
+@pytest.mark.parametrize("cmd", [["sim", "--scenario", "paper-1", "--no-log"],
+                                 ["--listen", "127.0.0.1:0", "--duration", "0.1", "--no-log"]])
+def test_a_bad_tick_in_the_environment_is_refused_in_one_line(tmp_path: Path, cmd: list[str]) -> None:
+    import os
+
+    proc = subprocess.run([sys.executable, "-m", "sitl", *cmd], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120, env=dict(os.environ, RDCDRC_TICK="numba"))
+    assert proc.returncode == 2, proc.stderr
+    assert "RDCDRC_TICK='numba'" in proc.stderr and "compiled or python" in proc.stderr
+    assert "Traceback" not in proc.stderr

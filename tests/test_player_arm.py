@@ -135,7 +135,9 @@ class _Tries:
                 return fut
             k = len(self.arm_futures)
             if k < len(self.answers) and self.answers[k] is not None:
-                fut.set_result(CommandResult(mav.MAV_CMD_COMPONENT_ARM_DISARM, self.answers[k], 1))
+                answer = self.answers[k]  # a result of the ARM, or (command, result) of the one refused
+                cmd, result = answer if isinstance(answer, tuple) else (mav.MAV_CMD_COMPONENT_ARM_DISARM, answer)
+                fut.set_result(CommandResult(cmd, result, 1))
             self.arm_futures.append(fut)
             self.arm_sent_ms.append(self.steps[-1][0])
             return fut
@@ -267,3 +269,27 @@ def test_through_the_real_time_streamer_the_silence_between_tries_sends_nothing(
     assert max(gaps) > RETRY_SILENCE_MS and sorted(set(gaps))[:1] == [STEP_MS]
     assert sum(1 for g in gaps if g > STEP_MS) == 1  # one silence, between the two tries
     assert s.stats().yielded == 0  # silent steps are not yielded ones
+
+
+def test_an_offboard_refused_for_want_of_setpoints_is_tried_again():
+    """Over a slow radio the try's stream may not have reached the vehicle when OFFBOARD does: the
+    vehicle refuses it (DENIED), and the player tries the pre-arm again as for an unanswered try."""
+    events: list = []
+    tries = _Tries([(mav.MAV_CMD_DO_SET_MODE, mav.MAV_RESULT_DENIED), mav.MAV_RESULT_ACCEPTED])
+    player = tries.player(events)
+    tries.run(player, 3 * (MAX_PREARM_MS + ARM_CONFIRM_MS + RETRY_SILENCE_MS))
+    assert player.state is FlightState.PLAYING
+    assert tries.checks == 1 and len(tries.arm_futures) == 2
+    failed = [e for e in events if isinstance(e, CommandFailed)]
+    assert len(failed) == 1 and failed[0].text.startswith(f"arming try 1 of {ARM_TRIES} not accepted (")
+    assert "MAV_RESULT_DENIED" in failed[0].text
+
+
+def test_an_offboard_refused_on_every_try_fails_as_refused():
+    events: list = []
+    refused = (mav.MAV_CMD_DO_SET_MODE, mav.MAV_RESULT_DENIED)
+    tries = _Tries([refused] * ARM_TRIES)
+    player = tries.player(events)
+    tries.run(player, 4 * (MAX_PREARM_MS + ARM_CONFIRM_MS + RETRY_SILENCE_MS))
+    assert player.state is FlightState.FAILED and len(tries.arm_futures) == ARM_TRIES
+    assert "arming refused" in player.progress().error

@@ -303,6 +303,13 @@ class ScenarioPlayer:
         else:
             res = self._result(fut)
             if not res.accepted:
+                if (not self.lockstep and res.command == mav.MAV_CMD_DO_SET_MODE
+                        and res.result in (mav.MAV_RESULT_DENIED, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+                        and self._arm_try < self._arm_tries and self._make_sure_disarmed is not None):
+                    # OFFBOARD refused for want of setpoints: over a slow or lossy radio this try's
+                    # stream had not reached the vehicle yet (docs/link-gcs.md, "Arming over a lossy radio")
+                    self._retry_arming(t_ms, f"not accepted ({res.describe()})")
+                    return
                 self._finish(FlightState.FAILED, t_ms, f"arming refused: {res.describe()}")
                 return
         if self._arm_try > 1:
@@ -324,12 +331,13 @@ class ScenarioPlayer:
             controller=info.controller, preset=info.preset, seed=info.seed, scenario_toml=info.scenario_toml))
         self._play_step(t_ms)
 
-    def _retry_arming(self, t_ms: int) -> None:
-        """Real time: this try's OFFBOARD + ARM went unanswered: go silent, make sure the vehicle is
-        disarmed (an ARM may have gone through unheard), and try again after RETRY_SILENCE_MS."""
+    def _retry_arming(self, t_ms: int, why: str = "not acknowledged within 0.5 s of streaming") -> None:
+        """Real time: this try's OFFBOARD + ARM went unanswered (or OFFBOARD was refused for want of
+        setpoints): go silent, make sure the vehicle is disarmed (an ARM may have gone through
+        unheard), and try again after RETRY_SILENCE_MS."""
         assert self._make_sure_disarmed is not None
         self._report(CommandFailed(
-            f"arming try {self._arm_try} of {self._arm_tries} not acknowledged within 0.5 s of streaming; "
+            f"arming try {self._arm_try} of {self._arm_tries} {why}; "
             f"making sure of the disarm, then {RETRY_SILENCE_MS} ms without setpoints and again",
             command=mav.MAV_CMD_COMPONENT_ARM_DISARM, result=None))
         self._disarm_check = self._make_sure_disarmed()
