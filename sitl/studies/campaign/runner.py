@@ -145,15 +145,21 @@ def diverged(eta_true_rad: np.ndarray, *others: np.ndarray) -> bool:
 
 
 def run_one(run: RunSpec, scenario: Scenario, base_params: Mapping[str, float]) -> RunRow:
-    """Fly one run offline and return its row. ParamError if its parameters are refused
-    (the campaign checks every run's table before flying)."""
+    """Fly one run offline and return its row, on the compiled tick where it models the vehicle
+    (sitl.vehicle.compiled, warmed up in this process on its first run; the same floats as the
+    Python tick). ParamError if its parameters are refused (the campaign checks every run's
+    table before flying)."""
     from sitl.runners.offline import OfflineFlightError, run_offline
+    from sitl.vehicle import compiled as compiled_tick
 
+    compiled = compiled_tick.available() is None
+    if compiled:
+        compiled_tick.warm_up()
     params = run_params(run, base_params)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)  # overflow in a diverging plant: the row says so
         try:
-            flight = run_offline(scenario, run.controller, params)
+            flight = run_offline(scenario, run.controller, params, compiled=compiled)
         except OfflineFlightError as exc:
             return RunRow(run, None, True, False, (f"not flown: {exc}",), f"not flown: {exc}")
         except ArithmeticError as exc:  # OverflowError in a math call of a run gone to infinity
