@@ -150,7 +150,6 @@ class Airframe:
         for dist_torque_Nm (the compiled tick steps the body itself)."""
         self._dist_aff = affine
         self._dist_q = q
-        self._euler = None
 
     @property
     def frozen(self) -> bool:

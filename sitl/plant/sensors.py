@@ -149,21 +149,16 @@ class Sensors:
         self._gyro_fault = fault
         self._update_plain()
 
-    def _refill(self) -> list[list[float]]:
+    def _refill(self) -> None:
         self._block = self._rng.standard_normal((BLOCK, 6)) * self._scale
         self._rows = self._block.tolist()
         self._i = 0
-        return self._rows
 
     def next_draws(self) -> tuple[np.ndarray, int]:
         """This tick's six scaled noise draws, as (block, row) of an array: the draws measure()
         would add, the position advanced the same way (the compiled tick adds them itself)."""
-        i = self._i
-        if i >= len(self._rows):
-            self._refill()
-            i = 0
-        self._i = i + 1
-        return self._block, i
+        row = self._next_row()  # first: it may draw the next block
+        return self._block, row
 
     @property
     def last_sigma(self) -> Vec3:
@@ -174,15 +169,19 @@ class Sensors:
     def last_sigma(self, sigma: Vec3) -> None:
         self._last_sigma = (float(sigma[0]), float(sigma[1]), float(sigma[2]))
 
+    def _next_row(self) -> int:
+        """This tick's row of the noise block (a new block drawn when the last is used up)."""
+        i = self._i
+        if i >= len(self._rows):
+            self._refill()
+            i = 0
+        self._i = i + 1
+        return i
+
     def measure(self, eta_true: Vec3, sigma_true: Vec3) -> tuple[Vec3, Vec3]:
         """One tick's (eta_meas rad, sigma_meas rad/s) from the true Euler angles and body rates."""
-        i = self._i
-        rows = self._rows
-        if i >= len(rows):
-            rows = self._refill()
-            i = 0
-        n = rows[i]
-        self._i = i + 1
+        i = self._next_row()  # first: it may draw the next block
+        n = self._rows[i]
         if not self._plain:
             return self._measure_hard(eta_true, sigma_true, n)
         yaw = eta_true[2] + n[2]

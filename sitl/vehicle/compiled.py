@@ -86,7 +86,8 @@ def eligible(values: Mapping[str, float], controller: AttitudeController, faults
     tick, or None if the compiled one can fly it."""
     if not ready():
         return "the compiled tick is not warm (sitl.vehicle.compiled.warm_up)"
-    if not isinstance(controller, _BUILT_IN) or type(controller) not in _BUILT_IN:  # exactly a built-in class
+    kind: type = type(controller)
+    if kind not in _BUILT_IN:  # exactly a built-in class, not a subclass
         return "a plug-in law"
     if faults_any:
         return "an injected failure"
@@ -100,11 +101,10 @@ class CompiledTick:
     as they are now; thrust_N: the total thrust held.
     """
 
-    __slots__ = ("s", "p", "law", "dt_s", "out", "_fn", "_values")
+    __slots__ = ("s", "p", "law", "dt_s", "out", "_fn")
 
     def __init__(self, values: Mapping[str, float], thrust_N: float, dt_s: float) -> None:
         c = vehicle_constants(values, thrust_N)
-        self._values = dict(values)
         self.p = c.row
         self.law = c.ctrl
         self.dt_s = dt_s
@@ -116,11 +116,9 @@ class CompiledTick:
         self.p[col.THRUST] = thrust_N
 
     def set_gains(self, values: Mapping[str, float]) -> None:
-        """New gains (the laws' and the TD's parameters) from the next tick on; states kept."""
-        merged = dict(self._values)
-        merged.update(values)
-        thrust = float(self.p[col.THRUST])
-        self.p = vehicle_constants(merged, thrust).row
+        """New gains from the next tick on, states kept. values: every parameter, the plant's as built
+        at arming and the laws' as they are now (Vehicle._law_values)."""
+        self.p = vehicle_constants(values, float(self.p[col.THRUST])).row
 
     def step(self, td_due: bool, ref: Vec3, noise: np.ndarray, row: int, affine: tuple[Vec3, Vec3]) -> StepResult:
         """One armed tick (td_due: the TD steps; ref: the reference held, rad; noise[row]: this
@@ -185,11 +183,11 @@ class CompiledTick:
         airframe.set_rotor_speeds((v[col.ROT0], v[col.ROT0 + 1], v[col.ROT0 + 2], v[col.ROT0 + 3]))
         airframe.sensors.last_sigma = vec(col.GS0)
         controller.td.set_state(vec(col.X10), vec(col.X20), vec(col.XI0), int(v[col.TD_TICKS]))  # type: ignore[attr-defined]
-        if self.law == col.CTRL_PID and isinstance(controller, PidController):
+        if isinstance(controller, PidController):
             controller.set_state(vec(col.PI0), vec(col.PF0), v[col.PRIMED] != 0.0)
         elif isinstance(controller, CdrcController | RdcdrcController):
             controller.observer.sigma_hat = vec(col.SH0)
             controller.observer.f_hat = vec(col.FH0)
-            if self.law != col.CTRL_CDRC and isinstance(controller, RdcdrcController):
+            if isinstance(controller, RdcdrcController):
                 controller.drc.f_c = vec(col.FC0)
         guard.restore(vec(col.GE0), vec(col.GS0), int(v[col.REJECTED]))

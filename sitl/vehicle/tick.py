@@ -127,7 +127,7 @@ class Vehicle:
     def _law_values(self) -> dict[str, float]:
         """The plant's values as built at arming, with the laws' gains as they are now."""
         merged = dict(self._plant_values)
-        merged.update({k: v for k, v in self.params.as_dict().items() if is_gain_param(k) or k == "CTRL_TYPE"})
+        merged.update({k: v for k, v in self.params.as_dict().items() if is_gain_param(k)})
         return merged
 
     def _enter_compiled(self) -> None:
