@@ -105,7 +105,7 @@ def compiled_from_args(args: argparse.Namespace) -> bool:
         if choice == "compiled":
             raise ValueError(f"the compiled tick (--tick or ${TICK_ENV}): {why}")
         return False
-    compiled_tick.warm_up()
+    compiled_tick.warm_up(blas=False)  # this entry point's own process: it compiles nothing else
     return True
 
 

@@ -169,3 +169,37 @@ def test_a_bad_tick_in_the_environment_is_refused_in_one_line(tmp_path: Path, cm
     assert proc.returncode == 2, proc.stderr
     assert "RDCDRC_TICK='numba'" in proc.stderr and "compiled or python" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_the_entry_points_warm_up_without_numbas_linear_algebra(tmp_path: Path) -> None:
+    """`compiled_from_args` (what `sitl` and `sitl sim` call) loads the tick with numba's BLAS
+    registry left out: scipy.linalg is not imported for it, yet imports as usual after, and the
+    tick flies; a library caller's `warm_up()` keeps numba's linear algebra."""
+    probe = (
+        "import argparse, sys\n"
+        "from sitl.options import compiled_from_args\n"
+        "assert compiled_from_args(argparse.Namespace(tick=None))\n"
+        "print('scipy.linalg' in sys.modules, 'scipy.linalg' in sys.modules and sys.modules['scipy.linalg'] is None)\n"
+        "import numba.np.arraymath as am\n"
+        "print(am._HAVE_BLAS)\n"
+        "import scipy.linalg\n"
+        "print(scipy.linalg.__name__)\n"
+        "from protocol.params import ParamStore\n"
+        "from sitl.vehicle.tick import Vehicle\n"
+        "v = Vehicle(ParamStore(), compiled=True)\n"
+        "v.arm()\n"
+        "print(v.tick_path)\n"
+    )
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "RDCDRC_TICK"}  # the default tick, whatever the caller's
+    proc = subprocess.run([sys.executable, "-c", probe], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split("\n")[:4] == ["False False", "False", "scipy.linalg", "compiled"], proc.stdout
+    library = ("from sitl.vehicle import compiled\ncompiled.warm_up()\n"
+               "import numba.np.arraymath as am\nprint(am._HAVE_BLAS)\n")
+    proc = subprocess.run([sys.executable, "-c", library], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "True", proc.stdout

@@ -18,7 +18,9 @@ cache) before a runner starts its loop, and a vehicle uses the compiled tick onl
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+import sys
+from collections.abc import Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -59,21 +61,46 @@ def available() -> str | None:
     return None
 
 
-def warm_up() -> None:
+def warm_up(*, blas: bool = True) -> None:
     """Compile the tick (or load it from numba's cache) now, before any loop starts; ImportError
-    without numba. Later vehicles of this process may use it (`ready()`)."""
+    without numba. Later vehicles of this process may use it (`ready()`).
+
+    ``blas=False`` is for an entry point's own process (`sitl`, `sitl sim`), which compiles nothing
+    else: numba then registers no linear algebra (np.dot, np.linalg in compiled code) for this
+    process, and so skips importing scipy.linalg to look for BLAS, about half of the warm-up's
+    CPU time (docs/benchmarks.md, "Starting a SITL"). A process that has scipy.linalg already
+    is left as it is."""
     if "tick" in _state:
         return
     from protocol.params import ParamStore
     from sitl.numerics.jit import compiled
     from sitl.numerics.tick_fns import vehicle_tick
 
-    fn = compiled(vehicle_tick)
-    c = vehicle_constants(ParamStore().as_dict())
-    s = initial_state(c.row)
-    fn(s, c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-3,
-       np.empty(col.OUT_WIDTH))
+    with contextlib.nullcontext() if blas else _numba_without_blas():
+        fn = compiled(vehicle_tick)
+        c = vehicle_constants(ParamStore().as_dict())
+        s = initial_state(c.row)
+        fn(s, c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-3,
+           np.empty(col.OUT_WIDTH))
     _state["tick"] = fn
+
+
+@contextlib.contextmanager
+def _numba_without_blas() -> Iterator[None]:
+    """While numba loads its registries (at its first compile or cache load in a process), it
+    imports scipy.linalg.cython_blas and registers np.dot and np.linalg if that works. With
+    scipy.linalg marked missing in sys.modules, the import fails at once and numba goes on
+    without them (as without scipy); the mark is taken away after, so a later
+    ``import scipy.linalg`` imports it as usual."""
+    if "scipy.linalg" in sys.modules:
+        yield
+        return
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # the import system's "not here"
+    try:
+        yield
+    finally:
+        if "scipy.linalg" in sys.modules and sys.modules["scipy.linalg"] is None:
+            del sys.modules["scipy.linalg"]
 
 
 def ready() -> bool:
