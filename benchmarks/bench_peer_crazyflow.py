@@ -21,10 +21,12 @@ stepper does per simulated millisecond of one vehicle, not their physics.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -67,6 +69,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    os.chdir(tempfile.mkdtemp(prefix="bench-peer-"))  # MuJoCo writes MUJOCO_LOG.TXT where it runs
     with open("/proc/loadavg") as f:
         load = f.read().split()[0]
     print(f"# {args.steps} steps each, {args.rounds} rounds alternating, load average {load} at start")
