@@ -16,7 +16,8 @@ average after it, and the summary gives the median ratio and its spread:
   flies them), process start to exit; and against `sitl sim --compare` as it runs by
   default (the three flights side by side, one process per core).
 - stopwait: a stop-and-wait client (one SET_ATTITUDE_TARGET, then block until its
-  SYSTEM_TIME, then the next; one thread, headers parsed only) flying S against
+  SYSTEM_TIME, then the next; one thread, headers parsed only; the offline runner's own
+  frames, `sitl.runners.offline.flight_plan`, so the same flight by construction) flying S against
   `python -m sitl --lockstep`, from the first setpoint to the last acknowledgement,
   against the offline runner's own wall time of the flight (`sitl sim`'s "simulated
   in X s wall"); both with `--no-log`, then both with the onboard log on. The
@@ -120,31 +121,28 @@ def run_gcs_cmd(scenario: str, work: Path, compare: bool) -> tuple[float, Path]:
 
 
 def stop_and_wait(addr: tuple[str, int], scenario_name: str) -> float:
-    """Fly the scenario one setpoint at a time; the flight's wall s (first setpoint to the last ack)."""
+    """Fly the scenario one frame at a time, the offline runner's own frames
+    (sitl.runners.offline.flight_plan: the same bytes, so the same flight), each sent only once
+    the one before it is answered; the flight's wall s (the first frame after ARM to the last
+    answer)."""
     from pymavlink.dialects.v20 import common as mav
 
-    from protocol import telemetry as tm
-    from protocol.mapping import max_total_thrust_n, thrust_to_normalised
-    from protocol.mavfast import pack_next
+    from protocol.mapping import nominal_thrust_norm
     from protocol.params import ParamStore
-    from protocol.scenario import event_tick, load_scenario, tick_time_s
+    from protocol.scenario import load_scenario
+    from sitl.runners import offline as off
 
-    scenario = load_scenario(scenario_name)
-    p = ParamStore()
-    thrust = thrust_to_normalised(p["SIM_MASS"] * p["SIM_THRUST_ACC"],
-                                  max_total_thrust_n(p["SIM_KF"], p["SIM_OMEGA_MAX"]))
+    frames, disarm = off.flight_plan(load_scenario(scenario_name), nominal_thrust_norm(ParamStore().as_dict()))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.connect(addr)
     sock.settimeout(5.0)
-    tx = mav.MAVLink(None, 255, 190)
     system_time_id = mav.MAVLINK_MSG_ID_SYSTEM_TIME
     ack_id = mav.MAVLINK_MSG_ID_COMMAND_ACK
-
-    def send(msg: mav.MAVLink_message) -> None:
-        sock.send(pack_next(msg, tx))  # pymavlink's bytes, less Python (the client should cost little)
+    param_id = mav.MAVLINK_MSG_ID_PARAM_VALUE
 
     def wait(pred: Callable[[int, bytes], bool]) -> None:
+        """Receive until a frame (headers parsed only, one thread) satisfies pred(msgid, payload)."""
         while True:
             data = sock.recv(65535)
             i = 0
@@ -155,43 +153,30 @@ def stop_and_wait(addr: tuple[str, int], scenario_name: str) -> float:
                     return
                 i += 12 + plen + (13 if data[i + 2] & 1 else 0)
 
-    def acked(t_ms: int) -> Callable[[int, bytes], bool]:
-        return lambda mid, pl: mid == system_time_id and struct.unpack_from("<I", pl.ljust(12, b"\0"), 8)[0] >= t_ms
+    def answered(frame: off.PlannedFrame) -> Callable[[int, bytes], bool] | None:
+        want = frame.answer
+        if frame.kind == off.SETPOINT:
+            return lambda mid, pl: mid == system_time_id and struct.unpack_from("<I", pl.ljust(12, b"\0"), 8)[0] >= want
+        if frame.kind == off.COMMAND:
+            return lambda mid, pl: mid == ack_id and struct.unpack_from("<H", pl.ljust(3, b"\0"))[0] == want
+        if frame.kind == off.PARAM:
+            return lambda mid, pl: mid == param_id and struct.unpack_from("<H", pl.ljust(8, b"\0"), 6)[0] == want
+        return None  # a HEARTBEAT: nothing answers it
 
-    def command(cmd: int, *params: float) -> None:
-        q = list(params) + [0.0] * (7 - len(params))
-        send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *q))
-        wait(lambda mid, pl: mid == ack_id and struct.unpack_from("<H", pl.ljust(3, b"\0"))[0] == cmd)
+    def send(frame: off.PlannedFrame) -> None:
+        sock.send(frame.data)
+        pred = answered(frame)
+        if pred is not None:
+            wait(pred)
 
-    send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-    send(tm.setpoint_message(0, scenario.reference_rad(0.0), thrust))
-    wait(acked(0))
-    command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    n_ticks = int(round(scenario.duration_s * 1000))
-    events = sorted(scenario.events, key=event_tick)
-    ei = 0
-    held = scenario.reference_rad(0.0)
+    start = [i for i, f in enumerate(frames) if f.kind == off.COMMAND][off.START_COMMANDS - 1] + 1
+    for frame in frames[:start]:  # HEARTBEAT, the setpoint stamped 0, OFFBOARD, ARM
+        send(frame)
     t0 = time.perf_counter()
-    last_hb = t0
-    for tick in range(1, n_ticks + 1):
-        on_grid = tick % 5 == 0
-        due = ei < len(events) and event_tick(events[ei]) <= tick < n_ticks
-        if not (on_grid or due):
-            continue
-        if on_grid:
-            held = scenario.reference_rad(tick_time_s(tick))  # the offline runner's time grid
-        send(tm.setpoint_message(tick, held, thrust))
-        wait(acked(tick))
-        while ei < len(events) and event_tick(events[ei]) <= tick < n_ticks:
-            cmd, params = events[ei].command()
-            ei += 1
-            command(cmd, *params)
-        now = time.perf_counter()
-        if now - last_hb > 0.5:
-            send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-            last_hb = now
+    for frame in frames[start:]:
+        send(frame)
     wall = time.perf_counter() - t0
-    command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    send(disarm)
     sock.close()
     return wall
 
