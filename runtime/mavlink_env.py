@@ -45,12 +45,27 @@ def mavlink2_environment() -> Iterator[None]:
                     os.environ[name] = value
 
 
+#: what mavutil imports for PyInstaller's sake and never uses (MAVLink 1, every dialect: about 55 ms)
+_UNUSED_BY_MAVUTIL = "pymavlink.dialects.v10.all"
+
+
 def mavutil() -> ModuleType:
-    """pymavlink.mavutil, imported inside mavlink2_environment() the first time."""
+    """pymavlink.mavutil, imported inside mavlink2_environment() the first time.
+
+    mavutil's import also imports the MAVLink 1 "all" dialect, inside a try that lets it be
+    missing, only so PyInstaller bundles it; it is marked missing for that import (unless this
+    process has it already) and the mark taken away after, so a later import imports it as usual."""
     module = sys.modules.get("pymavlink.mavutil")
     if module is not None:
         return module
-    with mavlink2_environment():
-        import pymavlink.mavutil
+    marked = _UNUSED_BY_MAVUTIL not in sys.modules
+    if marked:
+        sys.modules[_UNUSED_BY_MAVUTIL] = None  # type: ignore[assignment]  # the import system's "not here"
+    try:
+        with mavlink2_environment():
+            import pymavlink.mavutil
+    finally:
+        if marked and sys.modules.get(_UNUSED_BY_MAVUTIL, 0) is None:
+            del sys.modules[_UNUSED_BY_MAVUTIL]
     imported: ModuleType = pymavlink.mavutil
     return imported

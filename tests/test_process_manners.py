@@ -214,3 +214,27 @@ def test_the_loop_threads_claim_is_undone(tmp_path):
     if out["slack_ok"]:  # a real-time thread has no slack at all (newer kernels report 0)
         assert out["during"][4] in ((0, 1) if out["fifo"] else (1,))
     assert out["during"] != out["loop_before"] or not (out["fifo"] or out["cpus"] or out["slack_ok"])
+
+
+def test_mavutil_is_imported_without_the_dialect_it_never_uses(tmp_path):
+    """runtime.mavlink_env.mavutil() imports pymavlink.mavutil without the MAVLink 1 "all" dialect
+    (imported by mavutil only for PyInstaller), leaves no mark in sys.modules, and the dialect
+    still imports after; a process that had it keeps it."""
+    out = _run("""
+        import sys
+        from runtime.mavlink_env import mavutil
+        m = mavutil()
+        left = "pymavlink.dialects.v10.all" in sys.modules
+        import pymavlink.dialects.v10.all as later
+        print(json.dumps({"dialect": m.mavlink.__name__, "left": left, "later": later.__name__}))
+    """, tmp_path)
+    assert out["dialect"] == "pymavlink.dialects.v20.common"
+    assert out["left"] is False and out["later"] == "pymavlink.dialects.v10.all"
+    had = _run("""
+        import sys
+        import pymavlink.dialects.v10.all as first
+        from runtime.mavlink_env import mavutil
+        mavutil()
+        print(json.dumps({"same": sys.modules["pymavlink.dialects.v10.all"] is first}))
+    """, tmp_path)
+    assert had["same"] is True
