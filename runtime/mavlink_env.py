@@ -21,6 +21,8 @@ import threading
 from collections.abc import Iterator
 from types import ModuleType
 
+from runtime.imports import skipped_import
+
 __all__ = ["MAVLINK2_ENVIRONMENT", "mavlink2_environment", "mavutil"]
 
 #: what pymavlink's mavutil reads to pick MAVLink 2 and the common dialect
@@ -53,19 +55,12 @@ def mavutil() -> ModuleType:
     """pymavlink.mavutil, imported inside mavlink2_environment() the first time.
 
     mavutil's import also imports the MAVLink 1 "all" dialect, inside a try that lets it be
-    missing, only so PyInstaller bundles it; it is marked missing for that import (unless this
-    process has it already) and the mark taken away after, so a later import imports it as usual."""
+    missing, only so PyInstaller bundles it: skipped for that import (runtime.imports), a later
+    import imports it as usual."""
     module = sys.modules.get("pymavlink.mavutil")
     if module is not None:
         return module
-    marked = _UNUSED_BY_MAVUTIL not in sys.modules
-    if marked:
-        sys.modules[_UNUSED_BY_MAVUTIL] = None  # type: ignore[assignment]  # the import system's "not here"
-    try:
-        with mavlink2_environment():
-            import pymavlink.mavutil
-    finally:
-        if marked and sys.modules.get(_UNUSED_BY_MAVUTIL, 0) is None:
-            del sys.modules[_UNUSED_BY_MAVUTIL]
+    with skipped_import(_UNUSED_BY_MAVUTIL), mavlink2_environment():
+        import pymavlink.mavutil
     imported: ModuleType = pymavlink.mavutil
     return imported

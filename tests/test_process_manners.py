@@ -238,3 +238,22 @@ def test_mavutil_is_imported_without_the_dialect_it_never_uses(tmp_path):
         print(json.dumps({"same": sys.modules["pymavlink.dialects.v10.all"] is first}))
     """, tmp_path)
     assert had["same"] is True
+
+
+def test_a_skipped_import_fails_inside_the_block_only_and_leaves_no_mark(tmp_path, monkeypatch):
+    """runtime.imports.skipped_import: the module cannot be imported inside the block, even when the
+    block ends in an error; after it, no mark is left and it imports; a module the process has stays."""
+    import importlib
+    import sys
+
+    from runtime.imports import skipped_import
+
+    (tmp_path / "rdcdrc_skip_probe.py").write_text("VALUE = 7\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ImportError), skipped_import("rdcdrc_skip_probe"):
+        importlib.import_module("rdcdrc_skip_probe")
+    assert "rdcdrc_skip_probe" not in sys.modules
+    assert importlib.import_module("rdcdrc_skip_probe").VALUE == 7
+    with skipped_import("rdcdrc_skip_probe"):  # the process has it now: left as it is
+        assert importlib.import_module("rdcdrc_skip_probe").VALUE == 7
+    sys.modules.pop("rdcdrc_skip_probe", None)

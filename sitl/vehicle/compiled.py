@@ -19,12 +19,12 @@ cache) before a runner starts its loop, and a vehicle uses the compiled tick onl
 from __future__ import annotations
 
 import contextlib
-import sys
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from runtime.imports import skipped_import
 from sitl.control.base import ControlOutput
 from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
@@ -76,31 +76,15 @@ def warm_up(*, blas: bool = True) -> None:
     from sitl.numerics.jit import compiled
     from sitl.numerics.tick_fns import vehicle_tick
 
-    with contextlib.nullcontext() if blas else _numba_without_blas():
+    # numba imports scipy.linalg.cython_blas when it first loads its registries, and registers its
+    # linear algebra if that works
+    with contextlib.nullcontext() if blas else skipped_import("scipy.linalg"):
         fn = compiled(vehicle_tick)
         c = vehicle_constants(ParamStore().as_dict())
         s = initial_state(c.row)
         fn(s, c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-3,
            np.empty(col.OUT_WIDTH))
     _state["tick"] = fn
-
-
-@contextlib.contextmanager
-def _numba_without_blas() -> Iterator[None]:
-    """While numba loads its registries (at its first compile or cache load in a process), it
-    imports scipy.linalg.cython_blas and registers np.dot and np.linalg if that works. With
-    scipy.linalg marked missing in sys.modules, the import fails at once and numba goes on
-    without them (as without scipy); the mark is taken away after, so a later
-    ``import scipy.linalg`` imports it as usual."""
-    if "scipy.linalg" in sys.modules:
-        yield
-        return
-    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # the import system's "not here"
-    try:
-        yield
-    finally:
-        if "scipy.linalg" in sys.modules and sys.modules["scipy.linalg"] is None:
-            del sys.modules["scipy.linalg"]
 
 
 def ready() -> bool:
