@@ -10,7 +10,7 @@ naming ours with --rdcdrc-python, so both figures come from one run, alternating
         [--sizes 1,1000,10000] [--steps 1000] [--rounds 2]
 
 A crazyflow vehicle-step is one 1 kHz physics step of one drone (`Sim(freq=1000)`, its default
-first-principles dynamics and integrator) under its attitude controller at 500 Hz, a constant
+first-principles dynamics, explicit Euler) under its attitude controller at 500 Hz, a constant
 attitude command, on the CPU; the first two calls (JAX compiles on both) are left out and the data are waited
 for (`jax.block_until_ready`) before the clock stops. Ours is `benchmarks/bench_batch.py` at the
 same N and number of ticks (one 1 kHz tick: sensors, the law, the mixer, the motors, the rig and
@@ -25,7 +25,6 @@ import os
 import re
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -81,7 +80,6 @@ def main() -> None:
         p, o = statistics.median(peer), statistics.median(ours)
         print(f"N = {n}: crazyflow {p / 1e6:.3f} M vehicle-steps/s ({min(peer) / 1e6:.3f}-{max(peer) / 1e6:.3f}), "
               f"rdcdrc batch {o / 1e6:.3f} M ({min(ours) / 1e6:.3f}-{max(ours) / 1e6:.3f}): ours / theirs {o / p:.2f}")
-    sys.stdout.flush()
 
 
 if __name__ == "__main__":

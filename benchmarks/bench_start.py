@@ -20,8 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-WARM = ("import sys, time; t0 = time.process_time(); from sitl.vehicle import compiled; "
-        "compiled.warm_up(blas={blas}); print(time.process_time() - t0, 'scipy.linalg' in sys.modules)")
+WARM = "from sitl.vehicle import compiled; compiled.warm_up(blas={blas})"
 
 
 def child_cpu_s() -> float:
