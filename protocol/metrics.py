@@ -29,6 +29,7 @@ from protocol.results import (
     FlightMetrics,
     FlightSeries,
     flight_metrics,
+    step_bounds,
     tracking_errors_rad,
 )
 
@@ -72,7 +73,7 @@ def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarr
     e = np.degrees(np.abs(tracking_errors_rad(eta_rad, eta_ref_rad)))
     ref = np.degrees(np.asarray(eta_ref_rad, dtype=float))
     jumps_by_axis = [np.nonzero(np.abs(np.diff(ref[:, ax])) >= min_step_deg)[0] + 1 for ax in range(3)]
-    all_jumps = np.unique(np.concatenate(jumps_by_axis + [np.array([len(t)])]))
+    all_jumps = step_bounds(jumps_by_axis, len(t))
     out: list[tuple[int, float, float]] = []
     for ax in range(3):
         for start in jumps_by_axis[ax]:

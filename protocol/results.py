@@ -145,6 +145,12 @@ def _rms(x: np.ndarray) -> AxisValues:
     return AxisValues.of(np.sqrt(np.mean(x * x, axis=0)))
 
 
+def step_bounds(jumps: Iterable[np.ndarray], n: int) -> np.ndarray:
+    """The sorted distinct sample indices where a step starts on any axis, then n: each step ends
+    at the next bound after it (np.unique's answer, without the numpy.ma import it costs a process)."""
+    return np.array(sorted({int(i) for j in jumps for i in j} | {n}), dtype=np.int64)
+
+
 def step_responses(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarray,
                    band: float = SETTLING_BAND, min_step_deg: float = MIN_STEP_DEG
                    ) -> list[tuple[int, float, float, float]]:
@@ -162,7 +168,7 @@ def step_responses(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarray
         return []
     e = tracking_errors_rad(eta, ref)
     jumps = [np.nonzero(np.abs(np.degrees(np.diff(ref[:, ax]))) >= min_step_deg)[0] + 1 for ax in range(3)]
-    bounds = np.unique(np.concatenate(jumps + [np.array([len(t)])]))
+    bounds = step_bounds(jumps, len(t))
     out: list[tuple[int, float, float, float]] = []
     for ax in range(3):
         for start in jumps[ax]:

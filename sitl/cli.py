@@ -299,6 +299,8 @@ def split_command(argv: Sequence[str]) -> tuple[str, list[str]]:
     words = list(argv)
     if not any(w in COMMANDS for w in words):
         return "", words  # no word names a sub-command: the parsers (and the studies' imports) are not needed
+    if words[0] in COMMANDS:
+        return words[0], words[1:]  # the first word is no option's value: the other commands' parsers are not needed
     known: dict[str, argparse.Action] = {}
     for name in ("", *COMMANDS):
         known.update(_option_strings(build_parser(name)[1]))

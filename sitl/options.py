@@ -76,6 +76,7 @@ def params_from_args(args: argparse.Namespace) -> ParamStore:
 TICK_CHOICES = ("compiled", "python")
 #: The environment variable an entry point reads for --tick when the option gives none.
 TICK_ENV = "RDCDRC_TICK"
+AOT_ENV = "RDCDRC_AOT"  #: 0: the compiled tick from numba's JIT, not the ahead-of-time module (sitl.numerics.aot)
 
 
 def add_tick_argument(group: argparse._ArgumentGroup) -> argparse.Action:
@@ -105,7 +106,10 @@ def compiled_from_args(args: argparse.Namespace) -> bool:
         if choice == "compiled":
             raise ValueError(f"the compiled tick (--tick or ${TICK_ENV}): {why}")
         return False
-    compiled_tick.warm_up(blas=False)  # this entry point's own process: it compiles nothing else
+    aot = os.environ.get(AOT_ENV, "1").strip() or "1"
+    if aot not in ("0", "1"):
+        raise ValueError(f"${AOT_ENV}={aot!r}: set it to 0 (numba's JIT) or 1 (the ahead-of-time module), or unset it")
+    compiled_tick.warm_up(blas=False, aot=aot == "1")  # this entry point's own process: it compiles nothing else
     return True
 
 

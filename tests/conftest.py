@@ -38,9 +38,10 @@ def pytest_configure(config: pytest.Config) -> None:
     # default on exec, so the children start as a terminal's would.
     if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
-    # The compiled tick (sitl/vehicle/compiled.py) compiles once on a fresh checkout (about 6 s of
-    # CPU) and is cached beside its sources: compiled here, in the run's first process, so the
-    # SITLs the workers start load it instead of each compiling it at once.
+    # The compiled tick (sitl/vehicle/compiled.py) is built once on a fresh checkout (the
+    # ahead-of-time module, about 10 s of CPU, sitl/numerics/aot.py) and kept beside its sources:
+    # built here, in the run's first process, so the SITLs the workers start load it instead of
+    # waiting on one another's build.
     if not hasattr(config, "workerinput"):
         from sitl.vehicle import compiled as compiled_tick
 

@@ -3,8 +3,11 @@ floats as the readable classes on every record field, through every hand-over be
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +23,7 @@ from sitl.vehicle.records import TickRecord
 from sitl.vehicle.tick import Vehicle
 
 GAIN_OF = {0: "MC_ROLL_P", 1: "CDRC_K1", 2: "RD_K1"}
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -162,8 +166,6 @@ def test_sitl_sim_gives_the_same_document_and_log_bytes_on_either_tick(tmp_path:
 @pytest.mark.parametrize("cmd", [["sim", "--scenario", "paper-1", "--no-log"],
                                  ["--listen", "127.0.0.1:0", "--duration", "0.1", "--no-log"]])
 def test_a_bad_tick_in_the_environment_is_refused_in_one_line(tmp_path: Path, cmd: list[str]) -> None:
-    import os
-
     proc = subprocess.run([sys.executable, "-m", "sitl", *cmd], cwd=tmp_path, capture_output=True, text=True,
                           timeout=120, env=dict(os.environ, RDCDRC_TICK="numba"))
     assert proc.returncode == 2, proc.stderr
@@ -171,35 +173,101 @@ def test_a_bad_tick_in_the_environment_is_refused_in_one_line(tmp_path: Path, cm
     assert "Traceback" not in proc.stderr
 
 
-def test_the_entry_points_warm_up_without_numbas_linear_algebra(tmp_path: Path) -> None:
-    """`compiled_from_args` (what `sitl` and `sitl sim` call) loads the tick with numba's BLAS
-    registry left out: scipy.linalg is not imported for it, yet imports as usual after, and the
-    tick flies; a library caller's `warm_up()` keeps numba's linear algebra."""
+def test_the_entry_points_load_the_ahead_of_time_tick_without_numba(tmp_path: Path) -> None:
+    """`compiled_from_args` (what `sitl` and `sitl sim` call) loads the ahead-of-time module:
+    numba is not imported, and the tick flies compiled."""
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler: the ahead-of-time module cannot be built here")
     probe = (
         "import argparse, sys\n"
         "from sitl.options import compiled_from_args\n"
         "assert compiled_from_args(argparse.Namespace(tick=None))\n"
-        "print('scipy.linalg' in sys.modules, 'scipy.linalg' in sys.modules and sys.modules['scipy.linalg'] is None)\n"
-        "import numba.np.arraymath as am\n"
-        "print(am._HAVE_BLAS)\n"
-        "import scipy.linalg\n"
-        "print(scipy.linalg.__name__)\n"
+        "from sitl.vehicle import compiled\n"
+        "print('numba' in sys.modules, compiled.tick_source())\n"
         "from protocol.params import ParamStore\n"
         "from sitl.vehicle.tick import Vehicle\n"
         "v = Vehicle(ParamStore(), compiled=True)\n"
         "v.arm()\n"
+        "v.tick()\n"
         "print(v.tick_path)\n"
     )
-    import os
-
     env = {k: v for k, v in os.environ.items() if k != "RDCDRC_TICK"}  # the default tick, whatever the caller's
-    proc = subprocess.run([sys.executable, "-c", probe], cwd=Path(__file__).resolve().parents[1],
-                          capture_output=True, text=True, timeout=300, env=env)
+    proc = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=300,
+                          env=env)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split("\n")[:4] == ["False False", "False", "scipy.linalg", "compiled"], proc.stdout
-    library = ("from sitl.vehicle import compiled\ncompiled.warm_up()\n"
+    assert proc.stdout.split("\n")[:2] == ["False aot", "compiled"], proc.stdout
+
+
+def test_the_jit_warm_up_of_the_entry_points_skips_numbas_linear_algebra() -> None:
+    """Where the JIT flies the tick (`aot=False` here, as where no module can be built), the entry
+    points' `blas=False` loads it with numba's BLAS registry left out: scipy.linalg is not imported
+    for it, yet imports as usual after; a library caller's `warm_up()` keeps numba's linear algebra."""
+    probe = (
+        "import sys\n"
+        "from sitl.vehicle import compiled\n"
+        "compiled.warm_up(blas=False, aot=False)\n"
+        "print('scipy.linalg' in sys.modules, 'scipy.linalg' in sys.modules and sys.modules['scipy.linalg'] is None)\n"
+        "import numba.np.arraymath as am\n"
+        "print(am._HAVE_BLAS)\n"
+        "import scipy.linalg\n"
+        "print(scipy.linalg.__name__, compiled.tick_source())\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split("\n")[:3] == ["False False", "False", "scipy.linalg jit"], proc.stdout
+    library = ("from sitl.vehicle import compiled\ncompiled.warm_up(aot=False)\n"
                "import numba.np.arraymath as am\nprint(am._HAVE_BLAS)\n")
-    proc = subprocess.run([sys.executable, "-c", library], cwd=Path(__file__).resolve().parents[1],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-c", library], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "True", proc.stdout
+
+
+@pytest.mark.parametrize("ctrl", [0, 1, 2])
+def test_the_ahead_of_time_tick_is_the_jits_to_the_bit(ctrl: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same hand-overs as above, flown by the ahead-of-time module and by numba's JIT of the
+    same source: every record field equal to the bit."""
+    from sitl.numerics import aot
+    from sitl.numerics.jit import compiled
+    from sitl.numerics.tick_fns import vehicle_tick
+
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler: the ahead-of-time module cannot be built here")
+    ahead = aot.load()
+    assert ahead is not None and compiled_tick.tick_source() == "aot"
+    flown = []
+    for fn in (ahead, compiled(vehicle_tick)):
+        monkeypatch.setitem(compiled_tick._state, "tick", fn)
+        recs, paths = fly(ctrl, True, events(ctrl), 3300)
+        flown.append(recs)
+        assert paths[0] == paths[-1] == "compiled"
+    bad = [k for k, (a, b) in enumerate(zip(*flown, strict=True)) if a != b]
+    assert bad == [], (bad[:3], flown[0][bad[0]] if bad else None, flown[1][bad[0]] if bad else None)
+
+
+def test_the_ahead_of_time_module_is_one_per_version_of_the_numerics(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its name follows the numerics' sources (a changed law is a new module, built on first use)."""
+    from sitl.numerics import aot
+
+    first = aot.module_name()
+    assert aot.module_path().name.startswith(first + ".")
+    aot.module_name.cache_clear()
+    monkeypatch.setattr(aot, "numerics_digest", lambda: "0" * 64)
+    try:
+        other = aot.module_name()
+    finally:
+        aot.module_name.cache_clear()
+    assert other != first and other.startswith("_rdcdrc_tick_") and first.startswith("_rdcdrc_tick_")
+
+
+def test_a_folder_it_cannot_write_leaves_the_jit_and_says_why(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                               caplog: pytest.LogCaptureFixture) -> None:
+    from sitl.numerics import aot
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setattr(aot, "cache_folder", lambda: blocker / "cache")
+    monkeypatch.setattr(aot, "_loaded", {})
+    with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
+        assert aot.load() is None
+    assert "numba's JIT flies it" in caplog.text and str(blocker) in caplog.text
+    assert aot.load(build=False) is None

@@ -54,37 +54,61 @@ _state: dict[str, Any] = {}  # the compiled function once warm (filled by warm_u
 
 def available() -> str | None:
     """None if numba can be imported here, else why not (the [studies] extra installs it)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
+    import importlib.util
+
+    if importlib.util.find_spec("numba") is None:  # found, not imported: the ahead-of-time tick needs no numba
         return "numba is not installed (pip install -e '.[studies]')"
     return None
 
 
-def warm_up(*, blas: bool = True) -> None:
-    """Compile the tick (or load it from numba's cache) now, before any loop starts; ImportError
-    without numba. Later vehicles of this process may use it (`ready()`).
+def warm_up(*, blas: bool = True, aot: bool = True) -> None:
+    """Load the tick now, before any loop starts: the ahead-of-time module (sitl.numerics.aot,
+    built first on a fresh checkout), else numba's JIT (compiled, or loaded from numba's cache);
+    ImportError without numba. Later vehicles of this process may use it (`ready()`).
 
-    ``blas=False`` is for an entry point's own process (`sitl`, `sitl sim`), which compiles nothing
-    else: numba then registers no linear algebra (np.dot, np.linalg in compiled code) for this
-    process, and so skips importing scipy.linalg to look for BLAS, about half of the warm-up's
-    CPU time (docs/benchmarks.md, "Starting a SITL"). A process that has scipy.linalg already
-    is left as it is."""
+    ``aot=False`` takes numba's JIT whatever is built (tests, benchmarks). ``blas=False`` is for
+    an entry point's own process (`sitl`, `sitl sim`), which compiles nothing else: if it comes
+    to the JIT, numba then registers no linear algebra (np.dot, np.linalg in compiled code) for
+    this process, and so skips importing scipy.linalg to look for BLAS, about half of the JIT's
+    warm-up (docs/benchmarks.md, "Starting a SITL"). A process that has scipy.linalg already is
+    left as it is."""
     if "tick" in _state:
         return
     from protocol.params import ParamStore
-    from sitl.numerics.jit import compiled
-    from sitl.numerics.tick_fns import vehicle_tick
 
-    # numba imports scipy.linalg.cython_blas when it first loads its registries, and registers its
-    # linear algebra if that works
-    with contextlib.nullcontext() if blas else skipped_import("scipy.linalg"):
-        fn = compiled(vehicle_tick)
-        c = vehicle_constants(ParamStore().as_dict())
-        s = initial_state(c.row)
-        fn(s, c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e-3,
-           np.empty(col.OUT_WIDTH))
+    fn: Any = None
+    if aot:
+        from sitl.numerics import aot as ahead
+
+        fn = ahead.load()
+    if fn is None:
+        from sitl.numerics.jit import compiled
+        from sitl.numerics.tick_fns import vehicle_tick
+
+        # numba imports scipy.linalg.cython_blas when it first loads its registries, and registers
+        # its linear algebra if that works
+        with contextlib.nullcontext() if blas else skipped_import("scipy.linalg"):
+            fn = compiled(vehicle_tick)
+            _first_call(fn, ParamStore().as_dict())
+    else:
+        _first_call(fn, ParamStore().as_dict())
     _state["tick"] = fn
+
+
+def _first_call(fn: Any, values: Mapping[str, float]) -> None:
+    """One tick of a default vehicle (the JIT compiles or loads here, not in a loop)."""
+    c = vehicle_constants(values)
+    fn(initial_state(c.row), c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+       0.0, 1e-3, np.empty(col.OUT_WIDTH))
+
+
+def tick_source() -> str | None:
+    """Which compiled tick this process loaded: "aot" (the ahead-of-time module), "jit" (numba's),
+    or None before warm_up()."""
+    fn = _state.get("tick")
+    if fn is None:
+        return None
+    return "jit" if hasattr(fn, "py_func") else "aot"
 
 
 def ready() -> bool:

@@ -1,0 +1,209 @@
+"""The tick compiled ahead of time: `vehicle_tick` as an extension module that loads without numba
+(docs/batch.md, "The compiled tick").
+
+A process that flies one vehicle on the compiled tick needs one function, and numba's JIT charges
+it about 0.5 s of CPU to start (numba's import and its registries) before it loads the cached
+machine code. Here the same function, compiled by numba's `pycc` from the same source with the
+same options as `sitl.numerics.jit.compiled` (no fastmath, IEEE division), is an ordinary
+extension module in a cache folder; importing it takes well under a millisecond and imports no
+numba. tests/test_compiled_tick.py holds its records equal to the bit to the JIT's and the Python
+tick's.
+
+The module is built once per version of the numerics (its name carries
+`sitl.numerics.jit.numerics_digest`, numba's installed copy and the machine, its file name the
+interpreter's ABI), by `python -m sitl.numerics.aot` in a child process under a lock, so that
+several processes starting at once build it once and the caller's process gets no numba, warning
+filter or compiler state from the build; the build needs numba and a C compiler (about 10 s of
+CPU). `load()` answers None when it cannot have the module (no numba, no compiler, a folder it
+cannot write, a build that failed): the caller then uses numba's JIT as before. numba marks
+`pycc` as pending deprecation; when it goes, `load()` answers None and nothing else changes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import importlib.machinery
+import importlib.util
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from sitl.numerics.jit import numerics_digest
+
+logger = logging.getLogger(__name__)
+
+ENTRY = "vehicle_tick"
+#: vehicle_tick's arguments (sitl.numerics.tick_fns): state row, constants row, law code, TD due,
+#: noise block, its row, reference (3), disturbance moment (3) and torque (3), dt, out row
+SIGNATURE = "void(f8[:], f8[:], i8, b1, f8[:, :], i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8[:])"
+BUILD_TIMEOUT_S = 600.0  #: a build on a loaded machine (about 10 s of CPU when idle)
+LOCK_TIMEOUT_S = 660.0  #: waiting for another process's build
+_PACKAGE = Path(__file__).resolve().parent
+_SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
+
+
+def _numba_install() -> str:
+    """numba's installed copy, found without importing it: its __init__'s path, size and time (an
+    upgrade or a reinstall writes a new one); "" without numba."""
+    spec = importlib.util.find_spec("numba")
+    if spec is None or spec.origin is None:
+        return ""
+    st = os.stat(spec.origin)
+    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
+
+
+@functools.cache
+def module_name() -> str:
+    """The extension module's name: one per numerics source, numba install and machine."""
+    machine = os.uname().machine if hasattr(os, "uname") else ""
+    key = "\n".join((numerics_digest(), _numba_install(), sys.platform, machine, SIGNATURE))
+    return f"_rdcdrc_tick_{hashlib.sha256(key.encode()).hexdigest()[:16]}"
+
+
+def cache_folder() -> Path:
+    """Where the module is kept: beside the sources, as numba's cache and .pyc files are."""
+    return _PACKAGE / "__pycache__"
+
+
+def module_path() -> Path:
+    return cache_folder() / f"{module_name()}{_SUFFIX}"
+
+
+_loaded: dict[str, Callable[..., None]] = {}
+
+
+def _import(path: Path) -> Callable[..., None]:
+    name = module_name()
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{path}: not an extension module")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    fn: Callable[..., None] = getattr(module, ENTRY)
+    return fn
+
+
+def load(*, build: bool = True) -> Callable[..., None] | None:
+    """The ahead-of-time tick, built first if missing and build is True; None if it cannot be had
+    here (why is logged at INFO)."""
+    name = module_name()
+    if name in _loaded:
+        return _loaded[name]
+    path = module_path()
+    try:
+        if not path.exists():
+            if not build:
+                return None
+            why = _build_once(path)
+            if why is not None:
+                logger.info("compiled tick: no ahead-of-time module (%s); numba's JIT flies it", why)
+                return None
+        fn = _import(path)
+    except (ImportError, OSError) as e:
+        logger.info("compiled tick: the ahead-of-time module %s does not load (%s); numba's JIT flies it", path, e)
+        return None
+    _loaded[name] = fn
+    return fn
+
+
+@contextlib.contextmanager
+def _locked(folder: Path, name: str) -> Iterator[None]:
+    import fcntl  # POSIX; ImportError elsewhere (load() then answers None)
+
+    with open(folder / f"{name}.lock", "a+b") as f:
+        deadline = time.monotonic() + LOCK_TIMEOUT_S
+        while True:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise OSError(f"another process held the build lock for {LOCK_TIMEOUT_S:g} s") from None
+                time.sleep(0.05)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _build_once(path: Path) -> str | None:
+    """Build the module at path unless another process did while this one waited; why not, or None."""
+    if importlib.util.find_spec("numba") is None:
+        return "numba is not installed"
+    folder = path.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"{folder}: {e.strerror or e}"
+    if not os.access(folder, os.W_OK):
+        return f"{folder} is not writable"
+    with _locked(folder, module_name()):
+        if path.exists():
+            return None  # built by another process while this one waited
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(_PACKAGE.parents[1]), env.get("PYTHONPATH"))))
+        import subprocess
+
+        done = subprocess.run([sys.executable, "-m", "sitl.numerics.aot", "--build", str(path)],
+                              capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, env=env,
+                              stdin=subprocess.DEVNULL)
+        if done.returncode != 0 or not path.exists():
+            tail = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+            return f"the build failed: {tail[:300]}"
+        for old in folder.glob(f"_rdcdrc_tick_*{_SUFFIX}"):  # the modules of earlier numerics
+            if old != path:
+                with contextlib.suppress(OSError):
+                    old.unlink()
+                with contextlib.suppress(OSError):
+                    old.with_name(old.name[:-len(_SUFFIX)] + ".lock").unlink()
+    return None
+
+
+def build(path: Path) -> None:
+    """Compile vehicle_tick into the extension module at path (written whole: built in a temporary
+    folder beside it, then renamed). Needs numba and a C compiler."""
+    import tempfile
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pycc's pending-deprecation notice (see the module docstring)
+        from numba.pycc import CC
+
+        from sitl.numerics.jit import compiled
+        from sitl.numerics.tick_fns import vehicle_tick
+
+        jitted: Any = compiled(vehicle_tick)  # the callees resolved to their compiled forms, as the JIT flies
+        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
+            cc = CC(module_name())
+            cc.output_dir = tmp
+            cc.export(ENTRY, SIGNATURE)(jitted.py_func)
+            cc.compile()
+            built = Path(tmp) / f"{module_name()}{_SUFFIX}"
+            if not built.exists():
+                found = sorted(p.name for p in Path(tmp).iterdir())
+                raise OSError(f"pycc wrote {found}, not {built.name}")
+            os.replace(built, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m sitl.numerics.aot",
+                                     description="build the ahead-of-time compiled tick")
+    parser.add_argument("--build", metavar="PATH", type=Path, help="the extension module to write")
+    args = parser.parse_args(argv)
+    path: Path = args.build or module_path()
+    if path.name != f"{module_name()}{_SUFFIX}":
+        parser.error(f"the module's file must be named {module_name()}{_SUFFIX}")
+    build(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
