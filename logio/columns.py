@@ -134,7 +134,7 @@ def _columns(msgs: list[dict[str, Any]], fields: tuple[str, ...]) -> dict[str, n
             first = vals[0] if vals else None
             if isinstance(first, list):  # a k-vector: float64 (n, k) as read_series gives it, flattened in one pass
                 width = len(first)
-                if any(type(v) is not list or len(v) != width for v in vals):
+                if set(map(type, vals)) != {list} or set(map(len, vals)) != {width}:  # two passes in C
                     return None
                 flat = np.fromiter(itertools.chain.from_iterable(vals), dtype=np.float64, count=len(vals) * width)
                 out[f] = flat.reshape(len(vals), width)

@@ -73,3 +73,37 @@ def test_iterating_messages_never_switches_the_collector(log_path, gc_state):
     assert count == N
     assert seen == {(gc_state, thresholds)}
     assert (gc.isenabled(), gc.get_threshold()) == (gc_state, thresholds)
+
+
+@pytest.mark.parametrize("odd", [[1.0, 2.0], 7.0, "abc", {"a": 1}, None],
+                         ids=["short-vector", "number", "string", "object", "null"])
+def test_a_vector_field_irregular_in_one_message_is_read_by_read_series(tmp_path, odd):
+    """One message whose 3-vector field is something else: the fast path gives the topic up, and
+    the columns are read_series' answer (not the fast path's guess)."""
+    path = tmp_path / "odd.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f, library="test", chunk_span_ns=200_000_000)
+        cid = w.json_channel(TOPIC, {"title": "values", "type": "object"})
+        for k in range(400):
+            t_ns = 1_000_000 * k
+            v = odd if k == 250 else [k, 2 * k, 3 * k]
+            w.add(cid, t_ns, t_ns, orjson.dumps({"x": 0.5 * k, "v": v}))
+        w.finish()
+    got = read_columns_detailed(path, {TOPIC: ("x", "v")})
+    assert TOPIC not in got.fast_topics
+    with open_log(path) as log:
+        want = read_series(log, TOPIC, ("x", "v"))
+    assert set(got.columns[TOPIC]) == set(want)
+    for key, col in want.items():
+        assert col.dtype == got.columns[TOPIC][key].dtype and col.shape == got.columns[TOPIC][key].shape, key
+        assert [repr(x) for x in col.ravel()] == [repr(x) for x in got.columns[TOPIC][key].ravel()], key
+
+
+def test_regular_vectors_take_the_fast_path_with_read_series_values(log_path):
+    got = read_columns_detailed(log_path, {TOPIC: ("x", "v", "n")})
+    assert TOPIC in got.fast_topics
+    with open_log(log_path) as log:
+        want = read_series(log, TOPIC, ("x", "v", "n"))
+    for key, col in want.items():
+        assert (col == got.columns[TOPIC][key]).all(), key
+    assert got.columns[TOPIC]["v"].shape == (N, 3)
