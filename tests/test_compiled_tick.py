@@ -271,3 +271,36 @@ def test_a_folder_it_cannot_write_leaves_the_jit_and_says_why(tmp_path: Path, mo
         assert aot.load() is None
     assert "numba's JIT flies it" in caplog.text and str(blocker) in caplog.text
     assert aot.load(build=False) is None
+
+
+def test_without_a_compiler_the_jit_flies_and_nothing_is_built(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                caplog: pytest.LogCaptureFixture) -> None:
+    from sitl.numerics import aot
+
+    monkeypatch.setattr(aot, "cache_folder", lambda: tmp_path)
+    monkeypatch.setattr(aot, "_loaded", {})
+    monkeypatch.setenv("CC", "no-such-c-compiler-here")
+    with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
+        assert aot.load() is None
+    assert "no C compiler" in caplog.text
+    assert list(tmp_path.iterdir()) == []  # no lock, no marker, no module
+
+
+def test_a_build_that_failed_is_not_tried_again_by_every_process(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                  caplog: pytest.LogCaptureFixture) -> None:
+    """The marker a failed build leaves says why; load() reads it and goes to the JIT without
+    building (the next version of the numerics, or deleting the marker, tries again)."""
+    from sitl.numerics import aot
+
+    monkeypatch.setattr(aot, "cache_folder", lambda: tmp_path)
+    monkeypatch.setattr(aot, "_loaded", {})
+    marker = tmp_path / f"{aot.module_name()}.failed"
+    marker.write_text("gcc: error: something the compiler said\n")
+
+    def must_not_build(path: Path) -> str | None:
+        raise AssertionError(f"a build was started for {path}")
+
+    monkeypatch.setattr(aot, "_build_once", must_not_build)
+    with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
+        assert aot.load() is None
+    assert "something the compiler said" in caplog.text and str(marker) in caplog.text

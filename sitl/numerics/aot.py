@@ -15,7 +15,9 @@ interpreter's ABI), by `python -m sitl.numerics.aot` in a child process under a 
 several processes starting at once build it once and the caller's process gets no numba, warning
 filter or compiler state from the build; the build needs numba and a C compiler (about 10 s of
 CPU). `load()` answers None when it cannot have the module (no numba, no compiler, a folder it
-cannot write, a build that failed): the caller then uses numba's JIT as before. numba marks
+cannot write, a build that failed: said at INFO level): the caller then uses numba's JIT as
+before. A failed build leaves `<module>.failed` beside it with the reason, so that later processes
+do not try again; the next version of the numerics, or deleting the file, tries again. numba marks
 `pycc` as pending deprecation; when it goes, `load()` answers None and nothing else changes.
 """
 
@@ -100,7 +102,7 @@ def load(*, build: bool = True) -> Callable[..., None] | None:
         if not path.exists():
             if not build:
                 return None
-            why = _build_once(path)
+            why = _failed_before(path) or _build_once(path)
             if why is not None:
                 logger.info("compiled tick: no ahead-of-time module (%s); numba's JIT flies it", why)
                 return None
@@ -132,10 +134,36 @@ def _locked(folder: Path, name: str) -> Iterator[None]:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
+def _failure_path(path: Path) -> Path:
+    return path.with_name(f"{module_name()}.failed")
+
+
+def _failed_before(path: Path) -> str | None:
+    """Why the last build of this very module failed, if it did (so that every process that starts
+    does not spend seconds failing again: a changed law or numba is a new module, tried anew)."""
+    try:
+        text = _failure_path(path).read_text(errors="replace").strip()
+    except OSError:
+        return None
+    return f"its build failed before: {text} (delete {_failure_path(path)} to try again)"
+
+
+def _compiler() -> str | None:
+    """The C compiler the build would use ($CC, else the interpreter's), if it is on the PATH."""
+    import shlex
+    import shutil
+    import sysconfig
+
+    words = shlex.split(os.environ.get("CC") or str(sysconfig.get_config_var("CC") or "cc"))
+    return shutil.which(words[0]) if words else None
+
+
 def _build_once(path: Path) -> str | None:
     """Build the module at path unless another process did while this one waited; why not, or None."""
     if importlib.util.find_spec("numba") is None:
         return "numba is not installed"
+    if _compiler() is None:
+        return "no C compiler ($CC, or the one Python was built with) on the PATH"
     folder = path.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -146,22 +174,32 @@ def _build_once(path: Path) -> str | None:
     with _locked(folder, module_name()):
         if path.exists():
             return None  # built by another process while this one waited
+        why = _failed_before(path)
+        if why is not None:
+            return why  # failed in another process while this one waited
         env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(_PACKAGE.parents[1]), env.get("PYTHONPATH"))))
         import subprocess
 
-        done = subprocess.run([sys.executable, "-m", "sitl.numerics.aot", "--build", str(path)],
-                              capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, env=env,
-                              stdin=subprocess.DEVNULL)
-        if done.returncode != 0 or not path.exists():
-            tail = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
-            return f"the build failed: {tail[:300]}"
+        try:
+            done = subprocess.run([sys.executable, "-m", "sitl.numerics.aot", "--build", str(path)],
+                                  capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, env=env,
+                                  stdin=subprocess.DEVNULL)
+            failed = None if done.returncode == 0 and path.exists() else (
+                (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1][:300])
+        except subprocess.TimeoutExpired:
+            failed = f"it took longer than {BUILD_TIMEOUT_S:g} s"
+        if failed is not None:
+            with contextlib.suppress(OSError):
+                _failure_path(path).write_text(failed + "\n")
+            return f"the build failed: {failed}"
         for old in folder.glob(f"_rdcdrc_tick_*{_SUFFIX}"):  # the modules of earlier numerics
             if old != path:
                 with contextlib.suppress(OSError):
                     old.unlink()
-                with contextlib.suppress(OSError):
-                    old.with_name(old.name[:-len(_SUFFIX)] + ".lock").unlink()
+                for leftover in (".lock", ".failed"):
+                    with contextlib.suppress(OSError):
+                        old.with_name(old.name[:-len(_SUFFIX)] + leftover).unlink()
     return None
 
 
