@@ -105,7 +105,8 @@ def test_report_pairs_each_flight_with_its_onboard_stretch(two_flights, tmp_path
     from gcs.report import build_report, report_runs
 
     rec, onboard = two_flights
-    result = build_report([onboard, rec], tmp_path / "out")  # the onboard log first: order plays no part
+    # the onboard log first: order plays no part; no figures: none is looked at here (tests/test_report.py)
+    result = build_report([onboard, rec], tmp_path / "out", figures=False)
     assert [r.label for r in result.runs] == ["paper-1-rdcdrc", "paper-2-rdcdrc"]
     first, second = result.runs
     assert first.complete and not second.complete

@@ -68,6 +68,7 @@ def test_repeatable_options_gather_from_both_places_in_order():
     (["--json"], "--json"),
     (["recover", "k.mcap", "--scenario", "paper-1"], "--scenario"),
     (["--out", "d", "fly", "--scenario", "paper-1"], "--out"),
+    (["fly", "--scenario", "paper-1", "--no-figures"], "--no-figures"),
 ])
 def test_an_option_that_does_not_apply_is_refused(argv, flag):
     with pytest.raises(UsageError, match=f"^{flag} does not apply to `gcs"):
@@ -142,10 +143,11 @@ def test_fly_json_equals_report_json_on_the_same_recording(paper1_both_ways, tmp
 def test_report_json_with_out_writes_the_report_and_the_same_document(paper1_both_ways, tmp_path):
     d, (a, before), _ = paper1_both_ways
     out_dir = tmp_path / "rep"
-    rep = run_gcs("--json", "--out", str(out_dir), "report", str(a), cwd=d, timeout_s=120)
+    rep = run_gcs("--json", "--out", str(out_dir), "report", str(a), "--no-figures", cwd=d, timeout_s=120)
     assert rep.returncode == 0, rep.stderr
     assert json.loads(rep.stdout) == json.loads(before.stdout)
-    assert (out_dir / "report.md").exists()
+    assert "Figures not drawn (`--no-figures`)." in (out_dir / "report.md").read_text()
+    assert list(out_dir.glob("*.png")) == [] and "0 figure(s)" in rep.stderr
 
 
 def test_no_record_keeps_no_recording(tmp_path):

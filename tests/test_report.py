@@ -410,7 +410,7 @@ def test_arming_from_the_arm_command_without_an_arm_event(logs, tmp_path):
 
     _, ticks = logs["steps_run"]
     path = write_gcs_recording(tmp_path / "gcs-noevent.mcap", ticks, logs["steps"], "rdcdrc", arm_event=False)
-    result = build_report([path], tmp_path / "out")
+    result = build_report([path], tmp_path / "out", figures=False)
     (run,) = result.runs
     assert "COMMAND_LONG" in run.armed_from
     assert abs(run.armed_at_s - V_ARM_MS / 1e3) < 0.005
@@ -425,7 +425,7 @@ def test_lockstep_recording_places_setpoints_at_their_vehicle_time(logs, tmp_pat
     _, ticks = logs["steps_run"]
     path = write_gcs_recording(tmp_path / "gcs-lockstep.mcap", ticks, logs["steps"], "rdcdrc", lockstep=True,
                                lockstep_in_event=flag_in_event)
-    result = build_report([path], tmp_path / "out")
+    result = build_report([path], tmp_path / "out", figures=False)
     (run,) = result.runs
     why = "the arm event says so" if flag_in_event else "SYSTEM_TIME acknowledges"
     assert any(n.startswith(f"lockstep ({why}") for n in run.notes), run.notes
@@ -543,7 +543,7 @@ def test_a_recovered_copy_beside_its_original_counts_once(logs, tmp_path):
     shutil.copy(logs["steps_gcs"], orig)
     twin = tmp_path / "gcs-x.recovered.mcap"
     shutil.copy(logs["steps_gcs"], twin)
-    result = build_report([orig, twin], tmp_path / "out")
+    result = build_report([orig, twin], tmp_path / "out", figures=False)
     (run,) = result.runs
     assert run.recording == orig
     assert "counted once" in result.report.read_text()
@@ -551,7 +551,7 @@ def test_a_recovered_copy_beside_its_original_counts_once(logs, tmp_path):
     data = orig.read_bytes()
     orig.write_bytes(data[: len(data) // 2])
     for given in ([orig, twin], [orig]):
-        result = build_report(given, tmp_path / "out2")
+        result = build_report(given, tmp_path / "out2", figures=False)
         (run,) = result.runs
         assert run.recording == twin, given
 
@@ -565,7 +565,7 @@ def test_a_recording_that_never_armed_is_left_out(logs, tmp_path):
         parser = mav.MAVLink(None)
         for k in range(3):
             rec.record("rx", parser.decode(bytearray(heartbeat(False).pack(vmav))), log_time_ns=10**18 + k * 10**9)
-    result = build_report([quiet, logs["steps_gcs"]], tmp_path / "out")
+    result = build_report([quiet, logs["steps_gcs"]], tmp_path / "out", figures=False)
     assert [r.label for r in result.runs] == ["short-steps-rdcdrc"]
     assert len(result.left_out) == 1 and "gcs-idle.mcap" in result.left_out[0]
     assert "Left out" in result.report.read_text()
@@ -579,7 +579,7 @@ def test_repeated_runs_get_their_own_names_and_colours(logs, tmp_path):
 
     again = tmp_path / "gcs-steps-again.mcap"
     shutil.copy(logs["steps_gcs"], again)  # another file holding the same kind of flight
-    result = build_report([logs["steps_gcs"], again], tmp_path / "out")
+    result = build_report([logs["steps_gcs"], again], tmp_path / "out", figures=False)
     assert [r.label for r in result.runs] == ["short-steps-rdcdrc", "short-steps-rdcdrc-2"]
     assert result.compared == ("short-steps",)
     comp = section(result.report.read_text(), "Comparison: short steps and a load (short-steps)")
@@ -588,3 +588,17 @@ def test_repeated_runs_get_their_own_names_and_colours(logs, tmp_path):
     colors = run_colors([("a", "rdcdrc"), ("b", "rdcdrc"), ("c", "pid"), ("d", "some_new_law")])
     assert len(set(colors.values())) == 4
     assert colors["a"] == controller_info("rdcdrc").color and colors["c"] == controller_info("pid").color
+
+
+def test_no_figures_gives_the_same_tables_and_says_so(logs, paired_report, tmp_path):
+    """`figures=False` (`gcs report --no-figures`): no PNG, the same report.md but for the figure
+    lines, and a line saying they were not drawn."""
+    from gcs.report import build_report
+
+    result = build_report([logs["steps_gcs"]], tmp_path / "out", onboard=[logs["steps_onboard"]], figures=False)
+    assert result.figures == () and list((tmp_path / "out").glob("*.png")) == []
+    with_figures = [line for line in paired_report.report.read_text().splitlines() if line and not line.startswith("![")]
+    without = result.report.read_text().splitlines()
+    assert "Figures not drawn (`--no-figures`)." in without
+    assert [line for line in without if line and line != "Figures not drawn (`--no-figures`)."] == with_figures
+    assert not any(line.startswith("![") for line in without)

@@ -46,7 +46,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.out is not None:
         from gcs.report import build_report
 
-        res = build_report(paths, Path(args.out), onboard=onboard)
+        res = build_report(paths, Path(args.out), onboard=onboard, figures=not args.no_figures)
         text = getattr(res, "text", None)
         human = (text if text else str(res)).rstrip("\n")
     if args.json:

@@ -109,6 +109,9 @@ OPTIONS: tuple[Option, ...] = (
            {"metavar": "OUT.mcap", "dest": "mcap_out", "help": "the recording to write (required)"}),
     Option(("--out",), frozenset({"report"}), None,
            {"metavar": "DIR", "help": "folder of the report (required unless --json)"}),
+    Option(("--no-figures",), frozenset({"report"}), False,
+           {"action": "store_true", "dest": "no_figures",
+            "help": "with --out: the tables only, no PNG figures (drawing them is most of a report's time)"}),
     Option(("--onboard",), frozenset({"report"}), None,
            {"action": "extend", "nargs": "+", "metavar": "SITL.mcap",
             "help": "onboard logs of the SITL (one or more files, repeatable); each flight is paired with "

@@ -94,11 +94,13 @@ def _summary(run: ReportRun, figures: list[Path]) -> RunSummary:
                       f.notes, tuple(figures), f.arm_ns / 1e9, f.armed_from, f.armed_s)
 
 
-def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] | None = None) -> ReportResult:
+def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] | None = None, *,
+                 figures: bool = True) -> ReportResult:
     """Read GCS recordings and onboard logs, write DIR/report.md and the PNG figures.
 
     paths: GCS recordings and/or onboard logs (told apart by their channels); onboard:
-    more onboard logs (`--onboard`, any number).
+    more onboard logs (`--onboard`, any number). figures=False (`gcs report --no-figures`):
+    the tables only, without drawing (most of a report's time); report.md then says so.
     """
     t_start = time.perf_counter()
     collected = collect_runs(paths, onboard or ())
@@ -108,11 +110,11 @@ def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] |
     except OSError as exc:
         raise ReportError(f"{out_dir}: cannot create the output folder: {exc.strerror or exc}") from exc
     runs = collected.runs
-    figures: list[Path] = []
+    drawn: list[Path] = []
     run_figures: dict[str, list[Path]] = {}
     for run in runs:
-        run_figures[run.name] = plot_run(run.name, run.flight, out_dir)
-        figures += run_figures[run.name]
+        run_figures[run.name] = plot_run(run.name, run.flight, out_dir) if figures else []
+        drawn += run_figures[run.name]
 
     groups: dict[str, list[ReportRun]] = {}
     for run in runs:
@@ -131,6 +133,8 @@ def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] |
     if collected.input_notes or collected.left_out:
         lines.append("")
     lines += summary_table(runs) + [""]
+    if not figures:
+        lines += ["Figures not drawn (`--no-figures`).", ""]
     compared: list[str] = []
     texts: list[str] = []
     for name, group in groups.items():
@@ -141,8 +145,9 @@ def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] |
         scen = next((r.flight.scenario_def for r in group if r.flight.scenario_def is not None), None)
         title = f"{scen.title} ({name})" if scen else name
         colors = run_colors([(r.name, r.flight.controller) for r in group])
-        fig = plot_comparison(name, title, [(r.name, r.flight) for r in group], colors, out_dir)
-        figures.append(fig)
+        fig = plot_comparison(name, title, [(r.name, r.flight) for r in group], colors, out_dir) if figures else None
+        if fig is not None:
+            drawn.append(fig)
         lines += comparison_section(name, columns, fig)
         compared.append(name)
         metrics = {c: b.metrics for c, r in columns if (b := best_result(r)) is not None}
@@ -174,6 +179,6 @@ def build_report(paths: Iterable[Path], out_dir: Path, onboard: Iterable[Path] |
     text_lines += [f"left out: {n}" for n in collected.left_out]
     text_lines += ["", *texts] if texts else []
     elapsed = time.perf_counter() - t_start
-    text_lines.append(f"report: {report} ({len(figures)} figure(s), {elapsed:.1f} s)")
-    return ReportResult(out_dir, report, tuple(figures), summaries, tuple(compared), tuple(collected.left_out),
+    text_lines.append(f"report: {report} ({len(drawn)} figure(s), {elapsed:.1f} s)")
+    return ReportResult(out_dir, report, tuple(drawn), summaries, tuple(compared), tuple(collected.left_out),
                         "\n".join(text_lines), elapsed)

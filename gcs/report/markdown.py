@@ -99,7 +99,7 @@ def comparison_columns(group: list[ReportRun]) -> list[tuple[str, ReportRun]]:
     return out
 
 
-def comparison_section(scenario_name: str, columns: list[tuple[str, ReportRun]], figure: Path) -> list[str]:
+def comparison_section(scenario_name: str, columns: list[tuple[str, ReportRun]], figure: Path | None) -> list[str]:
     scen = next((r.flight.scenario_def for _, r in columns if r.flight.scenario_def is not None), None)
     paper = scen.paper_max_error_deg if scen else {}
     title = f"{scen.title} ({scenario_name})" if scen else scenario_name
@@ -130,7 +130,7 @@ def comparison_section(scenario_name: str, columns: list[tuple[str, ReportRun]],
     st = settling_table([(c, r) for c, r in columns])
     if st:
         lines += [""] + st
-    lines += ["", f"![runs compared]({figure.name})", ""]
+    lines += ["", f"![runs compared]({figure.name})", ""] if figure is not None else [""]
     return lines
 
 
