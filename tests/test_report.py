@@ -597,7 +597,8 @@ def test_no_figures_gives_the_same_tables_and_says_so(logs, paired_report, tmp_p
 
     result = build_report([logs["steps_gcs"]], tmp_path / "out", onboard=[logs["steps_onboard"]], figures=False)
     assert result.figures == () and list((tmp_path / "out").glob("*.png")) == []
-    with_figures = [line for line in paired_report.report.read_text().splitlines() if line and not line.startswith("![")]
+    drawn = paired_report.report.read_text().splitlines()
+    with_figures = [line for line in drawn if line and not line.startswith("![")]
     without = result.report.read_text().splitlines()
     assert "Figures not drawn (`--no-figures`)." in without
     assert [line for line in without if line and line != "Figures not drawn (`--no-figures`)."] == with_figures
