@@ -23,7 +23,8 @@ on), spin-0 (sleep only), spin-500, realtime (SCHED_FIFO and
 one CPU, where permitted; nice -10 otherwise) and its rt-* variants; link-wifi (log-off with
 the emulated link on, profile wifi: what the link costs when it works); python-tick and
 rt-log-off-python-tick (the default and rt-log-off with `--tick python`: the readable classes'
-tick instead of the compiled one, docs/batch.md).
+tick instead of the compiled one, docs/batch.md); jit-tick (the default with `RDCDRC_AOT=0`: the
+compiled tick from numba's JIT instead of the ahead-of-time module).
 """
 
 from __future__ import annotations
@@ -62,7 +63,10 @@ VARIANTS: dict[str, list[str]] = {
     "rt-gil-5ms": ["--realtime", "--switch-interval-us", "5000"],
     "rt-gil-20us": ["--realtime", "--switch-interval-us", "20"],
     "rt-slack-off": ["--realtime", "--no-timer-slack"],
+    "jit-tick": [],  # the default with the compiled tick from numba's JIT, not the ahead-of-time module
 }
+#: environment a variant sets for the SITL (the entry point reads it)
+VARIANT_ENV: dict[str, dict[str, str]] = {"jit-tick": {"RDCDRC_AOT": "0"}}
 DEFAULT_VARIANTS = "plain,log-off,slack-off,gil-5ms,realtime,rt-log-off,rt-slack-off,rt-gil-5ms"
 
 
@@ -112,9 +116,11 @@ def client_main(addr: tuple[str, int], seconds: float) -> int:
 def run_variant(name: str, extra: list[str], seconds: float, workdir: Path) -> dict:
     stats = workdir / f"{name}.json"
     env = dict(os.environ, PYTHONPATH=str(REPO))
+    sitl_env = dict(env, **VARIANT_ENV.get(name, {}))
     sitl_cmd = [sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--stats-json", str(stats),
                 "--log-dir", str(workdir / f"logs-{name}"), *extra]
-    sitl = subprocess.Popen(sitl_cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    sitl = subprocess.Popen(sitl_cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=sitl_env)
     try:
         line = sitl.stdout.readline().split()
         addr = line[-1]
