@@ -46,7 +46,7 @@ def pytest_configure(config: pytest.Config) -> None:
         from sitl.vehicle import compiled as compiled_tick
 
         if compiled_tick.available() is None:
-            compiled_tick.warm_up()
+            compiled_tick.warm_up(build="wait")
 
 
 @pytest.fixture(scope="session")

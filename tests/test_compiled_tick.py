@@ -270,7 +270,7 @@ def test_a_folder_it_cannot_write_leaves_the_jit_and_says_why(tmp_path: Path, mo
     with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
         assert aot.load() is None
     assert "numba's JIT flies it" in caplog.text and str(blocker) in caplog.text
-    assert aot.load(build=False) is None
+    assert aot.load(build="no") is None
 
 
 def test_without_a_compiler_the_jit_flies_and_nothing_is_built(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
@@ -300,7 +300,40 @@ def test_a_build_that_failed_is_not_tried_again_by_every_process(tmp_path: Path,
     def must_not_build(path: Path) -> str | None:
         raise AssertionError(f"a build was started for {path}")
 
-    monkeypatch.setattr(aot, "_build_once", must_not_build)
-    with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
-        assert aot.load() is None
+    monkeypatch.setattr(aot, "_run_builder", must_not_build)
+    monkeypatch.setattr(aot, "_start_builder", must_not_build)
+    for mode in ("background", "wait"):
+        with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
+            assert aot.load(build=mode) is None
     assert "something the compiler said" in caplog.text and str(marker) in caplog.text
+    with pytest.raises(ValueError, match="one of wait, background, no"):
+        aot.load(build="maybe")
+
+
+def test_a_missing_module_is_built_in_a_detached_child_at_the_lowest_priority(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    """By default the process that misses the module does not wait for its build: it starts the
+    builder (`python -m sitl.numerics.aot --build PATH --nice`) in a session of its own and flies
+    the JIT. The child here is the builder's command line with its last step replaced by a probe
+    that reports where and how it runs (the real build: tests/conftest.py, on a fresh checkout)."""
+    from sitl.numerics import aot
+
+    monkeypatch.setattr(aot, "cache_folder", lambda: tmp_path)
+    monkeypatch.setattr(aot, "_loaded", {})
+    report = tmp_path / "probe.txt"
+    cmd, env = aot._builder_command(aot.module_path(), background=True)
+    assert cmd[1:5] == ["-m", "sitl.numerics.aot", "--build", str(aot.module_path())] and cmd[-1] == "--nice"
+    probe = ("import os, sys, pathlib\n"
+             "from sitl.numerics import aot\n"
+             "if '--nice' in sys.argv: os.nice(19)\n"
+             f"pathlib.Path({str(report)!r}).write_text(f'{{os.getsid(0)}} {{os.nice(0)}} {{aot.module_name()}}')\n")
+    monkeypatch.setattr(aot, "_builder_command", lambda path, background: (
+        [sys.executable, "-c", probe, *(["--nice"] if background else [])], env))
+    with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
+        assert aot.load() is None  # not waited for
+    assert "in the background" in caplog.text
+    from waits import wait_until
+
+    assert wait_until(lambda: report.exists() and report.read_text().count(" ") == 2, 60.0)
+    sid, nice, name = report.read_text().split()
+    assert int(sid) != os.getsid(0) and int(nice) == 19 and name == aot.module_name()

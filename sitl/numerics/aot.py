@@ -14,8 +14,11 @@ The module is built once per version of the numerics (its name carries
 interpreter's ABI), by `python -m sitl.numerics.aot` in a child process under a lock, so that
 several processes starting at once build it once and the caller's process gets no numba, warning
 filter or compiler state from the build; the build needs numba and a C compiler (about 10 s of
-CPU). `load()` answers None when it cannot have the module (no numba, no compiler, a folder it
-cannot write, a build that failed: said at INFO level): the caller then uses numba's JIT as
+CPU). By default the first process that misses it starts that child detached at the lowest
+priority and flies numba's JIT itself (a SITL's start does not wait ten seconds, nor a ground
+station's start-up timeout); the test suite's first process waits for it instead. `load()`
+answers None when it cannot have the module (no numba, no compiler, a folder it cannot write, a
+build that failed or not finished yet: said at INFO level): the caller then uses numba's JIT as
 before. A failed build leaves `<module>.failed` beside it with the reason, so that later processes
 do not try again; the next version of the numerics, or deleting the file, tries again. numba marks
 `pycc` as pending deprecation; when it goes, `load()` answers None and nothing else changes.
@@ -91,20 +94,32 @@ def _import(path: Path) -> Callable[..., None]:
     return fn
 
 
-def load(*, build: bool = True) -> Callable[..., None] | None:
-    """The ahead-of-time tick, built first if missing and build is True; None if it cannot be had
-    here (why is logged at INFO)."""
+#: load()'s build modes: "wait" builds a missing module before answering; "background" starts its
+#: build in a detached child and answers None at once (this process flies the JIT, later ones the
+#: module); "no" never builds
+BUILD_MODES = ("wait", "background", "no")
+
+
+def load(*, build: str = "background") -> Callable[..., None] | None:
+    """The ahead-of-time tick; None if this process cannot have it (why is logged at INFO). A
+    missing module is built as `build` says (BUILD_MODES)."""
+    if build not in BUILD_MODES:
+        raise ValueError(f"build={build!r}: one of {', '.join(BUILD_MODES)}")
     name = module_name()
     if name in _loaded:
         return _loaded[name]
     path = module_path()
     try:
         if not path.exists():
-            if not build:
+            if build == "no":
                 return None
-            why = _failed_before(path) or _build_once(path)
+            why = _failed_before(path) or _cannot_build(path)
+            if why is None:
+                why = _run_builder(path) if build == "wait" else _start_builder(path)
             if why is not None:
                 logger.info("compiled tick: no ahead-of-time module (%s); numba's JIT flies it", why)
+                return None
+            if not path.exists():
                 return None
         fn = _import(path)
     except (ImportError, OSError) as e:
@@ -158,8 +173,8 @@ def _compiler() -> str | None:
     return shutil.which(words[0]) if words else None
 
 
-def _build_once(path: Path) -> str | None:
-    """Build the module at path unless another process did while this one waited; why not, or None."""
+def _cannot_build(path: Path) -> str | None:
+    """Why no build can start here (no numba, no compiler, a folder it cannot write), or None."""
     if importlib.util.find_spec("numba") is None:
         return "numba is not installed"
     if _compiler() is None:
@@ -171,28 +186,65 @@ def _build_once(path: Path) -> str | None:
         return f"{folder}: {e.strerror or e}"
     if not os.access(folder, os.W_OK):
         return f"{folder} is not writable"
+    return None
+
+
+def _builder_command(path: Path, *, background: bool) -> tuple[list[str], dict[str, str]]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(_PACKAGE.parents[1]), env.get("PYTHONPATH"))))
+    return [sys.executable, "-m", "sitl.numerics.aot", "--build", str(path), *(["--nice"] if background else [])], env
+
+
+def _run_builder(path: Path) -> str | None:
+    """Build in a child and wait for it; why it failed, or None."""
+    import subprocess
+
+    cmd, env = _builder_command(path, background=False)
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S + LOCK_TIMEOUT_S,
+                              env=env, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return f"the build took longer than {BUILD_TIMEOUT_S + LOCK_TIMEOUT_S:g} s"
+    if done.returncode != 0 or not path.exists():
+        tail = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1][:300]
+        return f"the build failed: {tail}"
+    return None
+
+
+def _start_builder(path: Path) -> str | None:
+    """Start the build in a detached child at the lowest priority (it outlives this process if it
+    must), and do not wait: this process flies the JIT; why it could not start, or None."""
+    import subprocess
+
+    cmd, env = _builder_command(path, background=True)
+    try:
+        subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError as e:
+        return f"the build could not start: {e.strerror or e}"
+    logger.info("compiled tick: building the ahead-of-time module %s in the background (once, about 10 s of "
+                "CPU); numba's JIT flies this process", path.name)
+    return "being built"
+
+
+def build_once(path: Path) -> int:
+    """The builder child's work: under the lock, build the module at path unless it is there or
+    its build failed before; on a failure, leave the marker with the reason. 0 if the module is
+    there at the end, else 1."""
+    folder = path.parent
     with _locked(folder, module_name()):
         if path.exists():
-            return None  # built by another process while this one waited
-        why = _failed_before(path)
-        if why is not None:
-            return why  # failed in another process while this one waited
-        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(_PACKAGE.parents[1]), env.get("PYTHONPATH"))))
-        import subprocess
-
+            return 0  # built by another process while this one waited
+        if _failed_before(path) is not None:
+            return 1  # failed in another process while this one waited
         try:
-            done = subprocess.run([sys.executable, "-m", "sitl.numerics.aot", "--build", str(path)],
-                                  capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, env=env,
-                                  stdin=subprocess.DEVNULL)
-            failed = None if done.returncode == 0 and path.exists() else (
-                (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1][:300])
-        except subprocess.TimeoutExpired:
-            failed = f"it took longer than {BUILD_TIMEOUT_S:g} s"
-        if failed is not None:
+            build(path)
+        except Exception as exc:  # noqa: BLE001 - whatever numba, llvmlite or the compiler raise is the reason kept
+            reason = (str(exc).strip().splitlines() or [type(exc).__name__])[-1][:300]
             with contextlib.suppress(OSError):
-                _failure_path(path).write_text(failed + "\n")
-            return f"the build failed: {failed}"
+                _failure_path(path).write_text(f"{type(exc).__name__}: {reason}\n")
+            sys.stderr.write(f"ahead-of-time build failed: {type(exc).__name__}: {reason}\n")
+            return 1
         for old in folder.glob(f"_rdcdrc_tick_*{_SUFFIX}"):  # the modules of earlier numerics
             if old != path:
                 with contextlib.suppress(OSError):
@@ -200,7 +252,7 @@ def _build_once(path: Path) -> str | None:
                 for leftover in (".lock", ".failed"):
                     with contextlib.suppress(OSError):
                         old.with_name(old.name[:-len(_SUFFIX)] + leftover).unlink()
-    return None
+    return 0
 
 
 def build(path: Path) -> None:
@@ -235,12 +287,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sitl.numerics.aot",
                                      description="build the ahead-of-time compiled tick")
     parser.add_argument("--build", metavar="PATH", type=Path, help="the extension module to write")
+    parser.add_argument("--nice", action="store_true", help="at the lowest CPU priority (a background build)")
     args = parser.parse_args(argv)
+    if args.nice and hasattr(os, "nice"):
+        os.nice(19)  # lowest priority: a real-time loop or a ground station may be running beside it
     path: Path = args.build or module_path()
     if path.name != f"{module_name()}{_SUFFIX}":
         parser.error(f"the module's file must be named {module_name()}{_SUFFIX}")
-    build(path)
-    return 0
+    return build_once(path)
 
 
 if __name__ == "__main__":

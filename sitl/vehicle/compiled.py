@@ -61,12 +61,14 @@ def available() -> str | None:
     return None
 
 
-def warm_up(*, blas: bool = True, aot: bool = True) -> None:
+def warm_up(*, blas: bool = True, aot: bool = True, build: str = "background") -> None:
     """Load the tick now, before any loop starts: the ahead-of-time module (sitl.numerics.aot,
     built first on a fresh checkout), else numba's JIT (compiled, or loaded from numba's cache);
     ImportError without numba. Later vehicles of this process may use it (`ready()`).
 
-    ``aot=False`` takes numba's JIT whatever is built (tests, benchmarks). ``blas=False`` is for
+    ``aot=False`` takes numba's JIT whatever is built (tests, benchmarks); ``build``: what to do
+    when the module is missing (sitl.numerics.aot.BUILD_MODES: "background" by default, "wait"
+    builds it first). ``blas=False`` is for
     an entry point's own process (`sitl`, `sitl sim`), which compiles nothing else: if it comes
     to the JIT, numba then registers no linear algebra (np.dot, np.linalg in compiled code) for
     this process, and so skips importing scipy.linalg to look for BLAS, about half of the JIT's
@@ -80,7 +82,7 @@ def warm_up(*, blas: bool = True, aot: bool = True) -> None:
     if aot:
         from sitl.numerics import aot as ahead
 
-        fn = ahead.load()
+        fn = ahead.load(build=build)
     if fn is None:
         from sitl.numerics.jit import compiled
         from sitl.numerics.tick_fns import vehicle_tick
