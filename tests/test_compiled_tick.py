@@ -337,3 +337,33 @@ def test_a_missing_module_is_built_in_a_detached_child_at_the_lowest_priority(
     assert wait_until(lambda: report.exists() and report.read_text().count(" ") == 2, 60.0)
     sid, nice, name = report.read_text().split()
     assert int(sid) != os.getsid(0) and int(nice) == 19 and name == aot.module_name()
+
+
+def test_a_build_under_way_is_not_started_twice(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                 caplog: pytest.LogCaptureFixture) -> None:
+    """While another process holds the build lock, a process that misses the module flies the JIT
+    and starts no second builder."""
+    import fcntl
+
+    from sitl.numerics import aot
+
+    monkeypatch.setattr(aot, "cache_folder", lambda: tmp_path)
+    monkeypatch.setattr(aot, "_loaded", {})
+    monkeypatch.setattr(aot, "_builder_command", lambda path, background: pytest.fail("a second builder started"))
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import fcntl, sys, time\n"
+        f"f = open({str(tmp_path / (aot.module_name() + '.lock'))!r}, 'a+b')\n"
+        "fcntl.flock(f.fileno(), fcntl.LOCK_EX)\n"
+        "print('held', flush=True)\n"
+        "sys.stdin.read()\n")], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with caplog.at_level(logging.INFO, logger="sitl.numerics.aot"):
+            assert aot.load() is None
+        assert "being built by another process" in caplog.text
+    finally:
+        assert holder.stdin is not None
+        holder.stdin.close()
+        holder.wait(30)
+    with open(tmp_path / f"{aot.module_name()}.lock", "a+b") as f:  # released with its holder
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)

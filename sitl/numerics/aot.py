@@ -149,6 +149,23 @@ def _locked(folder: Path, name: str) -> Iterator[None]:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
+def _lock_held(folder: Path, name: str) -> bool:
+    """True while another process holds the build lock (a build under way)."""
+    import fcntl
+
+    try:
+        f = open(folder / f"{name}.lock", "a+b")
+    except OSError:
+        return False
+    with f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    return False
+
+
 def _failure_path(path: Path) -> Path:
     return path.with_name(f"{module_name()}.failed")
 
@@ -216,6 +233,8 @@ def _start_builder(path: Path) -> str | None:
     must), and do not wait: this process flies the JIT; why it could not start, or None."""
     import subprocess
 
+    if _lock_held(path.parent, module_name()):
+        return "being built by another process"
     cmd, env = _builder_command(path, background=True)
     try:
         subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
