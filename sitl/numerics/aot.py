@@ -120,7 +120,7 @@ def load(*, build: str = "background") -> Callable[..., None] | None:
                 logger.info("compiled tick: no ahead-of-time module (%s); numba's JIT flies it", why)
                 return None
             if not path.exists():
-                return None
+                return None  # being built in the background (said by _start_builder)
         fn = _import(path)
     except (ImportError, OSError) as e:
         logger.info("compiled tick: the ahead-of-time module %s does not load (%s); numba's JIT flies it", path, e)
@@ -243,7 +243,7 @@ def _start_builder(path: Path) -> str | None:
         return f"the build could not start: {e.strerror or e}"
     logger.info("compiled tick: building the ahead-of-time module %s in the background (once, about 10 s of "
                 "CPU); numba's JIT flies this process", path.name)
-    return "being built"
+    return None
 
 
 def build_once(path: Path) -> int:
