@@ -66,14 +66,13 @@ def warm_up(*, blas: bool = True, aot: bool = True, build: str = "background") -
     built first on a fresh checkout), else numba's JIT (compiled, or loaded from numba's cache);
     ImportError without numba. Later vehicles of this process may use it (`ready()`).
 
-    ``aot=False`` takes numba's JIT whatever is built (tests, benchmarks); ``build``: what to do
+    ``aot=False`` takes numba's JIT whatever is built (tests, benchmarks). ``build``: what to do
     when the module is missing (sitl.numerics.aot.BUILD_MODES: "background" by default, "wait"
-    builds it first). ``blas=False`` is for
-    an entry point's own process (`sitl`, `sitl sim`), which compiles nothing else: if it comes
-    to the JIT, numba then registers no linear algebra (np.dot, np.linalg in compiled code) for
-    this process, and so skips importing scipy.linalg to look for BLAS, about half of the JIT's
-    warm-up (docs/benchmarks.md, "Starting a SITL"). A process that has scipy.linalg already is
-    left as it is."""
+    builds it first). ``blas=False`` is for an entry point's own process (`sitl`, `sitl sim`),
+    which compiles nothing else: if it comes to the JIT, numba then registers no linear algebra
+    (np.dot, np.linalg in compiled code) for this process, and so skips importing scipy.linalg to
+    look for BLAS, about half of the JIT's warm-up (docs/benchmarks.md, "Starting a SITL"). A
+    process that has scipy.linalg already is left as it is."""
     if "tick" in _state:
         return
     from protocol.params import ParamStore
