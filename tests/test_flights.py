@@ -127,3 +127,24 @@ def test_report_pairs_each_flight_with_its_onboard_stretch(two_flights, tmp_path
     from gcs.report.runs import run_results
 
     assert json.loads(results_document(run_results(result.runs))) == doc
+
+
+def test_the_onboard_flights_without_truth_have_the_controllers_metrics(two_flights):
+    """flights_from_onboard(truth=False) (what `gcs fly` reads for its table's onboard figure): the
+    same flights and the same metrics of the estimate, none of the true attitude."""
+    from gcs.flights import SOURCE_ONBOARD
+    from protocol.results import MAX_ABS_ERROR_DEG, MAX_ABS_ERROR_TRUE_DEG, RMS_ERROR_DEG
+
+    _, onboard = two_flights
+    full = flights_from_onboard(onboard)
+    light = flights_from_onboard(onboard, truth=False)
+    assert [(f.scenario, f.arm_ns, f.end_ns, f.complete) for f in light] == \
+        [(f.scenario, f.arm_ns, f.end_ns, f.complete) for f in full]
+    for a, b in zip(full, light, strict=True):
+        ma, mb = flight_result(a, SOURCE_ONBOARD).metrics, flight_result(b, SOURCE_ONBOARD).metrics
+        for name in (MAX_ABS_ERROR_DEG, RMS_ERROR_DEG):
+            assert mb.get(name).as_tuple() == ma.get(name).as_tuple(), name
+        assert ma.get(MAX_ABS_ERROR_TRUE_DEG) is not None
+        got = mb.get(MAX_ABS_ERROR_TRUE_DEG)
+        assert got is None or all(v is None for v in got.as_tuple())
+        assert b.onboard is not None and b.onboard.eta_true_rad is None and "omega" not in b.onboard.traces

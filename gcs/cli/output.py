@@ -61,7 +61,7 @@ def onboard_max_deg(sitl: Any, run: Any) -> tuple[float, float, float] | None:
     sitl.stop()
     logs = sitl.onboard_logs()
     try:
-        flights = flights_from_onboard(logs[-1]) if logs else []
+        flights = flights_from_onboard(logs[-1], truth=False) if logs else []  # the estimate's error only
     except Exception:  # noqa: BLE001 - an onboard log that cannot be read: the note goes without its figure
         return None
     if not flights:

@@ -79,12 +79,12 @@ def log_rate_of(md: dict[str, str]) -> int:
         else ONBOARD_TICK_HZ
 
 
-def read_onboard_data(path: Path) -> tuple[dict[str, str], dict[str, dict[str, np.ndarray]]]:
-    """(the log's metadata, {topic: columns}) of an onboard log."""
+def read_onboard_data(path: Path, *, truth: bool = True) -> tuple[dict[str, str], dict[str, dict[str, np.ndarray]]]:
+    """(the log's metadata, {topic: columns}) of an onboard log; truth=False leaves /fc/truth unread."""
     with open_log(path) as log:
         counts = channel_counts(log)
         wanted: dict[str, tuple[str, ...]] = {TOPIC_CONTROL: CONTROL_FIELDS}
-        if counts.get(TOPIC_TRUTH):
+        if truth and counts.get(TOPIC_TRUTH):
             wanted[TOPIC_TRUTH] = TRUTH_FIELDS + (("saturated",) if _schema_has(log, TOPIC_TRUTH, "saturated") else ())
         return log.metadata, read_columns(log, wanted)
 
@@ -109,9 +109,9 @@ def _at_ticks(values: np.ndarray, order: np.ndarray, k: np.ndarray, hit: np.ndar
     return arr
 
 
-def read_onboard_flights(path: Path) -> list[Flight]:
+def read_onboard_flights(path: Path, *, truth: bool = True) -> list[Flight]:
     """See gcs.report.onboard.flights_from_onboard."""
-    md, cols = read_onboard_data(path)
+    md, cols = read_onboard_data(path, truth=truth)
     c = cols[TOPIC_CONTROL]
     v = np.asarray(c["log_time_ns"], dtype=np.int64)
     if not len(v):
@@ -123,7 +123,7 @@ def read_onboard_flights(path: Path) -> list[Flight]:
     active = np.zeros(len(v), dtype=bool)
     for out_name in ("u_D", "u_I", "sigma_r", "eta_r1"):
         active |= np.nan_to_num(np.abs(np.asarray(c[out_name], dtype=float))).sum(axis=1) > 0
-    truth = cols.get(TOPIC_TRUTH)
+    truth_cols = cols.get(TOPIC_TRUTH)
     params = _params(md)
     lo = params.get("SIM_OMEGA_MIN", float(param_default("SIM_OMEGA_MIN")))
     hi = params.get("SIM_OMEGA_MAX", float(param_default("SIM_OMEGA_MAX")))
@@ -159,8 +159,8 @@ def read_onboard_flights(path: Path) -> list[Flight]:
             controller = md["controller"]
         t = (v[sel] - arm_ns) / 1e9
         eta_true = sat = dist = omega = None
-        if truth is not None and len(truth["log_time_ns"]):
-            tv = np.asarray(truth["log_time_ns"], dtype=np.int64)
+        if truth_cols is not None and len(truth_cols["log_time_ns"]):
+            tv = np.asarray(truth_cols["log_time_ns"], dtype=np.int64)
             torder = np.argsort(tv, kind="stable")
             tv = tv[torder]
             k = np.clip(np.searchsorted(tv, v[sel]), 0, len(tv) - 1)
@@ -169,11 +169,11 @@ def read_onboard_flights(path: Path) -> list[Flight]:
                 notes.append(f"{rate_hz} Hz onboard log: {int((~hit).sum())} tick(s) without a {TOPIC_TRUTH} "
                              "record")
 
-            eta_true = _at_ticks(truth["eta"], torder, k, hit)
-            omega = _at_ticks(truth["omega_rad_s"], torder, k, hit)
-            dist = _at_ticks(truth["dist_torque_Nm"], torder, k, hit)
-            if "saturated" in truth:
-                sat = np.nan_to_num(_at_ticks(truth["saturated"], torder, k, hit)) != 0
+            eta_true = _at_ticks(truth_cols["eta"], torder, k, hit)
+            omega = _at_ticks(truth_cols["omega_rad_s"], torder, k, hit)
+            dist = _at_ticks(truth_cols["dist_torque_Nm"], torder, k, hit)
+            if "saturated" in truth_cols:
+                sat = np.nan_to_num(_at_ticks(truth_cols["saturated"], torder, k, hit)) != 0
             else:
                 sat = ((omega <= lo + tol) | (omega >= hi - tol)).any(axis=1)
         traces = {key: Trace(t, np.asarray(c[f], dtype=float)[sel]) for key, f in (
@@ -201,6 +201,9 @@ def read_onboard_flights(path: Path) -> list[Flight]:
     return flights
 
 
-def flights_from_onboard(path: str | Path) -> list[Flight]:
-    """Every armed stretch of an onboard log (`sitl-*.mcap`) as a Flight of source "onboard"."""
-    return read_onboard_flights(Path(path))
+def flights_from_onboard(path: str | Path, *, truth: bool = True) -> list[Flight]:
+    """Every armed stretch of an onboard log (`sitl-*.mcap`) as a Flight of source "onboard".
+    truth=False: /fc/truth is not read (a quarter of the time), so the flights carry the
+    controller's side only: the metrics of the true attitude, saturation, the rotors and the true
+    disturbance are left out, the others are the same."""
+    return read_onboard_flights(Path(path), truth=truth)
