@@ -329,3 +329,23 @@ def test_a_run_that_kills_its_worker_twice_is_a_failed_row_and_the_others_all_la
     assert all(not got[k].failed for k in got if k != POISON)  # type: ignore[attr-defined]
     assert len(said) == 2 and all("killed by SIGKILL" in s for s in said), said
     assert said[-1].endswith(f"run {POISON}: a failed row; a new worker took its place")
+
+
+def test_a_ctrl_c_while_the_summary_is_written_waits_for_it(capfd: pytest.CaptureFixture[str]) -> None:
+    """Once the flying is over (a second Ctrl-C that comes as the last runs land, say), SIGINT and
+    SIGTERM no longer interrupt: summary.md is still written. Each is a stop request, said in one
+    line; the old handlers come back after."""
+    from runtime.stop_flag import TwoStageStop
+    from sitl.studies.campaign.cli import _hold_signals_while_writing
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    stop = TwoStageStop()
+    restore = _hold_signals_while_writing(stop)
+    try:
+        os.kill(os.getpid(), signal.SIGINT)  # delivered before kill returns, to this (the main) thread
+        os.kill(os.getpid(), signal.SIGTERM)
+    finally:
+        restore()
+    assert stop.now and stop.reason == "interrupted"
+    assert capfd.readouterr().err.count("campaign: writing the summary of the rows kept, then stopping") == 2
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before

@@ -323,6 +323,24 @@ def _install_signals(stop: TwoStageStop, raise_on_int: bool) -> Callable[[], Non
     return restore
 
 
+def _hold_signals_while_writing(stop: TwoStageStop) -> Callable[[], None]:
+    """SIGINT and SIGTERM while runs.csv is finished and summary.md written (seconds): each is a
+    stop request, said in one line, that lets the writing end; returns what puts the old handlers
+    back."""
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.request("SIGTERM" if signum == signal.SIGTERM else "interrupted", now=True)
+        os.write(2, b"\ncampaign: writing the summary of the rows kept, then stopping\n")
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+    return restore
+
+
 def run(args: argparse.Namespace) -> int:
     from sitl.studies.campaign.execute import (
         ClusterError,
@@ -402,68 +420,74 @@ def run(args: argparse.Namespace) -> int:
                 stop.request("interrupted", now=True)
     finally:
         restore()
-    final = [rows[k] for k in sorted(rows)]
-    if not write_error:
+    # a Ctrl-C or SIGTERM once the flying is over (the second of a Ctrl-C twice, say) waits for the
+    # rows' summary: it is said in one line, and summary.md is written all the same
+    restore = _hold_signals_while_writing(stop)
+    try:
+        final = [rows[k] for k in sorted(rows)]
+        if not write_error:
+            try:
+                runs_file.finish(final)
+            except OutputError as exc:
+                write_error = str(exc)
+        runs_file.close()
+        if write_error or cluster_error:
+            kept_n = runs_file.written
+            if cluster_error and not kept_n:  # nothing flown: no campaign in --out (a header alone would look like one)
+                csv_path.unlink(missing_ok=True)
+                (out / KEY_FILE).unlink(missing_ok=True)
+            kept_note = f" ({kept_n} finished rows kept in {csv_path}; --resume continues it)" if kept_n else ""
+            sys.stderr.write(f"sitl campaign: error: {write_error or cluster_error}{kept_note}\n")
+            return EXIT_FAILED
+        interrupted = stop.soft or len(final) < len(runs)
+        wall = time.monotonic() - t0
+        figures: list[str] = []
+        figures_missing = ""
+        report = campaign_stats(final)
         try:
-            runs_file.finish(final)
-        except OutputError as exc:
-            write_error = str(exc)
-    runs_file.close()
-    if write_error or cluster_error:
-        kept_n = runs_file.written
-        if cluster_error and not kept_n:  # nothing flown: no campaign in --out (a header alone would look like one)
-            csv_path.unlink(missing_ok=True)
-            (out / KEY_FILE).unlink(missing_ok=True)
-        sys.stderr.write(f"sitl campaign: error: {write_error or cluster_error}"
-                         + (f" ({kept_n} finished rows kept in {csv_path}; --resume continues it)" if kept_n else "")
-                         + "\n")
-        return EXIT_FAILED
-    interrupted = stop.soft or len(final) < len(runs)
-    wall = time.monotonic() - t0
-    figures: list[str] = []
-    figures_missing = ""
-    report = campaign_stats(final)
-    try:
-        figures = box_plots(final, out)
-        figures += param_plots(report, out)
-    except OSError as exc:
-        what = "the box plots" if not figures else "by_param.png"
-        figures_missing = f"cannot write {what} in {out}: {exc.strerror or exc}"
-    facts = {"campaign file": spec.source, "scenario": campaign.scenario.name,
-             "controllers": ", ".join(spec.controllers), "presets": ", ".join(spec.presets),
-             "seeds": f"{len(spec.seeds)} ({spec.seeds[0]}..{spec.seeds[-1]})",
-             "varied": ", ".join(spec.varied_names) or "nothing",
-             "sampling": (f"{spec.sample.method}, n = {spec.sample.n}, seed = {spec.sample.seed}"
-                          if spec.ranges else "none"),
-             "fixed under every run": ", ".join(f"{k} = {v!r}" for k, v in campaign.base_params.items()) or "none",
-             "re-run row 0 alone": "`" + shlex.join(sim_command(campaign, runs[0])) + "`" if runs else "-"}
-    text = summary_markdown(final, title=f"{spec.source} ({campaign.scenario.name})", total_runs=len(runs),
-                            interrupted=interrupted, controllers=spec.controllers, facts=facts,
-                            figures=figures, stopped_by=stop.reason or "interrupted",
-                            figures_missing=figures_missing, report=report)
-    target = out / SUMMARY_JSON
-    try:
-        write_whole(target, summary_json(report) + "\n")
-        target = out / "summary.md"
-        write_whole(target, text + "\n")
-    except OSError as exc:
-        sys.stderr.write(f"sitl campaign: error: cannot write {target}: {exc.strerror or exc} "
-                         f"({len(final)} finished rows kept in {csv_path})\n")
-        return EXIT_FAILED
-    if figures_missing:
-        sys.stderr.write(f"sitl campaign: error: {figures_missing} (summary.md says so; {len(final)} rows in "
-                         f"{csv_path})\n")
-        return EXIT_FAILED
-    diverged = sum(r.diverged for r in final)
-    failed = sum(1 for r in final if r.failed)
-    flown = len(final) - len(kept)
-    rate = flown / wall * 60 if wall > 0 else 0.0
-    state = (f"STOPPED ({stop.reason}), kept " if stop.reason == "SIGTERM"
-             else "INTERRUPTED, kept " if interrupted else "")
-    fails = f", {failed} FAILED (the failed column says why)" if failed else ""
-    sys.stderr.write(f"campaign: {state}{len(final)}/{len(runs)} runs ({diverged} diverged{fails}) in {wall:.1f} s "
-                     f"({rate:.1f} runs/min): {csv_path}, {out / 'summary.md'}"
-                     + "".join(f", {out / n}" for n in figures) + "\n")
-    if stop.reason == "SIGTERM":
-        return EXIT_TERMINATED
-    return EXIT_INTERRUPTED if interrupted else EXIT_OK
+            figures = box_plots(final, out)
+            figures += param_plots(report, out)
+        except OSError as exc:
+            what = "the box plots" if not figures else "by_param.png"
+            figures_missing = f"cannot write {what} in {out}: {exc.strerror or exc}"
+        facts = {"campaign file": spec.source, "scenario": campaign.scenario.name,
+                 "controllers": ", ".join(spec.controllers), "presets": ", ".join(spec.presets),
+                 "seeds": f"{len(spec.seeds)} ({spec.seeds[0]}..{spec.seeds[-1]})",
+                 "varied": ", ".join(spec.varied_names) or "nothing",
+                 "sampling": (f"{spec.sample.method}, n = {spec.sample.n}, seed = {spec.sample.seed}"
+                              if spec.ranges else "none"),
+                 "fixed under every run": ", ".join(f"{k} = {v!r}" for k, v in campaign.base_params.items()) or "none",
+                 "re-run row 0 alone": "`" + shlex.join(sim_command(campaign, runs[0])) + "`" if runs else "-"}
+        text = summary_markdown(final, title=f"{spec.source} ({campaign.scenario.name})", total_runs=len(runs),
+                                interrupted=interrupted, controllers=spec.controllers, facts=facts,
+                                figures=figures, stopped_by=stop.reason or "interrupted",
+                                figures_missing=figures_missing, report=report)
+        target = out / SUMMARY_JSON
+        try:
+            write_whole(target, summary_json(report) + "\n")
+            target = out / "summary.md"
+            write_whole(target, text + "\n")
+        except OSError as exc:
+            sys.stderr.write(f"sitl campaign: error: cannot write {target}: {exc.strerror or exc} "
+                             f"({len(final)} finished rows kept in {csv_path})\n")
+            return EXIT_FAILED
+        if figures_missing:
+            sys.stderr.write(f"sitl campaign: error: {figures_missing} (summary.md says so; {len(final)} rows in "
+                             f"{csv_path})\n")
+            return EXIT_FAILED
+        diverged = sum(r.diverged for r in final)
+        failed = sum(1 for r in final if r.failed)
+        flown = len(final) - len(kept)
+        rate = flown / wall * 60 if wall > 0 else 0.0
+        interrupted = interrupted or stop.soft  # a Ctrl-C while the summary was written counts too
+        state = (f"STOPPED ({stop.reason}), kept " if stop.reason == "SIGTERM"
+                 else "INTERRUPTED, kept " if interrupted else "")
+        fails = f", {failed} FAILED (the failed column says why)" if failed else ""
+        sys.stderr.write(f"campaign: {state}{len(final)}/{len(runs)} runs ({diverged} diverged{fails}) in {wall:.1f} s "
+                         f"({rate:.1f} runs/min): {csv_path}, {out / 'summary.md'}"
+                         + "".join(f", {out / n}" for n in figures) + "\n")
+        if stop.reason == "SIGTERM":
+            return EXIT_TERMINATED
+        return EXIT_INTERRUPTED if interrupted else EXIT_OK
+    finally:
+        restore()
