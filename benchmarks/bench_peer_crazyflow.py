@@ -5,8 +5,8 @@ crazyflow (JAX, and MuJoCo's MJX for its scene) is never a dependency of this pr
 it in a virtual environment of its own and run this script with that environment's Python,
 naming ours with --rdcdrc-python, so both figures come from one run, alternating:
 
-    python3 -m venv /tmp/cf && /tmp/cf/bin/pip install crazyflow
-    /tmp/cf/bin/python benchmarks/bench_peer_crazyflow.py --rdcdrc-python .venv/bin/python \
+    python3 -m venv ../cf-venv && ../cf-venv/bin/pip install crazyflow
+    ../cf-venv/bin/python benchmarks/bench_peer_crazyflow.py --rdcdrc-python .venv/bin/python \
         [--sizes 1,1000,10000] [--steps 1000] [--rounds 2]
 
 A crazyflow vehicle-step is one 1 kHz physics step of one drone (`Sim(freq=1000)`, its default

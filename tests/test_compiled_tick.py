@@ -367,3 +367,12 @@ def test_a_build_under_way_is_not_started_twice(tmp_path: Path, monkeypatch: pyt
         holder.wait(30)
     with open(tmp_path / f"{aot.module_name()}.lock", "a+b") as f:  # released with its holder
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def test_a_bad_aot_switch_in_the_environment_is_refused_in_one_line(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-1", "--no-log"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120,
+                          env={**{k: v for k, v in os.environ.items() if k != "RDCDRC_TICK"}, "RDCDRC_AOT": "maybe"})
+    assert proc.returncode == 2, proc.stderr
+    assert "RDCDRC_AOT='maybe'" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr

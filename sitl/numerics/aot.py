@@ -135,18 +135,25 @@ def _locked(folder: Path, name: str) -> Iterator[None]:
 
     with open(folder / f"{name}.lock", "a+b") as f:
         deadline = time.monotonic() + LOCK_TIMEOUT_S
-        while True:
-            try:
-                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    raise OSError(f"another process held the build lock for {LOCK_TIMEOUT_S:g} s") from None
-                time.sleep(0.05)
+        while not _try_lock(f.fileno()):
+            if time.monotonic() > deadline:
+                raise OSError(f"another process held the build lock for {LOCK_TIMEOUT_S:g} s")
+            time.sleep(0.05)
         try:
             yield
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _try_lock(fd: int) -> bool:
+    """Take the build lock on fd if no other process holds it; whether it was taken."""
+    import fcntl
+
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
 
 
 def _lock_held(folder: Path, name: str) -> bool:
@@ -158,9 +165,7 @@ def _lock_held(folder: Path, name: str) -> bool:
     except OSError:
         return False
     with f:
-        try:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        if not _try_lock(f.fileno()):
             return True
         fcntl.flock(f.fileno(), fcntl.LOCK_UN)
     return False

@@ -82,16 +82,14 @@ def warm_up(*, blas: bool = True, aot: bool = True, build: str = "background") -
         from sitl.numerics import aot as ahead
 
         fn = ahead.load(build=build)
-    if fn is None:
-        from sitl.numerics.jit import compiled
-        from sitl.numerics.tick_fns import vehicle_tick
+    # numba imports scipy.linalg.cython_blas when it first loads its registries (at the JIT's first
+    # call), and registers its linear algebra if that works
+    with contextlib.nullcontext() if blas or fn is not None else skipped_import("scipy.linalg"):
+        if fn is None:
+            from sitl.numerics.jit import compiled
+            from sitl.numerics.tick_fns import vehicle_tick
 
-        # numba imports scipy.linalg.cython_blas when it first loads its registries, and registers
-        # its linear algebra if that works
-        with contextlib.nullcontext() if blas else skipped_import("scipy.linalg"):
             fn = compiled(vehicle_tick)
-            _first_call(fn, ParamStore().as_dict())
-    else:
         _first_call(fn, ParamStore().as_dict())
     _state["tick"] = fn
 
