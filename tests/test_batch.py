@@ -97,10 +97,11 @@ SPEC = ('scenario = "paper-2"\ncontrollers = ["pid", "cdrc", "rdcdrc"]\npresets 
         'seeds = [1, 2]\n[vary]\nSIM_J_SCALE = [0.9, 1.3]\n')
 
 
-def _csv(runs: list[RunSpec], scenario: Scenario, batch: bool) -> str:
+def _csv(runs: list[RunSpec], scenario: Scenario, batch: bool, base: dict[str, float] | None = None,
+         varied: tuple[str, ...] = ("SIM_J_SCALE",)) -> str:
     buf = io.StringIO()
-    sink = RowSink(buf, ["SIM_J_SCALE"], runs)
-    outcome = run_local(runs, scenario, {}, 2, sink.add, batch=batch)
+    sink = RowSink(buf, list(varied), runs)
+    outcome = run_local(runs, scenario, base or {}, 2, sink.add, batch=batch)
     sink.close()
     assert outcome.done == len(runs)
     return buf.getvalue()
@@ -114,6 +115,28 @@ def test_campaign_batch_path_gives_the_scalar_runs_csv(name: str) -> None:
     a = _csv(runs, scenario, batch=True).splitlines()
     b = _csv(runs, scenario, batch=False).splitlines()
     assert a[0] == b[0] and len(a) == len(b) == len(runs) + 1
+    for la, lb in zip(a[1:], b[1:], strict=True):
+        for x, y in zip(la.split(","), lb.split(","), strict=True):
+            if x != y:
+                assert abs(float(x) - float(y)) <= 1e-6, (x, y)
+
+
+def test_a_rigs_imperfections_fly_in_the_batch_as_on_the_scalar_path() -> None:
+    """The rig preset's imperfections (tests/test_compiled_tick.py holds them to the bit on one
+    vehicle), with ESC delays of 0, 2 and 5 ticks in one batch (rows of three lengths): the batch
+    flies them and gives the scalar path's runs.csv."""
+    from test_compiled_tick import rig_preset
+
+    base = rig_preset()
+    spec = ('scenario = "paper-2"\ncontrollers = ["pid", "rdcdrc"]\nseeds = [1]\n'
+            '[vary]\nSIM_ESC_DELAY = [0, 2, 5]\n')
+    runs = expand_runs(parse_spec(spec, "<test>"))
+    scenario = _short("paper-2")
+    assert len(batch_rows(runs, scenario, base)) == len(runs)  # the batch does fly them
+    a = _csv(runs, scenario, True, base, ("SIM_ESC_DELAY",)).splitlines()
+    b = _csv(runs, scenario, False, base, ("SIM_ESC_DELAY",)).splitlines()
+    assert a[0] == b[0] and len(a) == len(b) == len(runs) + 1
+    assert len({line.split(",")[5] for line in a[1:]}) == len(runs)  # each delay flies its own max error
     for la, lb in zip(a[1:], b[1:], strict=True):
         for x, y in zip(la.split(","), lb.split(","), strict=True):
             if x != y:

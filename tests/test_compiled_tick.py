@@ -95,8 +95,32 @@ def test_rdcdrc_variable_gain_scale_is_modelled() -> None:
     assert py == cp and set(paths) == {"compiled"}
 
 
+def rig_preset() -> dict[str, float]:
+    """presets/rig.toml's values: a rig's imperfections with every one of them on."""
+    import tomllib
+
+    return {k: float(v) for k, v in tomllib.loads((REPO / "presets" / "rig.toml").read_text()).items()}
+
+
+@pytest.mark.parametrize("ctrl", [0, 1, 2])
+def test_a_rigs_imperfections_fly_compiled_to_the_bit_through_every_hand_over(ctrl: int) -> None:
+    """The rig preset (ESC delay and levels, slew limit and slower spin-down, gyro vibration, LSB
+    and low-pass, the complementary filter, a gyro bias): every record field of the hand-over
+    script equal to the bit, so the delay line, the rotors' angles and the filters' states are
+    handed over both ways (the failures in the script fly the Python tick between)."""
+    rig = rig_preset()
+    py, _ = fly(ctrl, False, events(ctrl), 3300, **rig)
+    cp, cp_paths = fly(ctrl, True, events(ctrl), 3300, **rig)
+    bad = [k for k, (a, b) in enumerate(zip(py, cp, strict=True)) if a != b]
+    assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
+    assert cp_paths[0] == "compiled" and cp_paths[1750] == "python" and cp_paths[1950] == "compiled"
+    assert cp_paths[-1] == "compiled"
+    plain, _ = fly(ctrl, True, events(ctrl), 300)
+    assert plain[200][3] != cp[200][3]  # the rig's gyro is not the plain one
+
+
 def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
-    for name, value in (("SIM_ATT_LAT", 2.0), ("SIM_PEND_LEN", 0.3), ("SIM_ESC_DELAY", 2.0)):
+    for name, value in (("SIM_ATT_LAT", 2.0), ("SIM_GYRO_LAT", 1.0), ("SIM_PEND_LEN", 0.3)):
         _, paths = fly(2, True, {}, 5, **{name: value})
         assert set(paths) == {"python"}, name
     assert compiled_tick.eligible(ParamStore().as_dict(), object(), False) == "a plug-in law"  # type: ignore[arg-type]

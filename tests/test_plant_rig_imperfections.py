@@ -284,13 +284,18 @@ def test_the_parameters_default_to_the_plant_without_them() -> None:
         assert AirframeConfig.from_params({name: value}).rig_imperfections, name
 
 
-def test_the_batch_path_refuses_a_rig_so_the_campaign_flies_it_on_the_scalar_path() -> None:
+def test_the_batch_path_takes_a_rig_and_still_refuses_sensor_latency() -> None:
+    """A rig's imperfections are in the compiled tick (tests/test_batch.py holds the batch's
+    runs.csv equal to the scalar path's); sensor latency is not."""
     from sitl.studies.batch.params import unsupported
 
     values = ParamStore().as_dict()
     assert unsupported(values) is None
     values["SIM_GYRO_LPF"] = 80.0
-    assert "rig" in (unsupported(values) or "")
+    values["SIM_ESC_DELAY"] = 3
+    assert unsupported(values) is None
+    values["SIM_GYRO_LAT"] = 1
+    assert "latency" in (unsupported(values) or "")
 
 
 def _log_messages(path: Path) -> list[tuple[str, int, bytes]]:

@@ -18,15 +18,28 @@ TICK_S = TICK_NS * 1e-9
  RB_AX, RB_AY, RB_AZ, RB_IX, RB_IY, RB_IZ, GM0, GM1, GM2, VISC0, VISC1, VISC2, COUL0, COUL1, COUL2,
  RIG_K, BIAS0, BIAS1, BIAS2, TD_R0, TD_H0, TD_HS, K1, K2, K3, DELTA, INV_DELTA,
  SMO_A1, SMO_A2, SMO_G1, SMO_G2, DRC_G, AP0, AP1, AP2, RP0, RP1, RP2, RI0, RI1, RI2,
- RD0, RD1, RD2, INT_LIM, PID_ALPHA, KA, N_CONST) = range(70)
+ RD0, RD1, RD2, INT_LIM, PID_ALPHA, KA,
+ # a rig's imperfections (docs/plant.md): the ESC's delay (ticks), levels and level step, the rig's
+ # lag (RIG_LAG 1: spin-up and spin-down factors, the slew limit's step), the gyro's LSB, the
+ # vibration's amplitude and phases (PSI0 + 3 rotor + axis), the gyro low-pass (LPF_ON 1, its
+ # coefficients) and the complementary filter (CF_ON 1, K dt, dt)
+ ESC_DELAY, ESC_STEPS, ESC_Q, RIG_LAG, LAG_UP, LAG_DN, SLEW_STEP, GYRO_QUANT, VIB_A,
+ LPF_ON, LPF_B0, LPF_B1, LPF_B2, LPF_A1, LPF_A2, CF_ON, CF_KDT, CF_DT, PSI0) = range(88)
+N_CONST = PSI0 + 12
 
 # Columns of the state row (S[column]): attitude quaternion, body rates, rotor speeds, the TD
 # (x1, x2, xi), the observer (sigma_hat, fv_hat), the DRC (f_c), PID's integrators and
 # filtered rates, the guard's last good values, the mixer's saturation flags, PID's primed
-# flag, ticks since the TD's last step, and the guard's count of rejected measurements.
+# flag, ticks since the TD's last step, and the guard's count of rejected measurements; then a
+# rig's: the rotors' angles (the vibration), the gyro low-pass (started, x[k-1], x[k-2], y[k-1],
+# y[k-2]), the complementary filter (started, its estimate), the raw gyro (what a STUCK fault
+# holds) and the ESC delay line's next slot. The delay line itself follows at N_STATE: 4 commands
+# per tick of P[ESC_DELAY], so a row is N_STATE + 4 P[ESC_DELAY] long (sitl.vehicle.rows.initial_state).
 (Q0, Q1, Q2, Q3, W0, W1, W2, ROT0, ROT1, ROT2, ROT3, X10, X11, X12, X20, X21, X22, XI0, XI1, XI2,
  SH0, SH1, SH2, FH0, FH1, FH2, FC0, FC1, FC2, PI0, PI1, PI2, PF0, PF1, PF2, GE0, GE1, GE2, GS0, GS1, GS2,
- SAT0, SAT1, SAT2, PRIMED, TD_TICKS, REJECTED, N_STATE) = range(48)
+ SAT0, SAT1, SAT2, PRIMED, TD_TICKS, REJECTED,
+ VIB0, VIB1, VIB2, VIB3, LPF_STARTED, LX10, LX11, LX12, LX20, LX21, LX22, LY10, LY11, LY12, LY20, LY21, LY22,
+ CF_STARTED, CFE0, CFE1, CFE2, GR0, GR1, GR2, ESC_IDX, N_STATE) = range(73)
 
 # Columns of one tick's record (OUT[column]): the true attitude and rates at the tick's start,
 # the measurements as the law saw them, the law's output (sitl.control.base.ControlOutput's

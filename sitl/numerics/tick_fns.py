@@ -2,11 +2,12 @@
 "The compiled tick").
 
 `vehicle_tick` is `sitl.vehicle.tick.Vehicle.tick`'s armed branch for a built-in law on the
-plant the compiled tick models, in the same order (docs/architecture.md, "The one tick"):
-truth -> sensors -> guard -> TD -> law -> mixer -> motors -> rig and disturbances -> RK4. It
-composes the functions of this package that the readable classes call too, so its floats are
-theirs. The scalar path calls it once a tick (`sitl.vehicle.compiled.CompiledTick`); the batch
-kernel calls it for every vehicle and tick of a chunk (`sitl.studies.batch.kernel.step_chunk`).
+plant the compiled tick models (a rig's imperfections included), in the same order
+(docs/architecture.md, "The one tick"): truth -> sensors -> guard -> TD -> law -> mixer ->
+ESC -> motors -> rig and disturbances -> RK4. It composes the functions of this package that
+the readable classes call too, so its floats are theirs. The scalar path calls it once a tick
+(`sitl.vehicle.compiled.CompiledTick`); the batch kernel calls it for every vehicle and tick
+of a chunk (`sitl.studies.batch.kernel.step_chunk`).
 """
 
 from __future__ import annotations
@@ -21,17 +22,28 @@ from sitl.numerics.layout import (
     AP0,
     BIAS0,
     CF0,
+    CF_DT,
+    CF_KDT,
+    CF_ON,
+    CF_STARTED,
+    CFE0,
     COUL0,
     CTRL_CDRC,
     CTRL_PID,
     DELTA,
     DRC_G,
     EFF0,
+    ESC_DELAY,
+    ESC_IDX,
+    ESC_Q,
+    ESC_STEPS,
     FC0,
     FH0,
     GE0,
     GM0,
+    GR0,
     GS0,
+    GYRO_QUANT,
     INT_LIM,
     INV_DELTA,
     JN0,
@@ -39,6 +51,19 @@ from sitl.numerics.layout import (
     K2,
     K3,
     KA,
+    LAG_DN,
+    LAG_UP,
+    LPF_A1,
+    LPF_A2,
+    LPF_B0,
+    LPF_B1,
+    LPF_B2,
+    LPF_ON,
+    LPF_STARTED,
+    LX10,
+    LX20,
+    LY10,
+    LY20,
     MIX_INV_KF,
     MIX_INV_KT,
     MIX_INV_LKF,
@@ -49,6 +74,7 @@ from sitl.numerics.layout import (
     MOT_KT,
     MOT_LKF,
     MOT_LO,
+    N_STATE,
     O_ETA,
     O_FC,
     O_FV,
@@ -70,6 +96,7 @@ from sitl.numerics.layout import (
     PI0,
     PID_ALPHA,
     PRIMED,
+    PSI0,
     Q0,
     RB_AX,
     RB_IX,
@@ -77,10 +104,12 @@ from sitl.numerics.layout import (
     REJECTED,
     RI0,
     RIG_K,
+    RIG_LAG,
     ROT0,
     RP0,
     SAT0,
     SH0,
+    SLEW_STEP,
     SMO_A1,
     SMO_A2,
     SMO_G1,
@@ -90,6 +119,8 @@ from sitl.numerics.layout import (
     TD_R0,
     TD_TICKS,
     THRUST,
+    VIB0,
+    VIB_A,
     VISC0,
     W0,
     X10,
@@ -98,6 +129,7 @@ from sitl.numerics.layout import (
 )
 from sitl.numerics.mixer_fns import mix
 from sitl.numerics.motor_fns import lag4, rotor_torque
+from sitl.numerics.rig_fns import complementary, esc_level, lowpass2, quantise, rig_lag, rotor_angle, vibration_axis
 from sitl.numerics.rigid_fns import rk4_rig_step
 from sitl.numerics.td_fns import td_advance, td_step
 
@@ -143,6 +175,40 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     m0 = ts0 + p[BIAS0] + noise[i, 3]
     m1 = ts1 + p[BIAS0 + 1] + noise[i, 4]
     m2 = ts2 + p[BIAS0 + 2] + noise[i, 5]
+    # --- a rig's gyro and estimator (Sensors._measure_hard): vibration, the LSB, then the
+    # complementary filter on the raw gyro and the low-pass the law reads it through ---
+    va = p[VIB_A]
+    if va > 0.0:
+        f1, f2, f3, f4 = s[VIB0], s[VIB0 + 1], s[VIB0 + 2], s[VIB0 + 3]
+        m0 = m0 + vibration_axis(f1, f2, f3, f4, p[PSI0], p[PSI0 + 3], p[PSI0 + 6], p[PSI0 + 9], va)
+        m1 = m1 + vibration_axis(f1, f2, f3, f4, p[PSI0 + 1], p[PSI0 + 4], p[PSI0 + 7], p[PSI0 + 10], va)
+        m2 = m2 + vibration_axis(f1, f2, f3, f4, p[PSI0 + 2], p[PSI0 + 5], p[PSI0 + 8], p[PSI0 + 11], va)
+    lsb = p[GYRO_QUANT]
+    if lsb > 0.0:
+        m0, m1, m2 = quantise(m0, lsb), quantise(m1, lsb), quantise(m2, lsb)
+    s[GR0], s[GR0 + 1], s[GR0 + 2] = m0, m1, m2
+    if p[CF_ON] != 0.0:
+        if s[CF_STARTED] != 0.0:
+            e0, e1, e2 = complementary(s[CFE0], s[CFE0 + 1], s[CFE0 + 2], e0, e1, e2, m0, m1, m2, p[CF_DT],
+                                       p[CF_KDT])
+        s[CF_STARTED] = 1.0
+        s[CFE0], s[CFE0 + 1], s[CFE0 + 2] = e0, e1, e2
+    if p[LPF_ON] != 0.0:
+        if s[LPF_STARTED] == 0.0:
+            s[LX10], s[LX10 + 1], s[LX10 + 2] = m0, m1, m2
+            s[LX20], s[LX20 + 1], s[LX20 + 2] = m0, m1, m2
+            s[LY10], s[LY10 + 1], s[LY10 + 2] = m0, m1, m2
+            s[LY20], s[LY20 + 1], s[LY20 + 2] = m0, m1, m2
+            s[LPF_STARTED] = 1.0
+        b0, b1, b2, a1, a2 = p[LPF_B0], p[LPF_B1], p[LPF_B2], p[LPF_A1], p[LPF_A2]
+        y0 = lowpass2(m0, s[LX10], s[LX20], s[LY10], s[LY20], b0, b1, b2, a1, a2)
+        y1 = lowpass2(m1, s[LX10 + 1], s[LX20 + 1], s[LY10 + 1], s[LY20 + 1], b0, b1, b2, a1, a2)
+        y2 = lowpass2(m2, s[LX10 + 2], s[LX20 + 2], s[LY10 + 2], s[LY20 + 2], b0, b1, b2, a1, a2)
+        s[LX20], s[LX20 + 1], s[LX20 + 2] = s[LX10], s[LX10 + 1], s[LX10 + 2]
+        s[LX10], s[LX10 + 1], s[LX10 + 2] = m0, m1, m2
+        s[LY20], s[LY20 + 1], s[LY20 + 2] = s[LY10], s[LY10 + 1], s[LY10 + 2]
+        s[LY10], s[LY10 + 1], s[LY10 + 2] = y0, y1, y2
+        m0, m1, m2 = y0, y1, y2
     # --- MeasurementGuard.filter ---
     total = e0 + e1 + e2 + m0 + m1 + m2
     if not total - total == 0.0:
@@ -205,9 +271,35 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     (oc1, oc2, oc3, oc4), (sat0, sat1, sat2) = mix(
         p[JN0] * u0, p[JN0 + 1] * u1, p[JN0 + 2] * u2, p[THRUST], p[MIX_INV_KF], p[MIX_INV_LKF], p[MIX_INV_KT],
         p[MIX_SMIN], p[MIX_SMAX])
+    # --- a rig's ESC (Airframe.step): the delay line, then the command levels ---
+    lo, hi = p[MOT_LO], p[MOT_HI]
+    delay = int(p[ESC_DELAY])
+    if delay > 0:
+        k = int(s[ESC_IDX])
+        j = N_STATE + 4 * k
+        d1, d2, d3, d4 = s[j], s[j + 1], s[j + 2], s[j + 3]
+        s[j], s[j + 1], s[j + 2], s[j + 3] = oc1, oc2, oc3, oc4
+        s[ESC_IDX] = float((k + 1) % delay)
+        oc1, oc2, oc3, oc4 = d1, d2, d3, d4
+    if p[ESC_STEPS] > 0.0:
+        q = p[ESC_Q]
+        oc1, oc2, oc3, oc4 = esc_level(oc1, lo, hi, q), esc_level(oc2, lo, hi, q), esc_level(oc3, lo, hi, q), \
+            esc_level(oc4, lo, hi, q)
     # --- Motors.step, Motors.torque_Nm (the general formulas; factors 1 give the plain ones) ---
-    w1, w2, w3, w4 = lag4(s[ROT0], s[ROT0 + 1], s[ROT0 + 2], s[ROT0 + 3], oc1, oc2, oc3, oc4, p[MOT_LO], p[MOT_HI],
-                          p[EFF0], p[EFF0 + 1], p[EFF0 + 2], p[EFF0 + 3], p[MOT_ALPHA], p[MOT_ALPHA])
+    if p[RIG_LAG] != 0.0:  # the rig's lag: spin-up and spin-down constants, the slew limit
+        up, dn, ms = p[LAG_UP], p[LAG_DN], p[SLEW_STEP]
+        w1 = rig_lag(s[ROT0], (lo if oc1 < lo else hi if oc1 > hi else oc1) * p[EFF0], up, dn, ms)
+        w2 = rig_lag(s[ROT0 + 1], (lo if oc2 < lo else hi if oc2 > hi else oc2) * p[EFF0 + 1], up, dn, ms)
+        w3 = rig_lag(s[ROT0 + 2], (lo if oc3 < lo else hi if oc3 > hi else oc3) * p[EFF0 + 2], up, dn, ms)
+        w4 = rig_lag(s[ROT0 + 3], (lo if oc4 < lo else hi if oc4 > hi else oc4) * p[EFF0 + 3], up, dn, ms)
+    else:
+        w1, w2, w3, w4 = lag4(s[ROT0], s[ROT0 + 1], s[ROT0 + 2], s[ROT0 + 3], oc1, oc2, oc3, oc4, lo, hi,
+                              p[EFF0], p[EFF0 + 1], p[EFF0 + 2], p[EFF0 + 3], p[MOT_ALPHA], p[MOT_ALPHA])
+    if va > 0.0:  # the rotors turn the vibration's angles (RotorVibration.advance)
+        s[VIB0] = rotor_angle(s[VIB0], w1, dt)
+        s[VIB0 + 1] = rotor_angle(s[VIB0 + 1], w2, dt)
+        s[VIB0 + 2] = rotor_angle(s[VIB0 + 2], w3, dt)
+        s[VIB0 + 3] = rotor_angle(s[VIB0 + 3], w4, dt)
     rx, ry, rz = rotor_torque(w1, w2, w3, w4, p[MOT_LKF], p[MOT_KT], p[CF0], p[CF0 + 1], p[CF0 + 2], p[CF0 + 3],
                               1.0, 1.0, 1.0, 1.0)
     # --- RigidBody.step (RK4) under the rig's stage torque ---

@@ -131,6 +131,11 @@ class Airframe:
         if self._esc_delay is not None:
             self._esc_delay.reset()
 
+    @property
+    def esc_delay(self) -> CommandDelay | None:
+        """The ESC's command delay line (a rig's imperfection), or None."""
+        return self._esc_delay
+
     def set_state(self, q: Quat, omega: Vec3, normalise: bool = True) -> None:
         """Put the body at attitude q (w, x, y, z; normalised unless normalise is False) with body
         rates omega (rad/s)."""

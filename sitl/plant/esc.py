@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from sitl.numerics.rig_fns import esc_level, rig_lag
 from sitl.plant.config import AirframeConfig, Rotor4
 
 __all__ = ["CommandDelay", "RotorLag", "quantise_command"]
@@ -44,6 +45,17 @@ class CommandDelay:
         buf.append(omega_cmd_rad_s)
         return buf.popleft()
 
+    def contents(self) -> list[Rotor4]:
+        """The commands in the line, the oldest (the next one out) first."""
+        return list(self._buf)
+
+    def load(self, commands: list[Rotor4]) -> None:
+        """Replace the line's commands (oldest first; exactly `ticks` of them)."""
+        if len(commands) != self.ticks:
+            raise ValueError(f"a delay of {self.ticks} ticks holds {self.ticks} commands, not {len(commands)}")
+        self._buf.clear()
+        self._buf.extend(commands)
+
 
 def quantise_command(omega_cmd_rad_s: Rotor4, lo_rad_s: float, hi_rad_s: float, steps: int) -> Rotor4:
     """Each command clipped to [lo, hi] and rounded to one of `steps` + 1 levels (rad/s).
@@ -51,11 +63,9 @@ def quantise_command(omega_cmd_rad_s: Rotor4, lo_rad_s: float, hi_rad_s: float, 
     w_q = lo + round((w - lo) / q) q with q = (hi - lo) / steps (a DShot ESC has 2000 steps).
     """
     q = (hi_rad_s - lo_rad_s) / steps
-    out = []
-    for c in omega_cmd_rad_s:
-        c = lo_rad_s if c < lo_rad_s else hi_rad_s if c > hi_rad_s else c
-        out.append(lo_rad_s + round((c - lo_rad_s) / q) * q)
-    return (out[0], out[1], out[2], out[3])
+    c1, c2, c3, c4 = omega_cmd_rad_s
+    return (esc_level(c1, lo_rad_s, hi_rad_s, q), esc_level(c2, lo_rad_s, hi_rad_s, q),
+            esc_level(c3, lo_rad_s, hi_rad_s, q), esc_level(c4, lo_rad_s, hi_rad_s, q))
 
 
 def lag_alpha(tau_s: float, dt_s: float) -> float:
@@ -101,10 +111,7 @@ class RotorLag:
         up = self._a_up
         dn = self._a_dn
         m = self._max_step
-        out = []
-        for w, c in zip(omega_rad_s, target_rad_s, strict=True):
-            d = c - w
-            s = d * (up if d > 0.0 else dn)
-            s = -m if s < -m else m if s > m else s
-            out.append(w + s)
-        return (out[0], out[1], out[2], out[3])
+        w1, w2, w3, w4 = omega_rad_s
+        c1, c2, c3, c4 = target_rad_s
+        return (rig_lag(w1, c1, up, dn, m), rig_lag(w2, c2, up, dn, m), rig_lag(w3, c3, up, dn, m),
+                rig_lag(w4, c4, up, dn, m))

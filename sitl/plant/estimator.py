@@ -9,22 +9,10 @@ Pure arithmetic on plain floats, SI units, no clock.
 
 from __future__ import annotations
 
-import math
-
+from sitl.numerics import rig_fns
 from sitl.numerics.vectors import Vec3
 
 __all__ = ["ComplementaryFilter", "euler_rates"]
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    if a > _PI:
-        return a - _TWO_PI
-    if a <= -_PI:
-        return a + _TWO_PI
-    return a
 
 
 def euler_rates(eta: Vec3, sigma: Vec3) -> Vec3:
@@ -33,12 +21,7 @@ def euler_rates(eta: Vec3, sigma: Vec3) -> Vec3:
     phi' = p + (q sin(phi) + r cos(phi)) tan(theta), theta' = q cos(phi) - r sin(phi),
     psi' = (q sin(phi) + r cos(phi)) / cos(theta).
     """
-    sp = math.sin(eta[0])
-    cp = math.cos(eta[0])
-    ct = math.cos(eta[1])
-    p, q, r = sigma
-    m = q * sp + r * cp
-    return (p + m * math.tan(eta[1]), q * cp - r * sp, m / ct)
+    return rig_fns.euler_rates(eta[0], eta[1], sigma[0], sigma[1], sigma[2])
 
 
 class ComplementaryFilter:
@@ -68,10 +51,17 @@ class ComplementaryFilter:
         if e is None:
             self._eta = eta_ref
             return eta_ref
-        dt = self.dt_s
-        k = self._kdt
-        d = euler_rates(e, sigma)
-        p0, p1, p2 = e[0] + dt * d[0], e[1] + dt * d[1], _wrap(e[2] + dt * d[2])
-        out = (p0 + k * (eta_ref[0] - p0), p1 + k * (eta_ref[1] - p1), _wrap(p2 + k * _wrap(eta_ref[2] - p2)))
+        out = rig_fns.complementary(e[0], e[1], e[2], eta_ref[0], eta_ref[1], eta_ref[2], sigma[0], sigma[1],
+                                    sigma[2], self.dt_s, self._kdt)
         self._eta = out
         return out
+
+    @property
+    def estimate(self) -> Vec3 | None:
+        """The last estimate (rad), None before the first update."""
+        return self._eta
+
+    def set_estimate(self, eta: Vec3 | None) -> None:
+        """Continue from this estimate (None: start again from the next reference; the
+        compiled tick's hand-over)."""
+        self._eta = None if eta is None else (float(eta[0]), float(eta[1]), float(eta[2]))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from sitl.numerics.rig_fns import lowpass2, quantise, rotor_angle, vibration_axis
 from sitl.numerics.vectors import Vec3
 from sitl.plant.config import Rotor4
 
@@ -18,7 +19,7 @@ _TWO_PI = 2.0 * math.pi
 
 def quantise3(x: Vec3, step: float) -> Vec3:
     """Each component rounded to the nearest multiple of step (an ADC's least significant bit)."""
-    return (round(x[0] / step) * step, round(x[1] / step) * step, round(x[2] / step) * step)
+    return (quantise(x[0], step), quantise(x[1], step), quantise(x[2], step))
 
 
 def butterworth2_coefficients(cutoff_hz: float, sample_hz: float) -> tuple[float, float, float, float, float]:
@@ -64,13 +65,22 @@ class GyroLowPass:
         b0, b1, b2, a1, a2 = self._b0, self._b1, self._b2, self._a1, self._a2
         x1, x2, y1, y2 = self._x1, self._x2, self._y1, self._y2
         y = (
-            b0 * x[0] + b1 * x1[0] + b2 * x2[0] - a1 * y1[0] - a2 * y2[0],
-            b0 * x[1] + b1 * x1[1] + b2 * x2[1] - a1 * y1[1] - a2 * y2[1],
-            b0 * x[2] + b1 * x1[2] + b2 * x2[2] - a1 * y1[2] - a2 * y2[2],
+            lowpass2(x[0], x1[0], x2[0], y1[0], y2[0], b0, b1, b2, a1, a2),
+            lowpass2(x[1], x1[1], x2[1], y1[1], y2[1], b0, b1, b2, a1, a2),
+            lowpass2(x[2], x1[2], x2[2], y1[2], y2[2], b0, b1, b2, a1, a2),
         )
         self._x2, self._x1 = x1, x
         self._y2, self._y1 = y1, y
         return y
+
+    def state(self) -> tuple[bool, Vec3, Vec3, Vec3, Vec3]:
+        """(started, x[k-1], x[k-2], y[k-1], y[k-2]): what the compiled tick takes over."""
+        return self._started, self._x1, self._x2, self._y1, self._y2
+
+    def set_state(self, started: bool, x1: Vec3, x2: Vec3, y1: Vec3, y2: Vec3) -> None:
+        """Continue from a state given by state() (the compiled tick's hand-over)."""
+        self._started = bool(started)
+        self._x1, self._x2, self._y1, self._y2 = x1, x2, y1, y2
 
 
 #: the golden ratio's fractional part: the fixed phases' spacing (irregular, so no two coincide)
@@ -102,21 +112,32 @@ class RotorVibration:
         self._phi = [0.0, 0.0, 0.0, 0.0]
         self._psi = vibration_phases()
 
+    @property
+    def angles_rad(self) -> Rotor4:
+        """The rotors' angles now (rad, in [0, 2 pi))."""
+        p = self._phi
+        return (p[0], p[1], p[2], p[3])
+
+    def set_angles(self, angles_rad: Rotor4) -> None:
+        """Set the rotors' angles (rad; the compiled tick's hand-over)."""
+        self._phi = [float(a) for a in angles_rad]
+
+    @property
+    def phases_rad(self) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+        """The fixed phases psi[rotor][axis] (rad), vibration_phases()."""
+        return self._psi
+
     def advance(self, omega_rotor_rad_s: Rotor4, dt_s: float) -> None:
         """Turn each rotor by its speed times dt_s (angles kept in [0, 2 pi))."""
         phi = self._phi
         for i in range(4):
-            phi[i] = math.fmod(phi[i] + omega_rotor_rad_s[i] * dt_s, _TWO_PI)
+            phi[i] = rotor_angle(phi[i], omega_rotor_rad_s[i], dt_s)
 
     def gyro_rad_s(self) -> Vec3:
         """The vibration the gyro reads now, rad/s per body axis."""
         a = self.amplitude_rad_s
-        sin = math.sin
-        out = [0.0, 0.0, 0.0]
-        for i in range(4):
-            p = self._phi[i]
-            s = self._psi[i]
-            out[0] += sin(p + s[0])
-            out[1] += sin(p + s[1])
-            out[2] += sin(p + s[2])
-        return (a * out[0], a * out[1], a * out[2])
+        p1, p2, p3, p4 = self._phi
+        s1, s2, s3, s4 = self._psi
+        return (vibration_axis(p1, p2, p3, p4, s1[0], s2[0], s3[0], s4[0], a),
+                vibration_axis(p1, p2, p3, p4, s1[1], s2[1], s3[1], s4[1], a),
+                vibration_axis(p1, p2, p3, p4, s1[2], s2[2], s3[2], s4[2], a))

@@ -132,6 +132,16 @@ class Sensors:
         self._i = 0
 
     @property
+    def lowpass(self) -> GyroLowPass | None:
+        """The gyro's low-pass filter (a rig's imperfection), or None."""
+        return self._lpf
+
+    @property
+    def estimator(self) -> ComplementaryFilter | None:
+        """The complementary-filter attitude estimate (a rig's imperfection), or None."""
+        return self._cf
+
+    @property
     def gyro_fault(self) -> GyroFault:
         return self._gyro_fault
 

@@ -205,6 +205,25 @@ class CompiledTick:
         s[col.GS0:col.GS0 + 3] = sigma
         s[col.REJECTED] = guard.rejected_count
         s[col.SAT0:col.SAT0 + 3] = [1.0 if x else 0.0 for x in saturated]
+        sensors = airframe.sensors
+        s[col.GR0:col.GR0 + 3] = sensors.last_sigma
+        # a rig's states (sitl.plant.imu, sitl.plant.estimator, sitl.plant.esc)
+        if sensors.vibration is not None:
+            s[col.VIB0:col.VIB0 + 4] = sensors.vibration.angles_rad
+        if sensors.lowpass is not None:
+            started, x1, x2, y1, y2 = sensors.lowpass.state()
+            s[col.LPF_STARTED] = 1.0 if started else 0.0
+            s[col.LX10:col.LX10 + 3], s[col.LX20:col.LX20 + 3] = x1, x2
+            s[col.LY10:col.LY10 + 3], s[col.LY20:col.LY20 + 3] = y1, y2
+        if sensors.estimator is not None:
+            est = sensors.estimator.estimate
+            s[col.CF_STARTED] = 0.0 if est is None else 1.0
+            if est is not None:
+                s[col.CFE0:col.CFE0 + 3] = est
+        if airframe.esc_delay is not None:
+            line = airframe.esc_delay.contents()
+            s[col.N_STATE:col.N_STATE + 4 * len(line)] = [c for cmd in line for c in cmd]
+            s[col.ESC_IDX] = 0.0
 
     def to_objects(self, controller: AttitudeController, airframe: Airframe, guard: MeasurementGuard) -> None:
         """Give the state back to the readable objects (the saturation flags: `saturated`)."""
@@ -215,7 +234,20 @@ class CompiledTick:
 
         airframe.set_state((v[col.Q0], v[col.Q0 + 1], v[col.Q0 + 2], v[col.Q0 + 3]), vec(col.W0), normalise=False)
         airframe.set_rotor_speeds((v[col.ROT0], v[col.ROT0 + 1], v[col.ROT0 + 2], v[col.ROT0 + 3]))
-        airframe.sensors.last_sigma = vec(col.GS0)
+        sensors = airframe.sensors
+        sensors.last_sigma = vec(col.GR0)
+        if sensors.vibration is not None:
+            sensors.vibration.set_angles((v[col.VIB0], v[col.VIB0 + 1], v[col.VIB0 + 2], v[col.VIB0 + 3]))
+        if sensors.lowpass is not None:
+            sensors.lowpass.set_state(v[col.LPF_STARTED] != 0.0, vec(col.LX10), vec(col.LX20), vec(col.LY10),
+                                      vec(col.LY20))
+        if sensors.estimator is not None:
+            sensors.estimator.set_estimate(vec(col.CFE0) if v[col.CF_STARTED] != 0.0 else None)
+        delay = airframe.esc_delay
+        if delay is not None:
+            k = int(v[col.ESC_IDX])
+            slots = [(v[j], v[j + 1], v[j + 2], v[j + 3]) for j in range(col.N_STATE, col.N_STATE + 4 * delay.ticks, 4)]
+            delay.load(slots[k:] + slots[:k])
         controller.td.set_state(vec(col.X10), vec(col.X20), vec(col.XI0), int(v[col.TD_TICKS]))  # type: ignore[attr-defined]
         if isinstance(controller, PidController):
             controller.set_state(vec(col.PI0), vec(col.PF0), v[col.PRIMED] != 0.0)

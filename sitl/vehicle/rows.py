@@ -20,6 +20,9 @@ from sitl.control.pid import PidGains, lowpass_alpha
 from sitl.control.rdcdrc import RdcdrcGains
 from sitl.numerics import layout as col
 from sitl.plant.config import AirframeConfig
+from sitl.plant.esc import RotorLag, lag_alpha
+from sitl.plant.imu import butterworth2_coefficients, vibration_phases
+from sitl.plant.sensors import SAMPLE_S
 
 _CTRL_CODES = {"pid": col.CTRL_PID, "cdrc": col.CTRL_CDRC, "rdcdrc": col.CTRL_RDCDRC}
 
@@ -40,8 +43,8 @@ class VehicleConstants:
 def tick_unsupported(values: Mapping[str, float]) -> str | None:
     """Why the compiled tick cannot fly a vehicle with these parameter values, or None if it can.
 
-    Not modelled: plug-in laws, sensor latency (SIM_ATT_LAT, SIM_GYRO_LAT), swinging loads
-    (SIM_PEND_LEN > 0) and a rig's imperfections (docs/plant.md). Injected failures are the
+    Not modelled: plug-in laws, sensor latency (SIM_ATT_LAT, SIM_GYRO_LAT) and swinging loads
+    (SIM_PEND_LEN > 0) (docs/plant.md). A rig's imperfections are. Injected failures are the
     vehicle's to check (sitl.vehicle.compiled).
     """
     name = controller_name(int(values["CTRL_TYPE"]))
@@ -51,17 +54,21 @@ def tick_unsupported(values: Mapping[str, float]) -> str | None:
         return "sensor latency (SIM_ATT_LAT, SIM_GYRO_LAT)"
     if values["SIM_PEND_LEN"] > 0.0:
         return "swinging loads (SIM_PEND_LEN > 0)"
-    if AirframeConfig.from_params(values).rig_imperfections:
-        return ("a rig's imperfections (SIM_ESC_DELAY/STEPS, SIM_MOTOR_SLEW/TAU_DN, SIM_GYRO_QUANT/LPF,"
-                " SIM_VIB_GYRO, SIM_CF_GAIN)")
     return None
 
 
-def initial_state(p: np.ndarray) -> np.ndarray:
-    """The state row of a vehicle just armed: level, at rest, rotors at idle, every law state zero."""
-    s = np.zeros(col.N_STATE)
+def state_width(p: np.ndarray) -> int:
+    """The length of the state row of a vehicle of constants p: N_STATE, then its ESC delay line."""
+    return col.N_STATE + 4 * int(p[col.ESC_DELAY])
+
+
+def initial_state(p: np.ndarray, width: int | None = None) -> np.ndarray:
+    """The state row of a vehicle just armed: level, at rest, rotors at idle, every law state zero,
+    the ESC delay line full of idle commands (width: a longer row, for a batch of mixed delays)."""
+    s = np.zeros(state_width(p) if width is None else max(width, state_width(p)))
     s[col.Q0] = 1.0
     s[col.ROT0:col.ROT0 + 4] = p[col.MOT_LO]
+    s[col.N_STATE:state_width(p)] = p[col.MOT_LO]
     return s
 
 
@@ -104,6 +111,7 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
     p[col.COUL0:col.COUL2 + 1] = cfg.coulomb_Nm
     p[col.RIG_K] = 1.0 / cfg.coulomb_smoothing_rad_s
     p[col.BIAS0:col.BIAS2 + 1] = [float(b) for b in cfg.gyro_bias_rad_s]
+    _rig_imperfections(p, cfg, dt)
     # The law
     gains: PidGains | CdrcGains | RdcdrcGains
     if ctrl == col.CTRL_PID:
@@ -130,6 +138,32 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
     g = cfg.gyro_noise_rad_s
     return VehicleConstants(p, ctrl, max(1, round(values["TD_H"] / dt)), np.array([a, a, a, g, g, g]), cfg,
                             int(values["SIM_SEED"]))
+
+
+def _rig_imperfections(p: np.ndarray, cfg: AirframeConfig, dt: float) -> None:
+    """A rig's constants (docs/plant.md), as sitl.plant.esc, sitl.plant.imu and
+    sitl.plant.estimator compute them; all zero (off) at the defaults."""
+    p[col.ESC_DELAY] = cfg.esc_delay_ticks
+    p[col.ESC_STEPS] = cfg.esc_steps
+    if cfg.esc_steps > 0:
+        p[col.ESC_Q] = (cfg.omega_max_rad_s - cfg.omega_min_rad_s) / cfg.esc_steps
+    lag = RotorLag.from_config(cfg)
+    if lag is not None:
+        p[col.RIG_LAG] = 1.0
+        p[col.LAG_UP] = lag_alpha(lag.tau_up_s, dt)
+        p[col.LAG_DN] = lag_alpha(lag.tau_dn_s, dt)
+        p[col.SLEW_STEP] = lag.slew_rad_s2 * dt if lag.slew_rad_s2 > 0.0 else math.inf
+    p[col.GYRO_QUANT] = cfg.gyro_quant_rad_s
+    p[col.VIB_A] = cfg.vib_gyro_rad_s
+    for i, phases in enumerate(vibration_phases()):
+        p[col.PSI0 + 3 * i:col.PSI0 + 3 * i + 3] = phases
+    if cfg.gyro_lpf_hz > 0.0:
+        p[col.LPF_ON] = 1.0
+        p[col.LPF_B0:col.LPF_A2 + 1] = butterworth2_coefficients(cfg.gyro_lpf_hz, 1.0 / SAMPLE_S)
+    if cfg.cf_gain_per_s > 0.0:
+        p[col.CF_ON] = 1.0
+        p[col.CF_KDT] = cfg.cf_gain_per_s * SAMPLE_S
+        p[col.CF_DT] = SAMPLE_S
 
 
 def _observer(p: np.ndarray, zeta: float, d: float, dt: float) -> None:

@@ -21,7 +21,7 @@ from sitl.numerics.layout import Q0
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.disturbances import HangingLoad
 from sitl.studies.batch.kernel import REC_WIDTH, step_chunk
-from sitl.vehicle.rows import VehicleConstants, initial_state, stack
+from sitl.vehicle.rows import VehicleConstants, initial_state, stack, state_width
 from sitl.vehicle.tick import TICK_NS, TICK_S
 
 #: Ticks per chunk: the noise of a chunk is drawn before it (N x CHUNK_TICKS x 6 floats).
@@ -63,7 +63,8 @@ class BatchStepper:
         self.constants = list(constants)
         self.P, self.ctrl, self.td_every = stack(self.constants)
         #: the state rows: level, at rest, rotors at idle
-        self.S: np.ndarray = np.stack([initial_state(row) for row in self.P])
+        width = max(state_width(row) for row in self.P)  # the longest ESC delay line of the batch
+        self.S: np.ndarray = np.stack([initial_state(row, width) for row in self.P])
         self._rngs = [np.random.default_rng([c.seed, 0]) for c in self.constants]
         self._scale = np.stack([c.noise_scale for c in self.constants])
         per = [list(x) for x in loads] if loads is not None else [[] for _ in range(n)]
