@@ -395,8 +395,11 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         stalled.subscribe_all()
         healthy = FoxgloveClient(bridge.url)
         # its reader thread takes the advertise ops after the constructor returns: wait for them
-        healthy.wait_topics({"/mavlink/rx/ATTITUDE", "/mavlink/rx/DEBUG_VECT"})
-        healthy.subscribe_all()
+        attitude = healthy.wait_topics({"/mavlink/rx/ATTITUDE", "/mavlink/rx/DEBUG_VECT"})["/mavlink/rx/ATTITUDE"]
+        # the healthy client takes ATTITUDE only: subscribed to everything, its own reader (a thread of
+        # this process, beside the session's) fell more than the SDK's 64 messages behind on a loaded
+        # machine, and the SDK dropped for it too (seen once in a full suite run)
+        healthy.subscribe([int(attitude["id"])])
         assert wait_until(lambda: len(healthy.messages_on("/mavlink/rx/ATTITUDE")) > 3, 10.0)
         subscribed_ns = healthy.messages_on("/mavlink/rx/ATTITUDE")[0].log_time_ns
         session.start_recording(rec)
@@ -417,7 +420,10 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         setpoints = sum(1 for _ in iter_messages(rec, "/mavlink/tx/SET_ATTITUDE_TARGET"))
         assert setpoints >= 12_000  # every 5 ms of the 60 s flight
         assert bridge.dropped == 0 and peak_queue[0] < 2_000
-        live = len(healthy.messages)
+        # what the stalled client subscribed to and would have been sent: at least the recording's
+        # messages on those topics since the subscription (the recording started after it)
+        live = sum(1 for topic in {ch["topic"] for ch in stalled.channels.values()}
+                   for _, lt, _, _ in iter_messages(rec, topic) if lt >= subscribed_ns)
         stalled.start_reading()
         counts = [-1]
 
