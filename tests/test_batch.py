@@ -78,7 +78,7 @@ def test_loads_sum_in_order_and_end() -> None:
 def test_what_falls_back() -> None:
     ok = ParamStore().as_dict()
     assert unsupported(ok) is None
-    for name, value in (("SIM_ATT_LAT", 1.0), ("SIM_PEND_LEN", 0.3), ("LINK_LOSS_PCT", 10.0)):
+    for name, value in (("SIM_PEND_LEN", 0.3), ("LINK_LOSS_PCT", 10.0)):
         assert unsupported({**ok, name: value}) is not None
     assert isinstance(scenario_tape(load_scenario("paper-3"), 0.291), str)  # a gust
     tape = scenario_tape(load_scenario("paper-2"), 0.291)
@@ -122,12 +122,12 @@ def test_campaign_batch_path_gives_the_scalar_runs_csv(name: str) -> None:
 
 
 def test_a_rigs_imperfections_fly_in_the_batch_as_on_the_scalar_path() -> None:
-    """The rig preset's imperfections (tests/test_compiled_tick.py holds them to the bit on one
-    vehicle), with ESC delays of 0, 2 and 5 ticks in one batch (rows of three lengths): the batch
-    flies them and gives the scalar path's runs.csv."""
-    from test_compiled_tick import rig_preset
+    """The rig preset's imperfections and the hard plant's sensor latency (tests/test_compiled_tick.py
+    holds them to the bit on one vehicle), with ESC delays of 0, 2 and 5 ticks in one batch (rows of
+    three lengths): the batch flies them and gives the scalar path's runs.csv."""
+    from test_compiled_tick import preset_values
 
-    base = rig_preset()
+    base = {**preset_values("rig"), "SIM_ATT_LAT": 2.0, "SIM_GYRO_LAT": 1.0}
     spec = ('scenario = "paper-2"\ncontrollers = ["pid", "rdcdrc"]\nseeds = [1]\n'
             '[vary]\nSIM_ESC_DELAY = [0, 2, 5]\n')
     runs = expand_runs(parse_spec(spec, "<test>"))
@@ -146,7 +146,7 @@ def test_a_rigs_imperfections_fly_in_the_batch_as_on_the_scalar_path() -> None:
 def test_unsupported_runs_fly_on_the_scalar_path() -> None:
     runs = expand_runs(parse_spec('scenario = "paper-2"\ncontrollers = ["pid"]\nseeds = [1]\n', "<t>"))
     scenario = _short("paper-2")
-    base = {"SIM_GYRO_LAT": 2.0}
+    base = {"SIM_PEND_LEN": 0.3}
     assert batch_rows(runs, scenario, base) == {}
     assert [r.cells() for r in run_chunk(runs, scenario, base)] == \
         [run_one(r, scenario, base).cells() for r in runs]

@@ -95,32 +95,44 @@ def test_rdcdrc_variable_gain_scale_is_modelled() -> None:
     assert py == cp and set(paths) == {"compiled"}
 
 
-def rig_preset() -> dict[str, float]:
-    """presets/rig.toml's values: a rig's imperfections with every one of them on."""
+def preset_values(name: str) -> dict[str, float]:
+    """presets/<name>.toml's values (rig: a rig's imperfections, every one on; hard-plant: latency,
+    bias, rotor factors, swinging loads)."""
     import tomllib
 
-    return {k: float(v) for k, v in tomllib.loads((REPO / "presets" / "rig.toml").read_text()).items()}
+    return {k: float(v) for k, v in tomllib.loads((REPO / "presets" / f"{name}.toml").read_text()).items()}
 
 
+#: the plants of the presets the compiled tick models: the rig, and the hard plant without its
+#: swinging loads (sensor latency, gyro bias, rotor thrust factors and efficiencies)
+PLANTS = {
+    "rig": lambda: preset_values("rig"),
+    "hard-without-swing": lambda: {k: v for k, v in preset_values("hard-plant").items()
+                                   if not k.startswith("SIM_PEND")},
+}
+
+
+@pytest.mark.parametrize("plant", sorted(PLANTS))
 @pytest.mark.parametrize("ctrl", [0, 1, 2])
-def test_a_rigs_imperfections_fly_compiled_to_the_bit_through_every_hand_over(ctrl: int) -> None:
+def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over(ctrl: int, plant: str) -> None:
     """The rig preset (ESC delay and levels, slew limit and slower spin-down, gyro vibration, LSB
-    and low-pass, the complementary filter, a gyro bias): every record field of the hand-over
-    script equal to the bit, so the delay line, the rotors' angles and the filters' states are
-    handed over both ways (the failures in the script fly the Python tick between)."""
-    rig = rig_preset()
-    py, _ = fly(ctrl, False, events(ctrl), 3300, **rig)
-    cp, cp_paths = fly(ctrl, True, events(ctrl), 3300, **rig)
+    and low-pass, the complementary filter, a gyro bias) and the hard plant's latency, bias and
+    rotor factors: every record field of the hand-over script equal to the bit, so the delay
+    lines, the rotors' angles and the filters' states are handed over both ways (the failures in
+    the script fly the Python tick between)."""
+    values = PLANTS[plant]()
+    py, _ = fly(ctrl, False, events(ctrl), 3300, **values)
+    cp, cp_paths = fly(ctrl, True, events(ctrl), 3300, **values)
     bad = [k for k, (a, b) in enumerate(zip(py, cp, strict=True)) if a != b]
     assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
     assert cp_paths[0] == "compiled" and cp_paths[1750] == "python" and cp_paths[1950] == "compiled"
     assert cp_paths[-1] == "compiled"
     plain, _ = fly(ctrl, True, events(ctrl), 300)
-    assert plain[200][3] != cp[200][3]  # the rig's gyro is not the plain one
+    assert plain[200][3] != cp[200][3]  # the plant's gyro is not the plain one
 
 
 def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
-    for name, value in (("SIM_ATT_LAT", 2.0), ("SIM_GYRO_LAT", 1.0), ("SIM_PEND_LEN", 0.3)):
+    for name, value in (("SIM_PEND_LEN", 0.3),):
         _, paths = fly(2, True, {}, 5, **{name: value})
         assert set(paths) == {"python"}, name
     assert compiled_tick.eligible(ParamStore().as_dict(), object(), False) == "a plug-in law"  # type: ignore[arg-type]

@@ -284,9 +284,9 @@ def test_the_parameters_default_to_the_plant_without_them() -> None:
         assert AirframeConfig.from_params({name: value}).rig_imperfections, name
 
 
-def test_the_batch_path_takes_a_rig_and_still_refuses_sensor_latency() -> None:
-    """A rig's imperfections are in the compiled tick (tests/test_batch.py holds the batch's
-    runs.csv equal to the scalar path's); sensor latency is not."""
+def test_the_batch_path_takes_a_rig_and_still_refuses_swinging_loads() -> None:
+    """A rig's imperfections and sensor latency are in the compiled tick (tests/test_batch.py holds
+    the batch's runs.csv equal to the scalar path's); swinging loads are not."""
     from sitl.studies.batch.params import unsupported
 
     values = ParamStore().as_dict()
@@ -295,7 +295,9 @@ def test_the_batch_path_takes_a_rig_and_still_refuses_sensor_latency() -> None:
     values["SIM_ESC_DELAY"] = 3
     assert unsupported(values) is None
     values["SIM_GYRO_LAT"] = 1
-    assert "latency" in (unsupported(values) or "")
+    assert unsupported(values) is None
+    values["SIM_PEND_LEN"] = 0.3
+    assert "swinging" in (unsupported(values) or "")
 
 
 def _log_messages(path: Path) -> list[tuple[str, int, bytes]]:

@@ -24,7 +24,9 @@ TICK_S = TICK_NS * 1e-9
  # vibration's amplitude and phases (PSI0 + 3 rotor + axis), the gyro low-pass (LPF_ON 1, its
  # coefficients) and the complementary filter (CF_ON 1, K dt, dt)
  ESC_DELAY, ESC_STEPS, ESC_Q, RIG_LAG, LAG_UP, LAG_DN, SLEW_STEP, GYRO_QUANT, VIB_A,
- LPF_ON, LPF_B0, LPF_B1, LPF_B2, LPF_A1, LPF_A2, CF_ON, CF_KDT, CF_DT, PSI0) = range(88)
+ LPF_ON, LPF_B0, LPF_B1, LPF_B2, LPF_A1, LPF_A2, CF_ON, CF_KDT, CF_DT,
+ # the hard plant's sensor latency (whole ticks)
+ ATT_LAT, GYRO_LAT, PSI0) = range(90)
 N_CONST = PSI0 + 12
 
 # Columns of the state row (S[column]): attitude quaternion, body rates, rotor speeds, the TD
@@ -33,13 +35,16 @@ N_CONST = PSI0 + 12
 # flag, ticks since the TD's last step, and the guard's count of rejected measurements; then a
 # rig's: the rotors' angles (the vibration), the gyro low-pass (started, x[k-1], x[k-2], y[k-1],
 # y[k-2]), the complementary filter (started, its estimate), the raw gyro (what a STUCK fault
-# holds) and the ESC delay line's next slot. The delay line itself follows at N_STATE: 4 commands
-# per tick of P[ESC_DELAY], so a row is N_STATE + 4 P[ESC_DELAY] long (sitl.vehicle.rows.initial_state).
+# holds), the ESC delay line's next slot, and the sensor latency lines' next slots and started
+# flags. The delay lines themselves follow at N_STATE: the ESC's (4 commands per tick of
+# P[ESC_DELAY]), then the attitude's and the gyro's (3 true values per tick of P[ATT_LAT] and
+# P[GYRO_LAT]); sitl.vehicle.rows.state_width gives a row's length.
 (Q0, Q1, Q2, Q3, W0, W1, W2, ROT0, ROT1, ROT2, ROT3, X10, X11, X12, X20, X21, X22, XI0, XI1, XI2,
  SH0, SH1, SH2, FH0, FH1, FH2, FC0, FC1, FC2, PI0, PI1, PI2, PF0, PF1, PF2, GE0, GE1, GE2, GS0, GS1, GS2,
  SAT0, SAT1, SAT2, PRIMED, TD_TICKS, REJECTED,
  VIB0, VIB1, VIB2, VIB3, LPF_STARTED, LX10, LX11, LX12, LX20, LX21, LX22, LY10, LY11, LY12, LY20, LY21, LY22,
- CF_STARTED, CFE0, CFE1, CFE2, GR0, GR1, GR2, ESC_IDX, N_STATE) = range(73)
+ CF_STARTED, CFE0, CFE1, CFE2, GR0, GR1, GR2, ESC_IDX,
+ ATT_IDX, ATT_STARTED, GYRO_IDX, GYRO_STARTED, N_STATE) = range(77)
 
 # Columns of one tick's record (OUT[column]): the true attitude and rates at the tick's start,
 # the measurements as the law saw them, the law's output (sitl.control.base.ControlOutput's

@@ -20,6 +20,9 @@ from sitl.numerics.jit import jit
 from sitl.numerics.law_fns import cdrc_law, pid_law, rdcdrc_law
 from sitl.numerics.layout import (
     AP0,
+    ATT_IDX,
+    ATT_LAT,
+    ATT_STARTED,
     BIAS0,
     CF0,
     CF_DT,
@@ -43,7 +46,10 @@ from sitl.numerics.layout import (
     GM0,
     GR0,
     GS0,
+    GYRO_IDX,
+    GYRO_LAT,
     GYRO_QUANT,
+    GYRO_STARTED,
     INT_LIM,
     INV_DELTA,
     JN0,
@@ -146,6 +152,25 @@ def _held(value: float, last: float) -> tuple[float, int]:
 
 
 @jit
+def _delayed(s: np.ndarray, first: int, ticks: int, idx_col: int, started_col: int,
+             v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """sitl.plant.sensors.DelayLine.push on a line of 3-vectors in the state row (its `ticks` slots
+    from column `first`, its next slot at s[idx_col]): the value pushed `ticks` ticks ago; the
+    first push fills the line with itself (s[started_col] 0 until then)."""
+    if s[started_col] == 0.0:
+        for k in range(ticks):
+            s[first + 3 * k], s[first + 3 * k + 1], s[first + 3 * k + 2] = v0, v1, v2
+        s[idx_col] = 0.0
+        s[started_col] = 1.0
+    k = int(s[idx_col])
+    j = first + 3 * k
+    o0, o1, o2 = s[j], s[j + 1], s[j + 2]
+    s[j], s[j + 1], s[j + 2] = v0, v1, v2
+    s[idx_col] = float((k + 1) % ticks)
+    return o0, o1, o2
+
+
+@jit
 def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np.ndarray, i: int,
                  rf0: float, rf1: float, rf2: float, dmx: float, dmy: float, dmz: float,
                  dcx: float, dcy: float, dcz: float, dt: float, out: np.ndarray) -> None:
@@ -164,17 +189,28 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     sn = 2.0 * (qw * qy - qz * qx)
     te1 = math.asin(max(-1.0, min(1.0, sn)))
     te2 = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    yaw = te2 + noise[i, 2]
+    # the hard plant's sensor latency: the true values of ATT_LAT and GYRO_LAT ticks ago
+    a0, a1, a2 = te0, te1, te2
+    g0, g1, g2 = ts0, ts1, ts2
+    n_att = int(p[ATT_LAT])
+    n_gyro = int(p[GYRO_LAT])
+    if n_att > 0 or n_gyro > 0:
+        att0 = N_STATE + 4 * int(p[ESC_DELAY])
+        if n_att > 0:
+            a0, a1, a2 = _delayed(s, att0, n_att, ATT_IDX, ATT_STARTED, te0, te1, te2)
+        if n_gyro > 0:
+            g0, g1, g2 = _delayed(s, att0 + 3 * n_att, n_gyro, GYRO_IDX, GYRO_STARTED, ts0, ts1, ts2)
+    yaw = a2 + noise[i, 2]
     if yaw > _PI:
         yaw -= _TWO_PI
     elif yaw <= -_PI:
         yaw += _TWO_PI
-    e0 = te0 + noise[i, 0]
-    e1 = te1 + noise[i, 1]
+    e0 = a0 + noise[i, 0]
+    e1 = a1 + noise[i, 1]
     e2 = yaw
-    m0 = ts0 + p[BIAS0] + noise[i, 3]
-    m1 = ts1 + p[BIAS0 + 1] + noise[i, 4]
-    m2 = ts2 + p[BIAS0 + 2] + noise[i, 5]
+    m0 = g0 + p[BIAS0] + noise[i, 3]
+    m1 = g1 + p[BIAS0 + 1] + noise[i, 4]
+    m2 = g2 + p[BIAS0 + 2] + noise[i, 5]
     # --- a rig's gyro and estimator (Sensors._measure_hard): vibration, the LSB, then the
     # complementary filter on the raw gyro and the low-pass the law reads it through ---
     va = p[VIB_A]

@@ -76,6 +76,17 @@ class DelayLine:
         buf.append(value)
         return buf.popleft()
 
+    def contents(self) -> list[Vec3]:
+        """The values in the line, the oldest (the next one out) first; [] before the first push."""
+        return list(self._buf)
+
+    def load(self, values: list[Vec3]) -> None:
+        """Replace the line's values (oldest first: exactly `ticks` of them, or [] for a line not started)."""
+        if values and len(values) != self.ticks:
+            raise ValueError(f"a delay of {self.ticks} ticks holds {self.ticks} values, not {len(values)}")
+        self._buf.clear()
+        self._buf.extend(values)
+
 
 class Sensors:
     """eta (rad) + N(0, att_noise^2) and sigma (rad/s) + N(0, gyro_noise^2), per axis.
@@ -130,6 +141,16 @@ class Sensors:
         self._rng = rng
         self._rows = []
         self._i = 0
+
+    @property
+    def attitude_line(self) -> DelayLine | None:
+        """The attitude's latency line (SIM_ATT_LAT), or None."""
+        return self._att_line
+
+    @property
+    def gyro_line(self) -> DelayLine | None:
+        """The gyro's latency line (SIM_GYRO_LAT), or None."""
+        return self._gyro_line
 
     @property
     def lowpass(self) -> GyroLowPass | None:

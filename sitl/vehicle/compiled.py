@@ -30,7 +30,7 @@ from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
 from sitl.control.rdcdrc import RdcdrcController
 from sitl.numerics import layout as col
-from sitl.vehicle.rows import initial_state, tick_unsupported, vehicle_constants
+from sitl.vehicle.rows import delay_lines, initial_state, tick_unsupported, vehicle_constants
 
 if TYPE_CHECKING:
     from sitl.control.base import AttitudeController
@@ -224,6 +224,14 @@ class CompiledTick:
             line = airframe.esc_delay.contents()
             s[col.N_STATE:col.N_STATE + 4 * len(line)] = [c for cmd in line for c in cmd]
             s[col.ESC_IDX] = 0.0
+        att0, gyro0, _ = delay_lines(self.p)  # the sensors' latency lines (sitl.plant.sensors.DelayLine)
+        for delay, first, idx_col, started_col in ((sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
+                                                   (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED)):
+            if delay is not None:
+                values = delay.contents()
+                s[first:first + 3 * len(values)] = [x for v in values for x in v]
+                s[idx_col] = 0.0
+                s[started_col] = 1.0 if values else 0.0
 
     def to_objects(self, controller: AttitudeController, airframe: Airframe, guard: MeasurementGuard) -> None:
         """Give the state back to the readable objects (the saturation flags: `saturated`)."""
@@ -248,6 +256,13 @@ class CompiledTick:
             k = int(v[col.ESC_IDX])
             slots = [(v[j], v[j + 1], v[j + 2], v[j + 3]) for j in range(col.N_STATE, col.N_STATE + 4 * delay.ticks, 4)]
             delay.load(slots[k:] + slots[:k])
+        att0, gyro0, _ = delay_lines(self.p)
+        for line, first, idx_col, started_col in ((sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
+                                                  (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED)):
+            if line is not None:
+                k = int(v[idx_col])
+                values = [(v[j], v[j + 1], v[j + 2]) for j in range(first, first + 3 * line.ticks, 3)]
+                line.load(values[k:] + values[:k] if v[started_col] != 0.0 else [])
         controller.td.set_state(vec(col.X10), vec(col.X20), vec(col.XI0), int(v[col.TD_TICKS]))  # type: ignore[attr-defined]
         if isinstance(controller, PidController):
             controller.set_state(vec(col.PI0), vec(col.PF0), v[col.PRIMED] != 0.0)

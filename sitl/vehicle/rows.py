@@ -43,23 +43,29 @@ class VehicleConstants:
 def tick_unsupported(values: Mapping[str, float]) -> str | None:
     """Why the compiled tick cannot fly a vehicle with these parameter values, or None if it can.
 
-    Not modelled: plug-in laws, sensor latency (SIM_ATT_LAT, SIM_GYRO_LAT) and swinging loads
-    (SIM_PEND_LEN > 0) (docs/plant.md). A rig's imperfections are. Injected failures are the
-    vehicle's to check (sitl.vehicle.compiled).
+    Not modelled: plug-in laws and swinging loads (SIM_PEND_LEN > 0) (docs/plant.md); sensor
+    latency and a rig's imperfections are. Injected failures are the vehicle's to check
+    (sitl.vehicle.compiled).
     """
     name = controller_name(int(values["CTRL_TYPE"]))
     if name not in _CTRL_CODES:
         return f"controller {name!r} is not a built-in law"
-    if values["SIM_ATT_LAT"] != 0.0 or values["SIM_GYRO_LAT"] != 0.0:
-        return "sensor latency (SIM_ATT_LAT, SIM_GYRO_LAT)"
     if values["SIM_PEND_LEN"] > 0.0:
         return "swinging loads (SIM_PEND_LEN > 0)"
     return None
 
 
+def delay_lines(p: np.ndarray) -> tuple[int, int, int]:
+    """Where the state row of a vehicle of constants p holds its delay lines: (the attitude's
+    first column, the gyro's first column, the row's length). The ESC's starts at N_STATE."""
+    att0 = col.N_STATE + 4 * int(p[col.ESC_DELAY])
+    gyro0 = att0 + 3 * int(p[col.ATT_LAT])
+    return att0, gyro0, gyro0 + 3 * int(p[col.GYRO_LAT])
+
+
 def state_width(p: np.ndarray) -> int:
-    """The length of the state row of a vehicle of constants p: N_STATE, then its ESC delay line."""
-    return col.N_STATE + 4 * int(p[col.ESC_DELAY])
+    """The length of the state row of a vehicle of constants p: N_STATE, then its delay lines."""
+    return delay_lines(p)[2]
 
 
 def initial_state(p: np.ndarray, width: int | None = None) -> np.ndarray:
@@ -68,7 +74,7 @@ def initial_state(p: np.ndarray, width: int | None = None) -> np.ndarray:
     s = np.zeros(state_width(p) if width is None else max(width, state_width(p)))
     s[col.Q0] = 1.0
     s[col.ROT0:col.ROT0 + 4] = p[col.MOT_LO]
-    s[col.N_STATE:state_width(p)] = p[col.MOT_LO]
+    s[col.N_STATE:delay_lines(p)[0]] = p[col.MOT_LO]  # the sensor lines start at their first value
     return s
 
 
@@ -141,9 +147,12 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
 
 
 def _rig_imperfections(p: np.ndarray, cfg: AirframeConfig, dt: float) -> None:
-    """A rig's constants (docs/plant.md), as sitl.plant.esc, sitl.plant.imu and
-    sitl.plant.estimator compute them; all zero (off) at the defaults."""
+    """A rig's constants and the hard plant's sensor latency (docs/plant.md), as sitl.plant.esc,
+    sitl.plant.imu, sitl.plant.estimator and sitl.plant.sensors compute them; all zero (off) at
+    the defaults."""
     p[col.ESC_DELAY] = cfg.esc_delay_ticks
+    p[col.ATT_LAT] = cfg.att_lat_ticks
+    p[col.GYRO_LAT] = cfg.gyro_lat_ticks
     p[col.ESC_STEPS] = cfg.esc_steps
     if cfg.esc_steps > 0:
         p[col.ESC_Q] = (cfg.omega_max_rad_s - cfg.omega_min_rad_s) / cfg.esc_steps
