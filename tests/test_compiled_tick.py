@@ -103,10 +103,11 @@ def preset_values(name: str) -> dict[str, float]:
     return {k: float(v) for k, v in tomllib.loads((REPO / "presets" / f"{name}.toml").read_text()).items()}
 
 
-#: the plants of the presets the compiled tick models: the rig, and the hard plant without its
-#: swinging loads (sensor latency, gyro bias, rotor thrust factors and efficiencies)
+#: the plants of the presets: the rig, the hard plant (its loads swing: the Python tick flies those
+#: ticks) and the hard plant without its swinging loads (sensor latency, gyro bias, rotor factors)
 PLANTS = {
     "rig": lambda: preset_values("rig"),
+    "hard": lambda: preset_values("hard-plant"),
     "hard-without-swing": lambda: {k: v for k, v in preset_values("hard-plant").items()
                                    if not k.startswith("SIM_PEND")},
 }
@@ -116,10 +117,11 @@ PLANTS = {
 @pytest.mark.parametrize("ctrl", [0, 1, 2])
 def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over(ctrl: int, plant: str) -> None:
     """The rig preset (ESC delay and levels, slew limit and slower spin-down, gyro vibration, LSB
-    and low-pass, the complementary filter, a gyro bias) and the hard plant's latency, bias and
-    rotor factors: every record field of the hand-over script equal to the bit, so the delay
-    lines, the rotors' angles and the filters' states are handed over both ways (the failures in
-    the script fly the Python tick between)."""
+    and low-pass, the complementary filter, a gyro bias) and the hard plant's latency, bias,
+    rotor factors and swinging loads: every record field of the hand-over script equal to the bit,
+    so the delay lines, the rotors' angles and the filters' states are handed over both ways (the
+    failures in the script, and on the hard plant the ticks while its load swings, fly the Python
+    tick between)."""
     values = PLANTS[plant]()
     py, _ = fly(ctrl, False, events(ctrl), 3300, **values)
     cp, cp_paths = fly(ctrl, True, events(ctrl), 3300, **values)
@@ -127,14 +129,17 @@ def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over
     assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
     assert cp_paths[0] == "compiled" and cp_paths[1750] == "python" and cp_paths[1950] == "compiled"
     assert cp_paths[-1] == "compiled"
+    # the load hung at tick 400 for 1 s swings on the hard plant: the Python tick flies exactly those ticks
+    swings = plant == "hard"
+    assert cp_paths[399] == "compiled" and cp_paths[1400] == "compiled"
+    assert {cp_paths[k] for k in range(400, 1400)} == ({"python"} if swings else {"compiled"})
     plain, _ = fly(ctrl, True, events(ctrl), 300)
     assert plain[200][3] != cp[200][3]  # the plant's gyro is not the plain one
 
 
 def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
-    for name, value in (("SIM_PEND_LEN", 0.3),):
-        _, paths = fly(2, True, {}, 5, **{name: value})
-        assert set(paths) == {"python"}, name
+    _, paths = fly(2, True, {2: lambda v: v.add_load(0.1, 0.0, 0.1, 0.0)}, 5, SIM_PEND_LEN=0.3)
+    assert paths == ["compiled", "compiled", "python", "python", "python"]  # the load swings from tick 2
     assert compiled_tick.eligible(ParamStore().as_dict(), object(), False) == "a plug-in law"  # type: ignore[arg-type]
     assert "failure" in (compiled_tick.eligible(ParamStore().as_dict(), Vehicle().controller, True) or "")
 

@@ -155,6 +155,7 @@ class Airframe:
         for dist_torque_Nm (the compiled tick steps the body itself)."""
         self._dist_aff = affine
         self._dist_q = q
+        self._swing_torque = ZERO3  # it steps only while no load swings, as step() records then
 
     @property
     def frozen(self) -> bool:

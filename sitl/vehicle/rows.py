@@ -43,15 +43,13 @@ class VehicleConstants:
 def tick_unsupported(values: Mapping[str, float]) -> str | None:
     """Why the compiled tick cannot fly a vehicle with these parameter values, or None if it can.
 
-    Not modelled: plug-in laws and swinging loads (SIM_PEND_LEN > 0) (docs/plant.md); sensor
-    latency and a rig's imperfections are. Injected failures are the vehicle's to check
-    (sitl.vehicle.compiled).
+    Not modelled: plug-in laws. Sensor latency and a rig's imperfections are (docs/plant.md);
+    injected failures and the ticks while a load swings (SIM_PEND_LEN > 0) are the vehicle's to
+    hand to the Python tick (sitl.vehicle.tick.Vehicle).
     """
     name = controller_name(int(values["CTRL_TYPE"]))
     if name not in _CTRL_CODES:
         return f"controller {name!r} is not a built-in law"
-    if values["SIM_PEND_LEN"] > 0.0:
-        return "swinging loads (SIM_PEND_LEN > 0)"
     return None
 
 

@@ -56,6 +56,8 @@ class Vehicle:
         self.params = params if params is not None else ParamStore()
         self._use_compiled = bool(compiled) and compiled_tick.ready()
         self._fast: compiled_tick.CompiledTick | None = None
+        #: True while the compiled tick waits for the swinging loads to end (it does not model them)
+        self._swing_wait = False
         self.t_ns = 0
         self._t_arm_ns = 0
         self.armed = False
@@ -136,6 +138,10 @@ class Vehicle:
         values = self._law_values()
         if compiled_tick.eligible(values, self.controller, self._faults.any) is not None:
             return
+        if self.airframe.disturbances.swinging(self._sim_time_s()):
+            self._swing_wait = True  # a load swings: the Python tick flies until none does (tick())
+            return
+        self._swing_wait = False
         fast = compiled_tick.CompiledTick(values, self.thrust_N, TICK_S)
         fast.from_objects(self.controller, self.airframe, self.guard, self._saturated)
         self._fast = fast
@@ -167,6 +173,7 @@ class Vehicle:
     def disarm(self) -> None:
         """Rotors to idle, airframe back at rest on the bracket's stop, level."""
         self._leave_compiled()
+        self._swing_wait = False
         self.armed = False
         self.airframe.reset_level()
         self.controller.reset()
@@ -276,7 +283,14 @@ class Vehicle:
         t_s = self._sim_time_s()
         af = self.airframe
         if self._fast is not None:
-            return self._tick_compiled(t_s, af)
+            if not (af.disturbances.swinging_loads and af.disturbances.swinging(t_s)):
+                return self._tick_compiled(t_s, af)
+            self._leave_compiled()  # a load swings from this tick: the Python tick integrates it with the body
+            self._swing_wait = True
+        elif self._swing_wait and not af.disturbances.swinging(t_s):
+            self._enter_compiled()  # the last swinging load has gone
+            if self._fast is not None:
+                return self._tick_compiled(t_s, af)
         truth_eta = af.euler()
         truth_sigma = af.omega_body()
         if self.armed:
