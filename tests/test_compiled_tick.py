@@ -64,6 +64,12 @@ def events(ctrl: int) -> dict[int, object]:
         1900: lambda v: v.inject_failure(FailureRequest(UNIT_MOTOR, mav.FAILURE_TYPE_OK, 2)),
         2100: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_STUCK, 1)),
         2200: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_OK, 1)),
+        2250: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_GARBAGE, 1)),
+        2320: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_DELAYED, 1)),
+        2380: lambda v: v.inject_failure(FailureRequest(UNIT_MOTOR, mav.FAILURE_TYPE_OFF, 3)),
+        2390: lambda v: v.inject_failure(FailureRequest(UNIT_MOTOR, mav.FAILURE_TYPE_OK, 3)),
+        2395: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_OK, 1)),
+        3000: lambda v: v.inject_failure(FailureRequest(UNIT_GYRO, mav.FAILURE_TYPE_DELAYED, 1)),
         2400: lambda v: v.reset(),
         2500: lambda v: v.set_reference((0.0, math.radians(-8.0), math.radians(179.0))),
         2800: lambda v: v.disarm(),
@@ -73,17 +79,17 @@ def events(ctrl: int) -> dict[int, object]:
 
 @pytest.mark.parametrize("ctrl", [0, 1, 2])
 def test_every_field_of_every_tick_is_the_classes_through_every_hand_over(ctrl: int) -> None:
-    """Loads, a gust, a live gain, a thrust change, a motor and a gyro failure injected and
-    cleared (the Python tick flies while one is active), a reset, a disarm and an arm: every
-    record field equal to the bit, and the compiled tick flying where it can."""
+    """Loads, a gust, a live gain, a thrust change, every motor and gyro failure injected and
+    cleared (WRONG, OFF, STUCK, GARBAGE, DELAYED: each a hand-over out of and back into the
+    compiled tick), a reset, a disarm and an arm: every record field equal to the bit, and the
+    compiled tick flying every armed tick."""
     py, py_paths = fly(ctrl, False, events(ctrl), 3300)
     cp, cp_paths = fly(ctrl, True, events(ctrl), 3300)
     bad = [k for k, (a, b) in enumerate(zip(py, cp, strict=True)) if a != b]
     assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
     assert set(py_paths) == {"python"}
-    assert cp_paths[0] == "compiled" and cp_paths[1750] == "python" and cp_paths[1950] == "compiled"
-    assert cp_paths[2150] == "python" and cp_paths[2300] == "compiled" and cp_paths[2850] == "python"
-    assert cp_paths[-1] == "compiled"
+    armed = [k for k in range(3300) if not 2800 <= k < 2900]  # disarmed from 2800 to 2900
+    assert {cp_paths[k] for k in armed} == {"compiled"} and cp_paths[2850] == "python"
     moved = max(abs(r[6][0]) for r in cp)
     assert moved > math.radians(5.0)  # it flew the step
 
@@ -119,15 +125,15 @@ def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over
     """The rig preset (ESC delay and levels, slew limit and slower spin-down, gyro vibration, LSB
     and low-pass, the complementary filter, a gyro bias) and the hard plant's latency, bias,
     rotor factors and swinging loads: every record field of the hand-over script equal to the bit,
-    so the delay lines, the rotors' angles and the filters' states are handed over both ways (the
-    failures in the script, and on the hard plant the ticks while its load swings, fly the Python
-    tick between)."""
+    so the delay lines, the rotors' angles and the filters' states are handed over both ways (at
+    each failure injected, and on the hard plant around the ticks its load swings, which the
+    Python tick flies)."""
     values = PLANTS[plant]()
     py, _ = fly(ctrl, False, events(ctrl), 3300, **values)
     cp, cp_paths = fly(ctrl, True, events(ctrl), 3300, **values)
     bad = [k for k, (a, b) in enumerate(zip(py, cp, strict=True)) if a != b]
     assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
-    assert cp_paths[0] == "compiled" and cp_paths[1750] == "python" and cp_paths[1950] == "compiled"
+    assert cp_paths[0] == "compiled" and cp_paths[1750] == "compiled" and cp_paths[2350] == "compiled"
     assert cp_paths[-1] == "compiled"
     # the load hung at tick 400 for 1 s swings on the hard plant: the Python tick flies exactly those ticks
     swings = plant == "hard"
@@ -140,8 +146,8 @@ def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over
 def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
     _, paths = fly(2, True, {2: lambda v: v.add_load(0.1, 0.0, 0.1, 0.0)}, 5, SIM_PEND_LEN=0.3)
     assert paths == ["compiled", "compiled", "python", "python", "python"]  # the load swings from tick 2
-    assert compiled_tick.eligible(ParamStore().as_dict(), object(), False) == "a plug-in law"  # type: ignore[arg-type]
-    assert "failure" in (compiled_tick.eligible(ParamStore().as_dict(), Vehicle().controller, True) or "")
+    assert compiled_tick.eligible(ParamStore().as_dict(), object()) == "a plug-in law"  # type: ignore[arg-type]
+    assert compiled_tick.eligible(ParamStore().as_dict(), Vehicle().controller) is None
 
 
 def test_the_record_is_read_where_the_compiled_tick_writes_it() -> None:

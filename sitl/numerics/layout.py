@@ -26,7 +26,9 @@ TICK_S = TICK_NS * 1e-9
  ESC_DELAY, ESC_STEPS, ESC_Q, RIG_LAG, LAG_UP, LAG_DN, SLEW_STEP, GYRO_QUANT, VIB_A,
  LPF_ON, LPF_B0, LPF_B1, LPF_B2, LPF_A1, LPF_A2, CF_ON, CF_KDT, CF_DT,
  # the hard plant's sensor latency (whole ticks)
- ATT_LAT, GYRO_LAT, PSI0) = range(90)
+ ATT_LAT, GYRO_LAT,
+ # an injected gyro failure's constants (sitl.plant.sensors): GARBAGE's noise gain, DELAYED's ticks
+ GARBAGE_GAIN, DELAYED_TICKS, PSI0) = range(92)
 N_CONST = PSI0 + 12
 
 # Columns of the state row (S[column]): attitude quaternion, body rates, rotor speeds, the TD
@@ -36,15 +38,19 @@ N_CONST = PSI0 + 12
 # rig's: the rotors' angles (the vibration), the gyro low-pass (started, x[k-1], x[k-2], y[k-1],
 # y[k-2]), the complementary filter (started, its estimate), the raw gyro (what a STUCK fault
 # holds), the ESC delay line's next slot, and the sensor latency lines' next slots and started
-# flags. The delay lines themselves follow at N_STATE: the ESC's (4 commands per tick of
+# flags; the injected failures (MF: each motor's thrust scale, 1 OK; GYRO_MODE: the gyro fault's
+# GYRO_MODES code; STUCK: the value a STUCK gyro holds; the DELAYED fault's line's next slot and
+# started flag). The delay lines themselves follow at N_STATE: the ESC's (4 commands per tick of
 # P[ESC_DELAY]), then the attitude's and the gyro's (3 true values per tick of P[ATT_LAT] and
-# P[GYRO_LAT]); sitl.vehicle.rows.state_width gives a row's length.
+# P[GYRO_LAT]), then, on the scalar path only, the DELAYED fault's (3 values per tick of
+# P[DELAYED_TICKS]); sitl.vehicle.rows.delay_lines and state_width give a row's layout.
 (Q0, Q1, Q2, Q3, W0, W1, W2, ROT0, ROT1, ROT2, ROT3, X10, X11, X12, X20, X21, X22, XI0, XI1, XI2,
  SH0, SH1, SH2, FH0, FH1, FH2, FC0, FC1, FC2, PI0, PI1, PI2, PF0, PF1, PF2, GE0, GE1, GE2, GS0, GS1, GS2,
  SAT0, SAT1, SAT2, PRIMED, TD_TICKS, REJECTED,
  VIB0, VIB1, VIB2, VIB3, LPF_STARTED, LX10, LX11, LX12, LX20, LX21, LX22, LY10, LY11, LY12, LY20, LY21, LY22,
  CF_STARTED, CFE0, CFE1, CFE2, GR0, GR1, GR2, ESC_IDX,
- ATT_IDX, ATT_STARTED, GYRO_IDX, GYRO_STARTED, N_STATE) = range(77)
+ ATT_IDX, ATT_STARTED, GYRO_IDX, GYRO_STARTED,
+ MF0, MF1, MF2, MF3, GYRO_MODE, STUCK0, STUCK1, STUCK2, FLT_IDX, FLT_STARTED, N_STATE) = range(87)
 
 # Columns of one tick's record (OUT[column]): the true attitude and rates at the tick's start,
 # the measurements as the law saw them, the law's output (sitl.control.base.ControlOutput's
@@ -55,6 +61,9 @@ O_ROT = 42
 O_SAT = 46
 O_Q = 49
 OUT_WIDTH = 53
+
+#: GYRO_MODE codes: sitl.plant.sensors.GyroFault OK, STUCK, GARBAGE, DELAYED.
+GYRO_OK, GYRO_STUCK, GYRO_GARBAGE, GYRO_DELAYED = 0, 1, 2, 3
 
 #: Controller codes of the compiled tick (CTRL_TYPE of the three built-in laws).
 CTRL_PID, CTRL_CDRC, CTRL_RDCDRC = 0, 1, 2

@@ -33,6 +33,7 @@ from sitl.numerics.layout import (
     COUL0,
     CTRL_CDRC,
     CTRL_PID,
+    DELAYED_TICKS,
     DELTA,
     DRC_G,
     EFF0,
@@ -42,14 +43,21 @@ from sitl.numerics.layout import (
     ESC_STEPS,
     FC0,
     FH0,
+    FLT_IDX,
+    FLT_STARTED,
+    GARBAGE_GAIN,
     GE0,
     GM0,
     GR0,
     GS0,
+    GYRO_DELAYED,
+    GYRO_GARBAGE,
     GYRO_IDX,
     GYRO_LAT,
+    GYRO_MODE,
     GYRO_QUANT,
     GYRO_STARTED,
+    GYRO_STUCK,
     INT_LIM,
     INV_DELTA,
     JN0,
@@ -70,6 +78,7 @@ from sitl.numerics.layout import (
     LX20,
     LY10,
     LY20,
+    MF0,
     MIX_INV_KF,
     MIX_INV_KT,
     MIX_INV_LKF,
@@ -120,6 +129,7 @@ from sitl.numerics.layout import (
     SMO_A2,
     SMO_G1,
     SMO_G2,
+    STUCK0,
     TD_H0,
     TD_HS,
     TD_R0,
@@ -194,12 +204,16 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     g0, g1, g2 = ts0, ts1, ts2
     n_att = int(p[ATT_LAT])
     n_gyro = int(p[GYRO_LAT])
-    if n_att > 0 or n_gyro > 0:
+    mode = s[GYRO_MODE]
+    if n_att > 0 or n_gyro > 0 or mode == GYRO_DELAYED:
         att0 = N_STATE + 4 * int(p[ESC_DELAY])
         if n_att > 0:
             a0, a1, a2 = _delayed(s, att0, n_att, ATT_IDX, ATT_STARTED, te0, te1, te2)
         if n_gyro > 0:
             g0, g1, g2 = _delayed(s, att0 + 3 * n_att, n_gyro, GYRO_IDX, GYRO_STARTED, ts0, ts1, ts2)
+        if mode == GYRO_DELAYED:  # an injected DELAYED gyro: its own line after the latency's
+            g0, g1, g2 = _delayed(s, att0 + 3 * (n_att + n_gyro), int(p[DELAYED_TICKS]), FLT_IDX, FLT_STARTED,
+                                  g0, g1, g2)
     yaw = a2 + noise[i, 2]
     if yaw > _PI:
         yaw -= _TWO_PI
@@ -208,21 +222,26 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     e0 = a0 + noise[i, 0]
     e1 = a1 + noise[i, 1]
     e2 = yaw
-    m0 = g0 + p[BIAS0] + noise[i, 3]
-    m1 = g1 + p[BIAS0 + 1] + noise[i, 4]
-    m2 = g2 + p[BIAS0 + 2] + noise[i, 5]
-    # --- a rig's gyro and estimator (Sensors._measure_hard): vibration, the LSB, then the
-    # complementary filter on the raw gyro and the low-pass the law reads it through ---
+    # --- the gyro (Sensors._measure_hard): a STUCK one holds its value; else bias, noise (x the
+    # GARBAGE gain), a rig's vibration and LSB; then the complementary filter on the raw gyro and
+    # the low-pass the law reads it through ---
     va = p[VIB_A]
-    if va > 0.0:
-        f1, f2, f3, f4 = s[VIB0], s[VIB0 + 1], s[VIB0 + 2], s[VIB0 + 3]
-        m0 = m0 + vibration_axis(f1, f2, f3, f4, p[PSI0], p[PSI0 + 3], p[PSI0 + 6], p[PSI0 + 9], va)
-        m1 = m1 + vibration_axis(f1, f2, f3, f4, p[PSI0 + 1], p[PSI0 + 4], p[PSI0 + 7], p[PSI0 + 10], va)
-        m2 = m2 + vibration_axis(f1, f2, f3, f4, p[PSI0 + 2], p[PSI0 + 5], p[PSI0 + 8], p[PSI0 + 11], va)
-    lsb = p[GYRO_QUANT]
-    if lsb > 0.0:
-        m0, m1, m2 = quantise(m0, lsb), quantise(m1, lsb), quantise(m2, lsb)
-    s[GR0], s[GR0 + 1], s[GR0 + 2] = m0, m1, m2
+    if mode == GYRO_STUCK:
+        m0, m1, m2 = s[STUCK0], s[STUCK0 + 1], s[STUCK0 + 2]
+    else:
+        k = p[GARBAGE_GAIN] if mode == GYRO_GARBAGE else 1.0
+        m0 = g0 + p[BIAS0] + k * noise[i, 3]
+        m1 = g1 + p[BIAS0 + 1] + k * noise[i, 4]
+        m2 = g2 + p[BIAS0 + 2] + k * noise[i, 5]
+        if va > 0.0:
+            f1, f2, f3, f4 = s[VIB0], s[VIB0 + 1], s[VIB0 + 2], s[VIB0 + 3]
+            m0 = m0 + vibration_axis(f1, f2, f3, f4, p[PSI0], p[PSI0 + 3], p[PSI0 + 6], p[PSI0 + 9], va)
+            m1 = m1 + vibration_axis(f1, f2, f3, f4, p[PSI0 + 1], p[PSI0 + 4], p[PSI0 + 7], p[PSI0 + 10], va)
+            m2 = m2 + vibration_axis(f1, f2, f3, f4, p[PSI0 + 2], p[PSI0 + 5], p[PSI0 + 8], p[PSI0 + 11], va)
+        lsb = p[GYRO_QUANT]
+        if lsb > 0.0:
+            m0, m1, m2 = quantise(m0, lsb), quantise(m1, lsb), quantise(m2, lsb)
+        s[GR0], s[GR0 + 1], s[GR0 + 2] = m0, m1, m2
     if p[CF_ON] != 0.0:
         if s[CF_STARTED] != 0.0:
             e0, e1, e2 = complementary(s[CFE0], s[CFE0 + 1], s[CFE0 + 2], e0, e1, e2, m0, m1, m2, p[CF_DT],
@@ -331,13 +350,16 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     else:
         w1, w2, w3, w4 = lag4(s[ROT0], s[ROT0 + 1], s[ROT0 + 2], s[ROT0 + 3], oc1, oc2, oc3, oc4, lo, hi,
                               p[EFF0], p[EFF0 + 1], p[EFF0 + 2], p[EFF0 + 3], p[MOT_ALPHA], p[MOT_ALPHA])
+    # an injected motor failure: rotor i pushes s_i x its thrust and drag, and reads as sqrt(s_i) w_i
+    s1, s2, s3, s4 = s[MF0], s[MF0 + 1], s[MF0 + 2], s[MF0 + 3]
+    v1, v2, v3, v4 = math.sqrt(s1) * w1, math.sqrt(s2) * w2, math.sqrt(s3) * w3, math.sqrt(s4) * w4
     if va > 0.0:  # the rotors turn the vibration's angles (RotorVibration.advance)
-        s[VIB0] = rotor_angle(s[VIB0], w1, dt)
-        s[VIB0 + 1] = rotor_angle(s[VIB0 + 1], w2, dt)
-        s[VIB0 + 2] = rotor_angle(s[VIB0 + 2], w3, dt)
-        s[VIB0 + 3] = rotor_angle(s[VIB0 + 3], w4, dt)
-    rx, ry, rz = rotor_torque(w1, w2, w3, w4, p[MOT_LKF], p[MOT_KT], p[CF0], p[CF0 + 1], p[CF0 + 2], p[CF0 + 3],
-                              1.0, 1.0, 1.0, 1.0)
+        s[VIB0] = rotor_angle(s[VIB0], v1, dt)
+        s[VIB0 + 1] = rotor_angle(s[VIB0 + 1], v2, dt)
+        s[VIB0 + 2] = rotor_angle(s[VIB0 + 2], v3, dt)
+        s[VIB0 + 3] = rotor_angle(s[VIB0 + 3], v4, dt)
+    rx, ry, rz = rotor_torque(w1, w2, w3, w4, p[MOT_LKF], p[MOT_KT], p[CF0] * s1, p[CF0 + 1] * s2,
+                              p[CF0 + 2] * s3, p[CF0 + 3] * s4, s1, s2, s3, s4)
     # --- RigidBody.step (RK4) under the rig's stage torque ---
     (nw, nx, ny, nz), (n0, n1, n2) = rk4_rig_step(
         qw, qx, qy, qz, ts0, ts1, ts2, p[GM0] + dmx, p[GM0 + 1] + dmy, p[GM0 + 2] + dmz, rx + dcx, ry + dcy,
@@ -362,6 +384,6 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     out[O_FV], out[O_FV + 1], out[O_FV + 2] = fh0, fh1, fh2
     out[O_SH], out[O_SH + 1], out[O_SH + 2] = sh0, sh1, sh2
     out[O_GAIN], out[O_GAIN + 1], out[O_GAIN + 2] = g0, g1, g2
-    out[O_ROT], out[O_ROT + 1], out[O_ROT + 2], out[O_ROT + 3] = w1, w2, w3, w4
+    out[O_ROT], out[O_ROT + 1], out[O_ROT + 2], out[O_ROT + 3] = v1, v2, v3, v4
     out[O_SAT], out[O_SAT + 1], out[O_SAT + 2] = s[SAT0], s[SAT0 + 1], s[SAT0 + 2]
     out[O_Q], out[O_Q + 1], out[O_Q + 2], out[O_Q + 3] = qw, qx, qy, qz

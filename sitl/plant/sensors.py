@@ -153,6 +153,16 @@ class Sensors:
         return self._gyro_line
 
     @property
+    def fault_line(self) -> DelayLine | None:
+        """The delay line of an injected DELAYED gyro, or None."""
+        return self._fault_line
+
+    @property
+    def stuck_sigma(self) -> Vec3:
+        """The value a STUCK gyro holds (rad/s; set when STUCK is injected)."""
+        return self._stuck
+
+    @property
     def lowpass(self) -> GyroLowPass | None:
         """The gyro's low-pass filter (a rig's imperfection), or None."""
         return self._lpf

@@ -30,7 +30,7 @@ from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
 from sitl.control.rdcdrc import RdcdrcController
 from sitl.numerics import layout as col
-from sitl.vehicle.rows import delay_lines, initial_state, tick_unsupported, vehicle_constants
+from sitl.vehicle.rows import delay_lines, initial_state, state_width, tick_unsupported, vehicle_constants
 
 if TYPE_CHECKING:
     from sitl.control.base import AttitudeController
@@ -50,6 +50,8 @@ OUT_POSITIONS = {"O_TE": 0, "O_TS": 3, "O_ETA": 6, "O_SIGMA": 9, "O_R1": 12, "O_
                  "O_UI": 24, "O_UD": 27, "O_FC": 30, "O_FV": 33, "O_SH": 36, "O_GAIN": 39, "O_ROT": 42,
                  "O_SAT": 46, "O_Q": 49}
 _state: dict[str, Any] = {}  # the compiled function once warm (filled by warm_up)
+#: GyroFault member name -> the compiled tick's GYRO_MODE code
+_GYRO_MODES = {"OK": col.GYRO_OK, "STUCK": col.GYRO_STUCK, "GARBAGE": col.GYRO_GARBAGE, "DELAYED": col.GYRO_DELAYED}
 
 
 def available() -> str | None:
@@ -115,16 +117,14 @@ def ready() -> bool:
     return "tick" in _state
 
 
-def eligible(values: Mapping[str, float], controller: AttitudeController, faults_any: bool) -> str | None:
-    """Why a vehicle with these parameter values, this law and these faults must take the Python
-    tick, or None if the compiled one can fly it."""
+def eligible(values: Mapping[str, float], controller: AttitudeController) -> str | None:
+    """Why a vehicle with these parameter values and this law must take the Python tick, or None if
+    the compiled one can fly it (injected failures included: the hand-over takes them)."""
     if not ready():
         return "the compiled tick is not warm (sitl.vehicle.compiled.warm_up)"
     kind: type = type(controller)
     if kind not in _BUILT_IN:  # exactly a built-in class, not a subclass
         return "a plug-in law"
-    if faults_any:
-        return "an injected failure"
     return tick_unsupported(values)
 
 
@@ -142,7 +142,8 @@ class CompiledTick:
         self.p = c.row
         self.law = c.ctrl
         self.dt_s = dt_s
-        self.s = initial_state(c.row)
+        # the scalar path's row has room for an injected DELAYED gyro's line after the latency lines
+        self.s = initial_state(c.row, state_width(c.row) + 3 * int(c.row[col.DELAYED_TICKS]))
         self.out = np.empty(col.OUT_WIDTH)
         self._fn = _state["tick"]
 
@@ -224,9 +225,15 @@ class CompiledTick:
             line = airframe.esc_delay.contents()
             s[col.N_STATE:col.N_STATE + 4 * len(line)] = [c for cmd in line for c in cmd]
             s[col.ESC_IDX] = 0.0
-        att0, gyro0, _ = delay_lines(self.p)  # the sensors' latency lines (sitl.plant.sensors.DelayLine)
+        # the injected failures (sitl.plant.airframe.PlantFaults) and the sensors' delay lines
+        faults = airframe.faults()
+        s[col.MF0:col.MF0 + 4] = faults.motor_thrust_scale
+        s[col.GYRO_MODE] = _GYRO_MODES[faults.gyro.name]
+        s[col.STUCK0:col.STUCK0 + 3] = sensors.stuck_sigma
+        att0, gyro0, end = delay_lines(self.p)
         for delay, first, idx_col, started_col in ((sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
-                                                   (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED)):
+                                                   (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED),
+                                                   (sensors.fault_line, end, col.FLT_IDX, col.FLT_STARTED)):
             if delay is not None:
                 values = delay.contents()
                 s[first:first + 3 * len(values)] = [x for v in values for x in v]
@@ -256,9 +263,10 @@ class CompiledTick:
             k = int(v[col.ESC_IDX])
             slots = [(v[j], v[j + 1], v[j + 2], v[j + 3]) for j in range(col.N_STATE, col.N_STATE + 4 * delay.ticks, 4)]
             delay.load(slots[k:] + slots[:k])
-        att0, gyro0, _ = delay_lines(self.p)
+        att0, gyro0, end = delay_lines(self.p)
         for line, first, idx_col, started_col in ((sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
-                                                  (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED)):
+                                                  (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED),
+                                                  (sensors.fault_line, end, col.FLT_IDX, col.FLT_STARTED)):
             if line is not None:
                 k = int(v[idx_col])
                 values = [(v[j], v[j + 1], v[j + 2]) for j in range(first, first + 3 * line.ticks, 3)]

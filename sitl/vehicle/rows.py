@@ -22,7 +22,7 @@ from sitl.numerics import layout as col
 from sitl.plant.config import AirframeConfig
 from sitl.plant.esc import RotorLag, lag_alpha
 from sitl.plant.imu import butterworth2_coefficients, vibration_phases
-from sitl.plant.sensors import SAMPLE_S
+from sitl.plant.sensors import GYRO_DELAYED_TICKS, GYRO_GARBAGE_GAIN, SAMPLE_S
 
 _CTRL_CODES = {"pid": col.CTRL_PID, "cdrc": col.CTRL_CDRC, "rdcdrc": col.CTRL_RDCDRC}
 
@@ -43,8 +43,8 @@ class VehicleConstants:
 def tick_unsupported(values: Mapping[str, float]) -> str | None:
     """Why the compiled tick cannot fly a vehicle with these parameter values, or None if it can.
 
-    Not modelled: plug-in laws. Sensor latency and a rig's imperfections are (docs/plant.md);
-    injected failures and the ticks while a load swings (SIM_PEND_LEN > 0) are the vehicle's to
+    Not modelled: plug-in laws. Sensor latency, a rig's imperfections (docs/plant.md) and
+    injected failures are; the ticks while a load swings (SIM_PEND_LEN > 0) are the vehicle's to
     hand to the Python tick (sitl.vehicle.tick.Vehicle).
     """
     name = controller_name(int(values["CTRL_TYPE"]))
@@ -73,6 +73,7 @@ def initial_state(p: np.ndarray, width: int | None = None) -> np.ndarray:
     s[col.Q0] = 1.0
     s[col.ROT0:col.ROT0 + 4] = p[col.MOT_LO]
     s[col.N_STATE:delay_lines(p)[0]] = p[col.MOT_LO]  # the sensor lines start at their first value
+    s[col.MF0:col.MF3 + 1] = 1.0  # every motor OK
     return s
 
 
@@ -151,6 +152,8 @@ def _rig_imperfections(p: np.ndarray, cfg: AirframeConfig, dt: float) -> None:
     p[col.ESC_DELAY] = cfg.esc_delay_ticks
     p[col.ATT_LAT] = cfg.att_lat_ticks
     p[col.GYRO_LAT] = cfg.gyro_lat_ticks
+    p[col.GARBAGE_GAIN] = GYRO_GARBAGE_GAIN
+    p[col.DELAYED_TICKS] = GYRO_DELAYED_TICKS
     p[col.ESC_STEPS] = cfg.esc_steps
     if cfg.esc_steps > 0:
         p[col.ESC_Q] = (cfg.omega_max_rad_s - cfg.omega_min_rad_s) / cfg.esc_steps

@@ -136,7 +136,7 @@ class Vehicle:
         if not (self._use_compiled and self.armed) or self._fast is not None:
             return
         values = self._law_values()
-        if compiled_tick.eligible(values, self.controller, self._faults.any) is not None:
+        if compiled_tick.eligible(values, self.controller) is not None:
             return
         if self.airframe.disturbances.swinging(self._sim_time_s()):
             self._swing_wait = True  # a load swings: the Python tick flies until none does (tick())
