@@ -65,8 +65,12 @@ def garbage(rng: random.Random, n: int) -> list[bytes]:
 @pytest.fixture
 def sitl(tmp_path):
     stats = tmp_path / "stats.json"
+    # FS_SP_TIMEOUT 5 s, not 0.5 s: on a loaded machine the scheduler once held this 200 Hz stream (a
+    # thread of the test's worker, beside thousands of bad datagrams) back for over 0.5 s of wall time,
+    # and the setpoint failsafe fired; that every valid setpoint reached the handler is counted instead
+    # (the failsafe itself: tests/test_sitl_link.py, tests/test_sitl_vehicle_state.py)
     s = SitlProcess("--listen", "127.0.0.1:0", "--no-log", "--realtime", "--stats-json", str(stats),
-                    stderr_path=tmp_path / "err.txt")
+                    "--param", "FS_SP_TIMEOUT=5", stderr_path=tmp_path / "err.txt")
     s.stats_path = stats
     yield s
     s.stop()
@@ -99,8 +103,10 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
         sent_exact = sent_noise = 0
         att_since = c.mark()
         # a 200 Hz setpoint stream with ~6 bad datagrams between consecutive setpoints, for ~2 s
+        valid_sent = 20
         for i in range(0, len(bad), 6):
             c.setpoint(t_ms, (roll_rad, 0.0, 0.0))
+            valid_sent += 1
             t_ms += 5
             for data, is_exact in bad[i:i + 6]:
                 c.send_raw(data)
@@ -141,3 +147,4 @@ def test_bad_input_is_counted_and_valid_setpoints_are_still_obeyed(sitl):
     summary = json.loads(sitl.stats_path.read_text())
     assert summary["loop"]["ticks"] > 0
     assert summary["endpoint"]["bad_frames"] + summary["endpoint"]["truncated"] >= 300 + len(noise)
+    assert summary["link"]["setpoints"] >= valid_sent  # every valid setpoint reached the handler, accepted
