@@ -43,7 +43,7 @@ N_CONST = PSI0 + 12
 # started flag). The delay lines themselves follow at N_STATE: the ESC's (4 commands per tick of
 # P[ESC_DELAY]), then the attitude's and the gyro's (3 true values per tick of P[ATT_LAT] and
 # P[GYRO_LAT]), then, on the scalar path only, the DELAYED fault's (3 values per tick of
-# P[DELAYED_TICKS]); sitl.vehicle.rows.delay_lines and state_width give a row's layout.
+# P[DELAYED_TICKS]); sitl.numerics.tick_fns.delay_lines and sitl.vehicle.rows.state_width give it.
 (Q0, Q1, Q2, Q3, W0, W1, W2, ROT0, ROT1, ROT2, ROT3, X10, X11, X12, X20, X21, X22, XI0, XI1, XI2,
  SH0, SH1, SH2, FH0, FH1, FH2, FC0, FC1, FC2, PI0, PI1, PI2, PF0, PF1, PF2, GE0, GE1, GE2, GS0, GS1, GS2,
  SAT0, SAT1, SAT2, PRIMED, TD_TICKS, REJECTED,

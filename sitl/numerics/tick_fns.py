@@ -162,6 +162,16 @@ def _held(value: float, last: float) -> tuple[float, int]:
 
 
 @jit
+def delay_lines(p: np.ndarray) -> tuple[int, int, int]:
+    """Where the state row of a vehicle of constants p holds its delay lines (sitl.numerics.layout;
+    the ESC's starts at N_STATE): the first column of the attitude's, of the gyro's and of an
+    injected DELAYED gyro's, the last also the length of a row without that line (the batch's)."""
+    att0 = N_STATE + 4 * int(p[ESC_DELAY])
+    gyro0 = att0 + 3 * int(p[ATT_LAT])
+    return att0, gyro0, gyro0 + 3 * int(p[GYRO_LAT])
+
+
+@jit
 def _delayed(s: np.ndarray, first: int, ticks: int, idx_col: int, started_col: int,
              v0: float, v1: float, v2: float) -> tuple[float, float, float]:
     """sitl.plant.sensors.DelayLine.push on a line of 3-vectors in the state row (its `ticks` slots
@@ -206,14 +216,13 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     n_gyro = int(p[GYRO_LAT])
     mode = s[GYRO_MODE]
     if n_att > 0 or n_gyro > 0 or mode == GYRO_DELAYED:
-        att0 = N_STATE + 4 * int(p[ESC_DELAY])
+        att0, gyro0, fault0 = delay_lines(p)
         if n_att > 0:
             a0, a1, a2 = _delayed(s, att0, n_att, ATT_IDX, ATT_STARTED, te0, te1, te2)
         if n_gyro > 0:
-            g0, g1, g2 = _delayed(s, att0 + 3 * n_att, n_gyro, GYRO_IDX, GYRO_STARTED, ts0, ts1, ts2)
+            g0, g1, g2 = _delayed(s, gyro0, n_gyro, GYRO_IDX, GYRO_STARTED, ts0, ts1, ts2)
         if mode == GYRO_DELAYED:  # an injected DELAYED gyro: its own line after the latency's
-            g0, g1, g2 = _delayed(s, att0 + 3 * (n_att + n_gyro), int(p[DELAYED_TICKS]), FLT_IDX, FLT_STARTED,
-                                  g0, g1, g2)
+            g0, g1, g2 = _delayed(s, fault0, int(p[DELAYED_TICKS]), FLT_IDX, FLT_STARTED, g0, g1, g2)
     yaw = a2 + noise[i, 2]
     if yaw > _PI:
         yaw -= _TWO_PI
@@ -229,10 +238,10 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
     if mode == GYRO_STUCK:
         m0, m1, m2 = s[STUCK0], s[STUCK0 + 1], s[STUCK0 + 2]
     else:
-        k = p[GARBAGE_GAIN] if mode == GYRO_GARBAGE else 1.0
-        m0 = g0 + p[BIAS0] + k * noise[i, 3]
-        m1 = g1 + p[BIAS0 + 1] + k * noise[i, 4]
-        m2 = g2 + p[BIAS0 + 2] + k * noise[i, 5]
+        gain = p[GARBAGE_GAIN] if mode == GYRO_GARBAGE else 1.0
+        m0 = g0 + p[BIAS0] + gain * noise[i, 3]
+        m1 = g1 + p[BIAS0 + 1] + gain * noise[i, 4]
+        m2 = g2 + p[BIAS0 + 2] + gain * noise[i, 5]
         if va > 0.0:
             f1, f2, f3, f4 = s[VIB0], s[VIB0 + 1], s[VIB0 + 2], s[VIB0 + 3]
             m0 = m0 + vibration_axis(f1, f2, f3, f4, p[PSI0], p[PSI0 + 3], p[PSI0 + 6], p[PSI0 + 9], va)

@@ -122,11 +122,6 @@ class RotorVibration:
         """Set the rotors' angles (rad; the compiled tick's hand-over)."""
         self._phi = [float(a) for a in angles_rad]
 
-    @property
-    def phases_rad(self) -> tuple[Vec3, Vec3, Vec3, Vec3]:
-        """The fixed phases psi[rotor][axis] (rad), vibration_phases()."""
-        return self._psi
-
     def advance(self, omega_rotor_rad_s: Rotor4, dt_s: float) -> None:
         """Turn each rotor by its speed times dt_s (angles kept in [0, 2 pi))."""
         phi = self._phi

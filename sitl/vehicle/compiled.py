@@ -19,7 +19,7 @@ cache) before a runner starts its loop, and a vehicle uses the compiled tick onl
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -30,12 +30,14 @@ from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
 from sitl.control.rdcdrc import RdcdrcController
 from sitl.numerics import layout as col
-from sitl.vehicle.rows import delay_lines, initial_state, state_width, tick_unsupported, vehicle_constants
+from sitl.numerics.tick_fns import delay_lines
+from sitl.vehicle.rows import initial_state, state_width, tick_unsupported, vehicle_constants
 
 if TYPE_CHECKING:
     from sitl.control.base import AttitudeController
     from sitl.control.guard import MeasurementGuard
     from sitl.plant.airframe import Airframe
+    from sitl.plant.sensors import DelayLine, Sensors
 
 _BUILT_IN = (PidController, CdrcController, RdcdrcController)
 Vec3 = tuple[float, float, float]
@@ -222,22 +224,16 @@ class CompiledTick:
             if est is not None:
                 s[col.CFE0:col.CFE0 + 3] = est
         if airframe.esc_delay is not None:
-            line = airframe.esc_delay.contents()
-            s[col.N_STATE:col.N_STATE + 4 * len(line)] = [c for cmd in line for c in cmd]
-            s[col.ESC_IDX] = 0.0
+            _line_into_row(s, col.N_STATE, airframe.esc_delay.contents(), col.ESC_IDX)
         # the injected failures (sitl.plant.airframe.PlantFaults) and the sensors' delay lines
         faults = airframe.faults()
         s[col.MF0:col.MF0 + 4] = faults.motor_thrust_scale
         s[col.GYRO_MODE] = _GYRO_MODES[faults.gyro.name]
         s[col.STUCK0:col.STUCK0 + 3] = sensors.stuck_sigma
-        att0, gyro0, end = delay_lines(self.p)
-        for delay, first, idx_col, started_col in ((sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
-                                                   (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED),
-                                                   (sensors.fault_line, end, col.FLT_IDX, col.FLT_STARTED)):
-            if delay is not None:
-                values = delay.contents()
-                s[first:first + 3 * len(values)] = [x for v in values for x in v]
-                s[idx_col] = 0.0
+        for line, first, idx_col, started_col in self._sensor_lines(sensors):
+            if line is not None:
+                values = line.contents()
+                _line_into_row(s, first, values, idx_col)
                 s[started_col] = 1.0 if values else 0.0
 
     def to_objects(self, controller: AttitudeController, airframe: Airframe, guard: MeasurementGuard) -> None:
@@ -260,17 +256,12 @@ class CompiledTick:
             sensors.estimator.set_estimate(vec(col.CFE0) if v[col.CF_STARTED] != 0.0 else None)
         delay = airframe.esc_delay
         if delay is not None:
-            k = int(v[col.ESC_IDX])
-            slots = [(v[j], v[j + 1], v[j + 2], v[j + 3]) for j in range(col.N_STATE, col.N_STATE + 4 * delay.ticks, 4)]
-            delay.load(slots[k:] + slots[:k])
-        att0, gyro0, end = delay_lines(self.p)
-        for line, first, idx_col, started_col in ((sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
-                                                  (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED),
-                                                  (sensors.fault_line, end, col.FLT_IDX, col.FLT_STARTED)):
+            delay.load(_line_from_row(v, col.N_STATE, 4, delay.ticks, col.ESC_IDX))  # type: ignore[arg-type]
+        for line, first, idx_col, started_col in self._sensor_lines(sensors):
             if line is not None:
-                k = int(v[idx_col])
-                values = [(v[j], v[j + 1], v[j + 2]) for j in range(first, first + 3 * line.ticks, 3)]
-                line.load(values[k:] + values[:k] if v[started_col] != 0.0 else [])
+                line.load(_line_from_row(v, first, 3, line.ticks, idx_col)  # type: ignore[arg-type]
+                          if v[started_col] != 0.0 else [])
+
         controller.td.set_state(vec(col.X10), vec(col.X20), vec(col.XI0), int(v[col.TD_TICKS]))  # type: ignore[attr-defined]
         if isinstance(controller, PidController):
             controller.set_state(vec(col.PI0), vec(col.PF0), v[col.PRIMED] != 0.0)
@@ -280,3 +271,25 @@ class CompiledTick:
             if isinstance(controller, RdcdrcController):
                 controller.drc.f_c = vec(col.FC0)
         guard.restore(vec(col.GE0), vec(col.GS0), int(v[col.REJECTED]))
+
+    def _sensor_lines(self, sensors: Sensors) -> list[tuple[DelayLine | None, int, int, int]]:
+        """(line, first column, next-slot column, started column) of the attitude's, the gyro's and a
+        DELAYED gyro's delay lines (sitl.numerics.tick_fns.delay_lines)."""
+        att0, gyro0, fault0 = delay_lines(self.p)
+        return [(sensors.attitude_line, att0, col.ATT_IDX, col.ATT_STARTED),
+                (sensors.gyro_line, gyro0, col.GYRO_IDX, col.GYRO_STARTED),
+                (sensors.fault_line, fault0, col.FLT_IDX, col.FLT_STARTED)]
+
+
+def _line_into_row(s: np.ndarray, first: int, values: Sequence[Sequence[float]], idx_col: int) -> None:
+    """A delay line's values (oldest first) into the row from column first, its next slot the oldest."""
+    s[first:first + sum(len(x) for x in values)] = [c for x in values for c in x]
+    s[idx_col] = 0.0
+
+
+def _line_from_row(v: list[float], first: int, width: int, ticks: int, idx_col: int) -> list[tuple[float, ...]]:
+    """A delay line's values from the row (the list of its floats), oldest first: the ring read from
+    its next slot on."""
+    slots = [tuple(v[j:j + width]) for j in range(first, first + width * ticks, width)]
+    k = int(v[idx_col])
+    return slots[k:] + slots[:k]

@@ -19,6 +19,7 @@ from sitl.control.cdrc import CdrcGains
 from sitl.control.pid import PidGains, lowpass_alpha
 from sitl.control.rdcdrc import RdcdrcGains
 from sitl.numerics import layout as col
+from sitl.numerics.tick_fns import delay_lines
 from sitl.plant.config import AirframeConfig
 from sitl.plant.esc import RotorLag, lag_alpha
 from sitl.plant.imu import butterworth2_coefficients, vibration_phases
@@ -53,16 +54,9 @@ def tick_unsupported(values: Mapping[str, float]) -> str | None:
     return None
 
 
-def delay_lines(p: np.ndarray) -> tuple[int, int, int]:
-    """Where the state row of a vehicle of constants p holds its delay lines: (the attitude's
-    first column, the gyro's first column, the row's length). The ESC's starts at N_STATE."""
-    att0 = col.N_STATE + 4 * int(p[col.ESC_DELAY])
-    gyro0 = att0 + 3 * int(p[col.ATT_LAT])
-    return att0, gyro0, gyro0 + 3 * int(p[col.GYRO_LAT])
-
-
 def state_width(p: np.ndarray) -> int:
-    """The length of the state row of a vehicle of constants p: N_STATE, then its delay lines."""
+    """The length of the state row of a vehicle of constants p: N_STATE, then its delay lines
+    (sitl.numerics.tick_fns.delay_lines; the scalar path adds a DELAYED gyro's line after them)."""
     return delay_lines(p)[2]
 
 
@@ -72,7 +66,7 @@ def initial_state(p: np.ndarray, width: int | None = None) -> np.ndarray:
     s = np.zeros(state_width(p) if width is None else max(width, state_width(p)))
     s[col.Q0] = 1.0
     s[col.ROT0:col.ROT0 + 4] = p[col.MOT_LO]
-    s[col.N_STATE:delay_lines(p)[0]] = p[col.MOT_LO]  # the sensor lines start at their first value
+    s[col.N_STATE:delay_lines(p)[0]] = p[col.MOT_LO]  # the ESC's line idle (the sensors' fill at their first push)
     s[col.MF0:col.MF3 + 1] = 1.0  # every motor OK
     return s
 
@@ -116,7 +110,7 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
     p[col.COUL0:col.COUL2 + 1] = cfg.coulomb_Nm
     p[col.RIG_K] = 1.0 / cfg.coulomb_smoothing_rad_s
     p[col.BIAS0:col.BIAS2 + 1] = [float(b) for b in cfg.gyro_bias_rad_s]
-    _rig_imperfections(p, cfg, dt)
+    _plant_imperfections(p, cfg, dt)
     # The law
     gains: PidGains | CdrcGains | RdcdrcGains
     if ctrl == col.CTRL_PID:
@@ -145,7 +139,7 @@ def vehicle_constants(values: Mapping[str, float], thrust_N: float | None = None
                             int(values["SIM_SEED"]))
 
 
-def _rig_imperfections(p: np.ndarray, cfg: AirframeConfig, dt: float) -> None:
+def _plant_imperfections(p: np.ndarray, cfg: AirframeConfig, dt: float) -> None:
     """A rig's constants and the hard plant's sensor latency (docs/plant.md), as sitl.plant.esc,
     sitl.plant.imu, sitl.plant.estimator and sitl.plant.sensors compute them; all zero (off) at
     the defaults."""
