@@ -1,14 +1,18 @@
 """Offline flights for the closed-loop and regression tests: the one adapter to the offline runner.
 
-It holds no tests. `fly_offline` flies a built-in scenario (optionally cut short) with
-one controller, baseline preset and seed, and returns what the vehicle recorded tick by
-tick. In-process it collects the vehicle's own tick records through `run_offline`'s
-`on_tick`, so it does not depend on the runner's result type, on the compiled tick where numba
-is installed (as `sitl sim` flies by default; tests/test_compiled_tick.py holds it equal to the
-Python tick); when the in-process runner
-is gone or takes no `on_tick`, it runs `sitl sim --json` as a subprocess instead (then
-only the metrics come back). The metrics come from `protocol.results.flight_metrics`, the
-one place they are computed.
+It holds no tests. `fly_offline` flies a built-in scenario (optionally cut short) with one
+controller, baseline preset and seed, and returns what the vehicle recorded tick by tick.
+In-process it collects the vehicle's own tick records through `run_offline`'s `on_tick`, so it
+does not depend on the runner's result type, on the compiled tick where numba is installed (as
+`sitl sim` flies by default; tests/test_compiled_tick.py holds it equal to the Python tick); when
+the in-process runner is gone or takes no `on_tick`, it runs `sitl sim --json` as a subprocess
+instead (then only the metrics come back). The metrics come from
+`protocol.results.flight_metrics`, the one place they are computed.
+
+`fly_batch` flies several such flights at once on the batch stepper (docs/batch.md), which gives
+run_offline's floats for every run it models (tests/test_batch.py holds the two equal, and
+tests/test_regression.py one stored case on both): a module whose question is the law and the
+plant, not the runner, asks for its flights with `batch=True` and pays about a twentieth of the CPU.
 """
 
 from __future__ import annotations
@@ -134,32 +138,85 @@ def fly_key(key: FlightKey) -> OfflineFlight:
     return fly_offline(*key)
 
 
+def fly_batch(keys: Iterable[FlightKey]) -> dict[FlightKey, OfflineFlight]:
+    """The keys' flights on the batch stepper, one batch per scenario and duration (and thrust);
+    a flight it does not model (a plug-in law, a plant it leaves to the scalar path) or whose values
+    went non-finite is flown by fly_offline instead, as a campaign does."""
+    import warnings
+
+    from protocol.params import controller_index
+    from protocol.results import MAX_ABS_ERROR_DEG as MAX_ERR
+    from sitl.studies.batch.flight import fly_tape, tape_for, tape_thrust_norm
+    from sitl.studies.batch.params import unsupported
+
+    out: dict[FlightKey, OfflineFlight] = {}
+    groups: dict[tuple[str, float | None, float], list[tuple[FlightKey, dict[str, float]]]] = {}
+    for key in dict.fromkeys(keys):
+        name, controller, preset, seed, duration_s = key
+        try:
+            store = ParamStore({"CTRL_PRESET": preset_index(preset), "SIM_SEED": seed})
+            store.set("CTRL_TYPE", controller_index(controller))  # as run_offline sets it
+        except ValueError:
+            out[key] = fly_key(key)
+            continue
+        values = store.as_dict()
+        if unsupported(values) is not None:
+            out[key] = fly_key(key)
+            continue
+        groups.setdefault((name, duration_s, tape_thrust_norm(values)), []).append((key, values))
+    for (name, duration_s, thrust_norm), group in groups.items():
+        scenario = parse_scenario(scenario_text(name, duration_s), source=f"{name}.toml")
+        tape = tape_for(scenario, thrust_norm)
+        if isinstance(tape, str):  # a scenario the batch leaves to the scalar path
+            out.update((key, fly_key(key)) for key, _ in group)
+            continue
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            flights = fly_tape(tape, scenario, [v for _, v in group])
+        for (key, _), f in zip(group, flights, strict=True):
+            mx = f.metrics.get(MAX_ERR)
+            if not f.finite or mx is None:
+                out[key] = fly_key(key)
+                continue
+            out[key] = OfflineFlight(name, scenario.duration_s, key[1], key[2], key[3], f.t_s, f.eta_rad,
+                                     f.eta_ref_rad, f.eta_true_rad,
+                                     tuple(float(v) for v in mx.as_tuple()))  # type: ignore[arg-type]
+    return out
+
+
 class OfflineFlights:
-    """fly(name, controller, preset="paper", seed=1, duration_s=None) -> OfflineFlight, cached;
-    `prefetch` flies the flights a module is about to ask for side by side, one process per
-    core (each flight is a pure function of its inputs, so where it flew does not change it)."""
+    """fly(name, controller, preset="paper", seed=1, duration_s=None, batch=False) -> OfflineFlight,
+    cached; batch=True: on the batch stepper (fly_batch), else through run_offline. `prefetch` flies
+    the flights a module is about to ask for ahead: the batch's all at once, the runner's side by
+    side, one process per core (each flight is a pure function of its inputs, so where it flew does
+    not change it)."""
 
     def __init__(self) -> None:
-        self._cache: dict[FlightKey, OfflineFlight] = {}
+        self._cache: dict[tuple[FlightKey, bool], OfflineFlight] = {}
 
     def __call__(self, name: str, controller: str, preset: str = "paper", seed: int = 1,
-                 duration_s: float | None = None) -> OfflineFlight:
+                 duration_s: float | None = None, *, batch: bool = False) -> OfflineFlight:
         key = (name, controller, preset, seed, duration_s)
-        if key not in self._cache:
-            self._cache[key] = fly_key(key)
-        return self._cache[key]
+        if (key, batch) not in self._cache:
+            self._cache[(key, batch)] = fly_batch([key])[key] if batch else fly_key(key)
+        return self._cache[(key, batch)]
 
-    def prefetch(self, keys: Iterable[FlightKey]) -> None:
-        """Fly the keys not cached yet, in spawned worker processes (spawn: the test process has
-        threads of earlier tests, which a fork would copy mid-state)."""
+    def prefetch(self, keys: Iterable[FlightKey], *, batch: bool = False) -> None:
+        """Fly the keys not cached yet: with batch, in this process on the batch stepper; else in
+        spawned worker processes (spawn: the test process has threads of earlier tests, which a
+        fork would copy mid-state)."""
         import concurrent.futures as cf
         import multiprocessing as mp
         import os
 
-        todo = list(dict.fromkeys(k for k in keys if k not in self._cache))
+        if batch:
+            todo_b = [k for k in dict.fromkeys(keys) if (k, True) not in self._cache]
+            self._cache.update(((k, True), f) for k, f in fly_batch(todo_b).items())
+            return
+        todo = list(dict.fromkeys(k for k in keys if (k, False) not in self._cache))
         workers = min(len(todo), os.cpu_count() or 1)
         if workers < 2:
             return  # one flight (or one core): flown when asked for
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
             for key, flight in zip(todo, pool.map(fly_key, todo)):
-                self._cache[key] = flight
+                self._cache[(key, False)] = flight

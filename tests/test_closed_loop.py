@@ -21,12 +21,14 @@ from sitl.vehicle.tick import Vehicle
 
 @pytest.fixture(scope="module", autouse=True)
 def _flights_ahead(request, offline_flight):
-    """The selected cases' flights, flown side by side before the first case asks."""
+    """The selected cases' flights, flown together on the batch stepper before the first case asks
+    (run_offline's floats: tests/test_batch.py, tests/test_regression.py)."""
     offline_flight.prefetch(
         [("paper-2", p["controller"], "paper", 1, None)
          for p in selected_params(request, "test_scenario2_loads_move_the_attitude_when_applied")]
         + [("paper-1", p["controller"], "paper", 1, None)
-           for p in selected_params(request, "test_scenario1_every_step_tracked_within_1deg_in_under_2s")])
+           for p in selected_params(request, "test_scenario1_every_step_tracked_within_1deg_in_under_2s")],
+        batch=True)
 
 
 def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarray,
@@ -55,7 +57,7 @@ def settling_times_s(t_s: np.ndarray, eta_rad: np.ndarray, eta_ref_rad: np.ndarr
 @pytest.mark.parametrize("controller", ["pid", "cdrc", "rdcdrc"])
 def test_scenario2_loads_move_the_attitude_when_applied(offline_flight, controller):
     """The roll weight hangs at 10 s, the pitch weight at 15 s: errors appear then, not before."""
-    r = offline_flight("paper-2", controller)
+    r = offline_flight("paper-2", controller, batch=True)
     assert len(r.t_s) == 60_000
     e = np.degrees(np.abs(r.eta_rad - r.eta_ref_rad))
     settled_before = e[(r.t_s > 2.0) & (r.t_s < 9.99)]
@@ -74,7 +76,7 @@ def test_scenario2_loads_move_the_attitude_when_applied(offline_flight, controll
 
 @pytest.mark.parametrize("controller", ["pid", "cdrc", "rdcdrc"])
 def test_scenario1_every_step_tracked_within_1deg_in_under_2s(offline_flight, controller):
-    r = offline_flight("paper-1", controller)
+    r = offline_flight("paper-1", controller, batch=True)
     settling = settling_times_s(r.t_s, r.eta_rad, r.eta_ref_rad)
     assert len(settling) == 9  # three steps on each of three axes
     for axis, t_step, settle in settling:

@@ -7,8 +7,13 @@ were last regenerated, whatever they show.
 Runs: seed 1 flies the whole 60 s paper-2; seeds 2 and 3 fly it cut to 30 s. The loads
 hang from 10 s to 20 s and from 15 s to 25 s, so the roll and pitch peaks (at a load's
 attaching or release) lie inside the first 30 s and the rest is reference-zero hover
-(yaw's peak is noise-level and may come later: within the tolerance, checked below);
-cutting halves the cost of 12 of the 18 runs (~12 s of CPU in all instead of ~20 s).
+(yaw's peak is noise-level and may come later: within the tolerance, checked below).
+
+The cases fly on the batch stepper (offline_runs.fly_batch: all 18 in about 1.3 s of CPU, against
+about 30 s through run_offline one by one), whose runs are run_offline's float for float
+(tests/test_batch.py); one case is flown through run_offline too and must give the batch's
+figures to the bit (test_the_offline_runner_gives_the_batchs_figure_to_the_bit), so the stored
+figures guard the runner as well.
 
 Tolerance: |now - stored| <= 2 % of stored + 0.05 deg per axis. A run is a pure
 function of its inputs and seed (bit for bit on one machine); the tolerance absorbs
@@ -25,6 +30,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 from offline_runs import selected_params
 
@@ -52,7 +58,7 @@ def _flights_ahead(request, offline_flight):
             for p in selected_params(request, "test_max_abs_error_matches_the_stored_figure")]
     for p in selected_params(request, "test_cutting_paper2_at_30s_keeps_its_peaks"):
         keys += [(SCENARIO, p["controller"], "paper", 1, None), (SCENARIO, p["controller"], "paper", 1, 30.0)]
-    offline_flight.prefetch(keys)
+    offline_flight.prefetch(keys, batch=True)
 
 
 def case_key(controller: str, preset: str, seed: int) -> str:
@@ -94,7 +100,7 @@ def test_data_file_covers_exactly_the_cases(stored):
 
 @pytest.mark.parametrize(("controller", "preset", "seed"), CASES)
 def test_max_abs_error_matches_the_stored_figure(stored, offline_flight, controller, preset, seed):
-    flight = offline_flight(SCENARIO, controller, preset, seed, DURATION_S[seed])
+    flight = offline_flight(SCENARIO, controller, preset, seed, DURATION_S[seed], batch=True)
     got = dict(zip(AXIS_NAMES, flight.max_abs_error_deg))
     key = case_key(controller, preset, seed)
     if UPDATE:
@@ -111,7 +117,18 @@ def test_max_abs_error_matches_the_stored_figure(stored, offline_flight, control
 @pytest.mark.parametrize("controller", ["pid", "rdcdrc"])
 def test_cutting_paper2_at_30s_keeps_its_peaks(offline_flight, controller):
     """The choice above: the 30 s cut of seed 1 gives the full run's figures within the tolerance."""
-    full = offline_flight(SCENARIO, controller, "paper", 1, None).max_abs_error_deg
-    cut = offline_flight(SCENARIO, controller, "paper", 1, 30.0).max_abs_error_deg
+    full = offline_flight(SCENARIO, controller, "paper", 1, None, batch=True).max_abs_error_deg
+    cut = offline_flight(SCENARIO, controller, "paper", 1, 30.0, batch=True).max_abs_error_deg
     assert cut[0] == full[0] and cut[1] == full[1]  # roll and pitch peaks: exactly the same ticks
     assert abs(cut[2] - full[2]) <= REL_TOL * full[2] + ABS_TOL_DEG
+
+
+def test_the_offline_runner_gives_the_batchs_figure_to_the_bit(offline_flight):
+    """One stored case through run_offline (the link path, the vehicle's tick): the batch's floats
+    exactly, and its arrays too, so every stored figure is the runner's."""
+    runner = offline_flight(SCENARIO, "cdrc", "tuned", 3, DURATION_S[3])
+    batch = offline_flight(SCENARIO, "cdrc", "tuned", 3, DURATION_S[3], batch=True)
+    assert runner.max_abs_error_deg == batch.max_abs_error_deg
+    for a, b in ((runner.t_s, batch.t_s), (runner.eta_rad, batch.eta_rad), (runner.eta_ref_rad, batch.eta_ref_rad),
+                 (runner.eta_true_rad, batch.eta_true_rad)):
+        assert a.shape == b.shape and np.array_equal(a, b)

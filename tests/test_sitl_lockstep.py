@@ -55,7 +55,7 @@ def test_scenario_2_over_udp_in_lockstep_gives_the_offline_numbers(tmp_path, off
     t, eta, ref = read_control(log, arm_ms * 1_000_000)
     t, eta, ref = t[:60000], eta[:60000], ref[:60000]
     assert len(t) == 60000 and t[0] == arm_ms * 1_000_000
-    offline = offline_flight("paper-2", "rdcdrc")  # the offline runner's ticks (shared with the closed-loop tests)
+    offline = offline_flight("paper-2", "rdcdrc")  # the offline runner's ticks
     lock, off = error_stats(eta, ref), error_stats(offline.eta_rad, offline.eta_ref_rad)
     assert lock.max_deg == off.max_deg  # bit-identical
     assert lock.rms_deg == off.rms_deg

@@ -166,7 +166,8 @@ def tape_thrust_norm(values: Mapping[str, float]) -> float:
 
 @dataclass(frozen=True, slots=True)
 class BatchFlight:
-    """One vehicle's flight from a batch: its metrics and the arrays the divergence test reads."""
+    """One vehicle's flight from a batch: its metrics, the arrays the divergence test reads, and the
+    time since arming and the setpoint held (run_offline's `t_s` and `eta_ref_rad`, the same floats)."""
 
     metrics: FlightMetrics
     eta_rad: np.ndarray
@@ -176,6 +177,8 @@ class BatchFlight:
     #: done the same (where a value overflows, Python's pow raises and the compiled tick carries
     #: infinities on; NaN orders differently in min and max)
     finite: bool
+    t_s: np.ndarray
+    eta_ref_rad: np.ndarray
 
 
 def fly_tape(tape: Tape, scenario: Scenario, values: Sequence[Mapping[str, float]],
@@ -190,8 +193,8 @@ def fly_tape(tape: Tape, scenario: Scenario, values: Sequence[Mapping[str, float
     out = []
     for i in range(len(constants)):
         flat = stepper.records[i]
-        _t, eta, _ref, true, u_d, _sat, metrics = tick_table_metrics(flat, scenario)
+        t, eta, ref, true, u_d, _sat, metrics = tick_table_metrics(flat, scenario)
         finite = bool(np.all(np.isfinite(flat)) and np.all(np.isfinite(stepper.S[i])))
-        out.append(BatchFlight(metrics, eta, true, u_d, finite))
+        out.append(BatchFlight(metrics, eta, true, u_d, finite, t, ref))
     assert stepper.records.shape[2] == REC_WIDTH
     return out
