@@ -379,7 +379,12 @@ class UdpEndpoint(MavEndpoint):
         """Drain up to max_datagrams waiting datagrams (and at most budget_ns of work); the accepted messages."""
         out: list[Received] = []
         t0 = self._mono() if budget_ns is not None else 0
+        ready = self._poller.poll
         for _ in range(max_datagrams):
+            # asked first (poll, no wait): most of the 1 kHz loop's ticks find nothing, and an empty
+            # socket answers a poll in about half the time a recvfrom takes to raise BlockingIOError
+            if not ready(0):
+                break
             try:
                 data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
