@@ -141,11 +141,16 @@ def fly_key(key: FlightKey) -> OfflineFlight:
 def fly_batch(keys: Iterable[FlightKey]) -> dict[FlightKey, OfflineFlight]:
     """The keys' flights on the batch stepper, one batch per scenario and duration (and thrust);
     a flight it does not model (a plug-in law, a plant it leaves to the scalar path) or whose values
-    went non-finite is flown by fly_offline instead, as a campaign does."""
+    went non-finite is flown by fly_offline instead, as a campaign does, and so is every flight
+    where numba (the batch's compiler) is not installed."""
+    import importlib.util
     import warnings
 
     from protocol.params import controller_index
     from protocol.results import MAX_ABS_ERROR_DEG as MAX_ERR
+
+    if importlib.util.find_spec("numba") is None:  # the batch's compiler (the `studies` extra)
+        return {key: fly_key(key) for key in dict.fromkeys(keys)}
     from sitl.studies.batch.flight import fly_tape, tape_for, tape_thrust_norm
     from sitl.studies.batch.params import unsupported
 
