@@ -141,6 +141,38 @@ def test_same_records_same_bytes_in_both_modes(tmp_path):
     assert a.path.read_bytes() == b.path.read_bytes() == c.path.read_bytes()
 
 
+def test_deferred_encoding_gives_the_in_line_bytes(tmp_path):
+    """Lockstep's deferred mode (append keeps, encode_pending encodes later): the in-line mode's
+    bytes whatever the encoding's timing, /fc/loop after the ticks before it, the rest at close,
+    and never more than MAX_PENDING ticks kept."""
+    from sitl.onboard.log import MAX_PENDING
+
+    records = make_records(2200)
+    line = write_log(tmp_path / "line.mcap", records, background=False)
+    at_close = write_log(tmp_path / "close.mcap", records, background=False, deferred=True)
+    assert at_close.deferred and not line.deferred
+
+    log = OnboardLog(tmp_path / "steps.mcap", {"scenario": "step", "params": {"K1": 3.0}, "seed": 7},
+                     background=False, deferred=True)
+    for i, rec in enumerate(records):
+        log.append(rec)
+        if i % 7 == 6:  # at uneven points: most ticks wait a while
+            log.encode_pending()
+        if i % 1000 == 999:
+            log.append_loop({"t_ns": rec.t_ns, "ticks": 1000, "late_ticks": 0, "period_err_p99_us": 12.5})
+            assert not log._pending  # the loop message took every tick before it
+    log.close()
+    assert line.path.read_bytes() == at_close.path.read_bytes() == log.path.read_bytes()
+    assert log.ticks == line.ticks == 2200 and log.dropped == 0
+
+    bound = OnboardLog(tmp_path / "bound.mcap", {}, background=False, deferred=True)
+    for rec in make_records(MAX_PENDING + 10):
+        bound.append(rec)
+        assert len(bound._pending) < MAX_PENDING  # append encodes in line once MAX_PENDING wait
+    bound.close()
+    assert bound.ticks == MAX_PENDING + 10
+
+
 def test_fast_column_path_gives_what_the_slow_decode_gives(tmp_path):
     log = write_log(tmp_path / "sitl.mcap", make_records(2500))
     wanted = {TOPIC_CONTROL: ("ctrl", "eta", "u_D", "gain"),
@@ -207,16 +239,20 @@ class _SmallDisk:
         self._f.close()
 
 
-@pytest.mark.parametrize("background", [False, True])
-def test_full_disk_keeps_what_was_written_readable(tmp_path, background):
+@pytest.mark.parametrize(("background", "deferred"), [(False, False), (True, False), (False, True)])
+def test_full_disk_keeps_what_was_written_readable(tmp_path, background, deferred):
     records = make_records(4000)
     path = tmp_path / "full.mcap"
     seen = []
     log = OnboardLog(path, {}, background=background, on_error=seen.append,
-                     opener=lambda p: _SmallDisk(p, budget=1_500_000))
-    for rec in records:
+                     opener=lambda p: _SmallDisk(p, budget=1_500_000), deferred=deferred)
+    for i, rec in enumerate(records):
         log.append(rec)  # never raises
+        if deferred and i % 5 == 4:
+            log.encode_pending()  # nor does this: the error stops the log
     log.close()
+    if deferred:  # every tick was encoded or counted as dropped, none left kept
+        assert log.ticks + log.dropped == len(records) and not log._pending
     assert log.error is not None and "No space" in log.error and len(seen) == 1
     # Cut back to its last whole chunk and closed with a summary: a normal indexed file.
     with open(path, "rb") as f:

@@ -36,6 +36,12 @@ Modes:
 - ``background=False`` (offline runner, lockstep): ``append`` encodes in the caller; a
   sealed chunk is compressed and written by the writer's sealer thread (zstd releases the
   GIL, so that runs on the other core), write errors surfacing at the next chunk or close.
+- ``background=False, deferred=True`` (lockstep): ``append`` packs the tick and keeps it;
+  ``encode_pending`` encodes what was kept, in order, and the lockstep loop calls it after each
+  pass, the pass's answers already sent: the encoding leaves the round trip (it runs while the
+  ground station works on those answers). The encoder sees the same calls in the same order, so the
+  bytes are those of the in-line mode. ``append`` encodes in line once ``MAX_PENDING`` items
+  wait; ``append_loop``, ``stats`` and ``close`` encode what waits first.
 
 Write errors (OSError: full disk, unwritable folder) are caught, counted, reported
 through ``error``/``on_error`` (one line; in the process mode from the caller's thread, at
@@ -53,6 +59,7 @@ import os
 import subprocess
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -76,6 +83,7 @@ CHECK_EVERY = 1024  #: process mode: ticks between two looks at the writer proce
 START_TIMEOUT_S = 60.0  #: the writer process's start-up (imports) on a loaded machine
 CLOSE_TIMEOUT_S = 120.0  #: close(): waiting for the writer process to write what it has
 SHM_FOLDER = "/dev/shm"  #: where the shared block's file is made (unlinked once the process has it)
+MAX_PENDING = 4096  #: deferred mode: items kept before append encodes them in line (about 4 s of ticks)
 
 _pack_into = SLOT.pack_into
 _unpack_from = SLOT.unpack_from
@@ -112,6 +120,8 @@ class OnboardLog:
     seal_in_thread (background=False): compress sealed chunks on the writer's sealer thread
     (offline: the other core is idle) or, False, in the caller (lockstep: a stop-and-wait
     GCS has the other core, and a sealer thread taking the GIL back delays round trips).
+    deferred (background=False): keep the ticks for encode_pending instead of encoding them in
+    append (lockstep; see the module docstring).
 
     Attributes: path, error (str or None), error_count, dropped (ticks not logged
     because the ring or queue was full or logging had stopped), start_s (the writer
@@ -129,6 +139,7 @@ class OnboardLog:
         fsize_limit_bytes: int = 0,
         log_rate_hz: int = ONBOARD_TICK_HZ,
         seal_in_thread: bool = True,
+        deferred: bool = False,
     ):
         why = log_rate_error(log_rate_hz)
         if why is not None:
@@ -159,6 +170,8 @@ class OnboardLog:
         self._side = 0
         self._final: dict[str, int] = {}
         self._one = bytearray(SLOT_BYTES)
+        #: deferred mode: unpacked SLOT tuples (ticks) and event lists, in the order append saw them
+        self._pending: deque[Any] | None = deque() if deferred and not background else None
         rate = {LOG_RATE_KEY: log_rate_hz} if log_rate_hz != ONBOARD_TICK_HZ else {}
         meta = metadata_strings({"sysid": VEHICLE_SYSID, "compid": VEHICLE_COMPID, **metadata, **rate})
         if background and opener is None and self._start_process(meta, fsize_limit_bytes):
@@ -301,12 +314,46 @@ class OnboardLog:
         elif self._failed or self._closed or self._enc is None:
             self._dropped += 1
         else:
+            pending = self._pending
+            if pending is not None:
+                pending.append(_unpack_from(one))
+                if record.events:
+                    pending.append(_events(record))
+                if len(pending) >= MAX_PENDING:
+                    self.encode_pending()
+                return
             try:
                 self._enc.tick(_unpack_from(one))
                 if record.events:
                     self._enc.events(_events(record))
             except OSError as exc:
                 self._fail(exc)
+
+    @property
+    def deferred(self) -> bool:
+        """True when append keeps ticks for encode_pending (see the module docstring)."""
+        return self._pending is not None
+
+    def encode_pending(self) -> None:
+        """Deferred mode: encode the kept ticks and events, in order. A write error stops the log
+        (as in append) and counts the ticks still kept as dropped."""
+        pending = self._pending
+        if not pending:
+            return
+        enc = self._enc
+        assert enc is not None  # nothing is kept without an encoder
+        popleft = pending.popleft
+        try:
+            while pending:
+                item = popleft()
+                if type(item) is tuple:
+                    enc.tick(item)
+                else:
+                    enc.events(item)
+        except OSError as exc:
+            self._dropped += sum(1 for item in pending if type(item) is tuple)
+            pending.clear()
+            self._fail(exc)
 
     def _append_events(self, record: TickRecord) -> None:
         """The events of a tick not kept (after the ticks kept before it)."""
@@ -315,6 +362,9 @@ class OnboardLog:
                 self._send("events", _events(record))
         elif self._bg is not None:
             self._bg.put(("events", 0, _events(record)))
+        elif self._pending is not None:
+            if not (self._failed or self._closed):
+                self._pending.append(_events(record))
         elif not (self._failed or self._closed) and self._enc is not None:
             try:
                 self._enc.events(_events(record))
@@ -332,6 +382,7 @@ class OnboardLog:
         elif self._bg is not None:
             self._bg.put(("loop", 0, item))
         elif not (self._failed or self._closed) and self._enc is not None:
+            self.encode_pending()  # the ticks before it first (its t_ns defaults to the last tick's)
             try:
                 self._enc.loop(item)
             except OSError as exc:
@@ -366,6 +417,7 @@ class OnboardLog:
         elif self._bg is not None:
             self._bg.close()
         elif not self._failed and self._enc is not None:
+            self.encode_pending()
             try:
                 self._enc.writer.finish()
             except OSError as exc:
@@ -420,6 +472,7 @@ class OnboardLog:
         """ticks logged, messages and chunks written, bytes in the file, dropped ticks,
         queued items, error count and text, the writer process's start-up (s; 0: none),
         /fc/loop and /fc/events messages its pipe had no room for."""
+        self.encode_pending()
         hdr = self._hdr
         if hdr is not None:
             self._check_process()

@@ -11,7 +11,8 @@ thread encodes), HEARTBEAT and SYS_STATUS once a second, /fc/loop once a second.
 
 In lockstep (`--lockstep`) the vehicle clock moves only with setpoints
 (sitl.link.handler); the process waits on the socket (after a pass that received frames it
-polls without sleeping for LOCKSTEP_SPIN_NS first), HEARTBEAT goes out on wall time.
+encodes the onboard log's ticks of that pass, the answer already sent, then polls without
+sleeping for LOCKSTEP_SPIN_NS), HEARTBEAT goes out on wall time.
 
 The bound address is printed on stdout as `listening on HOST:PORT` (port 0 picks a free
 one). A port in use exits with status 2 and a clear message. SIGINT/SIGTERM stop the
@@ -176,9 +177,11 @@ class Server:
         # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread), and so is compressing the
         # sealed chunks (a stop-and-wait GCS holds the other core: its 60 s flight took a median 9.2 s
         # against 12.4 s with the sealer thread, benchmarks/bench_lockstep.py's client); the bytes are the same.
+        # Lockstep also defers each tick's encoding to the loop's wait for the next frame, after the
+        # answer to the last one has gone (sitl/onboard/log.py, deferred): the same bytes, off the round trip.
         self.onboard = OnboardLog(claim_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep,
                                   on_error=self._onboard_log_stopped, log_rate_hz=self.cfg.log_rate_hz,
-                                  seal_in_thread=False)
+                                  seal_in_thread=False, deferred=self.cfg.lockstep)
         self.handler.on_record = self.onboard.append
         log.info("onboard log %s", self.onboard.path)
 
@@ -306,9 +309,14 @@ class Server:
         # one pass per wake-up: a stop-and-wait GCS makes one per setpoint, so the loop holds little
         # besides the pass (docs/architecture.md, "Lockstep through the GCS")
         spin_ns = self.cfg.lockstep_spin_ns
+        onboard = self.onboard
+        encode_pending = onboard.encode_pending if onboard is not None and onboard.deferred else None
         while not stop.is_set():
             wait(0.0 if bulk else min(LOCKSTEP_IDLE_S, max(0.0, (timer.next_ns - mono()) * 1e-9)))
-            if lockstep_pass() and spin_ns:
+            passed = lockstep_pass()
+            if encode_pending is not None:
+                encode_pending()  # the pass's ticks into the log, while the GCS answers what the pass sent
+            if passed and spin_ns:
                 until = mono() + spin_ns
                 while not wait(0.0) and mono() < until:
                     pass
