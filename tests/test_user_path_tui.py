@@ -172,8 +172,13 @@ def test_lockstep_replay_runs_on_the_vehicle_clock(lockstep_recording):
         p.advance(0.0)
         pos0 = p.position()
         # the recording's length is the vehicle's flight (4 s and the time before arming), whatever
-        # the wall took
-        assert pos0.duration_s == pytest.approx(vehicle_span_s, abs=0.2)
+        # the wall took; before the first ATTITUDE and after the last the player's clock runs at the
+        # wall's rate (VehicleClock), so those stretches (connecting, arming; disarming) add their wall
+        # time, which a loaded machine stretches: taken from the recording, not bounded here
+        att_log_ns = att["log_time_ns"]
+        outside_s = ((int(att_log_ns[0]) - pos0.start_ns) + (pos0.end_ns - int(att_log_ns[-1]))) / 1e9
+        assert outside_s >= 0.0
+        assert pos0.duration_s == pytest.approx(vehicle_span_s + outside_s, abs=1e-6)
         assert pos0.duration_s >= 4.0
         for _ in range(20):
             p.advance(0.1)  # 2 s of the player's clock at x1
