@@ -177,8 +177,8 @@ class Server:
         # (measured: 60 s of ticks 0.47 s in line, 1.2 s through the thread), and so is compressing the
         # sealed chunks (a stop-and-wait GCS holds the other core: its 60 s flight took a median 9.2 s
         # against 12.4 s with the sealer thread, benchmarks/bench_lockstep.py's client); the bytes are the same.
-        # Lockstep also defers each tick's encoding to the loop's wait for the next frame, after the
-        # answer to the last one has gone (sitl/onboard/log.py, deferred): the same bytes, off the round trip.
+        # Lockstep also defers each tick's encoding to the end of its pass, once the pass's answers have
+        # gone (sitl/onboard/log.py, deferred; _run_lockstep): the same bytes, off the round trip.
         self.onboard = OnboardLog(claim_log_path(folder, "sitl", now), meta, background=not self.cfg.lockstep,
                                   on_error=self._onboard_log_stopped, log_rate_hz=self.cfg.log_rate_hz,
                                   seal_in_thread=False, deferred=self.cfg.lockstep)
