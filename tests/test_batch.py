@@ -63,6 +63,30 @@ def test_threads_and_chunking_do_not_change_the_numbers() -> None:
     assert np.array_equal(one.S, two.S)
 
 
+@pytest.mark.parametrize("controller", ["pid", "cdrc", "rdcdrc"])
+def test_the_ahead_of_time_kernel_is_the_jits_to_the_bit(controller: str) -> None:
+    """One thread steps with the ahead-of-time module's step_chunk (no numba import), several with
+    numba's JIT of the same source: every record and the final state rows equal to the bit."""
+    import shutil
+
+    from sitl.studies.batch.kernel import chunk_kernel
+
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler: the ahead-of-time module cannot be built here")
+    assert not hasattr(chunk_kernel(), "py_func")  # the module's function, not a numba dispatcher
+    assert hasattr(chunk_kernel(threads=2), "py_func") and hasattr(chunk_kernel(aot=False), "py_func")
+    fleet = random_fleet(6, np.random.default_rng({"pid": 4, "cdrc": 5, "rdcdrc": 6}[controller]), 900, controller)
+    ref = step_reference(900)
+    flown = []
+    for aot in (True, False):
+        b = BatchStepper(fleet.constants, fleet.loads, record=range(6), record_ticks=900, aot=aot)
+        b.run(ref[:CHUNK_TICKS + 7])  # a short last chunk too
+        b.run(ref[CHUNK_TICKS + 7:])
+        flown.append((b.records.copy(), b.S.copy()))
+    assert np.array_equal(flown[0][0], flown[1][0]) and np.array_equal(flown[0][1], flown[1][1])
+    assert float(np.max(np.abs(flown[0][0][:, :, 6:8]))) > math.radians(5.0)  # they flew the steps
+
+
 def test_loads_sum_in_order_and_end() -> None:
     p = ParamStore()
     p.set("CTRL_TYPE", controller_index("rdcdrc"))

@@ -110,9 +110,10 @@ def test_the_kernel_has_no_arithmetic_of_its_own_for_the_laws_and_plant() -> Non
     written in it again (the check issue 20 asks of `duplicates`, as a test)."""
     import inspect
 
+    from sitl.numerics import chunk_fns
     from sitl.studies.batch import kernel
 
-    src = inspect.getsource(kernel)
+    src = inspect.getsource(kernel) + inspect.getsource(chunk_fns)
     for fragment in ("fhan(", "math.tanh", "copysign", "math.sqrt", "inv_delta)", "0.5 * (x"):
         assert fragment not in src.replace("import", ""), fragment
 

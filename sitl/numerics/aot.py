@@ -1,5 +1,5 @@
-"""The tick compiled ahead of time: `vehicle_tick` as an extension module that loads without numba
-(docs/batch.md, "The compiled tick").
+"""The tick compiled ahead of time: `vehicle_tick`, and the batch's `step_chunk`, as an extension
+module that loads without numba (docs/batch.md, "The compiled tick").
 
 A process that flies one vehicle on the compiled tick needs one function, and numba's JIT charges
 it about 0.5 s of CPU to start (numba's import and its registries) before it loads the cached
@@ -7,7 +7,11 @@ machine code. Here the same function, compiled by numba's `pycc` from the same s
 same options as `sitl.numerics.jit.compiled` (no fastmath, IEEE division), is an ordinary
 extension module in a cache folder; importing it takes well under a millisecond and imports no
 numba. tests/test_compiled_tick.py holds its records equal to the bit to the JIT's and the Python
-tick's.
+tick's. The module also exports the batch kernel (sitl.numerics.chunk_fns.step_chunk), so that
+a campaign, a study or a margin process that steps one slice of vehicles loads it in the same
+way instead of importing numba and loading the kernel from numba's cache (about 0.65 s of CPU
+a process; tests/test_batch.py holds the two kernels equal to the bit). `load()` answers the
+tick, `load_entry(name)` any export (EXPORTS).
 
 The module is built once per version of the numerics (its name carries
 `sitl.numerics.jit.numerics_digest`, numba's installed copy and the machine, its file name the
@@ -47,6 +51,13 @@ ENTRY = "vehicle_tick"
 #: vehicle_tick's arguments (sitl.numerics.tick_fns): state row, constants row, law code, TD due,
 #: noise block, its row, reference (3), disturbance moment (3) and torque (3), dt, out row
 SIGNATURE = "void(f8[:], f8[:], i8, b1, f8[:, :], i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8[:])"
+CHUNK_ENTRY = "step_chunk"
+#: step_chunk's arguments (sitl.numerics.chunk_fns): S, P, ctrl, td_every, noise, ref, t_s, k0,
+#: loads, n_loads, rec, rec_row, rec_k0, dt (the dtypes sitl.studies.batch.stepper passes)
+CHUNK_SIGNATURE = ("void(f8[:, :], f8[:, :], i8[:], i8[:], f8[:, :, :], f8[:, :], f8[:], i8, f8[:, :, :], i8[:], "
+                   "f8[:, :, :], i8[:], i8, f8)")
+#: what the module exports: name -> (the function in sitl.numerics, its signature)
+EXPORTS = {ENTRY: ("tick_fns", SIGNATURE), CHUNK_ENTRY: ("chunk_fns", CHUNK_SIGNATURE)}
 BUILD_TIMEOUT_S = 600.0  #: a build on a loaded machine (about 10 s of CPU when idle)
 LOCK_TIMEOUT_S = 660.0  #: waiting for another process's build
 _PACKAGE = Path(__file__).resolve().parent
@@ -67,7 +78,8 @@ def _numba_install() -> str:
 def module_name() -> str:
     """The extension module's name: one per numerics source, numba install and machine."""
     machine = os.uname().machine if hasattr(os, "uname") else ""
-    key = "\n".join((numerics_digest(), _numba_install(), sys.platform, machine, SIGNATURE))
+    key = "\n".join((numerics_digest(), _numba_install(), sys.platform, machine,
+                     *(f"{name}:{sig}" for name, (_, sig) in EXPORTS.items())))
     return f"_rdcdrc_tick_{hashlib.sha256(key.encode()).hexdigest()[:16]}"
 
 
@@ -80,18 +92,20 @@ def module_path() -> Path:
     return cache_folder() / f"{module_name()}{_SUFFIX}"
 
 
-_loaded: dict[str, Callable[..., None]] = {}
+_loaded: dict[str, Any] = {}  # module name -> the imported module
 
 
-def _import(path: Path) -> Callable[..., None]:
+def _import(path: Path) -> Any:
     name = module_name()
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
         raise ImportError(f"{path}: not an extension module")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    fn: Callable[..., None] = getattr(module, ENTRY)
-    return fn
+    missing = [entry for entry in EXPORTS if not hasattr(module, entry)]
+    if missing:
+        raise ImportError(f"{path}: exports no {', '.join(missing)}")
+    return module
 
 
 #: load()'s build modes: "wait" builds a missing module before answering; "background" starts its
@@ -103,11 +117,18 @@ BUILD_MODES = ("wait", "background", "no")
 def load(*, build: str = "background") -> Callable[..., None] | None:
     """The ahead-of-time tick; None if this process cannot have it (why is logged at INFO). A
     missing module is built as `build` says (BUILD_MODES)."""
+    return load_entry(ENTRY, build=build)
+
+
+def load_entry(entry: str, *, build: str = "background") -> Callable[..., None] | None:
+    """The module's export `entry` (EXPORTS), as load() answers the tick."""
+    if entry not in EXPORTS:
+        raise ValueError(f"entry={entry!r}: one of {', '.join(EXPORTS)}")
     if build not in BUILD_MODES:
         raise ValueError(f"build={build!r}: one of {', '.join(BUILD_MODES)}")
     name = module_name()
     if name in _loaded:
-        return _loaded[name]
+        return getattr(_loaded[name], entry)  # type: ignore[no-any-return]
     path = module_path()
     try:
         if not path.exists():
@@ -121,12 +142,12 @@ def load(*, build: str = "background") -> Callable[..., None] | None:
                 return None
             if not path.exists():
                 return None  # being built in the background (said by _start_builder)
-        fn = _import(path)
+        module = _import(path)
     except (ImportError, OSError) as e:
         logger.info("compiled tick: the ahead-of-time module %s does not load (%s); numba's JIT flies it", path, e)
         return None
-    _loaded[name] = fn
-    return fn
+    _loaded[name] = module
+    return getattr(module, entry)  # type: ignore[no-any-return]
 
 
 @contextlib.contextmanager
@@ -280,23 +301,26 @@ def build_once(path: Path) -> int:
 
 
 def build(path: Path) -> None:
-    """Compile vehicle_tick into the extension module at path (written whole: built in a temporary
-    folder beside it, then renamed). Needs numba and a C compiler."""
+    """Compile the EXPORTS (vehicle_tick, step_chunk) into the extension module at path (written
+    whole: built in a temporary folder beside it, then renamed). Needs numba and a C compiler."""
     import tempfile
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # pycc's pending-deprecation notice (see the module docstring)
+        import importlib
+
         from numba.pycc import CC
 
         from sitl.numerics.jit import compiled
-        from sitl.numerics.tick_fns import vehicle_tick
 
-        jitted: Any = compiled(vehicle_tick)  # the callees resolved to their compiled forms, as the JIT flies
         with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
             cc = CC(module_name())
             cc.output_dir = tmp
-            cc.export(ENTRY, SIGNATURE)(jitted.py_func)
+            for entry, (source, signature) in EXPORTS.items():
+                fn = getattr(importlib.import_module(f"sitl.numerics.{source}"), entry)
+                jitted: Any = compiled(fn)  # the callees resolved to their compiled forms, as the JIT flies
+                cc.export(entry, signature)(jitted.py_func)
             cc.compile()
             built = Path(tmp) / f"{module_name()}{_SUFFIX}"
             if not built.exists():

@@ -16,11 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.numerics.jit import compiled
 from sitl.numerics.layout import Q0
 from sitl.numerics.vectors import ZERO3, Vec3
 from sitl.plant.disturbances import HangingLoad
-from sitl.studies.batch.kernel import REC_WIDTH, step_chunk
+from sitl.studies.batch.kernel import REC_WIDTH, chunk_kernel
 from sitl.vehicle.rows import VehicleConstants, initial_state, stack, state_width
 from sitl.vehicle.tick import TICK_NS, TICK_S
 
@@ -52,11 +51,12 @@ class BatchStepper:
     constants: one per vehicle (sitl.studies.batch.params.vehicle_constants); loads: per vehicle, the
     loads it gets (in the order added); record: the vehicles whose tick records are kept, and
     record_ticks how many ticks to keep room for; threads: vehicle slices stepped in parallel
-    (the compiled tick releases the GIL; numpy's generators do too).
+    (the compiled tick releases the GIL; numpy's generators do too); aot=False: numba's JIT of
+    the kernel even for one thread (sitl.studies.batch.kernel.chunk_kernel).
     """
 
     def __init__(self, constants: Sequence[VehicleConstants], loads: Sequence[Sequence[LoadSpec]] | None = None,
-                 record: Sequence[int] = (), record_ticks: int = 0, threads: int = 1) -> None:
+                 record: Sequence[int] = (), record_ticks: int = 0, threads: int = 1, aot: bool = True) -> None:
         n = len(constants)
         if n == 0:
             raise ValueError("a batch needs at least one vehicle")
@@ -88,6 +88,7 @@ class BatchStepper:
         self.ticks = 0
         self._threads = max(1, min(threads, n))
         self._noise = np.empty((n, CHUNK_TICKS, 6))
+        self._kernel = chunk_kernel(threads=self._threads, aot=aot)
 
     @property
     def n(self) -> int:
@@ -133,8 +134,8 @@ class BatchStepper:
             out = noise[v - a]
             self._rngs[v].standard_normal(out=out)
             out *= self._scale[v]
-        compiled(step_chunk)(self.S[a:b], self.P[a:b], self.ctrl[a:b], self.td_every[a:b], noise, ref, t_s, k0,
-                   self._loads[a:b], self._n_loads[a:b], self.records, self._rec_row[a:b], k0, TICK_S)
+        self._kernel(self.S[a:b], self.P[a:b], self.ctrl[a:b], self.td_every[a:b], noise, ref, t_s, k0,
+                     self._loads[a:b], self._n_loads[a:b], self.records, self._rec_row[a:b], k0, TICK_S)
 
 
 def warm_up() -> None:
