@@ -219,6 +219,21 @@ def _resolve_scenario(scenario: str | Path | Scenario) -> tuple[Scenario, str, s
     return found.scenario, scenario_toml(found.scenario), arg
 
 
+def _wait_for_chunks(path: Path, until_ns: int, timeout_s: float) -> bool:
+    """Wait (at most timeout_s of wall time) until the whole chunks of the log being written at
+    path reach log time until_ns; whether they did. Polls the records' heads (logio.records.chunks_end_ns)."""
+    from logio.records import chunks_end_ns
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        end = chunks_end_ns(path)
+        if end is not None and end >= until_ns:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+
+
 # --- the vehicle ------------------------------------------------------------------------------
 
 
@@ -557,6 +572,12 @@ class ScriptedVehicle:
         path = self._onboard_path()
         if path is None:
             return [], None
+        if self.lockstep and until_ns is not None:
+            # the log is written in whole seconds of vehicle time: move the clock past the second that
+            # holds until_ns before reading, so that one recovery of the log (a copy of all of it)
+            # usually suffices (reading first and moving after a miss took two every flight)
+            self._stream_past_second(until_ns)
+            _wait_for_chunks(path, until_ns, ONBOARD_WAIT_S)  # the SITL seals and writes it after the pass
         with tempfile.TemporaryDirectory(prefix="rdcdrc-script-") as tmp:
             copy = Path(tmp) / "onboard.mcap"
             deadline = time.monotonic() + ONBOARD_WAIT_S
@@ -570,11 +591,8 @@ class ScriptedVehicle:
                 last = res.last_log_time_ns if res is not None else None
                 if until_ns is None or (last is not None and last >= until_ns):
                     break
-                if self.lockstep:
-                    # the log is written in whole seconds of vehicle time: move the clock past the next one
-                    now = self.vehicle_time_ms()
-                    target_ms = max(now, int(until_ns // _MS)) // 1000 * 1000 + 1000 + 2 * STEP_MS
-                    self._stream(lambda _t: (0.0, 0.0, 0.0), (target_ms - now) / 1000.0)
+                if self.lockstep:  # not there yet (its encoding was still under way): the next second too
+                    self._stream_past_second(max(until_ns, self.vehicle_time_ms() * _MS))
                 elif time.monotonic() > deadline:
                     break
                 else:
@@ -582,6 +600,15 @@ class ScriptedVehicle:
             if res is None:
                 return [], path
             return flights_from_onboard(res.output or path), path
+
+    def _stream_past_second(self, until_ns: int) -> None:
+        """Lockstep: stream a level hold until the vehicle clock is two setpoints into the second
+        after the one holding until_ns (that second's chunk of the onboard log is sealed then);
+        nothing if it is there already."""
+        now = self.vehicle_time_ms()
+        target_ms = int(until_ns // _MS) // 1000 * 1000 + 1000 + 2 * STEP_MS
+        if target_ms > now:
+            self._stream(lambda _t: (0.0, 0.0, 0.0), (target_ms - now) / 1000.0)
 
     def _pair_onboard(self, fl: Flight) -> tuple[Flight, Path | None]:
         from gcs.report.pairing import pair_flights

@@ -9,7 +9,9 @@ what these give; recovery (logio.recover) copies what they give.
   (a recording's 32 events among 65,000 frames: 32 messages, not a scan of every record),
   the scan when an index is missing or does not point at messages.
 - ``scan_records``: the whole top-level records of any MCAP file (recovery);
-  ``parse_record`` and ``chunk_records`` turn one into mcap.records objects.
+  ``parse_record`` and ``chunk_records`` turn one into mcap.records objects, ``chunk_items``
+  a chunk into its schemas and channels and its messages as tuples (a struct scan);
+  ``chunks_end_ns``: how far in log time the whole chunks of a file being written reach.
 
 ``DAMAGE_ERRORS``: what damaged bytes can raise while being parsed or decompressed.
 """
@@ -17,9 +19,11 @@ what these give; recovery (logio.recover) copies what they give.
 from __future__ import annotations
 
 import io
+import os
 import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
 import zstandard
@@ -38,7 +42,7 @@ from mcap.records import (
     Metadata,
     Schema,
 )
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
 
 from logio.errors import DamagedLogError
 
@@ -148,6 +152,36 @@ class RawRecord:
         return self.offset + _RECORD_HEAD.size + len(self.body)
 
 
+def chunks_end_ns(path: str | Path) -> int | None:
+    """The latest message end time of the whole chunk records in an MCAP file, one still being
+    written included (None: no whole chunk yet, or not readable): the records' heads only, each
+    body skipped, so that a reader waiting for a writer in another process can poll it."""
+    last: int | None = None
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            pos = len(MCAP_MAGIC)
+            f.seek(pos)
+            while True:
+                head = f.read(_RECORD_HEAD.size + 16)
+                if len(head) < _RECORD_HEAD.size:
+                    return last
+                opcode, length = _RECORD_HEAD.unpack_from(head)
+                end = pos + _RECORD_HEAD.size + length
+                if end > size:
+                    return last  # cut off inside this record (being written)
+                if opcode == Opcode.CHUNK and len(head) == _RECORD_HEAD.size + 16:
+                    _, end_ns = _CHUNK_TIMES.unpack_from(head, _RECORD_HEAD.size)
+                    last = end_ns if last is None else max(last, end_ns)
+                pos = end
+                f.seek(pos)
+    except OSError:
+        return last
+
+
+_CHUNK_TIMES = struct.Struct("<QQ")  # a chunk record's message_start_time, message_end_time
+
+
 def scan_records(stream: BinaryIO, size: int) -> Iterator[RawRecord]:
     """Every whole top-level record after the magic, in file order; stops at the first one
     cut off by the end of the file (``size`` bytes). The stream must be at offset 8."""
@@ -187,3 +221,35 @@ def parse_record(rec: RawRecord) -> McapRecord | None:
 def chunk_records(chunk: Chunk) -> list[McapRecord]:
     """The records inside a chunk, its CRC checked (raises one of DAMAGE_ERRORS)."""
     return breakup_chunk(chunk, validate_crc=True)
+
+
+#: a message inside a chunk as chunk_items gives it: (channel id, sequence, log_time, publish_time, data)
+MessageTuple = tuple[int, int, int, int, bytes]
+
+
+def chunk_items(chunk: Chunk) -> list[McapRecord | MessageTuple]:
+    """chunk_records with each message as a MessageTuple (its bytes a copy, as Message.read's):
+    a struct scan of the records, mcap's parser for the schemas and channels only (recovery
+    copies every message of a log: mcap's parser for each was most of its time). Raises one of
+    DAMAGE_ERRORS, as chunk_records does, for a CRC mismatch or a record cut off."""
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    buf = stream.read(n)
+    out: list[McapRecord | MessageTuple] = []
+    at, message_op = 0, Opcode.MESSAGE
+    head, msg_head = _RECORD_HEAD, _MESSAGE_HEAD
+    while at < n:
+        op, length = head.unpack_from(buf, at)
+        body = at + 9
+        at = body + length
+        if at > n:
+            raise EOFError(f"a record of {length} bytes runs past the end of its chunk")
+        if op == message_op:
+            if length < msg_head.size:
+                raise EOFError(f"a message record of {length} bytes (at least {msg_head.size})")
+            cid, seq, lt, pt = msg_head.unpack_from(buf, body)
+            out.append((cid, seq, lt, pt, buf[body + msg_head.size:at]))
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+            rec = (Schema if op == Opcode.SCHEMA else Channel).read(ReadDataStream(io.BytesIO(buf[body:at])))
+            out.append(rec)
+        # any other record in a chunk is skipped, as mcap's breakup_chunk skips it
+    return out

@@ -23,7 +23,7 @@ from mcap.records import Attachment, Channel, Chunk, DataEnd, Header, McapRecord
 
 from logio.errors import LogError, TruncatedLogError
 from logio.reader import check_mcap_file, open_log
-from logio.records import DAMAGE_ERRORS, MCAP_MAGIC, RawRecord, chunk_records, parse_record, scan_records
+from logio.records import DAMAGE_ERRORS, MCAP_MAGIC, MessageTuple, RawRecord, chunk_items, parse_record, scan_records
 from logio.writer import McapWriter
 
 logger = logging.getLogger(__name__)
@@ -111,9 +111,27 @@ class _Copier:
             w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
             self.attachments += 1
 
-    def chunk(self, records: list[McapRecord]) -> None:
+    def chunk(self, records: list[McapRecord | MessageTuple]) -> None:
+        """A chunk's records (chunk_items: the messages as tuples), then the chunk sealed."""
+        add = self.writer.add
+        ids = self.channel_ids
+        first, last = self.first, self.last
         for rec in records:
-            self.record(rec)
+            if type(rec) is tuple:
+                cid_in, seq, lt, pt, data = rec
+                cid = ids.get(cid_in)
+                if cid is None:
+                    self.skipped += 1
+                    continue
+                add(cid, lt, pt, data, seq)
+                self.messages += 1
+                if first is None or lt < first:
+                    first = lt
+                if last is None or lt > last:
+                    last = lt
+            else:
+                self.record(rec)
+        self.first, self.last = first, last
         self.writer.end_chunk()  # keep the input's chunk boundaries
         self.chunks += 1
 
@@ -192,7 +210,7 @@ def _copy(path: Path, header: Header, first: RawRecord, records: Iterator[RawRec
         for raw in records:
             try:
                 rec = parse_record(raw)
-                inner = chunk_records(rec) if isinstance(rec, Chunk) else None
+                inner = chunk_items(rec) if isinstance(rec, Chunk) else None
             except DAMAGE_ERRORS as exc:
                 logger.warning("%s: damaged record (opcode 0x%02x) at offset %d: %s", path, raw.opcode,
                                raw.offset, exc)

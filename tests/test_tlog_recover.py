@@ -143,6 +143,44 @@ def test_cut_recording_recovers_to_a_valid_indexed_file(recording, tmp_path, fra
         assert result.last_log_time_ns >= max(c.message_start_time for c in cut_chunks) - 1_000_000_000
 
 
+def test_chunk_items_are_mcaps_records_with_the_messages_as_tuples(recording):
+    """Recovery's struct scan of a chunk gives what mcap's parser gives, record for record."""
+    from mcap.records import Chunk, Message
+
+    from logio.records import DAMAGE_ERRORS, chunk_items, chunk_records, parse_record, scan_records
+
+    with open(recording, "rb") as f:
+        f.seek(8)
+        chunks = [rec for rec in map(parse_record, scan_records(f, recording.stat().st_size)) if isinstance(rec, Chunk)]
+    assert len(chunks) > 2
+    for chunk in chunks:
+        items, records = chunk_items(chunk), chunk_records(chunk)
+        assert len(items) == len(records)
+        for item, rec in zip(items, records, strict=True):
+            if isinstance(rec, Message):
+                assert item == (rec.channel_id, rec.sequence, rec.log_time, rec.publish_time, bytes(rec.data))
+            else:
+                assert item == rec  # a schema or a channel, as mcap parsed it
+    damaged = Chunk(**{**chunks[1].__dict__, "uncompressed_crc": chunks[1].uncompressed_crc ^ 1})
+    with pytest.raises(DAMAGE_ERRORS, match="(?i)crc"):  # recovery stops before a damaged chunk
+        chunk_items(damaged)
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.77, 1.0])
+def test_chunks_end_ns_is_the_last_whole_chunks_end(recording, tmp_path, fraction):
+    """What a reader polling a log being written sees: the end time of the last whole chunk."""
+    from logio.records import chunks_end_ns
+
+    data = recording.read_bytes()
+    cut = int(len(data) * fraction)
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(data[:cut])
+    with open(recording, "rb") as f:
+        whole = [c for c in make_reader(f).get_summary().chunk_indexes if c.chunk_start_offset + c.chunk_length <= cut]
+    assert chunks_end_ns(path) == (max(c.message_end_time for c in whole) if whole else None)
+    assert chunks_end_ns(tmp_path / "missing.mcap") is None
+
+
 def test_recover_of_a_complete_file_writes_nothing_and_says_so(recording, tmp_path):
     result = recover(recording, tmp_path / "copy.mcap")
     assert result.intact and result.output is None and not (tmp_path / "copy.mcap").exists()
