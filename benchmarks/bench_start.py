@@ -8,7 +8,8 @@ by round: loading the compiled tick as the ahead-of-time module (`warm_up()`, th
 from numba's JIT cache (`RDCDRC_AOT=0`'s path) with numba's linear algebra registered
 (`warm_up(aot=False)`) and without it (`warm_up(blas=False, aot=False)`); then `sitl sim` of a
 0.2 s scenario with `--tick python`, `--tick compiled` and `--tick compiled` with
-`RDCDRC_AOT=0`, the whole command. `--long` adds a 60 s `sitl sim --scenario paper-2` (onboard
+`RDCDRC_AOT=0`, the whole command; and the batch kernel's load with one two-tick run, from the
+ahead-of-time module and from numba's JIT cache. `--long` adds a 60 s `sitl sim --scenario paper-2` (onboard
 log on) on either compiled tick.
 """
 
@@ -24,6 +25,11 @@ import tempfile
 from pathlib import Path
 
 WARM = "from sitl.vehicle import compiled; compiled.warm_up({args})"
+#: the batch kernel's load in a fresh process (sitl.studies.batch.kernel.chunk_kernel), then one short run
+BATCH = ("from sitl.studies.batch.stepper import BatchStepper, LoadSpec; "
+         "from sitl.vehicle.rows import vehicle_constants; from protocol.params import ParamStore; import numpy as np; "
+         "BatchStepper([vehicle_constants(ParamStore().as_dict())], [[LoadSpec(0.1, 0.0, 0.1, 0)]], "
+         "aot={aot}).run(np.zeros((2, 3)))")
 
 
 def child_cpu_s() -> float:
@@ -51,6 +57,9 @@ def main() -> None:
         sim = [sys.executable, "-m", "sitl", "sim", "--controller", "rdcdrc"]
         variants: dict[str, tuple[list[str], dict[str, str]]] = {
             "warm_up() (the ahead-of-time module)": ([sys.executable, "-c", WARM.format(args="")], env),
+            "batch kernel, one thread (the ahead-of-time module)":
+                ([sys.executable, "-c", BATCH.format(aot=True)], env),
+            "batch kernel, aot=False (numba's JIT cache)": ([sys.executable, "-c", BATCH.format(aot=False)], env),
             "warm_up(aot=False) (numba's JIT, linear algebra too)":
                 ([sys.executable, "-c", WARM.format(args="aot=False")], env),
             "warm_up(blas=False, aot=False) (the JIT as the entry points load it)":

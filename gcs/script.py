@@ -572,15 +572,17 @@ class ScriptedVehicle:
         path = self._onboard_path()
         if path is None:
             return [], None
-        if self.lockstep and until_ns is not None:
-            # the log is written in whole seconds of vehicle time: move the clock past the second that
-            # holds until_ns before reading, so that one recovery of the log (a copy of all of it)
-            # usually suffices (reading first and moving after a miss took two every flight)
-            self._stream_past_second(until_ns)
-            _wait_for_chunks(path, until_ns, ONBOARD_WAIT_S)  # the SITL seals and writes it after the pass
+        deadline = time.monotonic() + ONBOARD_WAIT_S
+        if until_ns is not None:
+            # The log is written in whole seconds of vehicle time. Each recovery below copies all of
+            # it, so first wait, reading only the records' heads, for the chunk that holds until_ns
+            # (reading first and retrying took two copies a lockstep flight, up to five in real time);
+            # in lockstep the vehicle clock moves only with setpoints: hold it level past that second.
+            if self.lockstep:
+                self._stream_past_second(until_ns)
+            _wait_for_chunks(path, until_ns, max(0.0, deadline - time.monotonic()))
         with tempfile.TemporaryDirectory(prefix="rdcdrc-script-") as tmp:
             copy = Path(tmp) / "onboard.mcap"
-            deadline = time.monotonic() + ONBOARD_WAIT_S
             res = None
             for _ in range(4 if self.lockstep else 1000):
                 try:

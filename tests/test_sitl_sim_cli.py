@@ -89,8 +89,8 @@ def test_ctrl_c_ends_a_compare_in_one_line_with_the_logs_closed(tmp_path, worker
     # its first chunk is out a second of vehicle time into a flight of twenty
     (tmp_path / "paper-2-cut.toml").write_text(scenario_text("paper-2", 20.0))
     proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2-cut.toml", "--compare",
-                             "--workers", workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                             "--workers", workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     logs = tmp_path / "logs"
     assert wait_until(lambda: list(logs.glob("*.mcap")), 60)
     sizes = {p: p.stat().st_size for p in logs.glob("*.mcap")}
