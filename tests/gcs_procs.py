@@ -88,8 +88,13 @@ def run_gcs(*args: str, cwd: Path, timeout_s: float = 120.0) -> subprocess.Compl
                           timeout=timeout_s)
 
 
-def popen_gcs(*args: str, cwd: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "gcs", *args], cwd=cwd, env=env(), stdout=subprocess.PIPE,
+def popen_gcs(*args: str, cwd: Path, tmpdir: Path | None = None) -> subprocess.Popen[str]:
+    """`python -m gcs ARGS` as a child; tmpdir: its TMPDIR (a test that kills it with SIGKILL gives
+    its tmp_path, so that what the child kept in a temporary folder, --no-record's, goes with it)."""
+    e = env()
+    if tmpdir is not None:
+        e["TMPDIR"] = str(tmpdir)
+    return subprocess.Popen([sys.executable, "-m", "gcs", *args], cwd=cwd, env=e, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 

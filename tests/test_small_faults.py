@@ -62,8 +62,9 @@ def test_a_did_you_mean_is_silent_when_nothing_is_close():
 def test_b_connect_to_nothing_says_at_once_what_it_waits_for_and_gives_up_in_one_line(tmp_path):
     port = _free_udp_port()
     conn = f"udpout:127.0.0.1:{port}"
+    # killed below (SIGKILL): its --no-record folder cannot be removed by it, so it lives in tmp_path
     proc = popen_gcs("fly", "--scenario", "paper-2", "--connect", conn, "--vehicle-timeout", "120", "--no-record",
-                     "--no-progress", cwd=tmp_path)
+                     "--no-progress", cwd=tmp_path, tmpdir=tmp_path)
     try:
         assert proc.stderr is not None
         first = proc.stderr.readline()
