@@ -39,7 +39,7 @@ def pytest_configure(config: pytest.Config) -> None:
     if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     # The compiled tick (sitl/vehicle/compiled.py) is built once on a fresh checkout (the
-    # ahead-of-time module, about 10 s of CPU, sitl/numerics/aot.py) and kept beside its sources:
+    # ahead-of-time module, about 14 s of CPU, sitl/numerics/aot.py) and kept beside its sources:
     # built here, in the run's first process, so the SITLs the workers start load it instead of
     # waiting on one another's build.
     if not hasattr(config, "workerinput"):

@@ -9,15 +9,15 @@ extension module in a cache folder; importing it takes well under a millisecond 
 numba. tests/test_compiled_tick.py holds its records equal to the bit to the JIT's and the Python
 tick's. The module also exports the batch kernel (sitl.numerics.chunk_fns.step_chunk), so that
 a campaign, a study or a margin process that steps one slice of vehicles loads it in the same
-way instead of importing numba and loading the kernel from numba's cache (about 0.65 s of CPU
-a process; tests/test_batch.py holds the two kernels equal to the bit). `load()` answers the
+way instead of importing numba and loading the kernel from numba's cache (about 1 s of CPU a
+process, docs/benchmarks.md; tests/test_batch.py holds the two kernels equal to the bit). `load()` answers the
 tick, `load_entry(name)` any export (EXPORTS).
 
 The module is built once per version of the numerics (its name carries
 `sitl.numerics.jit.numerics_digest`, numba's installed copy and the machine, its file name the
 interpreter's ABI), by `python -m sitl.numerics.aot` in a child process under a lock, so that
 several processes starting at once build it once and the caller's process gets no numba, warning
-filter or compiler state from the build; the build needs numba and a C compiler (about 10 s of
+filter or compiler state from the build; the build needs numba and a C compiler (about 14 s of
 CPU). By default the first process that misses it starts that child detached at the lowest
 priority and flies numba's JIT itself (a SITL's start does not wait ten seconds, nor a ground
 station's start-up timeout); the test suite's first process waits for it instead. `load()`
@@ -58,7 +58,7 @@ CHUNK_SIGNATURE = ("void(f8[:, :], f8[:, :], i8[:], i8[:], f8[:, :, :], f8[:, :]
                    "f8[:, :, :], i8[:], i8, f8)")
 #: what the module exports: name -> (the function in sitl.numerics, its signature)
 EXPORTS = {ENTRY: ("tick_fns", SIGNATURE), CHUNK_ENTRY: ("chunk_fns", CHUNK_SIGNATURE)}
-BUILD_TIMEOUT_S = 600.0  #: a build on a loaded machine (about 10 s of CPU when idle)
+BUILD_TIMEOUT_S = 600.0  #: a build on a loaded machine (about 14 s of CPU when idle)
 LOCK_TIMEOUT_S = 660.0  #: waiting for another process's build
 _PACKAGE = Path(__file__).resolve().parent
 _SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
@@ -267,7 +267,7 @@ def _start_builder(path: Path) -> str | None:
                          stderr=subprocess.DEVNULL, start_new_session=True)
     except OSError as e:
         return f"the build could not start: {e.strerror or e}"
-    logger.info("compiled tick: building the ahead-of-time module %s in the background (once, about 10 s of "
+    logger.info("compiled tick: building the ahead-of-time module %s in the background (once, about 14 s of "
                 "CPU); numba's JIT flies this process", path.name)
     return None
 

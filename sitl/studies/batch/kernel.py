@@ -3,7 +3,7 @@ from the ahead-of-time module or from numba's JIT.
 
 A process that steps its vehicles in one thread (a campaign's worker, a study's, a margin's or an
 edge's flights) takes the ahead-of-time module's export (sitl.numerics.aot), which loads without
-importing numba: about 0.65 s of CPU less at each such process's start. The module's functions
+importing numba: about 1 s of CPU less at each such process's start (docs/benchmarks.md). The module's functions
 hold the GIL (numba's pycc has no option to release it), so a stepper with several threads, whose
 slices run in parallel only because the kernel releases the GIL, takes numba's JIT (nogil). Both
 are compiled from the same source with the same options; tests/test_batch.py holds them equal to
