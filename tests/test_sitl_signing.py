@@ -92,6 +92,29 @@ def test_unsigned_wrong_key_and_replayed_control_frames_are_refused_and_counted(
         assert good.wait_for("PARAM_VALUE", lambda m: m.param_id == "RD_K3", since=since).param_value == 2.0
 
 
+def test_a_flood_of_unsigned_frames_does_not_hide_a_replay(signed_sitl):
+    """The STATUSTEXT rate limit is per kind of refusal: ten unsigned setpoints, each its own
+    receive (a barrier after each), use up the unsigned kind's burst of five; the replay that
+    follows is still reported."""
+    with MavClient(signed_sitl.addr, key=KEY) as good, MavClient(signed_sitl.addr) as unsigned:
+        good.heartbeat()
+        good.wait_for("HEARTBEAT", timeout=15.0)
+        since = good.mark()
+        for k in range(10):
+            unsigned.setpoint(5 * k)
+            unsigned.barrier()
+        unsigned_texts = [m.text for m in good.collect(since, mtype="STATUSTEXT") if "unsigned" in m.text]
+        assert 1 <= len(unsigned_texts) < 10  # limited: some of the ten went unreported
+
+        stream_signed(good, 5, t0_ms=1_000)
+        frame = good.send(mav.MAVLink_command_long_message(1, 1, 31013, 0, 0, 0, 0, 0, 0, 0, 0))
+        good.wait_for("COMMAND_ACK", lambda m: m.command == 31013)
+        since = good.mark()
+        good.send_raw(frame)
+        good.barrier()
+        assert "replay" in good.wait_statustext("replay", since=since)
+
+
 def test_raw_32_byte_key_file(tmp_path):
     raw = bytes(range(100, 132))
     keyfile = tmp_path / "key.bin"

@@ -123,6 +123,16 @@ class OutFrame:
     also: Address | None
 
 
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """A frame signing refused: its kind ("unsigned", SignatureChecker.BAD or .REPLAY) and a line for
+    the operator. The kind keys the STATUSTEXT rate limit, so a flood of one kind (unsigned frames
+    from a second station) cannot hide another (a replay)."""
+
+    kind: str
+    text: str
+
+
 @dataclass(slots=True)
 class Received:
     """One accepted message, who sent it, and whether it carried a valid signature."""
@@ -159,7 +169,7 @@ class MavEndpoint:
         self.counters = EndpointCounters()
         self.peers: dict[Address, int] = {}
         self._peer_limit_warned = False
-        self.last_refusal: str | None = None
+        self.last_refusal: Refusal | None = None
 
     # --- transport (subclasses) ---------------------------------------------------------------
 
@@ -226,7 +236,7 @@ class MavEndpoint:
         if not signed:
             if m.get_msgId() in CONTROL_MSG_IDS:
                 self.counters.unsigned_refused += 1
-                self.last_refusal = f"unsigned {m.get_type()} refused"
+                self.last_refusal = Refusal("unsigned", f"unsigned {m.get_type()} refused")
                 return None
             return False
         verdict, ts = checker.check(m.get_msgbuf(), hdr.srcSystem, hdr.srcComponent, self._tx.signing.timestamp)
@@ -238,7 +248,7 @@ class MavEndpoint:
             self.counters.bad_signature += 1
         else:
             self.counters.replayed += 1
-        self.last_refusal = f"{m.get_type()} refused: {verdict}"
+        self.last_refusal = Refusal(verdict, f"{m.get_type()} refused: {verdict}")
         return None
 
     # --- send -------------------------------------------------------------------------------

@@ -289,12 +289,12 @@ class VehicleService:
             ep.send(m)
 
     def after_receive(self) -> None:
-        """Report a frame the endpoint refused (signing) as a STATUSTEXT."""
+        """Report a frame the endpoint refused (signing) as a STATUSTEXT, rate-limited per kind."""
         ep = self.endpoint
         refusal = ep.last_refusal
         if refusal is not None:
             ep.last_refusal = None
-            self.handler.notify("signing", SEV_WARNING, f"signing: {refusal}")
+            self.handler.notify(f"signing {refusal.kind}", SEV_WARNING, f"signing: {refusal.text}")
 
     def receive_and_handle(self, max_datagrams: int, budget_ns: int | None = None) -> int:
         """Handle the waiting datagrams' messages; returns how many messages arrived."""
