@@ -192,6 +192,33 @@ def test_the_hook_at_u_d_with_no_excitation_leaves_the_flight_unchanged():
     assert not flown.diverged and HOVER_S > 0
 
 
+@pytest.mark.parametrize("law", ["pid", "cdrc", "rdcdrc"])
+def test_a_dwell_flies_the_same_floats_on_the_compiled_tick(law):
+    """The excitation at u_D is the compiled tick's too (Vehicle.excite): a dwell on roll at 40 rad/s^2
+    (the mixer saturates on some ticks) gives u and v to the bit on either tick, and the compiled
+    vehicle stays on the compiled tick while excited."""
+    from sitl.studies.margins_run import fly_dwell
+    from sitl.vehicle import compiled as compiled_tick
+    from sitl.vehicle.tick import Vehicle
+
+    compiled_tick.warm_up()
+    p = ParamStore()
+    p.set("CTRL_TYPE", controller_index(law))
+    plan = dwell_plan([2.0, 9.0], min_window_s=0.2, min_settle_s=0.1)
+    on_python = fly_dwell(p.as_dict(), 0, 40.0, plan, hover_s=0.3, compiled=False)
+    on_compiled = fly_dwell(p.as_dict(), 0, 40.0, plan, hover_s=0.3, compiled=True)
+    assert np.array_equal(on_python.u, on_compiled.u) and np.array_equal(on_python.v, on_compiled.v)
+    assert not np.array_equal(on_python.u, on_python.v)  # the excitation was there
+    assert on_python.saturation_pct == on_compiled.saturation_pct
+    v = Vehicle(_store(p.as_dict()), compiled=True)
+    v.arm()
+    v.excite((1.0, -2.0, 0.5))
+    rec = v.tick()
+    assert v.tick_path == "compiled"
+    u = v.law_u_D
+    assert rec.control.u_D == (u[0] + 1.0, u[1] - 2.0, u[2] + 0.5)
+
+
 def _store(values):
     s = ParamStore()
     s.update(dict(values))

@@ -40,7 +40,9 @@ N_CONST = PSI0 + 12
 # holds), the ESC delay line's next slot, and the sensor latency lines' next slots and started
 # flags; the injected failures (MF: each motor's thrust scale, 1 OK; GYRO_MODE: the gyro fault's
 # GYRO_MODES code; STUCK: the value a STUCK gyro holds; the DELAYED fault's line's next slot and
-# started flag). The delay lines themselves follow at N_STATE: the ESC's (4 commands per tick of
+# started flag); an excitation added to the law's output u_D before the mixer (EXC_ON 1: on, EXC:
+# this tick's, set by the runner; LU: the law's own u_D of the last tick, before it: `sitl margins`,
+# sitl.vehicle.tick.Vehicle.excite). The delay lines themselves follow at N_STATE: the ESC's (4 commands per tick of
 # P[ESC_DELAY]), then the attitude's and the gyro's (3 true values per tick of P[ATT_LAT] and
 # P[GYRO_LAT]), then, on the scalar path only, the DELAYED fault's (3 values per tick of
 # P[DELAYED_TICKS]); sitl.numerics.tick_fns.delay_lines and sitl.vehicle.rows.state_width give it.
@@ -50,7 +52,8 @@ N_CONST = PSI0 + 12
  VIB0, VIB1, VIB2, VIB3, LPF_STARTED, LX10, LX11, LX12, LX20, LX21, LX22, LY10, LY11, LY12, LY20, LY21, LY22,
  CF_STARTED, CFE0, CFE1, CFE2, GR0, GR1, GR2, ESC_IDX,
  ATT_IDX, ATT_STARTED, GYRO_IDX, GYRO_STARTED,
- MF0, MF1, MF2, MF3, GYRO_MODE, STUCK0, STUCK1, STUCK2, FLT_IDX, FLT_STARTED, N_STATE) = range(87)
+ MF0, MF1, MF2, MF3, GYRO_MODE, STUCK0, STUCK1, STUCK2, FLT_IDX, FLT_STARTED,
+ EXC_ON, EXC0, EXC1, EXC2, LU0, LU1, LU2, N_STATE) = range(94)
 
 # Columns of one tick's record (OUT[column]): the true attitude and rates at the tick's start,
 # the measurements as the law saw them, the law's output (sitl.control.base.ControlOutput's

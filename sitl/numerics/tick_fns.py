@@ -41,6 +41,8 @@ from sitl.numerics.layout import (
     ESC_IDX,
     ESC_Q,
     ESC_STEPS,
+    EXC0,
+    EXC_ON,
     FC0,
     FH0,
     FLT_IDX,
@@ -74,6 +76,7 @@ from sitl.numerics.layout import (
     LPF_B2,
     LPF_ON,
     LPF_STARTED,
+    LU0,
     LX10,
     LX20,
     LY10,
@@ -331,6 +334,10 @@ def vehicle_tick(s: np.ndarray, p: np.ndarray, law: int, td_due: bool, noise: np
         s[FH0], s[FH0 + 1], s[FH0 + 2] = v0, v1, v2
         s[FC0], s[FC0 + 1], s[FC0 + 2] = c0, c1, c2
         g0, g1, g2 = ka * abs(fh0), ka * abs(fh1), ka * abs(fh2)
+    # --- an excitation at u_D (Vehicle.excite; the record's u_D is what the mixer gets) ---
+    if s[EXC_ON] != 0.0:
+        s[LU0], s[LU0 + 1], s[LU0 + 2] = u0, u1, u2
+        u0, u1, u2 = u0 + s[EXC0], u1 + s[EXC0 + 1], u2 + s[EXC0 + 2]
     # --- Mixer.mix (torque = J_nominal u_D) ---
     (oc1, oc2, oc3, oc4), (sat0, sat1, sat2) = mix(
         p[JN0] * u0, p[JN0 + 1] * u1, p[JN0 + 2] * u2, p[THRUST], p[MIX_INV_KF], p[MIX_INV_LKF], p[MIX_INV_KT],

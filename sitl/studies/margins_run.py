@@ -5,21 +5,20 @@
 
 One axis at a time, the vehicle (`sitl.vehicle.tick.Vehicle`, the one tick, with its plant)
 hovers level with every reference at 0 while a sine dwell (`sitl.studies.margins`) is added to
-the law's output u_D on that axis before the mixer. The hook is a thin wrapper around the law
-that this runner installs (`_InjectedLaw`): the law itself, its observer's inputs and the plant
-are unchanged, so the law sees the plant driven by v = u + d exactly as it would see a
-disturbance at its output. L(jω) = −U/V per frequency, a second dwell near the crossovers, then
+the law's output u_D on that axis before the mixer (`Vehicle.excite`, on the compiled tick as on
+the Python one, the same floats): the law itself, its observer's inputs and the plant are
+unchanged, so the law sees the plant driven by v = u + d exactly as it would see a disturbance
+at its output. L(jω) = −U/V per frequency, a second dwell near the crossovers, then
 the margins. Each dwell starts from a fresh arm and a few seconds of hover.
 
 The options every sitl command takes mean here: --param, --preset-file, --baselines, --seed
-(SIM_SEED: the sensor noise) as for `sitl sim`; --no-log is accepted (nothing is logged);
+(SIM_SEED: the sensor noise) and --tick as for `sitl sim`; --no-log is accepted (nothing is logged);
 --link and --log-dir are refused (no link and no log in this loop).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -32,8 +31,7 @@ import numpy as np
 
 from protocol.params import ParamError, ParamStore, controller_index
 from protocol.results import AXIS_NAMES
-from sitl.control.base import AttitudeController, ControlOutput
-from sitl.numerics.vectors import NO_SATURATION, Vec3
+from sitl.options import add_tick_argument, compiled_from_args
 from sitl.studies.margins import (
     DEFAULT_FREQS_HZ,
     DwellPlan,
@@ -57,32 +55,6 @@ class MarginsError(Exception):
     """A margins run that cannot be done; the message is the one line to print."""
 
 
-class _InjectedLaw:
-    """The runner's hook at u_D: the law's output plus the excitation of this tick. Everything
-    else (reset, set_params, the law's own states and inputs) is the wrapped law's."""
-
-    __slots__ = ("law", "d", "u")
-
-    def __init__(self, law: AttitudeController) -> None:
-        self.law = law
-        self.d: Vec3 = (0.0, 0.0, 0.0)
-        self.u: Vec3 = (0.0, 0.0, 0.0)
-
-    def reset(self) -> None:
-        self.law.reset()
-
-    def set_params(self, values: Mapping[str, float]) -> None:
-        self.law.set_params(values)
-
-    def update(self, eta_ref: Vec3, eta: Vec3, sigma: Vec3, td_due: bool,
-               saturated: tuple[bool, bool, bool] = NO_SATURATION) -> ControlOutput:
-        out = self.law.update(eta_ref, eta, sigma, td_due, saturated)
-        u = out.u_D
-        self.u = u
-        d = self.d
-        return dataclasses.replace(out, u_D=(u[0] + d[0], u[1] + d[1], u[2] + d[2]))
-
-
 @dataclass(frozen=True, slots=True)
 class Dwell:
     """One dwell flown: the law's output u and the plant's input v on the excited axis at every
@@ -97,17 +69,18 @@ class Dwell:
 
 
 def fly_dwell(values: Mapping[str, float], axis: int, amplitude: float, plan: DwellPlan,
-              hover_s: float = HOVER_S) -> Dwell:
+              hover_s: float = HOVER_S, compiled: bool = True) -> Dwell:
     """Arm a vehicle with these parameter values, hover hover_s, then add the plan's sine
-    (amplitude rad/s^2) to u_D on axis (0 roll, 1 pitch, 2 yaw) and record u and v."""
+    (amplitude rad/s^2) to u_D on axis (0 roll, 1 pitch, 2 yaw) and record u and v.
+    compiled: fly the compiled tick where it models the vehicle and this process has warmed it up
+    (the entry points do: sitl.options.compiled_from_args); the same floats either way."""
     from sitl.vehicle.tick import Vehicle
 
     store = ParamStore()
     store.update(dict(values))
-    vehicle = Vehicle(store)
-    hook = _InjectedLaw(vehicle.controller)
-    vehicle.controller = hook  # type: ignore[assignment]
+    vehicle = Vehicle(store, compiled=compiled)
     vehicle.set_reference((0.0, 0.0, 0.0))
+    vehicle.excite((0.0, 0.0, 0.0))  # the hover's too: u_D + 0.0, as the dwell's other axes
     vehicle.arm()
     limit = math.radians(DIVERGED_ANGLE_DEG)
     max_angle = 0.0  # during the excitation (the hover's settling from arming is not the dwell's)
@@ -120,13 +93,14 @@ def fly_dwell(values: Mapping[str, float], axis: int, amplitude: float, plan: Dw
     saturated = 0
     d = [0.0, 0.0, 0.0]
     diverged = False
+    excite = vehicle.excite
     for k in range(n):
         d[axis] = float(excitation[k])
-        hook.d = (d[0], d[1], d[2])
+        excite((d[0], d[1], d[2]))
         rec = vehicle.tick()
-        uk = hook.u[axis]
+        uk = vehicle.law_u_D[axis]
         u[k] = uk
-        v[k] = uk + d[axis]
+        v[k] = rec.control.u_D[axis]  # u + d, as the mixer got it
         saturated += rec.saturated
         a = max(abs(x) for x in rec.truth_eta)
         if not (a <= limit and math.isfinite(uk)):  # NaN-safe
@@ -213,6 +187,7 @@ def add_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
         g.add_argument("--figure", metavar="FILE.png", default=None, help="write a Bode figure of L(jw) to FILE"),
         g.add_argument("--json", action="store_true",
                        help="print one JSON document on stdout (human text goes to stderr)"),
+        add_tick_argument(g),
     ]
 
 
@@ -243,7 +218,8 @@ def run(args: argparse.Namespace) -> int:
                 raise MarginsError(f"--amplitude {a:g}: give an amplitude in (0, 500] rad/s^2")
         if args.figure is not None and not Path(args.figure).resolve().parent.is_dir():
             raise MarginsError(f"--figure {args.figure}: its folder does not exist")
-    except (MarginsError, ParamError) as exc:
+        compiled_from_args(args)  # warmed here: the dwells fly it where it models the vehicle
+    except (MarginsError, ParamError, ValueError) as exc:
         sys.stderr.write(f"sitl margins: error: {exc}\n")
         return 2
     axes = list(AXIS_NAMES) if args.axis == "all" else [args.axis]

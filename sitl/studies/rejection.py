@@ -39,6 +39,7 @@ import numpy as np
 
 from protocol.params import ParamError
 from protocol.results import AXIS_NAMES, CHATTER_RMS, RMS_ERROR_TRUE_DEG
+from sitl.options import add_tick_argument, compiled_from_args
 from sitl.studies.margins import DEFAULT_FREQS_HZ, DwellPlan, FrequencyResponse, dense_response, dwell_plan
 
 #: the disturbance's default amplitude at u_D, rad/s^2 (as sitl margins')
@@ -237,6 +238,7 @@ def add_arguments(p: argparse.ArgumentParser) -> list[argparse.Action]:
         g.add_argument("--figure", metavar="FILE.png", default=None, help="write |S(jw)| and the sweep to FILE"),
         g.add_argument("--json", action="store_true",
                        help="print one JSON document on stdout (human text goes to stderr)"),
+        add_tick_argument(g),
     ]
 
 
@@ -396,7 +398,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         req = parse_request(args)
-    except (RejectionError, ParamError, ScenarioError) as exc:
+        compiled_from_args(args)  # warmed here: the dwell flies it where it models the vehicle
+    except (RejectionError, ParamError, ScenarioError, ValueError) as exc:
         sys.stderr.write(f"sitl rejection: error: {exc}\n")
         return 2
     human = sys.stderr if args.json else sys.stdout

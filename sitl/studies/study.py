@@ -780,6 +780,13 @@ def run(args: argparse.Namespace) -> int:
         raise StudyError(f"{src}: cannot read the study file: {exc}") from None
     spec = parse_study(text, str(src))
     checked = check_study(spec, text)
+    if spec.margins:  # the margins' dwells fly the compiled tick where it models the vehicle, warmed here
+        from sitl.options import compiled_from_args
+
+        try:
+            compiled_from_args(args)
+        except ValueError as exc:
+            raise StudyError(str(exc)) from None
     out = Path(args.out)
     if (out / REPORT).exists() and not args.force:
         raise StudyError(f"--out {out}: holds a finished study already ({REPORT}); --force to run it again")

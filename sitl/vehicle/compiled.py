@@ -171,6 +171,21 @@ class CompiledTick:
         return ((o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]), (o[9], o[10], o[11]), out,
                 (o[42], o[43], o[44], o[45]), (o[49], o[50], o[51], o[52]), o[48] != 0.0)
 
+    def excite(self, d_rad_s2: Vec3 | None) -> None:
+        """The excitation added to u_D from the next tick on (None: none; Vehicle.excite)."""
+        s = self.s
+        if d_rad_s2 is None:
+            s[col.EXC_ON] = 0.0
+            return
+        s[col.EXC_ON] = 1.0
+        s[col.EXC0], s[col.EXC0 + 1], s[col.EXC0 + 2] = d_rad_s2
+
+    @property
+    def law_u_D(self) -> Vec3:
+        """The law's own u_D on the last tick flown with an excitation, before it."""
+        s = self.s
+        return (float(s[col.LU0]), float(s[col.LU0 + 1]), float(s[col.LU0 + 2]))
+
     @property
     def rejected(self) -> int:
         return int(self.s[col.REJECTED])

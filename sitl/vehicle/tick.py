@@ -8,7 +8,7 @@ tick counter (1 ms per tick), so a run is a pure function of its inputs and seed
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -68,6 +68,8 @@ class Vehicle:
         self._last_record: TickRecord | None = None
         self._faults: FaultState = NO_FAULTS  # injected failures (sitl.vehicle.failures): kept across arming
         self._fault_events: list[FaultEvent] = []
+        self._excitation: Vec3 | None = None  # added to the law's u_D before the mixer (excite)
+        self._law_u_D: Vec3 = ZERO3
         self._build_plant()
         self._ctrl_type = int(self.params["CTRL_TYPE"])
         self.controller = make_controller(self._ctrl_type, self.params.as_dict(), dt_s=TICK_S)
@@ -144,6 +146,7 @@ class Vehicle:
         self._swing_wait = False
         fast = compiled_tick.CompiledTick(values, self.thrust_N, TICK_S)
         fast.from_objects(self.controller, self.airframe, self.guard, self._saturated)
+        fast.excite(self._excitation)
         self._fast = fast
 
     def _leave_compiled(self) -> None:
@@ -152,7 +155,26 @@ class Vehicle:
             return
         fast.to_objects(self.controller, self.airframe, self.guard)
         self._saturated = fast.saturated
+        self._law_u_D = fast.law_u_D
         self._fast = None
+
+    # --- an excitation at the law's output (`sitl margins`, `sitl rejection`) ------------------------
+
+    def excite(self, d_rad_s2: Vec3 | None) -> None:
+        """From the next armed tick on, add d_rad_s2 to the law's output u_D before the mixer
+        (None: nothing added, the default). The law, its observer's inputs and the plant are as
+        they are: the law sees the plant driven by u + d, as it would see a disturbance at its
+        output. The tick's record carries u + d (what the mixer got); `law_u_D` the law's own."""
+        self._excitation = d_rad_s2
+        fast = self._fast
+        if fast is not None:
+            fast.excite(d_rad_s2)
+
+    @property
+    def law_u_D(self) -> Vec3:
+        """The law's own output u_D on the last armed tick flown with an excitation, before it was added."""
+        fast = self._fast
+        return fast.law_u_D if fast is not None else self._law_u_D
 
     # --- commands -----------------------------------------------------------------------------
 
@@ -298,6 +320,10 @@ class Vehicle:
             eta, sigma = self.guard.filter(eta, sigma)
             td_due = self._ticks_since_arm % self._td_every == 0
             out = self.controller.update(self._eta_ref, eta, sigma, td_due, self._saturated)
+            d = self._excitation
+            if d is not None:
+                u = self._law_u_D = out.u_D
+                out = replace(out, u_D=(u[0] + d[0], u[1] + d[1], u[2] + d[2]))
             u = out.u_D
             j = self._j_nominal
             torque = (j[0] * u[0], j[1] * u[1], j[2] * u[2])
