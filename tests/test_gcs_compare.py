@@ -35,7 +35,7 @@ def test_compare_flies_one_sitl_a_flight_and_each_flight_finds_its_onboard_log(t
     assert sorted(said) == [str(p) for p in onboard], out.stderr  # each child names its own log, once
 
     report = run_gcs("report", *(p for _, p in named), "--onboard", *map(str, onboard), "--out", "report",
-                     cwd=tmp_path, timeout_s=300)
+                     "--no-figures", cwd=tmp_path, timeout_s=300)
     assert report.returncode == 0, report.stderr
     md = (tmp_path / "report" / "report.md").read_text()
     sections = dict(re.findall(r"^## Run ([\w.-]+)\n(?:.*\n)*?- Onboard log: `([^`]+)`", md, re.M))

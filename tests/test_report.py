@@ -311,7 +311,7 @@ def figures_of(run, source: str):
 def test_table_equals_error_stats_on_the_telemetry_samples(logs, tmp_path):
     from gcs.report import build_report
 
-    result = build_report([logs["steps_gcs"]], tmp_path / "out")
+    result = build_report([logs["steps_gcs"]], tmp_path / "out", figures=False)  # the tables only
     _, ticks = logs["steps_run"]
     want, _, _, _ = expected_telemetry_stats(ticks)
     (run,) = result.runs

@@ -592,7 +592,7 @@ class GcsSession:
         player = self._player
         if player is None or player.state in _DONE_STATES or self._vehicle_lost is player:
             return None
-        age_s = self.link.health().last_rx_age_s
+        age_s = self.link.last_rx_age_s()
         if process_gone is not None:
             reason = f"the vehicle's process {process_gone}"
         elif age_s is not None and age_s >= timeout_s:

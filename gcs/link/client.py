@@ -410,6 +410,13 @@ class LinkClient(LinkThreads):
         """The followed vehicle's armed flag from its last HEARTBEAT (None: no HEARTBEAT yet)."""
         return self._armed
 
+    def last_rx_age_s(self) -> float | None:
+        """Seconds since the last frame from the vehicle (None before one): LinkHealth.last_rx_age_s
+        without the rest of health(), whose windows' rates and percentiles cost a millisecond or more
+        (the flight's watchdog asks ten times a second)."""
+        last = self._last_rx_ns
+        return None if last is None else (self._mono() - last) / 1e9
+
     def health(self) -> LinkHealth:
         now = self._mono()
         p50, p99 = self._telemetry.period_percentiles_ms((50.0, 99.0), 60)
