@@ -256,9 +256,11 @@ def test_the_identified_delay_margin_predicts_where_added_sensor_latency_destabi
     """The delay margin means what it says: delaying every measurement (attitude and gyro) by
     less than it keeps the hover, by more makes the loop oscillate and grow (PID, paper preset)."""
     from sitl.studies.margins_run import identify_axis
+    from sitl.vehicle import compiled as compiled_tick
 
     p = ParamStore()
     p.set("CTRL_TYPE", controller_index("pid"))
+    compiled_tick.warm_up()  # the identification and the flights below on the compiled tick: the same floats
     dm = identify_axis(p.as_dict(), "roll", 5.0).margins
     assert dm is not None and dm.delay_margin_ms is not None
     below, above = math.floor(0.8 * dm.delay_margin_ms), math.ceil(1.25 * dm.delay_margin_ms)
@@ -272,7 +274,7 @@ def _oscillation_grows(p: ParamStore, latency_ticks: int) -> bool:
     s = _store(p.as_dict())
     s.set("SIM_ATT_LAT", latency_ticks)
     s.set("SIM_GYRO_LAT", latency_ticks)
-    v = Vehicle(s)
+    v = Vehicle(s, compiled=True)
     v.set_reference((0.0, 0.0, 0.0))
     v.arm()
     v.add_load(0.0, 0.0, 0.0, 0.2, (0.01, 0.0, 0.0))  # a 0.2 s torque kick on roll
