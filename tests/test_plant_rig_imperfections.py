@@ -327,9 +327,13 @@ def test_an_offline_flight_at_the_defaults_logs_the_same_bits_as_without_the_par
     fc = [m for m in absent if m[0].startswith("/fc/")]
     assert len(fc) > 1000
     assert fc == [m for m in explicit if m[0].startswith("/fc/")]
-    # and a rig parameter does change them
-    other = _log_messages(_sim_log(tmp_path, "rig", scenario, "SIM_ESC_DELAY=1"))
-    assert [m for m in other if m[0].startswith("/fc/")] != fc
+    # and a rig parameter does change them: the first 2 s of the same flight with a 1-tick ESC delay
+    first = tmp_path / "first.toml"
+    first.write_text(scenario_text("paper-2", 2.0).split("[[event]]")[0])  # its events come later
+    truth = [m for m in fc if m[0] == "/fc/truth"]
+    other = [m for m in _log_messages(_sim_log(tmp_path, "rig", first, "SIM_ESC_DELAY=1")) if m[0] == "/fc/truth"]
+    assert len(other) == 2000 and [m[1] for m in other] == [m[1] for m in truth[:2000]]
+    assert other != truth[:2000]
 
 
 def test_rdcdrc_with_paper_gains_flies_paper2_on_the_rig_preset() -> None:
