@@ -57,6 +57,12 @@ def two_flights(tmp_path_factory):
     return rec_path, onboard[0]
 
 
+@pytest.fixture(scope="module")
+def onboard_flights(two_flights):
+    """flights_from_onboard of the onboard log, read once for the tests that only look at it."""
+    return flights_from_onboard(two_flights[1])
+
+
 def test_each_flight_is_its_own_run_named_after_its_scenario(two_flights):
     rec, _ = two_flights
     first, second = flights_from_recording(rec)
@@ -73,12 +79,12 @@ def test_each_flight_is_its_own_run_named_after_its_scenario(two_flights):
     assert names == ["paper-1-rdcdrc", "paper-2-rdcdrc"]
 
 
-def test_the_held_setpoint_is_what_the_vehicle_used(two_flights):
+def test_the_held_setpoint_is_what_the_vehicle_used(two_flights, onboard_flights):
     """The recording's reference (the setpoints sent, held from arrival) equals the eta_ref
     the controller logged at the same ticks, bit for bit; the attitudes agree to float32."""
-    rec, onboard = two_flights
+    rec, _ = two_flights
     recorded = flights_from_recording(rec)
-    on_flights = flights_from_onboard(onboard)
+    on_flights = onboard_flights
     assert len(on_flights) == 2
     for fl, on in zip(recorded, on_flights):
         tel, onb = fl.telemetry, on.onboard
@@ -129,14 +135,14 @@ def test_report_pairs_each_flight_with_its_onboard_stretch(two_flights, tmp_path
     assert json.loads(results_document(run_results(result.runs))) == doc
 
 
-def test_the_onboard_flights_without_truth_have_the_controllers_metrics(two_flights):
+def test_the_onboard_flights_without_truth_have_the_controllers_metrics(two_flights, onboard_flights):
     """flights_from_onboard(truth=False) (what `gcs fly` reads for its table's onboard figure): the
     same flights and the same metrics of the estimate, none of the true attitude."""
     from gcs.flights import SOURCE_ONBOARD
     from protocol.results import MAX_ABS_ERROR_DEG, MAX_ABS_ERROR_TRUE_DEG, RMS_ERROR_DEG
 
     _, onboard = two_flights
-    full = flights_from_onboard(onboard)
+    full = onboard_flights
     light = flights_from_onboard(onboard, truth=False)
     assert [(f.scenario, f.arm_ns, f.end_ns, f.complete) for f in light] == \
         [(f.scenario, f.arm_ns, f.end_ns, f.complete) for f in full]
