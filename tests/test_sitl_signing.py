@@ -103,6 +103,8 @@ def test_a_flood_of_unsigned_frames_does_not_hide_a_replay(signed_sitl):
         for k in range(10):
             unsigned.setpoint(5 * k)
             unsigned.barrier()
+        good.wait_statustext("unsigned", since=since)
+        good.barrier()  # what the SITL sent before this answer has arrived
         unsigned_texts = [m.text for m in good.collect(since, mtype="STATUSTEXT") if "unsigned" in m.text]
         assert 1 <= len(unsigned_texts) < 10  # limited: some of the ten went unreported
 
