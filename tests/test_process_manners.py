@@ -257,3 +257,26 @@ def test_a_skipped_import_fails_inside_the_block_only_and_leaves_no_mark(tmp_pat
     with skipped_import("rdcdrc_skip_probe"):  # the process has it now: left as it is
         assert importlib.import_module("rdcdrc_skip_probe").VALUE == 7
     sys.modules.pop("rdcdrc_skip_probe", None)
+
+
+def test_the_figures_leave_matplotlib_as_they_found_it(tmp_path):
+    """A campaign's box plots and by-parameter figure and a margins Bode figure are drawn on an Agg
+    canvas of their own (runtime.figures): the caller's choice of backend (here "svg") is kept, and
+    pyplot, with its global figures, is never imported."""
+    out = _run(f"""
+        import matplotlib
+        matplotlib.use("svg")  # the caller's own set-up
+        from pathlib import Path
+        from sitl.cli import main
+        rc1 = main(["campaign", {str(REPO / "campaigns" / "quick.toml")!r}, "--out", "q"])
+        rc2 = main(["margins", "--controller", "pid", "--axis", "roll", "--figure", "bode.png"])
+        pngs = sorted(p.name for p in Path("q").glob("*.png")) + sorted(p.name for p in Path(".").glob("*.png"))
+        print(json.dumps({{"rc": [rc1, rc2], "pyplot": "matplotlib.pyplot" in sys.modules, "pngs": pngs,
+                          "backend": matplotlib.get_backend(),
+                          "png": all(p.read_bytes()[:4] == b"\\x89PNG" for p in Path(".").rglob("*.png"))}}))
+    """, tmp_path)
+    assert out["rc"] == [0, 0]
+    assert out["pngs"] == ["by_param.png", "chatter.png", "effort.png", "max_error_true.png", "bode.png"]
+    assert out["png"] is True
+    assert out["backend"] == "svg"
+    assert out["pyplot"] is False

@@ -1,7 +1,7 @@
 """The report's PNG figures, like the paper's Figs. 3-13 (one set per run) and one comparison per scenario.
 
-matplotlib is used through its Agg canvas directly, chosen inside the functions: nothing
-global (pyplot, the backend) is touched. 1 kHz traces are drawn as min/max envelopes of
+matplotlib is used through its Agg canvas directly (runtime.figures.agg_figure), chosen inside
+the functions: nothing global (pyplot, the backend) is touched. 1 kHz traces are drawn as min/max envelopes of
 PLOT_POINTS points (every peak kept); non-finite samples leave gaps, never an error.
 """
 
@@ -32,11 +32,9 @@ SOURCE_TITLES = {"telemetry": "66 ms telemetry", "onboard": "1 kHz onboard log"}
 
 def _new_figure(rows: int, cols: int, width: float, height: float, title: str,
                 top_in: float = 0.45) -> tuple[Any, Any]:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from runtime.figures import agg_figure
 
-    fig = Figure(figsize=(width, height), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = agg_figure((width, height), dpi=100)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     # fixed margins: constrained layout measured as half the rendering time
     fig.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, bottom=0.55 / height, top=1 - top_in / height,

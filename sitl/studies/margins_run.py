@@ -288,14 +288,11 @@ def format_table(controller: str, amplitude: float, row: Sequence[AxisResult]) -
 def write_bode(path: Path, controller: str, results: Sequence[Sequence[AxisResult]]) -> None:
     """Magnitude (dB) and phase (deg) of L(jω) per axis and amplitude, measured points and the
     interpolation the margins read, with the gain and phase crossovers marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from runtime.figures import agg_figure
     from sitl.studies.margins import dense_response
 
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 7), constrained_layout=True)
+    fig = agg_figure((8, 7), layout="constrained")
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     colours = {"roll": "tab:blue", "pitch": "tab:orange", "yaw": "tab:green"}
     styles = ["-", "--", ":", "-."]
     for j, row in enumerate(results):
@@ -329,4 +326,3 @@ def write_bode(path: Path, controller: str, results: Sequence[Sequence[AxisResul
     ax_p.grid(True, which="both", alpha=0.3)
     ax_m.legend(fontsize=8)
     fig.savefig(path, dpi=110)
-    plt.close(fig)

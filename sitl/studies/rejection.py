@@ -342,14 +342,11 @@ def format_text(doc: Mapping[str, Any]) -> str:
 
 def write_figure(path: Path, docs: Sequence[Mapping[str, Any]]) -> None:
     """|S(jω)| in dB per law and axis (left) and, if swept, chatter and error against gyro noise (right)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from runtime.figures import agg_figure
 
     swept = any(d["noise_sweep"]["points"] for d in docs)
-    fig, axs = plt.subplots(1, 3 if swept else 1, figsize=(15 if swept else 8, 4.8), constrained_layout=True,
-                            squeeze=False)
+    fig = agg_figure((15 if swept else 8, 4.8), layout="constrained")
+    axs = fig.subplots(1, 3 if swept else 1, squeeze=False)
     ax_s = axs[0][0]
     styles = {"roll": "-", "pitch": "--", "yaw": ":"}
     colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
@@ -389,7 +386,6 @@ def write_figure(path: Path, docs: Sequence[Mapping[str, Any]]) -> None:
         ax_c.set_title("gyro-noise sweep: chatter", fontsize=10)
         ax_e.set_title("gyro-noise sweep: tracking error", fontsize=10)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -234,12 +234,8 @@ def summary_markdown(rows: Sequence[RunRow], *, title: str, total_runs: int, int
 def box_plots(rows: Sequence[RunRow], folder: Path) -> list[str]:
     """The box plots (PNG, matplotlib Agg) of max true error, chatter and effort per controller
     and preset; returns the file names written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from protocol.controllers import controllers
+    from runtime.figures import agg_figure
 
     g = groups(sorted(rows, key=lambda r: r.run.run))
     if not g:
@@ -252,7 +248,8 @@ def box_plots(rows: Sequence[RunRow], folder: Path) -> list[str]:
             vals = [v for v in (r.worst(metric) for r in rs) if math.isfinite(v)]
             data.append(vals if vals else [math.nan])
             labels.append(f"{c}\n{p}")
-        fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(data) + 1.5), 4.0), dpi=100)
+        fig = agg_figure((max(4.0, 1.1 * len(data) + 1.5), 4.0), dpi=100)
+        ax = fig.subplots()
         box = ax.boxplot(data, tick_labels=labels, whis=1.5, showfliers=True, patch_artist=True)
         for patch, (c, _) in zip(box["boxes"], g):
             patch.set_facecolor(colours.get(c, "#cccccc"))
@@ -262,7 +259,6 @@ def box_plots(rows: Sequence[RunRow], folder: Path) -> list[str]:
         ax.grid(True, axis="y", alpha=0.3)
         fig.tight_layout()
         fig.savefig(folder / fname)
-        plt.close(fig)
         names.append(fname)
     return names
 
@@ -340,19 +336,16 @@ def param_plots(report: CampaignStats, folder: Path) -> list[str]:
     file names written (none when nothing is varied)."""
     if not report.by_param:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from protocol.controllers import controllers
+    from runtime.figures import agg_figure
 
     colours = {c.name: c.color for c in controllers()}
     names = list(report.by_param)
     presets = list(dict.fromkeys(c.preset for cells in report.by_param.values() for c in cells))
     dashes = ("-", "--", ":", "-.")
     ncol = len(PARAM_FIGURE_METRICS) + 1
-    fig, axes = plt.subplots(len(names), ncol, figsize=(4.0 * ncol, 3.0 * len(names)), dpi=100, squeeze=False)
+    fig = agg_figure((4.0 * ncol, 3.0 * len(names)), dpi=100)
+    axes = fig.subplots(len(names), ncol, squeeze=False)
     for i, name in enumerate(names):
         cells = report.by_param[name]
         laws = list(dict.fromkeys((c.controller, c.preset) for c in cells))
@@ -379,5 +372,4 @@ def param_plots(report: CampaignStats, folder: Path) -> list[str]:
     fig.suptitle(f"each metric against each varied parameter (unit: {report.unit})", fontsize=9)
     fig.tight_layout()
     fig.savefig(folder / PARAM_FIGURE)
-    plt.close(fig)
     return [PARAM_FIGURE]

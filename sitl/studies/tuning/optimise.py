@@ -226,34 +226,29 @@ def convergence_csv(outcome: TuneOutcome) -> str:
 def write_convergence_png(outcome: TuneOutcome, path: str) -> None:
     """FILE.convergence.png: every trial's objective (feasible filled, infeasible hollow) and the best
     feasible so far against the trial number."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from runtime.figures import agg_figure
 
     rows = convergence_rows(outcome)
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    try:
-        cap = 3.0 * max((b for _, _, b, _ in rows if b is not None), default=1.0)
-        feas = [(i, min(v, cap)) for i, v, _, f in rows if f]
-        infeas = [(i, min(v, cap)) for i, v, _, f in rows if not f]
-        if feas:
-            ax.plot(*zip(*feas), "o", color="tab:blue", ms=4, label="feasible trial")
-        if infeas:
-            ax.plot(*zip(*infeas), "o", mfc="none", color="tab:gray", ms=4, label="infeasible trial")
-        best = [(i, b) for i, _, b, _ in rows if b is not None]
-        if best:
-            ax.step(*zip(*best), where="post", color="tab:red", label="best feasible so far")
-        p = outcome.problem
-        ax.set_xlabel("trial")
-        ax.set_ylabel("objective, deg (capped at 3x the best)")
-        ax.set_title(f"sitl tune: {p.controller} on {p.scenario}")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path, dpi=100)
-    finally:
-        plt.close(fig)
+    fig = agg_figure((7.0, 4.0))
+    ax = fig.subplots()
+    cap = 3.0 * max((b for _, _, b, _ in rows if b is not None), default=1.0)
+    feas = [(i, min(v, cap)) for i, v, _, f in rows if f]
+    infeas = [(i, min(v, cap)) for i, v, _, f in rows if not f]
+    if feas:
+        ax.plot(*zip(*feas), "o", color="tab:blue", ms=4, label="feasible trial")
+    if infeas:
+        ax.plot(*zip(*infeas), "o", mfc="none", color="tab:gray", ms=4, label="infeasible trial")
+    best = [(i, b) for i, _, b, _ in rows if b is not None]
+    if best:
+        ax.step(*zip(*best), where="post", color="tab:red", label="best feasible so far")
+    p = outcome.problem
+    ax.set_xlabel("trial")
+    ax.set_ylabel("objective, deg (capped at 3x the best)")
+    ax.set_title(f"sitl tune: {p.controller} on {p.scenario}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
 
 
 def preset_text(outcome: TuneOutcome, command_line: str, when: dt.datetime) -> str:
