@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.link import GCS_COMPID, GCS_SYSID
 from protocol.mapping import QuaternionError, checked_quat_to_euler, max_total_thrust_n, nominal_thrust_norm
+from protocol.mavfast import FastMAVLink
 from protocol.results import FlightMetrics
 from protocol.scenario import MAX_DURATION_S, MAX_LOAD_ARM_M, MAX_LOAD_KG, MAX_LOAD_TORQUE_NM, Scenario
 from protocol.vehicle_state import MODE_OFFBOARD
@@ -56,7 +57,7 @@ class Tape:
 def scenario_tape(scenario: Scenario, thrust_norm: float) -> Tape | str:
     """The tape of `scenario` flown with setpoints of thrust thrust_norm, or why the batch cannot fly it."""
     frames, disarm = flight_plan(scenario, thrust_norm)
-    codec = mav.MAVLink(None, GCS_SYSID, GCS_COMPID)
+    codec = FastMAVLink(None, GCS_SYSID, GCS_COMPID)  # the vehicle's decode (pymavlink's, less Python)
     t_ns = 0
     armed = False
     offboard = False
