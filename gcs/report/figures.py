@@ -1,8 +1,9 @@
 """The report's PNG figures, like the paper's Figs. 3-13 (one set per run) and one comparison per scenario.
 
 matplotlib is used through its Agg canvas directly (runtime.figures.agg_figure), chosen inside
-the functions: nothing global (pyplot, the backend) is touched. 1 kHz traces are drawn as min/max envelopes of
-PLOT_POINTS points (every peak kept); non-finite samples leave gaps, never an error.
+the functions: nothing global (pyplot, the backend) is touched. 1 kHz traces are drawn as
+min/max envelopes of PLOT_POINTS points (every peak kept); non-finite samples leave gaps, never
+an error.
 """
 
 from __future__ import annotations
