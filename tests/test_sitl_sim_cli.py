@@ -85,10 +85,11 @@ def test_ctrl_c_ends_a_compare_in_one_line_with_the_logs_closed(tmp_path, worker
 
     from logio.reader import read_metadata
 
-    # paper-2 cut to 20 s: the flights in the air when Ctrl-C comes land first (runtime.workers), and
-    # its first chunk is out a second of vehicle time into a flight of twenty
-    (tmp_path / "paper-2-cut.toml").write_text(scenario_text("paper-2", 20.0))
-    proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2-cut.toml", "--compare",
+    # paper-2 as shipped (60 s): its first chunk is out a second of vehicle time into a flight of sixty,
+    # so Ctrl-C comes with most of the compare still to fly (about 6 s of wall time here) even when this
+    # test is held off the CPU for a while; the flights in the air then land first (runtime.workers).
+    # Cut to 20 s, the compare once ended before a loaded machine let this test send the signal.
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--compare",
                              "--workers", workers, "--log-dir", str(tmp_path / "logs")], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     logs = tmp_path / "logs"
@@ -96,6 +97,7 @@ def test_ctrl_c_ends_a_compare_in_one_line_with_the_logs_closed(tmp_path, worker
     sizes = {p: p.stat().st_size for p in logs.glob("*.mcap")}
     # in the air: a log has grown past what it held when it appeared (a chunk of flight is out)
     assert wait_until(lambda: any(p.stat().st_size > n for p, n in sizes.items()), 60)
+    assert proc.poll() is None, "the compare ended before Ctrl-C: nothing left to interrupt"
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
