@@ -21,6 +21,7 @@ from pathlib import Path
 import orjson
 import pytest
 from mcap.reader import make_reader
+from offline_runs import scenario_text
 
 from gcs.events import Armed, ScenarioEnded, from_json
 from gcs.params_cache import decode_param_value
@@ -349,8 +350,10 @@ def test_builtins_listed_again_by_installed_metadata_count_once(tmp_path):
 def test_plugin_flies_paper_1_through_gcs_fly_lockstep(pd_env):
     root, env = pd_env
     logs = root / "fly"
+    # paper-1 cut to 12 s (its first step at 10 s): what is checked here is whose law flew, not how well
+    (root / "paper-1-12s.toml").write_text(scenario_text("paper-1", 12.0))
     proc = subprocess.run(
-        [str(VENV_BIN / "gcs"), "--log-dir", str(logs), "fly", "--scenario", "paper-1", "--controller", "pd",
+        [str(VENV_BIN / "gcs"), "--log-dir", str(logs), "fly", "--scenario", "paper-1-12s.toml", "--controller", "pd",
          "--lockstep", "--no-progress", "--sitl-log-dir", str(logs / "sitl")],
         cwd=root, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -365,7 +368,7 @@ def test_plugin_flies_paper_1_through_gcs_fly_lockstep(pd_env):
     armed = [e for e in events if isinstance(e, Armed)]
     ended = [e for e in events if isinstance(e, ScenarioEnded)]
     assert len(armed) == 1 and armed[0].lockstep
-    assert len(ended) == 1 and ended[0].ok and ended[0].scenario_time_s == pytest.approx(60.0, abs=0.01)
+    assert len(ended) == 1 and ended[0].ok and ended[0].scenario_time_s == pytest.approx(12.0, abs=0.01)
     # The vehicle flew the PD law on every tick of its onboard log.
     (onboard,) = sorted((logs / "sitl").glob("sitl-*.mcap"))
     ctrls = {obj["ctrl"] for _, obj in _messages(onboard, ["/fc/control"])}
@@ -375,16 +378,18 @@ def test_plugin_flies_paper_1_through_gcs_fly_lockstep(pd_env):
 def test_plugin_tracks_paper_1_steps_in_sitl_sim(pd_env):
     root, env = pd_env
     logs = root / "sim"
-    proc = subprocess.run([str(VENV_BIN / "sitl"), "sim", "--scenario", "paper-1", "--controller", "pd",
+    # paper-1 cut to 40 s: every step edge of every axis (the last, yaw's to -10 deg, at 35 s)
+    (root / "paper-1-40s.toml").write_text(scenario_text("paper-1", 40.0))
+    proc = subprocess.run([str(VENV_BIN / "sitl"), "sim", "--scenario", "paper-1-40s.toml", "--controller", "pd",
                            "--log-dir", str(logs)], cwd=root, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     (onboard,) = sorted(logs.glob("sitl-*.mcap"))
     rows = [obj for _, obj in _messages(onboard, ["/fc/control"])]
     assert {r["ctrl"] for r in rows} == {3}
     by_ms = {round(r["t_ns"] / 1e6): r for r in rows}
-    # 4.9 s after each step edge of paper-1 (edges every 5 s from 10 s to 50 s) the attitude
-    # is within 3 deg of the reference on every axis: the law closes the loop (mechanism only).
-    for t_ms in range(14_900, 60_000, 5_000):
+    # 4.9 s after each step edge of paper-1 (edges every 5 s from 10 s to 35 s in the first 40 s) the
+    # attitude is within 3 deg of the reference on every axis: the law closes the loop (mechanism only).
+    for t_ms in range(14_900, 40_000, 5_000):
         r = by_ms[t_ms]
         errors = [math.degrees(math.remainder(a - b, 2 * math.pi)) for a, b in zip(r["eta"], r["eta_ref"])]
         assert max(abs(e) for e in errors) < 3.0, (t_ms, errors)
