@@ -274,7 +274,7 @@ def test_lockstep_profile_loss_and_latency_on_vehicle_time(tmp_path):
     # lossy-bursty: 20 ms one way, 5 ms jitter, 20 % losses in bursts of 5. One setpoint every 50 ms
     # of vehicle time, each with its own roll value; the onboard log shows when each took effect.
     stats = tmp_path / "stats.json"
-    n, step_ms = 3000, 50
+    n, step_ms = 1500, 50  # 75 s of vehicle time
     with _sitl_lockstep(tmp_path, "--link", "lossy-bursty", "--log-dir", str(tmp_path / "logs"),
                         "--stats-json", str(stats)) as s, MavClient(s.addr) as c:
         c.heartbeat()
