@@ -1,4 +1,4 @@
-"""The manual builds: `mkdocs build --strict` on the repo's mkdocs.yml, as .ci/run runs it.
+"""The manual builds: `mkdocs build --strict` on the repo's mkdocs.yml, the check of the manual that .ci/run relies on.
 
 Strict mode turns every warning into a failure: a link between pages that points nowhere (or to
 an anchor that is not there), a page of docs/ left out of the nav, a module of the API pages that
