@@ -320,6 +320,9 @@ def test_play_delivers_the_recordings_bytes_and_pause_stops(served: tuple[Replay
     client.subscribe(ATTITUDE, SETPOINT)
     st = client.request("play", 8.0)
     assert st.status == "playing" and st.speed == pytest.approx(8.0)
+    # to the end of the recording (its "ended" state), then what was still on its way: a quiet half
+    # second alone once ended a loaded run before the first frame had come
+    client.wait_for(lambda m: isinstance(m, PlaybackStateMsg) and m.status == "ended", 120.0)
     client.drain_quiet(0.5)
     got = [m for m in client.log if isinstance(m, MessageData)]
     by_topic: dict[str, list[MessageData]] = {}
@@ -335,7 +338,8 @@ def test_play_delivers_the_recordings_bytes_and_pause_stops(served: tuple[Replay
     # play again (from the start), then pause: nothing after the paused position, then silence
     client.log.clear()
     client.request("play", 1.0)
-    client.collect(0.4)
+    client.wait_for(lambda m: isinstance(m, MessageData), 60.0)  # playing: a frame has come
+    client.collect(0.2)
     paused = client.request("pause", 1.0)
     assert paused.status == "paused" and 0 < paused.current_ns < server.source.end_ns
     client.drain_quiet(0.3)
