@@ -367,11 +367,9 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
     backs up, the reading client gets every ATTITUDE frame recorded after it subscribed, and the
     stalled one, reading at last, finds the SDK dropped what it could not take (the loopback's
     send buffer still holds megabytes of it)."""
-    from offline_runs import scenario_text
-
     from gcs.engine.player import FlightState
     from gcs.engine.session import GcsSession, SessionConfig
-    from protocol.scenario import parse_scenario
+    from protocol.scenario import load_scenario
 
     sitl = start_sitl(lockstep=True, cwd=tmp_path)
     # stop-and-wait (window 1): the pace this test was made for; with the window the flight's ~20,000
@@ -406,9 +404,7 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         subscribed_ns = healthy.messages_on("/mavlink/rx/ATTITUDE")[0].log_time_ns
         session.start_recording(rec)
         watcher.start()
-        # paper-2 cut to 45 s: ~24,000 messages on the stalled client's topics, of which the kernel's
-        # buffers and the SDK's queue held ~20,000 here (20 s of flight: nothing was dropped; 60 s: ~32,000)
-        session.fly(parse_scenario(scenario_text("paper-2", 45.0), source="paper-2-cut.toml"))
+        session.fly(load_scenario("paper-2"))
         progress = session.wait_flight(300.0)
         assert progress is not None and progress.state is FlightState.DONE, progress
         session.stop_recording()
@@ -420,9 +416,9 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         wait_until(lambda: set(recorded) <= {m.log_time_ns for m in healthy.messages_on("/mavlink/rx/ATTITUDE")},
                    30.0, poll_s=0.05)
         got = {m.log_time_ns for m in healthy.messages_on("/mavlink/rx/ATTITUDE")}
-        assert len(recorded) >= 600 and set(recorded) <= got
+        assert len(recorded) >= 900 and set(recorded) <= got
         setpoints = sum(1 for _ in iter_messages(rec, "/mavlink/tx/SET_ATTITUDE_TARGET"))
-        assert setpoints >= 9_000  # every 5 ms of the 45 s flight
+        assert setpoints >= 12_000  # every 5 ms of the 60 s flight
         assert bridge.dropped == 0 and peak_queue[0] < 2_000
         # what the stalled client subscribed to and would have been sent: at least the recording's
         # messages on those topics since the subscription (the recording started after it)
