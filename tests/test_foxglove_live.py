@@ -404,6 +404,9 @@ def test_stalled_client_costs_the_streamer_and_the_other_clients_nothing(tmp_pat
         subscribed_ns = healthy.messages_on("/mavlink/rx/ATTITUDE")[0].log_time_ns
         session.start_recording(rec)
         watcher.start()
+        # the whole 60 s: the kernel's buffers and the SDK's queue hold ~20,000 of the stalled client's
+        # messages, and fewer channels may be advertised to it on a loaded machine; cut to 45 s, a
+        # busy run sent it 15,269 and it got them all (nothing to drop, nothing shown)
         session.fly(load_scenario("paper-2"))
         progress = session.wait_flight(300.0)
         assert progress is not None and progress.state is FlightState.DONE, progress
