@@ -143,6 +143,74 @@ def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over
     assert plain[200][3] != cp[200][3]  # the plant's gyro is not the plain one
 
 
+def fly_runs(ctrl: int, script: dict[int, object], n: int, **params: float) -> tuple[list, list[int]]:
+    """fly() through Vehicle.tick_run: runs of 1 to 13 ticks (never across a scripted action),
+    tick() where the vehicle answers None; the records, and the lengths of the runs flown."""
+    p = ParamStore()
+    p.set("CTRL_TYPE", ctrl)
+    for k, val in params.items():
+        p.set(k, val)
+    v = Vehicle(p, compiled=True)
+    v.arm()
+    recs: list = []
+    runs: list[int] = []
+    k = 0
+    while k < n:
+        action = script.get(k)
+        if action is not None:
+            action(v)  # type: ignore[operator]
+        nxt = min([t for t in script if t > k] + [n])
+        run = v.tick_run(min(nxt - k, 1 + k % 13))
+        if run is None:
+            recs.append(fields(v.tick()))
+            k += 1
+            continue
+        recs.extend(fields(r) for r in compiled_tick.run_records(run))
+        runs.append(len(run.rows))
+        k += len(run.rows)
+    return recs, runs
+
+
+@pytest.mark.parametrize("plant", ["plain", *sorted(PLANTS)])
+@pytest.mark.parametrize("ctrl", [0, 1, 2])
+def test_a_run_of_ticks_in_one_call_is_tick_after_tick_to_the_bit(ctrl: int, plant: str) -> None:
+    """The hand-over script flown in runs of compiled ticks (Vehicle.tick_run: what lockstep and
+    the offline runner fly between setpoints): every record field equal to the bit to the Python
+    tick's, the disturbances' torque included; the failures' events on the ticks after them, which
+    tick() flies; the hard plant's swinging load flown tick by tick."""
+    values = PLANTS[plant]() if plant != "plain" else {}
+    py, _ = fly(ctrl, False, events(ctrl), 3300, **values)
+    cp, runs = fly_runs(ctrl, events(ctrl), 3300, **values)
+    bad = [k for k, (a, b) in enumerate(zip(py, cp, strict=True)) if a != b]
+    assert bad == [], (bad[:3], py[bad[0]] if bad else None, cp[bad[0]] if bad else None)
+    assert max(runs) >= 10 and sum(runs) > 2000, (max(runs), sum(runs))  # most ticks flew in runs
+    assert any(r[9] != (0.0, 0.0, 0.0) for r in cp[400:1400])
+
+
+@pytest.mark.parametrize("log_rate_hz", [1000, 250])
+def test_the_offline_runner_logs_the_same_bytes_in_runs_as_tick_by_tick(tmp_path: Path, log_rate_hz: int) -> None:
+    """The motor-failure scenario cut to 16 s (loads from 10 and 15 s, motor 1 at half thrust from
+    10 s): flown in runs of compiled ticks (run_offline with on_run, what `sitl sim` does) and tick
+    by tick (on_tick alone), the onboard log's bytes and the metrics' samples are the same, at the
+    default rate and decimated."""
+    from protocol.scenario import parse_scenario
+    from sitl.onboard.log import OnboardLog
+    from sitl.runners.offline import run_offline
+
+    scenario = parse_scenario(scenario_text("motor-failure", 16.0), source="motor-failure.toml")
+    out = []
+    for runs in (True, False):
+        path = tmp_path / f"{runs}.mcap"
+        log = OnboardLog(path, {}, background=False, log_rate_hz=log_rate_hz)
+        run = run_offline(scenario, "rdcdrc", on_tick=log.append, compiled=True,
+                          on_run=log.append_run if runs else None)
+        log.close()
+        out.append((path.read_bytes(), run.eta_rad.tobytes(), run.eta_true_rad.tobytes(), run.eta_ref_rad.tobytes(),
+                    run.u_D_rad_s2.tobytes(), run.saturated.tobytes(), run.steps, run.complete))
+    assert out[0] == out[1]
+    assert len(out[0][0]) > 100_000
+
+
 def test_what_the_compiled_tick_does_not_model_flies_the_python_tick() -> None:
     _, paths = fly(2, True, {2: lambda v: v.add_load(0.1, 0.0, 0.1, 0.0)}, 5, SIM_PEND_LEN=0.3)
     assert paths == ["compiled", "compiled", "python", "python", "python"]  # the load swings from tick 2

@@ -76,11 +76,13 @@ from protocol.vehicle_state import (
 from sitl.link.endpoint import Address, Received
 from sitl.link.outbox import HandlerCounters, Outbox, RateLimiter, all_finite, for_us
 from sitl.link.params import ParamProtocol
+from sitl.numerics.layout import O_DIST
 from sitl.vehicle.clock import lockstep_ticks
+from sitl.vehicle.compiled import tick_record
 from sitl.vehicle.failsafe import Failsafe, FailsafeEvent
 from sitl.vehicle.failures import INVALID as FAILURE_INVALID
 from sitl.vehicle.failures import decide as decide_failure
-from sitl.vehicle.records import TickRecord
+from sitl.vehicle.records import TickRecord, TickRun
 from sitl.vehicle.tick import TICK_NS, ArmingError, Vehicle
 
 log = logging.getLogger("sitl.link")
@@ -140,6 +142,9 @@ class LinkHandler:
         self.lockstep = lockstep
         self._hb_clock = hb_clock_ns if hb_clock_ns is not None else (lambda: self.vehicle.t_ns)
         self.on_record = on_record
+        #: called with each run of ticks advance() flies in one call (sitl.vehicle.records.TickRun), the
+        #: records on_record would have had; without it, a handler with on_record flies tick by tick
+        self.on_run: Callable[[TickRun], None] | None = None
         self._unix_us = unix_us
         self._mono_s = monotonic_s
         self.require_auth_heartbeat = require_auth_heartbeat
@@ -356,11 +361,52 @@ class LinkHandler:
         return 0
 
     def advance(self, n_ticks: int) -> None:
-        """Run n_ticks ticks (lockstep), the reference held."""
+        """Run n_ticks ticks (lockstep), the reference held: as runs of compiled ticks where the
+        vehicle can fly them so (`_run`), else one tick() at a time; either gives the same
+        ticks, telemetry and records."""
         tick = self.tick
-        for _ in range(n_ticks):
-            tick()
+        run = self._run
+        left = n_ticks
+        while left > 0:
+            flown = run(left)
+            if flown == 0:
+                tick()
+                flown = 1
+            left -= flown
         self.counters.lockstep_ticks += n_ticks
+
+    def _run(self, n_ticks: int) -> int:
+        """Up to n_ticks ticks as one run (Vehicle.tick_run): what tick() does for each, the
+        telemetry of the ticks due and each record to on_run. 0 (nothing flown) where tick() must
+        fly them: a record wanted tick by tick (on_record without on_run), streams at other
+        intervals, the setpoint timeout able to run out within them, or the vehicle's own reasons."""
+        if not self._bundle_default or (self.on_record is not None and self.on_run is None):
+            return 0
+        v = self.vehicle
+        fs = self.failsafe
+        last = fs.last_setpoint_ns
+        if last is not None and not fs.setpoint_lost and v.armed and self.main_mode == MODE_OFFBOARD:
+            # tick() checks the timeout once t - last reaches the floor: the run ends before that tick
+            n_ticks = min(n_ticks, -((v.t_ns - last - self._sp_timeout_floor_ns) // TICK_NS))
+            if n_ticks <= 0:
+                return 0
+        ticks = v.tick_run(n_ticks)
+        if ticks is None:
+            return 0
+        t0 = ticks.t0_ns
+        count = len(ticks.rows)
+        due = -(-t0 // TELEMETRY_PERIOD_NS) * TELEMETRY_PERIOD_NS  # the first tick of the run telemetry is due at
+        end = t0 + count * TICK_NS
+        while due < end:
+            o = ticks.rows[(due - t0) // TICK_NS]
+            rec = tick_record(due, ticks.ctrl, ticks.eta_ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2]))
+            urgent = self.outbox.urgent
+            for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N, self.setpoint_rx.snapshot(due)):
+                urgent.append((m, None))
+            due += TELEMETRY_PERIOD_NS
+        if self.on_run is not None:
+            self.on_run(ticks)
+        return count
 
     def check_heartbeat(self) -> None:
         """GCS heartbeat failsafe: disarm after FS_HB_TIMEOUT without one (call every tick or loop pass)."""

@@ -7,7 +7,8 @@ machine code. Here the same function, compiled by numba's `pycc` from the same s
 same options as `sitl.numerics.jit.compiled` (no fastmath, IEEE division), is an ordinary
 extension module in a cache folder; importing it takes well under a millisecond and imports no
 numba. tests/test_compiled_tick.py holds its records equal to the bit to the JIT's and the Python
-tick's. The module also exports the batch kernel (sitl.numerics.chunk_fns.step_chunk), so that
+tick's. It exports a run of ticks in one call too (sitl.numerics.run_fns.tick_run: the offline
+runner's and lockstep's ticks between two setpoints), and the batch kernel (sitl.numerics.chunk_fns.step_chunk), so that
 a campaign, a study or a margin process that steps one slice of vehicles loads it in the same
 way instead of importing numba and loading the kernel from numba's cache (about 1 s of CPU a
 process, docs/benchmarks.md; tests/test_batch.py holds the two kernels equal to the bit). `load()` answers the
@@ -56,8 +57,13 @@ CHUNK_ENTRY = "step_chunk"
 #: loads, n_loads, rec, rec_row, rec_k0, dt (the dtypes sitl.studies.batch.stepper passes)
 CHUNK_SIGNATURE = ("void(f8[:, :], f8[:, :], i8[:], i8[:], f8[:, :, :], f8[:, :], f8[:], i8, f8[:, :, :], i8[:], "
                    "f8[:, :, :], i8[:], i8, f8)")
+RUN_ENTRY = "tick_run"
+#: tick_run's arguments (sitl.numerics.run_fns): state row, constants row, law code, ticks since
+#: arming, TD period, noise block, its first row, reference (3), affine rows, dt, the run's rows
+RUN_SIGNATURE = "void(f8[:], f8[:], i8, i8, i8, f8[:, :], i8, f8, f8, f8, f8[:, :], f8, f8[:, :])"
 #: what the module exports: name -> (the function in sitl.numerics, its signature)
-EXPORTS = {ENTRY: ("tick_fns", SIGNATURE), CHUNK_ENTRY: ("chunk_fns", CHUNK_SIGNATURE)}
+EXPORTS = {ENTRY: ("tick_fns", SIGNATURE), CHUNK_ENTRY: ("chunk_fns", CHUNK_SIGNATURE),
+           RUN_ENTRY: ("run_fns", RUN_SIGNATURE)}
 BUILD_TIMEOUT_S = 600.0  #: a build on a loaded machine (about 14 s of CPU when idle)
 LOCK_TIMEOUT_S = 660.0  #: waiting for another process's build
 _PACKAGE = Path(__file__).resolve().parent
@@ -301,7 +307,7 @@ def build_once(path: Path) -> int:
 
 
 def build(path: Path) -> None:
-    """Compile the EXPORTS (vehicle_tick, step_chunk) into the extension module at path (written
+    """Compile the EXPORTS (vehicle_tick, step_chunk, tick_run) into the extension module at path (written
     whole: built in a temporary folder beside it, then renamed). Needs numba and a C compiler."""
     import tempfile
     import warnings

@@ -64,6 +64,10 @@ O_ROT = 42
 O_SAT = 46
 O_Q = 49
 OUT_WIDTH = 53
+#: A run of ticks (sitl.numerics.run_fns.tick_run) keeps each tick's record and, after it, the
+#: disturbances' true torque at the step's start (N m; sitl.plant.airframe.Airframe.dist_torque_Nm).
+O_DIST = 53
+RUN_WIDTH = 56
 
 #: GYRO_MODE codes: sitl.plant.sensors.GyroFault OK, STUCK, GARBAGE, DELAYED.
 GYRO_OK, GYRO_STUCK, GYRO_GARBAGE, GYRO_DELAYED = 0, 1, 2, 3

@@ -29,6 +29,13 @@ def gravity_dir_body(w: float, x: float, y: float, z: float) -> Vec3:
 
 
 @jit
+def lever_torque(m0: float, m1: float, m2: float, w: float, x: float, y: float, z: float) -> Vec3:
+    """Torque of forces along world down, moment x R^T (0, 0, 1), N m (moment: sum_i F_i r_i)."""
+    gx, gy, gz = gravity_dir_body(w, x, y, z)
+    return (m1 * gz - m2 * gy, m2 * gx - m0 * gz, m0 * gy - m1 * gx)
+
+
+@jit
 def stage_torque(m0: float, m1: float, m2: float, t0: float, t1: float, t2: float,
                  b0: float, b1: float, b2: float, c0: float, c1: float, c2: float, inv_smooth: float,
                  w: float, x: float, y: float, z: float, p: float, q: float, r: float) -> Vec3:

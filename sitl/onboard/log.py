@@ -67,9 +67,11 @@ from typing import Any, BinaryIO
 from logio.writer import BackgroundWriter, chunk_header_bytes, default_log_path, message_index_bytes
 from protocol.link import VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.logschema import LOG_RATE_KEY, ONBOARD_TICK_HZ, log_rate_error, metadata_strings
+from sitl.numerics.layout import O_DIST, O_ETA, O_GAIN, O_R1, O_ROT, O_SAT, O_SIGMA, O_TE, O_TS, TICK_NS
 from sitl.onboard import log_process as lp
 from sitl.onboard.log_process import EVENTS_SCHEMA, LIBRARY, SLOT, SLOT_BYTES, TOPIC_EVENTS, TickEncoder
-from sitl.vehicle.records import TickRecord
+from sitl.vehicle.compiled import run_records
+from sitl.vehicle.records import TickRecord, TickRun
 
 __all__ = ["EVENTS_SCHEMA", "LIBRARY", "TOPIC_EVENTS", "OnboardLog", "chunk_header_bytes", "default_log_path",
            "message_index_bytes"]
@@ -326,6 +328,40 @@ class OnboardLog:
                 self._enc.tick(_unpack_from(one))
                 if record.events:
                     self._enc.events(_events(record))
+            except OSError as exc:
+                self._fail(exc)
+
+    def append_run(self, run: TickRun) -> None:
+        """Log a run of ticks (sitl.vehicle.records.TickRun) as append logs each of its ticks'
+        records: the same SLOT values, so the same bytes. Never raises on write errors."""
+        pending = self._pending
+        enc = self._enc
+        if self._hdr is not None or self._bg is not None or enc is None:  # not a mode a run comes to
+            for rec in run_records(run):
+                self.append(rec)
+            return
+        t0, ctrl, ref = run.t0_ns, run.ctrl, run.eta_ref
+        every = self._every
+        for j, o in enumerate(run.rows):
+            if every > 1:
+                k = self._seen
+                self._seen = k + 1
+                if k % every:
+                    continue
+            if self._failed or self._closed:
+                self._dropped += 1
+                continue
+            # the SLOT's values (_pack's order): eta, sigma, eta_ref, the law's output, the truth,
+            # the rotors, the disturbances' torque, saturated
+            v = (t0 + j * TICK_NS, ctrl, 0, *o[O_ETA:O_SIGMA + 3], *ref, *o[O_R1:O_GAIN + 3], *o[O_TE:O_TS + 3],
+                 *o[O_ROT:O_ROT + 4], *o[O_DIST:O_DIST + 3], o[O_SAT + 2])
+            if pending is not None:
+                pending.append(v)
+                if len(pending) >= MAX_PENDING:
+                    self.encode_pending()
+                continue
+            try:
+                enc.tick(v)
             except OSError as exc:
                 self._fail(exc)
 

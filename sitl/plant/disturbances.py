@@ -669,6 +669,21 @@ class DisturbanceSet:
             return aff
         return self._scalar_affine(plan.entries, t_s)
 
+    def affine_run(self, t0_ns: int, count: int, step_ns: int) -> list[float] | None:
+        """affine_Nm at count consecutive steps, step j at (t0_ns + j step_ns) / 1e9 s, flattened
+        (six floats a step: moment, torque), called in order as count affine_Nm calls would be;
+        None when no model is set (every step's zero)."""
+        if not self._models:
+            self.calls_last_step = 0
+            return None
+        affine_Nm = self.affine_Nm
+        flat: list[float] = []
+        ext = flat.extend
+        for j in range(count):
+            (mx, my, mz), (tx, ty, tz) = affine_Nm((t0_ns + j * step_ns) / 1e9)
+            ext((mx, my, mz, tx, ty, tz))
+        return flat
+
     def _scalar_affine(self, entries: list[tuple[int, Any]], t_s: float) -> Affine:
         """The sum model by model, in order (zero terms skipped: they leave a sum from +0.0 unchanged)."""
         mx = my = mz = cx = cy = cz = 0.0

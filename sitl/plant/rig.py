@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from sitl.numerics import rigid_fns
 from sitl.numerics.vectors import Vec3
 from sitl.plant.config import AirframeConfig
 
@@ -16,19 +17,17 @@ Quat = tuple[float, float, float, float]
 
 def gravity_dir_body(q: Quat) -> Vec3:
     """R^T (0, 0, 1): the world's down axis in body coordinates (unitless)."""
-    w, x, y, z = q
-    return (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    return rigid_fns.gravity_dir_body(q[0], q[1], q[2], q[3])
 
 
 def lever_torque_Nm(moment_Nm: Vec3, q: Quat) -> Vec3:
     """Torque of forces along world down: moment x R^T (0, 0, 1), N m.
 
     moment_Nm is sum_i F_i r_i (force along world down in N times body lever arm in m);
-    a point mass m at r under gravity g has moment m g r.
+    a point mass m at r under gravity g has moment m g r. The arithmetic is
+    sitl.numerics.rigid_fns.lever_torque, which a compiled run of ticks reports it with too.
     """
-    gx, gy, gz = gravity_dir_body(q)
-    ax, ay, az = moment_Nm
-    return (ay * gz - az * gy, az * gx - ax * gz, ax * gy - ay * gx)
+    return rigid_fns.lever_torque(moment_Nm[0], moment_Nm[1], moment_Nm[2], q[0], q[1], q[2], q[3])
 
 
 def gravity_torque_Nm(q: Quat, com_offset_m: Vec3, mass_kg: float, gravity: float) -> Vec3:

@@ -201,6 +201,14 @@ class Sensors:
         row = self._next_row()  # first: it may draw the next block
         return self._block, row
 
+    def next_draws_run(self, n_ticks: int) -> tuple[np.ndarray, int, int]:
+        """The draws of up to n_ticks consecutive ticks from one block, as (block, first row,
+        count): count >= 1 ticks' rows, the position advanced by count (next_draws, count times)."""
+        row = self._next_row()  # first: it may draw the next block
+        count = min(n_ticks, len(self._rows) - row)
+        self._i = row + count
+        return self._block, row, count
+
     @property
     def last_sigma(self) -> Vec3:
         """The last gyro value measured (rad/s; what a STUCK fault holds)."""

@@ -57,7 +57,8 @@ from protocol.vehicle_state import MODE_OFFBOARD
 from sitl.link.endpoint import MEMORY_PEER, MemoryEndpoint
 from sitl.link.handler import LinkHandler
 from sitl.link.service import VehicleService
-from sitl.vehicle.records import TickRecord
+from sitl.numerics import layout as col
+from sitl.vehicle.records import TickRecord, TickRun
 from sitl.vehicle.tick import TICK_NS, Vehicle
 
 if TYPE_CHECKING:
@@ -286,8 +287,11 @@ def _send_ticks(n_ticks: int, event_ticks: list[int]) -> list[int]:
 
 
 def run_offline(scenario: Scenario, controller: str, params: ParamStore | None = None,
-                on_tick: Callable[[TickRecord], None] | None = None, compiled: bool = False) -> OfflineRun:
-    """Fly `scenario` with `controller` ('pid', 'cdrc', 'rdcdrc'); on_tick receives every tick's record.
+                on_tick: Callable[[TickRecord], None] | None = None, compiled: bool = False,
+                on_run: Callable[[TickRun], None] | None = None) -> OfflineRun:
+    """Fly `scenario` with `controller` ('pid', 'cdrc', 'rdcdrc'); on_tick receives every tick's record
+    and, if given, on_run the ticks flown as one compiled run (Vehicle.tick_run; without it, an on_tick
+    has every tick flown one at a time).
 
     OfflineFlightError when the vehicle refuses to arm or does not follow the setpoints.
     A refused event command does not stop the flight; its STATUSTEXT is in `notes`. compiled:
@@ -302,6 +306,8 @@ def run_offline(scenario: Scenario, controller: str, params: ParamStore | None =
     gcs = _GroundStation(endpoint, VehicleService(endpoint, handler))
     samples = _TickLog()
     handler.on_record = samples.sink(on_tick)
+    if on_tick is None or on_run is not None:
+        handler.on_run = samples.run_sink(on_run)
     wall0 = time.perf_counter()
     frames, disarm = flight_plan(scenario, nominal_thrust_norm(params.as_dict()))
     send = gcs.send
@@ -356,6 +362,21 @@ class _TickLog:
 
     def __init__(self) -> None:
         self.values: list[float] = []
+
+    def run_sink(self, on_run: Callable[[TickRun], None] | None) -> Callable[[TickRun], None]:
+        """The link handler's on_run: keeps each tick's samples, as sink() does, then passes the run on."""
+        ext = self.values.extend
+        eta, true, u_d, sat = col.O_ETA, col.O_TE, col.O_UD, col.O_SAT + 2
+
+        def keep(run: TickRun) -> None:
+            r0, r1, r2 = run.eta_ref
+            for o in run.rows:
+                ext((o[eta], o[eta + 1], o[eta + 2], r0, r1, r2, o[true], o[true + 1], o[true + 2],
+                     o[u_d], o[u_d + 1], o[u_d + 2], o[sat]))
+            if on_run is not None:
+                on_run(run)
+
+        return keep
 
     def sink(self, on_tick: Callable[[TickRecord], None] | None) -> Callable[[TickRecord], None]:
         """The link handler's on_record: keeps the tick's samples, then passes the record to on_tick."""

@@ -183,6 +183,7 @@ class Server:
                                   on_error=self._onboard_log_stopped, log_rate_hz=self.cfg.log_rate_hz,
                                   seal_in_thread=False, deferred=self.cfg.lockstep)
         self.handler.on_record = self.onboard.append
+        self.handler.on_run = self.onboard.append_run  # lockstep's runs of ticks (LinkHandler.advance)
         log.info("onboard log %s", self.onboard.path)
 
     def _onboard_log_stopped(self, text: str) -> None:

@@ -52,7 +52,7 @@ def fly_job(job: SimJob) -> OfflineRun:
                              log_rate_hz=job.log_rate_hz)
     try:
         return run_offline(job.scenario, job.controller, job.params, on_tick=onboard.append if onboard else None,
-                           compiled=job.compiled)
+                           compiled=job.compiled, on_run=onboard.append_run if onboard else None)
     finally:
         if onboard is not None:
             onboard.close()

@@ -30,7 +30,9 @@ from sitl.control.cdrc import CdrcController
 from sitl.control.pid import PidController
 from sitl.control.rdcdrc import RdcdrcController
 from sitl.numerics import layout as col
+from sitl.numerics.layout import TICK_NS
 from sitl.numerics.tick_fns import delay_lines
+from sitl.vehicle.records import TickRecord, TickRun
 from sitl.vehicle.rows import initial_state, state_width, tick_unsupported, vehicle_constants
 
 if TYPE_CHECKING:
@@ -41,16 +43,11 @@ if TYPE_CHECKING:
 
 _BUILT_IN = (PidController, CdrcController, RdcdrcController)
 Vec3 = tuple[float, float, float]
-#: What CompiledTick.step returns: true eta and sigma at the tick's start, eta and sigma as the law
-#: saw them, the law's output, the rotor speeds after the step, the attitude quaternion at the
-#: step's start, the mixer's yaw-axis saturation (the record's flag).
-StepResult = tuple[Vec3, Vec3, Vec3, Vec3, ControlOutput, tuple[float, float, float, float],
-                   tuple[float, float, float, float], bool]
-#: The record's columns where step() reads them by position (sitl.numerics.layout's O_* names;
+#: The record's columns where tick_record reads them by position (sitl.numerics.layout's O_* names;
 #: tests/test_compiled_tick.py holds the two equal).
 OUT_POSITIONS = {"O_TE": 0, "O_TS": 3, "O_ETA": 6, "O_SIGMA": 9, "O_R1": 12, "O_R2": 15, "O_XI": 18, "O_SR": 21,
                  "O_UI": 24, "O_UD": 27, "O_FC": 30, "O_FV": 33, "O_SH": 36, "O_GAIN": 39, "O_ROT": 42,
-                 "O_SAT": 46, "O_Q": 49}
+                 "O_SAT": 46, "O_Q": 49, "O_DIST": 53}
 _state: dict[str, Any] = {}  # the compiled function once warm (filled by warm_up)
 #: GyroFault member name -> the compiled tick's GYRO_MODE code
 _GYRO_MODES = {"OK": col.GYRO_OK, "STUCK": col.GYRO_STUCK, "GARBAGE": col.GYRO_GARBAGE, "DELAYED": col.GYRO_DELAYED}
@@ -82,27 +79,34 @@ def warm_up(*, blas: bool = True, aot: bool = True, build: str = "background") -
     from protocol.params import ParamStore
 
     fn: Any = None
+    run: Any = None
     if aot:
         from sitl.numerics import aot as ahead
 
         fn = ahead.load(build=build)
+        if fn is not None:
+            run = ahead.load_entry(ahead.RUN_ENTRY, build=build)
     # numba imports scipy.linalg.cython_blas when it first loads its registries (at the JIT's first
     # call), and registers its linear algebra if that works
-    with contextlib.nullcontext() if blas or fn is not None else skipped_import("scipy.linalg"):
-        if fn is None:
+    with contextlib.nullcontext() if blas or run is not None else skipped_import("scipy.linalg"):
+        if run is None:
             from sitl.numerics.jit import compiled
+            from sitl.numerics.run_fns import tick_run
             from sitl.numerics.tick_fns import vehicle_tick
 
-            fn = compiled(vehicle_tick)
-        _first_call(fn, ParamStore().as_dict())
+            fn, run = compiled(vehicle_tick), compiled(tick_run)
+        _first_call(fn, run, ParamStore().as_dict())
+    _state["run"] = run
     _state["tick"] = fn
 
 
-def _first_call(fn: Any, values: Mapping[str, float]) -> None:
-    """One tick of a default vehicle (the JIT compiles or loads here, not in a loop)."""
+def _first_call(fn: Any, run: Any, values: Mapping[str, float]) -> None:
+    """One tick of a default vehicle, and a run of one (the JIT compiles or loads here, not in a loop)."""
     c = vehicle_constants(values)
     fn(initial_state(c.row), c.row, c.ctrl, True, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
        0.0, 1e-3, np.empty(col.OUT_WIDTH))
+    run(initial_state(c.row), c.row, c.ctrl, 0, 1, np.zeros((1, 6)), 0, 0.0, 0.0, 0.0, np.zeros((1, 6)), 1e-3,
+        np.empty((1, col.RUN_WIDTH)))
 
 
 def tick_source() -> str | None:
@@ -117,6 +121,23 @@ def tick_source() -> str | None:
 def ready() -> bool:
     """True once warm_up() has run in this process."""
     return "tick" in _state
+
+
+def tick_record(t_ns: int, ctrl: int, ref: Vec3, o: Sequence[float], dist_Nm: Vec3) -> TickRecord:
+    """The TickRecord of a compiled tick from its record o (columns O_* of sitl.numerics.layout, read
+    by position: OUT_POSITIONS), the reference it held and the disturbances' torque."""
+    out = ControlOutput((o[12], o[13], o[14]), (o[15], o[16], o[17]), (o[18], o[19], o[20]),
+                        (o[21], o[22], o[23]), (o[24], o[25], o[26]), (o[27], o[28], o[29]),
+                        (o[30], o[31], o[32]), (o[33], o[34], o[35]), (o[36], o[37], o[38]),
+                        (o[39], o[40], o[41]))
+    return TickRecord(t_ns, ctrl, (o[6], o[7], o[8]), (o[9], o[10], o[11]), ref, out, (o[0], o[1], o[2]),
+                      (o[3], o[4], o[5]), (o[42], o[43], o[44], o[45]), dist_Nm, o[48] != 0.0)
+
+
+def run_records(run: TickRun) -> list[TickRecord]:
+    """The TickRecords of a run of ticks (Vehicle.tick_run), as tick() would have given them."""
+    t0, ctrl, ref, d = run.t0_ns, run.ctrl, run.eta_ref, col.O_DIST
+    return [tick_record(t0 + j * TICK_NS, ctrl, ref, o, (o[d], o[d + 1], o[d + 2])) for j, o in enumerate(run.rows)]
 
 
 def eligible(values: Mapping[str, float], controller: AttitudeController) -> str | None:
@@ -157,19 +178,24 @@ class CompiledTick:
         at arming and the laws' as they are now (Vehicle._law_values)."""
         self.p = vehicle_constants(values, float(self.p[col.THRUST])).row
 
-    def step(self, td_due: bool, ref: Vec3, noise: np.ndarray, row: int, affine: tuple[Vec3, Vec3]) -> StepResult:
+    def step(self, td_due: bool, ref: Vec3, noise: np.ndarray, row: int, affine: tuple[Vec3, Vec3]) -> list[float]:
         """One armed tick (td_due: the TD steps; ref: the reference held, rad; noise[row]: this
-        tick's scaled draws; affine: the disturbances' moment and torque, N m); see StepResult."""
+        tick's scaled draws; affine: the disturbances' moment and torque, N m): its record, the
+        columns O_* of sitl.numerics.layout (`tick_record` reads them)."""
         (mx, my, mz), (tx, ty, tz) = affine
         self._fn(self.s, self.p, self.law, td_due, noise, row, ref[0], ref[1], ref[2], mx, my, mz, tx, ty, tz,
                  self.dt_s, self.out)
-        o = self.out.tolist()  # read by position: OUT_POSITIONS
-        out = ControlOutput((o[12], o[13], o[14]), (o[15], o[16], o[17]), (o[18], o[19], o[20]),
-                            (o[21], o[22], o[23]), (o[24], o[25], o[26]), (o[27], o[28], o[29]),
-                            (o[30], o[31], o[32]), (o[33], o[34], o[35]), (o[36], o[37], o[38]),
-                            (o[39], o[40], o[41]))
-        return ((o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]), (o[9], o[10], o[11]), out,
-                (o[42], o[43], o[44], o[45]), (o[49], o[50], o[51], o[52]), o[48] != 0.0)
+        return self.out.tolist()  # type: ignore[no-any-return]
+
+    def run(self, k0: int, td_every: int, ref: Vec3, noise: np.ndarray, row: int,
+            affine: np.ndarray) -> list[list[float]]:
+        """len(affine) armed ticks in one call (sitl.numerics.run_fns.tick_run): k0 ticks since arming
+        at the first, the TD every td_every ticks, noise[row + j] and affine[j] (moment, torque, N m)
+        tick j's; each tick's record (O_* columns) with the disturbances' torque at O_DIST."""
+        rows = np.empty((affine.shape[0], col.RUN_WIDTH))
+        _state["run"](self.s, self.p, self.law, k0, td_every, noise, row, ref[0], ref[1], ref[2], affine, self.dt_s,
+                      rows)
+        return rows.tolist()  # type: ignore[no-any-return]
 
     def excite(self, d_rad_s2: Vec3 | None) -> None:
         """The excitation added to u_D from the next tick on (None: none; Vehicle.excite)."""

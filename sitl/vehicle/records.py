@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from sitl.control.base import ControlOutput
@@ -67,3 +68,19 @@ class TickRecord:
             "dist_torque_Nm": self.dist_torque_Nm,
             "saturated": self.saturated,
         }
+
+
+@dataclass(frozen=True, slots=True)
+class TickRun:
+    """Consecutive armed ticks flown in one compiled call (sitl.vehicle.tick.Vehicle.tick_run).
+
+    t0_ns: the first tick's vehicle time (tick j's is t0_ns + j ms); ctrl: CTRL_TYPE; eta_ref:
+    the reference held through the run (rad); rows[j]: tick j's record as the compiled tick
+    writes it (columns O_* of sitl.numerics.layout, read by sitl.vehicle.compiled.tick_record)
+    with the disturbances' true torque at O_DIST. No events: a tick with one is not in a run.
+    """
+
+    t0_ns: int
+    ctrl: int
+    eta_ref: Vec3
+    rows: Sequence[Sequence[float]]

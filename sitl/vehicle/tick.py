@@ -7,6 +7,7 @@ tick counter (1 ms per tick), so a run is a pure function of its inputs and seed
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -17,7 +18,7 @@ from protocol.params import ParamError, ParamStore, controller_name, is_gain_par
 from sitl.control.base import ControlOutput
 from sitl.control.factory import make_controller
 from sitl.control.guard import MeasurementGuard
-from sitl.numerics.layout import TICK_NS, TICK_S
+from sitl.numerics.layout import O_DIST, O_Q, TICK_NS, TICK_S
 from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
 from sitl.plant.airframe import Airframe
 from sitl.plant.config import AirframeConfig
@@ -26,9 +27,18 @@ from sitl.plant.motors import Mixer
 from sitl.plant.sensors import GyroFault
 from sitl.vehicle import compiled as compiled_tick
 from sitl.vehicle.failures import NO_FAULTS, UNIT_MOTOR, FailureRequest, FaultEvent, FaultState
-from sitl.vehicle.records import TickRecord
+from sitl.vehicle.records import TickRecord, TickRun
 
 _ZERO_OUTPUT = ControlOutput(ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3)
+
+
+_ZERO_AFFINE = (ZERO3, ZERO3)
+
+
+@functools.cache
+def _zero_affine(count: int) -> np.ndarray:
+    """count ticks of no disturbance (tick_run's affine rows, which it only reads)."""
+    return np.zeros((count, 6))
 
 
 class ArmingError(RuntimeError):
@@ -342,12 +352,39 @@ class Vehicle:
         noise, row = self.sensors.next_draws()
         aff = af.disturbances.affine_Nm(t_s)
         td_due = self._ticks_since_arm % self._td_every == 0
-        te, ts, eta, sigma, out, rotors, q, saturated = self._fast.step(  # type: ignore[union-attr]
-            td_due, self._eta_ref, noise, row, aff)
+        o = self._fast.step(td_due, self._eta_ref, noise, row, aff)  # type: ignore[union-attr]
         self._ticks_since_arm += 1
-        af.record_disturbance(aff, q)
-        return self._finish(TickRecord(self.t_ns, self._ctrl_type, eta, sigma, self._eta_ref, out, te, ts, rotors,
-                                       af.dist_torque_Nm(), saturated))
+        af.record_disturbance(aff, (o[O_Q], o[O_Q + 1], o[O_Q + 2], o[O_Q + 3]))
+        return self._finish(compiled_tick.tick_record(self.t_ns, self._ctrl_type, self._eta_ref, o,
+                                                      af.dist_torque_Nm()))
+
+    def tick_run(self, n_ticks: int) -> TickRun | None:
+        """Up to n_ticks ticks in one compiled call (sitl.numerics.run_fns.tick_run), the reference
+        held: the same floats as that many tick()s, and None (nothing flown) where tick() must fly
+        them one at a time: off the compiled tick, a failure's event waiting for its tick's record,
+        a swinging load. The run may stop short of n_ticks (at the end of the sensors' noise block);
+        the vehicle's last record is the run's last tick's, as tick() leaves it."""
+        fast = self._fast
+        af = self.airframe
+        if fast is None or self._fault_events or af.disturbances.swinging_loads:
+            return None
+        noise, row, count = self.sensors.next_draws_run(n_ticks)
+        t0_ns = self.t_ns
+        flat = af.disturbances.affine_run(t0_ns - self._t_arm_ns, count, TICK_NS)  # at the ticks' _sim_time_s
+        if flat is None:
+            aff = _zero_affine(count)
+            last_aff = _ZERO_AFFINE
+        else:
+            aff = np.array(flat).reshape(count, 6)
+            last_aff = ((flat[-6], flat[-5], flat[-4]), (flat[-3], flat[-2], flat[-1]))
+        rows = fast.run(self._ticks_since_arm, self._td_every, self._eta_ref, noise, row, aff)
+        self._ticks_since_arm += count
+        last = rows[-1]
+        af.record_disturbance(last_aff, (last[O_Q], last[O_Q + 1], last[O_Q + 2], last[O_Q + 3]))
+        self.t_ns = t0_ns + (count - 1) * TICK_NS
+        self._finish(compiled_tick.tick_record(self.t_ns, self._ctrl_type, self._eta_ref, last,
+                                               (last[O_DIST], last[O_DIST + 1], last[O_DIST + 2])))
+        return TickRun(t0_ns, self._ctrl_type, self._eta_ref, rows)
 
     def _finish(self, rec: TickRecord) -> TickRecord:
         """Keep the tick's record (the failures injected since the last one on it) and count the tick."""
