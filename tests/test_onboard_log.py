@@ -395,3 +395,40 @@ def recover_needed(path) -> bool:
     from logio.reader import check_mcap_file
 
     return not check_mcap_file(path)[1]
+
+
+def test_ticks_encoded_in_one_call_are_the_bytes_of_one_call_each(tmp_path: Path) -> None:
+    """TickEncoder.tick_batch (a run of ticks serialised as one JSON array, cut between its objects)
+    writes the bytes tick() writes tick by tick, with the values that format differently: NaN and
+    infinities (null), -0.0, the smallest and largest doubles, a saturated flag; and a batch that
+    crosses a chunk's second."""
+    import io
+
+    from sitl.onboard.log_process import SLOT, TickEncoder
+
+    odd = [math.nan, math.inf, -math.inf, -0.0, 5e-324, 1.7976931348623157e308, 1e-5, 1e16, 0.1, -2.5]
+    slots = [(999_000_000 + k * 1_000_000, 2, 0, *[odd[(k + i) % len(odd)] for i in range(52)], float(k % 3 == 0))
+             for k in range(40)]
+    assert len(slots[0]) == len(SLOT.unpack_from(bytes(SLOT.size)))
+    out = []
+    for batched in (False, True):
+        stream = io.BytesIO()
+        enc = TickEncoder(stream, {"k": "v"})
+        if batched:
+            enc.tick_batch(slots[:7])
+            enc.tick_batch([])
+            enc.tick_batch(slots[7:])
+        else:
+            for v in slots:
+                enc.tick(v)
+        enc.writer.finish()
+        out.append((stream.getvalue(), enc.ticks, enc.last_t))
+    assert out[0] == out[1]
+    assert out[0][1:] == (40, slots[-1][0])
+    path = tmp_path / "batched.mcap"
+    path.write_bytes(out[1][0])
+    with path.open("rb") as f:
+        msgs = [orjson.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/fc/truth"])]
+    assert [m["t_ns"] for m in msgs] == [v[0] for v in slots]
+    assert any(x is None for m in msgs for x in m["eta"])
+    assert msgs[0]["saturated"] is True and msgs[1]["saturated"] is False

@@ -85,6 +85,7 @@ CHECK_EVERY = 1024  #: process mode: ticks between two looks at the writer proce
 START_TIMEOUT_S = 60.0  #: the writer process's start-up (imports) on a loaded machine
 CLOSE_TIMEOUT_S = 120.0  #: close(): waiting for the writer process to write what it has
 SHM_FOLDER = "/dev/shm"  #: where the shared block's file is made (unlinked once the process has it)
+BATCH_TICKS = 64  #: deferred mode: ticks encoded in one call at most (more do not cost less)
 MAX_PENDING = 4096  #: deferred mode: items kept before append encodes them in line (about 4 s of ticks)
 
 _pack_into = SLOT.pack_into
@@ -342,26 +343,26 @@ class OnboardLog:
             return
         t0, ctrl, ref = run.t0_ns, run.ctrl, run.eta_ref
         every = self._every
+        kept: list[tuple[Any, ...]] = []
         for j, o in enumerate(run.rows):
             if every > 1:
                 k = self._seen
                 self._seen = k + 1
                 if k % every:
                     continue
-            if self._failed or self._closed:
-                self._dropped += 1
-                continue
             # the SLOT's values (_pack's order): eta, sigma, eta_ref, the law's output, the truth,
             # the rotors, the disturbances' torque, saturated
-            v = (t0 + j * TICK_NS, ctrl, 0, *o[O_ETA:O_SIGMA + 3], *ref, *o[O_R1:O_GAIN + 3], *o[O_TE:O_TS + 3],
-                 *o[O_ROT:O_ROT + 4], *o[O_DIST:O_DIST + 3], o[O_SAT + 2])
-            if pending is not None:
-                pending.append(v)
-                if len(pending) >= MAX_PENDING:
-                    self.encode_pending()
-                continue
+            kept.append((t0 + j * TICK_NS, ctrl, 0, *o[O_ETA:O_SIGMA + 3], *ref, *o[O_R1:O_GAIN + 3],
+                         *o[O_TE:O_TS + 3], *o[O_ROT:O_ROT + 4], *o[O_DIST:O_DIST + 3], o[O_SAT + 2]))
+        if self._failed or self._closed:
+            self._dropped += len(kept)
+        elif pending is not None:
+            pending.extend(kept)
+            if len(pending) >= MAX_PENDING:
+                self.encode_pending()
+        else:
             try:
-                enc.tick(v)
+                enc.tick_batch(kept)
             except OSError as exc:
                 self._fail(exc)
 
@@ -379,14 +380,22 @@ class OnboardLog:
         enc = self._enc
         assert enc is not None  # nothing is kept without an encoder
         popleft = pending.popleft
+        batch: list[tuple[Any, ...]] = []  # consecutive ticks, encoded in one call (TickEncoder.tick_batch)
         try:
             while pending:
                 item = popleft()
                 if type(item) is tuple:
-                    enc.tick(item)
+                    batch.append(item)
+                    if len(batch) < BATCH_TICKS:
+                        continue
+                    enc.tick_batch(batch)
                 else:
+                    enc.tick_batch(batch)
                     enc.events(item)
+                batch = []
+            enc.tick_batch(batch)
         except OSError as exc:
+            self._dropped += len(batch)
             self._dropped += sum(1 for item in pending if type(item) is tuple)
             pending.clear()
             self._fail(exc)

@@ -38,7 +38,7 @@ import struct
 import sys
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, BinaryIO
 
 import orjson
@@ -108,6 +108,19 @@ EVENTS_SCHEMA: dict[str, Any] = {
 SideMessage = tuple[str, int, Any]
 
 
+def _messages(v: tuple[Any, ...]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The /fc/control and /fc/truth messages of one unpacked SLOT (field names: CONTROL_SCHEMA, TRUTH_SCHEMA)."""
+    t = v[0]
+    return ({
+        "t_ns": t, "ctrl": v[1], "eta": v[3:6], "sigma": v[6:9], "eta_ref": v[9:12],
+        "eta_r1": v[12:15], "eta_r2": v[15:18], "xi": v[18:21], "sigma_r": v[21:24], "u_I": v[24:27],
+        "u_D": v[27:30], "f_c": v[30:33], "fv_hat": v[33:36], "sigma_hat": v[36:39], "gain": v[39:42],
+    }, {
+        "t_ns": t, "eta": v[42:45], "sigma": v[45:48], "omega_rad_s": v[48:52], "dist_torque_Nm": v[52:55],
+        "saturated": v[55] != 0.0,
+    })
+
+
 class TickEncoder:
     """The onboard log's messages on one McapWriter: the schemas, channels and metadata at
     construction, then /fc/control and /fc/truth from each unpacked SLOT, /fc/loop and
@@ -132,16 +145,33 @@ class TickEncoder:
         """/fc/control and /fc/truth of one unpacked SLOT (the 1 kHz path: kept short)."""
         t = v[0]
         dumps = self._dumps
-        self._add_pair(CH_CONTROL, dumps({
-            "t_ns": t, "ctrl": v[1], "eta": v[3:6], "sigma": v[6:9], "eta_ref": v[9:12],
-            "eta_r1": v[12:15], "eta_r2": v[15:18], "xi": v[18:21], "sigma_r": v[21:24], "u_I": v[24:27],
-            "u_D": v[27:30], "f_c": v[30:33], "fv_hat": v[33:36], "sigma_hat": v[36:39], "gain": v[39:42],
-        }, option=JSON_OPTIONS), CH_TRUTH, dumps({
-            "t_ns": t, "eta": v[42:45], "sigma": v[45:48], "omega_rad_s": v[48:52], "dist_torque_Nm": v[52:55],
-            "saturated": v[55] != 0.0,
-        }, option=JSON_OPTIONS), t)
+        control, truth = _messages(v)
+        self._add_pair(CH_CONTROL, dumps(control, option=JSON_OPTIONS), CH_TRUTH, dumps(truth, option=JSON_OPTIONS), t)
         self.last_t = t
         self.ticks += 1
+
+    def tick_batch(self, vs: Sequence[tuple[Any, ...]]) -> None:
+        """tick() of each unpacked SLOT of vs, in order, the same bytes: their messages serialised in
+        one call (a JSON array of the flat objects, cut at its "},{" between them: no value of these
+        messages holds an object or a string), which costs about a third less than a call each."""
+        if not vs:
+            return
+        msgs: list[dict[str, Any]] = []
+        ext = msgs.extend
+        for v in vs:
+            ext(_messages(v))
+        parts = self._dumps(msgs, option=JSON_OPTIONS)[2:-2].split(b"},{")
+        if len(parts) != len(msgs):  # pragma: no cover - a value that is not a number, array or bool
+            for v in vs:
+                self.tick(v)
+            return
+        add_pair = self._add_pair
+        k = 0
+        for v in vs:
+            add_pair(CH_CONTROL, b"{" + parts[k] + b"}", CH_TRUTH, b"{" + parts[k + 1] + b"}", v[0])
+            k += 2
+        self.last_t = vs[-1][0]
+        self.ticks += len(vs)
 
     def loop(self, item: dict[str, Any]) -> None:
         """/fc/loop: the loop's statistics; t_ns = the item's, else the last tick's time."""
