@@ -2,6 +2,7 @@
 the compiled tick against the Python one, side by side in one run.
 
     python benchmarks/bench_step.py [--ticks 20000] [--rounds 3]
+    python benchmarks/bench_step.py --reference TREE [--rounds 5]   # issue 20's ratios only
 
 Prints median and p99 microseconds per tick for each controller on scenario 2's loads and a
 gust, on either tick (`Vehicle(compiled=...)`), then `sitl sim --scenario paper-2` per
@@ -13,6 +14,7 @@ the 60 s flight with its log <= 0.5x the plain-Python reference, without it <= 0
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import subprocess
 import sys
@@ -51,21 +53,45 @@ def child_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def sim(name: str, tick: str, log_dir: str | None) -> tuple[float, float]:
-    """(wall s, CPU s) of one `sitl sim --scenario paper-2` process."""
-    cmd = [sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--controller", name, "--tick", tick]
+def sim(name: str, tick: str | None, log_dir: str | None, tree: str | None = None) -> tuple[float, float]:
+    """(wall s, CPU s) of one `sitl sim --scenario paper-2` process (tick None: the tree's default;
+    tree: a checkout of another version, run with this interpreter and libraries)."""
+    cmd = [sys.executable, "-m", "sitl", "sim", "--scenario", "paper-2", "--controller", name]
+    cmd += ["--tick", tick] if tick is not None else []
     cmd += ["--log-dir", log_dir] if log_dir is not None else ["--no-log"]
+    env = dict(os.environ, PYTHONPATH=tree) if tree is not None else None
     c0 = child_cpu_s()
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True)
+    subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tree)
     return time.perf_counter() - t0, child_cpu_s() - c0
+
+
+def against_reference(tree: str, rounds: int) -> None:
+    """Issue 20's ratios: RDCDRC's 60 s flight with and without its log, this tree against the
+    plain-Python reference checked out at `tree`, alternating (CPU s; medians and ranges)."""
+    print(f"60 s sitl sim --scenario paper-2 --controller rdcdrc, this tree vs {tree}, {rounds} rounds: CPU s")
+    with tempfile.TemporaryDirectory() as d:
+        for log_dir, what, target in ((d, "log on", 0.5), (None, "--no-log", 0.3)):
+            got: dict[str, list[float]] = {"reference": [], "now": []}
+            for _ in range(rounds):
+                got["reference"].append(sim("rdcdrc", None, log_dir, tree)[1])
+                got["now"].append(sim("rdcdrc", None, log_dir)[1])
+            med = {k: float(np.median(v)) for k, v in got.items()}
+            spans = {k: f"{med[k]:.2f} ({min(v):.2f}-{max(v):.2f})" for k, v in got.items()}
+            print(f"  {what:<9} reference {spans['reference']}  now {spans['now']}  "
+                  f"now / reference {med['now'] / med['reference']:.2f}x (target <= {target}x)")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=3, help="sitl sim runs per tick and log setting (alternating)")
+    ap.add_argument("--reference", metavar="TREE",
+                    help="only the ratios to the plain-Python reference checked out at TREE (issue 20's targets)")
     args = ap.parse_args()
+    if args.reference:
+        against_reference(args.reference, args.rounds)
+        return 0
     compiled_tick.warm_up()
     print(f"closed-loop tick (controller + observer + mixer + plant), {args.ticks} ticks, loads and gust on")
     specs = controllers()

@@ -2,8 +2,9 @@
 
 It holds no tests. `fly_offline` flies a built-in scenario (optionally cut short) with one
 controller, baseline preset and seed, and returns what the vehicle recorded tick by tick.
-In-process it collects the vehicle's own tick records through `run_offline`'s `on_tick`, so it
-does not depend on the runner's result type, on the compiled tick where numba is installed (as
+In-process it takes every tick's samples from the runner's result where the runner flies runs of
+ticks (`on_run`), else collects the vehicle's own tick records through `run_offline`'s `on_tick`,
+on the compiled tick where numba is installed (as
 `sitl sim` flies by default; tests/test_compiled_tick.py holds it equal to the Python tick); when
 the in-process runner is gone or takes no `on_tick`, it runs `sitl sim --json` as a subprocess
 instead (then only the metrics come back). The metrics come from
@@ -90,12 +91,18 @@ def fly_offline(name: str, controller: str, preset: str = "paper", seed: int = 1
         if compiled_tick.available() is None:
             compiled_tick.warm_up()
             kwargs["compiled"] = True
-    run_offline(scenario, controller, params, on_tick=recs.append, **kwargs)
-    t_ns = np.array([r.t_ns for r in recs], dtype=np.int64)
-    t_s = (t_ns - t_ns[0]) / 1e9
-    eta = np.array([r.eta for r in recs], dtype=float)
-    ref = np.array([r.eta_ref for r in recs], dtype=float)
-    true = np.array([r.truth_eta for r in recs], dtype=float)
+    if "on_run" in inspect.signature(run_offline).parameters:
+        # a runner that flies runs of compiled ticks when no on_tick wants them one by one: its
+        # result's samples are every tick's record (tests/test_compiled_tick.py holds the two equal)
+        run = run_offline(scenario, controller, params, **kwargs)
+        t_s, eta, ref, true = run.t_s, run.eta_rad, run.eta_ref_rad, run.eta_true_rad
+    else:
+        run_offline(scenario, controller, params, on_tick=recs.append, **kwargs)
+        t_ns = np.array([r.t_ns for r in recs], dtype=np.int64)
+        t_s = (t_ns - t_ns[0]) / 1e9
+        eta = np.array([r.eta for r in recs], dtype=float)
+        ref = np.array([r.eta_ref for r in recs], dtype=float)
+        true = np.array([r.truth_eta for r in recs], dtype=float)
     m = flight_metrics(FlightSeries(t_s=t_s, eta_rad=eta, eta_ref_rad=ref, eta_true_rad=true))
     mx = m.get(MAX_ABS_ERROR_DEG)
     assert mx is not None

@@ -22,6 +22,7 @@ from protocol.params import ParamStore
 from protocol.scenario import CommandAction, ParamAction, event_tick, load_scenario, parse_scenario, tick_time_s
 from sitl.onboard.log import TOPIC_EVENTS
 from sitl.runners.offline import run_offline
+from sitl.vehicle import compiled as compiled_tick
 from sitl.vehicle.failures import FaultState, GyroMode, decide
 
 INJECT = mav.MAV_CMD_INJECT_FAILURE
@@ -337,11 +338,12 @@ def test_the_motor_failure_scenario_over_udp_is_the_offline_flight(tmp_path):
         fly(c, short)
     assert s.proc.returncode == 0, s.stderr()
     eta = np.array([r["eta"] for r in the_log(tmp_path)["/fc/control"]])[:16000]
-    off = run_offline(parse_scenario(short), "rdcdrc")
+    compiled_tick.warm_up()
+    off = run_offline(parse_scenario(short), "rdcdrc", compiled=True)
     assert off.notes == ("failure injected: motor 1 WRONG (half thrust)",)
     assert np.array_equal(eta, off.eta_rad)
     # the failure did something: without it the pitch error stays far smaller
-    no_fail = run_offline(parse_scenario(short.split("# motor 1 (front)")[0]), "rdcdrc")
+    no_fail = run_offline(parse_scenario(short.split("# motor 1 (front)")[0]), "rdcdrc", compiled=True)
     assert off.max_error_deg[1] > 1.5 * no_fail.max_error_deg[1]
 
 

@@ -39,6 +39,7 @@ from protocol.metrics import error_stats
 from protocol.params import ParamStore
 from protocol.scenario import load_scenario
 from sitl.runners.offline import run_offline
+from sitl.vehicle import compiled as compiled_tick
 
 ATTITUDE_PERIOD_MS = 66
 
@@ -46,7 +47,8 @@ ATTITUDE_PERIOD_MS = 66
 def _offline(scenario, controller: str):
     params = ParamStore()
     params.set("CTRL_PRESET", 0)
-    return run_offline(scenario, controller, params)
+    compiled_tick.warm_up()  # as the lockstep SITLs fly (tests/test_compiled_tick.py holds it to the Python tick)
+    return run_offline(scenario, controller, params, compiled=True)
 
 
 def _flight_window(path):

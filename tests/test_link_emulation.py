@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.link_profiles import PROFILES
 from protocol.params import ParamStore
 from sitl.link.emulator import HALF_NORMAL_STD, LinkConfig, LinkEmulator
+from sitl.vehicle import compiled as compiled_tick
 
 MS = 1_000_000
 FRAME = 51  # bytes of a SET_ATTITUDE_TARGET once its trailing zeros are truncated
@@ -427,7 +428,8 @@ def test_offline_flight_through_the_link_repeats_and_arms_after_the_first_setpoi
             if not arm_ns and any(x != 0.0 for x in rec.control.u_D):  # idle rotors, no law, until armed
                 arm_ns.append(rec.t_ns)
 
-        run = run_offline(scenario, "rdcdrc", p, on_tick=on_tick)
+        compiled_tick.warm_up()
+        run = run_offline(scenario, "rdcdrc", p, on_tick=on_tick, compiled=True)
         return run, arm_ns[0]
 
     a, arm_a = fly(loss_pct=20, burst=4, lat_ms=20, jit_ms=5)

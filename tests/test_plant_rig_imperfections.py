@@ -22,6 +22,7 @@ from sitl.plant.estimator import ComplementaryFilter
 from sitl.plant.imu import GyroLowPass, RotorVibration, butterworth2_coefficients, quantise3, vibration_phases
 from sitl.plant.sensors import Sensors
 from sitl.studies.margins import fourier_coefficient
+from sitl.vehicle import compiled as compiled_tick
 
 REPO = Path(__file__).resolve().parent.parent
 CFG = AirframeConfig()
@@ -345,10 +346,7 @@ def test_rdcdrc_with_paper_gains_flies_paper2_on_the_rig_preset() -> None:
     params = ParamStore()
     params.update(dict(option_values(str(REPO / "presets" / "rig.toml"), None)))
     assert AirframeConfig.from_params(params).rig_imperfections
-    worst = [0.0]
-
-    def on_tick(rec: object) -> None:
-        worst[0] = max(worst[0], *(abs(x) for x in rec.truth_eta))  # type: ignore[attr-defined]
-
-    run_offline(load_scenario("paper-2"), "rdcdrc", params, on_tick=on_tick)
-    assert math.degrees(worst[0]) < 60.0
+    compiled_tick.warm_up()  # the compiled tick models the rig (tests/test_compiled_tick.py)
+    run = run_offline(load_scenario("paper-2"), "rdcdrc", params, compiled=True)
+    assert run.complete and run.eta_true_rad.shape[0] >= 60_000
+    assert math.degrees(float(np.max(np.abs(run.eta_true_rad)))) < 60.0

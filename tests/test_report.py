@@ -31,6 +31,7 @@ from protocol.telemetry import heartbeat, telemetry_bundle
 from sitl.control.base import ControlOutput
 from sitl.onboard.log import OnboardLog
 from sitl.runners.offline import run_offline
+from sitl.vehicle import compiled as compiled_tick
 from sitl.vehicle.records import TickRecord
 
 V_ARM_MS = 12_345  #: vehicle time (ms since the SITL's boot) at arming
@@ -96,7 +97,8 @@ def fly(scenario: Scenario, controller: str, onboard_path: Path | None = None, s
     def on_tick(rec: TickRecord) -> None:
         ticks.append(dataclasses.replace(rec, t_ns=rec.t_ns + shift))
 
-    res = run_offline(scenario, controller, on_tick=on_tick)
+    compiled_tick.warm_up()
+    res = run_offline(scenario, controller, on_tick=on_tick, compiled=True)
     if onboard_path is not None:
         log = OnboardLog(onboard_path, {"scenario": scenario.name, "controller": controller, "mode": "test"},
                          background=False)

@@ -15,6 +15,7 @@ from protocol.metrics import error_stats
 from protocol.params import ParamStore
 from protocol.scenario import load_scenario, parse_scenario
 from sitl.runners.offline import run_offline
+from sitl.vehicle import compiled as compiled_tick
 
 
 def hover_thrust_norm() -> float:
@@ -103,7 +104,8 @@ def test_identical_input_gives_identical_logs_bit_for_bit(tmp_path):
     log_b, _, _ = fly(scenario, tmp_path, "b", arm_at_ms=50)
     assert log_a.read_bytes() == log_b.read_bytes()
     t, eta, ref = read_control(log_a, 50_000_000)
-    offline = run_offline(scenario, "rdcdrc")
+    compiled_tick.warm_up()
+    offline = run_offline(scenario, "rdcdrc", compiled=True)
     # The disturbance models count time from arming, so arming 50 ms after boot gives the
     # offline runner's floats exactly, gust included.
     assert np.array_equal(eta[:1500], offline.eta_rad)
