@@ -9,7 +9,9 @@ sensors' generator, the disturbances): the compiled tick takes their state when 
 failure injected, a law's gain the tick does not model), so either path can continue the other
 to the bit. What stays in Python every tick: the noise draws (the sensors' own block), the
 disturbances' coefficients (`DisturbanceSet.affine_Nm`, gusts and their turbulence included)
-and the tick record.
+and the tick record; `CompiledTick.run` flies a run of ticks in one call instead
+(`sitl.numerics.run_fns.tick_run`, `Vehicle.tick_run`), the coefficients gathered first and the
+records kept as rows (`sitl.vehicle.records.TickRun`, read by `tick_record`).
 
 Nothing here compiles in the middle of a flight: `warm_up()` compiles (or loads from numba's
 cache) before a runner starts its loop, and a vehicle uses the compiled tick only once warm
