@@ -30,9 +30,7 @@ from sitl.vehicle.failures import NO_FAULTS, UNIT_MOTOR, FailureRequest, FaultEv
 from sitl.vehicle.records import TickRecord, TickRun
 
 _ZERO_OUTPUT = ControlOutput(ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3, ZERO3)
-
-
-_ZERO_AFFINE = (ZERO3, ZERO3)
+_ZERO_AFFINE = (ZERO3, ZERO3)  #: no disturbance: (moment, torque), N m
 
 
 @functools.cache
