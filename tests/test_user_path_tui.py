@@ -474,8 +474,11 @@ async def test_flight_with_a_gust_by_hand_is_marked(tmp_path):
     scen.write_text(SHORT_TOML)
     s = start_sitl(lockstep=True)
     try:
+        # the 4 s flight paced at real time: flown as fast as lockstep goes it is over in a few hundred
+        # milliseconds, and a busy machine's key press came after its end (seen once in a full run)
         eng = LocalEngine(connection=s.connection_string, lockstep=True, log_dir=tmp_path, vehicle_timeout_s=10.0,
-                          scenario_dirs=(str(tmp_path),))  # where its scenario file is (gcs --scenario-dir)
+                          scenario_dirs=(str(tmp_path),),  # where its scenario file is (gcs --scenario-dir)
+                          session_config={"flight_real_time_factor": 1.0})
         app = GroundStationApp(eng, log_dir=tmp_path, auto_compare=True, log_clock=False)
         async with app.run_test(size=(120, 40)) as pilot:
             await wait_for(pilot, lambda: eng.wait_ready(0) and app.status.link == "ok", timeout_s=30.0,
