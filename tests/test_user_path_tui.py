@@ -468,6 +468,7 @@ def test_flights_side_by_side_marks_flights_changed_by_hand():
 async def test_flight_with_a_gust_by_hand_is_marked(tmp_path):
     """A real flight (SITL, lockstep): a gust fired by hand during the scenario marks its result."""
     from gcs.engine.local import LocalEngine
+    from gcs.engine.player import FlightState
     from gcs.tui.screens.compare import BY_HAND_MARK
 
     scen = tmp_path / "short.toml"
@@ -484,13 +485,25 @@ async def test_flight_with_a_gust_by_hand_is_marked(tmp_path):
             await wait_for(pilot, lambda: eng.wait_ready(0) and app.status.link == "ok", timeout_s=30.0,
                            what="link ok")
             eng.run_scenario(str(scen))
-            await wait_for(pilot, lambda: eng.flying, timeout_s=10.0, what="the scenario flying")
+            # armed and playing: a gust pressed while the flight still arms (PREARM) is refused
+            await wait_for(pilot, lambda: eng.session is not None and eng.session.player is not None
+                           and eng.session.player.state is FlightState.PLAYING, timeout_s=10.0,
+                           what="the scenario playing")
             await pilot.press("g")
             await wait_for(pilot, lambda: app.results, timeout_s=40.0, what="the scenario's end")
             r = app.results[-1]
             assert r.ok and r.by_hand and any("gust" in m for m in r.manual), (r.manual, app.log_history)
-            await wait_for(pilot, lambda: app.screen.id == "compare", what="the comparison screen")
-            assert BY_HAND_MARK in str(app.screen.query_one("#tables").render())
+            # the screen's tables are filled after it is shown: wait for them, not for the screen alone
+            def tables() -> str:  # "" until the comparison screen is shown and composed
+                from textual.css.query import NoMatches
+
+                try:
+                    return str(app.screen.query_one("#tables").render()) if app.screen.id == "compare" else ""
+                except NoMatches:
+                    return ""
+
+            await wait_for(pilot, lambda: bool(tables()), what="the comparison screen's tables")
+            assert BY_HAND_MARK in tables()
     finally:
         s.stop()
 
