@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from offline_runs import scenario_text
 from pymavlink.dialects.v20 import common as mav
+from tick_records import fields
 
 from protocol.params import ParamStore
 from sitl.vehicle import compiled as compiled_tick
 from sitl.vehicle.failures import UNIT_GYRO, UNIT_MOTOR, FailureRequest
-from sitl.vehicle.records import TickRecord
 from sitl.vehicle.tick import Vehicle
 
 GAIN_OF = {0: "MC_ROLL_P", 1: "CDRC_K1", 2: "RD_K1"}
@@ -31,18 +31,19 @@ def warm() -> None:
     compiled_tick.warm_up()
 
 
-def fields(r: TickRecord) -> tuple:
-    return (r.t_ns, r.ctrl, r.eta, r.sigma, r.eta_ref, r.control, r.truth_eta, r.truth_sigma, r.omega_rad_s,
-            r.dist_torque_Nm, r.saturated, r.events)
+def armed(ctrl: int, compiled: bool, **params: float) -> Vehicle:
+    """A vehicle of law `ctrl` and these parameter values, just armed."""
+    p = ParamStore()
+    p.set("CTRL_TYPE", ctrl)
+    for k, val in params.items():
+        p.set(k, val)
+    v = Vehicle(p, compiled=compiled)
+    v.arm()
+    return v
 
 
 def fly(ctrl: int, compiled: bool, script: dict[int, object], n: int, **params: float) -> tuple[list, list[str]]:
-    p = ParamStore()
-    p.set("CTRL_TYPE", ctrl)
-    for k, v in params.items():
-        p.set(k, v)
-    v = Vehicle(p, compiled=compiled)
-    v.arm()
+    v = armed(ctrl, compiled, **params)
     recs, paths = [], []
     for k in range(n):
         action = script.get(k)
@@ -146,12 +147,7 @@ def test_the_hard_and_rig_plants_fly_compiled_to_the_bit_through_every_hand_over
 def fly_runs(ctrl: int, script: dict[int, object], n: int, **params: float) -> tuple[list, list[int]]:
     """fly() through Vehicle.tick_run: runs of 1 to 13 ticks (never across a scripted action),
     tick() where the vehicle answers None; the records, and the lengths of the runs flown."""
-    p = ParamStore()
-    p.set("CTRL_TYPE", ctrl)
-    for k, val in params.items():
-        p.set(k, val)
-    v = Vehicle(p, compiled=True)
-    v.arm()
+    v = armed(ctrl, True, **params)
     recs: list = []
     runs: list[int] = []
     k = 0

@@ -9,6 +9,7 @@ import math
 
 import pytest
 from pymavlink.dialects.v20 import common as mav
+from tick_records import fields
 
 from protocol import telemetry as tm
 from protocol.link import CMD_SIM_GUST, CMD_SIM_LOAD, CMD_SIM_RESET, GCS_COMPID, GCS_SYSID
@@ -19,7 +20,6 @@ from sitl.link.endpoint import MEMORY_PEER, MemoryEndpoint
 from sitl.link.handler import LinkHandler
 from sitl.link.service import VehicleService
 from sitl.vehicle import compiled as compiled_tick
-from sitl.vehicle.records import TickRecord
 from sitl.vehicle.tick import Vehicle
 
 CUSTOM = float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
@@ -28,11 +28,6 @@ CUSTOM = float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 @pytest.fixture(scope="module", autouse=True)
 def warm() -> None:
     compiled_tick.warm_up()
-
-
-def fields(r: TickRecord) -> tuple:
-    return (r.t_ns, r.ctrl, r.eta, r.sigma, r.eta_ref, r.control, r.truth_eta, r.truth_sigma, r.omega_rad_s,
-            r.dist_torque_Nm, r.saturated, r.events)
 
 
 class Bench:

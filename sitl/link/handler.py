@@ -313,15 +313,19 @@ class LinkHandler:
         rec = v.tick()
         if self._bundle_default:
             if rec.t_ns % TELEMETRY_PERIOD_NS == 0:
-                urgent = self.outbox.urgent
-                for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N,
-                                             self.setpoint_rx.snapshot(rec.t_ns)):
-                    urgent.append((m, None))
+                self._send_bundle(rec)
         else:
             self._streams(rec)
         if self.on_record is not None:
             self.on_record(rec)
         return rec
+
+    def _send_bundle(self, rec: TickRecord) -> None:
+        """The telemetry bundle of a tick it is due at (the default intervals), queued to go first."""
+        urgent = self.outbox.urgent
+        for m in tm.telemetry_bundle(rec, self.vehicle.thrust_N / self._max_thrust_N,
+                                     self.setpoint_rx.snapshot(rec.t_ns)):
+            urgent.append((m, None))
 
     def _streams(self, rec: TickRecord) -> None:
         """The messages due at this tick when some interval is not the default (see the module docstring)."""
@@ -399,10 +403,7 @@ class LinkHandler:
         end = t0 + count * TICK_NS
         while due < end:
             o = ticks.rows[(due - t0) // TICK_NS]
-            rec = tick_record(due, ticks.ctrl, ticks.eta_ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2]))
-            urgent = self.outbox.urgent
-            for m in tm.telemetry_bundle(rec, v.thrust_N / self._max_thrust_N, self.setpoint_rx.snapshot(due)):
-                urgent.append((m, None))
+            self._send_bundle(tick_record(due, ticks.ctrl, ticks.eta_ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2])))
             due += TELEMETRY_PERIOD_NS
         if self.on_run is not None:
             self.on_run(ticks)

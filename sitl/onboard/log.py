@@ -386,14 +386,15 @@ class OnboardLog:
                 item = popleft()
                 if type(item) is tuple:
                     batch.append(item)
-                    if len(batch) < BATCH_TICKS:
-                        continue
-                    enc.tick_batch(batch)
+                    if len(batch) >= BATCH_TICKS:
+                        enc.tick_batch(batch)
+                        batch = []
                 else:
                     enc.tick_batch(batch)
+                    batch = []
                     enc.events(item)
-                batch = []
             enc.tick_batch(batch)
+            batch = []
         except OSError as exc:
             self._dropped += len(batch)
             self._dropped += sum(1 for item in pending if type(item) is tuple)
