@@ -162,8 +162,8 @@ def fly_runs(ctrl: int, script: dict[int, object], n: int, **params: float) -> t
             k += 1
             continue
         recs.extend(fields(r) for r in compiled_tick.run_records(run))
-        runs.append(len(run.rows))
-        k += len(run.rows)
+        runs.append(len(run))
+        k += len(run)
     return recs, runs
 
 

@@ -48,7 +48,7 @@ class Bench:
         self.wire: list[bytes] = []  # every frame the vehicle sent, in order
 
     def _on_run(self, run) -> None:
-        self.run_lengths.append(len(run.rows))
+        self.run_lengths.append(len(run))
         self.records.extend(fields(r) for r in compiled_tick.run_records(run))
 
     def send(self, msg) -> None:

@@ -53,6 +53,7 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.link import SETPOINT_PERIOD_NS, SETPOINT_TYPE_MASK
 from protocol.mapping import euler_to_quat, max_total_thrust_n, thrust_to_normalised
 from protocol.params import default
+from protocol.quantiles import percentiles
 from runtime.realtime import DEFAULT_SPIN_NS, set_timer_slack_ns, try_fifo_priority, wait_until_ns
 
 log = logging.getLogger(__name__)
@@ -220,8 +221,8 @@ def _percentiles(values: list[float] | np.ndarray) -> tuple[float | None, float 
     if len(values) < 2:
         return None, None, None
     a = np.asarray(values)
-    p50, p99 = np.percentile(a, (50.0, 99.0))
-    return float(p50), float(p99), float(a.max())
+    p50, p99 = percentiles(a, (50.0, 99.0))
+    return p50, p99, float(a.max())
 
 
 class _StreamerBase:

@@ -14,7 +14,6 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any, Protocol
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.commands import CommandManager, RoundTrip
@@ -29,6 +28,7 @@ from protocol.link import GCS_COMPID, GCS_SYSID, VEHICLE_COMPID, VEHICLE_SYSID
 from protocol.link_budget import LineShare, line_share
 from protocol.mavfast import FastMAVLink
 from protocol.mavfast import send as mavfast_send
+from protocol.quantiles import percentiles
 from protocol.statustext import StatustextAssembler
 
 __all__ = ["DENSE_GAP_NS", "LOSSY_PCT", "RCVBUF_BYTES", "LinkClient", "RecorderLike"]
@@ -421,7 +421,7 @@ class LinkClient(LinkThreads):
         now = self._mono()
         p50, p99 = self._telemetry.period_percentiles_ms((50.0, 99.0), 60)
         rtts = list(self._rtt_ms)
-        r50, r99 = (float(x) for x in np.percentile(rtts, (50.0, 99.0))) if rtts else (None, None)
+        r50, r99 = percentiles(rtts, (50.0, 99.0)) if rtts else (None, None)
         expected = self._rx_vehicle_frames + self._rx_lost
         last = self._last_rx_ns
         counters = self.counters()

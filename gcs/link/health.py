@@ -13,6 +13,7 @@ import numpy as np
 
 from gcs.link.identity import VehicleIdentity
 from protocol.link import TELEMETRY_PERIOD_NS, VEHICLE_SYSID
+from protocol.quantiles import median, percentiles
 
 __all__ = ["BUNDLE_PERIOD_MS", "LATENCY_SAMPLES", "RECENT_BUNDLES", "RESTART_BACK_MS", "SPRX_WINDOW_US",
            "STREAMING_AGE_MS", "FrameWindow", "LinkCounters", "LinkHealth", "LinkView", "LinkViewTracker",
@@ -215,14 +216,14 @@ class LinkViewTracker:
         else:
             bundles = 0
         recent_rtt = rtt_ms[-LATENCY_SAMPLES:]
-        latency = float(np.median(recent_rtt)) / 2.0 if recent_rtt else None
+        latency = median(recent_rtt) / 2.0 if recent_rtt else None
         n = min(self._streaming_n, self._rates.size)
         rates = self._rates[:n] if n else None
         return LinkView(
             vehicle_sp_rate_hz=sp_rate, vehicle_sp_age_ms=sp_age, vehicle_sp_refused=sp_refused,
             vehicle_sp_time_ms=sp_t, telemetry_rate_hz=tm_rate, telemetry_loss_pct=tm_loss,
             telemetry_bundles=bundles, telemetry_lost=lost, latency_ms=latency,
-            streaming_sp_rate_hz=float(np.median(rates)) if rates is not None else None,
+            streaming_sp_rate_hz=median(rates) if rates is not None else None,
             streaming_sp_rate_min_hz=float(rates.min()) if rates is not None else None,
             streaming_sp_age_max_ms=float(self._ages[:n].max()) if n else None,
             streaming_samples=n)
@@ -307,7 +308,7 @@ class FrameWindow:
         if len(ts) < 3:
             return tuple(None for _ in q)
         d = np.diff(ts) / 1e6
-        return tuple(float(x) for x in np.percentile(d, q))
+        return tuple(percentiles(d, q))
 
 
 

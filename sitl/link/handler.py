@@ -398,11 +398,11 @@ class LinkHandler:
         if ticks is None:
             return 0
         t0 = ticks.t0_ns
-        count = len(ticks.rows)
+        count = len(ticks)
         due = -(-t0 // TELEMETRY_PERIOD_NS) * TELEMETRY_PERIOD_NS  # the first tick of the run telemetry is due at
         end = t0 + count * TICK_NS
         while due < end:
-            o = ticks.rows[(due - t0) // TICK_NS]
+            o = ticks.row((due - t0) // TICK_NS)
             self._send_bundle(tick_record(due, ticks.ctrl, ticks.eta_ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2])))
             due += TELEMETRY_PERIOD_NS
         if self.on_run is not None:

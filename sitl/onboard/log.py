@@ -344,7 +344,7 @@ class OnboardLog:
         t0, ctrl, ref = run.t0_ns, run.ctrl, run.eta_ref
         every = self._every
         kept: list[tuple[Any, ...]] = []
-        for j, o in enumerate(run.rows):
+        for j, o in enumerate(run.rows()):
             if every > 1:
                 k = self._seen
                 self._seen = k + 1

@@ -28,6 +28,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from protocol.quantiles import percentiles
+
 BUCKET_NS = 100  #: fine buckets, 0 .. FINE_LIMIT_NS
 FINE_LIMIT_NS = 2_000_000
 COARSE_BUCKET_NS = 10_000  #: coarse buckets, FINE_LIMIT_NS .. HIST_LIMIT_NS
@@ -114,7 +116,7 @@ def _hist_percentile_us(hist: np.ndarray, q: float, max_ns: int) -> float:
 def _window_percentiles_us(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
     if values.size == 0:
         return [0.0 for _ in qs]
-    return [float(v) / 1000.0 for v in np.percentile(values, qs, method="higher")]
+    return [v / 1000.0 for v in percentiles(values, qs, method="higher")]
 
 
 class LoopStats:

@@ -366,13 +366,26 @@ class _TickLog:
     def run_sink(self, on_run: Callable[[TickRun], None] | None) -> Callable[[TickRun], None]:
         """The link handler's on_run: keeps each tick's samples, as sink() does, then passes the run on."""
         ext = self.values.extend
+        # the samples' positions in a run's flattened table, in sink()'s order, per run length (the
+        # held setpoint's three, not in the table, are put in after: eta's are taken there first)
         eta, true, u_d, sat = col.O_ETA, col.O_TE, col.O_UD, col.O_SAT + 2
+        picked = np.array([eta, eta + 1, eta + 2, eta, eta + 1, eta + 2, true, true + 1, true + 2,
+                           u_d, u_d + 1, u_d + 2, sat])
+        width = self.WIDTH
+        where: dict[int, np.ndarray] = {}
 
         def keep(run: TickRun) -> None:
+            table = run.table
+            n = table.shape[0]
+            at = where.get(n)
+            if at is None:
+                at = where[n] = (np.arange(n)[:, None] * table.shape[1] + picked).ravel()
+            samples = table.take(at).tolist()
             r0, r1, r2 = run.eta_ref
-            for o in run.rows:
-                ext((o[eta], o[eta + 1], o[eta + 2], r0, r1, r2, o[true], o[true + 1], o[true + 2],
-                     o[u_d], o[u_d + 1], o[u_d + 2], o[sat]))
+            samples[3::width] = [r0] * n
+            samples[4::width] = [r1] * n
+            samples[5::width] = [r2] * n
+            ext(samples)
             if on_run is not None:
                 on_run(run)
 

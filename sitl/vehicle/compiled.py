@@ -139,7 +139,7 @@ def tick_record(t_ns: int, ctrl: int, ref: Vec3, o: Sequence[float], dist_Nm: Ve
 def run_records(run: TickRun) -> list[TickRecord]:
     """The TickRecords of a run of ticks (Vehicle.tick_run), as tick() would have given them."""
     t0, ctrl, ref, d = run.t0_ns, run.ctrl, run.eta_ref, col.O_DIST
-    return [tick_record(t0 + j * TICK_NS, ctrl, ref, o, (o[d], o[d + 1], o[d + 2])) for j, o in enumerate(run.rows)]
+    return [tick_record(t0 + j * TICK_NS, ctrl, ref, o, (o[d], o[d + 1], o[d + 2])) for j, o in enumerate(run.rows())]
 
 
 def eligible(values: Mapping[str, float], controller: AttitudeController) -> str | None:
@@ -190,14 +190,15 @@ class CompiledTick:
         return self.out.tolist()  # type: ignore[no-any-return]
 
     def run(self, k0: int, td_every: int, ref: Vec3, noise: np.ndarray, row: int,
-            affine: np.ndarray) -> list[list[float]]:
+            affine: np.ndarray) -> np.ndarray:
         """len(affine) armed ticks in one call (sitl.numerics.run_fns.tick_run): k0 ticks since arming
         at the first, the TD every td_every ticks, noise[row + j] and affine[j] (moment, torque, N m)
-        tick j's; each tick's record (O_* columns) with the disturbances' torque at O_DIST."""
+        tick j's; each tick's record (O_* columns) with the disturbances' torque at O_DIST, a row
+        a tick."""
         rows = np.empty((affine.shape[0], col.RUN_WIDTH))
         _state["run"](self.s, self.p, self.law, k0, td_every, noise, row, ref[0], ref[1], ref[2], affine, self.dt_s,
                       rows)
-        return rows.tolist()  # type: ignore[no-any-return]
+        return rows
 
     def excite(self, d_rad_s2: Vec3 | None) -> None:
         """The excitation added to u_D from the next tick on (None: none; Vehicle.excite)."""

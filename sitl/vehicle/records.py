@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from sitl.control.base import ControlOutput
 from sitl.numerics.vectors import Vec3
 from sitl.vehicle.failures import FaultEvent
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass(slots=True)
@@ -75,12 +78,26 @@ class TickRun:
     """Consecutive armed ticks flown in one compiled call (sitl.vehicle.tick.Vehicle.tick_run).
 
     t0_ns: the first tick's vehicle time (tick j's is t0_ns + j ms); ctrl: CTRL_TYPE; eta_ref:
-    the reference held through the run (rad); rows[j]: tick j's record as the compiled tick
+    the reference held through the run (rad); table[j]: tick j's record as the compiled tick
     writes it (columns O_* of sitl.numerics.layout, read by sitl.vehicle.compiled.tick_record)
-    with the disturbances' true torque at O_DIST. No events: a tick with one is not in a run.
+    with the disturbances' true torque at O_DIST, one row of float64 a tick. No events: a tick
+    with one is not in a run. A consumer takes the columns it needs from the table (the
+    metrics' samples), one tick's row (`row`: the telemetry due), or every row (`rows`: the
+    onboard log), so that no run converts more floats than are read.
     """
 
     t0_ns: int
     ctrl: int
     eta_ref: Vec3
-    rows: Sequence[Sequence[float]]
+    table: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.table.shape[0])
+
+    def row(self, j: int) -> list[float]:
+        """Tick j's record as Python floats."""
+        return self.table[j].tolist()  # type: ignore[no-any-return]
+
+    def rows(self) -> list[list[float]]:
+        """Every tick's record as Python floats."""
+        return self.table.tolist()  # type: ignore[no-any-return]

@@ -375,14 +375,14 @@ class Vehicle:
         else:
             aff = np.array(flat).reshape(count, 6)
             last_aff = ((flat[-6], flat[-5], flat[-4]), (flat[-3], flat[-2], flat[-1]))
-        rows = fast.run(self._ticks_since_arm, self._td_every, self._eta_ref, noise, row, aff)
+        table = fast.run(self._ticks_since_arm, self._td_every, self._eta_ref, noise, row, aff)
         self._ticks_since_arm += count
-        last = rows[-1]
+        last = table[-1].tolist()
         af.record_disturbance(last_aff, (last[O_Q], last[O_Q + 1], last[O_Q + 2], last[O_Q + 3]))
         self.t_ns = t0_ns + (count - 1) * TICK_NS
         self._finish(compiled_tick.tick_record(self.t_ns, self._ctrl_type, self._eta_ref, last,
                                                (last[O_DIST], last[O_DIST + 1], last[O_DIST + 2])))
-        return TickRun(t0_ns, self._ctrl_type, self._eta_ref, rows)
+        return TickRun(t0_ns, self._ctrl_type, self._eta_ref, table)
 
     def _finish(self, rec: TickRecord) -> TickRecord:
         """Keep the tick's record (the failures injected since the last one on it) and count the tick."""
