@@ -92,24 +92,15 @@ class MessagePlan:
     simple: bool
     order: tuple[int, ...]
     pack_fields: tuple[tuple[str, int, str], ...]
+    #: the unpacked tuple to `values`' list, and a message to its payload: written out per type
+    #: from the tables above (`_accessors`), as pymavlink writes out each class's own `pack`
+    arguments: Callable[[tuple[Any, ...]], list[Any]]
+    payload: Callable[[Any], bytes]
 
     def values(self, payload: bytes) -> list[Any]:
         """The constructor arguments pymavlink's decode passes for this payload (already
         padded to `size`): fields in `fieldnames` order, bytes runs with trailing NULs cut."""
-        t = self.unpacker.unpack(payload)
-        if self.simple:
-            out: list[Any] = [t[i] for i in self.order]
-        else:
-            out = []
-            for kind, tip, n in self.fields:
-                if kind == _SCALAR:
-                    out.append(t[tip])
-                else:
-                    out.append(list(t[tip:tip + n]))
-        for i, v in enumerate(out):
-            if isinstance(v, bytes):
-                out[i] = v.rstrip(b"\x00")
-        return out
+        return self.arguments(self.unpacker.unpack(payload))
 
 
 def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan:
@@ -154,9 +145,73 @@ def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan:
             pack_fields.append((name, -1, f"_{name}_raw" if types.get(name) == "char" else ""))
         else:
             pack_fields.extend((name, j, "") for j in range(n))
+    arguments, payload = _accessors(cls, fields, is_bytes_at, pack_fields)
     return MessagePlan(cls=cls, msgid=int(cls.id), crc_extra=bytes([cls.crc_extra]), unpacker=cls.unpacker,
                        size=cls.unpacker.size, fieldnames=tuple(cls.fieldnames), fields=tuple(fields), chars=chars,
-                       simple=simple, order=tuple(orders), pack_fields=tuple(pack_fields))
+                       simple=simple, order=tuple(orders), pack_fields=tuple(pack_fields), arguments=arguments,
+                       payload=payload)
+
+
+def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
+               pack_fields: list[tuple[str, int, str]]
+               ) -> tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes]]:
+    """One message type's two accessors, written out from its tables as two expressions:
+
+    - arguments(t): the unpacked tuple t as decode's constructor arguments, in `fieldnames` order
+      (a field of one item as it is, a bytes run with its trailing NULs cut, an array as a list);
+    - payload(msg): the generated pack()'s payload, `unpacker.pack` of the message's wire-order
+      items (each scalar, each array element, a char array's raw bytes).
+
+    The names written are the generated class's own field names (identifiers by construction;
+    anything else takes the general loops instead)."""
+    args: list[str] = []
+    for kind, tip, n in fields:
+        if kind == _LIST:
+            args.append(f"list(t[{tip}:{tip + n}])")
+        elif is_bytes_at.get(tip, False):
+            args.append(f"t[{tip}].rstrip(b'\\x00')")
+        else:
+            args.append(f"t[{tip}]")
+    items: list[str] = []
+    for name, j, raw in pack_fields:
+        attr = raw or name
+        if not attr.isidentifier():
+            return _general_accessors(fields, is_bytes_at, pack_fields, cls.unpacker.pack)
+        items.append(f"m.{attr}" if raw or j < 0 else f"m.{name}[{j}]")
+    scope: dict[str, Any] = {"pack": cls.unpacker.pack}
+    exec(f"def arguments(t):\n    return [{', '.join(args)}]\n"  # noqa: S102 - from the dialect's tables
+         f"def payload(m):\n    return pack({', '.join(items)})\n", scope)
+    return scope["arguments"], scope["payload"]
+
+
+def _general_accessors(fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
+                       pack_fields: list[tuple[str, int, str]], pack: Callable[..., bytes]
+                       ) -> tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes]]:
+    """The accessors of `_accessors` as loops over the tables."""
+
+    def arguments(t: tuple[Any, ...]) -> list[Any]:
+        out: list[Any] = []
+        for kind, tip, n in fields:
+            if kind == _LIST:
+                out.append(list(t[tip:tip + n]))
+            elif is_bytes_at.get(tip, False):
+                out.append(t[tip].rstrip(b"\x00"))
+            else:
+                out.append(t[tip])
+        return out
+
+    def payload(m: Any) -> bytes:
+        items: list[Any] = []
+        for name, j, raw in pack_fields:
+            if raw:
+                items.append(getattr(m, raw))
+            elif j < 0:
+                items.append(getattr(m, name))
+            else:
+                items.append(getattr(m, name)[j])
+        return pack(*items)
+
+    return arguments, payload
 
 
 def _format_codes(fmt: str) -> list[tuple[int, str]]:
@@ -313,15 +368,7 @@ def pack_into(msg: mav.MAVLink_message, sender: mav.MAVLink) -> bytes:
     plan = message_plan(msg.get_msgId())
     if sender.signing.sign_outgoing or plan is None or plan.cls is not type(msg) or _mcrf4xx is None:
         return bytes(msg.pack(sender))
-    args: list[Any] = []
-    for name, j, raw in plan.pack_fields:
-        if raw:
-            args.append(getattr(msg, raw))
-        elif j < 0:
-            args.append(getattr(msg, name))
-        else:
-            args.append(getattr(msg, name)[j])
-    payload = plan.unpacker.pack(*args)
+    payload = plan.payload(msg)
     plen = len(payload)
     while plen > 1 and payload[plen - 1] == 0:
         plen -= 1

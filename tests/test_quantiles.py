@@ -51,7 +51,7 @@ def test_bad_input_is_refused() -> None:
 
 
 def test_it_does_not_import_numpy_ma() -> None:
-    code = ("import sys; from protocol.quantiles import median, percentiles; percentiles([3.0, 1.0, 2.0], (50.0, 99.0)); median([2.0, 1.0]); "
-            "print('numpy.ma' in sys.modules)")
+    code = ("import sys; from protocol.quantiles import median, percentiles; "
+            "percentiles([3.0, 1.0, 2.0], (50.0, 99.0)); median([2.0, 1.0]); print('numpy.ma' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

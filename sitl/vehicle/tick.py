@@ -72,8 +72,9 @@ class Vehicle:
         self._ticks_since_arm = 0
         self._eta_ref: Vec3 = ZERO3
         self._saturated = NO_SATURATION
-        self._last_output = _ZERO_OUTPUT
         self._last_record: TickRecord | None = None
+        #: the last tick of a run, its record not built yet: (t_ns, ctrl, reference, row); see last_record
+        self._last_run_row: tuple[int, int, Vec3, list[float]] | None = None
         self._faults: FaultState = NO_FAULTS  # injected failures (sitl.vehicle.failures): kept across arming
         self._fault_events: list[FaultEvent] = []
         self._excitation: Vec3 | None = None  # added to the law's u_D before the mixer (excite)
@@ -118,6 +119,12 @@ class Vehicle:
 
     @property
     def last_record(self) -> TickRecord | None:
+        """The last tick's record (after a run, built from the run's last row when first asked)."""
+        pending = self._last_run_row
+        if pending is not None:
+            self._last_run_row = None
+            t_ns, ctrl, ref, o = pending
+            self._last_record = compiled_tick.tick_record(t_ns, ctrl, ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2]))
         return self._last_record
 
     @property
@@ -207,7 +214,6 @@ class Vehicle:
         self.armed = False
         self.airframe.reset_level()
         self.controller.reset()
-        self._last_output = _ZERO_OUTPUT
 
     def reset(self) -> None:
         """Simulation reset (31012): level, at rest, controller states zeroed, loads cleared. Keeps armed."""
@@ -379,14 +385,14 @@ class Vehicle:
         self._ticks_since_arm += count
         last = table[-1].tolist()
         af.record_disturbance(last_aff, (last[O_Q], last[O_Q + 1], last[O_Q + 2], last[O_Q + 3]))
-        self.t_ns = t0_ns + (count - 1) * TICK_NS
-        self._finish(compiled_tick.tick_record(self.t_ns, self._ctrl_type, self._eta_ref, last,
-                                               (last[O_DIST], last[O_DIST + 1], last[O_DIST + 2])))
+        # the last tick's record, as _finish keeps it, is built only if someone asks (last_record)
+        self._last_run_row = (t0_ns + (count - 1) * TICK_NS, self._ctrl_type, self._eta_ref, last)
+        self.t_ns = t0_ns + count * TICK_NS
         return TickRun(t0_ns, self._ctrl_type, self._eta_ref, table)
 
     def _finish(self, rec: TickRecord) -> TickRecord:
         """Keep the tick's record (the failures injected since the last one on it) and count the tick."""
-        self._last_output = rec.control
+        self._last_run_row = None
         if self._fault_events:
             rec.events = tuple(self._fault_events)
             self._fault_events.clear()
