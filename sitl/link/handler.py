@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from collections.abc import Callable
 
@@ -90,6 +91,7 @@ log = logging.getLogger("sitl.link")
 #: SET_ATTITUDE_TARGET type_mask bits (MAVLink ATTITUDE_TARGET_TYPEMASK).
 TYPEMASK_THRUST_IGNORE = 64
 TYPEMASK_ATTITUDE_IGNORE = 128
+_QUAT_BITS = struct.Struct("<4d")  #: a setpoint quaternion's four floats, as a key of their exact bits
 # The limits of the simulation commands (MAX_LOAD_KG, ..., MAX_GUST_DECAY_S) are protocol.scenario's:
 # one place, which the scenario file check reads too (docs/scenarios.md).
 
@@ -207,6 +209,9 @@ class LinkHandler:
         self._fallback = False
         #: the latest valid setpoint's content: attitude (rad) and total thrust (N), None if never sent
         self._sp_euler: tuple[float, float, float] | None = None
+        #: the last quaternion converted, by its bits, and its Euler angles (a held reference repeats)
+        self._q_bits = b""
+        self._q_euler: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._sp_thrust_N: float | None = None
         #: the interval set per message id, ns (-1: off); absent: the default
         self.intervals_ns: dict[int, int] = {}
@@ -482,10 +487,17 @@ class LinkHandler:
         use_att = not (m.type_mask & TYPEMASK_ATTITUDE_IGNORE)
         use_thrust = not (m.type_mask & TYPEMASK_THRUST_IGNORE)
         if use_att:
-            try:
-                euler = checked_quat_to_euler(m.q)
-            except QuaternionError as exc:
-                reason = f"setpoint refused: {exc}"
+            q = m.q
+            bits = _QUAT_BITS.pack(*q) if len(q) == 4 else b""
+            if bits and bits == self._q_bits:
+                euler = self._q_euler  # the same four floats, bit for bit: the same angles
+            else:
+                try:
+                    euler = checked_quat_to_euler(q)
+                except QuaternionError as exc:
+                    reason = f"setpoint refused: {exc}"
+                else:
+                    self._q_bits, self._q_euler = bits, euler
         thrust = m.thrust
         if reason is None and use_thrust and not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
             reason = f"setpoint refused: thrust {thrust!r} outside [0, 1]"
