@@ -22,7 +22,6 @@ no header of its own).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +29,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from protocol.signing import IFLAG_SIGNED, SIGNATURE_BYTES
 
-__all__ = ["Frame", "ParsedBytes", "has_nonfinite", "parse_bytes", "MAX_FRAME_BYTES"]
+__all__ = ["Frame", "ParsedBytes", "parse_bytes", "MAX_FRAME_BYTES"]
 
 STX_V2 = 0xFD
 STX_V1 = 0xFE
@@ -187,16 +186,3 @@ def parse_bytes(data: bytes | bytearray, decoder: mav.MAVLink, *, stream: bool =
         pos = stx + total
     end_fault(False)
     return out
-
-
-def has_nonfinite(msg: Any) -> bool:
-    """Whether a decoded message has a NaN or infinite float field (scalar or in an array)."""
-    for name in msg.get_fieldnames():
-        v = getattr(msg, name, None)
-        if isinstance(v, float):
-            if not math.isfinite(v):
-                return True
-        elif isinstance(v, (list, tuple)):
-            if any(isinstance(x, float) and not math.isfinite(x) for x in v):
-                return True
-    return False

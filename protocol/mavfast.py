@@ -46,6 +46,7 @@ tests/test_mavfast.py checks all of it against pymavlink for every message of th
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -56,7 +57,8 @@ from pymavlink.dialects.v20 import common as mav
 from protocol.framing import HEADER_V2, STX_V2
 from protocol.signing import IFLAG_SIGNED, SIGNATURE_BYTES
 
-__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "message_plan", "pack_into", "pack_next", "send"]
+__all__ = ["FastMAVLink", "MessagePlan", "frame_fields", "has_nonfinite", "message_plan", "pack_into", "pack_next",
+           "send"]
 
 _CRC = struct.Struct("<H")
 _HEADER_V2_STRUCT = struct.Struct("<BBBBBBBHB")
@@ -96,6 +98,8 @@ class MessagePlan:
     #: from the tables above (`_accessors`), as pymavlink writes out each class's own `pack`
     arguments: Callable[[tuple[Any, ...]], list[Any]]
     payload: Callable[[Any], bytes]
+    #: a decoded message of this type to whether its float fields (arrays too) are all finite
+    finite: Callable[[Any], bool]
 
     def values(self, payload: bytes) -> list[Any]:
         """The constructor arguments pymavlink's decode passes for this payload (already
@@ -145,22 +149,26 @@ def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan:
             pack_fields.append((name, -1, f"_{name}_raw" if types.get(name) == "char" else ""))
         else:
             pack_fields.extend((name, j, "") for j in range(n))
-    arguments, payload = _accessors(cls, fields, is_bytes_at, pack_fields)
+    arguments, payload, finite = _accessors(cls, fields, is_bytes_at, pack_fields)
     return MessagePlan(cls=cls, msgid=int(cls.id), crc_extra=bytes([cls.crc_extra]), unpacker=cls.unpacker,
                        size=cls.unpacker.size, fieldnames=tuple(cls.fieldnames), fields=tuple(fields), chars=chars,
                        simple=simple, order=tuple(orders), pack_fields=tuple(pack_fields), arguments=arguments,
-                       payload=payload)
+                       payload=payload, finite=finite)
+
+
+_Accessors = tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes], Callable[[Any], bool]]
 
 
 def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
-               pack_fields: list[tuple[str, int, str]]
-               ) -> tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes]]:
-    """One message type's two accessors, written out from its tables as two expressions:
+               pack_fields: list[tuple[str, int, str]]) -> _Accessors:
+    """One message type's accessors, written out from its tables as expressions:
 
     - arguments(t): the unpacked tuple t as decode's constructor arguments, in `fieldnames` order
       (a field of one item as it is, a bytes run with its trailing NULs cut, an array as a list);
     - payload(msg): the generated pack()'s payload, `unpacker.pack` of the message's wire-order
-      items (each scalar, each array element, a char array's raw bytes).
+      items (each scalar, each array element, a char array's raw bytes);
+    - finite(msg): every float and double field of a decoded message finite (each element of
+      an array), as one `isfinite` chain.
 
     The names written are the generated class's own field names (identifiers by construction;
     anything else takes the general loops instead)."""
@@ -173,20 +181,25 @@ def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]
         else:
             args.append(f"t[{tip}]")
     items: list[str] = []
+    checks: list[str] = []
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
     for name, j, raw in pack_fields:
         attr = raw or name
         if not attr.isidentifier():
             return _general_accessors(fields, is_bytes_at, pack_fields, cls.unpacker.pack)
-        items.append(f"m.{attr}" if raw or j < 0 else f"m.{name}[{j}]")
-    scope: dict[str, Any] = {"pack": cls.unpacker.pack}
+        item = f"m.{attr}" if raw or j < 0 else f"m.{name}[{j}]"
+        items.append(item)
+        if not raw and types.get(name) in ("float", "double"):
+            checks.append(f"isfinite({item})")
+    scope: dict[str, Any] = {"pack": cls.unpacker.pack, "isfinite": math.isfinite}
     exec(f"def arguments(t):\n    return [{', '.join(args)}]\n"  # noqa: S102 - from the dialect's tables
-         f"def payload(m):\n    return pack({', '.join(items)})\n", scope)
-    return scope["arguments"], scope["payload"]
+         f"def payload(m):\n    return pack({', '.join(items)})\n"
+         f"def finite(m):\n    return {' and '.join(checks) or 'True'}\n", scope)
+    return scope["arguments"], scope["payload"], scope["finite"]
 
 
 def _general_accessors(fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
-                       pack_fields: list[tuple[str, int, str]], pack: Callable[..., bytes]
-                       ) -> tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes]]:
+                       pack_fields: list[tuple[str, int, str]], pack: Callable[..., bytes]) -> _Accessors:
     """The accessors of `_accessors` as loops over the tables."""
 
     def arguments(t: tuple[Any, ...]) -> list[Any]:
@@ -211,7 +224,16 @@ def _general_accessors(fields: list[tuple[int, int, int]], is_bytes_at: dict[int
                 items.append(getattr(m, name)[j])
         return pack(*items)
 
-    return arguments, payload
+    def finite(m: Any) -> bool:
+        for name, _, raw in pack_fields:
+            v = getattr(m, name)
+            if raw:
+                continue
+            if any(isinstance(x, float) and not math.isfinite(x) for x in (v if isinstance(v, list) else [v])):
+                return False
+        return True
+
+    return arguments, payload, finite
 
 
 def _format_codes(fmt: str) -> list[tuple[int, str]]:
@@ -274,6 +296,23 @@ def _padded(frame: bytes | bytearray, mlen: int, size: int) -> bytes:
     if mlen < size:
         return payload + bytes(size - mlen)
     return payload[:size]
+
+
+def has_nonfinite(msg: Any) -> bool:
+    """Whether a decoded message has a NaN or infinite float field (scalar or in an array): its
+    type's `finite` chain, or, for anything else, each field looked at."""
+    plan = message_plan(msg.get_msgId())
+    if plan is not None and type(msg) is plan.cls:
+        return not plan.finite(msg)
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name, None)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return True
+        elif isinstance(v, (list, tuple)):
+            if any(isinstance(x, float) and not math.isfinite(x) for x in v):
+                return True
+    return False
 
 
 def frame_fields(frame: bytes | bytearray, *, check_crc: bool = False

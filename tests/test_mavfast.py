@@ -3,7 +3,8 @@
 Random field values (NaN and infinities included, char arrays with bytes beyond ASCII,
 trailing zeros that MAVLink 2 cuts off): the fast decode must give the very message
 pymavlink's decode gives, `frame_fields` what the recorder's `mavlink_fields` gives for
-it, and `pack_into` the bytes and message state of pymavlink's pack.
+it, `pack_into` the bytes and message state of pymavlink's pack, and `has_nonfinite` what a
+look at every field of the decoded message says.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.recorder import mavlink_fields
-from protocol.mavfast import FastMAVLink, frame_fields, pack_into
+from protocol.mavfast import FastMAVLink, frame_fields, has_nonfinite, pack_into
 
 CLASSES = sorted(mav.mavlink_map.values(), key=lambda c: c.id)
 _RANGES = {
@@ -107,6 +108,38 @@ def test_pack_and_decode_match_pymavlink(cls):
             got, want = fast.decode(bytearray(signed)), ref.decode(bytearray(signed))
             assert _same_dict(vars(got), vars(want))
             assert _same_dict(frame_fields(signed)[1], mavlink_fields(want))
+
+
+def _nonfinite_field(msg) -> bool:
+    """A look at every field: a NaN or infinite float, alone or in an array."""
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name)
+        for x in v if isinstance(v, list) else [v]:
+            if isinstance(x, float) and not math.isfinite(x):
+                return True
+    return False
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.msgname)
+def test_has_nonfinite_is_what_every_field_says(cls):
+    rng = random.Random(1000 + cls.id)
+    fast = FastMAVLink(None, 0, 0)
+    sender = mav.MAVLink(None, 1, 1)
+    floats = [n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t in ("float", "double")]
+    for _ in range(8):
+        msg = fast.decode(bytearray(cls(*_args(cls, rng)).pack(sender)))
+        assert has_nonfinite(msg) == _nonfinite_field(msg)
+    if floats:  # one non-finite value in each float field of a finite message, its last element if an array
+        finite = [0.5 if t in ("float", "double") else a for a, t in zip(_args(cls, rng), cls.fieldtypes)]
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        base = [[0.5] * lengths[n] if lengths.get(n) and t in ("float", "double") else a
+                for a, n, t in zip(finite, cls.fieldnames, cls.fieldtypes)]
+        assert not has_nonfinite(fast.decode(bytearray(cls(*base).pack(sender))))
+        for name in floats:
+            k = cls.fieldnames.index(name)
+            args = list(base)
+            args[k] = base[k][:-1] + [math.inf] if isinstance(base[k], list) else math.nan
+            assert has_nonfinite(fast.decode(bytearray(cls(*args).pack(sender)))), name
 
 
 def test_bad_frames_fail_as_in_pymavlink():

@@ -6,6 +6,7 @@ in `LinkClient.__init__`; what each does is in the docstring of gcs.link."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from collections import deque
@@ -28,7 +29,8 @@ from gcs.events import (
 from gcs.link.health import FrameWindow, LinkViewTracker
 from gcs.link.identity import VehicleIdentity, autopilot_name, with_article
 from gcs.link.signing import SIGNED_VEHICLE_HINT, SignatureCheck
-from protocol.framing import Frame, has_nonfinite, parse_bytes
+from protocol.framing import Frame, parse_bytes
+from protocol.mavfast import has_nonfinite
 from protocol.signing import signing_timestamp_now
 from protocol.statustext import StatustextAssembler
 from protocol.telemetry import SETPOINT_RX_NAME
@@ -46,7 +48,9 @@ __all__ = ["LinkThreads"]
 log = logging.getLogger(__name__)
 
 
+@functools.lru_cache(maxsize=256)
 def _text(value: str | bytes) -> str:
+    """safe_text of a short name that repeats (a DEBUG_VECT's: a bundle's dozen, every bundle)."""
     return safe_text(value)
 
 
