@@ -339,8 +339,12 @@ class MavlinkLogWriter:
         if cid is None:
             cid = self._decoded[key] = self._w.json_channel(mavlink_topic(direction, cls.msgname),
                                                           mavlink_json_schema(cls))
-        self._add(cid, log_time_ns, publish, fields_json_bytes(cls, fields))
-        self._add(self._raw[direction], log_time_ns, publish, bytes(frame))
+        # the decoded record, then the raw one, as two _add calls would write them
+        self._w.add_pair(cid, fields_json_bytes(cls, fields), self._raw[direction], bytes(frame), log_time_ns, publish)
+        self.messages += 2
+        if self.first_log_time_ns is None:
+            self.first_log_time_ns = log_time_ns
+        self.last_log_time_ns = log_time_ns
         self.frames += 1
         return True
 

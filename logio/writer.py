@@ -337,14 +337,17 @@ class McapWriter:
         buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
 
-    def add_pair(self, cid_a: int, data_a: bytes, cid_b: int, data_b: bytes, log_time: int) -> None:
-        """Two messages of one log_time (= publish_time, sequence 0) on two other channels: the
-        same bytes as add(cid_a, ...) then add(cid_b, ...), one call (the onboard log's tick)."""
+    def add_pair(self, cid_a: int, data_a: bytes, cid_b: int, data_b: bytes, log_time: int,
+                 publish_time: int | None = None) -> None:
+        """Two messages of one log_time and publish_time (None: log_time; sequence 0) on two other
+        channels: the same bytes as add(cid_a, ...) then add(cid_b, ...), one call (the onboard
+        log's tick, a recorded frame's decoded and raw records)."""
+        pub = log_time if publish_time is None else publish_time
         buf = self._buf
         if not buf or cid_a == cid_b or log_time // self._span != self._key or log_time < self._start \
                 or len(buf) + MESSAGE_RECORD_OVERHEAD + len(data_a) >= self._chunk_bytes:
-            self.add(cid_a, log_time, log_time, data_a)
-            self.add(cid_b, log_time, log_time, data_b)
+            self.add(cid_a, log_time, pub, data_a)
+            self.add(cid_b, log_time, pub, data_b)
             return
         if log_time > self._end:
             self._end = log_time
@@ -354,13 +357,13 @@ class McapWriter:
         if idx is None:
             idx = index[cid_a] = []
         idx += (log_time, at)
-        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data_a), cid_a, 0, log_time, log_time)
+        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data_a), cid_a, 0, log_time, pub)
         buf += data_a
         idx = index.get(cid_b)
         if idx is None:
             idx = index[cid_b] = []
         idx += (log_time, len(buf))
-        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data_b), cid_b, 0, log_time, log_time)
+        buf += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data_b), cid_b, 0, log_time, pub)
         buf += data_b
 
     @property

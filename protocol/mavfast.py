@@ -100,6 +100,8 @@ class MessagePlan:
     payload: Callable[[Any], bytes]
     #: a decoded message of this type to whether its float fields (arrays too) are all finite
     finite: Callable[[Any], bool]
+    #: the unpacked tuple to frame_fields' dict (char arrays as text, other arrays as lists)
+    fields_of: Callable[[tuple[Any, ...]], dict[str, Any]]
 
     def values(self, payload: bytes) -> list[Any]:
         """The constructor arguments pymavlink's decode passes for this payload (already
@@ -107,7 +109,7 @@ class MessagePlan:
         return self.arguments(self.unpacker.unpack(payload))
 
 
-def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan:
+def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan | None:
     fmt = cls.unpacker.format
     fmt_s = fmt if isinstance(fmt, str) else fmt.decode()
     # the unpacked tuple's items per wire-order field: a count-prefixed 's' is one item
@@ -149,18 +151,22 @@ def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan:
             pack_fields.append((name, -1, f"_{name}_raw" if types.get(name) == "char" else ""))
         else:
             pack_fields.extend((name, j, "") for j in range(n))
-    arguments, payload, finite = _accessors(cls, fields, is_bytes_at, pack_fields)
+    made = _accessors(cls, fields, is_bytes_at, pack_fields)
+    if made is None:
+        return None
+    arguments, payload, finite, fields_of = made
     return MessagePlan(cls=cls, msgid=int(cls.id), crc_extra=bytes([cls.crc_extra]), unpacker=cls.unpacker,
                        size=cls.unpacker.size, fieldnames=tuple(cls.fieldnames), fields=tuple(fields), chars=chars,
                        simple=simple, order=tuple(orders), pack_fields=tuple(pack_fields), arguments=arguments,
-                       payload=payload, finite=finite)
+                       payload=payload, finite=finite, fields_of=fields_of)
 
 
-_Accessors = tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes], Callable[[Any], bool]]
+_Accessors = tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes], Callable[[Any], bool],
+                   Callable[[tuple[Any, ...]], dict[str, Any]]]
 
 
 def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
-               pack_fields: list[tuple[str, int, str]]) -> _Accessors:
+               pack_fields: list[tuple[str, int, str]]) -> _Accessors | None:
     """One message type's accessors, written out from its tables as expressions:
 
     - arguments(t): the unpacked tuple t as decode's constructor arguments, in `fieldnames` order
@@ -168,25 +174,34 @@ def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]
     - payload(msg): the generated pack()'s payload, `unpacker.pack` of the message's wire-order
       items (each scalar, each array element, a char array's raw bytes);
     - finite(msg): every float and double field of a decoded message finite (each element of
-      an array), as one `isfinite` chain.
+      an array), as one `isfinite` chain;
+    - fields_of(t): `arguments(t)` as frame_fields' dict, by field name in `fieldnames` order (a
+      char array as its text up to the first NUL, other bytes runs as lists of their bytes).
 
-    The names written are the generated class's own field names (identifiers by construction;
-    anything else takes the general loops instead)."""
+    The names written are the generated class's own field names, identifiers by construction
+    (None for a type with any other: it takes pymavlink's own paths, see message_plan)."""
     args: list[str] = []
-    for kind, tip, n in fields:
+    named: list[str] = []
+    chars = [t == "char" for t in cls.fieldtypes]
+    for (kind, tip, n), fname, is_char in zip(fields, cls.fieldnames, chars, strict=True):
         if kind == _LIST:
-            args.append(f"list(t[{tip}:{tip + n}])")
+            arg = f"list(t[{tip}:{tip + n}])"
+            shown = arg
         elif is_bytes_at.get(tip, False):
-            args.append(f"t[{tip}].rstrip(b'\\x00')")
+            arg = f"t[{tip}].rstrip(b'\\x00')"
+            shown = (f"{arg}.split(b'\\x00', 1)[0].decode('ascii', errors='replace')" if is_char
+                     else f"list({arg})")
         else:
-            args.append(f"t[{tip}]")
+            arg = shown = f"t[{tip}]"
+        args.append(arg)
+        named.append(f"{fname!r}: {shown}")
     items: list[str] = []
     checks: list[str] = []
     types = dict(zip(cls.fieldnames, cls.fieldtypes))
     for name, j, raw in pack_fields:
         attr = raw or name
         if not attr.isidentifier():
-            return _general_accessors(fields, is_bytes_at, pack_fields, cls.unpacker.pack)
+            return None
         item = f"m.{attr}" if raw or j < 0 else f"m.{name}[{j}]"
         items.append(item)
         if not raw and types.get(name) in ("float", "double"):
@@ -194,46 +209,9 @@ def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]
     scope: dict[str, Any] = {"pack": cls.unpacker.pack, "isfinite": math.isfinite}
     exec(f"def arguments(t):\n    return [{', '.join(args)}]\n"  # noqa: S102 - from the dialect's tables
          f"def payload(m):\n    return pack({', '.join(items)})\n"
-         f"def finite(m):\n    return {' and '.join(checks) or 'True'}\n", scope)
-    return scope["arguments"], scope["payload"], scope["finite"]
-
-
-def _general_accessors(fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
-                       pack_fields: list[tuple[str, int, str]], pack: Callable[..., bytes]) -> _Accessors:
-    """The accessors of `_accessors` as loops over the tables."""
-
-    def arguments(t: tuple[Any, ...]) -> list[Any]:
-        out: list[Any] = []
-        for kind, tip, n in fields:
-            if kind == _LIST:
-                out.append(list(t[tip:tip + n]))
-            elif is_bytes_at.get(tip, False):
-                out.append(t[tip].rstrip(b"\x00"))
-            else:
-                out.append(t[tip])
-        return out
-
-    def payload(m: Any) -> bytes:
-        items: list[Any] = []
-        for name, j, raw in pack_fields:
-            if raw:
-                items.append(getattr(m, raw))
-            elif j < 0:
-                items.append(getattr(m, name))
-            else:
-                items.append(getattr(m, name)[j])
-        return pack(*items)
-
-    def finite(m: Any) -> bool:
-        for name, _, raw in pack_fields:
-            v = getattr(m, name)
-            if raw:
-                continue
-            if any(isinstance(x, float) and not math.isfinite(x) for x in (v if isinstance(v, list) else [v])):
-                return False
-        return True
-
-    return arguments, payload, finite
+         f"def finite(m):\n    return {' and '.join(checks) or 'True'}\n"
+         f"def fields_of(t):\n    return {{{', '.join(named)}}}\n", scope)
+    return scope["arguments"], scope["payload"], scope["finite"], scope["fields_of"]
 
 
 def _format_codes(fmt: str) -> list[tuple[int, str]]:
@@ -255,7 +233,8 @@ _PLANS: dict[int, MessagePlan | None] = {}
 
 
 def message_plan(msgid: int) -> MessagePlan | None:
-    """The plan of a message id of the common dialect (None: not in the dialect)."""
+    """The plan of a message id of the common dialect (None: not in the dialect, or a type whose
+    accessors cannot be written out, which then takes pymavlink's own decode and pack)."""
     try:
         return _PLANS[msgid]
     except KeyError:
@@ -328,15 +307,7 @@ def frame_fields(frame: bytes | bytearray, *, check_crc: bool = False
     plan, mlen, _ = found
     if check_crc and not _crc_ok(frame, mlen, plan):
         return None
-    values = plan.values(_padded(frame, mlen, plan.size))
-    out: dict[str, Any] = {}
-    chars = plan.chars
-    for i, name in enumerate(plan.fieldnames):
-        v = values[i]
-        if isinstance(v, bytes):
-            v = v.split(b"\x00", 1)[0].decode("ascii", errors="replace") if chars[i] else list(v)
-        out[name] = v
-    return plan.cls, out
+    return plan.cls, plan.fields_of(plan.unpacker.unpack(_padded(frame, mlen, plan.size)))
 
 
 class FastMAVLink(mav.MAVLink):  # type: ignore[misc]  # pymavlink has no type information
