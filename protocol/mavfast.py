@@ -17,6 +17,13 @@ per message type from the generated class's own tables:
 - `pack_into(msg, mav)`: what `msg.pack(mav)` does for an unsigned MAVLink 2 sender (the
   same bytes, sequence number and message state), with the payload from the class's
   tables instead of its generated `pack`.
+- `has_nonfinite(msg)`: whether a decoded message has a NaN or infinite float field (the
+  ground station's check of every frame it receives).
+
+Each message type's accessors (decode arguments, pack payload, frame_fields' dict, the
+non-finite check) are written out once from the generated class's tables as one expression
+each (`_accessors`), as pymavlink writes out each class's `pack`, instead of looping over
+those tables per frame.
 - `pack_next(msg, mav)`: `pack_into` with the sender's sequence number moved on, as
   pymavlink's `MAVLink.send` moves it: the frame of a sender that moves its bytes itself
   (the SITL's endpoint, a lockstep plan). `send(mav, msg)` (and `FastMAVLink.send`) is
