@@ -304,7 +304,11 @@ class MavlinkLogWriter:
 
     def _add(self, channel_id: int, log_time: int, publish_time: int, data: bytes) -> None:
         self._w.add(channel_id, log_time, publish_time, data)
-        self.messages += 1
+        self._count(1, log_time)
+
+    def _count(self, messages: int, log_time: int) -> None:
+        """What `messages` more records written at log_time change in the counts."""
+        self.messages += messages
         if self.first_log_time_ns is None:
             self.first_log_time_ns = log_time
         self.last_log_time_ns = log_time
@@ -341,10 +345,7 @@ class MavlinkLogWriter:
                                                           mavlink_json_schema(cls))
         # the decoded record, then the raw one, as two _add calls would write them
         self._w.add_pair(cid, fields_json_bytes(cls, fields), self._raw[direction], bytes(frame), log_time_ns, publish)
-        self.messages += 2
-        if self.first_log_time_ns is None:
-            self.first_log_time_ns = log_time_ns
-        self.last_log_time_ns = log_time_ns
+        self._count(2, log_time_ns)
         self.frames += 1
         return True
 

@@ -158,7 +158,7 @@ def _make_plan(cls: type[mav.MAVLink_message]) -> MessagePlan | None:
             pack_fields.append((name, -1, f"_{name}_raw" if types.get(name) == "char" else ""))
         else:
             pack_fields.extend((name, j, "") for j in range(n))
-    made = _accessors(cls, fields, is_bytes_at, pack_fields)
+    made = _accessors(cls, fields, is_bytes_at, pack_fields, chars)
     if made is None:
         return None
     arguments, payload, finite, fields_of = made
@@ -173,7 +173,7 @@ _Accessors = tuple[Callable[[tuple[Any, ...]], list[Any]], Callable[[Any], bytes
 
 
 def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]], is_bytes_at: dict[int, bool],
-               pack_fields: list[tuple[str, int, str]]) -> _Accessors | None:
+               pack_fields: list[tuple[str, int, str]], chars: tuple[bool, ...]) -> _Accessors | None:
     """One message type's accessors, written out from its tables as expressions:
 
     - arguments(t): the unpacked tuple t as decode's constructor arguments, in `fieldnames` order
@@ -189,7 +189,6 @@ def _accessors(cls: type[mav.MAVLink_message], fields: list[tuple[int, int, int]
     (None for a type with any other: it takes pymavlink's own paths, see message_plan)."""
     args: list[str] = []
     named: list[str] = []
-    chars = [t == "char" for t in cls.fieldtypes]
     for (kind, tip, n), fname, is_char in zip(fields, cls.fieldnames, chars, strict=True):
         if kind == _LIST:
             arg = f"list(t[{tip}:{tip + n}])"

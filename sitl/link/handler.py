@@ -77,9 +77,8 @@ from protocol.vehicle_state import (
 from sitl.link.endpoint import Address, Received
 from sitl.link.outbox import HandlerCounters, Outbox, RateLimiter, all_finite, for_us
 from sitl.link.params import ParamProtocol
-from sitl.numerics.layout import O_DIST
 from sitl.vehicle.clock import lockstep_ticks
-from sitl.vehicle.compiled import tick_record
+from sitl.vehicle.compiled import row_record
 from sitl.vehicle.failsafe import Failsafe, FailsafeEvent
 from sitl.vehicle.failures import INVALID as FAILURE_INVALID
 from sitl.vehicle.failures import decide as decide_failure
@@ -407,8 +406,7 @@ class LinkHandler:
         due = -(-t0 // TELEMETRY_PERIOD_NS) * TELEMETRY_PERIOD_NS  # the first tick of the run telemetry is due at
         end = t0 + count * TICK_NS
         while due < end:
-            o = ticks.row((due - t0) // TICK_NS)
-            self._send_bundle(tick_record(due, ticks.ctrl, ticks.eta_ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2])))
+            self._send_bundle(row_record(due, ticks.ctrl, ticks.eta_ref, ticks.row((due - t0) // TICK_NS)))
             due += TELEMETRY_PERIOD_NS
         if self.on_run is not None:
             self.on_run(ticks)

@@ -136,10 +136,17 @@ def tick_record(t_ns: int, ctrl: int, ref: Vec3, o: Sequence[float], dist_Nm: Ve
                       (o[3], o[4], o[5]), (o[42], o[43], o[44], o[45]), dist_Nm, o[48] != 0.0)
 
 
+def row_record(t_ns: int, ctrl: int, ref: Vec3, o: Sequence[float]) -> TickRecord:
+    """The TickRecord of one row of a run (Vehicle.tick_run): tick_record with the disturbances'
+    torque the row holds at O_DIST."""
+    d = col.O_DIST
+    return tick_record(t_ns, ctrl, ref, o, (o[d], o[d + 1], o[d + 2]))
+
+
 def run_records(run: TickRun) -> list[TickRecord]:
     """The TickRecords of a run of ticks (Vehicle.tick_run), as tick() would have given them."""
-    t0, ctrl, ref, d = run.t0_ns, run.ctrl, run.eta_ref, col.O_DIST
-    return [tick_record(t0 + j * TICK_NS, ctrl, ref, o, (o[d], o[d + 1], o[d + 2])) for j, o in enumerate(run.rows())]
+    t0, ctrl, ref = run.t0_ns, run.ctrl, run.eta_ref
+    return [row_record(t0 + j * TICK_NS, ctrl, ref, o) for j, o in enumerate(run.rows())]
 
 
 def eligible(values: Mapping[str, float], controller: AttitudeController) -> str | None:

@@ -18,7 +18,7 @@ from protocol.params import ParamError, ParamStore, controller_name, is_gain_par
 from sitl.control.base import ControlOutput
 from sitl.control.factory import make_controller
 from sitl.control.guard import MeasurementGuard
-from sitl.numerics.layout import O_DIST, O_Q, TICK_NS, TICK_S
+from sitl.numerics.layout import O_Q, TICK_NS, TICK_S
 from sitl.numerics.vectors import NO_SATURATION, ZERO3, Vec3
 from sitl.plant.airframe import Airframe
 from sitl.plant.config import AirframeConfig
@@ -123,8 +123,7 @@ class Vehicle:
         pending = self._last_run_row
         if pending is not None:
             self._last_run_row = None
-            t_ns, ctrl, ref, o = pending
-            self._last_record = compiled_tick.tick_record(t_ns, ctrl, ref, o, (o[O_DIST], o[O_DIST + 1], o[O_DIST + 2]))
+            self._last_record = compiled_tick.row_record(*pending)
         return self._last_record
 
     @property
