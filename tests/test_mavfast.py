@@ -130,10 +130,9 @@ def test_has_nonfinite_is_what_every_field_says(cls):
         msg = fast.decode(bytearray(cls(*_args(cls, rng)).pack(sender)))
         assert has_nonfinite(msg) == _nonfinite_field(msg)
     if floats:  # one non-finite value in each float field of a finite message, its last element if an array
-        finite = [0.5 if t in ("float", "double") else a for a, t in zip(_args(cls, rng), cls.fieldtypes)]
         lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
-        base = [[0.5] * lengths[n] if lengths.get(n) and t in ("float", "double") else a
-                for a, n, t in zip(finite, cls.fieldnames, cls.fieldtypes)]
+        base = [a if t not in ("float", "double") else [0.5] * lengths[n] if lengths.get(n) else 0.5
+                for a, n, t in zip(_args(cls, rng), cls.fieldnames, cls.fieldtypes)]
         assert not has_nonfinite(fast.decode(bytearray(cls(*base).pack(sender))))
         for name in floats:
             k = cls.fieldnames.index(name)
